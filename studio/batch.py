@@ -1,0 +1,853 @@
+"""Batched closed-loop simulation over many parameter points at once (the verifier's inner loop).
+
+Two paths share one data layout, signals ``(sample, time, channel)``:
+
+* :func:`simulate_lti` -- many discrete LTI systems ``x[k+1] = A_s x[k] + B_s w[k]``,
+  ``y[k] = C_s x[k] + D_s w[k]`` driven by one shared exogenous input ``(N, nw)`` or one per sample
+  ``(S, N, nw)``. A numba kernel runs chunks of samples in parallel (``prange``); inside a chunk the
+  samples are the innermost, contiguous axis ("batch-last"), so the compiler vectorises across samples.
+* :func:`simulate_loops` -- closed loops built by :func:`studio.loop.closed_loop` (inputs
+  ``w = [u_ff; r]``, outputs ``[y; u_total]``) with what a real rig adds: actuator stroke saturation and
+  a velocity (rate) limit on the total drive, seeded measurement noise on the outputs the controller
+  sees, and optional nonlinear plant terms (e.g. a progressive spring) given as CasADi expressions and
+  compiled to numba.
+
+The nonlinear path never rebuilds the plant/controller interconnection. It works on the closed-loop
+matrices from :func:`studio.loop.closed_loop` and expresses each rig effect as an exact correction of the
+closed loop's exogenous input:
+
+* saturation: the applied drive ``u = sat(v)`` of the commanded total ``v`` is obtained by adding
+  ``delta = D_uu^{-1} (sat(v) - v)`` to the feed-forward input (``D_uu`` is the closed loop's
+  ``u_ff -> u_total`` feed-through, the identity for a strictly proper plant);
+* measurement noise ``n`` and a nonlinear output term ``g(x)``: the controller sees
+  ``e_y = y + g + n - r``, i.e. the loop is driven by ``r_eff = r - g - n``;
+* a nonlinear state term ``f_c(x, u)`` of the continuous plant ``dx/dt = A_c x + B_c u + f_c``: held
+  constant over a sample like an input (ZOH), it adds ``Gamma f_c(x[k], u[k])`` with
+  ``Gamma = int_0^Ts exp(A_c t) dt`` (:func:`zoh_gamma`) to the plant states (the first ``n`` closed-loop
+  states).
+
+See methods.md §3.3 (the verifier simulates the same augmented matrices the certificate uses) and §6.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
+import scipy.linalg
+
+from studio.errors import DimensionError, ProblemError, StructureError
+
+try:  # numba is a declared dependency; the import guard only gives a clear message if it is missing
+    import numba as nb
+except ImportError as exc:  # pragma: no cover - exercised only on a broken install
+    raise ImportError(
+        "studio.batch needs numba (a dependency of studio); install it with `pip install numba`"
+    ) from exc
+
+__all__ = [
+    "ActuatorLimits",
+    "MeasurementNoise",
+    "NonlinearTerms",
+    "LoopStack",
+    "BatchSimulation",
+    "simulate_lti",
+    "simulate_loops",
+    "stack_loops",
+    "zoh_gamma",
+    "compile_casadi",
+]
+
+_MAX_CHUNK = 64
+
+
+def _readonly(a):
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+def _as_float(name, a):
+    try:
+        arr = np.asarray(a, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DimensionError(f"{name} must be a numeric array; got {type(a).__name__}") from exc
+    if not np.all(np.isfinite(arr)):
+        raise DimensionError(
+            f"{name} contains NaN or inf; expected finite numbers; replace or remove the bad entries"
+        )
+    return arr
+
+
+def _chunk_size(S):
+    threads = max(1, nb.get_num_threads())
+    nchunks = threads * max(1, math.ceil(S / (threads * _MAX_CHUNK)))
+    return max(1, math.ceil(S / nchunks))
+
+
+# --------------------------------------------------------------------------------------------------
+# linear kernel
+# --------------------------------------------------------------------------------------------------
+@nb.njit(parallel=True, cache=True)
+def _lti_kernel(A, B, C, D, w, x0, y, chunk):  # pragma: no cover - compiled
+    S = A.shape[0]
+    nx = A.shape[1]
+    nw = B.shape[2]
+    ny = C.shape[1]
+    N = y.shape[1]
+    w_per_sample = w.shape[0] > 1
+    nchunk = (S + chunk - 1) // chunk
+    for c in nb.prange(nchunk):
+        s0 = c * chunk
+        L = min(chunk, S - s0)
+        At = np.empty((nx, nx, L))
+        Bt = np.empty((nx, nw, L))
+        Ct = np.empty((ny, nx, L))
+        Dt = np.empty((ny, nw, L))
+        x = np.empty((nx, L))
+        xn = np.empty((nx, L))
+        wl = np.empty((nw, L))
+        acc = np.empty(L)
+        for l in range(L):
+            s = s0 + l
+            for i in range(nx):
+                x[i, l] = x0[s, i]
+                for j in range(nx):
+                    At[i, j, l] = A[s, i, j]
+                for j in range(nw):
+                    Bt[i, j, l] = B[s, i, j]
+            for i in range(ny):
+                for j in range(nx):
+                    Ct[i, j, l] = C[s, i, j]
+                for j in range(nw):
+                    Dt[i, j, l] = D[s, i, j]
+        for k in range(N):
+            if w_per_sample:
+                for j in range(nw):
+                    for l in range(L):
+                        wl[j, l] = w[s0 + l, k, j]
+            else:
+                for j in range(nw):
+                    wk = w[0, k, j]
+                    for l in range(L):
+                        wl[j, l] = wk
+            for i in range(ny):
+                for l in range(L):
+                    acc[l] = 0.0
+                for j in range(nx):
+                    for l in range(L):
+                        acc[l] += Ct[i, j, l] * x[j, l]
+                for j in range(nw):
+                    for l in range(L):
+                        acc[l] += Dt[i, j, l] * wl[j, l]
+                for l in range(L):
+                    y[s0 + l, k, i] = acc[l]
+            for i in range(nx):
+                for l in range(L):
+                    xn[i, l] = 0.0
+                for j in range(nx):
+                    for l in range(L):
+                        xn[i, l] += At[i, j, l] * x[j, l]
+                for j in range(nw):
+                    for l in range(L):
+                        xn[i, l] += Bt[i, j, l] * wl[j, l]
+            x, xn = xn, x
+
+
+def _stack(name, a, S, shape2):
+    arr = _as_float(name, a)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != shape2 or arr.shape[0] not in (1, S):
+        exp = f"({S}, {shape2[0]}, {shape2[1]}) or ({shape2[0]}, {shape2[1]})"
+        raise DimensionError(
+            f"{name} has shape {np.shape(a)}, expected {exp}; stack one matrix per sample on axis 0"
+        )
+    return np.ascontiguousarray(np.broadcast_to(arr, (S,) + shape2))
+
+
+def _exogenous(name, w, S, nw):
+    arr = _as_float(name, w)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[2] != nw or arr.shape[0] not in (1, S) or arr.shape[1] < 1:
+        raise DimensionError(
+            f"{name} has shape {np.shape(w)}, expected (N, {nw}) shared by all samples or "
+            f"({S}, N, {nw}) one per sample (signals are (time, channels))"
+        )
+    return np.ascontiguousarray(arr)
+
+
+def simulate_lti(A, B, C, D, w, *, x0=None):
+    """Simulate S discrete LTI systems at once.
+
+    ``x_s[k+1] = A_s x_s[k] + B_s w_s[k]``, ``y_s[k] = C_s x_s[k] + D_s w_s[k]``, ``k = 0..N-1``.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like, shapes (S, nx, nx), (S, nx, nw), (S, ny, nx), (S, ny, nw)
+        Stacked system matrices; any of them may be given unstacked (2-D) to share it.
+    w : array_like, shape (N, nw) or (S, N, nw)
+        Exogenous input, shared by all samples or one per sample.
+    x0 : array_like, shape (nx,) or (S, nx), optional
+        Initial states (zero by default).
+
+    Returns
+    -------
+    y : ndarray, shape (S, N, ny)
+    """
+    A = _as_float("A", A)
+    if A.ndim == 2:
+        A = A[None]
+    if A.ndim != 3 or A.shape[1] != A.shape[2]:
+        raise DimensionError(f"A has shape {A.shape}, expected (S, nx, nx) or (nx, nx)")
+    nx = A.shape[1]
+    shapes = [np.shape(M) for M in (B, C, D, w)]
+    S = max([A.shape[0]] + [s[0] for s in shapes[:3] if len(s) == 3] + [
+        shapes[3][0] if len(shapes[3]) == 3 else 1])
+    Bm = np.asarray(B, dtype=float)
+    Cm = np.asarray(C, dtype=float)
+    if Bm.ndim not in (2, 3) or Cm.ndim not in (2, 3):
+        raise DimensionError(
+            f"B and C must be 2-D or stacked 3-D arrays; got shapes {Bm.shape} and {Cm.shape}"
+        )
+    nw = Bm.shape[-1]
+    ny = Cm.shape[-2]
+    A = _stack("A", A, S, (nx, nx))
+    B = _stack("B", B, S, (nx, nw))
+    C = _stack("C", C, S, (ny, nx))
+    D = _stack("D", D, S, (ny, nw))
+    w = _exogenous("w", w, S, nw)
+    N = w.shape[1]
+    if x0 is None:
+        x0 = np.zeros((S, nx))
+    else:
+        x0 = _as_float("x0", x0)
+        if x0.ndim == 1:
+            x0 = x0[None]
+        if x0.shape[1:] != (nx,) or x0.shape[0] not in (1, S):
+            raise DimensionError(f"x0 has shape {x0.shape}, expected ({nx},) or ({S}, {nx})")
+        x0 = np.ascontiguousarray(np.broadcast_to(x0, (S, nx)))
+    y = np.empty((S, N, ny))
+    _lti_kernel(A, B, C, D, w, x0, y, _chunk_size(S))
+    return y
+
+
+# --------------------------------------------------------------------------------------------------
+# rig effects
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ActuatorLimits:
+    """Stroke and velocity limits of the actuator, applied to the total drive ``u_ff + u_fb``.
+
+    Parameters
+    ----------
+    u_min, u_max : array_like, shape (m,)
+        Stroke limits in drive units (e.g. m for a displacement-controlled actuator); use +-inf for none.
+    rate_max : array_like, shape (m,), optional
+        Largest drive velocity in drive units per second; ``None`` for no rate limit.
+    u_initial : array_like, shape (m,), optional
+        Drive before the first sample (the rig at rest: zero), from which the rate limit starts.
+    """
+
+    u_min: np.ndarray
+    u_max: np.ndarray
+    rate_max: np.ndarray | None = None
+    u_initial: np.ndarray | None = None
+
+    def __post_init__(self):
+        lo = np.atleast_1d(np.asarray(self.u_min, dtype=float))
+        hi = np.atleast_1d(np.asarray(self.u_max, dtype=float))
+        if lo.shape != hi.shape or lo.ndim != 1:
+            raise DimensionError(
+                f"u_min and u_max must both have shape (m,); got {lo.shape} and {hi.shape}"
+            )
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo >= hi):
+            raise ProblemError(
+                f"actuator limits need u_min < u_max per input; got u_min={lo}, u_max={hi}"
+            )
+        object.__setattr__(self, "u_min", _readonly(lo))
+        object.__setattr__(self, "u_max", _readonly(hi))
+        if self.rate_max is not None:
+            rate = np.broadcast_to(np.asarray(self.rate_max, dtype=float), lo.shape)
+            if np.any(~(rate > 0)):
+                raise ProblemError(
+                    f"rate_max must be positive per input (drive units per second); got {rate}"
+                )
+            object.__setattr__(self, "rate_max", _readonly(rate))
+        u_init = np.zeros_like(lo) if self.u_initial is None else np.broadcast_to(
+            np.asarray(self.u_initial, dtype=float), lo.shape)
+        if np.any(u_init < lo) or np.any(u_init > hi):
+            raise ProblemError(
+                f"u_initial {u_init} lies outside the stroke limits [{lo}, {hi}]; start inside them"
+            )
+        object.__setattr__(self, "u_initial", _readonly(u_init))
+
+    @property
+    def m(self):
+        return self.u_min.shape[0]
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """White Gaussian noise added to the outputs the controller sees.
+
+    Sample ``s`` draws its noise from ``numpy.random.default_rng([seed, s])``, so a sample's noise does
+    not depend on how many other samples are simulated or how they are chunked.
+
+    Parameters
+    ----------
+    std : array_like, shape (p,)
+        Standard deviation per output, in output units.
+    seed : int
+    """
+
+    std: np.ndarray
+    seed: int = 0
+
+    def __post_init__(self):
+        std = np.atleast_1d(np.asarray(self.std, dtype=float))
+        if std.ndim != 1 or np.any(~(std >= 0)):
+            raise ProblemError(f"noise std must be a non-negative vector, one per output; got {std}")
+        object.__setattr__(self, "std", _readonly(std))
+
+    def draw(self, S, N, *, first_sample=0):
+        """Noise of samples ``first_sample .. first_sample+S-1``, shape (S, N, p)."""
+        p = self.std.shape[0]
+        out = np.empty((S, N, p))
+        for s in range(S):
+            rng = np.random.default_rng([int(self.seed), first_sample + s])
+            out[s] = rng.standard_normal((N, p)) * self.std
+        return out
+
+
+# --------------------------------------------------------------------------------------------------
+# CasADi -> numba
+# --------------------------------------------------------------------------------------------------
+def _op_table():
+    import casadi as ca
+
+    binary = {
+        "OP_ADD": "({a} + {b})", "OP_SUB": "({a} - {b})", "OP_MUL": "({a} * {b})",
+        "OP_DIV": "({a} / {b})", "OP_POW": "({a} ** {b})", "OP_CONSTPOW": "({a} ** {b})",
+        "OP_FMIN": "min({a}, {b})", "OP_FMAX": "max({a}, {b})", "OP_ATAN2": "math.atan2({a}, {b})",
+        "OP_HYPOT": "math.hypot({a}, {b})", "OP_FMOD": "math.fmod({a}, {b})",
+        "OP_COPYSIGN": "math.copysign({a}, {b})",
+        "OP_LT": "(1.0 if {a} < {b} else 0.0)", "OP_LE": "(1.0 if {a} <= {b} else 0.0)",
+        "OP_EQ": "(1.0 if {a} == {b} else 0.0)", "OP_NE": "(1.0 if {a} != {b} else 0.0)",
+        "OP_AND": "(1.0 if ({a} != 0.0 and {b} != 0.0) else 0.0)",
+        "OP_OR": "(1.0 if ({a} != 0.0 or {b} != 0.0) else 0.0)",
+        "OP_IF_ELSE_ZERO": "({b} if {a} != 0.0 else 0.0)",
+    }
+    unary = {
+        "OP_ASSIGN": "{a}", "OP_NEG": "(-{a})", "OP_SQ": "({a} * {a})", "OP_TWICE": "(2.0 * {a})",
+        "OP_INV": "(1.0 / {a})", "OP_SQRT": "math.sqrt({a})", "OP_EXP": "math.exp({a})",
+        "OP_LOG": "math.log({a})", "OP_SIN": "math.sin({a})", "OP_COS": "math.cos({a})",
+        "OP_TAN": "math.tan({a})", "OP_ASIN": "math.asin({a})", "OP_ACOS": "math.acos({a})",
+        "OP_ATAN": "math.atan({a})", "OP_SINH": "math.sinh({a})", "OP_COSH": "math.cosh({a})",
+        "OP_TANH": "math.tanh({a})", "OP_ASINH": "math.asinh({a})", "OP_ACOSH": "math.acosh({a})",
+        "OP_ATANH": "math.atanh({a})", "OP_FABS": "abs({a})", "OP_FLOOR": "math.floor({a})",
+        "OP_CEIL": "math.ceil({a})", "OP_ERF": "math.erf({a})", "OP_EXPM1": "math.expm1({a})",
+        "OP_LOG1P": "math.log1p({a})",
+        "OP_SIGN": "(1.0 if {a} > 0.0 else (-1.0 if {a} < 0.0 else 0.0))",
+        "OP_NOT": "(1.0 if {a} == 0.0 else 0.0)",
+    }
+    table = {}
+    for name, fmt in binary.items():
+        if hasattr(ca, name):
+            table[getattr(ca, name)] = (2, fmt)
+    for name, fmt in unary.items():
+        if hasattr(ca, name):
+            table[getattr(ca, name)] = (1, fmt)
+    return table, ca
+
+
+def compile_casadi(fun, *, name="f"):
+    """Translate a scalar-expression (SX) ``casadi.Function`` into a numba function.
+
+    The result has the signature ``g(in_0, ..., in_{k-1}, out)`` with 1-D float arrays: each input
+    holds the dense entries of the CasADi input (column-major), ``out`` receives the dense entries of
+    the single output. Supported: arithmetic, powers, elementary functions, min/max, comparisons and
+    ``if_else``; anything else raises :class:`ProblemError`.
+    """
+    import casadi as ca
+
+    table, ca = _op_table()
+    if not isinstance(fun, ca.Function):
+        raise ProblemError(f"expected a casadi.Function, got {type(fun).__name__}")
+    if fun.n_out() != 1:
+        raise ProblemError(f"the nonlinear term {fun.name()} must have one output, got {fun.n_out()}")
+    if not fun.is_a("SXFunction"):
+        try:
+            fun = fun.expand()
+        except Exception as exc:  # noqa: BLE001 - casadi raises RuntimeError subclasses
+            raise ProblemError(
+                f"the nonlinear term {fun.name()} cannot be expanded to scalar operations: {exc}"
+            ) from exc
+    nin = fun.n_in()
+    sp_in = [fun.sparsity_in(i) for i in range(nin)]
+    sp_out = fun.sparsity_out(0)
+    dense_rows_in = []
+    for sp in sp_in:  # map nonzero index -> dense (column-major) index
+        rows = sp.row()
+        cols = sp.get_col()
+        dense_rows_in.append([r + c * sp.size1() for r, c in zip(rows, cols)])
+    out_rows = [r + c * sp_out.size1() for r, c in zip(sp_out.row(), sp_out.get_col())]
+    args = [f"in{i}" for i in range(nin)]
+    lines = [f"def {name}({', '.join(args)}, out):"]
+    lines.append(f"    for _i in range({sp_out.numel()}):")
+    lines.append("        out[_i] = 0.0")
+    for k in range(fun.n_instructions()):
+        op = fun.instruction_id(k)
+        ins = fun.instruction_input(k)
+        outs = fun.instruction_output(k)
+        if op == ca.OP_INPUT:
+            lines.append(f"    w{outs[0]} = in{ins[0]}[{dense_rows_in[ins[0]][ins[1]]}]")
+        elif op == ca.OP_OUTPUT:
+            lines.append(f"    out[{out_rows[outs[1]]}] = w{ins[0]}")
+        elif op == ca.OP_CONST:
+            c = float(fun.instruction_constant(k))
+            lit = repr(c) if math.isfinite(c) else ("math.nan" if math.isnan(c) else
+                                                    ("math.inf" if c > 0 else "-math.inf"))
+            lines.append(f"    w{outs[0]} = {lit}")
+        elif op in table:
+            arity, fmt = table[op]
+            a = f"w{ins[0]}"
+            b = f"w{ins[1]}" if arity == 2 else ""
+            lines.append(f"    w{outs[0]} = {fmt.format(a=a, b=b)}")
+        else:
+            raise ProblemError(
+                f"the nonlinear term {fun.name()} uses the CasADi operation with id {op}, which the "
+                f"simulator cannot compile; write it with arithmetic, powers, exp/log, trigonometric "
+                f"functions, fabs, fmin/fmax, comparisons or if_else"
+            )
+    src = "\n".join(lines)
+    namespace = {"math": math}
+    exec(compile(src, f"<studio nonlinear term {name}>", "exec"), namespace)  # noqa: S102 - generated
+    return nb.njit(cache=False)(namespace[name])
+
+
+@nb.njit(cache=True)
+def _no_state_term(x, u, theta, out):  # pragma: no cover - compiled
+    return
+
+
+@nb.njit(cache=True)
+def _no_output_term(x, theta, out):  # pragma: no cover - compiled
+    return
+
+
+@dataclass(frozen=True)
+class NonlinearTerms:
+    """Nonlinear additions to the continuous-time plant, as CasADi functions.
+
+    ``dx/dt = A_c x + B_c u + f(x, u, theta)`` and ``y = C x + g(x, theta)``; ``theta`` holds the values
+    of ``param_names`` (the plant's physical parameters and any extra ones such as a cubic spring rate).
+
+    Parameters
+    ----------
+    param_names : tuple of str
+    state : casadi.Function, optional
+        ``f(x (n,), u (m,), theta (q,)) -> (n,)``, e.g. a progressive spring
+        ``[0, 0, -k3 (x_c - x_w)^3 / m_c, k3 (x_c - x_w)^3 / m_w]``.
+    output : casadi.Function, optional
+        ``g(x (n,), theta (q,)) -> (p,)``: the same term as seen by the sensors (an accelerometer on
+        the body sees ``-k3 (x_c - x_w)^3 / m_c``).
+    """
+
+    param_names: tuple
+    state: object = None
+    output: object = None
+    _compiled: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "param_names", tuple(self.param_names))
+        if self.state is not None and self.state.n_in() != 3:
+            raise ProblemError("the nonlinear state term must be a function f(x, u, theta)")
+        if self.output is not None and self.output.n_in() != 2:
+            raise ProblemError("the nonlinear output term must be a function g(x, theta)")
+
+    @classmethod
+    def from_expressions(cls, *, state_names, input_names, output_names, param_names,
+                         state_terms=None, output_terms=None, parse=None):
+        """Build from expressions written in the problem file.
+
+        ``state_terms`` maps a state name to an expression (its additive time derivative, in state
+        units per second) and ``output_terms`` maps an output name to an additive expression. Entries
+        may be CasADi SX expressions in symbols named like the states, inputs and parameters, or
+        strings parsed by ``parse(text, symbols) -> SX`` (the problem-file expression parser).
+        """
+        import casadi as ca
+
+        names = list(state_names) + list(input_names) + list(param_names)
+        if len(set(names)) != len(names):
+            raise ProblemError(f"state, input and parameter names must be distinct; got {names}")
+        symbols = {nm: ca.SX.sym(nm) for nm in names}
+        x = ca.vertcat(*[symbols[nm] for nm in state_names])
+        u = ca.vertcat(*[symbols[nm] for nm in input_names])
+        th = ca.vertcat(*[symbols[nm] for nm in param_names]) if param_names else ca.SX(0, 1)
+
+        def expr_of(where, key, e):
+            if isinstance(e, str):
+                if parse is None:
+                    raise ProblemError(f"{where} '{key}': a string expression needs a parser")
+                return parse(e, symbols)
+            if isinstance(e, (int, float)):
+                return ca.SX(float(e))
+            return e
+
+        def substitute(e):
+            # expressions built on other symbols of the same names are mapped onto ours
+            free = ca.symvar(e)
+            if not free:
+                return e
+            olds, news = [], []
+            for v in free:
+                nm = v.name()
+                if nm not in symbols:
+                    raise ProblemError(
+                        f"the nonlinear term uses the unknown name '{nm}'; allowed: "
+                        f"{sorted(symbols)}"
+                    )
+                olds.append(v)
+                news.append(symbols[nm])
+            return ca.substitute([e], olds, news)[0]
+
+        state = output = None
+        if state_terms:
+            f = [ca.SX(0.0)] * len(state_names)
+            for key, e in state_terms.items():
+                if key not in state_names:
+                    raise ProblemError(
+                        f"nonlinear state term for unknown state '{key}'; states: {list(state_names)}"
+                    )
+                f[list(state_names).index(key)] = substitute(expr_of("state term", key, e))
+            state = ca.Function("f_nl", [x, u, th], [ca.densify(ca.vertcat(*f))],
+                                ["x", "u", "theta"], ["dx"])
+        if output_terms:
+            g = [ca.SX(0.0)] * len(output_names)
+            for key, e in output_terms.items():
+                if key not in output_names:
+                    raise ProblemError(
+                        f"nonlinear output term for unknown output '{key}'; outputs: "
+                        f"{list(output_names)}"
+                    )
+                gi = substitute(expr_of("output term", key, e))
+                if ca.depends_on(gi, u):
+                    raise ProblemError(
+                        f"the nonlinear output term for '{key}' depends on an input; output terms "
+                        f"may depend on states and parameters only (no algebraic loop)"
+                    )
+                g[list(output_names).index(key)] = gi
+            output = ca.Function("g_nl", [x, th], [ca.densify(ca.vertcat(*g))],
+                                 ["x", "theta"], ["y"])
+        return cls(param_names=tuple(param_names), state=state, output=output)
+
+    def numba_functions(self):
+        """(state_fun, output_fun) compiled with numba (no-op functions for absent terms)."""
+        if "fns" not in self._compiled:
+            fs = compile_casadi(self.state, name="f_nl") if self.state is not None else _no_state_term
+            gs = compile_casadi(self.output, name="g_nl") if self.output is not None else _no_output_term
+            self._compiled["fns"] = (fs, gs)
+        return self._compiled["fns"]
+
+    def theta(self, params: Mapping[str, float]):
+        missing = [n for n in self.param_names if n not in params]
+        if missing:
+            raise ProblemError(f"nonlinear terms need parameters {missing}; given {sorted(params)}")
+        return np.array([float(params[n]) for n in self.param_names])
+
+
+def zoh_gamma(Ac, ts):
+    """``Gamma = int_0^Ts exp(A_c t) dt``, the ZOH input matrix of a term held over one sample.
+
+    Computed exactly as the top-right block of ``expm([[A_c, I], [0, 0]] Ts)``.
+    """
+    Ac = _as_float("Ac", Ac)
+    n = Ac.shape[0]
+    if Ac.shape != (n, n):
+        raise DimensionError(f"Ac has shape {Ac.shape}, expected a square matrix")
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = Ac
+    M[:n, n:] = np.eye(n)
+    return scipy.linalg.expm(M * ts)[:n, n:]
+
+
+# --------------------------------------------------------------------------------------------------
+# closed loops
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LoopStack:
+    """Closed loops of one controller structure at S parameter points, stacked on axis 0.
+
+    Matrices as returned by :func:`studio.loop.closed_loop`: inputs ``w = [u_ff (m); r (p)]``, outputs
+    ``[y (p); u_total (m)]``, states ``[plant (n); controller (nc)]``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    n: int
+    m: int
+    p: int
+    params: tuple = ()
+    Gamma: np.ndarray | None = None
+
+    def __post_init__(self):
+        S, nx, _ = np.shape(self.A)
+        for name, M, shape in (("A", self.A, (S, nx, nx)), ("B", self.B, (S, nx, self.m + self.p)),
+                               ("C", self.C, (S, self.p + self.m, nx)),
+                               ("D", self.D, (S, self.p + self.m, self.m + self.p))):
+            if np.shape(M) != shape:
+                raise DimensionError(f"LoopStack.{name} has shape {np.shape(M)}, expected {shape}")
+            object.__setattr__(self, name, _readonly(M))
+        if not 0 < self.n <= nx:
+            raise DimensionError(f"LoopStack.n = {self.n} must lie in 1..{nx}")
+        if self.Gamma is not None:
+            if np.shape(self.Gamma) != (S, self.n, self.n):
+                raise DimensionError(
+                    f"LoopStack.Gamma has shape {np.shape(self.Gamma)}, expected {(S, self.n, self.n)}"
+                )
+            object.__setattr__(self, "Gamma", _readonly(self.Gamma))
+        object.__setattr__(self, "params", tuple(dict(p) for p in self.params))
+
+    @property
+    def S(self):
+        return self.A.shape[0]
+
+    @property
+    def nx(self):
+        return self.A.shape[1]
+
+
+def stack_loops(loops: Sequence, *, n, m, p, params=(), Gamma=None):
+    """Stack closed loops (objects with ``A, B, C, D`` from :func:`studio.loop.closed_loop`)."""
+    if len(loops) == 0:
+        raise DimensionError("stack_loops needs at least one closed loop; got none")
+    get = lambda name: np.stack([np.asarray(getattr(cl, name), dtype=float) for cl in loops])  # noqa: E731
+    return LoopStack(A=get("A"), B=get("B"), C=get("C"), D=get("D"), n=n, m=m, p=p,
+                     params=tuple(params), Gamma=None if Gamma is None else np.stack(Gamma))
+
+
+@dataclass(frozen=True)
+class BatchSimulation:
+    """Result of :func:`simulate_loops`: signals ``(sample, time, channel)``.
+
+    Attributes
+    ----------
+    y : (S, N, p) true plant outputs (without measurement noise)
+    u : (S, N, m) applied drive (after rate limit and saturation)
+    r : (N, p) or (S, N, p) target
+    y_measured : (S, N, p) outputs with measurement noise (``None`` without noise)
+    limited : (S,) number of steps at which a limit changed the drive
+    ts : sampling time in s
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+    r: np.ndarray
+    y_measured: np.ndarray | None
+    limited: np.ndarray
+    ts: float
+
+    @property
+    def e(self):
+        """Tracking error ``y - r`` of the true outputs, (S, N, p)."""
+        return self.y - (self.r if self.r.ndim == 3 else self.r[None])
+
+
+@nb.njit(parallel=True, cache=False)
+def _loop_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
+                 theta, E, nf, f_fun, g_fun, n, m, p, y, u_out, limited):  # pragma: no cover
+    S = A.shape[0]
+    nx = A.shape[1]
+    nw = m + p
+    N = y.shape[1]
+    w_per_sample = w.shape[0] > 1
+    use_rate = rate_step.shape[0] > 0
+    for s in nb.prange(S):
+        x = np.zeros(nx)
+        xn = np.empty(nx)
+        weff = np.empty(nw)
+        out = np.empty(p + m)
+        ucmd = np.empty(m)
+        uapp = np.empty(m)
+        uprev = u_init.copy()
+        dlt = np.empty(m)
+        g = np.zeros(p)
+        fv = np.zeros(nf)
+        xp = np.empty(n)
+        th = theta[s]
+        sw = s if w_per_sample else 0
+        count = 0
+        for k in range(N):
+            for i in range(n):
+                xp[i] = x[i]
+            g_fun(xp, th, g)
+            for j in range(m):
+                weff[j] = w[sw, k, j]
+            for j in range(p):
+                weff[m + j] = w[sw, k, m + j] - g[j]
+                if has_noise:
+                    weff[m + j] -= noise[s, k, j]
+            for i in range(p + m):
+                acc = 0.0
+                for j in range(nx):
+                    acc += C[s, i, j] * x[j]
+                for j in range(nw):
+                    acc += D[s, i, j] * weff[j]
+                out[i] = acc
+            hit = False
+            for j in range(m):
+                v = out[p + j]
+                ucmd[j] = v
+                if use_rate:
+                    lo = uprev[j] - rate_step[j]
+                    hi = uprev[j] + rate_step[j]
+                    if v < lo:
+                        v = lo
+                    elif v > hi:
+                        v = hi
+                if v < umin[j]:
+                    v = umin[j]
+                elif v > umax[j]:
+                    v = umax[j]
+                if v != ucmd[j]:
+                    hit = True
+                uapp[j] = v
+                uprev[j] = v
+                u_out[s, k, j] = v
+            if hit:
+                count += 1
+                for i in range(m):
+                    acc = 0.0
+                    for j in range(m):
+                        acc += Duu_inv[s, i, j] * (uapp[j] - ucmd[j])
+                    dlt[i] = acc
+                for j in range(m):
+                    weff[j] += dlt[j]
+                for i in range(p):
+                    acc = out[i]
+                    for j in range(m):
+                        acc += D[s, i, j] * dlt[j]
+                    out[i] = acc
+            for i in range(p):
+                y[s, k, i] = out[i] + g[i]
+            if nf > 0:
+                f_fun(xp, uapp, th, fv)
+            for i in range(nx):
+                acc = 0.0
+                for j in range(nx):
+                    acc += A[s, i, j] * x[j]
+                for j in range(nw):
+                    acc += B[s, i, j] * weff[j]
+                if i < n:
+                    for j in range(nf):
+                        acc += E[s, i, j] * fv[j]
+                xn[i] = acc
+            for i in range(nx):
+                x[i] = xn[i]
+        limited[s] = count
+
+
+def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | None = None,
+                   noise: MeasurementNoise | None = None, nonlinear: NonlinearTerms | None = None,
+                   theta=None):
+    """Simulate stacked closed loops on a rig: target ``r``, feed-forward ``u_ff``, optional rig effects.
+
+    Parameters
+    ----------
+    stack : LoopStack
+        Closed loops from :func:`studio.loop.closed_loop` at S parameter points (:func:`stack_loops`).
+    u_ff : array_like, shape (N, m) or (S, N, m)
+    r : array_like, shape (N, p) or (S, N, p)
+    ts : float
+        Sampling time in s (used by the rate limit).
+    limits : ActuatorLimits, optional
+    noise : MeasurementNoise, optional
+    nonlinear : NonlinearTerms, optional
+        Needs ``stack.Gamma`` (:func:`zoh_gamma` of each sample's continuous A) for a state term, and
+        ``theta`` (S, q): the values of ``nonlinear.param_names`` at each sample.
+
+    Returns
+    -------
+    BatchSimulation
+    """
+    S, m, p, n = stack.S, stack.m, stack.p, stack.n
+    u_ff = _exogenous("u_ff", u_ff, S, m)
+    r = _exogenous("r", r, S, p)
+    N = u_ff.shape[1]
+    if r.shape[1] != N:
+        raise DimensionError(f"u_ff has {N} samples but r has {r.shape[1]}; give both the same length")
+    if ts <= 0 or not np.isfinite(ts):
+        raise ProblemError(f"ts must be a positive sampling time in s; got {ts}")
+    w = np.concatenate([np.broadcast_to(u_ff, (max(u_ff.shape[0], r.shape[0]), N, m)),
+                        np.broadcast_to(r, (max(u_ff.shape[0], r.shape[0]), N, p))], axis=2)
+    r_out = r[0] if r.shape[0] == 1 else r
+    if limits is None and noise is None and nonlinear is None:
+        out = simulate_lti(stack.A, stack.B, stack.C, stack.D, w)
+        return BatchSimulation(y=out[:, :, :p], u=out[:, :, p:], r=r_out, y_measured=None,
+                               limited=np.zeros(S, dtype=np.int64), ts=float(ts))
+    if limits is not None and limits.m != m:
+        raise DimensionError(f"actuator limits are given for {limits.m} inputs, the loop has {m}")
+    if noise is not None and noise.std.shape[0] != p:
+        raise DimensionError(f"noise std is given for {noise.std.shape[0]} outputs, the loop has {p}")
+    Duu = stack.D[:, p:, :m]
+    try:
+        Duu_inv = np.linalg.inv(Duu)
+    except np.linalg.LinAlgError as exc:
+        raise StructureError(
+            "the closed loop's feed-through from u_ff to u_total is singular; the drive cannot be "
+            "limited consistently (check the plant's D and the controller's Dk)"
+        ) from exc
+    if limits is None:
+        umin = np.full(m, -np.inf)
+        umax = np.full(m, np.inf)
+        rate_step = np.zeros(0)
+        u_init = np.zeros(m)
+    else:
+        umin, umax = np.array(limits.u_min), np.array(limits.u_max)
+        rate_step = np.zeros(0) if limits.rate_max is None else np.array(limits.rate_max) * ts
+        u_init = np.array(limits.u_initial)
+    if noise is not None:
+        nz = noise.draw(S, N)
+    else:
+        nz = np.zeros((1, 1, p))
+    if nonlinear is not None:
+        f_fun, g_fun = nonlinear.numba_functions()
+        q = len(nonlinear.param_names)
+        theta = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
+        if theta.shape != (S, q):
+            raise DimensionError(
+                f"theta has shape {theta.shape}, expected ({S}, {q}): values of "
+                f"{nonlinear.param_names} per sample"
+            )
+        if nonlinear.state is not None:
+            if stack.Gamma is None:
+                raise ProblemError(
+                    "a nonlinear state term needs LoopStack.Gamma (zoh_gamma of each continuous A)"
+                )
+            E = np.ascontiguousarray(stack.Gamma)
+            nf = n
+        else:
+            E = np.zeros((S, n, 0))
+            nf = 0
+    else:
+        f_fun, g_fun = _no_state_term, _no_output_term
+        theta = np.zeros((S, 0))
+        E = np.zeros((S, n, 0))
+        nf = 0
+    y = np.empty((S, N, p))
+    u = np.empty((S, N, m))
+    limited = np.zeros(S, dtype=np.int64)
+    _loop_kernel(np.ascontiguousarray(stack.A), np.ascontiguousarray(stack.B),
+                 np.ascontiguousarray(stack.C), np.ascontiguousarray(stack.D),
+                 np.ascontiguousarray(Duu_inv), np.ascontiguousarray(w), nz, noise is not None,
+                 umin, umax, rate_step, u_init, np.ascontiguousarray(theta), E, nf, f_fun, g_fun,
+                 n, m, p, y, u, limited)
+    y_meas = y + nz if noise is not None else None
+    return BatchSimulation(y=y, u=u, r=r_out, y_measured=y_meas, limited=limited, ts=float(ts))

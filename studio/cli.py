@@ -1,0 +1,64 @@
+"""Command line: ``studio SUBCOMMAND ...`` (one sub-command per public pipeline function).
+
+Errors of the :class:`~studio.errors.StudioError` family are printed as one message without a traceback.
+Exit codes: 0 success, 1 a check that ran and failed (e.g. ``studio check`` on an invalid certificate),
+2 bad input (problem file, target, options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import EXIT_OK, EXIT_USER_ERROR, StudioError
+
+__all__ = ["main", "build_parser", "SUBCOMMANDS"]
+
+
+def _cmd_run(args) -> int:
+    from .pipeline import run
+    from .problem import load_problem
+    from .report import vaf_table, write_results
+
+    problem = load_problem(args.problem)
+    res = run(problem, target_csv=args.target)
+    out = Path(args.out) if args.out else Path("out") / problem.name
+    write_results(res, out)
+    print(vaf_table(res))
+    print(f"\nwrote {out / 'results.json'} and figures to {out}/")
+    return EXIT_OK
+
+
+def _add_run(sub):
+    p = sub.add_parser("run", help="design and verify one problem end to end, write results.json and figures")
+    p.add_argument("problem", help="problem file (TOML), e.g. problems/quarter_car_paper.toml")
+    p.add_argument("--out", help="output folder (default out/<problem name>)")
+    p.add_argument("--target", help="measured target CSV (header t,<outputs...>) replacing the problem's target")
+    p.set_defaults(func=_cmd_run)
+
+
+#: (name, function adding the sub-parser). Further sub-commands register here.
+SUBCOMMANDS = [("run", _add_run)]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="studio", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for _, add in SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except StudioError as exc:
+        print(f"studio {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

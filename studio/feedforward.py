@@ -1,0 +1,688 @@
+"""Feed-forward drive design: the drive ``u_ff`` that makes the *model* track a target.
+
+Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md). Three methods:
+
+``"lq_tracking"``
+    Exact finite-horizon weighted optimal tracking with regularisation on drive and drive rate
+    (methods.md §4.2), solved by a backward Riccati + costate sweep and a forward pass. The result equals
+    the dense lifted least-squares solution; time and memory are linear in the target length.
+
+Conventions (binding for every method)::
+
+    x[k+1] = A x[k] + B u[k],   y[k] = C x[k],   x[0] = x0 (zeros by default),   k = 0 .. N-1
+    J = sum_k ||y[k] - r[k]||_W^2 + lam ||u[k]||^2 + mu ||u[k] - u[k-1]||^2,   u[-1] = 0
+
+``reg`` and ``reg_rate`` are dimensionless: ``lam = reg * g**2`` and ``mu = reg_rate * g**2`` with ``g`` the
+peak gain (largest singular value over a frequency grid) of ``W^(1/2) C (zI - A)^-1 B``, so a value of
+1e-6 means "a millionth of the strongest input-output path" whatever the units of the rig.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+
+from studio.errors import DesignError, DimensionError, StructureError, TargetError
+
+__all__ = ["Drive", "feedforward", "peak_gain", "METHODS"]
+
+METHODS = ("auto", "lq_tracking")
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float, copy=True)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class Drive:
+    """A feed-forward drive and the model trajectory it produces.
+
+    Attributes
+    ----------
+    u_ff : ndarray, shape (N, m)
+        Drive, read-only.
+    x_d : ndarray, shape (N, n)
+        Model state trajectory under ``u_ff`` from ``x0`` (``x_d[0] = x0``).
+    y_d : ndarray, shape (N, p)
+        Model output ``C x_d``.
+    method : str
+        Method that produced the drive (``"lq_tracking"``, ...).
+    report : dict
+        JSON-serialisable summary: residual per output on the model, drive RMS/peak, the weights and
+        regularisation used, invariant zeros and their classes, solver details.
+    """
+
+    u_ff: np.ndarray
+    x_d: np.ndarray
+    y_d: np.ndarray
+    method: str
+    report: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("u_ff", "x_d", "y_d"):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
+
+
+# --------------------------------------------------------------------------------------------------
+# input validation
+# --------------------------------------------------------------------------------------------------
+
+
+def _plant_matrices(plant):
+    try:
+        A = np.asarray(plant.A, dtype=float)
+        B = np.asarray(plant.B, dtype=float)
+        C = np.asarray(plant.C, dtype=float)
+    except AttributeError as exc:
+        raise DimensionError(
+            f"plant must have attributes A, B, C (a discrete-time model such as "
+            f"studio.discretize.DiscretePlant); got {type(plant).__name__} without {exc.name!r}"
+        ) from None
+    if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] == 0:
+        raise DimensionError(f"plant.A has shape {A.shape}, expected a square (n, n) matrix with n >= 1")
+    n = A.shape[0]
+    if B.ndim != 2 or B.shape[0] != n or B.shape[1] == 0:
+        raise DimensionError(f"plant.B has shape {B.shape}, expected ({n}, m) with m >= 1")
+    if C.ndim != 2 or C.shape[1] != n or C.shape[0] == 0:
+        raise DimensionError(f"plant.C has shape {C.shape}, expected (p, {n}) with p >= 1")
+    for name, M in (("A", A), ("B", B), ("C", C)):
+        if not np.all(np.isfinite(M)):
+            raise DimensionError(f"plant.{name} contains NaN or inf; the model must be finite")
+    D = getattr(plant, "D", None)
+    if D is not None:
+        D = np.asarray(D, dtype=float)
+        if D.size and np.any(D != 0.0):
+            raise StructureError(
+                "plant.D is nonzero; the feed-forward assumes a strictly proper sampled model "
+                "(y[k] = C x[k]); a ZOH-sampled rig has D = 0"
+            )
+    Ts = getattr(plant, "Ts", None)
+    Ts = float(Ts) if Ts is not None else None
+    return A, B, C, Ts
+
+
+def _target(r, p):
+    if not isinstance(r, np.ndarray) and not hasattr(r, "__array__"):
+        raise TargetError(f"target r must be an array of shape (N, {p}); got {type(r).__name__}")
+    r = np.asarray(r, dtype=float)
+    if r.ndim != 2 or r.shape[1] != p:
+        raise DimensionError(
+            f"target r has shape {r.shape}, expected (N, {p}) (time along axis 0, one column per "
+            f"output); reshape a single-output target with r.reshape(-1, 1)"
+        )
+    bad = ~np.isfinite(r)
+    if bad.any():
+        k, i = np.argwhere(bad)[0]
+        raise TargetError(
+            f"target r contains {int(bad.sum())} NaN/inf value(s), first at sample {k}, output {i}; "
+            f"clean or interpolate the target before designing the drive"
+        )
+    return r
+
+
+def _weights(weights, r):
+    p = r.shape[1]
+    if weights is None:
+        var = r.var(axis=0)
+        vmax = float(var.max())
+        floor = 1e-12 * vmax if vmax > 0 else 1.0
+        return np.diag(1.0 / np.maximum(var, floor)), "1/var(r)"
+    W = np.asarray(weights, dtype=float)
+    if W.ndim == 1:
+        if W.shape != (p,):
+            raise DimensionError(f"weights has shape {W.shape}, expected ({p},) or ({p}, {p})")
+        W = np.diag(W)
+    if W.shape != (p, p):
+        raise DimensionError(f"weights has shape {W.shape}, expected ({p},) or ({p}, {p})")
+    if not np.all(np.isfinite(W)):
+        raise DimensionError("weights contain NaN or inf")
+    if not np.allclose(W, W.T, rtol=1e-12, atol=1e-14 * max(1.0, np.abs(W).max())):
+        raise DimensionError("weights matrix is not symmetric; pass a symmetric positive semidefinite W")
+    W = 0.5 * (W + W.T)
+    ev = np.linalg.eigvalsh(W)
+    if ev.min() < -1e-12 * max(1.0, ev.max()) or ev.max() <= 0:
+        raise DimensionError(
+            f"weights must be positive semidefinite and nonzero; eigenvalues range {ev.min():.3g}..{ev.max():.3g}"
+        )
+    return W, "user"
+
+
+def _sqrtm_psd(W):
+    ev, V = np.linalg.eigh(W)
+    return (V * np.sqrt(np.maximum(ev, 0.0))) @ V.T
+
+
+# --------------------------------------------------------------------------------------------------
+# helpers
+# --------------------------------------------------------------------------------------------------
+
+
+def peak_gain(A, B, C, *, n_grid=1024):
+    """Largest singular value of ``C (zI - A)^-1 B`` on the unit circle (frequency grid).
+
+    The grid is uniform in ``[0, pi]`` plus the angles of the eigenvalues of ``A`` (so that lightly damped
+    resonances are hit). Points closer than 1e-9 to a pole are skipped, so a model with an integrator has
+    a finite (large) value.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    C = np.asarray(C, float)
+    n = A.shape[0]
+    eig = np.linalg.eigvals(A)
+    w = np.concatenate([np.linspace(0.0, np.pi, n_grid), np.abs(np.angle(eig))])
+    w = np.unique(w)
+    best = 0.0
+    I = np.eye(n)
+    for wk in w:
+        z = np.exp(1j * wk)
+        if np.min(np.abs(eig - z)) < 1e-9:
+            continue
+        try:
+            G = C @ np.linalg.solve(z * I - A, B)
+        except np.linalg.LinAlgError:
+            continue
+        s = np.linalg.svd(G, compute_uv=False)[0]
+        if np.isfinite(s):
+            best = max(best, float(s))
+    return best
+
+
+def _lti_run(F, G, w, s0, *, block=128):
+    """Exact recursion ``s[k+1] = F s[k] + G w[k]``, k = 0..N-1; returns s, shape (N+1, ns).
+
+    Vectorised by blocks: within a block of length L the zero-state response is one matrix product with
+    the lifted (block-Toeplitz) map, and only the block boundary states are propagated sequentially
+    (N / L small steps). Same arithmetic as the plain loop up to rounding; for Schur-stable F (all uses
+    here: stable model parts, closed-loop LQ dynamics, the time-reversed unstable part) the rounding does
+    not accumulate.
+    """
+    F = np.asarray(F, float)
+    G = np.asarray(G, float)
+    w = np.asarray(w, float)
+    N = w.shape[0]
+    ns = F.shape[0]
+    nw = G.shape[1]
+    out = np.empty((N + 1, ns))
+    out[0] = s0
+    if N == 0:
+        return out
+    if N <= 2 * block:
+        s = np.array(s0, float)
+        Gw = w @ G.T
+        for k in range(N):
+            s = F @ s + Gw[k]
+            out[k + 1] = s
+        return out
+    L = block
+    nb = -(-N // L)
+    wp = np.zeros((nb * L, nw))
+    wp[:N] = w
+    # powers F^0..F^L and Markov blocks F^j G
+    Pw = np.empty((L + 1, ns, ns))
+    Pw[0] = np.eye(ns)
+    for j in range(1, L + 1):
+        Pw[j] = F @ Pw[j - 1]
+    Mk = Pw[:L] @ G  # (L, ns, nw): F^j G
+    # lifted map: state j+1 (j = 0..L-1) from inputs i <= j:  F^(j-i) G
+    T = np.zeros((L, ns, L, nw))
+    for j in range(L):
+        T[j, :, : j + 1, :] = np.transpose(Mk[j::-1], (1, 0, 2))
+    T = T.reshape(L * ns, L * nw)
+    Z = (wp.reshape(nb, L * nw) @ T.T).reshape(nb, L, ns)  # zero-state response, states 1..L of each block
+    sb = np.empty((nb, ns))
+    s = np.array(s0, float)
+    FL = Pw[L]
+    for b in range(nb):
+        sb[b] = s
+        s = FL @ s + Z[b, L - 1]
+    X = np.einsum("jkl,bl->bjk", Pw[1:], sb) + Z  # (nb, L, ns)
+    out[1:] = X.reshape(nb * L, ns)[:N]
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# LQ tracking (methods.md §4.2): backward Riccati + costate sweep, forward pass
+# --------------------------------------------------------------------------------------------------
+
+
+def _lq_augment(A, B, C, W, x0, lam, mu):
+    """Stage data of J in the state z = [x; u_prev] (or z = x when mu = 0)."""
+    n, m = B.shape
+    QW = C.T @ W @ C
+    if mu > 0.0:
+        nz = n + m
+        Az = np.zeros((nz, nz))
+        Az[:n, :n] = A
+        Bz = np.vstack([B, np.eye(m)])
+        Qz = np.zeros((nz, nz))
+        Qz[:n, :n] = QW
+        Qz[n:, n:] = mu * np.eye(m)
+        Sz = np.vstack([np.zeros((n, m)), -mu * np.eye(m)])
+        z0 = np.concatenate([x0, np.zeros(m)])
+    else:
+        Az, Bz, Qz, Sz = A, B, QW, np.zeros((n, m))
+        z0 = x0.copy()
+    R = (lam + mu) * np.eye(m)
+    return Az, Bz, Qz, Sz, R, z0
+
+
+def _stein_sum(F, G, N):
+    """sum_{j=0}^{N-1} F^j G F'^j by doubling (O(log N) products)."""
+    nz = F.shape[0]
+    total = np.zeros((nz, nz))
+    Fp = np.eye(nz)  # F^(terms already summed)
+    blockS, blockF = G.copy(), F.copy()  # sum of 2^i terms, and F^(2^i)
+    k = N
+    while k:
+        if k & 1:
+            total = total + Fp @ blockS @ Fp.T
+            Fp = Fp @ blockF
+        k >>= 1
+        if k:
+            blockS = blockS + blockF @ blockS @ blockF.T
+            blockF = blockF @ blockF
+    return 0.5 * (total + total.T)
+
+
+def _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0):
+    """Reference implementation: time-varying Riccati gains over the whole horizon (O(N) Python loop)."""
+    N, nz = q.shape
+    m = Bz.shape[1]
+    P = np.zeros((nz, nz))
+    p = np.zeros(nz)
+    Ks = np.empty((N, m, nz))
+    vs = np.empty((N, m))
+    for k in range(N - 1, -1, -1):
+        H = R + Bz.T @ P @ Bz
+        sol = np.linalg.solve(0.5 * (H + H.T), np.hstack([Sz.T + Bz.T @ P @ Az, (Bz.T @ p)[:, None]]))
+        K, v = sol[:, :nz], sol[:, nz]
+        Ks[k], vs[k] = K, v
+        p = q[k] + (Az - Bz @ K).T @ p
+        P = Qz + Az.T @ P @ Az - (Sz + Az.T @ P @ Bz) @ K
+        P = 0.5 * (P + P.T)
+    u = np.empty((N, m))
+    z = z0.copy()
+    for k in range(N):
+        u[k] = -Ks[k] @ z - vs[k]
+        z = Az @ z + Bz @ u[k]
+    return u
+
+
+def _lq_tracking(A, B, C, W, r, x0, lam, mu):
+    """Exact minimiser of J over u[0..N-1] (methods.md §4.2); returns u (N, m), x (N+1, n), info.
+
+    The finite-horizon optimum is computed without time-varying gains: with P the stabilising solution
+    of the stationary Riccati equation (scipy ``solve_discrete_are`` with cross term), the KKT conditions
+    decouple exactly as ``lambda_k = P z_k + p_k`` with
+
+        p_k = Fc' p_{k+1} + q_k,          z_{k+1} = Fc z_k - Bz H^-1 Bz' p_{k+1},   Fc = Az - Bz K,
+
+    and the terminal condition lambda_N = 0 becomes p_N = -P z_N. By superposition
+    z_N = z_N^0 + Gamma p_N with Gamma = -sum_j Fc^j Bz H^-1 Bz' Fc'^j (a finite Stein sum, by doubling), so
+    p_N solves (I + P Gamma) p_N = -P z_N^0. Two backward and two forward passes of stable LTI recursions
+    (vectorised, :func:`_lti_run`) give the exact optimum in O(N). If the Riccati equation has no
+    stabilising solution, the time-varying Riccati sweep is run instead (exact, slower).
+    """
+    import scipy.linalg as sla
+
+    N, p = r.shape
+    n, m = B.shape
+    if lam + mu <= 0.0:
+        raise DesignError(
+            "reg and reg_rate are both zero: the last drive sample does not influence the tracking cost, "
+            "so the optimum is not unique; set reg > 0 (e.g. 1e-9) or reg_rate > 0"
+        )
+    Az, Bz, Qz, Sz, R, z0 = _lq_augment(A, B, C, W, x0, lam, mu)
+    nz = Az.shape[0]
+    q = np.zeros((N, nz))
+    q[:, :n] = -(r @ (W @ C))  # q_k = [-C' W r_k; 0]
+    info = {}
+    P = None
+    try:
+        P = sla.solve_discrete_are(Az, Bz, Qz, R, s=Sz)
+        P = 0.5 * (P + P.T)
+        H = R + Bz.T @ P @ Bz
+        H = 0.5 * (H + H.T)
+        sol = np.linalg.solve(H, np.hstack([Sz.T + Bz.T @ P @ Az, Bz.T]))
+        K, Hb = sol[:, :nz], sol[:, nz:]
+        Fc = Az - Bz @ K
+        rho = float(max(abs(np.linalg.eigvals(Fc))))
+        resid = Qz + Az.T @ P @ Az - (Sz + Az.T @ P @ Bz) @ K - P
+        dare_rel = float(np.abs(resid).max() / max(np.abs(P).max(), 1e-300))
+        if not (rho < 1.0 - 1e-9 and dare_rel < 1e-9):
+            P = None
+    except (np.linalg.LinAlgError, ValueError):
+        P = None
+    if P is None:
+        u = _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0)
+        info.update(algorithm="time-varying Riccati sweep (no stabilising stationary solution)")
+    else:
+        G = Bz @ Hb  # Bz H^-1 Bz'
+
+        def sweep(pN):
+            seq = _lti_run(Fc.T, np.eye(nz), q[N - 1 : 0 : -1], pN)  # p_N, p_{N-1}, ..., p_1
+            pz = seq[::-1]  # p_1 .. p_N
+            v = pz @ Hb.T  # H^-1 Bz' p_{k+1}, k = 0..N-1
+            z = _lti_run(Fc, -Bz, v, z0)  # z_0 .. z_N
+            return z, v
+
+        z, v = sweep(np.zeros(nz))
+        Gamma = -_stein_sum(Fc, G, N)
+        pN = np.linalg.solve(np.eye(nz) + P @ Gamma, -P @ z[N])
+        z, v = sweep(pN)
+        u = -(z[:N] @ K.T) - v
+        info.update(
+            algorithm="stationary Riccati decoupling + terminal correction (exact finite horizon)",
+            closed_loop_radius=rho,
+            riccati_residual=dare_rel,
+        )
+    x = _lti_run(A, B, u, x0)  # the drive applied to the plant model itself
+    return u, x, info
+
+
+# --------------------------------------------------------------------------------------------------
+# square stable inversion (methods.md §4.1)
+# --------------------------------------------------------------------------------------------------
+
+TOL_UNIT = 1e-6  # |z| within this of 1: "on the unit circle" (a double zero at z = 1 splits by ~sqrt(eps))
+DECAY_TOL = 1e-10  # padding / preview: samples until a mode has decayed to this fraction
+
+
+def vector_relative_degree(A, B, C, *, tol=1e-10):
+    """Relative degree per output and the decoupling matrix (output shifting, methods.md §4.1).
+
+    Returns ``(d, C_shift, D_star)`` with ``d[i]`` the smallest ``d >= 1`` such that
+    ``c_i A^(d-1) B != 0`` (relative to ``tol |c_i| |A|^(d-1) |B|``), ``C_shift`` rows ``c_i A^(d_i - 1)``
+    (so ``C_shift x[k] = y[k + d - 1]`` row by row) and ``D_star = C_shift B``.
+    """
+    n = A.shape[0]
+    nA = max(np.linalg.norm(A, 2), 1e-300)
+    nB = np.linalg.norm(B, 2)
+    d, rows = [], []
+    for i, ci in enumerate(C):
+        v = ci.copy()
+        scale = np.linalg.norm(ci) * nB
+        for j in range(n):
+            if np.linalg.norm(v @ B) > tol * scale * nA**j:
+                break
+            v = v @ A
+        else:
+            raise StructureError(
+                f"output {i} is not influenced by the drive (c_i A^j B = 0 for j < n); remove it or use "
+                f"method='lq_tracking'"
+            )
+        d.append(j + 1)
+        rows.append(v)
+    Cs = np.array(rows)
+    return d, Cs, Cs @ B
+
+
+def _decay_samples(radius, tol=DECAY_TOL, cap=10**7):
+    """Samples until ``radius**k < tol`` (radius < 1); 0 for radius 0; ``cap`` if it does not decay."""
+    if radius <= 0.0:
+        return 0
+    if radius >= 1.0:
+        return cap
+    return int(min(cap, math.ceil(math.log(tol) / math.log(radius))))
+
+
+def _ordered_split(M, tol_unit):
+    """Real Schur form of M ordered as [stable | unit circle | unstable] with the block sizes."""
+    import scipy.linalg as sla
+
+    ev = np.linalg.eigvals(M)
+    a = np.abs(ev)
+    n_s = int(np.sum(a < 1.0 - tol_unit))
+    n_c = int(np.sum(np.abs(a - 1.0) <= tol_unit))
+    T, U, sdim = sla.schur(M, output="real", sort=lambda re, im: math.hypot(re, im) <= 1.0 + tol_unit)
+    if sdim != n_s + n_c:
+        raise StructureError(
+            "could not separate the stable and unstable zeros of the inverse system (eigenvalues too close "
+            "to |z| = 1 + tol); use method='lq_tracking'"
+        )
+    if n_c and n_s:
+        T1, U1, s1 = sla.schur(T[:sdim, :sdim], output="real", sort=lambda re, im: math.hypot(re, im) < 1.0 - tol_unit)
+        if s1 != n_s:
+            raise StructureError("could not separate zeros on the unit circle from stable ones; use method='lq_tracking'")
+        Z = np.eye(M.shape[0])
+        Z[:sdim, :sdim] = U1
+        U = U @ Z
+        T = Z.T @ T @ Z
+    return T, U, n_s, n_c
+
+
+def _stable_inversion(A, B, C, r, x0, eps_radial):
+    """Bounded (non-causal) inverse of a square model (methods.md §4.1). Returns u, x_ref (N+1, n), info.
+
+    1. output shifting: rows ``c_i A^(d_i - 1)`` make the relative degree one (``D* = C_s B`` invertible);
+    2. inverse system ``x+ = (I - B D*^-1 C_s) A x + B D*^-1 ys+``, ordered real Schur split
+       [stable | unit circle | unstable], Sylvester decoupling of the forward and backward parts;
+    3. zeros on the unit circle (no dichotomy) are moved radially to ``(1 - eps_radial) z`` (methods.md
+       §4.3 (c)), which makes the inverse approximate; the residual is then measured, not assumed;
+    4. forward part from ``x0``, backward part from the bounded end value of a target held at its last
+       sample (exact for that extension), ``u_k = D*^-1 (ys_{k+1} - C_s A x_k)``.
+    """
+    import scipy.linalg as sla
+
+    N, p = r.shape
+    n, m = B.shape
+    d, Cs, Ds = vector_relative_degree(A, B, C)
+    cond = np.linalg.cond(Ds)
+    if not np.isfinite(cond) or cond > 1e12:
+        raise StructureError(
+            f"the decoupling matrix C_s B of the shifted outputs is singular (condition {cond:.3g}, relative "
+            f"degrees {d}); the square inverse does not exist, use method='lq_tracking'"
+        )
+    dmax = max(d)
+    ext = np.vstack([r, np.repeat(r[-1:], dmax, axis=0)])  # target held at its last value
+    ys = np.column_stack([ext[di - 1 : di - 1 + N + 1, i] for i, di in enumerate(d)])  # ys_0 .. ys_N
+    Dinv = np.linalg.inv(Ds)
+    Binv = B @ Dinv
+    Ainv = (np.eye(n) - Binv @ Cs) @ A
+    T, U, n_s, n_c = _ordered_split(Ainv, TOL_UNIT)
+    n_f = n_s + n_c
+    Tf = T[:n_f, :n_f].copy()
+    if n_c:
+        Tf[n_s:, n_s:] *= 1.0 - eps_radial
+    Tu = T[n_f:, n_f:]
+    Tfu = T[:n_f, n_f:]
+    X = sla.solve_sylvester(Tf, -Tu, -Tfu) if n_f and n - n_f else np.zeros((n_f, n - n_f))
+    Q = U.copy()
+    Q[:, n_f:] = U[:, :n_f] @ X + U[:, n_f:]
+    Qi = np.eye(n)
+    Qi[:n_f, n_f:] = -X
+    Qi = Qi @ U.T
+    Bq = Qi @ Binv
+    xi0 = Qi @ x0
+    xi = np.empty((N + 1, n))
+    if n_f:
+        xi[:, :n_f] = _lti_run(Tf, Bq[:n_f], ys[1:], xi0[:n_f])
+    if n - n_f:
+        Bu = Bq[n_f:]
+        Tui = np.linalg.inv(Tu)
+        end = np.linalg.solve(Tu - np.eye(n - n_f), -Bu @ ys[N])  # bounded solution for a held target
+        back = _lti_run(Tui, -Tui @ Bu, ys[N:0:-1], end)  # xi_N, xi_{N-1}, ..., xi_0
+        xi[:, n_f:] = back[::-1]
+    x_ref = xi @ Q.T
+    u = (ys[1:] - x_ref[:N] @ (Cs @ A).T) @ Dinv.T
+    ev = np.linalg.eigvals(Ainv)
+    a = np.abs(ev)
+    unstable = a[a > 1.0 + TOL_UNIT]
+    stable_nz = a[(a < 1.0 - TOL_UNIT) & (a > 1e-12)]
+    info = {
+        "algorithm": "ordered Schur split + Sylvester decoupling; stable part forward, unstable part backward",
+        "relative_degree": [int(v) for v in d],
+        "decoupling_condition": float(cond),
+        "inverse_eigenvalues": [[float(z.real), float(z.imag)] for z in sorted(ev, key=abs)],
+        "n_stable": int(n_s),
+        "n_unit_circle": int(n_c),
+        "n_unstable": int(n - n_f),
+        "radial_perturbation": float(eps_radial) if n_c else 0.0,
+        # pre-actuation the target's quiet lead-in must cover (slowest unstable zero), and the post-
+        # actuation the drive needs after the target ends (slowest stable zero)
+        "lead_in_samples": _decay_samples(1.0 / unstable.min()) if unstable.size else 0,
+        "post_actuation_samples": _decay_samples(stable_nz.max()) if stable_nz.size else 0,
+        "target_extension": "held at last sample",
+        "initial_state_mismatch": float(np.linalg.norm(x_ref[0] - x0) / max(np.abs(x_ref).max(), 1e-300)),
+    }
+    return u, x_ref, info
+
+
+# --------------------------------------------------------------------------------------------------
+# zeros (report)
+# --------------------------------------------------------------------------------------------------
+
+
+def _invariant_zeros(A, B, C):
+    from studio.structure import invariant_zeros
+
+    return np.asarray(invariant_zeros(A, B, C), dtype=complex)
+
+
+def classify_zero(z, *, tol_unit=1e-6, near=0.05):
+    """Class of a sampled zero: ``"unit_circle_dc"`` (z = 1), ``"unit_circle_nyquist"`` (z = -1),
+    ``"unit_circle"``, ``"near_unit_circle"`` (| |z| - 1 | < near), ``"unstable"`` or ``"stable"``."""
+    a = abs(z)
+    if abs(z - 1.0) <= tol_unit:
+        return "unit_circle_dc"
+    if abs(z + 1.0) <= tol_unit:
+        return "unit_circle_nyquist"
+    if abs(a - 1.0) <= tol_unit:
+        return "unit_circle"
+    if abs(a - 1.0) < near:
+        return "near_unit_circle"
+    return "unstable" if a > 1.0 else "stable"
+
+
+def _zeros_report(A, B, C):
+    try:
+        zs = _invariant_zeros(A, B, C)
+    except Exception as exc:  # noqa: BLE001 - the report states why zeros are missing
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    zs = sorted(zs, key=lambda z: (abs(z), z.real, z.imag))
+    return [
+        {"re": float(z.real), "im": float(z.imag), "modulus": float(abs(z)), "class": classify_zero(z)}
+        for z in zs
+    ]
+
+
+def _rms(x, axis=0):
+    return np.sqrt(np.mean(np.square(x), axis=axis))
+
+
+# --------------------------------------------------------------------------------------------------
+# entry point
+# --------------------------------------------------------------------------------------------------
+
+
+def feedforward(
+    plant,
+    r,
+    *,
+    method: str = "auto",
+    weights=None,
+    reg: float = 1e-6,
+    reg_rate: float = 0.0,
+    x0=None,
+    limits: Mapping[str, Any] | None = None,
+) -> Drive:
+    """Design the feed-forward drive that makes the model track ``r``.
+
+    Parameters
+    ----------
+    plant : object with A (n, n), B (n, m), C (p, n), optional D (must be 0) and Ts
+        Discrete-time model, e.g. :class:`studio.discretize.DiscretePlant`.
+    r : ndarray, shape (N, p)
+        Target output, sampled at the plant's Ts.
+    method : {"auto", "lq_tracking"}
+        ``"auto"`` picks ``"lq_tracking"``.
+    weights : None, (p,) or (p, p)
+        Output weight W; default ``diag(1 / var(r_i))`` (a zero-variance channel gets a large weight).
+    reg, reg_rate : float
+        Dimensionless regularisation of drive and drive rate; ``lam = reg * g**2``, ``mu = reg_rate * g**2``
+        with ``g = peak_gain(A, B, W^(1/2) C)``.
+    x0 : None or (n,)
+        Initial model state (zeros by default).
+    limits : None or mapping
+        Drive bounds (not yet supported by "lq_tracking").
+
+    Returns
+    -------
+    Drive
+        ``u_ff`` (N, m), ``x_d`` (N, n), ``y_d`` (N, p), method, report.
+
+    Raises
+    ------
+    DimensionError, TargetError, StructureError, DesignError
+    """
+    A, B, C, Ts = _plant_matrices(plant)
+    n, m = B.shape
+    p = C.shape[0]
+    r = _target(r, p)
+    N = r.shape[0]
+    if N < 2:
+        raise TargetError(f"target r has {N} sample(s); at least 2 are needed (got shape {r.shape})")
+    if x0 is None:
+        x0 = np.zeros(n)
+    else:
+        x0 = np.asarray(x0, dtype=float).reshape(-1) if np.ndim(x0) == 1 else np.asarray(x0, dtype=float)
+        if x0.shape != (n,):
+            raise DimensionError(f"x0 has shape {np.shape(x0)}, expected ({n},)")
+        if not np.all(np.isfinite(x0)):
+            raise DimensionError("x0 contains NaN or inf")
+    for name, val in (("reg", reg), ("reg_rate", reg_rate)):
+        if not (isinstance(val, (int, float, np.floating)) and np.isfinite(val) and val >= 0):
+            raise DesignError(f"{name} must be a finite number >= 0; got {val!r}")
+    if method not in METHODS:
+        raise DesignError(f"unknown feed-forward method {method!r}; allowed: {', '.join(METHODS)}")
+    if limits:
+        raise DesignError("drive limits are not supported by the available methods yet")
+    W, w_src = _weights(weights, r)
+    Wh = _sqrtm_psd(W)
+    g = peak_gain(A, B, Wh @ C)
+    if not g > 0:
+        raise StructureError("the model has zero gain from drive to weighted outputs; nothing can be tracked")
+    lam = float(reg) * g * g
+    mu = float(reg_rate) * g * g
+    chosen = "lq_tracking" if method == "auto" else method
+
+    u, x, info = _lq_tracking(A, B, C, W, r, x0, lam, mu)
+    x_d = x[:N]
+    y_d = x_d @ C.T
+    e = y_d - r
+    rr = _rms(r)
+    du = np.diff(np.vstack([np.zeros((1, m)), u]), axis=0)
+    J = float(np.einsum("ki,ij,kj->", e, W, e) + lam * np.sum(u * u) + mu * np.sum(du * du))
+    report = {
+        "method": chosen,
+        "N": int(N),
+        "n": int(n),
+        "m": int(m),
+        "p": int(p),
+        "Ts": Ts,
+        "weights": {"source": w_src, "W": W.tolist()},
+        "reg": float(reg),
+        "reg_rate": float(reg_rate),
+        "lam": lam,
+        "mu": mu,
+        "peak_gain": g,
+        "cost": J,
+        "residual": {
+            "rms": _rms(e).tolist(),
+            "relative": [float(a / b) if b > 0 else float(a) for a, b in zip(_rms(e), rr)],
+            "max_abs": np.abs(e).max(axis=0).tolist(),
+        },
+        "drive": {
+            "rms": _rms(u).tolist(),
+            "peak": np.abs(u).max(axis=0).tolist(),
+            "stroke": (u.max(axis=0) - u.min(axis=0)).tolist(),
+        },
+        "zeros": _zeros_report(A, B, C),
+        "solver": info,
+    }
+    return Drive(u_ff=u, x_d=x_d, y_d=y_d, method=chosen, report=report)

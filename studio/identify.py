@@ -1,0 +1,862 @@
+"""Stage *identify* (paper.md step 1): a discrete-time state-space model of rig + specimen from a noise run.
+
+The rig is driven with broadband noise ``u`` (N, m) and the responses ``y`` (N, p) are recorded every ``ts``
+seconds. :func:`identify` returns ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` with the order
+read from the singular values of the subspace step, and a decision about ``D``: the method of the paper
+needs ``y = C x`` (paper.md (1), relative degree one), so a negligible ``D`` is set to zero and the model
+refitted, and a significant one is kept and flagged (:attr:`IdentifiedModel.feedthrough`).
+
+Algorithm (written here, not taken from a library)
+--------------------------------------------------
+PO-MOESP (past-outputs MOESP; Verhaegen 1994, Verhaegen & Verdult 2007 *Filtering and System
+Identification*, §9.6), with every step a stable factorisation:
+
+1. channels are scaled to unit RMS (velocity and acceleration differ by a factor ~30 on the quarter car,
+   and an unscaled SVD would weigh the larger one only);
+2. block Hankel matrices with ``s`` block rows of past/future inputs and outputs; LQ factorisation
+   ``[U_f; U_p; Y_p; Y_f] = L Q`` (QR of the transpose, never a product with its own transpose);
+3. SVD of ``L32`` (the part of ``Y_f`` explained by the instrument ``[U_p; Y_p]`` after ``U_f`` is removed);
+   its left singular vectors span the extended observability matrix ``Gamma_s``; the order is the index
+   of the largest ratio ``sigma_k / sigma_{k+1}`` (gap rule) unless given;
+4. ``C`` = first block row of ``Gamma_s``; ``A`` from the shift invariance
+   ``Gamma_s[:-p] A = Gamma_s[p:]`` by least squares;
+5. ``B``, ``D`` and the initial state by linear least squares on the output error over the whole record,
+   ``y[k] = C A^k x0 + sum_t C A^{k-1-t} B u[t] + D u[t]`` (the regressors are convolutions, computed
+   by FFT); with ``D`` fixed to zero when the check in (6) says so;
+6. ``D`` check: the contribution ``rms(D u_i) / rms(y_i)`` per output; below ``d_tol`` (default 1 %)
+   ``D := 0`` and ``B``, ``x0`` are refitted.
+
+A second route, ``method="n4sid"`` (Van Overschee & De Moor 1994: oblique projection
+``O = L32 L22^+ [U_p; Y_p]``, SVD, state sequence ``X = S^{1/2} V^T``, then ``[A B; C D]`` by one least
+squares on consecutive states), shares only steps 1-2 and is used to cross-check the first one in the
+tests.
+
+Why not a library: ``nfoursid`` 1.0.2 (PyPI, July 2025, the only maintained pure-Python subspace package
+found) implements this family, and on noise-free MIMO data it returns the right transfer function. It
+does not do what this stage needs: it always estimates ``D`` (no way to impose ``y = C x``), has no order
+selection (a plot to read by eye), forms ``pinv(X X^T)`` (squaring the condition number of the state
+regression), takes a pandas DataFrame (a dependency this package does not otherwise need), and raises
+bare ``Exception`` / ``ValueError``. The algorithm is short enough to own and test here.
+
+Validation (:func:`validate`) simulates the model in free run on a separate record (initial state fitted
+by least squares, as the identification does) and reports the paper's VAF per output,
+``(1 - var(y - yhat) / var(y)) * 100``, next to the H1 FRF of the record (:mod:`studio.frf`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.linalg as sla
+from scipy import signal as _signal
+
+from studio.errors import DimensionError, StudioError, TargetError, check_shape
+from studio.frf import FRF, estimate_frf, frf_of_model
+
+try:  # the paper's VAF lives in studio.metrics; keep a private copy until that module exists
+    from studio.metrics import vaf as _vaf
+except ImportError:  # pragma: no cover - only before metrics.py exists
+    _vaf = None
+
+__all__ = [
+    "IdentifiedModel",
+    "Validation",
+    "identify",
+    "validate",
+    "simulate_lti",
+    "fit_initial_state",
+    "select_order",
+    "vaf",
+    "save_model",
+    "load_model",
+    "plant_fragment",
+    "to_discrete_plant",
+    "plot_validation",
+    "IdentificationError",
+]
+
+METHODS = ("moesp", "n4sid")
+FEEDTHROUGH = ("auto", "estimate", "zero")
+
+
+class IdentificationError(StudioError, ValueError):
+    """The record cannot give a model with the requested settings (too short, order too high, ...)."""
+
+
+def _ro(a, dtype=float):
+    a = np.array(a, dtype=dtype, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+def vaf(y, yhat) -> np.ndarray:
+    """Variance accounted for, per output, in percent: ``(1 - var(y - yhat) / var(y)) * 100`` (paper.md).
+
+    Uses :func:`studio.metrics.vaf` when that module is present (same definition).
+    """
+    if _vaf is not None:
+        return np.asarray(_vaf(y, yhat), dtype=float)
+    y = np.asarray(y, dtype=float)
+    yhat = np.asarray(yhat, dtype=float)
+    return (1.0 - np.var(y - yhat, axis=0) / np.var(y, axis=0)) * 100.0
+
+
+@dataclass(frozen=True)
+class IdentifiedModel:
+    """A discrete-time model identified from a record.
+
+    Attributes
+    ----------
+    A, B, C, D : ndarray, shapes (n, n), (n, m), (p, n), (p, m)
+        ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` in the units of the record.
+    ts : float
+        Sampling time in seconds.
+    order : int
+        State dimension n.
+    order_selected : str
+        ``"gap"`` (largest ratio of consecutive singular values) or ``"given"``.
+    singular_values : ndarray, shape (s p,)
+        Singular values of the subspace step (scaled data), for the order decision.
+    method : str
+        ``"moesp"`` or ``"n4sid"``.
+    horizon : int
+        Number of block rows s.
+    feedthrough : str
+        ``"zero"`` (D negligible and set to zero, or imposed), ``"estimated"`` (kept: y depends directly
+        on u, which the sliding-mode method of the paper does not allow).
+    d_ratio : ndarray, shape (p,)
+        ``rms(D u_i) / rms(y_i)`` of the unconstrained estimate on the identification record.
+    fit_vaf : ndarray, shape (p,)
+        Free-run VAF (percent) on the identification record.
+    x0 : ndarray, shape (n,)
+        Initial state fitted on the identification record.
+    input_names, output_names : tuple of str
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    ts: float
+    order: int
+    order_selected: str
+    singular_values: np.ndarray
+    method: str
+    horizon: int
+    feedthrough: str
+    d_ratio: np.ndarray
+    fit_vaf: np.ndarray
+    x0: np.ndarray
+    input_names: tuple = ()
+    output_names: tuple = ()
+
+    def __post_init__(self):
+        for name in ("A", "B", "C", "D", "singular_values", "d_ratio", "fit_vaf", "x0"):
+            object.__setattr__(self, name, _ro(getattr(self, name)))
+        n = self.A.shape[0]
+        check_shape("A", self.A, (n, n))
+        check_shape("B", self.B, (n, None))
+        check_shape("C", self.C, (None, n))
+        check_shape("D", self.D, (self.C.shape[0], self.B.shape[1]))
+        object.__setattr__(self, "ts", float(self.ts))
+        object.__setattr__(self, "input_names", tuple(self.input_names) or tuple(f"u{i}" for i in range(self.m)))
+        object.__setattr__(self, "output_names", tuple(self.output_names) or tuple(f"y{i}" for i in range(self.p)))
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.A)))) if self.n else 0.0
+
+    def frf(self, freqs) -> np.ndarray:
+        """Model FRF ``(F, p, m)`` at ``freqs`` (Hz)."""
+        return frf_of_model(self.A, self.B, self.C, self.D, ts=self.ts, freqs=freqs)
+
+    def summary(self) -> dict:
+        """JSON-serialisable description (order decision, D decision, fit)."""
+        sv = self.singular_values
+        return {
+            "method": self.method,
+            "order": self.order,
+            "order_selected": self.order_selected,
+            "horizon": self.horizon,
+            "singular_values": [float(v) for v in sv[: min(len(sv), 3 * self.order + 4)]],
+            "feedthrough": self.feedthrough,
+            "d_ratio": [float(v) for v in self.d_ratio],
+            "fit_vaf": [float(v) for v in self.fit_vaf],
+            "spectral_radius": self.spectral_radius,
+            "ts": self.ts,
+            "inputs": list(self.input_names),
+            "outputs": list(self.output_names),
+        }
+
+
+@dataclass(frozen=True)
+class Validation:
+    """Free-run validation of a model on a record.
+
+    Attributes
+    ----------
+    vaf : ndarray, shape (p,)
+        Paper's VAF per output, percent.
+    yhat : ndarray, shape (N, p)
+        Free-run model output (initial state fitted, see ``x0``).
+    y : ndarray, shape (N, p)
+        Measured output.
+    x0 : ndarray, shape (n,)
+    frf : FRF
+        H1 estimate from the record.
+    H_model : ndarray, shape (F, p, m)
+        Model FRF on ``frf.freqs``.
+    """
+
+    vaf: np.ndarray
+    yhat: np.ndarray
+    y: np.ndarray
+    x0: np.ndarray
+    frf: FRF
+    H_model: np.ndarray
+    ts: float
+    input_names: tuple = ()
+    output_names: tuple = ()
+
+    def __post_init__(self):
+        for name in ("vaf", "yhat", "y", "x0", "H_model"):
+            object.__setattr__(self, name, _ro(getattr(self, name), complex if name == "H_model" else float))
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+
+
+def _as_record(name, x):
+    x = np.asarray(x)
+    if x.ndim != 2:
+        raise DimensionError(
+            f"{name} has shape {x.shape}, expected (N, channels) with time along axis 0; "
+            f"for a single channel pass {name}.reshape(-1, 1)"
+        )
+    if not np.issubdtype(x.dtype, np.number) or np.iscomplexobj(x):
+        raise TargetError(f"{name} must hold real numbers, got dtype {x.dtype}; convert it to float")
+    x = x.astype(float)
+    if not np.all(np.isfinite(x)):
+        bad = np.argwhere(~np.isfinite(x))[0]
+        raise TargetError(
+            f"{name} contains NaN or inf (first at sample {bad[0]}, channel {bad[1]}); expected finite "
+            f"samples; remove or interpolate the missing samples"
+        )
+    return x
+
+
+def _check_pair(u, y):
+    u = _as_record("u", u)
+    y = _as_record("y", y)
+    if u.shape[0] != y.shape[0]:
+        raise DimensionError(
+            f"u has {u.shape[0]} samples but y has {y.shape[0]}; expected records of equal length "
+            f"sampled together; trim both to the same time span"
+        )
+    if u.shape[1] == 0 or y.shape[1] == 0:
+        raise DimensionError(f"u has {u.shape[1]} channels and y has {y.shape[1]}; expected at least one of each")
+    return u, y
+
+
+def _check_ts(ts):
+    try:
+        ts = float(ts)
+    except (TypeError, ValueError):
+        raise TargetError(f"ts must be a number of seconds, got {ts!r}") from None
+    if not np.isfinite(ts) or ts <= 0:
+        raise TargetError(f"ts must be a positive sampling time in seconds, got {ts}")
+    return ts
+
+
+def _check_model(A, B, C, D):
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0] if A.ndim == 2 else -1
+    check_shape("A", A, (n, n))
+    B = np.asarray(B, dtype=float)
+    check_shape("B", B, (n, None))
+    C = np.asarray(C, dtype=float)
+    check_shape("C", C, (None, n))
+    D = np.zeros((C.shape[0], B.shape[1])) if D is None else np.asarray(D, dtype=float)
+    check_shape("D", D, (C.shape[0], B.shape[1]))
+    return A, B, C, D
+
+
+def _powers_CA(A, C, N):
+    """``P[k] = C A^k`` for k < N, shape (N, p, n); stops early once the powers have decayed to rounding."""
+    p, n = C.shape
+    P = np.zeros((N, p, n))
+    M = C.copy()
+    ref = max(np.abs(C).max(), 1e-300)
+    for k in range(N):
+        P[k] = M
+        M = M @ A
+        if k % 64 == 63 and np.abs(M).max() < 1e-17 * ref:
+            break
+    return P
+
+
+def _conv_regressors(P, u):
+    """Output-error regressors of ``B`` (row-major vec): ``Phi[k, i, a, j] = sum_t P[k-1-t, i, a] u[t, j]``.
+
+    Shape (N, p, n, m). FFT convolution; exact up to rounding for a stable or marginally stable ``A``.
+    """
+    N, p, n = P.shape
+    m = u.shape[1]
+    L = 1 << int(math.ceil(math.log2(2 * N)))
+    Pf = np.fft.rfft(P, n=L, axis=0)  # (F, p, n)
+    Uf = np.fft.rfft(u, n=L, axis=0)  # (F, m)
+    conv = np.fft.irfft(Pf[:, :, :, None] * Uf[:, None, None, :], n=L, axis=0)[:N]  # sum_t P[k-t] u[t]
+    out = np.zeros((N, p, n, m))
+    out[1:] = conv[: N - 1]
+    return out
+
+
+def simulate_lti(A, B, C, D, u, *, x0=None) -> np.ndarray:
+    """Free-run output of ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, ``x[0] = x0``.
+
+    Parameters
+    ----------
+    A, B, C, D : array_like, shapes (n, n), (n, m), (p, n), (p, m) (D may be None)
+    u : array_like, shape (N, m)
+    x0 : array_like, shape (n,), optional (default zero)
+
+    Returns
+    -------
+    ndarray, shape (N, p)
+
+    Notes
+    -----
+    For a Schur-stable ``A`` (all the models here) the response is the convolution with the Markov
+    parameters, evaluated by FFT (about 100x faster than a Python loop, agreeing with the recursion to
+    rounding, see tests); otherwise the recursion is run step by step.
+    """
+    A, B, C, D = _check_model(A, B, C, D)
+    u = _as_record("u", u)
+    check_shape("u", u, (None, B.shape[1]))
+    n = A.shape[0]
+    x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
+    check_shape("x0", x0, (n,))
+    N = u.shape[0]
+    rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0
+    if n == 0:
+        return u @ D.T
+    if rho >= 1.0 - 1e-9:
+        y = np.empty((N, C.shape[0]))
+        x = x0.copy()
+        Bu = u @ B.T
+        for k in range(N):
+            y[k] = C @ x
+            x = A @ x + Bu[k]
+        return y + u @ D.T
+    P = _powers_CA(A, C, N)
+    Phi = _conv_regressors(P, u)  # (N, p, n, m)
+    return np.einsum("kian,an->ki", Phi, B) + np.einsum("kia,a->ki", P, x0) + u @ D.T
+
+
+def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
+    """Least-squares initial state ``x0`` (n,) minimising ``||y - simulate_lti(A, B, C, D, u, x0=x0)||``."""
+    A, B, C, D = _check_model(A, B, C, D)
+    u, y = _check_pair(u, y)
+    y0 = simulate_lti(A, B, C, D, u)
+    P = _powers_CA(A, C, u.shape[0]) if A.shape[0] else np.zeros((u.shape[0], C.shape[0], 0))
+    G = P.reshape(-1, A.shape[0])
+    x0, *_ = np.linalg.lstsq(G, (y - y0).reshape(-1), rcond=None)
+    return x0
+
+
+def select_order(singular_values, *, max_order=None) -> int:
+    """Gap rule: the order k maximising ``sigma_k / sigma_{k+1}`` over ``1 <= k <= max_order``.
+
+    Values below ``1e-14 sigma_1`` are treated as ``1e-14 sigma_1`` (rounding level), so that noise-free
+    data give the exact order and no spurious gap is found among rounding-level values.
+    """
+    sv = np.asarray(singular_values, dtype=float)
+    if sv.ndim != 1 or sv.size < 2:
+        raise IdentificationError(f"need at least two singular values to choose an order, got {sv.size}")
+    kmax = sv.size - 1 if max_order is None else int(min(max_order, sv.size - 1))
+    floor = 1e-14 * sv[0]
+    s = np.maximum(sv, floor)
+    ratios = s[:kmax] / s[1 : kmax + 1]
+    return int(np.argmax(ratios)) + 1
+
+
+def _block_hankel(x, rows, cols):
+    """Block Hankel matrix with ``rows`` block rows: block i = x[i : i + cols].T, shape (rows c, cols)."""
+    c = x.shape[1]
+    H = np.empty((rows * c, cols))
+    for i in range(rows):
+        H[i * c : (i + 1) * c] = x[i : i + cols].T
+    return H
+
+
+def _lq(u, y, s):
+    """LQ factor L of [U_f; U_p; Y_p; Y_f] (only L is needed) and the Hankel matrices of the instrument."""
+    N = u.shape[0]
+    m, p = u.shape[1], y.shape[1]
+    cols = N - 2 * s + 1
+    Uh = _block_hankel(u, 2 * s, cols)
+    Yh = _block_hankel(y, 2 * s, cols)
+    Up, Uf = Uh[: s * m], Uh[s * m :]
+    Yp, Yf = Yh[: s * p], Yh[s * p :]
+    Mt = np.vstack([Uf, Up, Yp, Yf]).T
+    R = sla.qr(Mt, mode="r", overwrite_a=True, check_finite=False)[0]
+    L = R[: Mt.shape[1]].T
+    return L, np.vstack([Up, Yp])
+
+
+def _fit_BD_x0(A, C, u, y, *, with_D):
+    """Least squares of B (and D) and x0 on the output error given (A, C) (step 5)."""
+    N, m = u.shape
+    p, n = C.shape
+    P = _powers_CA(A, C, N)
+    Phi = _conv_regressors(P, u).reshape(N * p, n * m)
+    cols = [Phi, P.reshape(N * p, n)]
+    if with_D:
+        cols.append(np.einsum("ij,kl->kijl", np.eye(p), u).reshape(N * p, p * m))
+    G = np.hstack(cols)
+    scale = np.linalg.norm(G, axis=0)
+    scale[scale == 0] = 1.0
+    theta, *_ = np.linalg.lstsq(G / scale, y.reshape(-1), rcond=None)
+    theta = theta / scale
+    B = theta[: n * m].reshape(n, m)
+    x0 = theta[n * m : n * m + n]
+    D = theta[n * m + n :].reshape(p, m) if with_D else np.zeros((p, m))
+    return B, D, x0
+
+
+def _moesp_AC(L, s, m, p, n):
+    Lyz = L[2 * s * m + s * p :, s * m : 2 * s * m + s * p]  # L32
+    Uo, sv, _ = np.linalg.svd(Lyz, full_matrices=False)
+    return Uo, sv
+
+
+def _ac_from_gamma(Gamma, p):
+    C = Gamma[:p].copy()
+    A, *_ = np.linalg.lstsq(Gamma[:-p], Gamma[p:], rcond=None)
+    return A, C
+
+
+def identify(
+    u,
+    y,
+    *,
+    ts,
+    order=None,
+    max_order=None,
+    horizon=None,
+    method="moesp",
+    feedthrough="auto",
+    d_tol=0.01,
+    remove_means: bool = False,
+    input_names: Sequence[str] = (),
+    output_names: Sequence[str] = (),
+) -> IdentifiedModel:
+    """Subspace identification of a MIMO discrete-time model from one input/output record.
+
+    Parameters
+    ----------
+    u : array_like, shape (N, m)
+        Input record (broadband excitation; the inputs must be persistently exciting of order 2s).
+    y : array_like, shape (N, p)
+        Output record.
+    ts : float
+        Sampling time in seconds.
+    order : int, optional
+        State dimension; default from the singular values by the gap rule (:func:`select_order`).
+    max_order : int, optional
+        Largest order the gap rule may choose (default ``(s - 1) p``).
+    horizon : int, optional
+        Block rows s of the Hankel matrices; default ``max(10, order + 1)``, at least
+        ``ceil(max_order / p) + 1``.
+    method : {"moesp", "n4sid"}
+        PO-MOESP (default) or the N4SID state-sequence route (see the module docstring).
+    feedthrough : {"auto", "estimate", "zero"}
+        ``"auto"``: estimate D, and set it to zero (refitting B) if ``rms(D u_i) <= d_tol rms(y_i)`` for
+        every output; ``"estimate"``: keep the estimate; ``"zero"``: impose ``D = 0``.
+    d_tol : float
+        Threshold of the ``"auto"`` decision (default 0.01: D contributes at most 1 % of the output RMS).
+    remove_means : bool
+        Subtract the record means first (sensor offsets). Off by default: the offset between the mean of
+        ``y`` and the response to the mean of ``u`` then looks like one extra mode at z = 1 (measured:
+        order n + 1 on noise-free data), so use it only for records with real offsets.
+    input_names, output_names : sequence of str, optional
+
+    Returns
+    -------
+    IdentifiedModel
+
+    Raises
+    ------
+    DimensionError, TargetError
+        Bad shapes, NaN, non-positive ``ts``.
+    IdentificationError
+        Record too short for the horizon, order larger than the horizon allows, bad option.
+    """
+    u, y = _check_pair(u, y)
+    ts = _check_ts(ts)
+    N, m = u.shape
+    p = y.shape[1]
+    if method not in METHODS:
+        raise IdentificationError(f"method must be one of {METHODS}, got {method!r}")
+    if feedthrough not in FEEDTHROUGH:
+        raise IdentificationError(f"feedthrough must be one of {FEEDTHROUGH}, got {feedthrough!r}")
+    for name, val in (("order", order), ("max_order", max_order), ("horizon", horizon)):
+        if val is not None and (isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1):
+            raise IdentificationError(f"{name} must be a positive integer, got {val!r}")
+    if horizon is None:
+        need = max(order or 0, max_order or 0)
+        horizon = max(10, need + 1, -(-need // p) + 1)
+    s = int(horizon)
+    if s < 2:
+        raise IdentificationError(f"horizon must be at least 2 block rows, got {s}")
+    kmax = (s - 1) * p
+    if order is not None and order > kmax:
+        raise IdentificationError(
+            f"order {order} needs (horizon - 1) * p >= order, got horizon {s} and p = {p}; "
+            f"pass horizon >= {-(-order // p) + 1}"
+        )
+    rows = 2 * s * (m + p)
+    if N - 2 * s + 1 < 2 * rows:
+        raise IdentificationError(
+            f"the record has {N} samples, too few for {s} block rows with m = {m}, p = {p} "
+            f"(need at least {2 * rows + 2 * s - 1}); record longer or pass a smaller horizon"
+        )
+    input_names = tuple(input_names) or tuple(f"u{i}" for i in range(m))
+    output_names = tuple(output_names) or tuple(f"y{i}" for i in range(p))
+    if len(input_names) != m or len(output_names) != p:
+        raise DimensionError(
+            f"got {len(input_names)} input names and {len(output_names)} output names for a record with "
+            f"m = {m} inputs and p = {p} outputs"
+        )
+
+    # step 1: (optionally) remove means, scale channels to unit RMS
+    if remove_means:
+        u_mean, y_mean = u.mean(axis=0), y.mean(axis=0)
+    else:
+        u_mean, y_mean = np.zeros(m), np.zeros(p)
+    su = np.sqrt(np.mean((u - u_mean) ** 2, axis=0))
+    sy = np.sqrt(np.mean((y - y_mean) ** 2, axis=0))
+    for name, sc, names in (("input", su, input_names), ("output", sy, output_names)):
+        if np.any(sc == 0):
+            k = int(np.flatnonzero(sc == 0)[0])
+            raise TargetError(
+                f"{name} channel {names[k]!r} is constant over the record; expected a signal that varies "
+                f"(drive the rig with broadband noise and record every {name})"
+            )
+    us = (u - u_mean) / su
+    ys = (y - y_mean) / sy
+
+    # step 2-3: LQ and SVD
+    L, Z = _lq(us, ys, s)
+    Uo, sv = _moesp_AC(L, s, m, p, None)
+    if order is None:
+        n = select_order(sv, max_order=kmax if max_order is None else min(max_order, kmax))
+        how = "gap"
+    else:
+        n = int(order)
+        how = "given"
+
+    with_D = feedthrough != "zero"
+    if method == "moesp":
+        Gamma = Uo[:, :n] * np.sqrt(sv[:n])
+        A, C = _ac_from_gamma(Gamma, p)
+        B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=with_D)
+    else:
+        A, B, C, D = _n4sid_ABCD(L, Z, us, ys, s, n, with_D=with_D)
+        x0 = fit_initial_state(A, B, C, D, us, ys)
+
+    d_ratio = np.sqrt(np.sum((us @ D.T) ** 2, axis=0) / np.sum(ys**2, axis=0))
+    if feedthrough == "zero":
+        decision = "zero"
+    elif feedthrough == "estimate":
+        decision = "estimated"
+    elif np.all(d_ratio <= d_tol):
+        decision = "zero"
+        if method == "moesp":
+            B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=False)
+        else:
+            A, B, C, D = _n4sid_ABCD(L, Z, us, ys, s, n, with_D=False)
+            x0 = fit_initial_state(A, B, C, D, us, ys)
+    else:
+        decision = "estimated"
+
+    # undo the scaling: u_s = (u - u_mean)/su, y_s = (y - y_mean)/sy; the means are offsets of the record
+    Bp = B / su[None, :]
+    Cp = C * sy[:, None]
+    Dp = D * sy[:, None] / su[None, :]
+    yhat = simulate_lti(A, Bp, Cp, Dp, u - u_mean, x0=x0) + y_mean
+    return IdentifiedModel(
+        A=A,
+        B=Bp,
+        C=Cp,
+        D=Dp,
+        ts=ts,
+        order=n,
+        order_selected=how,
+        singular_values=sv,
+        method=method,
+        horizon=s,
+        feedthrough=decision,
+        d_ratio=d_ratio,
+        fit_vaf=vaf(y, yhat),
+        x0=x0,
+        input_names=input_names,
+        output_names=output_names,
+    )
+
+
+def _n4sid_ABCD(L, Z, u, y, s, n, *, with_D):
+    """N4SID state-sequence route: oblique projection, SVD, states, one least squares (cross-check)."""
+    m, p = u.shape[1], y.shape[1]
+    i1, i2 = s * m, 2 * s * m + s * p
+    L22 = L[i1:i2, i1:i2]
+    L32 = L[i2:, i1:i2]
+    # O = L32 L22^+ Z: the part of Y_f predicted by the past along U_f
+    W = np.linalg.lstsq(L22.T, L32.T, rcond=1e-12)[0].T
+    O = W @ Z
+    Uo, sv, Vt = np.linalg.svd(O, full_matrices=False)
+    X = np.sqrt(sv[:n])[:, None] * Vt[:n]  # (n, cols): states at times s .. s + cols - 1
+    cols = X.shape[1]
+    uk = u[s : s + cols].T
+    yk = y[s : s + cols].T
+    reg = np.vstack([X[:, :-1], uk[:, :-1]])
+    lhs = np.vstack([X[:, 1:], yk[:, :-1]])
+    AB = np.linalg.lstsq(reg.T, X[:, 1:].T, rcond=None)[0].T
+    A, B = AB[:, :n], AB[:, n:]
+    if with_D:
+        CD = np.linalg.lstsq(reg.T, yk[:, :-1].T, rcond=None)[0].T
+        C, D = CD[:, :n], CD[:, n:]
+    else:
+        C = np.linalg.lstsq(X[:, :-1].T, yk[:, :-1].T, rcond=None)[0].T
+        D = np.zeros((p, m))
+    del lhs
+    return A, B, C, D
+
+
+def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True) -> Validation:
+    """Free-run validation on a record not used for identification.
+
+    Parameters
+    ----------
+    model : IdentifiedModel
+    u, y : array_like, shapes (N, m), (N, p)
+        Validation record (same channels and sampling time as the identification record).
+    nperseg : int, optional
+        Segment length of the H1 estimate (:func:`studio.frf.estimate_frf`).
+    fit_x0 : bool
+        Fit the initial state by least squares (default) or start from zero.
+
+    Returns
+    -------
+    Validation
+        VAF per output (paper's definition), the free-run output, the H1 FRF of the record and the
+        model's FRF on the same grid.
+    """
+    u, y = _check_pair(u, y)
+    check_shape("u", u, (None, model.m))
+    check_shape("y", y, (None, model.p))
+    u0 = u - u.mean(axis=0)
+    y_mean = y.mean(axis=0)
+    if fit_x0:
+        x0 = fit_initial_state(model.A, model.B, model.C, model.D, u0, y - y_mean)
+    else:
+        x0 = np.zeros(model.n)
+    yhat = simulate_lti(model.A, model.B, model.C, model.D, u0, x0=x0) + y_mean
+    est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg)
+    return Validation(
+        vaf=vaf(y, yhat),
+        yhat=yhat,
+        y=y,
+        x0=x0,
+        frf=est,
+        H_model=model.frf(est.freqs),
+        ts=model.ts,
+        input_names=model.input_names,
+        output_names=model.output_names,
+    )
+
+
+# ------------------------------------------------------------------------------------------ persistence
+
+
+def save_model(model: IdentifiedModel, path) -> None:
+    """Write ``path`` (.npz) with arrays A, B, C, D, Ts (and the order decision for provenance)."""
+    np.savez(
+        path,
+        A=model.A,
+        B=model.B,
+        C=model.C,
+        D=model.D,
+        Ts=np.float64(model.ts),
+        singular_values=model.singular_values,
+        d_ratio=model.d_ratio,
+        fit_vaf=model.fit_vaf,
+        x0=model.x0,
+        input_names=np.array(model.input_names),
+        output_names=np.array(model.output_names),
+        method=np.array(model.method),
+        order_selected=np.array(model.order_selected),
+        feedthrough=np.array(model.feedthrough),
+        horizon=np.int64(model.horizon),
+    )
+
+
+def load_model(path) -> IdentifiedModel:
+    """Read a model written by :func:`save_model` (a file with only A, B, C, D, Ts also loads)."""
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise TargetError(f"cannot read model file {path}: {exc}; expected an .npz with A, B, C, D, Ts") from None
+    with z:
+        missing = [k for k in ("A", "B", "C", "D", "Ts") if k not in z.files]
+        if missing:
+            raise TargetError(f"model file {path} lacks {missing}; expected arrays A, B, C, D and Ts")
+        A, B, C, D = (np.asarray(z[k], dtype=float) for k in "ABCD")
+        A, B, C, D = _check_model(A, B, C, D)
+        get = lambda k, default: z[k] if k in z.files else default  # noqa: E731
+        n, m, p = A.shape[0], B.shape[1], C.shape[0]
+        return IdentifiedModel(
+            A=A,
+            B=B,
+            C=C,
+            D=D,
+            ts=float(z["Ts"]),
+            order=n,
+            order_selected=str(get("order_selected", "given")),
+            singular_values=np.asarray(get("singular_values", np.zeros(0)), dtype=float),
+            method=str(get("method", "moesp")),
+            horizon=int(get("horizon", 0)),
+            feedthrough=str(get("feedthrough", "zero" if not np.any(D) else "estimated")),
+            d_ratio=np.asarray(get("d_ratio", np.zeros(p)), dtype=float),
+            fit_vaf=np.asarray(get("fit_vaf", np.full(p, np.nan)), dtype=float),
+            x0=np.asarray(get("x0", np.zeros(n)), dtype=float),
+            input_names=tuple(str(s) for s in get("input_names", [])),
+            output_names=tuple(str(s) for s in get("output_names", [])),
+        )
+
+
+def _toml_matrix(M):
+    rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in np.atleast_2d(M))
+    return "[" + rows + "]"
+
+
+def plant_fragment(model: IdentifiedModel, *, record: str | None = None) -> str:
+    """A TOML ``[plant]`` fragment holding the identified discrete-time model (numbers, SI units).
+
+    ``[plant] discrete = {A, B, C, D}`` with ``Ts`` and the channel names; the identification summary
+    goes into comments so that the fragment stays a valid table.
+    """
+    s = model.summary()
+    lines = [
+        "# identified discrete-time model x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k]",
+        f"# method {s['method']}, order {s['order']} ({s['order_selected']}), horizon {s['horizon']}, "
+        f"D {s['feedthrough']} (rms(D u)/rms(y) = {', '.join(f'{v:.2e}' for v in s['d_ratio'])})",
+        f"# fit VAF on the identification record: {', '.join(f'{v:.3f}' for v in s['fit_vaf'])} %",
+    ]
+    if record is not None:
+        lines.append(f"# from record {record}")
+    lines += [
+        "[plant]",
+        f"ts = {model.ts!r}",
+        "inputs = [" + ", ".join(f'"{n}"' for n in model.input_names) + "]",
+        "outputs = [" + ", ".join(f'"{n}"' for n in model.output_names) + "]",
+        "",
+        "[plant.discrete]",
+        f"A = {_toml_matrix(model.A)}",
+        f"B = {_toml_matrix(model.B)}",
+        f"C = {_toml_matrix(model.C)}",
+        f"D = {_toml_matrix(model.D)}",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
+    """The identified model as a :class:`studio.discretize.DiscretePlant` (``method="identified"``).
+
+    Raises :class:`studio.errors.StructureError` if ``D`` is nonzero and ``require_zero_D``: the
+    sliding-mode design of the paper assumes ``y = C x`` (paper.md (1)).
+    """
+    from studio.discretize import DiscretePlant
+    from studio.errors import StructureError
+
+    if require_zero_D and np.any(model.D != 0):
+        raise StructureError(
+            f"the identified model has a direct feedthrough D (rms(D u)/rms(y) = "
+            f"{np.round(model.d_ratio, 4).tolist()}); the method needs y = C x (relative degree one); "
+            f"check the record (aliasing, sensor timing) or identify with feedthrough='zero'"
+        )
+    return DiscretePlant(
+        A=model.A,
+        B=model.B,
+        C=model.C,
+        D=model.D,
+        Ts=model.ts,
+        params={},
+        state_names=tuple(f"x{i + 1}" for i in range(model.n)),
+        input_names=model.input_names,
+        output_names=model.output_names,
+        method="identified",
+    )
+
+
+# ---------------------------------------------------------------------------------------------- figures
+
+
+def plot_validation(validation: Validation, path, *, H_true=None, title=None, max_seconds=10.0) -> None:
+    """Write a PNG: FRF magnitude overlay (data H1, model, optional truth) and coherence per channel pair,
+    and a free-run time window per output. Uses the Agg canvas directly (no global backend change)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    est = validation.frf
+    p, m = validation.H_model.shape[1], validation.H_model.shape[2]
+    fig = Figure(figsize=(4.2 * m + 4.2, 2.6 * p + 0.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(p, m + 1)
+    f = est.freqs[1:]
+    for i in range(p):
+        for j in range(m):
+            ax = fig.add_subplot(grid[i, j])
+            ax.loglog(f, np.abs(est.H[1:, i, j]), color="0.6", lw=1.0, label="H1 from record")
+            ax.loglog(f, np.abs(validation.H_model[1:, i, j]), color="C0", lw=1.2, label="identified model")
+            if H_true is not None:
+                ax.loglog(f, np.abs(H_true[1:, i, j]), "--", color="C3", lw=1.0, label="true")
+            ax2 = ax.twinx()
+            ax2.semilogx(f, est.coherence[1:, i], color="C2", lw=0.6, alpha=0.6)
+            ax2.set_ylim(0, 1.05)
+            ax2.set_ylabel("coherence", fontsize=7, color="C2")
+            ax2.tick_params(labelsize=6)
+            ax.set_title(f"{validation.output_names[i]} / {validation.input_names[j]}", fontsize=8)
+            ax.set_xlabel("frequency [Hz]", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if i == 0 and j == 0:
+                ax.legend(fontsize=6, loc="lower left")
+        ax = fig.add_subplot(grid[i, m])
+        k = min(validation.y.shape[0], max(2, int(max_seconds / validation.ts)))
+        t = np.arange(k) * validation.ts
+        ax.plot(t, validation.y[:k, i], color="0.6", lw=0.8, label="measured")
+        ax.plot(t, validation.yhat[:k, i], color="C0", lw=0.8, label="model (free run)")
+        ax.set_title(f"{validation.output_names[i]}: VAF {validation.vaf[i]:.2f} %", fontsize=8)
+        ax.set_xlabel("time [s]", fontsize=7)
+        ax.tick_params(labelsize=6)
+        if i == 0:
+            ax.legend(fontsize=6)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=110)

@@ -1,0 +1,439 @@
+"""Robust stability analysis of a set of matrices by LMIs (methods.md §2.1, §2.2, §2.8).
+
+The set is a :class:`MatrixSet`: matrices ``A_i`` (nodes) grouped into *cells*; every matrix the set
+stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}``. A plain polytope is
+one cell with ``δ = 0``; :func:`studio.lmi.cover.cover_box` builds cells that cover a whole parameter box
+(the sampled matrices are not affine in the physical parameters, methods.md §2.8).
+
+Two certificates, both in Schur / slack form (affine in the data, DPP in the rate):
+
+* quadratic stability (QS, §2.1), one ``P`` for all nodes, normalised ``P ⪯ I``::
+
+      M_i = [[ρ P, A_iᵀ P], [P A_i, ρ P]] ⪰ (δ_i + t) I        ⇔  A_iᵀ P A_i ⪯ ρ² P  (with margin)
+
+* parameter-dependent Lyapunov function (PDLF, de Oliveira–Bernussou–Geromel 1999, §2.2), one ``P_i`` per
+  node and a common slack ``G``, normalised ``‖G‖₂ <= 1``::
+
+      M_i = [[ρ P_i, A_i G], [Gᵀ A_iᵀ, ρ (G + Gᵀ - P_i)]] ⪰ (δ_i + t) I
+
+Why the remainder is covered: for ``A = Σ α_i A_i + Δ`` (α in the simplex of one cell), the LMI matrix
+of ``A`` with ``P(α) = Σ α_i P_i`` is ``Σ α_i M_i + [[0, ΔG], [(ΔG)ᵀ, 0]]`` (QS: ``ΔᵀP``), whose
+perturbation has norm ``<= δ ‖G‖₂`` (``δ ‖P‖₂``). So ``λ_min(M_i) > δ_c ‖G‖₂`` at the nodes of the cell
+proves ``[[ρP, AG], [·, ρ(G+Gᵀ-P)]] ≻ 0``, hence ``A/ρ`` Schur, i.e. every eigenvalue of every matrix of
+the set has modulus ``< ρ``. ``δ_i`` is the largest ``δ_c`` over the cells that contain node ``i``.
+
+Solver status is evidence, not a verdict: only ``'optimal'`` is accepted and every solution is re-checked
+in NumPy with the exact inequality above (:func:`lmi_blocks`, :func:`recheck`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import cvxpy as cp
+import numpy as np
+
+from ..errors import DimensionError, InfeasibleError
+from ._solve import SolveRecord, solve
+
+__all__ = [
+    "MatrixSet",
+    "LMIResult",
+    "RateResult",
+    "MarginResult",
+    "lmi_blocks",
+    "recheck",
+    "lyapunov_lmi",
+    "best_rate",
+    "parameter_margin",
+    "METHODS",
+]
+
+METHODS = ("qs", "pdlf")
+DEFAULT_MARGIN = 1e-7
+"""Margin ``t >= margin`` asked of the solver (LMIs are normalised, so entries are O(1))."""
+CHECK_TOL = 1e-9
+"""NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL`` (well below the solver margin, above rounding)."""
+
+
+def _ro(a) -> np.ndarray:
+    out = np.array(a, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class MatrixSet:
+    """Matrices ``A_i`` grouped into cells with remainder radii (module docstring).
+
+    Attributes
+    ----------
+    matrices : (N, n, n) array
+    cells : tuple of tuple of int
+        Node indices of each cell (default: one cell with all nodes).
+    delta : (n_cells,) array
+        Spectral-norm radius of the remainder of each cell (default zeros).
+    description : str
+    """
+
+    matrices: np.ndarray
+    cells: tuple = ()
+    delta: np.ndarray = None
+    description: str = "polytope"
+
+    def __post_init__(self):
+        mats = np.asarray(self.matrices, dtype=float)
+        if mats.ndim == 2:
+            mats = mats[None]
+        if mats.ndim != 3 or mats.shape[1] != mats.shape[2] or mats.shape[0] == 0:
+            raise DimensionError(
+                f"MatrixSet.matrices has shape {mats.shape}, expected (N, n, n) with N >= 1 square matrices"
+            )
+        if not np.isfinite(mats).all():
+            raise DimensionError("MatrixSet.matrices contains NaN or inf; check the closed-loop matrices")
+        N = mats.shape[0]
+        cells = tuple(tuple(int(i) for i in c) for c in self.cells) or (tuple(range(N)),)
+        for c in cells:
+            if not c or min(c) < 0 or max(c) >= N:
+                raise DimensionError(f"MatrixSet cell {c} refers to nodes outside 0..{N - 1}")
+        delta = np.zeros(len(cells)) if self.delta is None else np.asarray(self.delta, dtype=float).reshape(-1)
+        if delta.shape != (len(cells),) or (delta < 0).any() or not np.isfinite(delta).all():
+            raise DimensionError(
+                f"MatrixSet.delta must be {len(cells)} finite non-negative radii (one per cell), got {delta!r:.80}"
+            )
+        object.__setattr__(self, "matrices", _ro(mats))
+        object.__setattr__(self, "cells", cells)
+        object.__setattr__(self, "delta", _ro(delta))
+
+    @property
+    def n(self) -> int:
+        return self.matrices.shape[1]
+
+    @property
+    def size(self) -> int:
+        return self.matrices.shape[0]
+
+    @property
+    def node_delta(self) -> np.ndarray:
+        """``δ_i = max over cells containing node i of δ_c`` (0 for nodes in no cell)."""
+        out = np.zeros(self.size)
+        for c, d in zip(self.cells, self.delta):
+            idx = np.array(c)
+            out[idx] = np.maximum(out[idx], d)
+        return out
+
+    def spectral_radii(self) -> np.ndarray:
+        return np.array([max(abs(np.linalg.eigvals(A))) for A in self.matrices])
+
+
+@dataclass(frozen=True)
+class LMIResult:
+    """One LMI test at one rate.
+
+    Attributes
+    ----------
+    method : ``'qs'`` or ``'pdlf'``
+    rate : float
+        The ρ tested: if ``feasible``, every matrix of the set has spectral radius ``< rate``.
+    feasible : bool
+        Solver status ``'optimal'`` *and* ``t >= margin`` *and* the NumPy re-check passed.
+    record : SolveRecord
+    t : float or None
+        The solver's margin (objective).
+    P : tuple of (n, n) arrays
+        QS: one matrix; PDLF: one per node.
+    G : (n, n) array or None
+        PDLF slack.
+    slack : (N,) array or None
+        NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂`` (QS: ``‖P‖₂``) per node; all must be ``>= CHECK_TOL``.
+    reason : str
+        Why it is not feasible (empty if it is).
+    """
+
+    method: str
+    rate: float
+    feasible: bool
+    record: SolveRecord
+    t: float | None = None
+    P: tuple = ()
+    G: np.ndarray | None = None
+    slack: np.ndarray | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class RateResult:
+    """Best certified rate ρ* by bisection (methods.md §2.1 "decay-rate margin").
+
+    ``rate`` is None if nothing up to ``rate_max`` was certified. ``lower`` is the largest rate tested
+    without a proof (or the largest node spectral radius, a necessary bound). ``result`` is the LMI
+    solution at ``rate``.
+    """
+
+    method: str
+    rate: float | None
+    lower: float
+    result: LMIResult | None
+    n_solves: int
+    compile_time: float
+    solve_time: float
+    total_time: float
+    statuses: tuple = ()
+
+
+@dataclass(frozen=True)
+class MarginResult:
+    """Parameter margin γ* by bisection: the set ``set_of_gamma(γ)`` is certified at ``rate`` for γ = ``gamma``.
+
+    ``gamma`` is None if even the smallest γ tried failed; ``capped`` says γ* reached ``gamma_max``
+    (so the true margin is at least that). ``upper`` is the smallest γ tried without a proof.
+    """
+
+    gamma: float | None
+    upper: float | None
+    rate: float
+    method: str
+    capped: bool
+    result: LMIResult | None
+    matrix_set: MatrixSet | None
+    n_solves: int
+    total_time: float
+
+
+def lmi_blocks(method: str, matrices, rate: float, P: Sequence[np.ndarray], G=None) -> list:
+    """The LMI matrices ``M_i`` of the module docstring, in NumPy (symmetrised)."""
+    out = []
+    for i, A in enumerate(np.asarray(matrices, dtype=float)):
+        if method == "qs":
+            Pm = P[0]
+            M = np.block([[rate * Pm, A.T @ Pm], [Pm @ A, rate * Pm]])
+        elif method == "pdlf":
+            Pi = P[i]
+            M = np.block([[rate * Pi, A @ G], [G.T @ A.T, rate * (G + G.T - Pi)]])
+        else:
+            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+        out.append(0.5 * (M + M.T))
+    return out
+
+
+def recheck(method: str, mset: MatrixSet, rate: float, P, G=None) -> np.ndarray:
+    """NumPy re-check: per node ``λ_min(M_i) - δ_i · ‖G‖₂`` (QS: ``‖P‖₂``); a proof needs all ``>= CHECK_TOL``."""
+    norm = float(np.linalg.norm(P[0] if method == "qs" else G, 2))
+    blocks = lmi_blocks(method, mset.matrices, rate, P, G)
+    lam = np.array([np.linalg.eigvalsh(M)[0] for M in blocks])
+    return lam - mset.node_delta * norm
+
+
+class _Compiled:
+    """A parametrised cvxpy problem for N nodes of size n (DPP: re-solves without re-compiling)."""
+
+    def __init__(self, method: str, N: int, n: int):
+        self.method = method
+        self.rate = cp.Parameter(nonneg=True, name="rate")
+        self.A = [cp.Parameter((n, n), name=f"A{i}") for i in range(N)]
+        self.delta = [cp.Parameter(nonneg=True, name=f"delta{i}") for i in range(N)]
+        self.t = cp.Variable(name="t")
+        I2 = np.eye(2 * n)
+        cons = [self.t <= 1.0]
+        if method == "qs":
+            self.P = [cp.Variable((n, n), symmetric=True, name="P")]
+            self.G = None
+            P = self.P[0]
+            cons.append(P << np.eye(n))
+            for A, d in zip(self.A, self.delta):
+                M = cp.bmat([[self.rate * P, A.T @ P], [P @ A, self.rate * P]])
+                cons.append(0.5 * (M + M.T) >> (d + self.t) * I2)
+        elif method == "pdlf":
+            self.P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
+            self.G = cp.Variable((n, n), name="G")
+            G = self.G
+            In = np.eye(n)
+            Gn = cp.bmat([[In, G], [G.T, In]])
+            cons.append(0.5 * (Gn + Gn.T) >> 0)
+            for A, d, P in zip(self.A, self.delta, self.P):
+                M = cp.bmat([[self.rate * P, A @ G], [G.T @ A.T, self.rate * (G + G.T - P)]])
+                cons.append(0.5 * (M + M.T) >> (d + self.t) * I2)
+        else:
+            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+        self.problem = cp.Problem(cp.Maximize(self.t), cons)
+
+    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+        self.rate.value = float(rate)
+        for par, A in zip(self.A, mset.matrices):
+            par.value = np.array(A)
+        for par, d in zip(self.delta, mset.node_delta):
+            par.value = float(d)
+        return solve(self.problem)
+
+
+_CACHE: dict = {}
+
+
+def _compiled(method: str, N: int, n: int) -> _Compiled:
+    key = (method, N, n)
+    if key not in _CACHE:
+        if len(_CACHE) > 16:
+            _CACHE.clear()
+        _CACHE[key] = _Compiled(method, N, n)
+    return _CACHE[key]
+
+
+def _as_set(mset) -> MatrixSet:
+    return mset if isinstance(mset, MatrixSet) else MatrixSet(matrices=np.asarray(mset, dtype=float))
+
+
+def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEFAULT_MARGIN) -> LMIResult:
+    """Test the QS or PDLF LMI of the module docstring at one rate ρ.
+
+    Parameters
+    ----------
+    mset : MatrixSet or sequence of (n, n) arrays
+    rate : float
+        ρ > 0.
+    method : ``'qs'`` or ``'pdlf'``
+    margin : float
+        Required solver margin ``t``.
+
+    Returns
+    -------
+    LMIResult
+        ``feasible`` only if the status is ``'optimal'``, ``t >= margin`` and the NumPy re-check passes.
+    """
+    mset = _as_set(mset)
+    if method not in METHODS:
+        raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+    if not rate > 0:
+        raise ValueError(f"rate must be positive, got {rate!r}")
+    comp = _compiled(method, mset.size, mset.n)
+    rec = comp.run(mset, rate)
+    if not rec.accepted or comp.t.value is None:
+        return LMIResult(method, float(rate), False, rec, reason=f"solver status {rec.status!r} is not a proof")
+    t = float(comp.t.value)
+    P = tuple(_ro(0.5 * (p.value + p.value.T)) for p in comp.P)
+    G = None if comp.G is None else _ro(comp.G.value)
+    slack = _ro(recheck(method, mset, rate, P, G))
+    if t < margin:
+        return LMIResult(method, float(rate), False, rec, t, P, G, slack, reason=f"margin t = {t:.3g} < {margin:g}")
+    if slack.min() < CHECK_TOL:
+        i = int(np.argmin(slack))
+        return LMIResult(
+            method, float(rate), False, rec, t, P, G, slack,
+            reason=f"NumPy re-check failed at node {i}: λ_min - δ‖·‖ = {slack[i]:.3g} < {CHECK_TOL:g}",
+        )
+    return LMIResult(method, float(rate), True, rec, t, P, G, slack)
+
+
+def best_rate(
+    mset,
+    *,
+    method: str = "pdlf",
+    tol: float = 1e-5,
+    rate_max: float = 2.0,
+    margin: float = DEFAULT_MARGIN,
+) -> RateResult:
+    """Smallest certified rate ρ* by bisection (generalised eigenvalue problem, methods.md §2.1).
+
+    The bisection starts from the necessary bound ``max_i ρ(A_i)`` and stops when the bracket is below
+    ``tol``; the returned rate is the smallest one *proven* (status optimal and NumPy re-check).
+    """
+    mset = _as_set(mset)
+    lo = float(mset.spectral_radii().max())
+    recs: list[SolveRecord] = []
+
+    def test(r):
+        res = lyapunov_lmi(mset, r, method=method, margin=margin)
+        recs.append(res.record)
+        return res
+
+    best = test(rate_max)
+    if not best.feasible:
+        return _rate_result(method, None, max(lo, rate_max), None, recs)
+    hi = rate_max
+    lo = min(lo, hi)
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        res = test(mid)
+        if res.feasible:
+            hi, best = mid, res
+        else:
+            lo = mid
+    return _rate_result(method, hi, lo, best, recs)
+
+
+def _rate_result(method, rate, lower, res, recs) -> RateResult:
+    return RateResult(
+        method=method,
+        rate=rate,
+        lower=float(lower),
+        result=res,
+        n_solves=len(recs),
+        compile_time=float(sum(r.compile_time for r in recs)),
+        solve_time=float(sum(r.solve_time for r in recs)),
+        total_time=float(sum(r.total_time for r in recs)),
+        statuses=tuple(sorted({r.status for r in recs})),
+    )
+
+
+def parameter_margin(
+    set_of_gamma: Callable[[float], MatrixSet],
+    *,
+    rate: float = 1.0,
+    method: str = "pdlf",
+    gamma_max: float = 4.0,
+    tol: float = 1e-2,
+    margin: float = DEFAULT_MARGIN,
+) -> MarginResult:
+    """Parameter margin γ*: the largest scaling γ of the set about its nominal point that stays certified.
+
+    Parameters
+    ----------
+    set_of_gamma : callable
+        ``γ -> MatrixSet`` for the box scaled by γ about the nominal point (γ = 1: the given box).
+        It may raise :class:`~studio.errors.InfeasibleError` for a γ whose set cannot be built (e.g. a
+        mass range reaching zero); that γ counts as not certified.
+    rate : float
+        The rate to certify (1 = plain stability).
+    gamma_max : float
+        Upper end of the search; ``capped`` is set if γ = gamma_max is certified.
+    tol : float
+        Relative bracket width at which the bisection stops.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    n_solves = 0
+
+    def test(g):
+        nonlocal n_solves
+        try:
+            ms = set_of_gamma(g)
+        except InfeasibleError:
+            return None, None
+        n_solves += 1
+        return lyapunov_lmi(ms, rate, method=method, margin=margin), ms
+
+    res, ms = test(gamma_max)
+    if res is not None and res.feasible:
+        return MarginResult(gamma_max, None, rate, method, True, res, ms, n_solves, time.perf_counter() - t0)
+    lo, hi = 0.0, gamma_max
+    best = best_set = None
+    g = min(1.0, gamma_max / 2)
+    # find a certified γ first (γ = 1, then halving), then bisect
+    while g > tol * gamma_max:
+        res, ms = test(g)
+        if res is not None and res.feasible:
+            lo, best, best_set = g, res, ms
+            break
+        hi = g
+        g /= 2
+    if best is None:
+        return MarginResult(None, hi, rate, method, False, None, None, n_solves, time.perf_counter() - t0)
+    while hi - lo > tol * max(lo, 1e-12):
+        mid = 0.5 * (lo + hi)
+        res, ms = test(mid)
+        if res is not None and res.feasible:
+            lo, best, best_set = mid, res, ms
+        else:
+            hi = mid
+    return MarginResult(lo, hi, rate, method, False, best, best_set, n_solves, time.perf_counter() - t0)

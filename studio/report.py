@@ -1,0 +1,175 @@
+"""Stage *report*: results.json, figures (PNG) and the printed VAF table.
+
+Figures follow the paper's Figs 3-6: per controller, per output, target vs response and the error.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["results_dict", "write_results", "vaf_table", "plot_tracking", "versions", "LABELS"]
+
+LABELS = {
+    "ff": "feed-forward only",
+    "smc": "direct linear SMC (19)",
+    "smc_de": "SMC + disturbance estimator (22)",
+    "smc_seo": "SMC + state-error observer (23)-(24)",
+}
+
+
+def versions() -> dict:
+    """Package versions for provenance (architecture.md rule 8)."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("studio", "numpy", "scipy", "casadi", "control", "slycot", "cvxpy", "clarabel", "matplotlib"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _zeros_list(z) -> list:
+    return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z).ravel()]
+
+
+def results_dict(res) -> dict:
+    """The JSON report of one :func:`studio.pipeline.run` (schema in issue 2 / README)."""
+    d = res.design
+    ctrls = {}
+    for kind, met in res.metrics.items():
+        entry = dict(met)
+        entry["label"] = LABELS.get(kind, kind)
+        entry["lti"] = d.controllers[kind].as_dict() if kind in d.controllers else {}
+        ctrls[kind] = entry
+    L = next((c.L for c in d.controllers.values() if c.L is not None), None)
+    surface = d.surface
+    return {
+        "problem": res.problem.name,
+        "description": res.problem.description,
+        "outputs": list(res.problem.outputs),
+        "ts": res.problem.ts,
+        "target": dict(res.target.info) | {"rms": np.sqrt(np.mean(np.asarray(res.target.r) ** 2, axis=0)).tolist()},
+        "controllers": ctrls,
+        "design": {
+            "S": np.asarray(surface.S).tolist(),
+            "M": np.asarray(surface.M).tolist(),
+            "Phi": np.asarray(d.Phi).tolist(),
+            "L": np.asarray(L).tolist() if L is not None else [],
+            "surface": {"how": surface.how, "radius": surface.radius},
+            "invariant_zeros": _zeros_list(surface.fixed),
+            "near_fixed_sliding_eigenvalues": _zeros_list(surface.near_fixed),
+            "movable_sliding_eigenvalues": _zeros_list(surface.movable),
+            "sliding_eigenvalues": _zeros_list(surface.eigenvalues),
+            "canonical_sizes": {"x0": d.canonical.sizes[0], "x1": d.canonical.sizes[1],
+                                "y1": d.canonical.sizes[2], "y2": d.canonical.sizes[3]},
+            "rank_tol": d.canonical.tol,
+        },
+        "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
+        "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
+                       "box": {k: list(v) for k, v in res.problem.box.items()}},
+        "paper_vaf": _paper_vaf(),
+        "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
+                       "problem_sha256": res.problem.file_hash, "versions": versions()},
+    }
+
+
+def _paper_vaf():
+    from .pipeline import PAPER_VAF
+
+    return {k: list(v) for k, v in PAPER_VAF.items()}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, complex):
+        return [x.real, x.imag]
+    return x
+
+
+def vaf_table(res, *, paper: bool = True) -> str:
+    """A text table of VAF per output beside the paper's (when the outputs are the paper's two)."""
+    from .pipeline import PAPER_VAF
+
+    outs = list(res.problem.outputs)
+    show_paper = paper and len(outs) == 2
+    head = f"{'controller':40s}" + "".join(f"{'VAF ' + o:>24s}" for o in outs)
+    if show_paper:
+        head += f"{'paper ' + outs[0][:10]:>20s}{'paper ' + outs[1][:10]:>20s}"
+    head += f"{'rho(system)':>13s}"
+    lines = [head, "-" * len(head)]
+    for kind, met in res.metrics.items():
+        row = f"{LABELS.get(kind, kind):40s}" + "".join(f"{v:24.3f}" for v in met["vaf"])
+        if show_paper:
+            pv = PAPER_VAF.get(kind, (float("nan"),) * 2)
+            row += f"{pv[0]:20.1f}{pv[1]:20.1f}"
+        row += f"{met['spectral_radius']:13.6f}"
+        lines.append(row)
+    if show_paper:
+        lines.append("(paper: measured road target; here: " + _target_words(res.target.info) + ")")
+    return "\n".join(lines)
+
+
+def _target_words(info) -> str:
+    if info.get("source") == "iso8608":
+        return (f"ISO 8608 class {info['road_class']} road at {info['speed']} m/s, {info['length']} s, seed "
+                f"{info['seed']}, driven through the system")
+    return f"target file {info.get('file')}"
+
+
+def plot_tracking(res, kind, path) -> None:
+    """Target vs response and error per output for one controller (paper Figs 3-6)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sim = res.simulations[kind]
+    t = np.asarray(res.target.t)
+    r = np.asarray(res.target.r)
+    p = r.shape[1]
+    fig, axes = plt.subplots(p, 2, figsize=(12, 2.8 * p), squeeze=False, sharex=True)
+    for j, name in enumerate(res.problem.outputs):
+        ax = axes[j, 0]
+        ax.plot(t, r[:, j], "k", lw=0.8, label="target r")
+        ax.plot(t, sim.y[:, j], "C1", lw=0.6, label="response y")
+        ax.set_ylabel(name)
+        ax.legend(loc="upper right", fontsize=8)
+        ax2 = axes[j, 1]
+        ax2.plot(t, sim.y[:, j] - r[:, j], "C3", lw=0.6)
+        ax2.set_ylabel(f"error {name}")
+        vafj = res.metrics[kind]["vaf"][j]
+        ax2.set_title(f"VAF {vafj:.2f} %", fontsize=9)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_results(res, out_dir) -> dict:
+    """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d = results_dict(res)
+    figs = {}
+    for kind in res.simulations:
+        fp = out / f"tracking_{kind}.png"
+        plot_tracking(res, kind, fp)
+        figs[kind] = fp.name
+    d["figures"] = figs
+    (out / "results.json").write_text(json.dumps(d, indent=2, allow_nan=True))
+    return d

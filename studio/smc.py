@@ -1,0 +1,451 @@
+"""Stage *design*: sliding surface, reaching law and the three output-based sliding-mode controllers.
+
+Every controller of the paper is linear (methods.md §1.3) and is returned as ONE discrete LTI object
+:class:`Controller` from ``e_y = y - r`` (p channels) to ``u_fb`` (m channels)::
+
+    xc[k+1] = Ak xc[k] + Bk e_y[k],      u_fb[k] = Ck xc[k] + Dk e_y[k]
+
+- ``"smc"``: direct linear law (19), static (no state);
+- ``"smc_de"``: with disturbance estimator (21)-(22), state ``[d[k-1]; σ[k-1]]`` (2m);
+- ``"smc_seo"``: with reduced-order state-error observer (23)-(24), state ``w = ξ̂ + Lσ`` (n - p).
+
+All are built from the nominal design model in the M–S coordinates ``z = T_z e_x = [e_x0; e_x1; e_y1; σ]``
+(methods.md §1.2), where the input matrix is ``[0; 0; 0; I_m]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.optimize as so
+
+from .discretize import readonly
+from .errors import DesignError, DimensionError, StructureError, check_shape
+from .structure import CanonicalForm, invariant_zeros
+
+__all__ = [
+    "Surface",
+    "Controller",
+    "sigma_coordinates",
+    "surface_from_M",
+    "surface_from_S",
+    "design_surface",
+    "observer_gain",
+    "direct_controller",
+    "estimator_controller",
+    "observer_controller",
+    "build_controller",
+    "CONTROLLER_KINDS",
+]
+
+CONTROLLER_KINDS = ("smc", "smc_de", "smc_seo")
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Sliding surface ``σ = S e_y`` with ``S C B = I_m`` (paper (6), (12); methods.md §1.2).
+
+    Attributes
+    ----------
+    S : (m, p) array
+    M : (m, p-m) array, ``M = S2⁻¹ S1``
+    eigenvalues : complex array
+        All sliding eigenvalues: ``λ(A11) ∪ λ(Ã - B̃ M C̃)``.
+    fixed : complex array
+        ``λ(A11)``: the invariant zeros, which no surface can move.
+    near_fixed : complex array
+        Eigenvalues of ``Ã - B̃ M C̃`` that M can barely move (they sit on a zero of the reduced triple,
+        e.g. ``exp(-Ts c_c/d_c)`` of the quarter car).
+    movable : complex array
+        The remaining sliding eigenvalues, the ones a choice of M places.
+    how : str
+        ``"disk"`` (designed for a radius) or ``"given"`` (S from the user, normalised to S C B = I).
+    radius : float or None
+        Requested radius for ``"disk"``.
+    """
+
+    S: np.ndarray
+    M: np.ndarray
+    eigenvalues: np.ndarray
+    fixed: np.ndarray
+    near_fixed: np.ndarray
+    movable: np.ndarray
+    how: str
+    radius: float | None = None
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A discrete LTI controller ``e_y -> u_fb`` and the design data it was made from.
+
+    Attributes
+    ----------
+    kind : {"smc", "smc_de", "smc_seo"}
+    Ak (nc, nc), Bk (nc, p), Ck (m, nc), Dk (m, p) : arrays
+    Ts : float
+    S : (m, p) array, Phi : (m, m) array, L : (n-p, m) array or None
+    T_z : (n, n) array
+        ``z = T_z e_x`` of the nominal model (M–S coordinates), for the certificate and tests.
+    """
+
+    kind: str
+    Ak: np.ndarray
+    Bk: np.ndarray
+    Ck: np.ndarray
+    Dk: np.ndarray
+    Ts: float
+    S: np.ndarray
+    Phi: np.ndarray
+    L: np.ndarray | None = None
+    T_z: np.ndarray | None = None
+    notes: tuple = field(default_factory=tuple)
+
+    def __post_init__(self):
+        Ak, Bk, Ck, Dk = (readonly(getattr(self, k)) for k in ("Ak", "Bk", "Ck", "Dk"))
+        m, p = Dk.shape
+        nc = Ak.shape[0]
+        check_shape("Ak", Ak, (nc, nc))
+        check_shape("Bk", Bk, (nc, p))
+        check_shape("Ck", Ck, (m, nc))
+        for k, v in (("Ak", Ak), ("Bk", Bk), ("Ck", Ck), ("Dk", Dk)):
+            object.__setattr__(self, k, v)
+
+    @property
+    def nc(self) -> int:
+        return self.Ak.shape[0]
+
+    def as_dict(self) -> dict:
+        """``{"A", "B", "C", "D"}`` as nested lists (results.json "lti")."""
+        return {k: np.asarray(v).tolist() for k, v in zip("ABCD", (self.Ak, self.Bk, self.Ck, self.Dk))}
+
+
+# ----------------------------------------------------------------------------------------------- surface
+
+
+def _sliding_parts(cf: CanonicalForm, M):
+    At, Bt, Ct = cf.reduced_triple()
+    As = At - Bt @ M @ Ct
+    return As, At, Bt, Ct
+
+
+def _classify(cf: CanonicalForm, M, red_zeros):
+    """Split λ(Ã - B̃MC̃) into near-fixed (on a reduced-triple zero, insensitive to M) and movable."""
+    As, At, Bt, Ct = _sliding_parts(cf, M)
+    if As.size == 0:
+        return np.zeros(0, complex), np.zeros(0, complex)
+    lam, W, V = sla.eig(As, left=True, right=True)
+    sens = np.array(
+        [
+            np.linalg.norm(W[:, i].conj() @ Bt) * np.linalg.norm(Ct @ V[:, i]) / max(abs(W[:, i].conj() @ V[:, i]), 1e-300)
+            for i in range(len(lam))
+        ]
+    )
+    ref = max(float(np.max(sens)), 1e-300)
+    near = np.zeros(len(lam), bool)
+    for i, l in enumerate(lam):
+        close = red_zeros.size and np.min(np.abs(red_zeros - l)) < 1e-3 * max(1.0, abs(l))
+        near[i] = bool(close) and sens[i] < 1e-2 * ref
+    return lam[near], lam[~near]
+
+
+def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None) -> Surface:
+    """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
+    r, n1, q, m = cf.sizes
+    M = np.asarray(M, dtype=float).reshape(m, q)
+    S = np.linalg.solve(cf.B2, np.hstack([M, np.eye(m)])) @ cf.T.T
+    As, At, Bt, Ct = _sliding_parts(cf, M)
+    red_zeros = invariant_zeros(At, Bt, Ct) if As.size and q else np.zeros(0, complex)
+    near, movable = _classify(cf, M, red_zeros)
+    sl = np.linalg.eigvals(As) if As.size else np.zeros(0, complex)
+    return Surface(
+        S=readonly(S),
+        M=readonly(M),
+        eigenvalues=readonly(np.concatenate([np.asarray(cf.zeros), sl]), complex),
+        fixed=readonly(cf.zeros, complex),
+        near_fixed=readonly(near, complex),
+        movable=readonly(movable, complex),
+        how=how,
+        radius=radius,
+    )
+
+
+def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
+    """Surface from a user-given S (e.g. the paper's ``[0.123, 0.00058]``), normalised to ``S C B = I``.
+
+    The normalisation ``S ← (S C B)⁻¹ S`` leaves the surface ``σ = 0`` and the sliding dynamics unchanged
+    and puts the M–S coordinates in the form where the input matrix is ``I_m`` (paper.md, note on (22)).
+    """
+    m, p = cf.m, cf.p
+    S = np.atleast_2d(np.asarray(S, dtype=float))
+    if S.shape != (m, p):
+        raise DimensionError(f"controller.S has shape {S.shape}, expected (m, p) = ({m}, {p})")
+    SCB = S @ np.asarray(C) @ np.asarray(B)
+    if np.linalg.svd(SCB, compute_uv=False)[-1] < 1e-12 * max(1.0, np.linalg.norm(S)):
+        raise StructureError(
+            "the given S makes S C B singular, so σ does not respond to the drive; choose S with S C B invertible"
+        )
+    Sn = np.linalg.solve(SCB, S)
+    ST = Sn @ cf.T
+    q = p - m
+    S1, S2 = ST[:, :q], ST[:, q:]
+    M = np.linalg.solve(S2, S1)
+    surf = surface_from_M(cf, M, how="given")
+    return surf
+
+
+def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surface:
+    """Choose M so that the sliding eigenvalues M can move lie in the disk ``|z| <= radius``.
+
+    The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on a zero of the
+    reduced triple, with an eigenvalue sensitivity ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are
+    reported separately and excluded. Choosing M is a static-output-feedback problem (methods.md §1.2):
+    the largest movable modulus is minimised by Nelder–Mead from several starts (non-smooth spectral
+    abscissa search, methods.md §2.6), then M is scaled back along the ray from 0 to the smallest gain
+    that still meets the radius (least feedback on the surface).
+
+    Raises
+    ------
+    DesignError
+        If no M found puts the movable eigenvalues inside the disk (states the best radius reached).
+    """
+    r, n1, q, m = cf.sizes
+    if not (0.0 <= radius < 1.0):
+        raise DesignError(f"controller.surface.radius must lie in [0, 1), got {radius}")
+    if n1 + q == 0:
+        return surface_from_M(cf, np.zeros((m, 0)), how="disk", radius=radius)
+    At, Bt, Ct = cf.reduced_triple()
+    red_zeros = invariant_zeros(At, Bt, Ct) if q else np.zeros(0, complex)
+    near0, _ = _classify(cf, np.zeros((m, q)), red_zeros)
+    k_near = len(near0)
+
+    def movable_radius(vecM):
+        As = At - Bt @ vecM.reshape(m, q) @ Ct
+        lam = np.linalg.eigvals(As)
+        if k_near:
+            # exclude the k eigenvalues closest to the near-fixed locations
+            d = np.min(np.abs(lam[:, None] - near0[None, :]), axis=1)
+            lam = lam[np.argsort(d)[k_near:]]
+        return float(np.max(np.abs(lam))) if lam.size else 0.0
+
+    if q == 0:
+        M = np.zeros((m, 0))
+        surf = surface_from_M(cf, M, how="disk", radius=radius)
+        if surf.movable.size and np.max(np.abs(surf.movable)) > radius:
+            raise DesignError("p = m: the surface has no freedom and its eigenvalues are outside the disk")
+        return surf
+    # scale of M: gains that move eigenvalues by O(1) in one step
+    scale = 1.0 / max(np.linalg.norm(Bt, 2) * np.linalg.norm(Ct, 2), 1e-12)
+    rng = np.random.default_rng(seed)
+    starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0)]
+    best = None
+    for x0 in starts:
+        res = so.minimize(movable_radius, x0, method="Nelder-Mead",
+                          options={"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 4000 * m * q})
+        if best is None or res.fun < best.fun:
+            best = res
+    if best.fun > radius:
+        raise DesignError(
+            f"no sliding surface found with the movable sliding eigenvalues inside |z| <= {radius}: the best "
+            f"found reaches {best.fun:.4f}. Increase controller.surface.radius to at least {best.fun:.3f}, "
+            f"or give S directly"
+        )
+    # least gain along the ray t * M_best that meets the radius (f(0) may exceed it)
+    Mb = best.x
+    if movable_radius(0 * Mb) <= radius:
+        t = 0.0
+    else:
+        lo, hi = 0.0, 1.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if movable_radius(mid * Mb) <= radius:
+                hi = mid
+            else:
+                lo = mid
+        t = hi
+    return surface_from_M(cf, (t * Mb).reshape(m, q), how="disk", radius=radius)
+
+
+# ------------------------------------------------------------------------------------------ coordinates
+
+
+@dataclass(frozen=True)
+class SigmaCoordinates:
+    """Nominal model in M–S coordinates ``z = T_z x = [x0; x1; y1; σ]`` (methods.md §1.2)."""
+
+    T_z: np.ndarray
+    Abar: np.ndarray
+    Bbar: np.ndarray
+    sizes: tuple
+
+    def block(self, i, j):
+        r, n1, q, m = self.sizes
+        c = np.cumsum([0, r, n1, q, m])
+        return self.Abar[c[i - 1] : c[i], c[j - 1] : c[j]]
+
+
+def sigma_coordinates(cf: CanonicalForm, S) -> SigmaCoordinates:
+    """``T_z = T_σ T_can`` with ``T_σ = [[I, 0, 0], [0, I, 0], [0, S1, S2]]``, ``[S1 S2] = S T``.
+
+    With ``S C B = I`` the input matrix becomes ``[0; 0; 0; I_m]`` (methods.md §1.2).
+    """
+    n, m, p = cf.n, cf.m, cf.p
+    ST = np.asarray(S) @ cf.T
+    Tsig = np.eye(n)
+    Tsig[n - m :, n - p :] = ST
+    T_z = Tsig @ cf.T_can
+    Tzi = np.linalg.inv(T_z)
+    A = cf.T_can_inv @ cf.A @ cf.T_can  # back to the original coordinates
+    B = cf.T_can_inv @ cf.B
+    return SigmaCoordinates(T_z=readonly(T_z), Abar=readonly(T_z @ A @ Tzi), Bbar=readonly(T_z @ B), sizes=cf.sizes)
+
+
+# ------------------------------------------------------------------------------------------ controllers
+
+
+def _phi(Phi, m):
+    Phi = np.atleast_2d(np.asarray(Phi, dtype=float))
+    if Phi.shape == (1, m) and m > 1:
+        Phi = np.diag(Phi.ravel())
+    if Phi.shape == (1, 1) and m > 1:
+        Phi = Phi[0, 0] * np.eye(m)
+    if Phi.shape != (m, m):
+        raise DimensionError(f"controller.Phi has shape {Phi.shape}, expected ({m}, {m}) or {m} diagonal entries")
+    rho = max(abs(np.linalg.eigvals(Phi)))
+    if rho >= 1:
+        raise DesignError(f"controller.Phi must be Schur (reaching law (17)); its spectral radius is {rho:.3f}")
+    return Phi
+
+
+def _direct_gain(sc: SigmaCoordinates, S, Phi, T):
+    """``F = (Φ - Ā44) S - Ā43 E1 Tᵀ`` of law (19) (methods.md §1.3)."""
+    r, n1, q, m = sc.sizes
+    E1T = T.T[:q, :]
+    return (Phi - sc.block(4, 4)) @ S - sc.block(4, 3) @ E1T
+
+
+def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts) -> Controller:
+    """Law (19): ``u_fb = (Φ - Ā44) σ - Ā43 e_y1`` as a static LTI controller ``u_fb = F e_y``."""
+    Phi = _phi(Phi, cf.m)
+    sc = sigma_coordinates(cf, surface.S)
+    F = _direct_gain(sc, surface.S, Phi, cf.T)
+    p, m = cf.p, cf.m
+    return Controller(kind="smc", Ak=np.zeros((0, 0)), Bk=np.zeros((0, p)), Ck=np.zeros((m, 0)), Dk=F, Ts=Ts,
+                      S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z)
+
+
+def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts) -> Controller:
+    """Laws (21)-(22): ``d[k] = d[k-1] + σ[k] - Φσ[k-1]``, ``u_fb = (Φ - Ā44)σ - Ā43 e_y1 - d[k]``.
+
+    Controller state ``[d[k-1]; σ[k-1]]``: ``Ak = [[I, -Φ], [0, 0]]``, ``Bk = [S; S]``, ``Ck = [-I, Φ]``,
+    ``Dk = F - S`` with F of law (19).
+    """
+    Phi = _phi(Phi, cf.m)
+    sc = sigma_coordinates(cf, surface.S)
+    F = _direct_gain(sc, surface.S, Phi, cf.T)
+    m = cf.m
+    I, Z = np.eye(m), np.zeros((m, m))
+    S = np.asarray(surface.S)
+    return Controller(kind="smc_de", Ak=np.block([[I, -Phi], [Z, Z]]), Bk=np.vstack([S, S]), Ck=np.hstack([-I, Phi]),
+                      Dk=F - S, Ts=Ts, S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z)
+
+
+def observer_blocks(cf: CanonicalForm, S):
+    """``(A_ξξ, A_ξm, A_σξ, C_m)`` of the reduced-order observer (methods.md §3.1; paper (23)-(24)).
+
+    ``ξ = [e_x0; e_x1]`` (n-p), measured ``y_m = [e_y1; σ] = C_m e_y``; ``A_ξξ = [[Ā11, Ā12], [0, Ā22]]``,
+    ``A_ξm = [[Ā13, Ā14], [Ā23, Ā24]]``, ``A_σξ = [Ā41 Ā42]``.
+    """
+    sc = sigma_coordinates(cf, S)
+    n, p, m = cf.n, cf.p, cf.m
+    q = p - m
+    A = sc.Abar
+    Axx = A[: n - p, : n - p]
+    Axm = A[: n - p, n - p :]
+    Asx = A[n - m :, : n - p]
+    Cm = np.vstack([cf.T.T[:q, :], np.asarray(S)])
+    return Axx, Axm, Asx, Cm, sc
+
+
+def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
+    """Gain L ((n-p) x m) placing ``λ(A_ξξ + L A_σξ)``, the observer error dynamics of (23)-(24).
+
+    With the correction ``-L(σ[k+1] - Φσ[k])`` of (24) and ``σ[k+1] - Φσ[k] = A_σξ ε[k]`` (ε = ξ - ξ̂),
+    the error obeys ``ε[k+1] = (A_ξξ + L A_σξ) ε[k]``; hence the sign (the paper's dead-beat L of the
+    quarter car has negative entries, as ours).
+
+    ``poles="deadbeat"`` (all at 0, the paper's choice) or an explicit list; or ``radius`` r: distinct
+    real poles spread over ``[0.5 r, r]`` (a disk-placed observer, less noise gain than dead-beat,
+    methods.md §3.2).
+    """
+    k, m = Axx.shape[0], Asx.shape[0]
+    if k == 0:
+        return np.zeros((0, m))
+    O = np.vstack([Asx @ np.linalg.matrix_power(Axx, i) for i in range(k)])
+    sv = np.linalg.svd(O, compute_uv=False)
+    if sv[-1] < 1e-10 * max(1.0, sv[0]):
+        raise StructureError(
+            f"(A_ξξ, A_σξ) is not observable (smallest singular value of its observability matrix {sv[-1]:.2e}): "
+            f"the state-error observer (23)-(24) cannot be placed; use the disturbance estimator controller"
+        )
+    if radius is not None:
+        if not (0 <= radius < 1):
+            raise DesignError(f"observer radius must lie in [0, 1), got {radius}")
+        target = np.linspace(0.5 * radius, radius, k) if k > 1 else np.array([radius])
+    elif poles is None or (isinstance(poles, str) and poles == "deadbeat"):
+        target = np.zeros(k)
+    else:
+        target = np.asarray(poles, dtype=complex).ravel()
+        if target.size != k:
+            raise DimensionError(f"observer poles: {target.size} given, the observer has order n - p = {k}")
+    if m == 1:
+        # Ackermann's formula on the dual pair (exact for repeated poles, e.g. dead-beat)
+        Ad, Bd = Axx.T, Asx.T
+        Ctr = np.hstack([np.linalg.matrix_power(Ad, i) @ Bd for i in range(k)])
+        coeffs = np.real(np.poly(target))
+        phiA = sum(c * np.linalg.matrix_power(Ad, k - i) for i, c in enumerate(coeffs))
+        e = np.zeros((1, k))
+        e[0, -1] = 1.0
+        K = e @ np.linalg.solve(Ctr, phiA)
+        return -K.T
+    if np.unique(np.round(target, 12)).size < target.size:
+        # repeated poles with m > 1: spread them slightly (place_poles needs distinct values)
+        target = target + np.linspace(0, 1e-3, target.size)
+    from scipy.signal import place_poles
+
+    res = place_poles(Axx.T, Asx.T, target)
+    return -res.gain_matrix.T
+
+
+def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None, poles=None, radius=None) -> Controller:
+    """Laws (23)-(24) with the reduced-order state-error observer, as an LTI controller of order n - p.
+
+    ``ξ̂[k+1] = A_ξξ ξ̂ + A_ξm y_m - L(σ[k+1] - Φσ[k])`` is made causal with ``w = ξ̂ + Lσ``::
+
+        w[k+1] = A_ξξ w + (A_ξm C_m - A_ξξ L S + L Φ S) e_y,   u_fb = -A_σξ w + (F + A_σξ L S) e_y
+    """
+    Phi = _phi(Phi, cf.m)
+    Axx, Axm, Asx, Cm, sc = observer_blocks(cf, surface.S)
+    if L is None:
+        L = observer_gain(Axx, Asx, poles=poles, radius=radius)
+    L = np.asarray(L, dtype=float).reshape(Axx.shape[0], cf.m)
+    S = np.asarray(surface.S)
+    F = _direct_gain(sc, S, Phi, cf.T)
+    Ak = Axx
+    Bk = Axm @ Cm - Axx @ L @ S + L @ Phi @ S
+    Ck = -Asx
+    Dk = F + Asx @ L @ S
+    return Controller(kind="smc_seo", Ak=Ak, Bk=Bk, Ck=Ck, Dk=Dk, Ts=Ts, S=surface.S, Phi=readonly(Phi),
+                      L=readonly(L), T_z=sc.T_z)
+
+
+def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **observer) -> Controller:
+    """Dispatch on ``kind`` in :data:`CONTROLLER_KINDS`."""
+    if kind == "smc":
+        return direct_controller(cf, surface, Phi, Ts=Ts)
+    if kind == "smc_de":
+        return estimator_controller(cf, surface, Phi, Ts=Ts)
+    if kind == "smc_seo":
+        return observer_controller(cf, surface, Phi, Ts=Ts, **observer)
+    raise DesignError(f"unknown controller kind {kind!r}; choose from {list(CONTROLLER_KINDS)}")

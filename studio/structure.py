@@ -1,0 +1,300 @@
+"""Stage *structure*: invariant zeros and the Edwards–Spurgeon output-feedback canonical form.
+
+The canonical form (methods.md §1.1; paper.md (7)-(8)) is reached by one similarity ``x_can = T_can x``
+with blocks ``(x0, x1, y1, y2)`` of sizes ``(r, n-p-r, p-m, m)``::
+
+    A = [[A11 A12 A13 A14],      B = [0; 0; 0; B2],      C = [0  T],  T orthogonal (p x p)
+         [ 0  A22 A23 A24],
+         [ 0  A32 A33 A34],
+         [A41 A42 A43 A44]]
+
+``λ(A11)`` are the invariant zeros of ``(A, B, C)`` (they are fixed modes of every sliding motion).
+Rank decisions (rank C, rank CB, the observability staircase that finds r) use one stated tolerance,
+recorded in the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from .discretize import readonly
+from .errors import DimensionError, StructureError, check_shape
+
+__all__ = [
+    "CanonicalForm",
+    "canonical_form",
+    "invariant_zeros",
+    "rosenbrock_singular_values",
+    "observability_staircase",
+    "default_tol",
+]
+
+
+def default_tol(*mats) -> float:
+    """Default absolute tolerance of rank decisions: ``1e-9 · max(1, max ‖M‖₂)``.
+
+    Chosen so that exact structural zeros (e.g. z = 1 of velocity/acceleration outputs, seen at ~1e-14)
+    count, while near-zeros such as ``exp(-Ts c_c/d_c)`` of the quarter car (seen at ~1e-5) do not.
+    """
+    scale = max([1.0] + [float(np.linalg.norm(M, 2)) for M in mats if np.size(M)])
+    return 1e-9 * scale
+
+
+def _check_abc(A, B, C):
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    n = A.shape[0] if A.ndim == 2 else -1
+    check_shape("A", A, (n, n))
+    check_shape("B", B, (n, None))
+    check_shape("C", C, (None, n))
+    return A, B, C
+
+
+def rosenbrock_singular_values(A, B, C, D=None, z=0.0) -> np.ndarray:
+    """Singular values of the Rosenbrock matrix ``[[A - zI, B], [C, D]]`` at a point z."""
+    A, B, C = _check_abc(A, B, C)
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    D = np.zeros((p, m)) if D is None else np.asarray(D, dtype=float)
+    R = np.block([[A - z * np.eye(n), B], [C, D]]).astype(complex)
+    return np.linalg.svd(R, compute_uv=False)
+
+
+def invariant_zeros(A, B, C, D=None, *, tol=None) -> np.ndarray:
+    """Invariant zeros of ``(A, B, C, D)``, square or not (finite values only), sorted by modulus.
+
+    Square systems: finite generalized eigenvalues of the Rosenbrock pencil
+    ``[[A, B], [C, D]] - z [[I, 0], [0, 0]]``. Non-square systems (p ≠ m): SLICOT AB08ND (via slycot),
+    which first reduces the pencil to a regular one; a zero is kept only if the Rosenbrock matrix really
+    loses rank there (smallest singular value below ``tol``).
+    """
+    A, B, C = _check_abc(A, B, C)
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    D = np.zeros((p, m)) if D is None else np.asarray(D, dtype=float)
+    check_shape("D", D, (p, m))
+    if p == m:
+        LHS = np.block([[A, B], [C, D]])
+        RHS = np.zeros((n + m, n + m))
+        RHS[:n, :n] = np.eye(n)
+        w = sla.eig(LHS, RHS, right=False, homogeneous_eigvals=True)
+        alpha, beta = w[0], w[1]
+        finite = np.abs(beta) > 1e-12 * np.maximum(1.0, np.abs(alpha))
+        z = alpha[finite] / beta[finite]
+    else:
+        import slycot  # SLICOT AB08ND: zeros of a non-square system (ecosystem.md)
+
+        out = slycot.ab08nd(n, m, p, A.copy(), B.copy(), C.copy(), D.copy(), equil="S")
+        nu = int(out[0])
+        Af, Bf = out[-2], out[-1]
+        if nu == 0:
+            z = np.zeros(0, complex)
+        else:
+            z = sla.eig(Af[:nu, :nu], Bf[:nu, :nu], right=False)
+            z = z[np.isfinite(z)]
+        if z.size:
+            tol_ = default_tol(np.block([[A, B], [C, D]])) * 1e3 if tol is None else tol
+            keep = [zz for zz in z if rosenbrock_singular_values(A, B, C, D, zz)[-1] < tol_]
+            z = np.array(keep, dtype=complex)
+    z = np.asarray(z, dtype=complex)
+    return z[np.argsort(np.abs(z), kind="stable")]
+
+
+def observability_staircase(A, C, *, tol) -> tuple[np.ndarray, int]:
+    """Orthogonal ``T_o`` putting ``(A, C)`` in observability staircase form, unobservable part first.
+
+    Returns ``(T_o, r)`` with ``T_o A T_oᵀ = [[Ao11, Ao12], [0, Ao22]]``, ``C T_oᵀ = [0, Co2]``,
+    ``Ao11`` (r x r) unobservable and ``(Ao22, Co2)`` observable (methods.md §1.1 step 4). Computed as the
+    controllability staircase of the dual pair ``(Aᵀ, Cᵀ)`` by successive SVDs (rank decisions with
+    ``tol``).
+    """
+    A = np.asarray(A, dtype=float)
+    C = np.asarray(C, dtype=float)
+    q = A.shape[0]
+    if q == 0:
+        return np.zeros((0, 0)), 0
+    if C.shape[0] == 0:
+        return np.eye(q), q
+    At = A.T.copy()
+    Z = np.eye(q)
+    Bblk = C.T.copy()  # (q, l)
+    k = 0  # coordinates found controllable (of the dual), stacked first
+    while k < q:
+        U, s, _ = np.linalg.svd(Bblk, full_matrices=True)
+        rho = int(np.sum(s > tol))
+        if rho == 0:
+            break
+        # rotate the remaining coordinates k: by U (U^T applied to rows, U to columns)
+        Zk = np.eye(q)
+        Zk[k:, k:] = U
+        At = Zk.T @ At @ Zk
+        Z = Z @ Zk
+        new_k = k + rho
+        Bblk = At[new_k:, k:new_k]
+        k = new_k
+    r = q - k
+    # In coordinates x' = Z^T x: (A^T) block upper-triangular, controllable first. Transpose and reorder so
+    # that the unobservable block of (A, C) comes first.
+    perm = np.r_[np.arange(k, q), np.arange(0, k)]
+    T_o = Z.T[perm, :]
+    return T_o, r
+
+
+@dataclass(frozen=True)
+class CanonicalForm:
+    """Edwards–Spurgeon output-feedback canonical form (methods.md §1.1).
+
+    Attributes
+    ----------
+    T_can : (n, n) array
+        ``x_can = T_can x``.
+    T_can_inv : (n, n) array
+    A, B, C : arrays
+        ``T_can A T_can⁻¹``, ``T_can B``, ``C T_can⁻¹ = [0 T]``.
+    T : (p, p) orthogonal array
+    B2 : (m, m) nonsingular array
+    sizes : tuple (r, n1, q, m)
+        Block sizes of ``(x0, x1, y1, y2)``; ``n1 = n - p - r``, ``q = p - m``.
+    zeros : complex array
+        ``λ(A11)``, the invariant zeros.
+    tol : float
+        Absolute tolerance used for every rank decision.
+    """
+
+    T_can: np.ndarray
+    T_can_inv: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    T: np.ndarray
+    B2: np.ndarray
+    sizes: tuple
+    zeros: np.ndarray
+    tol: float
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def r(self) -> int:
+        return self.sizes[0]
+
+    def slices(self) -> tuple[slice, slice, slice, slice]:
+        """Index slices of the blocks x0, x1, y1, y2."""
+        r, n1, q, m = self.sizes
+        c = np.cumsum([0, r, n1, q, m])
+        return tuple(slice(int(c[i]), int(c[i + 1])) for i in range(4))
+
+    def block(self, i: int, j: int) -> np.ndarray:
+        """Block ``A_ij`` (1-based, as in the paper: 1 = x0, 2 = x1, 3 = y1, 4 = y2)."""
+        s = self.slices()
+        return self.A[s[i - 1], s[j - 1]]
+
+    def reduced_triple(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(Ã, B̃, C̃)`` of the sliding-surface static-output-feedback problem (methods.md §1.2).
+
+        Sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃ M C̃)``, ``Ã = [[A22, A23], [A32, A33]]``,
+        ``B̃ = [A24; A34]``, ``C̃ = [0 I_{p-m}]``.
+        """
+        r, n1, q, m = self.sizes
+        At = np.block([[self.block(2, 2), self.block(2, 3)], [self.block(3, 2), self.block(3, 3)]])
+        Bt = np.vstack([self.block(2, 4), self.block(3, 4)])
+        Ct = np.hstack([np.zeros((q, n1)), np.eye(q)])
+        return At.reshape(n1 + q, n1 + q), Bt.reshape(n1 + q, m), Ct
+
+
+def canonical_form(A, B, C, *, tol=None) -> CanonicalForm:
+    """Bring ``(A, B, C)`` to the Edwards–Spurgeon canonical form (methods.md §1.1, steps 1-4).
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m), C : (p, n) arrays (discrete time; the method needs p ≥ m, rank C = p,
+        rank B = m and rank(CB) = m).
+    tol : float, optional
+        Absolute tolerance for rank decisions; default :func:`default_tol` of ``[A B; C 0]``.
+
+    Raises
+    ------
+    StructureError
+        If p < m, rank C < p, or rank(CB) < m (with what to do about it).
+    """
+    A, B, C = _check_abc(A, B, C)
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    tol = default_tol(np.block([[A, B], [C, np.zeros((p, m))]])) if tol is None else float(tol)
+    if p < m:
+        raise StructureError(
+            f"the plant has fewer outputs (p = {p}) than inputs (m = {m}); the sliding-mode method needs p >= m: "
+            f"add sensors or control fewer actuators"
+        )
+    if p > n:
+        raise StructureError(f"the plant has more outputs (p = {p}) than states (n = {n}); remove dependent outputs")
+    Uc, sc, Vct = np.linalg.svd(C)
+    rank_c = int(np.sum(sc > tol))
+    if rank_c < p:
+        raise StructureError(
+            f"rank C = {rank_c} < p = {p} (singular values {np.array2string(sc, precision=3)}): the outputs are "
+            f"linearly dependent; remove the redundant output(s)"
+        )
+    CB = C @ B
+    s_cb = np.linalg.svd(CB, compute_uv=False)
+    rank_cb = int(np.sum(s_cb > tol))
+    if rank_cb < m:
+        raise StructureError(
+            f"rank(CB) = {rank_cb} < m = {m} (singular values of CB: {np.array2string(s_cb, precision=3)}, "
+            f"tolerance {tol:.1e}): the method needs relative degree one from every input. Measure an output that "
+            f"responds to each input within one sample (e.g. a velocity or acceleration instead of a displacement), "
+            f"or shift the outputs"
+        )
+    # 1. output block
+    Nc = Vct[p:, :].T  # (n, n-p) orthonormal basis of ker C
+    Tc = np.vstack([Nc.T, C])
+    # 2. QR of CB, reversed columns: T_b^T CB = [0; B2]
+    Q, _ = np.linalg.qr(CB, mode="complete")
+    Tb = Q[:, ::-1]
+    T1 = sla.block_diag(np.eye(n - p), Tb.T) @ Tc
+    T1inv = np.linalg.inv(T1)
+    B1 = T1 @ B
+    B2 = B1[n - m :, :]
+    # 3. clear the unmeasured rows of B
+    Td = np.eye(n)
+    Td[: n - p, n - m :] = -B1[: n - p, :] @ np.linalg.inv(B2)
+    T2 = Td @ T1
+    A2 = T2 @ A @ np.linalg.inv(T2)
+    # 4. observability staircase of (A_111, A_121)
+    q = p - m
+    A111 = A2[: n - p, : n - p]
+    A121 = A2[n - p : n - p + q, : n - p]
+    To, r = observability_staircase(A111, A121, tol=tol)
+    T_can = sla.block_diag(To, np.eye(p)) @ T2
+    T_can_inv = np.linalg.inv(T_can)
+    Acan = T_can @ A @ T_can_inv
+    Bcan = T_can @ B
+    Ccan = C @ T_can_inv
+    T = Ccan[:, n - p :].copy()
+    sizes = (r, n - p - r, q, m)
+    s0 = slice(0, r)
+    zeros = np.linalg.eigvals(Acan[s0, s0]) if r else np.zeros(0, complex)
+    zeros = zeros[np.argsort(np.abs(zeros), kind="stable")]
+    return CanonicalForm(
+        T_can=readonly(T_can),
+        T_can_inv=readonly(T_can_inv),
+        A=readonly(Acan),
+        B=readonly(Bcan),
+        C=readonly(Ccan),
+        T=readonly(T),
+        B2=readonly(B2),
+        sizes=sizes,
+        zeros=readonly(zeros, complex),
+        tol=tol,
+    )
