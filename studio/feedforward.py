@@ -29,7 +29,7 @@ from studio.errors import DesignError, DimensionError, StructureError, TargetErr
 
 __all__ = ["Drive", "feedforward", "peak_gain", "METHODS"]
 
-METHODS = ("auto", "lq_tracking")
+METHODS = ("auto", "lq_tracking", "stable_inversion", "constrained_qp")
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -358,6 +358,7 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
             P = None
     except (np.linalg.LinAlgError, ValueError):
         P = None
+    extras = {"Az": Az, "Bz": Bz, "P": None, "pz": None}
     if P is None:
         u = _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0)
         info.update(algorithm="time-varying Riccati sweep (no stabilising stationary solution)")
@@ -369,20 +370,21 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
             pz = seq[::-1]  # p_1 .. p_N
             v = pz @ Hb.T  # H^-1 Bz' p_{k+1}, k = 0..N-1
             z = _lti_run(Fc, -Bz, v, z0)  # z_0 .. z_N
-            return z, v
+            return z, v, pz
 
-        z, v = sweep(np.zeros(nz))
+        z, v, _ = sweep(np.zeros(nz))
         Gamma = -_stein_sum(Fc, G, N)
         pN = np.linalg.solve(np.eye(nz) + P @ Gamma, -P @ z[N])
-        z, v = sweep(pN)
+        z, v, pz = sweep(pN)
         u = -(z[:N] @ K.T) - v
+        extras.update(P=P, pz=np.vstack([np.zeros((1, nz)), pz]), Fc=Fc)  # pz[k] = p_k, k = 1..N
         info.update(
             algorithm="stationary Riccati decoupling + terminal correction (exact finite horizon)",
             closed_loop_radius=rho,
             riccati_residual=dare_rel,
         )
     x = _lti_run(A, B, u, x0)  # the drive applied to the plant model itself
-    return u, x, info
+    return u, x, info, extras
 
 
 # --------------------------------------------------------------------------------------------------
@@ -534,6 +536,236 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
 
 
 # --------------------------------------------------------------------------------------------------
+# drive limits: windowed CasADi QP with preview and the unconstrained cost-to-go as terminal cost
+# --------------------------------------------------------------------------------------------------
+
+LIMIT_KEYS = ("displacement", "velocity", "acceleration")
+LIMIT_OPTIONS = ("qp_solver", "window", "preview")
+QP_SOLVERS = ("osqp", "qrqp", "proxqp", "daqp", "highs", "qpoases")
+
+
+def normalize_limits(limits, m, Ts):
+    """Validate a limits mapping; returns (bounds dict of (m,) arrays, options dict) or (None, {}).
+
+    Keys: ``displacement`` (|u_k| <= U), ``velocity`` (|u_k - u_{k-1}| / Ts <= V) and ``acceleration``
+    (|u_k - 2 u_{k-1} + u_{k-2}| / Ts^2 <= Acc), each a positive number or a list of m (``inf`` = none),
+    in the drive's units (u_{-1} = u_{-2} = 0: the rig starts at rest); options ``qp_solver``
+    (one of QP_SOLVERS, default "osqp"), ``window`` and ``preview`` (samples, default from the model's decay).
+    """
+    if limits is None:
+        return None, {}
+    if not isinstance(limits, Mapping):
+        raise DesignError(f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}")
+    unknown = sorted(set(limits) - set(LIMIT_KEYS) - set(LIMIT_OPTIONS))
+    if unknown:
+        raise DesignError(
+            f"unknown drive-limit key(s) {unknown}; allowed: {', '.join(LIMIT_KEYS + LIMIT_OPTIONS)}"
+        )
+    bounds = {}
+    for key in LIMIT_KEYS:
+        if key not in limits or limits[key] is None:
+            continue
+        v = np.asarray(limits[key], dtype=float).reshape(-1)
+        if v.size == 1:
+            v = np.repeat(v, m)
+        if v.shape != (m,):
+            raise DimensionError(f"limits[{key!r}] has {v.size} entries, expected 1 or {m} (one per drive channel)")
+        if np.any(np.isnan(v)) or np.any(v <= 0):
+            raise DesignError(f"limits[{key!r}] must be > 0 (use inf for no bound); got {v.tolist()}")
+        if np.all(np.isinf(v)):
+            continue
+        if key != "displacement" and not (Ts and Ts > 0):
+            raise DesignError(f"limits[{key!r}] needs the plant's sampling time Ts > 0")
+        bounds[key] = v
+    opts = {"qp_solver": "osqp"}
+    if "qp_solver" in limits:
+        if limits["qp_solver"] not in QP_SOLVERS:
+            raise DesignError(f"limits['qp_solver'] = {limits['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
+        opts["qp_solver"] = limits["qp_solver"]
+    for key in ("window", "preview"):
+        if key in limits and limits[key] is not None:
+            val = limits[key]
+            if not (isinstance(val, (int, np.integer)) and val >= (1 if key == "window" else 0)):
+                raise DesignError(f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}")
+            opts[key] = int(val)
+    return (bounds or None), opts
+
+
+def _bound_steps(bounds, Ts):
+    """Per-sample bounds on u, first and second differences (arrays (m,) or None)."""
+    U = bounds.get("displacement")
+    V = bounds["velocity"] * Ts if "velocity" in bounds else None
+    Acc = bounds["acceleration"] * Ts * Ts if "acceleration" in bounds else None
+    return U, V, Acc
+
+
+def limit_violation(u, bounds, Ts):
+    """Largest violation of each bound relative to the bound (0 when respected), per kind."""
+    U, V, Acc = _bound_steps(bounds, Ts)
+    m = u.shape[1]
+    up = np.vstack([np.zeros((2, m)), u])
+    out = {}
+    for key, val, b in (
+        ("displacement", u, U),
+        ("velocity", up[2:] - up[1:-1], V),
+        ("acceleration", up[2:] - 2 * up[1:-1] + up[:-2], Acc),
+    ):
+        if b is not None:
+            out[key] = float(np.max(np.maximum(np.abs(val) - b, 0.0) / b))
+    return out
+
+
+def _repair(u, U, V, Acc):
+    """Forward pass that moves each sample into the interval allowed by the bounds given the past.
+
+    Used only to remove solver round-off (violations of ~1e-9): the change is reported."""
+    u = np.array(u, float)
+    N, m = u.shape
+    for i in range(m):
+        lo_u = -U[i] if U is not None else -np.inf
+        hi_u = U[i] if U is not None else np.inf
+        v = V[i] if V is not None else np.inf
+        a = Acc[i] if Acc is not None else np.inf
+        p1 = p2 = 0.0
+        col = u[:, i].tolist()
+        for k in range(N):
+            lo = max(lo_u, p1 - v, 2 * p1 - p2 - a)
+            hi = min(hi_u, p1 + v, 2 * p1 - p2 + a)
+            c = col[k]
+            if lo <= hi:
+                c = lo if c < lo else (hi if c > hi else c)
+            col[k] = c
+            p2, p1 = p1, c
+        u[:, i] = col
+    return u
+
+
+def _window_function(A, B, C, Wh, lam, mu, P, L, terminal, U, V, Acc, solver):
+    """CasADi Opti('conic') QP of one window, as a Function
+    (x_init, u_prev, u_prev2, r_win (p, L), p_term, U0 (m, L), X0 (n, L+1)) -> (U, X)."""
+    import casadi as ca
+
+    n, m = B.shape
+    p = C.shape[0]
+    opti = ca.Opti("conic")
+    X = opti.variable(n, L + 1)
+    Uv = opti.variable(m, L)
+    x_init = opti.parameter(n)
+    u_prev = opti.parameter(m)
+    u_prev2 = opti.parameter(m)
+    r_win = opti.parameter(p, L)
+    nz = P.shape[0] if P is not None else n
+    p_term = opti.parameter(nz)
+    Ad, Bd, WC = ca.DM(A), ca.DM(B), ca.DM(Wh @ C)
+    opti.subject_to(X[:, 0] == x_init)
+    opti.subject_to(X[:, 1:] == ca.mtimes(Ad, X[:, :L]) + ca.mtimes(Bd, Uv))
+    E = ca.mtimes(WC, X[:, :L]) - ca.mtimes(ca.DM(Wh), r_win)
+    dU = ca.horzcat(Uv[:, 0] - u_prev, Uv[:, 1:] - Uv[:, :-1]) if L > 1 else Uv[:, 0] - u_prev
+    J = ca.sumsqr(E) + lam * ca.sumsqr(Uv) + mu * ca.sumsqr(dU)
+    if terminal and P is not None:
+        zL = ca.vertcat(X[:, L], Uv[:, L - 1]) if nz > n else X[:, L]
+        J = J + ca.bilin(ca.DM(P), zL, zL) + 2 * ca.dot(p_term, zL)
+    opti.minimize(J)
+
+    def rep(b):
+        return ca.repmat(ca.DM(b), 1, L)
+
+    if U is not None:
+        opti.subject_to(opti.bounded(-rep(U), Uv, rep(U)))
+    if V is not None:
+        opti.subject_to(opti.bounded(-rep(V), dU, rep(V)))
+    if Acc is not None:
+        up = ca.horzcat(u_prev2, u_prev, Uv)
+        ddU = up[:, 2:] - 2 * up[:, 1:-1] + up[:, :-2]
+        opti.subject_to(opti.bounded(-rep(Acc), ddU, rep(Acc)))
+    opts = {"error_on_fail": False}
+    if solver == "osqp":
+        opts["osqp"] = {
+            "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polish": True,
+            "polish_refine_iter": 10, "verbose": False,
+        }
+    elif solver == "qrqp":
+        opts.update(print_iter=False, print_header=False, print_info=False)
+    elif solver == "highs":
+        opts["highs"] = {"output_flag": False}
+    elif solver == "qpoases":
+        opts.update(printLevel="none", sparse=True)
+    opti.solver(solver, opts)
+    return opti.to_function(
+        "ff_window", [x_init, u_prev, u_prev2, r_win, p_term, Uv, X], [Uv, X]
+    )
+
+
+def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
+    """Windowed QP (methods.md §4.2 with bounds). ``unc`` = (u, x, info, extras) of the unconstrained optimum.
+
+    Each window of length ``window + preview`` is solved with the drive bounds and a terminal cost
+    ``z'P z + 2 p_k' z`` (stationary Riccati matrix and the exact unconstrained costate), so a window whose
+    bounds are inactive reproduces the exact unconstrained optimum; the first ``window`` samples are kept
+    and the next window starts from the resulting state. The preview is chosen from the model's decay
+    (samples until the slowest plant mode has decayed to 1e-6, clamped to [20, 4000])."""
+    N, p = r.shape
+    n, m = B.shape
+    u_unc, x_unc, _, extras = unc
+    P, pz = extras["P"], extras["pz"]
+    rho_A = float(max(abs(np.linalg.eigvals(A))))
+    rho = rho_A if rho_A < 1.0 else float(max(abs(np.linalg.eigvals(extras.get("Fc", A)))))
+    preview = opts.get("preview", int(min(4000, max(20, _decay_samples(rho, 1e-6)))))
+    window = opts.get("window", max(200, 2 * preview))
+    U, V, Acc = _bound_steps(bounds, Ts)
+    Wh = _sqrtm_psd(W)
+    solver = opts["qp_solver"]
+    fns = {}
+    u = np.empty((N, m))
+    x_cur = np.array(x0, float)
+    up1 = np.zeros(m)
+    up2 = np.zeros(m)
+    statuses = {}
+    k0 = 0
+    nwin = 0
+    nz = P.shape[0] if P is not None else n
+    while k0 < N:
+        L = min(window + preview, N - k0)
+        last = k0 + L == N
+        keep = L if last else window
+        key = (L, not last)
+        if key not in fns:
+            fns[key] = _window_function(A, B, C, Wh, lam, mu, P, L, not last, U, V, Acc, solver)
+        f = fns[key]
+        p_term = pz[k0 + L] if (not last and pz is not None) else np.zeros(nz)
+        X0 = x_unc[k0 : k0 + L + 1].T
+        Uw, Xw = f(x_cur, up1, up2, r[k0 : k0 + L].T, p_term, u_unc[k0 : k0 + L].T, X0)
+        stats = f.stats()
+        status = str(stats.get("return_status", "unknown"))
+        statuses[status] = statuses.get(status, 0) + 1
+        Uw = np.asarray(Uw, float).reshape(m, L)
+        Xw = np.asarray(Xw, float).reshape(n, L + 1)
+        if not np.all(np.isfinite(Uw)):
+            raise DesignError(f"the {solver} QP of window {nwin} (samples {k0}..{k0 + L}) failed: {status}")
+        u[k0 : k0 + keep] = Uw[:, :keep].T
+        x_cur = Xw[:, keep]
+        up1 = u[k0 + keep - 1]
+        up2 = u[k0 + keep - 2] if keep >= 2 else (u[k0 - 1] if k0 >= 1 else np.zeros(m))
+        k0 += keep
+        nwin += 1
+    viol_before = limit_violation(u, bounds, Ts)
+    u_fixed = _repair(u, U, V, Acc)
+    info = {
+        "algorithm": "windowed CasADi Opti('conic') QP, terminal cost = unconstrained cost-to-go",
+        "qp_solver": solver,
+        "solver_status": statuses,
+        "window": int(window),
+        "preview": int(preview),
+        "preview_from_decay_radius": rho,
+        "windows": int(nwin),
+        "terminal_cost": "stationary Riccati + exact costate" if P is not None else "none (no stationary solution)",
+        "violation_before_repair": viol_before,
+        "repair_max_change": float(np.abs(u_fixed - u).max()),
+    }
+    return u_fixed, info
+
+
+# --------------------------------------------------------------------------------------------------
 # zeros (report)
 # --------------------------------------------------------------------------------------------------
 
@@ -580,6 +812,37 @@ def _rms(x, axis=0):
 # --------------------------------------------------------------------------------------------------
 
 
+def _choose_method(method, A, B, C, bounds):
+    n, m = B.shape
+    p = C.shape[0]
+    if method != "auto":
+        return method, "requested"
+    if bounds:
+        return "constrained_qp", "drive limits given"
+    if p != m:
+        return "lq_tracking", f"non-square model (p = {p} > m = {m})" if p > m else f"p = {p} < m = {m}"
+    try:
+        d, Cs, Ds = vector_relative_degree(A, B, C)
+    except StructureError as exc:
+        return "lq_tracking", f"square inverse unavailable: {exc}"
+    if np.linalg.cond(Ds) > 1e12:
+        return "lq_tracking", "square model with singular decoupling matrix"
+    Ainv = (np.eye(n) - B @ np.linalg.solve(Ds, Cs)) @ A
+    a = np.abs(np.linalg.eigvals(Ainv))
+    if np.any(np.abs(a - 1.0) <= TOL_UNIT):
+        return "lq_tracking", "square model with zeros on the unit circle (no dichotomy): regularised optimum"
+    return "stable_inversion", "square model, zeros off the unit circle"
+
+
+def _stats(u, e, r, W, lam, mu):
+    m = u.shape[1]
+    du = np.diff(np.vstack([np.zeros((1, m)), u]), axis=0)
+    rr = _rms(r)
+    J = float(np.einsum("ki,ij,kj->", e, W, e) + lam * np.sum(u * u) + mu * np.sum(du * du))
+    rel = [float(a / b) if b > 0 else float(a) for a, b in zip(_rms(e), rr)]
+    return J, rel
+
+
 def feedforward(
     plant,
     r,
@@ -591,30 +854,35 @@ def feedforward(
     x0=None,
     limits: Mapping[str, Any] | None = None,
 ) -> Drive:
-    """Design the feed-forward drive that makes the model track ``r``.
+    """Design the feed-forward drive that makes the model track ``r`` (paper.md step 2; methods.md §4).
 
     Parameters
     ----------
     plant : object with A (n, n), B (n, m), C (p, n), optional D (must be 0) and Ts
         Discrete-time model, e.g. :class:`studio.discretize.DiscretePlant`.
     r : ndarray, shape (N, p)
-        Target output, sampled at the plant's Ts.
-    method : {"auto", "lq_tracking"}
-        ``"auto"`` picks ``"lq_tracking"``.
+        Target output, sampled at the plant's Ts, in the units of the model's outputs.
+    method : {"auto", "lq_tracking", "stable_inversion", "constrained_qp"}
+        ``"auto"``: ``"constrained_qp"`` if limits are given; else ``"stable_inversion"`` for a square
+        model whose zeros are off the unit circle; else ``"lq_tracking"`` (non-square models, or zeros on
+        the unit circle, where the regularised optimum is the remedy of methods.md §4.3 (b)).
     weights : None, (p,) or (p, p)
         Output weight W; default ``diag(1 / var(r_i))`` (a zero-variance channel gets a large weight).
     reg, reg_rate : float
         Dimensionless regularisation of drive and drive rate; ``lam = reg * g**2``, ``mu = reg_rate * g**2``
-        with ``g = peak_gain(A, B, W^(1/2) C)``.
+        with ``g = peak_gain(A, B, W^(1/2) C)``. "stable_inversion" uses no regularisation, except that
+        zeros on the unit circle are moved radially by ``eps = sqrt(reg)`` (methods.md §4.3 (c)).
     x0 : None or (n,)
         Initial model state (zeros by default).
     limits : None or mapping
-        Drive bounds (not yet supported by "lq_tracking").
+        Drive bounds, see :func:`normalize_limits` (keys displacement, velocity, acceleration, and the
+        options qp_solver, window, preview).
 
     Returns
     -------
     Drive
-        ``u_ff`` (N, m), ``x_d`` (N, n), ``y_d`` (N, p), method, report.
+        ``u_ff`` (N, m), ``x_d`` (N, n) with ``x_d[0] = x0``, ``y_d = x_d C'`` (the model simulated under
+        ``u_ff``: the residual in the report is measured, not assumed), method, report.
 
     Raises
     ------
@@ -630,18 +898,21 @@ def feedforward(
     if x0 is None:
         x0 = np.zeros(n)
     else:
-        x0 = np.asarray(x0, dtype=float).reshape(-1) if np.ndim(x0) == 1 else np.asarray(x0, dtype=float)
+        x0 = np.asarray(x0, dtype=float)
         if x0.shape != (n,):
             raise DimensionError(f"x0 has shape {np.shape(x0)}, expected ({n},)")
         if not np.all(np.isfinite(x0)):
             raise DimensionError("x0 contains NaN or inf")
     for name, val in (("reg", reg), ("reg_rate", reg_rate)):
-        if not (isinstance(val, (int, float, np.floating)) and np.isfinite(val) and val >= 0):
+        if isinstance(val, bool) or not (isinstance(val, (int, float, np.floating)) and np.isfinite(val) and val >= 0):
             raise DesignError(f"{name} must be a finite number >= 0; got {val!r}")
     if method not in METHODS:
         raise DesignError(f"unknown feed-forward method {method!r}; allowed: {', '.join(METHODS)}")
-    if limits:
-        raise DesignError("drive limits are not supported by the available methods yet")
+    bounds, qp_opts = normalize_limits(limits, m, Ts)
+    if bounds and method not in ("auto", "constrained_qp"):
+        raise DesignError(f"drive limits are handled by method 'constrained_qp' only, not {method!r}")
+    if method == "constrained_qp" and not bounds:
+        raise DesignError("method 'constrained_qp' needs limits (displacement, velocity and/or acceleration)")
     W, w_src = _weights(weights, r)
     Wh = _sqrtm_psd(W)
     g = peak_gain(A, B, Wh @ C)
@@ -649,17 +920,33 @@ def feedforward(
         raise StructureError("the model has zero gain from drive to weighted outputs; nothing can be tracked")
     lam = float(reg) * g * g
     mu = float(reg_rate) * g * g
-    chosen = "lq_tracking" if method == "auto" else method
+    chosen, why = _choose_method(method, A, B, C, bounds)
+    if chosen == "stable_inversion" and p != m:
+        raise DesignError(
+            f"method 'stable_inversion' needs a square model (p = m); this one has p = {p}, m = {m}: "
+            f"use method 'lq_tracking' (weighted optimal tracking)"
+        )
 
-    u, x, info = _lq_tracking(A, B, C, W, r, x0, lam, mu)
-    x_d = x[:N]
+    extra = {}
+    if chosen == "stable_inversion":
+        u, x_ref, info = _stable_inversion(A, B, C, r, x0, math.sqrt(reg))
+        lam_used = mu_used = 0.0
+    else:
+        unc = _lq_tracking(A, B, C, W, r, x0, lam, mu)
+        u, _, info, _ = unc
+        lam_used, mu_used = lam, mu
+        if chosen == "constrained_qp":
+            x_unc = unc[1][:N]
+            J0, rel0 = _stats(u, x_unc @ C.T - r, r, W, lam, mu)
+            u, info = _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, qp_opts, Ts, unc)
+            extra["unconstrained"] = {"cost": J0, "residual_relative": rel0}
+    x_d = _lti_run(A, B, u, x0)[:N]
     y_d = x_d @ C.T
     e = y_d - r
-    rr = _rms(r)
-    du = np.diff(np.vstack([np.zeros((1, m)), u]), axis=0)
-    J = float(np.einsum("ki,ij,kj->", e, W, e) + lam * np.sum(u * u) + mu * np.sum(du * du))
+    J, rel = _stats(u, e, r, W, lam_used, mu_used)
     report = {
         "method": chosen,
+        "method_reason": why,
         "N": int(N),
         "n": int(n),
         "m": int(m),
@@ -668,13 +955,13 @@ def feedforward(
         "weights": {"source": w_src, "W": W.tolist()},
         "reg": float(reg),
         "reg_rate": float(reg_rate),
-        "lam": lam,
-        "mu": mu,
+        "lam": lam_used,
+        "mu": mu_used,
         "peak_gain": g,
         "cost": J,
         "residual": {
             "rms": _rms(e).tolist(),
-            "relative": [float(a / b) if b > 0 else float(a) for a, b in zip(_rms(e), rr)],
+            "relative": rel,
             "max_abs": np.abs(e).max(axis=0).tolist(),
         },
         "drive": {
@@ -685,4 +972,29 @@ def feedforward(
         "zeros": _zeros_report(A, B, C),
         "solver": info,
     }
+    if bounds:
+        U, V, Acc = _bound_steps(bounds, Ts)
+        up = np.vstack([np.zeros((2, m)), u])
+        act = {}
+        for key, val, b in (
+            ("displacement", u, U),
+            ("velocity", up[2:] - up[1:-1], V),
+            ("acceleration", up[2:] - 2 * up[1:-1] + up[:-2], Acc),
+        ):
+            if b is not None:
+                act[key] = {
+                    "bound": (b / (Ts ** {"displacement": 0, "velocity": 1, "acceleration": 2}[key] if Ts else b)).tolist(),
+                    "active_samples": np.sum(np.abs(val) >= b * (1 - 1e-7), axis=0).astype(int).tolist(),
+                    "peak_fraction": (np.abs(val).max(axis=0) / b).tolist(),
+                }
+        J0 = extra["unconstrained"]["cost"]
+        report["limits"] = {
+            "active": act,
+            "violation": limit_violation(u, bounds, Ts),
+            "cost_unconstrained": J0,
+            "cost_constrained": J,
+            "cost_increase_relative": float((J - J0) / J0) if J0 > 0 else float(J - J0),
+            "residual_relative_unconstrained": extra["unconstrained"]["residual_relative"],
+            "residual_relative_constrained": rel,
+        }
     return Drive(u_ff=u, x_d=x_d, y_d=y_d, method=chosen, report=report)

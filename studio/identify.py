@@ -379,20 +379,41 @@ def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
     return x0
 
 
-def select_order(singular_values, *, max_order=None) -> int:
-    """Gap rule: the order k maximising ``sigma_k / sigma_{k+1}`` over ``1 <= k <= max_order``.
+def select_order(singular_values, *, max_order=None, gap=3.0) -> int:
+    """Gap rule: the order is the last index k whose ratio ``sigma_k / sigma_{k+1}`` is at least ``gap``.
 
-    Values below ``1e-14 sigma_1`` are treated as ``1e-14 sigma_1`` (rounding level), so that noise-free
-    data give the exact order and no spurious gap is found among rounding-level values.
+    Singular values below ``1e-12 sigma_1`` count as ``1e-12 sigma_1`` (rounding level), so noise-free
+    data give the exact order and rounding-level values make no gap. Between noise-level singular
+    values the ratios stay near 1; taking the *last* significant gap rather than the largest one keeps
+    weakly excited modes above the noise floor: on the quarter car (paper.md Table 1, system) with 2 %
+    sensor noise and 10 block rows the values are 335, 201, 67, 2.7, 0.18, 0.17, ...; the largest ratio is
+    at k = 3 (25), the last one above 3 at k = 4, the true order.
+
+    Parameters
+    ----------
+    singular_values : array_like, shape (K,), descending
+    max_order : int, optional
+        Largest order considered (default K - 1).
+    gap : float
+        Smallest ratio that counts as a gap (default 3).
+
+    Returns
+    -------
+    int
+        The order (at least 1).
     """
     sv = np.asarray(singular_values, dtype=float)
     if sv.ndim != 1 or sv.size < 2:
         raise IdentificationError(f"need at least two singular values to choose an order, got {sv.size}")
+    if not (np.isfinite(gap) and gap > 1):
+        raise IdentificationError(f"gap must be a ratio > 1, got {gap}")
     kmax = sv.size - 1 if max_order is None else int(min(max_order, sv.size - 1))
-    floor = 1e-14 * sv[0]
-    s = np.maximum(sv, floor)
+    s = np.maximum(sv, 1e-12 * sv[0])
     ratios = s[:kmax] / s[1 : kmax + 1]
-    return int(np.argmax(ratios)) + 1
+    big = np.flatnonzero(ratios >= gap)
+    if big.size == 0:
+        return int(np.argmax(ratios)) + 1
+    return int(big[-1]) + 1
 
 
 def _block_hankel(x, rows, cols):
@@ -414,8 +435,8 @@ def _lq(u, y, s):
     Up, Uf = Uh[: s * m], Uh[s * m :]
     Yp, Yf = Yh[: s * p], Yh[s * p :]
     Mt = np.vstack([Uf, Up, Yp, Yf]).T
-    R = sla.qr(Mt, mode="r", overwrite_a=True, check_finite=False)[0]
-    L = R[: Mt.shape[1]].T
+    R = np.linalg.qr(Mt, mode="r")
+    L = R.T
     return L, np.vstack([Up, Yp])
 
 
@@ -458,6 +479,7 @@ def identify(
     ts,
     order=None,
     max_order=None,
+    gap=3.0,
     horizon=None,
     method="moesp",
     feedthrough="auto",
@@ -480,9 +502,13 @@ def identify(
         State dimension; default from the singular values by the gap rule (:func:`select_order`).
     max_order : int, optional
         Largest order the gap rule may choose (default ``(s - 1) p``).
+    gap : float, optional
+        Threshold ratio of the gap rule (:func:`select_order`, default 3).
     horizon : int, optional
-        Block rows s of the Hankel matrices; default ``max(10, order + 1)``, at least
-        ``ceil(max_order / p) + 1``.
+        Block rows s of the Hankel matrices. Default 20 (shortened if the record is too short), at least
+        ``order + 1``. More block rows lower the variance for slow, lightly damped modes (quarter car,
+        2 % sensor noise, order 4: FRF error 4.5 % of the peak at s = 10, 0.7 % at s = 20, 0.06 % at
+        s = 30) at a cost growing like s^2.
     method : {"moesp", "n4sid"}
         PO-MOESP (default) or the N4SID state-sequence route (see the module docstring).
     feedthrough : {"auto", "estimate", "zero"}
@@ -520,7 +546,9 @@ def identify(
             raise IdentificationError(f"{name} must be a positive integer, got {val!r}")
     if horizon is None:
         need = max(order or 0, max_order or 0)
-        horizon = max(10, need + 1, -(-need // p) + 1)
+        horizon = max(20, need + 1, -(-need // p) + 1)
+        fit = (N + 1) // (2 + 4 * (m + p))  # largest s with N - 2 s + 1 >= 4 s (m + p) columns
+        horizon = max(min(horizon, fit), need + 1, 2)
     s = int(horizon)
     if s < 2:
         raise IdentificationError(f"horizon must be at least 2 block rows, got {s}")
@@ -565,7 +593,7 @@ def identify(
     L, Z = _lq(us, ys, s)
     Uo, sv = _moesp_AC(L, s, m, p, None)
     if order is None:
-        n = select_order(sv, max_order=kmax if max_order is None else min(max_order, kmax))
+        n = select_order(sv, max_order=kmax if max_order is None else min(max_order, kmax), gap=gap)
         how = "gap"
     else:
         n = int(order)
@@ -648,7 +676,7 @@ def _n4sid_ABCD(L, Z, u, y, s, n, *, with_D):
     return A, B, C, D
 
 
-def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True) -> Validation:
+def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_means=False) -> Validation:
     """Free-run validation on a record not used for identification.
 
     Parameters
@@ -660,6 +688,8 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True) -> Vali
         Segment length of the H1 estimate (:func:`studio.frf.estimate_frf`).
     fit_x0 : bool
         Fit the initial state by least squares (default) or start from zero.
+    remove_means : bool
+        Compare around the record means (use when the model was identified with ``remove_means=True``).
 
     Returns
     -------
@@ -670,14 +700,14 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True) -> Vali
     u, y = _check_pair(u, y)
     check_shape("u", u, (None, model.m))
     check_shape("y", y, (None, model.p))
-    u0 = u - u.mean(axis=0)
-    y_mean = y.mean(axis=0)
+    u0 = u - u.mean(axis=0) if remove_means else u
+    y_mean = y.mean(axis=0) if remove_means else np.zeros(y.shape[1])
     if fit_x0:
         x0 = fit_initial_state(model.A, model.B, model.C, model.D, u0, y - y_mean)
     else:
         x0 = np.zeros(model.n)
     yhat = simulate_lti(model.A, model.B, model.C, model.D, u0, x0=x0) + y_mean
-    est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg)
+    est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg, detrend=remove_means)
     return Validation(
         vaf=vaf(y, yhat),
         yhat=yhat,

@@ -37,6 +37,7 @@ __all__ = [
     "estimator_controller",
     "observer_controller",
     "build_controller",
+    "check_minimum_phase",
     "CONTROLLER_KINDS",
 ]
 
@@ -150,9 +151,28 @@ def _classify(cf: CanonicalForm, M, red_zeros):
     return lam[near], lam[~near]
 
 
+def check_minimum_phase(cf: CanonicalForm, *, tol: float = 1e-9) -> None:
+    """Raise :class:`StructureError` if an invariant zero lies outside the unit circle.
+
+    The zeros ``λ(A11)`` are fixed eigenvalues of every sliding motion (paper (10)-(11)), so an unstable
+    zero makes every surface unstable. Zeros on the unit circle (e.g. z = 1 from velocity/acceleration
+    outputs) are allowed: they give a marginal fixed mode, which the results report.
+    """
+    bad = [z for z in np.asarray(cf.zeros) if abs(z) > 1 + tol]
+    if bad:
+        zs = ", ".join(f"{complex(z):.4g}" for z in bad)
+        raise StructureError(
+            f"the plant is non-minimum phase: invariant zero(s) {zs} lie outside the unit circle, and they are "
+            f"fixed modes of every sliding surface, so the sliding-mode design would be unstable. Add sensors "
+            f"(with p > m the zeros generically disappear), move the sensor to the actuator (collocation), or "
+            f"sample more slowly if they are sampling zeros"
+        )
+
+
 def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None) -> Surface:
     """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
     r, n1, q, m = cf.sizes
+    check_minimum_phase(cf)
     M = np.asarray(M, dtype=float).reshape(m, q)
     S = np.linalg.solve(cf.B2, np.hstack([M, np.eye(m)])) @ cf.T.T
     As, At, Bt, Ct = _sliding_parts(cf, M)
@@ -211,6 +231,7 @@ def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surfac
         If no M found puts the movable eigenvalues inside the disk (states the best radius reached).
     """
     r, n1, q, m = cf.sizes
+    check_minimum_phase(cf)
     if not (0.0 <= radius < 1.0):
         raise DesignError(f"controller.surface.radius must lie in [0, 1), got {radius}")
     if n1 + q == 0:

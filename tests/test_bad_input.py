@@ -1,0 +1,125 @@
+"""Bad input gets a clear error of the StudioError family, never a wrong answer or a deep traceback."""
+
+import tomllib
+
+import numpy as np
+import pytest
+
+from conftest import PROBLEMS
+from studio.cli import main
+from studio.discretize import DiscretePlant
+from studio.errors import (
+    DimensionError,
+    ExpressionError,
+    ProblemError,
+    StructureError,
+    StudioError,
+    TargetError,
+)
+from studio.plant import parse_expression, plant_from_matrices
+from studio.problem import parse_problem
+from studio.signals import check_target, read_target_csv
+from studio.structure import canonical_form
+
+BASE = tomllib.loads((PROBLEMS / "quarter_car_paper.toml").read_text())
+
+
+def _edit(**changes):
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in BASE.items()}
+    data["parameters"] = {k: dict(v) for k, v in BASE["parameters"].items()}
+    for path, value in changes.items():
+        sec, _, key = path.partition("__")
+        if key:
+            if value is None:
+                data[sec].pop(key, None)
+            else:
+                data[sec][key] = value
+        else:
+            data[sec] = value
+    return data
+
+
+def _csv(tmp_path, text):
+    p = tmp_path / "t.csv"
+    p.write_text(text)
+    return p
+
+
+def _good_rows(n=100, ts=0.005):
+    return "".join(f"{k * ts},{np.sin(k / 7):.6f},{np.cos(k / 5):.6f}\n" for k in range(n))
+
+
+CASES = [
+    # (id, callable, exception, message pattern)
+    ("unknown top-level section", lambda tmp: parse_problem(_edit(controler={"x": 1})), ProblemError,
+     r"unknown key\(s\) \['controler'\].*allowed keys"),
+    ("unknown key in [plant]", lambda tmp: parse_problem(_edit(plant__sample_time=0.005)), ProblemError,
+     r"unknown key\(s\) \['sample_time'\] in \[plant\]; allowed keys: \[.*'ts'"),
+    ("missing ts", lambda tmp: parse_problem(_edit(plant__ts=None)), ProblemError, r"missing the required key 'ts'"),
+    ("negative ts", lambda tmp: parse_problem(_edit(plant__ts=-1.0)), ProblemError, "must be positive"),
+    ("ts as string", lambda tmp: parse_problem(_edit(plant__ts="5 ms")), ProblemError, r"\[plant\]\.ts must be"),
+    ("box without model value", lambda tmp: parse_problem(_edit(parameters__box={"m_c": [250.0, 300.0]})),
+     ProblemError, "must contain the model value"),
+    ("phi out of range", lambda tmp: parse_problem(_edit(controller__Phi=[1.2])), ProblemError, "0 <= phi < 1"),
+    ("surface with both radius and S",
+     lambda tmp: parse_problem(_edit(controller__surface={"radius": 0.3, "S": [[1.0, 0.0]]})), ProblemError,
+     "exactly one of"),
+    ("unknown controller", lambda tmp: parse_problem(_edit(controller__kinds=["pid"])), ProblemError, "pid"),
+    ("plant with two sources",
+     lambda tmp: parse_problem(_edit(plant__A=[[0]], plant__B=[[0]], plant__C=[[0]])), ProblemError,
+     "exactly one of"),
+    ("wrong shape: B rows", lambda tmp: DiscretePlant(A=np.eye(3), B=np.ones((2, 1)), C=np.ones((1, 3)), D=None, Ts=0.1),
+     DimensionError, r"B has shape \(2, 1\), expected \(3, any\)"),
+    ("wrong shape: C columns in expressions",
+     lambda tmp: plant_from_matrices(name="x", param_names=["k"], A=[[0, 1], ["-k", 0]], B=[[0], [1]],
+                                     C=[[1, 0, 0]], output_names=["y"]), DimensionError, r"plant\.C has shape"),
+    ("unknown name in expression", lambda tmp: parse_expression("-c_c/m_x", {}, where="plant.A[2][0]"),
+     ExpressionError, r"unknown name 'c_c'"),
+    ("no eval: attribute access", lambda tmp: parse_expression("__import__('os').getcwd()", {}), ExpressionError,
+     "not allowed"),
+    ("rank(CB) < m", lambda tmp: canonical_form(np.diag([0.5, 0.6]) + np.diag([1.0], 1), np.array([[0.0], [1.0]]),
+                                                  np.array([[1.0, 0.0]])), StructureError, r"rank\(CB\) = 0 < m = 1"),
+    ("NaN in target array", lambda tmp: check_target(np.array([[0.0, np.nan]] * 100), names=("a", "b")), TargetError,
+     "NaN"),
+    ("NaN in target CSV",
+     lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(50)
+                                      + "0.25,nan,1.0\n" + _good_rows(50).replace("0.", "1.", 1)),
+                                 output_names=("body_velocity", "body_acceleration"), ts=0.005), TargetError, "NaN"),
+    ("wrong Ts in CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(100, 0.01)),
+                                                   output_names=("body_velocity", "body_acceleration"), ts=0.005),
+     TargetError, r"differs from the problem's ts = 0\.005"),
+    ("missing column in CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,acc\n" + _good_rows(100)),
+                                                         output_names=("body_velocity", "body_acceleration"), ts=0.005),
+     TargetError, r"missing column\(s\) \['body_acceleration'\]"),
+    ("too-short CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(10)),
+                                                 output_names=("body_velocity", "body_acceleration"), ts=0.005),
+     TargetError, "at least 64"),
+    ("first column not t", lambda tmp: read_target_csv(_csv(tmp, "time,body_velocity,body_acceleration\n" + _good_rows(100)),
+                                                      output_names=("body_velocity", "body_acceleration"), ts=0.005),
+     TargetError, "first column must be 't'"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_table(tmp_path, case):
+    _, fn, exc, pattern = case
+    with pytest.raises(exc, match=pattern) as info:
+        fn(tmp_path)
+    assert isinstance(info.value, StudioError)
+
+
+def test_cli_reports_unknown_key_without_traceback(tmp_path, capsys):
+    text = (PROBLEMS / "quarter_car_paper.toml").read_text().replace("[target]", "[target]\nroad = 'bumpy'")
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    code = main(["run", str(p), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "unknown key(s) ['road'] in [target]" in err and "Traceback" not in err
+
+
+def test_cli_wrong_ts_target(tmp_path, capsys):
+    p = _csv(tmp_path, "t,body_velocity,body_acceleration\n" + _good_rows(200, 0.004))
+    code = main(["run", str(PROBLEMS / "quarter_car_paper.toml"), "--target", str(p), "--out", str(tmp_path / "o")])
+    assert code == 2
+    assert "differs from the problem's ts" in capsys.readouterr().err

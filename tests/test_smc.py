@@ -1,0 +1,179 @@
+"""The three controllers as LTI objects reproduce the paper's step-by-step laws (19), (21)-(22), (23)-(24)."""
+
+import numpy as np
+import pytest
+
+from conftest import random_system_with_zeros
+from studio.errors import DesignError, StructureError
+from studio.loop import closed_loop_matrix
+from studio.smc import (
+    build_controller,
+    design_surface,
+    observer_blocks,
+    sigma_coordinates,
+    surface_from_M,
+    surface_from_S,
+)
+from studio.structure import canonical_form
+
+PAPER_S = [[0.123, 0.00058]]
+
+
+def _setup(quarter_car_plants, *, S=None, radius=0.3):
+    model, system = quarter_car_plants
+    cf = canonical_form(model.A, model.B, model.C)
+    surf = surface_from_S(cf, S, model.C, model.B) if S is not None else design_surface(cf, radius=radius)
+    return model, system, cf, surf
+
+
+def _run_step_law(kind, plant, cf, surf, Phi, L, w, N):
+    """Closed loop with the law written step by step as in paper.md (the reference)."""
+    sc = sigma_coordinates(cf, surf.S)
+    r_, n1, q, m = cf.sizes
+    n, p = cf.n, cf.p
+    A43, A44 = sc.block(4, 3), sc.block(4, 4)
+    E1T = cf.T.T[:q, :]
+    S = np.asarray(surf.S)
+    x = np.zeros(n)
+    d_prev = np.zeros(m)
+    s_prev = np.zeros(m)
+    Axx, Axm, Asx, Cm, _ = observer_blocks(cf, S)
+    xi_hat = np.zeros(n - p)
+    us = []
+    for k in range(N):
+        e_y = plant.C @ x  # target 0: the error is the output
+        sigma = S @ e_y
+        e_y1 = E1T @ e_y
+        u = (Phi - A44) @ sigma - A43 @ e_y1  # (19)
+        if kind == "smc_de":
+            d = d_prev + sigma - Phi @ s_prev  # (21)
+            u = u - d  # (22)
+            d_prev, s_prev = d, sigma
+        if kind == "smc_seo":
+            if k == 0:
+                xi_hat = -L @ sigma  # the LTI object starts at rest, w = xi_hat + L sigma = 0
+            u = u - Asx @ xi_hat  # (23)
+        us.append(u)
+        x = plant.A @ x + plant.B @ u + w[k]
+        if kind == "smc_seo":
+            sigma_next = S @ (plant.C @ x)
+            y_m = np.concatenate([e_y1, sigma])
+            xi_hat = Axx @ xi_hat + Axm @ y_m - L @ (sigma_next - Phi @ sigma)  # (24)
+    return np.array(us)
+
+
+def _run_lti(ctrl, plant, w, N):
+    n = plant.n
+    x = np.zeros(n)
+    xc = np.zeros(ctrl.nc)
+    us = []
+    for k in range(N):
+        e_y = plant.C @ x
+        u = ctrl.Ck @ xc + ctrl.Dk @ e_y
+        xc = ctrl.Ak @ xc + ctrl.Bk @ e_y
+        us.append(u)
+        x = plant.A @ x + plant.B @ u + w[k]
+    return np.array(us)
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+@pytest.mark.parametrize("on", ["model", "system"])
+@pytest.mark.parametrize("phi", [0.0, 0.4])
+def test_lti_object_equals_step_law(quarter_car_plants, kind, on, phi):
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    plant = model if on == "model" else system
+    Phi = np.array([[phi]])
+    ctrl = build_controller(kind, cf, surf, Phi, Ts=model.Ts)
+    rng = np.random.default_rng(3)
+    N = 400
+    w = rng.standard_normal((N, 4)) * 1e-3  # disturbance F of (1)
+    u_lti = _run_lti(ctrl, plant, w, N)
+    u_ref = _run_step_law(kind, plant, cf, surf, Phi, ctrl.L, w, N)
+    assert np.max(np.abs(u_lti - u_ref)) <= 1e-9 * np.max(np.abs(u_ref))
+
+
+def test_surface_normalisation_and_sliding_matrix(quarter_car_plants):
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    S = np.asarray(surf.S)
+    assert np.allclose(S @ model.C @ model.B, np.eye(1), atol=1e-12)
+    # same surface as the paper's S: proportional rows
+    P0 = np.array(PAPER_S[0])
+    assert abs(S[0, 0] * P0[1] - S[0, 1] * P0[0]) < 1e-9 * np.linalg.norm(S) * np.linalg.norm(P0)
+    sc = sigma_coordinates(cf, S)
+    # input matrix in sigma coordinates is [0; 0; 0; I]
+    assert np.allclose(sc.Bbar, np.r_[np.zeros((3, 1)), np.eye(1)], atol=1e-10)
+    # second way: the top-left (n-m) block of Abar is the sliding matrix (methods.md §1.2)
+    lam = np.linalg.eigvals(sc.Abar[:3, :3])
+    assert np.allclose(np.sort_complex(lam), np.sort_complex(surf.eigenvalues), atol=1e-8)
+    assert np.allclose(surf.fixed, [1.0])
+    assert np.allclose(surf.near_fixed, [np.exp(-0.005 * 9000 / 1200)], atol=2e-3)
+    assert abs(surf.movable[0] - 0.3133) < 1e-3
+
+
+def test_design_surface_meets_radius(quarter_car_plants):
+    _, _, cf, surf = _setup(quarter_car_plants, radius=0.3)
+    assert np.max(np.abs(surf.movable)) <= 0.3 + 1e-9
+    assert np.max(np.abs(surf.movable)) >= 0.3 - 1e-6  # least gain: on the disk boundary
+    with pytest.raises(DesignError, match="radius"):
+        design_surface(cf, radius=1.5)
+
+
+def test_separation_with_observer_on_model(quarter_car_plants):
+    """With an exact model, λ(closed loop of (23)-(24)) = sliding ∪ λ(Φ) ∪ observer (methods.md §1.3)."""
+    model, _, cf, surf = _setup(quarter_car_plants, radius=0.3)
+    Phi = np.array([[0.2]])
+    ctrl = build_controller("smc_seo", cf, surf, Phi, Ts=model.Ts, radius=0.5)
+    Axx, _, Asx, _, _ = observer_blocks(cf, surf.S)
+    obs = np.linalg.eigvals(Axx + ctrl.L @ Asx)
+    assert np.allclose(np.sort(obs.real), [0.25, 0.5], atol=1e-8)
+    expected = np.concatenate([surf.eigenvalues, [0.2], obs])
+    got = np.linalg.eigvals(closed_loop_matrix(model.A, model.B, model.C, ctrl))
+    assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
+
+
+def test_deadbeat_observer_is_nilpotent(quarter_car_plants):
+    model, _, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    ctrl = build_controller("smc_seo", cf, surf, np.zeros((1, 1)), Ts=model.Ts)
+    Axx, _, Asx, _, _ = observer_blocks(cf, surf.S)
+    F = Axx + ctrl.L @ Asx
+    assert np.max(np.abs(np.linalg.matrix_power(F, 2))) < 1e-8 * np.max(np.abs(F))
+
+
+def test_estimator_identity(quarter_car_plants):
+    """(21)-(22): sigma[k+1] = Phi sigma[k] + omega[k] - omega[k-1] (methods.md §1.3)."""
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.3]])
+    ctrl = build_controller("smc_de", cf, surf, Phi, Ts=model.Ts)
+    smc = build_controller("smc", cf, surf, Phi, Ts=model.Ts)
+    sc = sigma_coordinates(cf, surf.S)
+    rng = np.random.default_rng(0)
+    N = 200
+    w = rng.standard_normal((N, 4)) * 1e-3
+    x = np.zeros(4)
+    xc = np.zeros(2)
+    S = np.asarray(surf.S)
+    sig, om = [], []
+    for k in range(N):
+        e = model.C @ x
+        u = ctrl.Ck @ xc + ctrl.Dk @ e
+        xc = ctrl.Ak @ xc + ctrl.Bk @ e
+        z = sc.T_z @ x
+        # omega = A41 e_x0 + A42 e_x1 + F_sigma: what law (19) leaves in sigma[k+1] - Phi sigma[k]
+        om.append(sc.Abar[3, :2] @ z[:2] + (sc.T_z @ w[k])[3])
+        sig.append(S @ e)
+        x = model.A @ x + model.B @ u + w[k]
+    sig, om = np.array(sig)[:, 0], np.array(om)
+    lhs = sig[2:]
+    rhs = 0.3 * sig[1:-1] + om[1:-1] - om[:-2]
+    assert np.max(np.abs(lhs - rhs)) < 1e-10 * np.max(np.abs(sig))
+    del smc
+
+
+def test_non_minimum_phase_is_refused():
+    rng = np.random.default_rng(1)
+    A, B, C = random_system_with_zeros(rng, n=5, m=1, p=2, zeros=[1.8])
+    cf = canonical_form(A, B, C)
+    with pytest.raises(StructureError, match="non-minimum phase"):
+        design_surface(cf, radius=0.5)
+    with pytest.raises(StructureError, match="non-minimum phase"):
+        surface_from_M(cf, np.zeros((1, 1)))
