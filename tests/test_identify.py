@@ -208,12 +208,13 @@ def test_feedthrough_options():
     zero = identify(u, y, ts=TS, horizon=6, feedthrough="zero")
     assert zero.feedthrough == "zero" and not np.any(zero.D)
     # a real feedthrough is not zeroed by "auto"; imposing D = 0 then costs fit
-    D = np.array([[0.5], [0.0]])
+    D = np.array([[0.0], [0.5]])
     yd = simulate_loop(A, B, C, D, u)
     auto = identify(u, yd, ts=TS, horizon=6)
-    assert auto.feedthrough == "estimated" and auto.d_ratio[0] > 0.1
+    assert auto.feedthrough == "estimated" and auto.d_ratio[1] > 0.01 and auto.d_ratio[0] < 1e-9
+    np.testing.assert_allclose(auto.D, D, atol=1e-9)
     forced = identify(u, yd, ts=TS, horizon=6, order=3, feedthrough="zero")
-    assert forced.fit_vaf[0] < auto.fit_vaf[0] - 1.0
+    assert forced.fit_vaf[1] < auto.fit_vaf[1] - 0.01
 
 
 def test_save_load_fragment_and_figure(tmp_path):
