@@ -640,60 +640,80 @@ def _repair(u, U, V, Acc):
     return u
 
 
-def _window_function(A, B, C, Wh, lam, mu, P, L, terminal, U, V, Acc, solver):
-    """CasADi Opti('conic') QP of one window, as a Function
-    (x_init, u_prev, u_prev2, r_win (p, L), p_term, U0 (m, L), X0 (n, L+1)) -> (U, X)."""
-    import casadi as ca
+class _WindowQP:
+    """CasADi Opti('conic') QP of one window of length L (built once, re-solved with new parameters).
 
-    n, m = B.shape
-    p = C.shape[0]
-    opti = ca.Opti("conic")
-    X = opti.variable(n, L + 1)
-    Uv = opti.variable(m, L)
-    x_init = opti.parameter(n)
-    u_prev = opti.parameter(m)
-    u_prev2 = opti.parameter(m)
-    r_win = opti.parameter(p, L)
-    nz = P.shape[0] if P is not None else n
-    p_term = opti.parameter(nz)
-    Ad, Bd, WC = ca.DM(A), ca.DM(B), ca.DM(Wh @ C)
-    opti.subject_to(X[:, 0] == x_init)
-    opti.subject_to(X[:, 1:] == ca.mtimes(Ad, X[:, :L]) + ca.mtimes(Bd, Uv))
-    E = ca.mtimes(WC, X[:, :L]) - ca.mtimes(ca.DM(Wh), r_win)
-    dU = ca.horzcat(Uv[:, 0] - u_prev, Uv[:, 1:] - Uv[:, :-1]) if L > 1 else Uv[:, 0] - u_prev
-    J = ca.sumsqr(E) + lam * ca.sumsqr(Uv) + mu * ca.sumsqr(dU)
-    if terminal and P is not None:
-        zL = ca.vertcat(X[:, L], Uv[:, L - 1]) if nz > n else X[:, L]
-        J = J + ca.bilin(ca.DM(P), zL, zL) + 2 * ca.dot(p_term, zL)
-    opti.minimize(J)
+    Variables X (n, L+1), U (m, L); parameters: initial state, the two previous drive samples, the target
+    window (p, L) and the linear part of the terminal cost. Cost and constraints as in J, with the bounds
+    on u, its first and second differences."""
 
-    def rep(b):
-        return ca.repmat(ca.DM(b), 1, L)
+    def __init__(self, A, B, C, Wh, lam, mu, P, L, terminal, U, V, Acc, solver):
+        import casadi as ca
 
-    if U is not None:
-        opti.subject_to(opti.bounded(-rep(U), Uv, rep(U)))
-    if V is not None:
-        opti.subject_to(opti.bounded(-rep(V), dU, rep(V)))
-    if Acc is not None:
-        up = ca.horzcat(u_prev2, u_prev, Uv)
-        ddU = up[:, 2:] - 2 * up[:, 1:-1] + up[:, :-2]
-        opti.subject_to(opti.bounded(-rep(Acc), ddU, rep(Acc)))
-    opts = {"error_on_fail": False}
-    if solver == "osqp":
-        opts["osqp"] = {
-            "eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polish": True,
-            "polish_refine_iter": 10, "verbose": False,
-        }
-    elif solver == "qrqp":
-        opts.update(print_iter=False, print_header=False, print_info=False)
-    elif solver == "highs":
-        opts["highs"] = {"output_flag": False}
-    elif solver == "qpoases":
-        opts.update(printLevel="none", sparse=True)
-    opti.solver(solver, opts)
-    return opti.to_function(
-        "ff_window", [x_init, u_prev, u_prev2, r_win, p_term, Uv, X], [Uv, X]
-    )
+        n, m = B.shape
+        p = C.shape[0]
+        self.n, self.m, self.L = n, m, L
+        opti = ca.Opti("conic")
+        self.X = X = opti.variable(n, L + 1)
+        self.U = Uv = opti.variable(m, L)
+        self.x_init = opti.parameter(n)
+        self.u_prev = opti.parameter(m)
+        self.u_prev2 = opti.parameter(m)
+        self.r_win = opti.parameter(p, L)
+        nz = P.shape[0] if P is not None else n
+        self.p_term = opti.parameter(nz)
+        opti.subject_to(X[:, 0] == self.x_init)
+        opti.subject_to(X[:, 1:] == ca.mtimes(ca.DM(A), X[:, :L]) + ca.mtimes(ca.DM(B), Uv))
+        E = ca.mtimes(ca.DM(Wh @ C), X[:, :L]) - ca.mtimes(ca.DM(Wh), self.r_win)
+        dU = ca.horzcat(Uv[:, 0] - self.u_prev, Uv[:, 1:] - Uv[:, :-1]) if L > 1 else Uv[:, 0] - self.u_prev
+        J = ca.sumsqr(E) + lam * ca.sumsqr(Uv) + mu * ca.sumsqr(dU)
+        if terminal and P is not None:
+            zL = ca.vertcat(X[:, L], Uv[:, L - 1]) if nz > n else X[:, L]
+            J = J + ca.bilin(ca.DM(P), zL, zL) + 2 * ca.dot(self.p_term, zL)
+        opti.minimize(J)
+
+        def rep(b):
+            return ca.repmat(ca.DM(b), 1, L)
+
+        if U is not None:
+            opti.subject_to(opti.bounded(-rep(U), Uv, rep(U)))
+        if V is not None:
+            opti.subject_to(opti.bounded(-rep(V), dU, rep(V)))
+        if Acc is not None:
+            up = ca.horzcat(self.u_prev2, self.u_prev, Uv)
+            ddU = up[:, 2:] - 2 * up[:, 1:-1] + up[:, :-2]
+            opti.subject_to(opti.bounded(-rep(Acc), ddU, rep(Acc)))
+        opts = {"error_on_fail": False}
+        if solver == "osqp":
+            # loose ADMM tolerance, then polishing: the polished solution solves the KKT system of the
+            # detected active set exactly (checked against Clarabel in the tests)
+            opts["osqp"] = {
+                "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 200000, "polish": True,
+                "polish_refine_iter": 10, "verbose": False,
+            }
+        elif solver == "qrqp":
+            opts.update(print_iter=False, print_header=False, print_info=False, max_iter=100000)
+        elif solver == "highs":
+            opts["highs"] = {"output_flag": False}
+        elif solver == "qpoases":
+            opts.update(printLevel="none", sparse=True)
+        opti.solver(solver, opts)
+        self.opti = opti
+
+    def solve(self, x_init, u_prev, u_prev2, r_win, p_term, U0, X0):
+        o = self.opti
+        o.set_value(self.x_init, x_init)
+        o.set_value(self.u_prev, u_prev)
+        o.set_value(self.u_prev2, u_prev2)
+        o.set_value(self.r_win, r_win)
+        o.set_value(self.p_term, p_term)
+        o.set_initial(self.U, U0)
+        o.set_initial(self.X, X0)
+        sol = o.solve()
+        st = o.stats()
+        U = np.asarray(sol.value(self.U), float).reshape(self.m, self.L)
+        X = np.asarray(sol.value(self.X), float).reshape(self.n, self.L + 1)
+        return U, X, str(st.get("return_status", "unknown")), bool(st.get("success", False))
 
 
 def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
@@ -703,15 +723,16 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     ``z'P z + 2 p_k' z`` (stationary Riccati matrix and the exact unconstrained costate), so a window whose
     bounds are inactive reproduces the exact unconstrained optimum; the first ``window`` samples are kept
     and the next window starts from the resulting state. The preview is chosen from the model's decay
-    (samples until the slowest plant mode has decayed to 1e-6, clamped to [20, 4000])."""
+    (samples until the slowest plant mode has decayed to 1e-3, clamped to [20, 4000]); the window
+    keeps 3 previews."""
     N, p = r.shape
     n, m = B.shape
     u_unc, x_unc, _, extras = unc
     P, pz = extras["P"], extras["pz"]
     rho_A = float(max(abs(np.linalg.eigvals(A))))
     rho = rho_A if rho_A < 1.0 else float(max(abs(np.linalg.eigvals(extras.get("Fc", A)))))
-    preview = opts.get("preview", int(min(4000, max(20, _decay_samples(rho, 1e-6)))))
-    window = opts.get("window", max(200, 2 * preview))
+    preview = opts.get("preview", int(min(4000, max(20, _decay_samples(rho, 1e-3)))))
+    window = opts.get("window", max(200, 3 * preview))
     U, V, Acc = _bound_steps(bounds, Ts)
     Wh = _sqrtm_psd(W)
     solver = opts["qp_solver"]
@@ -730,18 +751,16 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         keep = L if last else window
         key = (L, not last)
         if key not in fns:
-            fns[key] = _window_function(A, B, C, Wh, lam, mu, P, L, not last, U, V, Acc, solver)
-        f = fns[key]
+            fns[key] = _WindowQP(A, B, C, Wh, lam, mu, P, L, not last, U, V, Acc, solver)
         p_term = pz[k0 + L] if (not last and pz is not None) else np.zeros(nz)
         X0 = x_unc[k0 : k0 + L + 1].T
-        Uw, Xw = f(x_cur, up1, up2, r[k0 : k0 + L].T, p_term, u_unc[k0 : k0 + L].T, X0)
-        stats = f.stats()
-        status = str(stats.get("return_status", "unknown"))
+        Uw, Xw, status, ok = fns[key].solve(x_cur, up1, up2, r[k0 : k0 + L].T, p_term, u_unc[k0 : k0 + L].T, X0)
         statuses[status] = statuses.get(status, 0) + 1
-        Uw = np.asarray(Uw, float).reshape(m, L)
-        Xw = np.asarray(Xw, float).reshape(n, L + 1)
-        if not np.all(np.isfinite(Uw)):
-            raise DesignError(f"the {solver} QP of window {nwin} (samples {k0}..{k0 + L}) failed: {status}")
+        if not ok or not np.all(np.isfinite(Uw)):
+            raise DesignError(
+                f"the {solver} QP of window {nwin} (samples {k0}..{k0 + L}) failed with status {status!r}; "
+                f"try limits['qp_solver'] = 'osqp', a longer preview, or looser limits"
+            )
         u[k0 : k0 + keep] = Uw[:, :keep].T
         x_cur = Xw[:, keep]
         up1 = u[k0 + keep - 1]

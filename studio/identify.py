@@ -29,10 +29,13 @@ Identification*, §9.6), with every step a stable factorisation:
 A second route, ``method="n4sid"`` (Van Overschee & De Moor 1994: oblique projection
 ``O = L32 L22^+ [U_p; Y_p]``, SVD, state sequence ``X = S^{1/2} V^T``, then ``[A B; C D]`` by one least
 squares on consecutive states), shares only steps 1-2 and is used to cross-check the first one in the
-tests.
+tests. On noisy records it is the less accurate of the two (quarter car, 2 % sensor noise, s = 30:
+FRF error 1.8 % of the peak against 0.17 % for PO-MOESP, whose B and D minimise the output error).
 
 Why not a library: ``nfoursid`` 1.0.2 (PyPI, July 2025, the only maintained pure-Python subspace package
-found) implements this family, and on noise-free MIMO data it returns the right transfer function. It
+found) implements this family, and on noise-free MIMO data (n = 4..6, m = 1..2, p = 2..3, with and without
+D) it returns the right transfer function (FRF error 5e-15 of the peak, as this module), in 1.1-1.7 s
+against 0.01-0.1 s here for 3000 samples. It
 does not do what this stage needs: it always estimates ``D`` (no way to impose ``y = C x``), has no order
 selection (a plot to read by eye), forms ``pinv(X X^T)`` (squaring the condition number of the state
 regression), takes a pandas DataFrame (a dependency this package does not otherwise need), and raises
@@ -75,8 +78,16 @@ __all__ = [
     "plant_fragment",
     "to_discrete_plant",
     "plot_validation",
+    "read_record_csv",
+    "identify_record",
+    "write_identification",
+    "plant_from_problem",
     "IdentificationError",
+    "RECORD_MIN_SAMPLES",
 ]
+
+#: Shortest record accepted by :func:`read_record_csv` (samples).
+RECORD_MIN_SAMPLES = 200
 
 METHODS = ("moesp", "n4sid")
 FEEDTHROUGH = ("auto", "estimate", "zero")
@@ -385,9 +396,10 @@ def select_order(singular_values, *, max_order=None, gap=3.0) -> int:
     Singular values below ``1e-12 sigma_1`` count as ``1e-12 sigma_1`` (rounding level), so noise-free
     data give the exact order and rounding-level values make no gap. Between noise-level singular
     values the ratios stay near 1; taking the *last* significant gap rather than the largest one keeps
-    weakly excited modes above the noise floor: on the quarter car (paper.md Table 1, system) with 2 %
-    sensor noise and 10 block rows the values are 335, 201, 67, 2.7, 0.18, 0.17, ...; the largest ratio is
-    at k = 3 (25), the last one above 3 at k = 4, the true order.
+    weakly excited modes above the noise floor: on problems/quarter_car_record.csv (paper.md Table 1
+    system, 2 % sensor noise) with 10 block rows the values are 335, 200, 61, 2.5, 0.165, 0.161, ...; the
+    largest ratio is at k = 3 (25), the last one above 3 at k = 4, the true order (with 30 block rows:
+    435, 230, 178, 30, 0.31, 0.31, ...).
 
     Parameters
     ----------
@@ -505,10 +517,11 @@ def identify(
     gap : float, optional
         Threshold ratio of the gap rule (:func:`select_order`, default 3).
     horizon : int, optional
-        Block rows s of the Hankel matrices. Default 20 (shortened if the record is too short), at least
-        ``order + 1``. More block rows lower the variance for slow, lightly damped modes (quarter car,
-        2 % sensor noise, order 4: FRF error 4.5 % of the peak at s = 10, 0.7 % at s = 20, 0.06 % at
-        s = 30) at a cost growing like s^2.
+        Block rows s of the Hankel matrices. Default 30 (shortened if the record is too short), at least
+        ``order + 1``. More block rows lower the variance for slow, lightly damped modes at a cost growing
+        like s^2: on problems/quarter_car_record.csv (2 % sensor noise) the FRF error of the model, in % of
+        the peak per output, is 7.3 / 4.3 at s = 10, 1.3 / 0.8 at s = 20, 0.17 / 0.19 at s = 30 and
+        0.12 / 0.16 at s = 40.
     method : {"moesp", "n4sid"}
         PO-MOESP (default) or the N4SID state-sequence route (see the module docstring).
     feedthrough : {"auto", "estimate", "zero"}
@@ -546,7 +559,7 @@ def identify(
             raise IdentificationError(f"{name} must be a positive integer, got {val!r}")
     if horizon is None:
         need = max(order or 0, max_order or 0)
-        horizon = max(20, need + 1, -(-need // p) + 1)
+        horizon = max(30, need + 1, -(-need // p) + 1)
         fit = (N + 1) // (2 + 4 * (m + p))  # largest s with N - 2 s + 1 >= 4 s (m + p) columns
         horizon = max(min(horizon, fit), need + 1, 2)
     s = int(horizon)
@@ -890,3 +903,201 @@ def plot_validation(validation: Validation, path, *, H_true=None, title=None, ma
     if title:
         fig.suptitle(title, fontsize=9)
     fig.savefig(path, dpi=110)
+
+
+# ------------------------------------------------------------------------------------------ records, CLI
+
+
+def read_record_csv(path, *, inputs, outputs, ts=None, rtol=1e-6):
+    """Read an identification record: CSV with a header, first column ``t`` (s), then named columns.
+
+    Parameters
+    ----------
+    path : path-like
+    inputs, outputs : sequence of str
+        Column names of the drive channels and of the measured responses.
+    ts : float, optional
+        Expected sampling time; default: read from the ``t`` column.
+    rtol : float
+        Relative tolerance of the sampling-time check.
+
+    Returns
+    -------
+    (t, u, y, ts) : (N,), (N, m), (N, p), float
+
+    Raises
+    ------
+    TargetError
+        Missing file, header or column; first column not ``t``; non-numeric or NaN values; non-uniform
+        sampling or a sampling time different from ``ts``; fewer than :data:`RECORD_MIN_SAMPLES` rows.
+    """
+    import csv
+    from pathlib import Path
+
+    path = Path(path)
+    inputs, outputs = list(inputs), list(outputs)
+    if not inputs or not outputs:
+        raise TargetError(f"name at least one input and one output column of {path.name}; got inputs {inputs}, outputs {outputs}")
+    if not path.is_file():
+        raise TargetError(f"record file {str(path)!r} does not exist")
+    with path.open(newline="") as fh:
+        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise TargetError(f"record file {str(path)!r} is empty; expected a header 't,{','.join(inputs + outputs)}' and rows")
+    header = [h.strip() for h in rows[0]]
+    if header[0] != "t":
+        raise TargetError(f"{path.name}: the first column must be 't' (time in s), found {header[0]!r}; header: {header}")
+    missing = [c for c in inputs + outputs if c not in header[1:]]
+    if missing:
+        raise TargetError(f"{path.name}: missing column(s) {missing}; the file has {header[1:]}")
+    try:
+        data = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
+    except ValueError as exc:
+        raise TargetError(f"{path.name}: non-numeric value ({exc}); every entry after the header must be a number") from None
+    if data.ndim != 2 or data.shape[0] < RECORD_MIN_SAMPLES or data.shape[1] != len(header):
+        raise TargetError(
+            f"{path.name}: expected at least {RECORD_MIN_SAMPLES} rows of {len(header)} numbers, got "
+            f"{data.shape[0] if data.ndim == 2 else 0} rows"
+        )
+    bad = ~np.isfinite(data)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise TargetError(f"{path.name}: NaN/inf at data row {k + 1}, column {header[j]!r}; fill or cut the gaps")
+    t = data[:, 0]
+    dt = np.diff(t)
+    ts_file = float(np.mean(dt))
+    if ts is None:
+        ts = ts_file
+    ts = _check_ts(ts)
+    if np.any(np.abs(dt - ts) > rtol * ts + 1e-12):
+        k = int(np.argmax(np.abs(dt - ts)))
+        raise TargetError(
+            f"{path.name}: sampling time {dt[k]:.6g} s at data row {k + 2} differs from ts = {ts} s (mean step "
+            f"{ts_file:.6g} s); resample the record or give the right ts"
+        )
+    u = data[:, [header.index(c) for c in inputs]]
+    y = data[:, [header.index(c) for c in outputs]]
+    return t, u, y, ts
+
+
+def identify_record(
+    record,
+    *,
+    inputs,
+    outputs,
+    ts=None,
+    validation=None,
+    validation_fraction=0.25,
+    order=None,
+    horizon=None,
+    method="moesp",
+    feedthrough="auto",
+    gap=3.0,
+    remove_means=False,
+):
+    """Identify from a CSV record and validate on a second record (or the held-out end of the first).
+
+    Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.
+    ``validation`` is a second CSV with the same columns; without it the last ``validation_fraction``
+    of the record is held out (and not used for identification).
+    """
+    _, u, y, ts = read_record_csv(record, inputs=inputs, outputs=outputs, ts=ts)
+    if validation is not None:
+        _, uv, yv, _ = read_record_csv(validation, inputs=inputs, outputs=outputs, ts=ts)
+    else:
+        if not (0.0 < float(validation_fraction) < 1.0):
+            raise IdentificationError(f"validation_fraction must be in (0, 1), got {validation_fraction}")
+        k = int(round(u.shape[0] * (1.0 - float(validation_fraction))))
+        u, uv, y, yv = u[:k], u[k:], y[:k], y[k:]
+    model = identify(
+        u, y, ts=ts, order=order, horizon=horizon, method=method, feedthrough=feedthrough, gap=gap,
+        remove_means=remove_means, input_names=inputs, output_names=outputs,
+    )
+    return model, validate(model, uv, yv, remove_means=remove_means)
+
+
+def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, record=None, H_true=None) -> dict:
+    """Write ``model.npz`` (A, B, C, D, Ts), ``plant.toml`` (fragment), ``validation.png`` and
+    ``identification.json`` (order and D decisions, identification and validation VAF) into ``out_dir``.
+
+    Returns the JSON content.
+    """
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    save_model(model, out / "model.npz")
+    (out / "plant.toml").write_text(plant_fragment(model, record=None if record is None else str(record)))
+    plot_validation(val, out / "validation.png", H_true=H_true,
+                    title=f"identified model (order {model.order}, {model.method}) against the validation record")
+    H = val.H_model
+    good = val.frf.coherence.min(axis=1) >= 0.9
+    frf_err = float(np.abs(val.frf.H - H)[good].max() / np.abs(H).max()) if good.any() else float("nan")
+    info = model.summary() | {
+        "record": None if record is None else str(record),
+        "validation_vaf": [float(v) for v in val.vaf],
+        "validation_frf_error": frf_err,
+        "validation_frf_error_note": "max |H1(record) - H(model)| / max |H(model)| over bins with coherence >= 0.9",
+        "files": ["model.npz", "plant.toml", "validation.png", "identification.json"],
+    }
+    (out / "identification.json").write_text(json.dumps(info, indent=2))
+    return info
+
+
+#: last results of :func:`plant_from_problem`, keyed by the record contents and the options (the pipeline
+#: and the report both ask for the identification of one problem; identifying twice would cost ~1 s)
+_IDENTIFIED: dict = {}
+
+
+def _file_key(path):
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None and path.is_file() else None
+
+
+def plant_from_problem(problem):
+    """The design model of a problem whose ``[plant]`` names a record (``identify = "FILE.csv"``).
+
+    Columns: ``[plant].inputs`` (default: the builder's input names) and ``[plant].outputs``; options
+    from the ``[identification]`` section (order, horizon, method, feedthrough, gap, validate,
+    validation_fraction, remove_means). Returns ``(DiscretePlant, IdentifiedModel, Validation)``.
+
+    Raises
+    ------
+    ProblemError
+        The record cannot be identified with these options.
+    TargetError
+        The record is unreadable, lacks a column, or its sampling time differs from ``[plant].ts``.
+    StructureError
+        The identified model has a significant direct feedthrough D (the method needs y = C x).
+    """
+    from studio.errors import ProblemError
+
+    spec = problem.section("plant")
+    opts = dict(problem.section("identification"))
+    inputs = list(spec.get("inputs", ()))
+    if not inputs:
+        from studio.pipeline import symbolic_plant
+
+        inputs = list(symbolic_plant(problem).input_names)
+    record = problem.resolve(spec["identify"])
+    validation = problem.resolve(opts["validate"]) if "validate" in opts else None
+    key = (str(record), _file_key(record), str(validation), _file_key(validation), tuple(inputs),
+           tuple(problem.outputs), problem.ts, tuple(sorted(opts.items())))
+    if key in _IDENTIFIED:
+        return _IDENTIFIED[key]
+    try:
+        model, val = identify_record(
+            record, inputs=inputs, outputs=list(problem.outputs), ts=problem.ts, validation=validation,
+            validation_fraction=float(opts.get("validation_fraction", 0.25)),
+            order=opts.get("order"), horizon=opts.get("horizon"), method=opts.get("method", "moesp"),
+            feedthrough=opts.get("feedthrough", "auto"), gap=float(opts.get("gap", 3.0)),
+            remove_means=bool(opts.get("remove_means", False)),
+        )
+    except IdentificationError as exc:
+        raise ProblemError(f"[plant].identify = {spec['identify']!r}: {exc}") from None
+    out = (to_discrete_plant(model), model, val)
+    _IDENTIFIED.clear()
+    _IDENTIFIED[key] = out
+    return out

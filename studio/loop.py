@@ -20,7 +20,7 @@ import numpy as np
 from .discretize import readonly
 from .errors import DimensionError, check_shape
 
-__all__ = ["ClosedLoop", "closed_loop", "closed_loop_matrix"]
+__all__ = ["ClosedLoop", "closed_loop", "closed_loop_matrix", "marginal_modes"]
 
 
 @dataclass(frozen=True)
@@ -86,3 +86,14 @@ def closed_loop(A, B, C, controller) -> ClosedLoop:
         [np.zeros((p, m)), -np.eye(p)],
     ])
     return ClosedLoop(A=readonly(Acl), B=readonly(Bcl), C=readonly(Ccl), D=readonly(Dcl), n=n, nc=nc, m=m, p=p)
+
+
+def marginal_modes(Acl, *, tol: float = 1e-8) -> np.ndarray:
+    """Eigenvalues of ``Acl`` within ``tol`` of the unit circle (no strict stability margin exists there).
+
+    On the paper's quarter car the invariant zero z = 1 (a constant base offset is not measured) shows up
+    as such a mode when the loop contains an integrator (disturbance estimator) or an observer of the
+    zeros block; it is marginal, not growing, only if it is not defective, which the certificate examines.
+    """
+    lam = np.linalg.eigvals(np.asarray(Acl, dtype=float)) if np.size(Acl) else np.zeros(0, complex)
+    return lam[np.abs(np.abs(lam) - 1.0) < tol]

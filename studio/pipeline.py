@@ -13,6 +13,7 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
+from .loop import closed_loop_matrix, marginal_modes
 from .errors import ProblemError
 from .plant import BUILDERS, SymbolicPlant, plant_from_matrices
 from .problem import Problem
@@ -94,7 +95,15 @@ def symbolic_plant(problem: Problem) -> SymbolicPlant:
 
 
 def model_plants(problem: Problem, sp: SymbolicPlant) -> tuple[DiscretePlant, DiscretePlant]:
-    """``(model, system)``: the nominal design model and the true plant, both sampled with exact ZOH."""
+    """``(model, system)``: the nominal design model and the true plant, both sampled with exact ZOH.
+
+    With ``[plant] identify = "FILE.csv"`` the design model is identified from that record instead
+    (:func:`studio.identify.plant_from_problem`); the system still comes from the builder/matrices.
+    """
+    if "identify" in problem.section("plant"):
+        from .identify import plant_from_problem
+
+        return plant_from_problem(problem)[0], discretize(sp, problem.params_system, problem.ts)
     return discretize(sp, problem.params_model, problem.ts), discretize(sp, problem.params_system, problem.ts)
 
 
@@ -173,9 +182,12 @@ def _feedforward(problem: Problem, model: DiscretePlant, r):
     )
 
 
-def run_metrics(sim: Simulation, r) -> dict:
-    """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius."""
+def run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
+    """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius and the
+    closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs)."""
+    marg = marginal_modes(Acl) if Acl is not None else np.zeros(0, complex)
     return {
+        "unit_circle_modes": [[float(z.real), float(z.imag)] for z in marg],
         "vaf": metrics.vaf(sim.y, r).tolist(),
         "rms_error": metrics.rms_error(sim.y, r).tolist(),
         "rms_drive": float(metrics.rms(sim.u).max()),
@@ -194,6 +206,9 @@ def run(problem: Problem, *, target_csv=None) -> Results:
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     for kind, ctrl in design.controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
-    mets = {k: run_metrics(s, target.r) for k, s in sims.items()}
+    mets = {
+        k: run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, design.controllers.get(k)))
+        for k, s in sims.items()
+    }
     return Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
                    design=design, simulations=sims, metrics=mets)

@@ -48,6 +48,8 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "B": Key(_list, False, "continuous-time B"),
         "C": Key(_list, False, "output matrix C (y = C x)"),
         "rank_tol": Key(_num, False, "absolute tolerance of rank decisions (zeros, canonical form)"),
+        "identify": Key((str,), False, "CSV record (header t, inputs, outputs) the design model is identified "
+                        "from, path relative to the problem file; the builder/matrices then give the verified system"),
     },
     "parameters": {
         "model": Key((dict,), True, "nominal parameter values the design uses"),
@@ -77,6 +79,16 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "Phi": Key(_list, False, "reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)"),
         "surface": Key((dict,), True, "{radius = r} to design M, or {S = [[...]]} to give S"),
         "observer": Key((dict,), False, "{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}"),
+    },
+    "identification": {  # options of [plant].identify (studio.identify.identify_record)
+        "order": Key((int,), False, "model order (default: gap rule on the singular values)"),
+        "horizon": Key((int,), False, "block rows of the Hankel matrices (default 30)"),
+        "method": Key((str,), False, "'moesp' (default) or 'n4sid'"),
+        "feedthrough": Key((str,), False, "'auto' (default: D set to zero if negligible), 'estimate' or 'zero'"),
+        "gap": Key(_num, False, "singular-value ratio the gap rule counts as a gap (default 3)"),
+        "validate": Key((str,), False, "second CSV record for validation (default: hold out the end of the record)"),
+        "validation_fraction": Key(_num, False, "fraction held out when no validate file is given (default 0.25)"),
+        "remove_means": Key((bool,), False, "subtract the record means first (sensor offsets; default false)"),
     },
 }
 

@@ -173,7 +173,7 @@ def test_order_override_and_select_order_rule():
     mod = identify(u, y, ts=TS, order=2, horizon=6)
     assert mod.order == 2 and mod.order_selected == "given"
     # gap rule: last ratio >= gap, rounding floor at 1e-12 sigma_1
-    assert select_order([335, 201, 67, 2.7, 0.18, 0.17, 0.14]) == 4  # largest ratio would say 3
+    assert select_order([335, 200, 61, 2.5, 0.165, 0.161, 0.155]) == 4  # largest ratio would say 3
     assert select_order([10, 9, 1e-15, 1e-17, 1e-30]) == 2
     assert select_order([5, 2.0, 1.9, 1.8]) == 1  # no ratio >= 3: the largest one
     assert select_order([100, 10, 1, 0.1], max_order=2) == 2
@@ -214,7 +214,7 @@ def test_feedthrough_options():
     assert auto.feedthrough == "estimated" and auto.d_ratio[1] > 0.01 and auto.d_ratio[0] < 1e-9
     np.testing.assert_allclose(auto.D, D, atol=1e-9)
     forced = identify(u, yd, ts=TS, horizon=6, order=3, feedthrough="zero")
-    assert forced.fit_vaf[1] < auto.fit_vaf[1] - 0.01
+    assert forced.fit_vaf[1] < 95.0  # measured 93.0 % against 100 %
 
 
 def test_save_load_fragment_and_figure(tmp_path):

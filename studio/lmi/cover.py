@@ -580,6 +580,8 @@ class Cover:
     scaling : (ncl,) array
         Diagonal similarity ``T = diag(scaling)`` of the closed-loop state (plant, then controller).
     input_scaling : (m,) array
+    output_scaling : (p,) array
+        Scalings used in the bound (they do not change the certificate matrices).
     basis : (ncl, nr) array
         ``V⊥``: certificate matrix ``= V⊥ᵀ T A_cl T⁻¹ V⊥`` (identity if not deflated).
     deflated : (ncl, k) array
@@ -601,6 +603,7 @@ class Cover:
     full_matrices: np.ndarray
     scaling: np.ndarray
     input_scaling: np.ndarray
+    output_scaling: np.ndarray
     basis: np.ndarray
     deflated: np.ndarray
     deflation_proof: str
@@ -614,73 +617,111 @@ class Cover:
         return MatrixSet(self.matrices, self.cells, self.delta, description=f"grid {list(self.counts)}")
 
 
-def _diameter(stack: np.ndarray) -> float:
-    """``max_{i<k} ‖M_i - M_k‖₂`` over a stack of matrices (rounded up)."""
+def _diameter_f(stack: np.ndarray) -> float:
+    """``max_{i<k} ‖M_i - M_k‖_F`` over a stack of matrices (an upper bound of the 2-norm diameter)."""
     i, k = np.triu_indices(stack.shape[0], 1)
     if i.size == 0:
         return 0.0
-    return float(_norm2(stack[i] - stack[k]).max())
+    return float(np.sqrt(((stack[i] - stack[k]) ** 2).sum(axis=(-2, -1))).max()) * (1 + 1e-12)
 
 
-def _delta_from_parts(parts: dict, Dx, du, Dc, K: dict) -> np.ndarray:
-    """Remainder radius per cell for given diagonal scalings (module docstring, step 3)."""
-    n, m = Dx.size, du.size
-    D = np.concatenate([Dx, du])
-    Sq = D[:, None] / D[None, :]
-    Sc = 1.0 / Dx[None, :]
-    Xlo, Xhi = parts["X_lo"] * Sq, parts["X_hi"] * Sq
+_DU_GRID = 10.0 ** np.arange(-6.0, 6.5, 1.0)
+
+
+def _e_remainder(parts: dict, Dx, du) -> np.ndarray:
+    """E-remainder bound per cell for each input scaling of ``du * _DU_GRID`` (step 2), shape (G, Kc).
+
+    ``b = Σ_j h_j²/8 · e^{μ̄}(‖Y_jj‖ + ‖Y_j‖²)`` with ``Y = D X D⁻¹``, ``D = diag(Dx, u)``.
+    """
+    n = Dx.size
+    G = _DU_GRID.size
+    D = np.empty((G, n + du.size))
+    D[:, :n] = Dx[None]
+    D[:, n:] = du[None] * _DU_GRID[:, None]
+    Sq = D[:, :, None] / D[:, None, :]  # (G, q, q)
+    Xlo = parts["X_lo"][None] * Sq[:, None]
+    Xhi = parts["X_hi"][None] * Sq[:, None]
     mid = 0.5 * (Xlo + Xhi)
     rad = 0.5 * (Xhi - Xlo)
     smid = 0.5 * (mid + np.swapaxes(mid, -1, -2))
     srad = 0.5 * (rad + np.swapaxes(rad, -1, -2))
-    mu = np.linalg.eigvalsh(smid)[..., -1] + _norm2(srad)
-    nXj = _norm2(_absmax(parts["Xj_lo"], parts["Xj_hi"]) * Sq)  # (Kc, d)
-    nXjj = _norm2(_absmax(parts["Xjj_lo"], parts["Xjj_hi"]) * Sq)
-    nCjj = _norm2(_absmax(parts["Cjj_lo"], parts["Cjj_hi"]) * Sc)
-    h2 = parts["h"] ** 2 / 8.0
-    sE = np.exp(mu)[:, None] * (nXjj + nXj**2)
-    rho_E = (h2 * sE).sum(axis=1)
-    rho_C = (h2 * nCjj).sum(axis=1)
-    Dk = K["Dk"] * du[:, None]
-    Ck = K["Ck"] * du[:, None] / Dc[None, :] if Dc.size else K["Ck"]
-    Bk = K["Bk"] * Dc[:, None] if Dc.size else K["Bk"]
-    nDk, nCk, nBk = (float(np.linalg.norm(M, 2)) if M.size else 0.0 for M in (Dk, Ck, Bk))
-    # node data in scaled coordinates
-    Etop = parts["Etop"] * (Dx[:, None] / D[None, :])  # (N, n, n+m)
-    Cn = parts["Cnode"] * Sc  # (N, p, n)
-    nE = _norm2(Etop)
+    mu = np.linalg.eigvalsh(smid)[..., -1] + _norm2(srad)  # (G, Kc)
+    nXj = _norm2(parts["Xj_abs"][None] * Sq[:, None, None])  # (G, Kc, d)
+    nXjj = _norm2(parts["Xjj_abs"][None] * Sq[:, None, None])
+    h2 = parts["h"][None] ** 2 / 8.0
+    with np.errstate(over="ignore"):
+        growth = np.exp(np.minimum(mu, 700.0))
+    return (h2 * growth[..., None] * (nXjj + nXj**2)).sum(axis=-1) * (1 + 1e-12)
+
+
+def _delta_from_parts(parts: dict, Dx, du, Dc, Sy, K: dict) -> np.ndarray:
+    """Remainder radius per cell for given diagonal scalings (module docstring, step 3).
+
+    Scalings: plant states ``Dx``, input ``du``, controller states ``Dc``, outputs ``Sy`` (the loop
+    only contains the products ``Dk C``, ``Bk C``, so output scaling is free). In these coordinates,
+    with ``R_E = [R_A, R_B]``::
+
+        top    <= ρ_A + ρ_B (‖Dk‖ (max‖C_i‖ + ρ_C) + ‖Ck‖) + max‖B_i Dk‖ ρ_C + diam(B_i Dk) diam(C_i)
+        bottom <= ‖Bk‖ ρ_C
+
+    ``ρ_A = min_u b(u)`` and ``ρ_B = min_u (u/du) b(u)`` where ``b(u)`` is the E-remainder bound with
+    input scaling u (the A block does not depend on it; the B block scales with 1/u).
+    """
+    if "Xj_abs" not in parts:
+        parts["Xj_abs"] = _absmax(parts["Xj_lo"], parts["Xj_hi"])
+        parts["Xjj_abs"] = _absmax(parts["Xjj_lo"], parts["Xjj_hi"])
+        parts["Cjj_abs"] = _absmax(parts["Cjj_lo"], parts["Cjj_hi"])
+    n = Dx.size
+    bs = _e_remainder(parts, Dx, du)  # (G, Kc)
+    rho_A = bs.min(axis=0)
+    rho_B = (bs * _DU_GRID[:, None]).min(axis=0)
+    Sc = Sy[:, None] / Dx[None, :]
+    nCjj = _norm2(parts["Cjj_abs"] * Sc)
+    rho_C = ((parts["h"] ** 2 / 8.0) * nCjj).sum(axis=1) * (1 + 1e-12)
+    Dk = du[:, None] * K["Dk"] / Sy[None, :]
+    Ck = du[:, None] * K["Ck"] / Dc[None, :] if Dc.size else K["Ck"]
+    Bk = Dc[:, None] * K["Bk"] / Sy[None, :] if Dc.size else K["Bk"]
+    nDk, nCk, nBk = (float(np.linalg.norm(M, 2)) * (1 + 1e-12) if M.size else 0.0 for M in (Dk, Ck, Bk))
+    Bn = parts["Etop"][:, :, n:] * (Dx[:, None] / du[None, :])  # (N, n, m) scaled B_i
+    BD = Bn @ Dk  # (N, n, p)
+    Cn = parts["Cnode"] * Sc
+    nBD = _norm2(BD)
     nC = _norm2(Cn)
-    out_top, out_bot = [], []
+    top, bot = [], []
     for c, cell in enumerate(parts["cells"]):
         idx = np.array(cell)
-        Eb, Cb = nE[idx].max(), nC[idx].max()
-        dE, dC = _diameter(Etop[idx]), _diameter(Cn[idx])
-        Wb = math.sqrt(1.0 + (nDk * (Cb + rho_C[c]) + nCk) ** 2)
-        out_top.append(rho_E[c] * Wb + Eb * nDk * rho_C[c] + dE * nDk * dC)
-        out_bot.append(nBk * rho_C[c])
-    top, bot = np.array(out_top), np.array(out_bot)
+        Cb = nC[idx].max()
+        t = (
+            rho_A[c]
+            + rho_B[c] * (nDk * (Cb + rho_C[c]) + nCk)
+            + nBD[idx].max() * rho_C[c]
+            + _diameter_f(BD[idx]) * _diameter_f(Cn[idx])
+        )
+        top.append(t)
+        bot.append(nBk * rho_C[c])
+    top, bot = np.array(top), np.array(bot)
     delta = np.sqrt(top**2 + bot**2) * (1 + 1e-12)
-    parts["_last"] = {"mu": mu, "rho_E": rho_E, "rho_C": rho_C, "top": top, "bottom": bot}
+    parts["_last"] = {"rho_A": rho_A, "rho_B": rho_B, "rho_C": rho_C, "top": top, "bottom": bot}
     return delta
 
 
-def _auto_scaling(parts, n, m, nc, K, iters: int = 600):
-    """Diagonal scalings (states, input, controller states) that minimise the largest cell radius."""
+def _auto_scaling(parts, n, m, nc, p, K, iters: int = 400):
+    """Diagonal scalings (states, input, controller states, outputs) minimising the largest cell radius."""
     import scipy.optimize as so
 
     def unpack(z):
         z = np.clip(z, -30, 30)
         Dx = np.exp(np.concatenate([[0.0], z[: n - 1]]))
         du = np.exp(z[n - 1 : n - 1 + m])
-        Dc = np.exp(z[n - 1 + m :])
-        return Dx, du, Dc
+        Dc = np.exp(z[n - 1 + m : n - 1 + m + nc])
+        Sy = np.exp(z[n - 1 + m + nc :])
+        return Dx, du, Dc, Sy
 
     def f(z):
-        Dx, du, Dc = unpack(z)
-        return float(np.log(_delta_from_parts(parts, Dx, du, Dc, K).max() + 1e-300))
+        return float(np.log(_delta_from_parts(parts, *unpack(z), K).max() + 1e-300))
 
-    z0 = np.zeros(n - 1 + m + nc)
-    best = so.minimize(f, z0, method="Nelder-Mead", options={"maxiter": iters, "xatol": 1e-3, "fatol": 1e-4})
+    z0 = np.zeros(n - 1 + m + nc + p)
+    best = so.minimize(f, z0, method="Powell", options={"maxiter": iters, "xtol": 1e-2, "ftol": 1e-3})
     z = best.x if best.fun < f(z0) else z0
     return unpack(z)
 
@@ -771,7 +812,7 @@ def cover_box(
     closed_loop : callable ``(A, B, C, controller) -> A_cl``
         ``studio.loop.closed_loop_matrix`` (the function the simulator uses).
     counts : grid nodes per parameter (>= 2 for a parameter of non-zero width).
-    scaling : None (automatic), or a tuple ``(Dx, du, Dc)`` of positive vectors.
+    scaling : None (automatic), or a tuple ``(Dx, du, Dc, Sy)`` of positive vectors.
     deflate : bool
         Remove a common unit-circle mode if one is proven invariant (step 4).
 
@@ -825,10 +866,10 @@ def cover_box(
             Etop=np.array(Etops)[corners],
             Cnode=np.array(Cs)[corners],
         )
-        Dx, du, Dc = _auto_scaling(whole, n, m, nc, K)
+        Dx, du, Dc, Sy = _auto_scaling(whole, n, m, nc, p, K)
     else:
-        Dx, du, Dc = (np.asarray(s, dtype=float).reshape(-1) for s in scaling)
-    delta = _delta_from_parts(parts, Dx, du, Dc, K)
+        Dx, du, Dc, Sy = (np.asarray(s, dtype=float).reshape(-1) for s in scaling)
+    delta = _delta_from_parts(parts, Dx, du, Dc, Sy, K)
     comps = {k: v.tolist() for k, v in parts["_last"].items()}
     T = np.concatenate([Dx, Dc])
     scaled = T[None, :, None] * fulls / T[None, None, :]
@@ -859,6 +900,7 @@ def cover_box(
         full_matrices=_ro(fulls),
         scaling=_ro(T),
         input_scaling=_ro(du),
+        output_scaling=_ro(Sy),
         basis=_ro(basis),
         deflated=_ro(V0),
         deflation_proof=proof,
