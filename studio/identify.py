@@ -145,6 +145,8 @@ class IdentifiedModel:
     x0 : ndarray, shape (n,)
         Initial state fitted on the identification record.
     input_names, output_names : tuple of str
+    blocking_zeros : tuple of complex
+        Points where ``H(z) = 0`` was imposed (see :func:`identify`).
     """
 
     A: np.ndarray
@@ -163,8 +165,10 @@ class IdentifiedModel:
     x0: np.ndarray
     input_names: tuple = ()
     output_names: tuple = ()
+    blocking_zeros: tuple = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "blocking_zeros", tuple(complex(z) for z in self.blocking_zeros))
         for name in ("A", "B", "C", "D", "singular_values", "d_ratio", "fit_vaf", "x0"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
         n = self.A.shape[0]
@@ -212,6 +216,7 @@ class IdentifiedModel:
             "ts": self.ts,
             "inputs": list(self.input_names),
             "outputs": list(self.output_names),
+            "blocking_zeros": [[z.real, z.imag] for z in self.blocking_zeros],
         }
 
 
@@ -452,8 +457,33 @@ def _lq(u, y, s):
     return L, np.vstack([Up, Yp])
 
 
-def _fit_BD_x0(A, C, u, y, *, with_D):
-    """Least squares of B (and D) and x0 on the output error given (A, C) (step 5)."""
+def _zero_constraints(A, C, m, zeros, with_D):
+    """Rows K with ``K theta = 0`` <=> ``C (z I - A)^{-1} B + D = 0`` at every z in ``zeros`` (linear in B, D).
+
+    theta = [vec_row(B) (n m), x0 (n), vec_row(D) (p m)]; complex z give real and imaginary rows.
+    """
+    p, n = C.shape
+    rows = []
+    for z in zeros:
+        try:
+            G = C @ np.linalg.solve(complex(z) * np.eye(n) - A, np.eye(n))  # (p, n)
+        except np.linalg.LinAlgError:
+            raise IdentificationError(f"blocking zero {z} is a pole of the identified model; it cannot be imposed") from None
+        K = np.zeros((p * m, n * m + n + (p * m if with_D else 0)), dtype=complex)
+        for i in range(p):
+            for j in range(m):
+                K[i * m + j, [a * m + j for a in range(n)]] = G[i]
+                if with_D:
+                    K[i * m + j, n * m + n + i * m + j] = 1.0
+        rows.append(K.real)
+        if abs(complex(z).imag) > 0:
+            rows.append(K.imag)
+    return np.vstack(rows)
+
+
+def _fit_BD_x0(A, C, u, y, *, with_D, zeros=()):
+    """Least squares of B (and D) and x0 on the output error given (A, C) (step 5), optionally subject to
+    ``H(z) = 0`` at the given blocking zeros."""
     N, m = u.shape
     p, n = C.shape
     P = _powers_CA(A, C, N)
@@ -464,8 +494,14 @@ def _fit_BD_x0(A, C, u, y, *, with_D):
     G = np.hstack(cols)
     scale = np.linalg.norm(G, axis=0)
     scale[scale == 0] = 1.0
-    theta, *_ = np.linalg.lstsq(G / scale, y.reshape(-1), rcond=None)
-    theta = theta / scale
+    if len(zeros):
+        K = _zero_constraints(A, C, m, zeros, with_D) / scale[None, :]
+        Nk = sla.null_space(K)  # theta_scaled = Nk xi
+        xi, *_ = np.linalg.lstsq((G / scale) @ Nk, y.reshape(-1), rcond=None)
+        theta = (Nk @ xi) / scale
+    else:
+        theta, *_ = np.linalg.lstsq(G / scale, y.reshape(-1), rcond=None)
+        theta = theta / scale
     B = theta[: n * m].reshape(n, m)
     x0 = theta[n * m : n * m + n]
     D = theta[n * m + n :].reshape(p, m) if with_D else np.zeros((p, m))
@@ -497,6 +533,7 @@ def identify(
     feedthrough="auto",
     d_tol=0.01,
     remove_means: bool = False,
+    blocking_zeros: Sequence[complex] = (),
     input_names: Sequence[str] = (),
     output_names: Sequence[str] = (),
 ) -> IdentifiedModel:
@@ -533,6 +570,13 @@ def identify(
         Subtract the record means first (sensor offsets). Off by default: the offset between the mean of
         ``y`` and the response to the mean of ``u`` then looks like one extra mode at z = 1 (measured:
         order n + 1 on noise-free data), so use it only for records with real offsets.
+    blocking_zeros : sequence of complex, optional
+        Points z where the whole transfer matrix is known to vanish, imposed exactly on B and D
+        (``C (z I - A)^{-1} B + D = 0``, linear in B and D; PO-MOESP only). Physics often fixes one: a
+        rig that measures velocities or accelerations cannot see a constant base displacement, so
+        ``H(1) = 0`` (paper.md: z = 1 is an exact invariant zero of the quarter car). Without it the
+        estimate puts that zero at ``1 + O(noise)``, the two outputs no longer share it, and the sliding
+        surface design sees a movable mode stuck near z = 1. Complex zeros need their conjugates.
     input_names, output_names : sequence of str, optional
 
     Returns
@@ -554,6 +598,12 @@ def identify(
         raise IdentificationError(f"method must be one of {METHODS}, got {method!r}")
     if feedthrough not in FEEDTHROUGH:
         raise IdentificationError(f"feedthrough must be one of {FEEDTHROUGH}, got {feedthrough!r}")
+    try:
+        zeros = tuple(complex(z) for z in blocking_zeros)
+    except (TypeError, ValueError):
+        raise IdentificationError(f"blocking_zeros must be a list of numbers, got {blocking_zeros!r}") from None
+    if zeros and method != "moesp":
+        raise IdentificationError("blocking_zeros are imposed in the B, D fit of method='moesp'; use that method")
     for name, val in (("order", order), ("max_order", max_order), ("horizon", horizon)):
         if val is not None and (isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1):
             raise IdentificationError(f"{name} must be a positive integer, got {val!r}")
@@ -616,7 +666,7 @@ def identify(
     if method == "moesp":
         Gamma = Uo[:, :n] * np.sqrt(sv[:n])
         A, C = _ac_from_gamma(Gamma, p)
-        B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=with_D)
+        B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=with_D, zeros=zeros)
     else:
         A, B, C, D = _n4sid_ABCD(L, Z, us, ys, s, n, with_D=with_D)
         x0 = fit_initial_state(A, B, C, D, us, ys)
@@ -629,7 +679,7 @@ def identify(
     elif np.all(d_ratio <= d_tol):
         decision = "zero"
         if method == "moesp":
-            B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=False)
+            B, D, x0 = _fit_BD_x0(A, C, us, ys, with_D=False, zeros=zeros)
         else:
             A, B, C, D = _n4sid_ABCD(L, Z, us, ys, s, n, with_D=False)
             x0 = fit_initial_state(A, B, C, D, us, ys)
@@ -658,6 +708,7 @@ def identify(
         x0=x0,
         input_names=input_names,
         output_names=output_names,
+        blocking_zeros=zeros,
     )
 
 
@@ -756,6 +807,7 @@ def save_model(model: IdentifiedModel, path) -> None:
         order_selected=np.array(model.order_selected),
         feedthrough=np.array(model.feedthrough),
         horizon=np.int64(model.horizon),
+        blocking_zeros=np.array(model.blocking_zeros, dtype=complex),
     )
 
 
@@ -790,6 +842,7 @@ def load_model(path) -> IdentifiedModel:
             x0=np.asarray(get("x0", np.zeros(n)), dtype=float),
             input_names=tuple(str(s) for s in get("input_names", [])),
             output_names=tuple(str(s) for s in get("output_names", [])),
+            blocking_zeros=tuple(complex(v) for v in get("blocking_zeros", [])),
         )
 
 
@@ -811,6 +864,8 @@ def plant_fragment(model: IdentifiedModel, *, record: str | None = None) -> str:
         f"D {s['feedthrough']} (rms(D u)/rms(y) = {', '.join(f'{v:.2e}' for v in s['d_ratio'])})",
         f"# fit VAF on the identification record: {', '.join(f'{v:.3f}' for v in s['fit_vaf'])} %",
     ]
+    if model.blocking_zeros:
+        lines.append("# H(z) = 0 imposed at z = " + ", ".join(f"{z:.6g}" for z in model.blocking_zeros))
     if record is not None:
         lines.append(f"# from record {record}")
     lines += [
@@ -994,6 +1049,7 @@ def identify_record(
     feedthrough="auto",
     gap=3.0,
     remove_means=False,
+    blocking_zeros=(),
 ):
     """Identify from a CSV record and validate on a second record (or the held-out end of the first).
 
@@ -1011,7 +1067,7 @@ def identify_record(
         u, uv, y, yv = u[:k], u[k:], y[:k], y[k:]
     model = identify(
         u, y, ts=ts, order=order, horizon=horizon, method=method, feedthrough=feedthrough, gap=gap,
-        remove_means=remove_means, input_names=inputs, output_names=outputs,
+        remove_means=remove_means, blocking_zeros=blocking_zeros, input_names=inputs, output_names=outputs,
     )
     return model, validate(model, uv, yv, remove_means=remove_means)
 
@@ -1061,7 +1117,7 @@ def plant_from_problem(problem):
 
     Columns: ``[plant].inputs`` (default: the builder's input names) and ``[plant].outputs``; options
     from the ``[identification]`` section (order, horizon, method, feedthrough, gap, validate,
-    validation_fraction, remove_means). Returns ``(DiscretePlant, IdentifiedModel, Validation)``.
+    validation_fraction, remove_means, blocking_zeros). Returns ``(DiscretePlant, IdentifiedModel, Validation)``.
 
     Raises
     ------
@@ -1094,6 +1150,7 @@ def plant_from_problem(problem):
             order=opts.get("order"), horizon=opts.get("horizon"), method=opts.get("method", "moesp"),
             feedthrough=opts.get("feedthrough", "auto"), gap=float(opts.get("gap", 3.0)),
             remove_means=bool(opts.get("remove_means", False)),
+            blocking_zeros=tuple(opts.get("blocking_zeros", ())),
         )
     except IdentificationError as exc:
         raise ProblemError(f"[plant].identify = {spec['identify']!r}: {exc}") from None

@@ -59,7 +59,7 @@ class Results:
     system: DiscretePlant
     target: Target
     drive: Any
-    design: Design
+    design: Design | None
     simulations: Mapping[str, Simulation]
     metrics: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
@@ -135,9 +135,13 @@ def make_target(problem: Problem, system: DiscretePlant, *, target_csv=None) -> 
     return Target(t=readonly(t), r=readonly(r), info=info, road=readonly(road))
 
 
-def make_design(problem: Problem, model: DiscretePlant) -> Design:
-    """Canonical form, surface (disk design or given S), Φ and each requested controller."""
+def make_design(problem: Problem, model: DiscretePlant) -> Design | None:
+    """Canonical form, surface (disk design or given S), Φ and each requested controller
+    (None when ``[controller] kinds = []``: feed-forward only)."""
     ctrl = problem.section("controller")
+    kinds = ctrl.get("kinds", CONTROLLER_KINDS)
+    if not kinds:
+        return None
     tol = problem.section("plant").get("rank_tol")
     cf = canonical_form(model.A, model.B, model.C, tol=tol)
     surf_spec = ctrl["surface"]
@@ -158,7 +162,6 @@ def make_design(problem: Problem, model: DiscretePlant) -> Design:
         observer["radius"] = float(obs["radius"])
     elif "poles" in obs:
         observer["poles"] = obs["poles"] if isinstance(obs["poles"], str) else list(obs["poles"])
-    kinds = ctrl.get("kinds", CONTROLLER_KINDS)
     controllers = {}
     for kind in kinds:
         extra = observer if kind == "smc_seo" else {}
@@ -204,10 +207,11 @@ def run(problem: Problem, *, target_csv=None) -> Results:
     target = make_target(problem, system, target_csv=target_csv)
     drive = _feedforward(problem, model, target.r)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
-    for kind, ctrl in design.controllers.items():
+    controllers = design.controllers if design is not None else {}
+    for kind, ctrl in controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
     mets = {
-        k: run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, design.controllers.get(k)))
+        k: run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, controllers.get(k)))
         for k, s in sims.items()
     }
     return Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,

@@ -75,9 +75,9 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "weights": Key(_list, False, "per-output weights (default 1/var of each target channel)"),
     },
     "controller": {
-        "kinds": Key(_list, False, "controllers to design: any of 'smc', 'smc_de', 'smc_seo' (default all)"),
+        "kinds": Key(_list, False, "controllers to design: any of 'smc', 'smc_de', 'smc_seo' (default all; [] = feed-forward only)"),
         "Phi": Key(_list, False, "reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)"),
-        "surface": Key((dict,), True, "{radius = r} to design M, or {S = [[...]]} to give S"),
+        "surface": Key((dict,), False, "{radius = r} to design M, or {S = [[...]]} to give S (needed unless kinds = [])"),
         "observer": Key((dict,), False, "{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}"),
     },
     "identification": {  # options of [plant].identify (studio.identify.identify_record)
@@ -89,6 +89,7 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "validate": Key((str,), False, "second CSV record for validation (default: hold out the end of the record)"),
         "validation_fraction": Key(_num, False, "fraction held out when no validate file is given (default 0.25)"),
         "remove_means": Key((bool,), False, "subtract the record means first (sensor offsets; default false)"),
+        "blocking_zeros": Key(_list, False, "points z where H(z) = 0 is imposed, e.g. [1.0] for velocity/acceleration outputs"),
     },
 }
 
@@ -249,9 +250,16 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
             raise ProblemError(f"[target].kind must be 'iso8608' or 'file', got {kind!r}")
 
     ctrl = data["controller"]
-    surf = ctrl["surface"]
+    kinds = ctrl.get("kinds", ["smc", "smc_de", "smc_seo"])
+    bad = [k for k in kinds if k not in ("smc", "smc_de", "smc_seo")]
+    if bad:
+        raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from ['smc', 'smc_de', 'smc_seo']")
+    surf = ctrl.get("surface", {})
+    if kinds and "surface" not in ctrl:
+        raise ProblemError("[controller] needs a [controller.surface] table (radius = r or S = [[...]]) "
+                           "unless kinds = [] (feed-forward only)")
     _check_keys(surf, _SURFACE_KEYS, "[controller.surface]")
-    if ("radius" in surf) == ("S" in surf):
+    if kinds and ("radius" in surf) == ("S" in surf):
         raise ProblemError("[controller.surface] needs exactly one of radius = r or S = [[...]]")
     if "radius" in surf:
         r = _number(surf["radius"], "[controller.surface].radius")
@@ -261,10 +269,6 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     _check_keys(obs, _OBSERVER_KEYS, "[controller.observer]")
     if len(obs) > 1:
         raise ProblemError("[controller.observer] takes one of poles, radius or L")
-    kinds = ctrl.get("kinds", ["smc", "smc_de", "smc_seo"])
-    bad = [k for k in kinds if k not in ("smc", "smc_de", "smc_seo")]
-    if bad or not kinds:
-        raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from ['smc', 'smc_de', 'smc_seo']")
     for i, ph in enumerate(ctrl.get("Phi", [])):
         ph = _number(ph, f"[controller].Phi[{i}]")
         if not 0 <= ph < 1:

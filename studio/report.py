@@ -39,16 +39,16 @@ def _zeros_list(z) -> list:
 
 
 def results_dict(res) -> dict:
-    """The JSON report of one :func:`studio.pipeline.run` (schema in issue 2 / README)."""
+    """The JSON report of one :func:`studio.pipeline.run` (schema in README.md)."""
     d = res.design
     ctrls = {}
+    controllers = d.controllers if d is not None else {}
     for kind, met in res.metrics.items():
         entry = dict(met)
         entry["label"] = LABELS.get(kind, kind)
-        entry["lti"] = d.controllers[kind].as_dict() if kind in d.controllers else {}
+        entry["lti"] = controllers[kind].as_dict() if kind in controllers else {}
         ctrls[kind] = entry
-    L = next((c.L for c in d.controllers.values() if c.L is not None), None)
-    surface = d.surface
+    design = _design_dict(d) if d is not None else {}
     return {
         "problem": res.problem.name,
         "description": res.problem.description,
@@ -56,26 +56,32 @@ def results_dict(res) -> dict:
         "ts": res.problem.ts,
         "target": dict(res.target.info) | {"rms": np.sqrt(np.mean(np.asarray(res.target.r) ** 2, axis=0)).tolist()},
         "controllers": ctrls,
-        "design": {
-            "S": np.asarray(surface.S).tolist(),
-            "M": np.asarray(surface.M).tolist(),
-            "Phi": np.asarray(d.Phi).tolist(),
-            "L": np.asarray(L).tolist() if L is not None else [],
-            "surface": {"how": surface.how, "radius": surface.radius},
-            "invariant_zeros": _zeros_list(surface.fixed),
-            "near_fixed_sliding_eigenvalues": _zeros_list(surface.near_fixed),
-            "movable_sliding_eigenvalues": _zeros_list(surface.movable),
-            "sliding_eigenvalues": _zeros_list(surface.eigenvalues),
-            "canonical_sizes": {"x0": d.canonical.sizes[0], "x1": d.canonical.sizes[1],
-                                "y1": d.canonical.sizes[2], "y2": d.canonical.sizes[3]},
-            "rank_tol": d.canonical.tol,
-        },
+        "design": design,
         "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
         "paper_vaf": _paper_vaf(),
         "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
                        "problem_sha256": res.problem.file_hash, "versions": versions()},
+    }
+
+
+def _design_dict(d) -> dict:
+    surface = d.surface
+    L = next((c.L for c in d.controllers.values() if c.L is not None), None)
+    return {
+        "S": np.asarray(surface.S).tolist(),
+        "M": np.asarray(surface.M).tolist(),
+        "Phi": np.asarray(d.Phi).tolist(),
+        "L": np.asarray(L).tolist() if L is not None else [],
+        "surface": {"how": surface.how, "radius": surface.radius},
+        "invariant_zeros": _zeros_list(surface.fixed),
+        "near_fixed_sliding_eigenvalues": _zeros_list(surface.near_fixed),
+        "movable_sliding_eigenvalues": _zeros_list(surface.movable),
+        "sliding_eigenvalues": _zeros_list(surface.eigenvalues),
+        "canonical_sizes": {"x0": d.canonical.sizes[0], "x1": d.canonical.sizes[1],
+                            "y1": d.canonical.sizes[2], "y2": d.canonical.sizes[3]},
+        "rank_tol": d.canonical.tol,
     }
 
 
