@@ -61,7 +61,7 @@ __all__ = [
     "compile_casadi",
 ]
 
-_MAX_CHUNK = 64
+_MAX_CHUNK = 32
 
 
 def _readonly(a):

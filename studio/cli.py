@@ -38,8 +38,40 @@ def _add_run(sub):
     p.set_defaults(func=_cmd_run)
 
 
+def _cmd_identify(args) -> int:
+    from .identify import identification_text, identify_record, write_identification
+
+    split = lambda names: [c for n in names for c in n.split(",") if c]  # noqa: E731  "a,b" or "a b"
+    model, val = identify_record(
+        args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts, validation=args.validate,
+        order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
+        blocking_zeros=tuple(args.blocking_zero or ()),
+    )
+    info = write_identification(model, val, args.out, record=args.record)
+    print(identification_text(info))
+    print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
+    return EXIT_OK
+
+
+def _add_identify(sub):
+    p = sub.add_parser("identify", help="identify a discrete-time model (A, B, C, D) from a noise-run record (CSV)")
+    p.add_argument("record", help="CSV with header t,<inputs...>,<outputs...> (t in s, uniform steps)")
+    p.add_argument("--inputs", nargs="+", required=True, help="input (drive) column names")
+    p.add_argument("--outputs", nargs="+", required=True, help="output (response) column names")
+    p.add_argument("--ts", type=float, help="sampling time in s (default: from the t column; checked)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--validate", help="second record for validation (default: hold out the last 25 %%)")
+    p.add_argument("--order", type=int, help="model order (default: gap rule on the singular values)")
+    p.add_argument("--horizon", type=int, help="block rows of the Hankel matrices (default 30)")
+    p.add_argument("--method", default="moesp", choices=["moesp", "n4sid"])
+    p.add_argument("--feedthrough", default="auto", choices=["auto", "estimate", "zero"])
+    p.add_argument("--blocking-zero", type=float, action="append",
+                   help="impose H(z) = 0 at this z (repeatable), e.g. 1 for velocity/acceleration outputs")
+    p.set_defaults(func=_cmd_identify)
+
+
 #: (name, function adding the sub-parser). Further sub-commands register here.
-SUBCOMMANDS = [("run", _add_run)]
+SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify)]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -709,7 +709,7 @@ class _WindowQP:
         o.set_value(self.p_term, p_term)
         o.set_initial(self.U, U0)
         o.set_initial(self.X, X0)
-        sol = o.solve()
+        sol = o.solve_limited()  # status checked below (solve() raises on any non-success)
         st = o.stats()
         U = np.asarray(sol.value(self.U), float).reshape(self.m, self.L)
         X = np.asarray(sol.value(self.X), float).reshape(self.n, self.L + 1)

@@ -82,6 +82,7 @@ __all__ = [
     "identify_record",
     "write_identification",
     "plant_from_problem",
+    "identification_text",
     "IdentificationError",
     "RECORD_MIN_SAMPLES",
 ]
@@ -1099,6 +1100,23 @@ def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, re
     }
     (out / "identification.json").write_text(json.dumps(info, indent=2))
     return info
+
+
+def identification_text(info: dict) -> str:
+    """A short printed summary of :func:`write_identification`'s JSON."""
+    outs = info["outputs"]
+    sv = ", ".join(f"{v:.3g}" for v in info["singular_values"][: info["order"] + 3])
+    lines = [
+        f"identified order {info['order']} ({'gap rule' if info['order_selected'] == 'gap' else 'given'}; "
+        f"singular values {sv}, ...), method {info['method']}, {info['horizon']} block rows",
+        f"D: {info['feedthrough']} (rms(D u)/rms(y) = {', '.join(f'{v:.2e}' for v in info['d_ratio'])}); "
+        f"spectral radius {info['spectral_radius']:.6f}",
+        f"{'output':24s}{'fit VAF %':>14s}{'validation VAF %':>20s}",
+    ]
+    for i, o in enumerate(outs):
+        lines.append(f"{o:24s}{info['fit_vaf'][i]:14.3f}{info['validation_vaf'][i]:20.3f}")
+    lines.append(f"FRF: max |H1 - H_model| / max |H_model| = {info['validation_frf_error']:.3g} (coherence >= 0.9)")
+    return "\n".join(lines)
 
 
 #: last results of :func:`plant_from_problem`, keyed by the record contents and the options (the pipeline

@@ -221,9 +221,9 @@ def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surfac
     The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on a zero of the
     reduced triple, with an eigenvalue sensitivity ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are
     reported separately and excluded. Choosing M is a static-output-feedback problem (methods.md §1.2):
-    the largest movable modulus is minimised by Nelder–Mead from several starts (non-smooth spectral
-    abscissa search, methods.md §2.6), then M is scaled back along the ray from 0 to the smallest gain
-    that still meets the radius (least feedback on the surface).
+    the largest movable modulus is decreased by Nelder–Mead from several starts (non-smooth spectral
+    radius search, methods.md §2.6) until it is inside the disk, then M is scaled back along the ray from
+    0 to the smallest gain that still meets the radius (least feedback on the surface).
 
     Raises
     ------
@@ -261,11 +261,19 @@ def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surfac
     rng = np.random.default_rng(seed)
     starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0)]
     best = None
+    goal = radius * (1.0 - 1e-3)
+
+    def stop_when_inside(intermediate_result):
+        if intermediate_result.fun <= goal:
+            raise StopIteration
+
     for x0 in starts:
-        res = so.minimize(movable_radius, x0, method="Nelder-Mead",
-                          options={"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 4000 * m * q})
+        res = so.minimize(movable_radius, x0, method="Nelder-Mead", callback=stop_when_inside,
+                          options={"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 2000 * m * q})
         if best is None or res.fun < best.fun:
             best = res
+        if best.fun <= goal:
+            break
     if best.fun > radius:
         raise DesignError(
             f"no sliding surface found with the movable sliding eigenvalues inside |z| <= {radius}: the best "

@@ -177,3 +177,21 @@ def test_non_minimum_phase_is_refused():
         design_surface(cf, radius=0.5)
     with pytest.raises(StructureError, match="non-minimum phase"):
         surface_from_M(cf, np.zeros((1, 1)))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_design_surface_multi_input(seed):
+    """m = 2, p = 4, n = 6 with one stable zero: the movable sliding eigenvalues land in the disk, and the
+    full closed loop of (23)-(24) on the model separates (second way: eigenvalues)."""
+    rng = np.random.default_rng(seed)
+    A, B, C = random_system_with_zeros(rng, n=6, m=2, p=4, zeros=[0.4], scale=0.3)
+    cf = canonical_form(A, B, C)
+    assert cf.sizes == (1, 1, 2, 2)
+    surf = design_surface(cf, radius=0.5)
+    assert np.max(np.abs(surf.movable)) <= 0.5 + 1e-9
+    Phi = np.diag([0.1, 0.2])
+    ctrl = build_controller("smc_seo", cf, surf, Phi, Ts=1.0, radius=0.3)
+    Axx, _, Asx, _, _ = observer_blocks(cf, surf.S)
+    expected = np.concatenate([surf.eigenvalues, [0.1, 0.2], np.linalg.eigvals(Axx + ctrl.L @ Asx)])
+    got = np.linalg.eigvals(closed_loop_matrix(A, B, C, ctrl))
+    assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
