@@ -554,6 +554,12 @@ class NonlinearTerms:
             self._compiled["fns"] = (fs, gs)
         return self._compiled["fns"]
 
+    def kernel(self):
+        """The parallel rig-loop kernel for these terms (compiled on first use, then kept)."""
+        if "kernel" not in self._compiled:
+            self._compiled["kernel"] = _nonlinear_kernel(*self.numba_functions())
+        return self._compiled["kernel"]
+
     def theta(self, params: Mapping[str, float]):
         missing = [n for n in self.param_names if n not in params]
         if missing:
@@ -624,13 +630,35 @@ class LoopStack:
         return self.A.shape[1]
 
 
-def stack_loops(loops: Sequence, *, n, m, p, params=(), Gamma=None):
-    """Stack closed loops (objects with ``A, B, C, D`` from :func:`studio.loop.closed_loop`)."""
+def stack_loops(loops: Sequence, *, params=(), Gamma=None):
+    """Stack closed loops from :func:`studio.loop.closed_loop` (one per parameter point).
+
+    Every loop must have the same sizes ``n, nc, m, p``. Only the outputs ``[y; u]`` (the first
+    ``p + m`` rows of ``C`` and ``D``) are kept; ``e_y = y - r`` is recomputed from them.
+
+    Parameters
+    ----------
+    loops : sequence of ClosedLoop
+    params : sequence of mappings, optional
+        The parameter values of each loop (kept for tables).
+    Gamma : sequence of (n, n) arrays, optional
+        :func:`zoh_gamma` of each point's continuous A (needed for nonlinear state terms).
+    """
     if len(loops) == 0:
         raise DimensionError("stack_loops needs at least one closed loop; got none")
-    get = lambda name: np.stack([np.asarray(getattr(cl, name), dtype=float) for cl in loops])  # noqa: E731
-    return LoopStack(A=get("A"), B=get("B"), C=get("C"), D=get("D"), n=n, m=m, p=p,
-                     params=tuple(params), Gamma=None if Gamma is None else np.stack(Gamma))
+    sizes = {(cl.n, cl.nc, cl.m, cl.p) for cl in loops}
+    if len(sizes) != 1:
+        raise DimensionError(
+            f"the closed loops have different sizes (n, nc, m, p) {sorted(sizes)}; stack loops of one "
+            f"controller structure only"
+        )
+    n, _, m, p = sizes.pop()
+    A = np.stack([np.asarray(cl.A, dtype=float) for cl in loops])
+    B = np.stack([np.asarray(cl.B, dtype=float) for cl in loops])
+    C = np.stack([np.asarray(cl.C, dtype=float)[: p + m] for cl in loops])
+    D = np.stack([np.asarray(cl.D, dtype=float)[: p + m] for cl in loops])
+    return LoopStack(A=A, B=B, C=C, D=D, n=n, m=m, p=p, params=tuple(params),
+                     Gamma=None if Gamma is None else np.stack([np.asarray(g, float) for g in Gamma]))
 
 
 @dataclass(frozen=True)
@@ -660,98 +688,151 @@ class BatchSimulation:
         return self.y - (self.r if self.r.ndim == 3 else self.r[None])
 
 
-@nb.njit(parallel=True, cache=False)
-def _loop_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
-                 theta, E, nf, f_fun, g_fun, n, m, p, y, u_out, limited):  # pragma: no cover
-    S = A.shape[0]
+@nb.njit(cache=True)
+def _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax, rate_step, g,
+                 weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):  # pragma: no cover - compiled
+    """Outputs and limited drive of sample ``s`` at step ``k``; returns whether a limit acted.
+
+    Leaves in ``weff`` the corrected closed-loop input ``[u_ff + delta; r - g - noise]``.
+    """
     nx = A.shape[1]
     nw = m + p
+    for j in range(m):
+        weff[j] = w[sw, k, j]
+    for j in range(p):
+        weff[m + j] = w[sw, k, m + j] - g[j]
+        if has_noise:
+            weff[m + j] -= noise[s, k, j]
+    for i in range(p + m):
+        acc = 0.0
+        for j in range(nx):
+            acc += C[s, i, j] * x[j]
+        for j in range(nw):
+            acc += D[s, i, j] * weff[j]
+        out[i] = acc
+    hit = False
+    for j in range(m):
+        v = out[p + j]
+        ucmd[j] = v
+        if rate_step.shape[0] > 0:
+            lo = uprev[j] - rate_step[j]
+            hi = uprev[j] + rate_step[j]
+            if v < lo:
+                v = lo
+            elif v > hi:
+                v = hi
+        if v < umin[j]:
+            v = umin[j]
+        elif v > umax[j]:
+            v = umax[j]
+        if v != ucmd[j]:
+            hit = True
+        uapp[j] = v
+        uprev[j] = v
+        u_out[s, k, j] = v
+    if hit:
+        for i in range(m):
+            acc = 0.0
+            for j in range(m):
+                acc += Duu_inv[s, i, j] * (uapp[j] - ucmd[j])
+            dlt[i] = acc
+        for j in range(m):
+            weff[j] += dlt[j]  # delta enters through the feed-forward channel
+        for i in range(p):
+            acc = out[i]
+            for j in range(m):
+                acc += D[s, i, j] * dlt[j]
+            out[i] = acc
+    for i in range(p):
+        y[s, k, i] = out[i] + g[i]
+    return hit
+
+
+@nb.njit(cache=True)
+def _rig_update(s, x, xn, A, B, E, weff, fv, n, nf):  # pragma: no cover - compiled
+    """``x <- A x + B weff + [E f; 0]`` for sample ``s``."""
+    nx = A.shape[1]
+    nw = B.shape[2]
+    for i in range(nx):
+        acc = 0.0
+        for j in range(nx):
+            acc += A[s, i, j] * x[j]
+        for j in range(nw):
+            acc += B[s, i, j] * weff[j]
+        if i < n:
+            for j in range(nf):
+                acc += E[s, i, j] * fv[j]
+        xn[i] = acc
+    for i in range(nx):
+        x[i] = xn[i]
+
+
+@nb.njit(parallel=True, cache=True)
+def _loop_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
+                 theta, E, nf, n, m, p, y, u_out, limited):  # pragma: no cover - compiled
+    nx = A.shape[1]
     N = y.shape[1]
-    w_per_sample = w.shape[0] > 1
-    use_rate = rate_step.shape[0] > 0
-    for s in nb.prange(S):
+    for s in nb.prange(A.shape[0]):
         x = np.zeros(nx)
         xn = np.empty(nx)
-        weff = np.empty(nw)
+        weff = np.empty(m + p)
         out = np.empty(p + m)
         ucmd = np.empty(m)
         uapp = np.empty(m)
         uprev = u_init.copy()
         dlt = np.empty(m)
         g = np.zeros(p)
-        fv = np.zeros(nf)
-        xp = np.empty(n)
-        th = theta[s]
-        sw = s if w_per_sample else 0
+        fv = np.zeros(0)
+        sw = np.int64(0)
+        if w.shape[0] > 1:
+            sw = np.int64(s)
         count = 0
         for k in range(N):
-            for i in range(n):
-                xp[i] = x[i]
-            g_fun(xp, th, g)
-            for j in range(m):
-                weff[j] = w[sw, k, j]
-            for j in range(p):
-                weff[m + j] = w[sw, k, m + j] - g[j]
-                if has_noise:
-                    weff[m + j] -= noise[s, k, j]
-            for i in range(p + m):
-                acc = 0.0
-                for j in range(nx):
-                    acc += C[s, i, j] * x[j]
-                for j in range(nw):
-                    acc += D[s, i, j] * weff[j]
-                out[i] = acc
-            hit = False
-            for j in range(m):
-                v = out[p + j]
-                ucmd[j] = v
-                if use_rate:
-                    lo = uprev[j] - rate_step[j]
-                    hi = uprev[j] + rate_step[j]
-                    if v < lo:
-                        v = lo
-                    elif v > hi:
-                        v = hi
-                if v < umin[j]:
-                    v = umin[j]
-                elif v > umax[j]:
-                    v = umax[j]
-                if v != ucmd[j]:
-                    hit = True
-                uapp[j] = v
-                uprev[j] = v
-                u_out[s, k, j] = v
-            if hit:
+            if _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax,
+                            rate_step, g, weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):
                 count += 1
-                for i in range(m):
-                    acc = 0.0
-                    for j in range(m):
-                        acc += Duu_inv[s, i, j] * (uapp[j] - ucmd[j])
-                    dlt[i] = acc
-                for j in range(m):
-                    weff[j] += dlt[j]
-                for i in range(p):
-                    acc = out[i]
-                    for j in range(m):
-                        acc += D[s, i, j] * dlt[j]
-                    out[i] = acc
-            for i in range(p):
-                y[s, k, i] = out[i] + g[i]
-            if nf > 0:
-                f_fun(xp, uapp, th, fv)
-            for i in range(nx):
-                acc = 0.0
-                for j in range(nx):
-                    acc += A[s, i, j] * x[j]
-                for j in range(nw):
-                    acc += B[s, i, j] * weff[j]
-                if i < n:
-                    for j in range(nf):
-                        acc += E[s, i, j] * fv[j]
-                xn[i] = acc
-            for i in range(nx):
-                x[i] = xn[i]
+            _rig_update(s, x, xn, A, B, E, weff, fv, n, 0)
         limited[s] = count
+
+
+def _nonlinear_kernel(f_fun, g_fun):
+    """The rig-loop kernel with compiled nonlinear terms (compiled once per set of terms)."""
+
+    @nb.njit(parallel=True)
+    def kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
+               theta, E, nf, n, m, p, y, u_out, limited):  # pragma: no cover - compiled
+        nx = A.shape[1]
+        N = y.shape[1]
+        for s in nb.prange(A.shape[0]):
+            x = np.zeros(nx)
+            xn = np.empty(nx)
+            xp = np.empty(n)
+            weff = np.empty(m + p)
+            out = np.empty(p + m)
+            ucmd = np.empty(m)
+            uapp = np.empty(m)
+            uprev = u_init.copy()
+            dlt = np.empty(m)
+            g = np.zeros(p)
+            fv = np.zeros(nf)
+            th = theta[s]
+            sw = np.int64(0)
+            if w.shape[0] > 1:
+                sw = np.int64(s)
+            count = 0
+            for k in range(N):
+                for i in range(n):
+                    xp[i] = x[i]
+                g_fun(xp, th, g)
+                if _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax,
+                                rate_step, g, weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):
+                    count += 1
+                if nf > 0:
+                    f_fun(xp, uapp, th, fv)
+                _rig_update(s, x, xn, A, B, E, weff, fv, n, nf)
+            limited[s] = count
+
+    return kernel
 
 
 def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | None = None,
@@ -818,7 +899,7 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     else:
         nz = np.zeros((1, 1, p))
     if nonlinear is not None:
-        f_fun, g_fun = nonlinear.numba_functions()
+        kernel = nonlinear.kernel()
         q = len(nonlinear.param_names)
         theta = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
         if theta.shape != (S, q):
@@ -837,17 +918,16 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
             E = np.zeros((S, n, 0))
             nf = 0
     else:
-        f_fun, g_fun = _no_state_term, _no_output_term
+        kernel = _loop_kernel
         theta = np.zeros((S, 0))
         E = np.zeros((S, n, 0))
         nf = 0
     y = np.empty((S, N, p))
     u = np.empty((S, N, m))
     limited = np.zeros(S, dtype=np.int64)
-    _loop_kernel(np.ascontiguousarray(stack.A), np.ascontiguousarray(stack.B),
-                 np.ascontiguousarray(stack.C), np.ascontiguousarray(stack.D),
-                 np.ascontiguousarray(Duu_inv), np.ascontiguousarray(w), nz, noise is not None,
-                 umin, umax, rate_step, u_init, np.ascontiguousarray(theta), E, nf, f_fun, g_fun,
-                 n, m, p, y, u, limited)
+    kernel(np.ascontiguousarray(stack.A), np.ascontiguousarray(stack.B),
+           np.ascontiguousarray(stack.C), np.ascontiguousarray(stack.D),
+           np.ascontiguousarray(Duu_inv), np.ascontiguousarray(w), nz, noise is not None,
+           umin, umax, rate_step, u_init, np.ascontiguousarray(theta), E, nf, n, m, p, y, u, limited)
     y_meas = y + nz if noise is not None else None
     return BatchSimulation(y=y, u=u, r=r_out, y_measured=y_meas, limited=limited, ts=float(ts))

@@ -541,7 +541,7 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
 
 LIMIT_KEYS = ("displacement", "velocity", "acceleration")
 LIMIT_OPTIONS = ("qp_solver", "window", "preview")
-QP_SOLVERS = ("osqp", "qrqp", "proxqp", "daqp", "highs", "qpoases")
+QP_SOLVERS = ("osqp", "proxqp", "qpoases", "qrqp")
 
 
 def normalize_limits(limits, m, Ts):
@@ -693,8 +693,6 @@ class _WindowQP:
             }
         elif solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False, max_iter=100000)
-        elif solver == "highs":
-            opts["highs"] = {"output_flag": False}
         elif solver == "qpoases":
             opts.update(printLevel="none", sparse=True)
         opti.solver(solver, opts)
@@ -709,7 +707,11 @@ class _WindowQP:
         o.set_value(self.p_term, p_term)
         o.set_initial(self.U, U0)
         o.set_initial(self.X, X0)
-        sol = o.solve_limited()  # status checked below (solve() raises on any non-success)
+        try:
+            sol = o.solve_limited()  # status checked below (solve() raises on any non-success)
+        except RuntimeError as exc:
+            status = str(o.stats().get("return_status", exc))
+            return None, None, status, False
         st = o.stats()
         U = np.asarray(sol.value(self.U), float).reshape(self.m, self.L)
         X = np.asarray(sol.value(self.X), float).reshape(self.n, self.L + 1)
@@ -756,7 +758,7 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         X0 = x_unc[k0 : k0 + L + 1].T
         Uw, Xw, status, ok = fns[key].solve(x_cur, up1, up2, r[k0 : k0 + L].T, p_term, u_unc[k0 : k0 + L].T, X0)
         statuses[status] = statuses.get(status, 0) + 1
-        if not ok or not np.all(np.isfinite(Uw)):
+        if not ok or Uw is None or not np.all(np.isfinite(Uw)):
             raise DesignError(
                 f"the {solver} QP of window {nwin} (samples {k0}..{k0 + L}) failed with status {status!r}; "
                 f"try limits['qp_solver'] = 'osqp', a longer preview, or looser limits"

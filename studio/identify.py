@@ -16,8 +16,8 @@ Identification*, §9.6), with every step a stable factorisation:
 2. block Hankel matrices with ``s`` block rows of past/future inputs and outputs; LQ factorisation
    ``[U_f; U_p; Y_p; Y_f] = L Q`` (QR of the transpose, never a product with its own transpose);
 3. SVD of ``L32`` (the part of ``Y_f`` explained by the instrument ``[U_p; Y_p]`` after ``U_f`` is removed);
-   its left singular vectors span the extended observability matrix ``Gamma_s``; the order is the index
-   of the largest ratio ``sigma_k / sigma_{k+1}`` (gap rule) unless given;
+   its left singular vectors span the extended observability matrix ``Gamma_s``; the order is the last
+   index with ``sigma_k / sigma_{k+1} >= 3`` (gap rule, :func:`select_order`) unless given;
 4. ``C`` = first block row of ``Gamma_s``; ``A`` from the shift invariance
    ``Gamma_s[:-p] A = Gamma_s[p:]`` by least squares;
 5. ``B``, ``D`` and the initial state by linear least squares on the output error over the whole record,
@@ -25,18 +25,27 @@ Identification*, §9.6), with every step a stable factorisation:
    by FFT); with ``D`` fixed to zero when the check in (6) says so;
 6. ``D`` check: the contribution ``rms(D u_i) / rms(y_i)`` per output; below ``d_tol`` (default 1 %)
    ``D := 0`` and ``B``, ``x0`` are refitted.
+7. optionally, known blocking zeros (``H(z) = 0``, e.g. z = 1 for velocity/acceleration outputs of a
+   base-driven rig) are imposed exactly in step 5, which is linear in B and D: the sliding-surface design
+   needs the structural zero at z = 1 exact, not at ``1 + O(noise)`` (see :func:`identify`).
+
+Records, files and the pipeline: :func:`read_record_csv` (CSV ``t, inputs..., outputs...``),
+:func:`identify_record` + :func:`write_identification` (``studio identify``: ``model.npz``,
+``plant.toml``, ``validation.png``, ``identification.json``), :func:`plant_from_problem`
+(``[plant] identify = "FILE.csv"`` in a problem file).
 
 A second route, ``method="n4sid"`` (Van Overschee & De Moor 1994: oblique projection
 ``O = L32 L22^+ [U_p; Y_p]``, SVD, state sequence ``X = S^{1/2} V^T``, then ``[A B; C D]`` by one least
-squares on consecutive states), shares only steps 1-2 and is used to cross-check the first one in the
-tests. On noisy records it is the less accurate of the two (quarter car, 2 % sensor noise, s = 30:
-FRF error 1.8 % of the peak against 0.17 % for PO-MOESP, whose B and D minimise the output error).
+squares on consecutive states), shares only steps 1-3 (scaling, LQ, order) and is used to cross-check
+the first one in the tests. On noisy records it is the less accurate of the two (quarter car, 2 % sensor
+noise, s = 30: FRF error 1.8 % of the peak against 0.17 % for PO-MOESP, whose B and D minimise the
+output error).
 
 Why not a library: ``nfoursid`` 1.0.2 (PyPI, July 2025, the only maintained pure-Python subspace package
 found) implements this family, and on noise-free MIMO data (n = 4..6, m = 1..2, p = 2..3, with and without
-D) it returns the right transfer function (FRF error 5e-15 of the peak, as this module), in 1.1-1.7 s
-against 0.01-0.1 s here for 3000 samples. It
-does not do what this stage needs: it always estimates ``D`` (no way to impose ``y = C x``), has no order
+D) it returns the right transfer function (FRF error 5e-15 of the peak, as this module; with 5 % sensor
+noise both are within 0.2-0.4 %), in 1.1-1.7 s against 0.01-0.1 s here for 3000 samples. It does not do
+what this stage needs: it always estimates ``D`` (no way to impose ``y = C x``), has no order
 selection (a plot to read by eye), forms ``pinv(X X^T)`` (squaring the condition number of the state
 regression), takes a pandas DataFrame (a dependency this package does not otherwise need), and raises
 bare ``Exception`` / ``ValueError``. The algorithm is short enough to own and test here.
@@ -238,6 +247,10 @@ class Validation:
         H1 estimate from the record.
     H_model : ndarray, shape (F, p, m)
         Model FRF on ``frf.freqs``.
+    freqs_fine : ndarray, shape (K,)
+        Log-spaced grid (Hz) from the first nonzero FRF bin to Nyquist, for figures.
+    H_fine : ndarray, shape (K, p, m)
+        Model FRF on ``freqs_fine``.
     """
 
     vaf: np.ndarray
@@ -246,13 +259,15 @@ class Validation:
     x0: np.ndarray
     frf: FRF
     H_model: np.ndarray
+    freqs_fine: np.ndarray
+    H_fine: np.ndarray
     ts: float
     input_names: tuple = ()
     output_names: tuple = ()
 
     def __post_init__(self):
-        for name in ("vaf", "yhat", "y", "x0", "H_model"):
-            object.__setattr__(self, name, _ro(getattr(self, name), complex if name == "H_model" else float))
+        for name in ("vaf", "yhat", "y", "x0", "H_model", "freqs_fine", "H_fine"):
+            object.__setattr__(self, name, _ro(getattr(self, name), complex if name.startswith("H_") else float))
 
 
 # ----------------------------------------------------------------------------------------------- helpers
@@ -509,9 +524,10 @@ def _fit_BD_x0(A, C, u, y, *, with_D, zeros=()):
     return B, D, x0
 
 
-def _moesp_AC(L, s, m, p, n):
-    Lyz = L[2 * s * m + s * p :, s * m : 2 * s * m + s * p]  # L32
-    Uo, sv, _ = np.linalg.svd(Lyz, full_matrices=False)
+def _observability_svd(L, s, m, p):
+    """Left singular vectors and singular values of L32 (step 3): the column space of Gamma_s."""
+    L32 = L[2 * s * m + s * p :, s * m : 2 * s * m + s * p]
+    Uo, sv, _ = np.linalg.svd(L32, full_matrices=False)
     return Uo, sv
 
 
@@ -655,7 +671,7 @@ def identify(
 
     # step 2-3: LQ and SVD
     L, Z = _lq(us, ys, s)
-    Uo, sv = _moesp_AC(L, s, m, p, None)
+    Uo, sv = _observability_svd(L, s, m, p)
     if order is None:
         n = select_order(sv, max_order=kmax if max_order is None else min(max_order, kmax), gap=gap)
         how = "gap"
@@ -728,7 +744,6 @@ def _n4sid_ABCD(L, Z, u, y, s, n, *, with_D):
     uk = u[s : s + cols].T
     yk = y[s : s + cols].T
     reg = np.vstack([X[:, :-1], uk[:, :-1]])
-    lhs = np.vstack([X[:, 1:], yk[:, :-1]])
     AB = np.linalg.lstsq(reg.T, X[:, 1:].T, rcond=None)[0].T
     A, B = AB[:, :n], AB[:, n:]
     if with_D:
@@ -737,7 +752,6 @@ def _n4sid_ABCD(L, Z, u, y, s, n, *, with_D):
     else:
         C = np.linalg.lstsq(X[:, :-1].T, yk[:, :-1].T, rcond=None)[0].T
         D = np.zeros((p, m))
-    del lhs
     return A, B, C, D
 
 
@@ -750,7 +764,8 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
     u, y : array_like, shapes (N, m), (N, p)
         Validation record (same channels and sampling time as the identification record).
     nperseg : int, optional
-        Segment length of the H1 estimate (:func:`studio.frf.estimate_frf`).
+        Segment length of the H1 estimate (:func:`studio.frf.estimate_frf`); default the power of two
+        nearest below N / 4 (lightly damped slow modes need the resolution more than the averaging).
     fit_x0 : bool
         Fit the initial state by least squares (default) or start from zero.
     remove_means : bool
@@ -772,7 +787,10 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
     else:
         x0 = np.zeros(model.n)
     yhat = simulate_lti(model.A, model.B, model.C, model.D, u0, x0=x0) + y_mean
+    if nperseg is None:  # resolve slow modes: about 4 segments' worth of averaging (7 at 50 % overlap)
+        nperseg = int(2 ** np.floor(np.log2(max(u.shape[0] / 4, 16))))
     est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg, detrend=remove_means)
+    fine = np.geomspace(est.freqs[1], est.freqs[-1], 600)
     return Validation(
         vaf=vaf(y, yhat),
         yhat=yhat,
@@ -780,6 +798,8 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
         x0=x0,
         frf=est,
         H_model=model.frf(est.freqs),
+        freqs_fine=fine,
+        H_fine=model.frf(fine),
         ts=model.ts,
         input_names=model.input_names,
         output_names=model.output_names,
@@ -917,45 +937,51 @@ def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
 # ---------------------------------------------------------------------------------------------- figures
 
 
-def plot_validation(validation: Validation, path, *, H_true=None, title=None, max_seconds=10.0) -> None:
-    """Write a PNG: FRF magnitude overlay (data H1, model, optional truth) and coherence per channel pair,
-    and a free-run time window per output. Uses the Agg canvas directly (no global backend change)."""
+def plot_validation(validation: Validation, path, *, true_model=None, title=None, max_seconds=10.0) -> None:
+    """Write a PNG: per output and input the FRF magnitude (H1 of the validation record, identified model,
+    optionally the true model ``(A, B, C, D)``) with the coherence, and per output a free-run window
+    (measured, model, error). Uses the Agg canvas directly (no global backend change)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     est = validation.frf
     p, m = validation.H_model.shape[1], validation.H_model.shape[2]
-    fig = Figure(figsize=(4.2 * m + 4.2, 2.6 * p + 0.8), layout="constrained")
+    ff = validation.freqs_fine
+    H_true = None
+    if true_model is not None:
+        H_true = frf_of_model(*true_model, ts=validation.ts, freqs=ff)
+    fig = Figure(figsize=(4.4 * m + 4.4, 2.7 * p + 0.8), layout="constrained")
     FigureCanvasAgg(fig)
     grid = fig.add_gridspec(p, m + 1)
     f = est.freqs[1:]
     for i in range(p):
         for j in range(m):
             ax = fig.add_subplot(grid[i, j])
-            ax.loglog(f, np.abs(est.H[1:, i, j]), color="0.6", lw=1.0, label="H1 from record")
-            ax.loglog(f, np.abs(validation.H_model[1:, i, j]), color="C0", lw=1.2, label="identified model")
+            ax.loglog(f, np.abs(est.H[1:, i, j]), color="0.55", lw=1.0, label="H1 of the record")
+            ax.loglog(ff, np.abs(validation.H_fine[:, i, j]), color="C0", lw=1.2, label="identified model")
             if H_true is not None:
-                ax.loglog(f, np.abs(H_true[1:, i, j]), "--", color="C3", lw=1.0, label="true")
+                ax.loglog(ff, np.abs(H_true[:, i, j]), "--", color="C3", lw=1.0, label="true")
             ax2 = ax.twinx()
             ax2.semilogx(f, est.coherence[1:, i], color="C2", lw=0.6, alpha=0.6)
             ax2.set_ylim(0, 1.05)
             ax2.set_ylabel("coherence", fontsize=7, color="C2")
             ax2.tick_params(labelsize=6)
-            ax.set_title(f"{validation.output_names[i]} / {validation.input_names[j]}", fontsize=8)
+            ax.set_title(f"|H| {validation.output_names[i]} / {validation.input_names[j]}", fontsize=8)
             ax.set_xlabel("frequency [Hz]", fontsize=7)
-            ax.tick_params(labelsize=6)
+            ax.tick_params(labelsize=6, which="both")
             if i == 0 and j == 0:
                 ax.legend(fontsize=6, loc="lower left")
         ax = fig.add_subplot(grid[i, m])
         k = min(validation.y.shape[0], max(2, int(max_seconds / validation.ts)))
         t = np.arange(k) * validation.ts
-        ax.plot(t, validation.y[:k, i], color="0.6", lw=0.8, label="measured")
-        ax.plot(t, validation.yhat[:k, i], color="C0", lw=0.8, label="model (free run)")
-        ax.set_title(f"{validation.output_names[i]}: VAF {validation.vaf[i]:.2f} %", fontsize=8)
+        ax.plot(t, validation.y[:k, i], color="0.55", lw=0.8, label="measured")
+        ax.plot(t, validation.yhat[:k, i], color="C0", lw=0.6, label="model (free run)")
+        ax.plot(t, validation.y[:k, i] - validation.yhat[:k, i], color="C3", lw=0.6, label="error")
+        ax.set_title(f"{validation.output_names[i]}: validation VAF {validation.vaf[i]:.3f} %", fontsize=8)
         ax.set_xlabel("time [s]", fontsize=7)
         ax.tick_params(labelsize=6)
         if i == 0:
-            ax.legend(fontsize=6)
+            ax.legend(fontsize=6, loc="upper right")
     if title:
         fig.suptitle(title, fontsize=9)
     fig.savefig(path, dpi=110)
@@ -1073,7 +1099,7 @@ def identify_record(
     return model, validate(model, uv, yv, remove_means=remove_means)
 
 
-def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, record=None, H_true=None) -> dict:
+def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, record=None, true_model=None) -> dict:
     """Write ``model.npz`` (A, B, C, D, Ts), ``plant.toml`` (fragment), ``validation.png`` and
     ``identification.json`` (order and D decisions, identification and validation VAF) into ``out_dir``.
 
@@ -1086,7 +1112,7 @@ def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, re
     out.mkdir(parents=True, exist_ok=True)
     save_model(model, out / "model.npz")
     (out / "plant.toml").write_text(plant_fragment(model, record=None if record is None else str(record)))
-    plot_validation(val, out / "validation.png", H_true=H_true,
+    plot_validation(val, out / "validation.png", true_model=true_model,
                     title=f"identified model (order {model.order}, {model.method}) against the validation record")
     H = val.H_model
     good = val.frf.coherence.min(axis=1) >= 0.9
@@ -1098,6 +1124,10 @@ def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, re
         "validation_frf_error_note": "max |H1(record) - H(model)| / max |H(model)| over bins with coherence >= 0.9",
         "files": ["model.npz", "plant.toml", "validation.png", "identification.json"],
     }
+    if true_model is not None:
+        Ht = frf_of_model(*true_model, ts=model.ts, freqs=val.freqs_fine)
+        info["frf_error_vs_true"] = (np.abs(val.H_fine - Ht).max(axis=(0, 2)) / np.abs(Ht).max(axis=(0, 2))).tolist()
+        info["frf_error_vs_true_note"] = "per output: max |H_model - H_true| / max |H_true| on the figure's grid"
     (out / "identification.json").write_text(json.dumps(info, indent=2))
     return info
 

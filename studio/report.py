@@ -177,5 +177,12 @@ def write_results(res, out_dir) -> dict:
         plot_tracking(res, kind, fp)
         figs[kind] = fp.name
     d["figures"] = figs
+    if res.model.method == "identified":  # design model identified from a record (studio.identify)
+        from .identify import plant_from_problem, write_identification
+
+        _, ident, val = plant_from_problem(res.problem)
+        sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
+        d["identification"] = write_identification(ident, val, out / "identification",
+                                                   record=res.problem.section("plant")["identify"], true_model=sysm)
     (out / "results.json").write_text(json.dumps(d, indent=2, allow_nan=True))
     return d

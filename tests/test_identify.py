@@ -236,7 +236,7 @@ def test_save_load_fragment_and_figure(tmp_path):
     assert frag["plant"]["outputs"] == ["v", "a"] and frag["plant"]["ts"] == TS
     val = validate(mod, u, y)
     png = tmp_path / "validation.png"
-    plot_validation(val, png, H_true=frf_of_model(A, B, C, None, ts=TS, freqs=val.frf.freqs), title="test")
+    plot_validation(val, png, true_model=(A, B, C, None), title="test")
     assert png.stat().st_size > 10_000
 
 
@@ -286,3 +286,34 @@ def test_bad_input(case, exc, match):
     with pytest.raises(exc, match=match) as info:
         identify(u, y, **kw)
     assert isinstance(info.value, StudioError)
+
+
+def test_blocking_zero_imposed_exactly():
+    """A SIMO system with H(1) = 0 (as velocity/acceleration outputs of a base-driven rig), 2 % sensor noise:
+    with blocking_zeros=[1] the model has H(1) = 0 to rounding and z = 1 as an invariant zero of the
+    non-square system; without it both outputs' zeros near 1 are off by O(noise) and differ."""
+    from studio.structure import rosenbrock_singular_values
+
+    rng = np.random.default_rng(21)
+    A, B, C0 = random_stable(4, 1, 2, rng)
+    g = np.linalg.solve(np.eye(4) - A, B)[:, 0]
+    C = C0 - np.outer(C0 @ g, g) / (g @ g)  # C (I - A)^-1 B = 0
+    D = np.zeros((2, 1))
+    u = rng.standard_normal((3000, 1))
+    y = simulate_loop(A, B, C, D, u)
+    y = y + 0.02 * y.std(axis=0) * rng.standard_normal(y.shape)
+    free = identify(u, y, ts=TS, horizon=10, order=4)
+    held = identify(u, y, ts=TS, horizon=10, order=4, blocking_zeros=[1.0])
+    scale = np.abs(held.frf(FREQS)).max()
+    assert np.abs(held.frf([0.0])).max() < 1e-12 * scale
+    assert np.abs(free.frf([0.0])).max() > 1e-6 * scale
+    # the Rosenbrock matrix [[A - I, B], [C, 0]] loses rank at z = 1 (definition of an invariant zero)
+    sv_held = rosenbrock_singular_values(held.A, held.B, held.C, None, 1.0)
+    sv_free = rosenbrock_singular_values(free.A, free.B, free.C, None, 1.0)
+    assert sv_held[-1] < 1e-12 * sv_held[0] and sv_free[-1] > 1e-8 * sv_free[0]
+    assert held.blocking_zeros == (1.0 + 0j,)
+    assert rel_frf_error(held, A, B, C, D) < 0.02
+    with pytest.raises(IdentificationError, match="moesp"):
+        identify(u, y, ts=TS, horizon=10, blocking_zeros=[1.0], method="n4sid")
+    with pytest.raises(IdentificationError, match="list of numbers"):
+        identify(u, y, ts=TS, horizon=10, blocking_zeros=["one"])

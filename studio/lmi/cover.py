@@ -57,8 +57,8 @@ __all__ = [
     "grid_cells",
     "interval_eval",
     "rational_identity",
-    "plant_derivative_function",
-    "cell_enclosures",
+    "Lift",
+    "affine_lift",
     "loop_structure_residual",
     "cover_box",
     "ARGUMENT",
@@ -457,71 +457,188 @@ def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000) ->
     )
 
 
-# ----------------------------------------------------------------------------- plant derivative data
+# ---------------------------------------------------------------------------------------- affine lift
 
 
-def plant_derivative_function(plant, Ts: float, box: Box) -> ca.Function:
-    """SX function θ_box -> [vec X, vec X_j (j=1..d), vec X_jj (j=1..d), vec C, vec C_jj (j=1..d)].
+@dataclass(frozen=True)
+class Lift:
+    """Exact affine lift of the plant: ``[A_c, B_c; C](θ) = K_0 + Σ_k φ_k(θ) K_k`` (step 1).
 
-    ``X(θ) = Ts [[A_c, B_c], [0, 0]]`` (column-major vec); only the box parameters are symbols, the fixed
-    ones are substituted. Used for the interval enclosures of the remainder bound.
+    ``φ_k`` are a few entries of the plant matrices (basis functions, e.g. ``c_c/m_c``); every other entry
+    is an exact rational combination of them (proven by :func:`rational_identity`). The physical box
+    maps into the box :attr:`box` of φ (interval hull, outward rounded), which the cover then covers.
+
+    Attributes
+    ----------
+    basis : tuple of str
+        The φ_k as expressions of the parameters.
+    box : Box
+        φ-box (names = basis), nominal = φ(θ_nominal).
+    theta_box : Box
+        The physical box it was made from.
+    X0 : (q, q), Xk : (r, q, q)
+        ``X(φ) = Ts [[A_c, B_c], [0, 0]] = X0 + Σ φ_k Xk``, q = n + m.
+    C0 : (p, n), Ck : (r, p, n)
+    coefficients : list
+        Exact coefficients (strings of fractions) of every entry of ``[vec A; vec B; vec C]`` in
+        ``[1, φ_1, ..., φ_r]``.
+    n, m, p : int; Ts : float
+    proof : str
     """
-    th = ca.SX.sym("theta", box.d)
+
+    basis: tuple
+    box: Box
+    theta_box: Box
+    X0: np.ndarray
+    Xk: np.ndarray
+    C0: np.ndarray
+    Ck: np.ndarray
+    coefficients: list
+    n: int
+    m: int
+    p: int
+    Ts: float
+    proof: str
+
+    def matrices(self, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A_c, B_c, C)`` at a point φ of the lifted box."""
+        phi = np.asarray(phi, dtype=float)
+        X = self.X0 + np.tensordot(phi, self.Xk, axes=1)
+        C = self.C0 + np.tensordot(phi, self.Ck, axes=1)
+        n = self.n
+        return X[:n, :n] / self.Ts, X[:n, n:] / self.Ts, C
+
+    def phi(self, theta) -> np.ndarray:
+        """φ(θ) for a point of the physical box (numerically)."""
+        return np.asarray(self._phi_fun(np.asarray(theta, dtype=float)), dtype=float).reshape(-1)
+
+    @property
+    def _phi_fun(self):
+        return self.__dict__["_fun"]
+
+    def scaled(self, gamma: float, plant) -> "Lift":
+        """The lift of the physical box scaled by γ about its nominal point."""
+        return affine_lift(plant, self.theta_box.scaled(gamma), self.Ts)
+
+
+def _plant_sx(plant, box: Box):
+    syms = [ca.SX.sym(name) for name in box.names]
+    th = ca.vertcat(*syms) if syms else ca.SX(0, 1)
     full = []
     for name in plant.param_names:
         if name in box.names:
-            full.append(th[box.names.index(name)])
+            full.append(syms[box.names.index(name)])
         elif name in box.fixed:
             full.append(ca.SX(box.fixed[name]))
         else:
             raise ProblemError(f"parameter {name!r} is neither in the box nor fixed; give it a value")
     theta = ca.vertcat(*full)
-    A = plant.A_fun(theta)
-    B = plant.B_fun(theta)
-    C = plant.C_fun(theta)
-    n, m = A.shape[0], B.shape[1]
-    X = ca.vertcat(ca.horzcat(A, B), ca.SX.zeros(m, n + m)) * float(Ts)
-    vX = ca.vec(X)
-    vC = ca.vec(C)
-    JX = ca.jacobian(vX, th)
-    JC = ca.jacobian(vC, th)
-    parts = [vX]
-    parts += [JX[:, j] for j in range(box.d)]
-    parts += [ca.jacobian(JX[:, j], th)[:, j] for j in range(box.d)]
-    parts += [vC]
-    parts += [ca.jacobian(JC[:, j], th)[:, j] for j in range(box.d)]
-    out = ca.densify(ca.vertcat(*parts))
-    return ca.Function("zoh_derivatives", [th], [out], ["theta"], ["d"])
+    return th, plant.A_fun(theta), plant.B_fun(theta), plant.C_fun(theta)
 
 
-def cell_enclosures(fun: ca.Function, box: Box, n: int, m: int, p: int, cell_lo, cell_hi) -> dict:
-    """Interval enclosures per cell of X, X_j, X_jj, C, C_jj (see :func:`plant_derivative_function`).
-
-    Returns a dict of ``lo``/``hi`` arrays: ``X`` (K, q, q), ``Xj``/``Xjj`` (K, d, q, q), ``C`` (K, p, n),
-    ``Cjj`` (K, d, p, n) with ``q = n + m`` (row-major NumPy layout).
-    """
-    lo, hi = interval_eval(fun, cell_lo, cell_hi)
-    K, d, q = lo.shape[0], box.d, n + m
-    sizes = [q * q] * (1 + 2 * d) + [p * n] * (1 + d)
-    offs = np.cumsum([0] + sizes)
-
-    def take(arr, i, shape):
-        block = arr[:, offs[i] : offs[i + 1]]
-        r, c = shape
-        return block.reshape(K, c, r).transpose(0, 2, 1)  # column-major vec -> matrix
-
-    out = {}
-    for tag, a in (("lo", lo), ("hi", hi)):
-        out["X_" + tag] = take(a, 0, (q, q))
-        out["Xj_" + tag] = np.stack([take(a, 1 + j, (q, q)) for j in range(d)], axis=1)
-        out["Xjj_" + tag] = np.stack([take(a, 1 + d + j, (q, q)) for j in range(d)], axis=1)
-        out["C_" + tag] = take(a, 1 + 2 * d, (p, n))
-        out["Cjj_" + tag] = np.stack([take(a, 2 + 2 * d + j, (p, n)) for j in range(d)], axis=1)
-    return out
+def _exact_float(f: Fraction) -> bool:
+    return Fraction(float(f)) == f
 
 
-def _absmax(lo, hi):
-    return np.maximum(np.abs(lo), np.abs(hi))
+def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
+    """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
+    th, A, B, C = _plant_sx(plant, box)
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    v = ca.vertcat(ca.vec(ca.densify(A)), ca.vec(ca.densify(B)), ca.vec(ca.densify(C)))
+    Lv = v.shape[0]
+    fv = ca.Function("entries", [th], [ca.densify(v)])
+    rng = np.random.default_rng(seed)
+    K = 4 * Lv + 8
+    pts = box.lo[None] + rng.random((K, box.d)) * box.widths[None]
+    V = np.array(fv.map(K)(pts.T), dtype=float).T  # (K, Lv)
+    scale = np.maximum(1.0, np.abs(V).max(axis=0))
+    nonconst = [e for e in range(Lv) if np.ptp(V[:, e]) > 1e-12 * scale[e]]
+    basis: list[int] = []
+    coef: dict[int, list[Fraction]] = {}
+
+    def fit(e):
+        Q = np.hstack([np.ones((K, 1)), V[:, basis]])
+        c, *_ = np.linalg.lstsq(Q, V[:, e], rcond=None)
+        fr = [Fraction(float(x)).limit_denominator(10**4) for x in c]
+        fr = [Fraction(0) if abs(float(x)) < 1e-12 else x for x in fr]
+        if not all(_exact_float(x) for x in fr):
+            return None
+        res = Q @ np.array([float(x) for x in fr]) - V[:, e]
+        return fr if np.abs(res).max() <= 1e-9 * scale[e] else None
+
+    for e in range(Lv):
+        if e not in nonconst:
+            c0 = Fraction(float(V[0, e]))
+            coef[e] = [c0]
+            continue
+        fr = fit(e) if basis else None
+        if fr is None:
+            basis.append(e)
+            coef[e] = None  # itself
+        else:
+            coef[e] = fr
+    r = len(basis)
+    # coefficient vectors in [1, φ_1..φ_r]
+    full = np.zeros((Lv, 1 + r))
+    cstr = []
+    for e in range(Lv):
+        if coef[e] is None:
+            row = [Fraction(0)] * (1 + r)
+            row[1 + basis.index(e)] = Fraction(1)
+        else:
+            row = list(coef[e]) + [Fraction(0)] * (1 + r - len(coef[e]))
+        full[e] = [float(x) for x in row]
+        cstr.append([str(x) for x in row])
+    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
+    phis = ca.vertcat(*[v[e] for e in basis]) if r else ca.SX(0, 1)
+    resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
+    ok, detail = rational_identity(ca.Function("lift_residual", [th], [ca.densify(resid)]), box)
+    if not ok:
+        raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
+    names = tuple(str(v[e]) for e in basis)
+    if r:
+        fphi = ca.Function("phi", [th], [ca.densify(phis)])
+        lo, hi = interval_eval(fphi, box.lo[None], box.hi[None])
+        lo, hi = lo[0], hi[0]
+        nom = np.array(fphi(box.nominal), dtype=float).reshape(-1)
+        lo, hi = np.minimum(lo, nom), np.maximum(hi, nom)
+    else:
+        fphi = ca.Function("phi", [th], [ca.SX(0, 1)])
+        lo = hi = nom = np.zeros(0)
+    pbox = Box(names, lo, hi, nom)
+    q = n + m
+
+    def unvec(col):
+        a = col[: n * n].reshape(n, n, order="F")
+        b = col[n * n : n * n + n * m].reshape(n, m, order="F")
+        c = col[n * n + n * m :].reshape(p, n, order="F")
+        X = np.zeros((q, q))
+        X[:n, :n], X[:n, n:] = a, b
+        return X * float(Ts), c
+
+    X0, C0 = unvec(full[:, 0])
+    Xk = np.array([unvec(full[:, 1 + k])[0] for k in range(r)]).reshape(r, q, q)
+    Ck = np.array([unvec(full[:, 1 + k])[1] for k in range(r)]).reshape(r, p, n)
+    lift = Lift(
+        basis=names,
+        box=pbox,
+        theta_box=box,
+        X0=_ro(X0),
+        Xk=_ro(Xk),
+        C0=_ro(C0),
+        Ck=_ro(Ck),
+        coefficients=cstr,
+        n=n,
+        m=m,
+        p=p,
+        Ts=float(Ts),
+        proof=f"[A_c, B_c, C] affine in phi = {list(names)}; {detail}; phi-box = interval hull of the physical box",
+    )
+    lift.__dict__["_fun"] = fphi
+    return lift
+
+
+# ------------------------------------------------------------------------------------- remainder bound
 
 
 def _norm2(M):
@@ -529,7 +646,119 @@ def _norm2(M):
     return np.linalg.norm(M, 2, axis=(-2, -1)) * (1 + 1e-12) if M.size else np.zeros(M.shape[:-2])
 
 
-# ------------------------------------------------------------------------------ closed-loop structure
+_DU_GRID = 10.0 ** np.arange(-6.0, 6.5, 1.0)
+_SCALE_LIMIT = 7.0  # |log| of the automatic scalings (keeps the LMIs well conditioned)
+
+
+def _zoh_derivatives(X: np.ndarray, Y: np.ndarray):
+    """``(∂e^X[Y], ∂²e^X[Y, Y])`` exactly, from ``expm([[X, Y, 0], [0, X, Y], [0, 0, X]])`` (Van Loan)."""
+    q = X.shape[0]
+    Z = np.zeros((3 * q, 3 * q))
+    for i in range(3):
+        Z[i * q : (i + 1) * q, i * q : (i + 1) * q] = X
+    Z[:q, q : 2 * q] = Y
+    Z[q : 2 * q, 2 * q :] = Y
+    F = sla.expm(Z)
+    return F[:q, q : 2 * q], 2.0 * F[:q, 2 * q :]
+
+
+def _center_data(lift: Lift, mid: np.ndarray, K: dict) -> np.ndarray:
+    """Exact ``∂²A_cl/∂φ_j²`` (top block rows; the bottom rows ``Bk C`` are affine) at the cell centres.
+
+    ``∂_jj [I 0] E W(C) = [I 0] (E_jj W + 2 E_j W_j)`` with ``W_j = [[0, 0], [Dk C_j, 0]]`` (C affine).
+    Returns (Kc, r, n, n + nc) in original coordinates.
+    """
+    n, m = lift.n, lift.m
+    Dk, Ck = K["Dk"], K["Ck"]
+    nc = Ck.shape[1]
+    r = lift.Xk.shape[0]
+    out = np.zeros((mid.shape[0], r, n, n + nc))
+    for c, ph in enumerate(mid):
+        X = lift.X0 + np.tensordot(ph, lift.Xk, axes=1)
+        C = lift.C0 + np.tensordot(ph, lift.Ck, axes=1)
+        W = np.zeros((n + m, n + nc))
+        W[:n, :n] = np.eye(n)
+        W[n:, :n] = Dk @ C
+        W[n:, n:] = Ck
+        for j in range(r):
+            Ej, Ejj = _zoh_derivatives(X, lift.Xk[j])
+            Wj = np.zeros_like(W)
+            Wj[n:, :n] = Dk @ lift.Ck[j]
+            out[c, j] = (Ejj @ W + 2.0 * Ej @ Wj)[:n]
+    return out
+
+
+def _delta(lift: Lift, mid, h, center, Dx, Dc, K: dict):
+    """Remainder radius per cell in the coordinates ``T = diag(Dx, Dc)`` (module docstring, steps 1-3).
+
+    ``δ_c = Σ_j h_j²/8 · sup_cell ‖∂_jj A_cl‖`` with
+    ``sup_cell ‖∂_jj A_cl‖ <= ‖∂_jj A_cl(centre)‖ + Σ_k h_k/2 · e^{μ⁺} [‖X_j‖² ‖X_k‖ ‖W‖ +
+    (‖X_j²‖ + ‖X_j‖² ‖X‖/3) ‖Dk C_k‖ + 2 ‖X_j‖ ‖X_k‖ ‖Dk C_j‖]`` (bounds of the third derivatives of
+    ``[I 0] e^X W`` for affine X and C: ``‖∂_k ∂_jj e^X‖ <= e^{μ⁺}‖X_j‖²‖X_k‖``,
+    ``‖∂_jj e^X‖ <= e^{μ⁺}(‖X_j²‖ + ‖X_j‖²‖X‖/3)``, ``‖∂_jk e^X‖ <= e^{μ⁺}‖X_j‖‖X_k‖``), the
+    exponential's norms taken with the input scaled by u and the minimum over u used.
+    """
+    n = Dx.size
+    T = np.concatenate([Dx, Dc])
+    cn = _norm2(Dx[None, None, :, None] * center / T[None, None, None, :])  # (Kc, r)
+    G = _DU_GRID.size
+    D = np.empty((G, n + lift.m))
+    D[:, :n] = Dx[None]
+    D[:, n:] = _DU_GRID[:, None]
+    Sq = D[:, :, None] / D[:, None, :]
+    Xm = lift.X0[None] + np.tensordot(mid, lift.Xk, axes=1)
+    Xr = np.tensordot(h / 2.0, np.abs(lift.Xk), axes=1)
+    Xm_s = Xm[None] * Sq[:, None]
+    Xr_s = Xr[None] * Sq[:, None]
+    smid = 0.5 * (Xm_s + np.swapaxes(Xm_s, -1, -2))
+    srad = 0.5 * (Xr_s + np.swapaxes(Xr_s, -1, -2))
+    mu = np.linalg.eigvalsh(smid)[..., -1] + _norm2(srad)  # (G, Kc)
+    with np.errstate(over="ignore"):
+        growth = np.exp(np.clip(mu, 0.0, 700.0))
+    nX = _norm2(Xm_s) + _norm2(Xr_s)  # (G, Kc)
+    Xj = lift.Xk[None] * Sq[:, None]  # (G, r, q, q)
+    nXj = _norm2(Xj)  # (G, r)
+    nXj2 = _norm2(Xj @ Xj)
+    Dk, Ck = K["Dk"], K["Ck"]
+    u = _DU_GRID[:, None]
+    DkC = np.array([Dk @ Cj for Cj in lift.Ck])  # (r, m, n)
+    nDkC = _norm2(DkC[None] / Dx[None, None, None, :]) * u  # (G, r)
+    Cm = lift.C0[None] + np.tensordot(mid, lift.Ck, axes=1)  # (Kc, p, n)
+    nDkCm = _norm2((Dk[None] @ Cm)[None] / Dx[None, None, None, :]) * u  # (G, Kc)
+    nDkCr = np.tensordot(h / 2.0, _norm2(DkC / Dx[None, None, :]), axes=1)[None] * u  # (G, Kc)
+    nCk = (float(np.linalg.norm(Ck / Dc[None, :], 2)) if Ck.size else 0.0) * _DU_GRID[:, None]
+    nW = np.sqrt(1.0 + (nDkCm + nDkCr + nCk) ** 2)  # (G, Kc)
+    hk = h / 2.0  # (Kc, r)
+    # Σ_k h_k/2 ‖X_k‖ and Σ_k h_k/2 ‖Dk C_k‖
+    sXk = hk @ nXj.T  # (Kc, G)
+    sDkCk = hk @ nDkC.T
+    var = growth.T[:, None, :] * (  # (Kc, r, G)
+        (nXj.T[None] ** 2) * sXk[:, None, :] * nW.T[:, None, :]
+        + (nXj2.T[None] + nXj.T[None] ** 2 * nX.T[:, None, :] / 3.0) * sDkCk[:, None, :]
+        + 2.0 * nXj.T[None] * sXk[:, None, :] * nDkC.T[None]
+    )
+    sup = cn + var.min(axis=-1)  # (Kc, r)
+    delta = ((h**2 / 8.0) * sup).sum(axis=1) * (1 + 1e-12)
+    return delta, {"centre": cn.max(axis=1).tolist(), "variation": var.min(axis=-1).max(axis=1).tolist()}
+
+
+def _auto_scaling(lift, mid, h, center, n, nc, K, iters: int = 200):
+    """Diagonal scalings of plant and controller states minimising the largest cell radius."""
+    import scipy.optimize as so
+
+    def unpack(z):
+        z = np.clip(z, -_SCALE_LIMIT, _SCALE_LIMIT)
+        return np.exp(np.concatenate([[0.0], z[: n - 1]])), np.exp(z[n - 1 :])
+
+    def f(z):
+        return float(np.log(_delta(lift, mid, h, center, *unpack(z), K)[0].max() + 1e-300))
+
+    z0 = np.zeros(n - 1 + nc)
+    best = so.minimize(f, z0, method="Powell", options={"maxiter": iters, "xtol": 1e-2, "ftol": 1e-3})
+    return unpack(best.x if best.fun < f(z0) else z0)
+
+
+# ---------------------------------------------------------------------------------------------- cover
 
 
 def loop_structure_residual(Acl, A, B, C, Ak, Bk, Ck, Dk) -> float:
@@ -545,19 +774,10 @@ def loop_structure_residual(Acl, A, B, C, Ak, Bk, Ck, Dk) -> float:
 
 
 def _controller_mats(controller):
-    mats = []
-    for nm in ("Ak", "Bk", "Ck", "Dk"):
-        M = np.asarray(getattr(controller, nm), dtype=float)
-        mats.append(M)
-    Ak, Bk, Ck, Dk = mats
-    nc = Ak.shape[0] if Ak.size else 0
+    Ak, Bk, Ck, Dk = (np.asarray(getattr(controller, nm), dtype=float) for nm in ("Ak", "Bk", "Ck", "Dk"))
     m, p = Dk.shape
-    return (
-        Ak.reshape(nc, nc),
-        Bk.reshape(nc, p),
-        Ck.reshape(m, nc),
-        Dk,
-    )
+    nc = Ak.shape[0] if Ak.size else 0
+    return Ak.reshape(nc, nc), Bk.reshape(nc, p), Ck.reshape(m, nc), Dk
 
 
 @dataclass(frozen=True)
@@ -566,35 +786,28 @@ class Cover:
 
     Attributes
     ----------
-    box : Box
+    lift : Lift
     counts : tuple of int
-        Grid nodes per parameter.
-    nodes : (N, d) array
+        Grid nodes per φ.
+    nodes : (N, r) array of φ points
     cells : tuple of tuples of node indices
     delta : (n_cells,) array
         Remainder radius per cell, in certificate coordinates.
     matrices : (N, nr, nr) array
-        Closed-loop node matrices in certificate coordinates (scaled and, if deflated, compressed).
+        Certificate matrices ``V⊥ᵀ T A_cl T⁻¹ V⊥`` at the nodes.
     full_matrices : (N, ncl, ncl) array
-        Closed-loop node matrices as returned by ``closed_loop_matrix`` (original coordinates).
+        ``closed_loop_matrix`` at the nodes (original coordinates).
     scaling : (ncl,) array
-        Diagonal similarity ``T = diag(scaling)`` of the closed-loop state (plant, then controller).
-    input_scaling : (m,) array
-    output_scaling : (p,) array
-        Scalings used in the bound (they do not change the certificate matrices).
-    basis : (ncl, nr) array
-        ``V⊥``: certificate matrix ``= V⊥ᵀ T A_cl T⁻¹ V⊥`` (identity if not deflated).
-    deflated : (ncl, k) array
-        Orthonormal basis (scaled coordinates) of the invariant unit-circle subspace removed (k may be 0).
+        ``T = diag(scaling)`` (plant states, then controller states).
+    basis : (ncl, nr) array, V⊥ (identity if nothing was deflated)
+    deflated : (ncl, k) array, the removed invariant unit-circle directions (scaled coordinates)
     deflation_proof : str
     structure_residual : float
-        Max over nodes of :func:`loop_structure_residual`.
     components : dict
-        Per-cell bound components (for reports).
     argument : str
     """
 
-    box: Box
+    lift: Lift
     counts: tuple
     nodes: np.ndarray
     cells: tuple
@@ -602,8 +815,6 @@ class Cover:
     matrices: np.ndarray
     full_matrices: np.ndarray
     scaling: np.ndarray
-    input_scaling: np.ndarray
-    output_scaling: np.ndarray
     basis: np.ndarray
     deflated: np.ndarray
     deflation_proof: str
@@ -611,127 +822,20 @@ class Cover:
     components: dict
     argument: str = ARGUMENT
 
+    @property
+    def box(self) -> Box:
+        return self.lift.theta_box
+
     def matrix_set(self):
         from .analysis import MatrixSet  # local: keeps this module importable without cvxpy
 
-        return MatrixSet(self.matrices, self.cells, self.delta, description=f"grid {list(self.counts)}")
-
-
-def _diameter_f(stack: np.ndarray) -> float:
-    """``max_{i<k} ‖M_i - M_k‖_F`` over a stack of matrices (an upper bound of the 2-norm diameter)."""
-    i, k = np.triu_indices(stack.shape[0], 1)
-    if i.size == 0:
-        return 0.0
-    return float(np.sqrt(((stack[i] - stack[k]) ** 2).sum(axis=(-2, -1))).max()) * (1 + 1e-12)
-
-
-_DU_GRID = 10.0 ** np.arange(-6.0, 6.5, 1.0)
-
-
-def _e_remainder(parts: dict, Dx, du) -> np.ndarray:
-    """E-remainder bound per cell for each input scaling of ``du * _DU_GRID`` (step 2), shape (G, Kc).
-
-    ``b = Σ_j h_j²/8 · e^{μ̄}(‖Y_jj‖ + ‖Y_j‖²)`` with ``Y = D X D⁻¹``, ``D = diag(Dx, u)``.
-    """
-    n = Dx.size
-    G = _DU_GRID.size
-    D = np.empty((G, n + du.size))
-    D[:, :n] = Dx[None]
-    D[:, n:] = du[None] * _DU_GRID[:, None]
-    Sq = D[:, :, None] / D[:, None, :]  # (G, q, q)
-    Xlo = parts["X_lo"][None] * Sq[:, None]
-    Xhi = parts["X_hi"][None] * Sq[:, None]
-    mid = 0.5 * (Xlo + Xhi)
-    rad = 0.5 * (Xhi - Xlo)
-    smid = 0.5 * (mid + np.swapaxes(mid, -1, -2))
-    srad = 0.5 * (rad + np.swapaxes(rad, -1, -2))
-    mu = np.linalg.eigvalsh(smid)[..., -1] + _norm2(srad)  # (G, Kc)
-    nXj = _norm2(parts["Xj_abs"][None] * Sq[:, None, None])  # (G, Kc, d)
-    nXjj = _norm2(parts["Xjj_abs"][None] * Sq[:, None, None])
-    h2 = parts["h"][None] ** 2 / 8.0
-    with np.errstate(over="ignore"):
-        growth = np.exp(np.minimum(mu, 700.0))
-    return (h2 * growth[..., None] * (nXjj + nXj**2)).sum(axis=-1) * (1 + 1e-12)
-
-
-def _delta_from_parts(parts: dict, Dx, du, Dc, Sy, K: dict) -> np.ndarray:
-    """Remainder radius per cell for given diagonal scalings (module docstring, step 3).
-
-    Scalings: plant states ``Dx``, input ``du``, controller states ``Dc``, outputs ``Sy`` (the loop
-    only contains the products ``Dk C``, ``Bk C``, so output scaling is free). In these coordinates,
-    with ``R_E = [R_A, R_B]``::
-
-        top    <= ρ_A + ρ_B (‖Dk‖ (max‖C_i‖ + ρ_C) + ‖Ck‖) + max‖B_i Dk‖ ρ_C + diam(B_i Dk) diam(C_i)
-        bottom <= ‖Bk‖ ρ_C
-
-    ``ρ_A = min_u b(u)`` and ``ρ_B = min_u (u/du) b(u)`` where ``b(u)`` is the E-remainder bound with
-    input scaling u (the A block does not depend on it; the B block scales with 1/u).
-    """
-    if "Xj_abs" not in parts:
-        parts["Xj_abs"] = _absmax(parts["Xj_lo"], parts["Xj_hi"])
-        parts["Xjj_abs"] = _absmax(parts["Xjj_lo"], parts["Xjj_hi"])
-        parts["Cjj_abs"] = _absmax(parts["Cjj_lo"], parts["Cjj_hi"])
-    n = Dx.size
-    bs = _e_remainder(parts, Dx, du)  # (G, Kc)
-    rho_A = bs.min(axis=0)
-    rho_B = (bs * _DU_GRID[:, None]).min(axis=0)
-    Sc = Sy[:, None] / Dx[None, :]
-    nCjj = _norm2(parts["Cjj_abs"] * Sc)
-    rho_C = ((parts["h"] ** 2 / 8.0) * nCjj).sum(axis=1) * (1 + 1e-12)
-    Dk = du[:, None] * K["Dk"] / Sy[None, :]
-    Ck = du[:, None] * K["Ck"] / Dc[None, :] if Dc.size else K["Ck"]
-    Bk = Dc[:, None] * K["Bk"] / Sy[None, :] if Dc.size else K["Bk"]
-    nDk, nCk, nBk = (float(np.linalg.norm(M, 2)) * (1 + 1e-12) if M.size else 0.0 for M in (Dk, Ck, Bk))
-    Bn = parts["Etop"][:, :, n:] * (Dx[:, None] / du[None, :])  # (N, n, m) scaled B_i
-    BD = Bn @ Dk  # (N, n, p)
-    Cn = parts["Cnode"] * Sc
-    nBD = _norm2(BD)
-    nC = _norm2(Cn)
-    top, bot = [], []
-    for c, cell in enumerate(parts["cells"]):
-        idx = np.array(cell)
-        Cb = nC[idx].max()
-        t = (
-            rho_A[c]
-            + rho_B[c] * (nDk * (Cb + rho_C[c]) + nCk)
-            + nBD[idx].max() * rho_C[c]
-            + _diameter_f(BD[idx]) * _diameter_f(Cn[idx])
-        )
-        top.append(t)
-        bot.append(nBk * rho_C[c])
-    top, bot = np.array(top), np.array(bot)
-    delta = np.sqrt(top**2 + bot**2) * (1 + 1e-12)
-    parts["_last"] = {"rho_A": rho_A, "rho_B": rho_B, "rho_C": rho_C, "top": top, "bottom": bot}
-    return delta
-
-
-def _auto_scaling(parts, n, m, nc, p, K, iters: int = 400):
-    """Diagonal scalings (states, input, controller states, outputs) minimising the largest cell radius."""
-    import scipy.optimize as so
-
-    def unpack(z):
-        z = np.clip(z, -30, 30)
-        Dx = np.exp(np.concatenate([[0.0], z[: n - 1]]))
-        du = np.exp(z[n - 1 : n - 1 + m])
-        Dc = np.exp(z[n - 1 + m : n - 1 + m + nc])
-        Sy = np.exp(z[n - 1 + m + nc :])
-        return Dx, du, Dc, Sy
-
-    def f(z):
-        return float(np.log(_delta_from_parts(parts, *unpack(z), K).max() + 1e-300))
-
-    z0 = np.zeros(n - 1 + m + nc + p)
-    best = so.minimize(f, z0, method="Powell", options={"maxiter": iters, "xtol": 1e-2, "ftol": 1e-3})
-    z = best.x if best.fun < f(z0) else z0
-    return unpack(z)
+        return MatrixSet(self.matrices, self.cells, self.delta, description=f"phi-grid {list(self.counts)}")
 
 
 def _box_corner_nodes(box: Box, nodes: np.ndarray) -> list:
-    """Indices of the grid nodes at the corners of the box."""
     out = []
     for corner in itertools.product(*[(lo, hi) if hi > lo else (lo,) for lo, hi in zip(box.lo, box.hi)]):
-        dist = np.abs(nodes - np.array(corner)[None]).max(axis=1)
-        out.append(int(np.argmin(dist)))
+        out.append(int(np.argmin(np.abs(nodes - np.array(corner)[None]).max(axis=1))))
     return out
 
 
@@ -746,7 +850,6 @@ def _unit_circle_subspace(mats: np.ndarray, tol: float) -> np.ndarray:
 
 
 def _nice(v: np.ndarray) -> list:
-    """Rationalise a direction: scale so the largest entry is 1, snap entries to small fractions."""
     v = v / v[np.argmax(np.abs(v))]
     out = []
     for x in v:
@@ -755,38 +858,40 @@ def _nice(v: np.ndarray) -> list:
     return out
 
 
-def _prove_invariance(plant, box, V0_full, n, Ck, Dk, Cnode) -> tuple[bool, str]:
-    """Exact argument that span(V0) is invariant for every θ of the box (module docstring, step 4)."""
-    if V0_full.shape[1] != 1:
-        return False, f"{V0_full.shape[1]} common unit-circle directions; the exact argument covers one"
-    v = V0_full[:, 0]
+def _prove_invariance(lift: Lift, v: np.ndarray, Ak, Ck, Dk) -> tuple[bool, str]:
+    """Exact argument that span(v) is invariant for every point of the φ-box (module docstring, step 4)."""
+    n = lift.n
     x0, xc0 = v[:n], v[n:]
     if np.linalg.norm(x0) < 1e-9 * np.linalg.norm(v):
         return False, "the unit-circle direction has no plant part"
-    u0 = Ck @ xc0 + Dk @ (Cnode[0] @ x0)
-    w = np.concatenate([x0, u0])
-    nice = _nice(w)
-    if any(f is None for f in nice):
-        return False, f"plant direction [x0; u0] = {w.tolist()} is not a small rational vector"
-    th = ca.SX.sym("theta", box.d)
-    full = []
-    for name in plant.param_names:
-        full.append(th[box.names.index(name)] if name in box.names else ca.SX(box.fixed[name]))
-    theta = ca.vertcat(*full)
-    A, B, C = plant.A_fun(theta), plant.B_fun(theta), plant.C_fun(theta)
-    wx = ca.DM([float(f) for f in nice[:n]])
-    wu = ca.DM([float(f) for f in nice[n:]])
-    expr = ca.vertcat(ca.mtimes(A, wx) + ca.mtimes(B, wu), ca.mtimes(C, wx))
-    fun = ca.Function("zero_direction", [th], [ca.densify(expr)])
-    ok, detail = rational_identity(fun, box)
-    txt = "[" + ", ".join(str(f) for f in nice) + "]"
-    if ok:
-        return True, (
-            f"A_c(θ) x0 + B_c(θ) u0 = 0 and C(θ) x0 = 0 for every θ with [x0; u0] = {txt} ({detail}); "
-            f"hence e^(X(θ)) [x0; u0] = [x0; u0]: an invariant zero at z = 1 for the whole box, met by a "
-            f"controller steady state that holds u0 with zero error"
-        )
-    return False, f"could not prove A_c(θ) x0 + B_c(θ) u0 = 0, C(θ) x0 = 0 for [x0; u0] = {txt}: {detail}"
+    u0 = Ck @ xc0 + Dk @ (lift.C0 @ x0)
+    w = _nice(np.concatenate([x0, u0]))
+    if any(f is None for f in w):
+        return False, "the plant part [x0; u0] of the unit-circle direction is not a small rational vector"
+    txt = "[" + ", ".join(str(f) for f in w) + "]"
+    # exact: X0 w = 0, Xk w = 0, C0 x0 = 0, Ck x0 = 0 with the exact lift coefficients (×Ts irrelevant)
+    coeffs = [[Fraction(s) for s in row] for row in lift.coefficients]
+    q, p = n + lift.m, lift.p
+    for k in range(len(coeffs[0])):
+        col = [row[k] for row in coeffs]
+        a = [col[: n * n][j * n : (j + 1) * n] for j in range(n)]  # a[j][i] = A[i, j]
+        b = [col[n * n : n * n + n * lift.m][j * n : (j + 1) * n] for j in range(lift.m)]
+        c = [col[n * n + n * lift.m :][j * p : (j + 1) * p] for j in range(n)]
+        for i in range(n):
+            val = sum(a[j][i] * w[j] for j in range(n)) + sum(b[j][i] * w[n + j] for j in range(lift.m))
+            if val != 0:
+                return False, f"A_c x0 + B_c u0 != 0 (row {i}, term {k}) for [x0; u0] = {txt}"
+        for i in range(p):
+            if sum(c[j][i] * w[j] for j in range(n)) != 0:
+                return False, f"C x0 != 0 (row {i}, term {k}) for [x0; u0] = {txt}"
+    res_c = float(np.linalg.norm(Ak @ xc0 - xc0)) if xc0.size else 0.0
+    return True, (
+        f"A_c(phi) x0 + B_c(phi) u0 = 0 and C(phi) x0 = 0 exactly for every phi (each term of the exact affine "
+        f"lift annihilates [x0; u0] = {txt}), so e^(X) [x0; u0] = [x0; u0] on the whole box: the invariant "
+        f"zero z = 1 (a constant offset that no sensor sees). The controller holds u0 with zero error at the "
+        f"steady state xc0 (residual |Ak xc0 - xc0| = {res_c:.1e}), so v = [x0; xc0] is an eigenvector for "
+        f"z = 1 at every parameter point and span(v) is invariant"
+    )
 
 
 def cover_box(
@@ -796,10 +901,10 @@ def cover_box(
     controller,
     *,
     closed_loop: Callable,
-    counts: Sequence[int],
+    counts: Sequence[int] | None = None,
+    lift: Lift | None = None,
     scaling=None,
     deflate: bool = True,
-    node_cache: dict | None = None,
 ) -> Cover:
     """Build the sound cover of the closed loop over ``box`` (module docstring).
 
@@ -807,39 +912,26 @@ def cover_box(
     ----------
     plant : studio.plant.SymbolicPlant
     Ts : float
-    box : Box
+    box : Box (physical parameters)
     controller : object with ``Ak, Bk, Ck, Dk`` (e_y -> u_fb, discrete)
     closed_loop : callable ``(A, B, C, controller) -> A_cl``
         ``studio.loop.closed_loop_matrix`` (the function the simulator uses).
-    counts : grid nodes per parameter (>= 2 for a parameter of non-zero width).
-    scaling : None (automatic), or a tuple ``(Dx, du, Dc, Sy)`` of positive vectors.
-    deflate : bool
-        Remove a common unit-circle mode if one is proven invariant (step 4).
-
-    Raises
-    ------
-    IntervalUnsupported
-        If the plant expressions cannot be bounded by interval arithmetic.
-    StudioError
-        If ``closed_loop`` does not have the structure ``[[A + B Dk C, B Ck], [Bk C, Ak]]``.
+    counts : grid nodes per φ (default 2 each).
+    lift : a precomputed :func:`affine_lift` of ``box`` (else computed).
+    scaling : None (automatic), or ``(Dx, Dc)`` positive vectors (plant, controller states).
+    deflate : remove a common unit-circle mode if it is proven invariant (step 4).
     """
     from ..discretize import zoh
 
     Ak, Bk, Ck, Dk = _controller_mats(controller)
-    nodes, cells, clo, chi = grid_cells(box, counts)
-    N = nodes.shape[0]
+    lift = lift if lift is not None else affine_lift(plant, box, Ts)
+    pbox = lift.box
+    counts = [2] * pbox.d if counts is None else list(counts)
+    nodes, cells, clo, chi = grid_cells(pbox, counts)
     fulls, Etops, Cs, resid = [], [], [], 0.0
-    n = m = p = None
-    for th in nodes:
-        key = tuple(np.round(th, 12))
-        if node_cache is not None and key in node_cache:
-            Ad, Bd, C = node_cache[key]
-        else:
-            Ac, Bc, C = plant.matrices(box.params(th))
-            Ad, Bd = zoh(Ac, Bc, Ts)
-            if node_cache is not None:
-                node_cache[key] = (Ad, Bd, C)
-        n, m, p = Ad.shape[0], Bd.shape[1], C.shape[0]
+    for ph in nodes:
+        Ac, Bc, C = lift.matrices(ph)
+        Ad, Bd = zoh(Ac, Bc, Ts)
         Acl = np.asarray(closed_loop(Ad, Bd, C, controller), dtype=float)
         resid = max(resid, loop_structure_residual(Acl, Ad, Bd, C, Ak, Bk, Ck, Dk))
         fulls.append(Acl)
@@ -850,48 +942,38 @@ def cover_box(
             f"closed_loop_matrix differs from [[A + B Dk C, B Ck], [Bk C, Ak]] by {resid:.2e} (relative); "
             f"the cover needs the state order [plant; controller] with u = u_ff + Ck xc + Dk e_y"
         )
-    fulls = np.array(fulls)
-    nc = Ak.shape[0]
-    fun = plant_derivative_function(plant, Ts, box)
-    parts = cell_enclosures(fun, box, n, m, p, clo, chi)
-    parts.update(h=chi - clo, cells=cells, Etop=np.array(Etops), Cnode=np.array(Cs))
+    fulls, Etops, Cs = np.array(fulls), np.array(Etops), np.array(Cs)
+    n, m, p, nc = lift.n, lift.m, lift.p, Ak.shape[0]
     K = {"Ak": Ak, "Bk": Bk, "Ck": Ck, "Dk": Dk}
+    mid, h = 0.5 * (clo + chi), chi - clo
+    center = _center_data(lift, mid, K)
     if scaling is None:
-        # tune on one cell (the whole box, its corners are grid nodes): cheap and representative
-        corners = _box_corner_nodes(box, nodes)
-        whole = cell_enclosures(fun, box, n, m, p, box.lo[None], box.hi[None])
-        whole.update(
-            h=box.widths[None],
-            cells=[tuple(range(len(corners)))],
-            Etop=np.array(Etops)[corners],
-            Cnode=np.array(Cs)[corners],
-        )
-        Dx, du, Dc, Sy = _auto_scaling(whole, n, m, nc, p, K)
+        whole_mid = 0.5 * (pbox.lo + pbox.hi)[None]
+        Dx, Dc = _auto_scaling(lift, whole_mid, pbox.widths[None], _center_data(lift, whole_mid, K), n, nc, K)
     else:
-        Dx, du, Dc, Sy = (np.asarray(s, dtype=float).reshape(-1) for s in scaling)
-    delta = _delta_from_parts(parts, Dx, du, Dc, Sy, K)
-    comps = {k: v.tolist() for k, v in parts["_last"].items()}
+        Dx, Dc = (np.asarray(s_, dtype=float).reshape(-1) for s_ in scaling)
+    delta, comps = _delta(lift, mid, h, center, Dx, Dc, K)
     T = np.concatenate([Dx, Dc])
     scaled = T[None, :, None] * fulls / T[None, None, :]
     ncl = n + nc
     basis = np.eye(ncl)
     V0 = np.zeros((ncl, 0))
-    proof = "no common unit-circle mode: nothing deflated"
+    proof = "no common unit-circle eigenvector at the nodes: nothing deflated"
     if deflate:
-        V0 = _unit_circle_subspace(scaled, 1e-9)
-        if V0.shape[1]:
-            V0_full = V0 / T[:, None]  # back to original coordinates
-            ok, proof = _prove_invariance(plant, box, V0_full, n, Ck, Dk, np.array(Cs))
+        V = _unit_circle_subspace(scaled, 1e-9)
+        if V.shape[1] == 1:
+            ok, proof = _prove_invariance(lift, V[:, 0] / T, Ak, Ck, Dk)
             if ok:
+                V0 = V
                 Q, _ = np.linalg.qr(np.hstack([V0, np.eye(ncl)]))
-                basis = Q[:, V0.shape[1] :ncl]
+                basis = Q[:, 1:ncl]
                 res = max(float(np.linalg.norm(M @ V0 - V0)) for M in scaled)
-                proof += f"; floating-point residual max ‖A_cl v - v‖ over the nodes = {res:.1e}"
-            else:
-                V0 = np.zeros((ncl, 0))
+                proof += f"; floating-point residual max |A_cl v - v| over the nodes = {res:.1e}"
+        elif V.shape[1] > 1:
+            proof = f"{V.shape[1]} common unit-circle directions: not deflated (the exact argument covers one)"
     mats = np.einsum("ji,njk,kl->nil", basis, scaled, basis)
     return Cover(
-        box=box,
+        lift=lift,
         counts=tuple(int(k) for k in counts),
         nodes=_ro(nodes),
         cells=tuple(cells),
@@ -899,8 +981,6 @@ def cover_box(
         matrices=_ro(mats),
         full_matrices=_ro(fulls),
         scaling=_ro(T),
-        input_scaling=_ro(du),
-        output_scaling=_ro(Sy),
         basis=_ro(basis),
         deflated=_ro(V0),
         deflation_proof=proof,
