@@ -4,7 +4,7 @@ Two paths share one data layout, signals ``(sample, time, channel)``:
 
 * :func:`simulate_lti` -- many discrete LTI systems ``x[k+1] = A_s x[k] + B_s w[k]``,
   ``y[k] = C_s x[k] + D_s w[k]`` driven by one shared exogenous input ``(N, nw)`` or one per sample
-  ``(S, N, nw)``. A numba kernel runs chunks of samples in parallel (``prange``); inside a chunk the
+  ``(S, N, nw)``. A numba kernel (``nogil``) runs ranges of samples in parallel threads; inside a chunk the
   samples are the innermost, contiguous axis ("batch-last"), so the compiler vectorises across samples.
 * :func:`simulate_loops` -- closed loops built by :func:`studio.loop.closed_loop` (inputs
   ``w = [u_ff; r]``, outputs ``[y; u_total]``) with what a real rig adds: actuator stroke saturation and
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
 
@@ -59,6 +60,9 @@ __all__ = [
     "stack_loops",
     "zoh_gamma",
     "compile_casadi",
+    "box_points",
+    "loops_at_points",
+    "BOX_KINDS",
 ]
 
 _MAX_CHUNK = 32
@@ -82,27 +86,51 @@ def _as_float(name, a):
     return arr
 
 
-def _chunk_size(S):
-    threads = max(1, nb.get_num_threads())
-    nchunks = threads * max(1, math.ceil(S / (threads * _MAX_CHUNK)))
+def threads() -> int:
+    """Worker threads of the kernels: ``STUDIO_THREADS`` if set, else the number of CPUs."""
+    env = os.environ.get("STUDIO_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ProblemError(f"STUDIO_THREADS must be an integer, got {env!r}") from None
+    return max(1, os.cpu_count() or 1)
+
+
+def _chunk_size(S, nthreads):
+    nchunks = nthreads * max(1, math.ceil(S / (nthreads * _MAX_CHUNK)))
     return max(1, math.ceil(S / nchunks))
+
+
+def _run_ranges(kernel, S, args):
+    """Run ``kernel(*args, s_begin, s_end)`` on contiguous sample ranges in parallel threads.
+
+    The kernels release the GIL (``nogil``), so threads run them truly in parallel; each thread owns
+    its samples' rows of the output arrays.
+    """
+    nthreads = min(threads(), S)
+    if nthreads <= 1:
+        kernel(*args, 0, S)
+        return
+    bounds = np.linspace(0, S, nthreads + 1).round().astype(int)
+    with ThreadPoolExecutor(max_workers=nthreads) as pool:
+        futures = [pool.submit(kernel, *args, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        for f in futures:
+            f.result()
 
 
 # --------------------------------------------------------------------------------------------------
 # linear kernel
 # --------------------------------------------------------------------------------------------------
-@nb.njit(parallel=True, cache=True)
-def _lti_kernel(A, B, C, D, w, x0, y, chunk):  # pragma: no cover - compiled
-    S = A.shape[0]
+@nb.njit(nogil=True, cache=True)
+def _lti_kernel(A, B, C, D, w, x0, y, chunk, s_begin, s_end):  # pragma: no cover - compiled
     nx = A.shape[1]
     nw = B.shape[2]
     ny = C.shape[1]
     N = y.shape[1]
     w_per_sample = w.shape[0] > 1
-    nchunk = (S + chunk - 1) // chunk
-    for c in nb.prange(nchunk):
-        s0 = c * chunk
-        L = min(chunk, S - s0)
+    for s0 in range(s_begin, s_end, chunk):
+        L = min(chunk, s_end - s0)
         At = np.empty((nx, nx, L))
         Bt = np.empty((nx, nw, L))
         Ct = np.empty((ny, nx, L))
@@ -157,6 +185,11 @@ def _lti_kernel(A, B, C, D, w, x0, y, chunk):  # pragma: no cover - compiled
             x, xn = xn, x
 
 
+def _own(a):
+    """C-contiguous, aligned, writable float64 (one array type per kernel signature: no recompiles)."""
+    return np.require(a, dtype=np.float64, requirements=["C", "A", "W"])
+
+
 def _stack(name, a, S, shape2):
     arr = _as_float(name, a)
     if arr.ndim == 2:
@@ -166,7 +199,7 @@ def _stack(name, a, S, shape2):
         raise DimensionError(
             f"{name} has shape {np.shape(a)}, expected {exp}; stack one matrix per sample on axis 0"
         )
-    return np.ascontiguousarray(np.broadcast_to(arr, (S,) + shape2))
+    return _own(np.broadcast_to(arr, (S,) + shape2))
 
 
 def _exogenous(name, w, S, nw):
@@ -178,7 +211,7 @@ def _exogenous(name, w, S, nw):
             f"{name} has shape {np.shape(w)}, expected (N, {nw}) shared by all samples or "
             f"({S}, N, {nw}) one per sample (signals are (time, channels))"
         )
-    return np.ascontiguousarray(arr)
+    return _own(arr)
 
 
 def simulate_lti(A, B, C, D, w, *, x0=None):
@@ -230,9 +263,10 @@ def simulate_lti(A, B, C, D, w, *, x0=None):
             x0 = x0[None]
         if x0.shape[1:] != (nx,) or x0.shape[0] not in (1, S):
             raise DimensionError(f"x0 has shape {x0.shape}, expected ({nx},) or ({S}, {nx})")
-        x0 = np.ascontiguousarray(np.broadcast_to(x0, (S, nx)))
+        x0 = _own(np.broadcast_to(x0, (S, nx)))
     y = np.empty((S, N, ny))
-    _lti_kernel(A, B, C, D, w, x0, y, _chunk_size(S))
+    nthreads = min(threads(), S)
+    _run_ranges(_lti_kernel, S, (A, B, C, D, w, x0, y, _chunk_size(S, nthreads)))
     return y
 
 
@@ -554,12 +588,6 @@ class NonlinearTerms:
             self._compiled["fns"] = (fs, gs)
         return self._compiled["fns"]
 
-    def kernel(self):
-        """The parallel rig-loop kernel for these terms (compiled on first use, then kept)."""
-        if "kernel" not in self._compiled:
-            self._compiled["kernel"] = _nonlinear_kernel(*self.numba_functions())
-        return self._compiled["kernel"]
-
     def theta(self, params: Mapping[str, float]):
         missing = [n for n in self.param_names if n not in params]
         if missing:
@@ -661,6 +689,71 @@ def stack_loops(loops: Sequence, *, params=(), Gamma=None):
                      Gamma=None if Gamma is None else np.stack([np.asarray(g, float) for g in Gamma]))
 
 
+BOX_KINDS = ("vertices", "grid", "random")
+
+
+def box_points(box: Mapping[str, Sequence[float]], nominal: Mapping[str, float], *, kind: str,
+               n: int | None = None, seed: int = 0) -> list:
+    """Parameter points of a box: its vertices, a grid, or uniform random samples.
+
+    Parameters
+    ----------
+    box : mapping name -> (lo, hi)
+        The uncertain parameters (problem ``[parameters.box]``); the others stay at ``nominal``.
+    nominal : mapping name -> value
+        All parameters (the model values).
+    kind : {"vertices", "grid", "random"}
+        ``vertices``: the 2^d corners; ``grid``: ``n`` evenly spaced values per parameter (n^d points,
+        corners included); ``random``: ``n`` points uniform in the box from ``default_rng(seed)``.
+
+    Returns
+    -------
+    list of dict, each a full parameter set.
+    """
+    if kind not in BOX_KINDS:
+        raise ProblemError(f"unknown point kind {kind!r}; choose one of {list(BOX_KINDS)}")
+    names = [k for k, (lo, hi) in box.items() if hi > lo]
+    lo = np.array([float(box[k][0]) for k in names])
+    hi = np.array([float(box[k][1]) for k in names])
+    if kind == "vertices":
+        grid = [np.array([a, b]) for a, b in zip(lo, hi)]
+    elif kind == "grid":
+        if n is None or int(n) < 2:
+            raise ProblemError(f"a grid needs n >= 2 values per parameter; got n = {n}")
+        grid = [np.linspace(a, b, int(n)) for a, b in zip(lo, hi)]
+    else:
+        if n is None or int(n) < 1:
+            raise ProblemError(f"random points need n >= 1; got n = {n}")
+        u = np.random.default_rng(seed).uniform(size=(int(n), len(names)))
+        vals = lo + u * (hi - lo)
+        return [dict(nominal, **{k: float(v) for k, v in zip(names, row)}) for row in vals]
+    if not names:
+        return [dict(nominal)]
+    mesh = np.meshgrid(*grid, indexing="ij")
+    rows = np.stack([m.ravel() for m in mesh], axis=1)
+    return [dict(nominal, **{k: float(v) for k, v in zip(names, row)}) for row in rows]
+
+
+def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], controller, *, ts,
+                    with_gamma: bool = False) -> LoopStack:
+    """Closed loops of one controller at many parameter points, stacked.
+
+    Each point's plant is sampled with :func:`studio.discretize.discretize` (exact ZOH) and closed with
+    :func:`studio.loop.closed_loop`, the one interconnection of the package; ``controller=None`` gives
+    the open loop (feed-forward only).
+    """
+    from studio.discretize import discretize
+    from studio.loop import closed_loop
+
+    loops, gammas = [], []
+    for pt in points:
+        d = discretize(symbolic_plant, pt, ts)
+        loops.append(closed_loop(d.A, d.B, d.C, controller))
+        if with_gamma:
+            gammas.append(zoh_gamma(symbolic_plant.matrices(pt)[0], ts))
+    return stack_loops(loops, params=[dict(p) for p in points], Gamma=gammas if with_gamma else None)
+
+
 @dataclass(frozen=True)
 class BatchSimulation:
     """Result of :func:`simulate_loops`: signals ``(sample, time, channel)``.
@@ -688,151 +781,167 @@ class BatchSimulation:
         return self.y - (self.r if self.r.ndim == 3 else self.r[None])
 
 
-@nb.njit(cache=True)
-def _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax, rate_step, g,
-                 weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):  # pragma: no cover - compiled
-    """Outputs and limited drive of sample ``s`` at step ``k``; returns whether a limit acted.
+@nb.njit(nogil=True)
+def _rig_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init, theta, E,
+                f_fun, has_f, g_fun, has_g, n, m, p, y, u_out, limited, chunk, s_begin,
+                s_end):  # pragma: no cover - compiled
+    """The rig loop for samples ``s_begin .. s_end-1``; see :func:`simulate_loops` for the algebra.
 
-    Leaves in ``weff`` the corrected closed-loop input ``[u_ff + delta; r - g - noise]``.
+    Chunks of samples run side by side with the sample as the innermost, contiguous axis
+    ("batch-last"), as in :func:`_lti_kernel`. One function on purpose: numba reference-counts every
+    array argument of a call, so helper calls inside the time loop would cost more than the arithmetic.
+    Not cached on disk (the nonlinear terms are function arguments): compiled once per process and set
+    of terms. The drive correction ``delta`` is computed at every step; where no limit acts it is
+    exactly zero, so unlimited samples follow the linear recursion bit for bit.
     """
     nx = A.shape[1]
     nw = m + p
-    for j in range(m):
-        weff[j] = w[sw, k, j]
-    for j in range(p):
-        weff[m + j] = w[sw, k, m + j] - g[j]
-        if has_noise:
-            weff[m + j] -= noise[s, k, j]
-    for i in range(p + m):
-        acc = 0.0
-        for j in range(nx):
-            acc += C[s, i, j] * x[j]
-        for j in range(nw):
-            acc += D[s, i, j] * weff[j]
-        out[i] = acc
-    hit = False
-    for j in range(m):
-        v = out[p + j]
-        ucmd[j] = v
-        if rate_step.shape[0] > 0:
-            lo = uprev[j] - rate_step[j]
-            hi = uprev[j] + rate_step[j]
-            if v < lo:
-                v = lo
-            elif v > hi:
-                v = hi
-        if v < umin[j]:
-            v = umin[j]
-        elif v > umax[j]:
-            v = umax[j]
-        if v != ucmd[j]:
-            hit = True
-        uapp[j] = v
-        uprev[j] = v
-        u_out[s, k, j] = v
-    if hit:
-        for i in range(m):
-            acc = 0.0
-            for j in range(m):
-                acc += Duu_inv[s, i, j] * (uapp[j] - ucmd[j])
-            dlt[i] = acc
-        for j in range(m):
-            weff[j] += dlt[j]  # delta enters through the feed-forward channel
-        for i in range(p):
-            acc = out[i]
-            for j in range(m):
-                acc += D[s, i, j] * dlt[j]
-            out[i] = acc
-    for i in range(p):
-        y[s, k, i] = out[i] + g[i]
-    return hit
-
-
-@nb.njit(cache=True)
-def _rig_update(s, x, xn, A, B, E, weff, fv, n, nf):  # pragma: no cover - compiled
-    """``x <- A x + B weff + [E f; 0]`` for sample ``s``."""
-    nx = A.shape[1]
-    nw = B.shape[2]
-    for i in range(nx):
-        acc = 0.0
-        for j in range(nx):
-            acc += A[s, i, j] * x[j]
-        for j in range(nw):
-            acc += B[s, i, j] * weff[j]
-        if i < n:
-            for j in range(nf):
-                acc += E[s, i, j] * fv[j]
-        xn[i] = acc
-    for i in range(nx):
-        x[i] = xn[i]
-
-
-@nb.njit(parallel=True, cache=True)
-def _loop_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
-                 theta, E, nf, n, m, p, y, u_out, limited):  # pragma: no cover - compiled
-    nx = A.shape[1]
+    ny = p + m
     N = y.shape[1]
-    for s in nb.prange(A.shape[0]):
-        x = np.zeros(nx)
-        xn = np.empty(nx)
-        weff = np.empty(m + p)
-        out = np.empty(p + m)
-        ucmd = np.empty(m)
-        uapp = np.empty(m)
-        uprev = u_init.copy()
-        dlt = np.empty(m)
-        g = np.zeros(p)
-        fv = np.zeros(0)
-        sw = np.int64(0)
-        if w.shape[0] > 1:
-            sw = np.int64(s)
-        count = 0
+    nf = E.shape[2]
+    use_rate = rate_step.shape[0] > 0
+    w_per_sample = w.shape[0] > 1
+    for s0 in range(s_begin, s_end, chunk):
+        L = min(chunk, s_end - s0)
+        At = np.empty((nx, nx, L))
+        Bt = np.empty((nx, nw, L))
+        Ct = np.empty((ny, nx, L))
+        Dt = np.empty((ny, nw, L))
+        Dui = np.empty((m, m, L))
+        Et = np.empty((n, nf, L))
+        for l in range(L):
+            s = s0 + l
+            for i in range(nx):
+                for j in range(nx):
+                    At[i, j, l] = A[s, i, j]
+                for j in range(nw):
+                    Bt[i, j, l] = B[s, i, j]
+            for i in range(ny):
+                for j in range(nx):
+                    Ct[i, j, l] = C[s, i, j]
+                for j in range(nw):
+                    Dt[i, j, l] = D[s, i, j]
+            for i in range(m):
+                for j in range(m):
+                    Dui[i, j, l] = Duu_inv[s, i, j]
+            for i in range(n):
+                for j in range(nf):
+                    Et[i, j, l] = E[s, i, j]
+        x = np.zeros((nx, L))
+        xn = np.empty((nx, L))
+        weff = np.empty((nw, L))
+        out = np.empty((ny, L))
+        ucmd = np.empty((m, L))
+        uprev = np.empty((m, L))
+        for j in range(m):
+            for l in range(L):
+                uprev[j, l] = u_init[j]
+        dlt = np.empty((m, L))
+        G = np.zeros((p, L))
+        F = np.zeros((nf, L))
+        acc = np.empty(L)
+        xp = np.empty(n)
+        gv = np.zeros(p)
+        fv = np.zeros(nf)
+        uv = np.empty(m)
+        count = np.zeros(L, dtype=np.int64)
         for k in range(N):
-            if _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax,
-                            rate_step, g, weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):
-                count += 1
-            _rig_update(s, x, xn, A, B, E, weff, fv, n, 0)
-        limited[s] = count
-
-
-def _nonlinear_kernel(f_fun, g_fun):
-    """The rig-loop kernel with compiled nonlinear terms (compiled once per set of terms)."""
-
-    @nb.njit(parallel=True)
-    def kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init,
-               theta, E, nf, n, m, p, y, u_out, limited):  # pragma: no cover - compiled
-        nx = A.shape[1]
-        N = y.shape[1]
-        for s in nb.prange(A.shape[0]):
-            x = np.zeros(nx)
-            xn = np.empty(nx)
-            xp = np.empty(n)
-            weff = np.empty(m + p)
-            out = np.empty(p + m)
-            ucmd = np.empty(m)
-            uapp = np.empty(m)
-            uprev = u_init.copy()
-            dlt = np.empty(m)
-            g = np.zeros(p)
-            fv = np.zeros(nf)
-            th = theta[s]
-            sw = np.int64(0)
-            if w.shape[0] > 1:
-                sw = np.int64(s)
-            count = 0
-            for k in range(N):
-                for i in range(n):
-                    xp[i] = x[i]
-                g_fun(xp, th, g)
-                if _rig_outputs(s, k, x, A, C, D, Duu_inv, w, sw, noise, has_noise, umin, umax,
-                                rate_step, g, weff, out, ucmd, uapp, uprev, dlt, m, p, y, u_out):
-                    count += 1
-                if nf > 0:
-                    f_fun(xp, uapp, th, fv)
-                _rig_update(s, x, xn, A, B, E, weff, fv, n, nf)
-            limited[s] = count
-
-    return kernel
+            if has_g:
+                for l in range(L):
+                    for i in range(n):
+                        xp[i] = x[i, l]
+                    g_fun(xp, theta[s0 + l], gv)
+                    for i in range(p):
+                        G[i, l] = gv[i]
+            # closed-loop input corrected for output terms and noise: r_eff = r - g - noise
+            for j in range(nw):
+                if w_per_sample:
+                    for l in range(L):
+                        weff[j, l] = w[s0 + l, k, j]
+                else:
+                    wk = w[0, k, j]
+                    for l in range(L):
+                        weff[j, l] = wk
+            for j in range(p):
+                for l in range(L):
+                    weff[m + j, l] -= G[j, l]
+                if has_noise:
+                    for l in range(L):
+                        weff[m + j, l] -= noise[s0 + l, k, j]
+            for i in range(ny):
+                for l in range(L):
+                    acc[l] = 0.0
+                for j in range(nx):
+                    for l in range(L):
+                        acc[l] += Ct[i, j, l] * x[j, l]
+                for j in range(nw):
+                    for l in range(L):
+                        acc[l] += Dt[i, j, l] * weff[j, l]
+                for l in range(L):
+                    out[i, l] = acc[l]
+            # rate limit, then stroke limit, of the commanded total drive
+            for j in range(m):
+                for l in range(L):
+                    v = out[p + j, l]
+                    ucmd[j, l] = v
+                    if use_rate:
+                        v = min(max(v, uprev[j, l] - rate_step[j]), uprev[j, l] + rate_step[j])
+                    v = min(max(v, umin[j]), umax[j])
+                    uprev[j, l] = v
+                    u_out[s0 + l, k, j] = v
+            for l in range(L):
+                hit = False
+                for j in range(m):
+                    if uprev[j, l] != ucmd[j, l]:
+                        hit = True
+                if hit:
+                    count[l] += 1
+            for i in range(m):
+                for l in range(L):
+                    acc[l] = 0.0
+                for j in range(m):
+                    for l in range(L):
+                        acc[l] += Dui[i, j, l] * (uprev[j, l] - ucmd[j, l])
+                for l in range(L):
+                    dlt[i, l] = acc[l]
+            for j in range(m):
+                for l in range(L):
+                    weff[j, l] += dlt[j, l]  # delta enters through the feed-forward channel
+            for i in range(p):
+                for l in range(L):
+                    acc[l] = out[i, l]
+                for j in range(m):
+                    for l in range(L):
+                        acc[l] += Dt[i, j, l] * dlt[j, l]
+                for l in range(L):
+                    y[s0 + l, k, i] = acc[l] + G[i, l]
+            if has_f:
+                for l in range(L):
+                    for i in range(n):
+                        xp[i] = x[i, l]
+                    for j in range(m):
+                        uv[j] = uprev[j, l]
+                    f_fun(xp, uv, theta[s0 + l], fv)
+                    for j in range(nf):
+                        F[j, l] = fv[j]
+            for i in range(nx):
+                for l in range(L):
+                    acc[l] = 0.0
+                for j in range(nx):
+                    for l in range(L):
+                        acc[l] += At[i, j, l] * x[j, l]
+                for j in range(nw):
+                    for l in range(L):
+                        acc[l] += Bt[i, j, l] * weff[j, l]
+                if i < n:
+                    for j in range(nf):
+                        for l in range(L):
+                            acc[l] += Et[i, j, l] * F[j, l]
+                for l in range(L):
+                    xn[i, l] = acc[l]
+            x, xn = xn, x
+        for l in range(L):
+            limited[s0 + l] = count[l]
 
 
 def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | None = None,
@@ -898,36 +1007,34 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
         nz = noise.draw(S, N)
     else:
         nz = np.zeros((1, 1, p))
+    f_fun, g_fun = _no_state_term, _no_output_term
+    has_f = has_g = False
+    theta_arr = np.zeros((S, 0))
+    E = np.zeros((S, n, 0))
     if nonlinear is not None:
-        kernel = nonlinear.kernel()
+        f_fun, g_fun = nonlinear.numba_functions()
+        has_f, has_g = nonlinear.state is not None, nonlinear.output is not None
         q = len(nonlinear.param_names)
-        theta = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
-        if theta.shape != (S, q):
+        theta_arr = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
+        if theta_arr.shape != (S, q):
             raise DimensionError(
-                f"theta has shape {theta.shape}, expected ({S}, {q}): values of "
+                f"theta has shape {theta_arr.shape}, expected ({S}, {q}): values of "
                 f"{nonlinear.param_names} per sample"
             )
-        if nonlinear.state is not None:
+        if has_f:
             if stack.Gamma is None:
                 raise ProblemError(
-                    "a nonlinear state term needs LoopStack.Gamma (zoh_gamma of each continuous A)"
+                    "a nonlinear state term needs LoopStack.Gamma (zoh_gamma of each continuous A); "
+                    "build the loops with loops_at_points(..., with_gamma=True)"
                 )
-            E = np.ascontiguousarray(stack.Gamma)
-            nf = n
-        else:
-            E = np.zeros((S, n, 0))
-            nf = 0
-    else:
-        kernel = _loop_kernel
-        theta = np.zeros((S, 0))
-        E = np.zeros((S, n, 0))
-        nf = 0
+            E = stack.Gamma
     y = np.empty((S, N, p))
     u = np.empty((S, N, m))
     limited = np.zeros(S, dtype=np.int64)
-    kernel(np.ascontiguousarray(stack.A), np.ascontiguousarray(stack.B),
-           np.ascontiguousarray(stack.C), np.ascontiguousarray(stack.D),
-           np.ascontiguousarray(Duu_inv), np.ascontiguousarray(w), nz, noise is not None,
-           umin, umax, rate_step, u_init, np.ascontiguousarray(theta), E, nf, n, m, p, y, u, limited)
+    args = tuple(_own(a) for a in (stack.A, stack.B, stack.C, stack.D, Duu_inv, w, nz))
+    args += (noise is not None,)
+    args += tuple(_own(a) for a in (umin, umax, rate_step, u_init, theta_arr, E))
+    args += (f_fun, has_f, g_fun, has_g, n, m, p, y, u, limited, _chunk_size(S, min(threads(), S)))
+    _run_ranges(_rig_kernel, S, args)
     y_meas = y + nz if noise is not None else None
     return BatchSimulation(y=y, u=u, r=r_out, y_measured=y_meas, limited=limited, ts=float(ts))

@@ -70,8 +70,51 @@ def _add_identify(sub):
     p.set_defaults(func=_cmd_identify)
 
 
+def _cmd_certify(args) -> int:
+    from .certificate import Certificate
+    from .lmi.certify import certify_problem
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)
+    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma)
+    out = Path(args.out) if args.out else Path("out") / problem.name
+    path = Certificate(cert).to_json(out / "certificate.json")
+    for kind, e in cert["controllers"].items():
+        rate = "-" if e["rate"] is None else f"{e['rate']:.6f}"
+        crate = "" if e.get("complement_rate") is None else f" (complement of z=1: {e['complement_rate']:.6f})"
+        gamma = "-" if e["gamma"] is None else f"{e['gamma']:.4g}"
+        print(f"{kind:8s} strict={str(e['strict']):5s} rate={rate}{crate} gamma={gamma}")
+    print(f"\nwrote {path}")
+    return EXIT_OK
+
+
+def _add_certify(sub):
+    p = sub.add_parser("certify", help="certify the controllers over the parameter box, write certificate.json")
+    p.add_argument("problem", help="problem file (TOML)")
+    p.add_argument("--out", help="output folder (default out/<problem name>)")
+    p.add_argument("--kinds", nargs="+", choices=["smc", "smc_de", "smc_seo"], help="controllers (default all)")
+    p.add_argument("--method", choices=["pdlf", "qs"], default="pdlf", help="Lyapunov certificate (default pdlf)")
+    p.add_argument("--no-gamma", action="store_true", help="skip the parameter-margin search")
+    p.set_defaults(func=_cmd_certify)
+
+
+def _cmd_check(args) -> int:
+    from .certificate import check
+
+    res = check(args.certificate, rebuild=False if args.no_rebuild else None)
+    print(res.summary())
+    return 0 if res.valid else 1  # EXIT_OK / EXIT_CHECK_FAILED
+
+
+def _add_check(sub):
+    p = sub.add_parser("check", help="re-verify a certificate without any solver (exit 0 valid, 1 invalid)")
+    p.add_argument("certificate", help="certificate.json written by `studio certify`")
+    p.add_argument("--no-rebuild", action="store_true", help="do not re-derive the plant from the problem file")
+    p.set_defaults(func=_cmd_check)
+
+
 #: (name, function adding the sub-parser). Further sub-commands register here.
-SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify)]
+SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check)]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -464,8 +464,9 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
     1. output shifting: rows ``c_i A^(d_i - 1)`` make the relative degree one (``D* = C_s B`` invertible);
     2. inverse system ``x+ = (I - B D*^-1 C_s) A x + B D*^-1 ys+``, ordered real Schur split
        [stable | unit circle | unstable], Sylvester decoupling of the forward and backward parts;
-    3. zeros on the unit circle (no dichotomy) are moved radially to ``(1 - eps_radial) z`` (methods.md
-       §4.3 (c)), which makes the inverse approximate; the residual is then measured, not assumed;
+    3. zeros on or within ``eps_radial`` of the unit circle (no usable dichotomy: a zero at 1.00004 needs
+       ~10^5 samples of pre-actuation) are moved radially inside, to modulus ``<= 1 - eps_radial``
+       (methods.md §4.3 (c)); the inverse is then approximate and the residual is measured, not assumed;
     4. forward part from ``x0``, backward part from the bounded end value of a target held at its last
        sample (exact for that extension), ``u_k = D*^-1 (ys_{k+1} - C_s A x_k)``.
     """
@@ -486,11 +487,19 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
     Dinv = np.linalg.inv(Ds)
     Binv = B @ Dinv
     Ainv = (np.eye(n) - Binv @ Cs) @ A
-    T, U, n_s, n_c = _ordered_split(Ainv, TOL_UNIT)
+    band = max(TOL_UNIT, eps_radial)
+    T, U, n_s, n_c = _ordered_split(Ainv, band)
     n_f = n_s + n_c
     Tf = T[:n_f, :n_f].copy()
     if n_c:
-        Tf[n_s:, n_s:] *= 1.0 - eps_radial
+        if eps_radial <= 0.0:
+            raise StructureError(
+                f"the model has {n_c} zero(s) on the unit circle and reg = 0: no bounded inverse exists "
+                f"(methods.md §4.3); set reg > 0 (zeros move radially by sqrt(reg)) or use method='lq_tracking'"
+            )
+        blk = Tf[n_s:, n_s:]
+        top = float(max(abs(np.linalg.eigvals(blk))))
+        Tf[n_s:, n_s:] = blk * ((1.0 - eps_radial) / top)  # all of them now at modulus <= 1 - eps
     Tu = T[n_f:, n_f:]
     Tfu = T[:n_f, n_f:]
     X = sla.solve_sylvester(Tf, -Tu, -Tfu) if n_f and n - n_f else np.zeros((n_f, n - n_f))
@@ -514,8 +523,10 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
     u = (ys[1:] - x_ref[:N] @ (Cs @ A).T) @ Dinv.T
     ev = np.linalg.eigvals(Ainv)
     a = np.abs(ev)
-    unstable = a[a > 1.0 + TOL_UNIT]
-    stable_nz = a[(a < 1.0 - TOL_UNIT) & (a > 1e-12)]
+    loud = np.flatnonzero(np.abs(r - C @ x0).max(axis=1) > 1e-9 * max(np.abs(r).max(), 1e-300))
+    quiet = int(loud[0]) if loud.size else int(N)  # samples before the target leaves its initial value
+    unstable = a[a > 1.0 + band]
+    stable_nz = a[(a < 1.0 - band) & (a > 1e-12)]
     info = {
         "algorithm": "ordered Schur split + Sylvester decoupling; stable part forward, unstable part backward",
         "relative_degree": [int(v) for v in d],
@@ -523,6 +534,7 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
         "inverse_eigenvalues": [[float(z.real), float(z.imag)] for z in sorted(ev, key=abs)],
         "n_stable": int(n_s),
         "n_unit_circle": int(n_c),
+        "unit_circle_band": float(band),
         "n_unstable": int(n - n_f),
         "radial_perturbation": float(eps_radial) if n_c else 0.0,
         # pre-actuation the target's quiet lead-in must cover (slowest unstable zero), and the post-
@@ -530,6 +542,8 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
         "lead_in_samples": _decay_samples(1.0 / unstable.min()) if unstable.size else 0,
         "post_actuation_samples": _decay_samples(stable_nz.max()) if stable_nz.size else 0,
         "target_extension": "held at last sample",
+        "target_quiet_lead_in": quiet,
+        "lead_in_sufficient": bool(quiet >= (_decay_samples(1.0 / unstable.min()) if unstable.size else 0)),
         "initial_state_mismatch": float(np.linalg.norm(x_ref[0] - x0) / max(np.abs(x_ref).max(), 1e-300)),
     }
     return u, x_ref, info
@@ -541,7 +555,7 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
 
 LIMIT_KEYS = ("displacement", "velocity", "acceleration")
 LIMIT_OPTIONS = ("qp_solver", "window", "preview")
-QP_SOLVERS = ("osqp", "proxqp", "qpoases", "qrqp")
+QP_SOLVERS = ("osqp", "proxqp", "qrqp")
 
 
 def normalize_limits(limits, m, Ts):
@@ -693,8 +707,6 @@ class _WindowQP:
             }
         elif solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False, max_iter=100000)
-        elif solver == "qpoases":
-            opts.update(printLevel="none", sparse=True)
         opti.solver(solver, opts)
         self.opti = opti
 
@@ -833,7 +845,7 @@ def _rms(x, axis=0):
 # --------------------------------------------------------------------------------------------------
 
 
-def _choose_method(method, A, B, C, bounds):
+def _choose_method(method, A, B, C, bounds, reg):
     n, m = B.shape
     p = C.shape[0]
     if method != "auto":
@@ -850,8 +862,12 @@ def _choose_method(method, A, B, C, bounds):
         return "lq_tracking", "square model with singular decoupling matrix"
     Ainv = (np.eye(n) - B @ np.linalg.solve(Ds, Cs)) @ A
     a = np.abs(np.linalg.eigvals(Ainv))
-    if np.any(np.abs(a - 1.0) <= TOL_UNIT):
-        return "lq_tracking", "square model with zeros on the unit circle (no dichotomy): regularised optimum"
+    band = max(TOL_UNIT, math.sqrt(reg))
+    if np.any(np.abs(a - 1.0) <= band):
+        return "lq_tracking", (
+            f"square model with zeros on or within {band:.3g} of the unit circle (no usable dichotomy): "
+            f"regularised optimum (methods.md §4.3 (b))"
+        )
     return "stable_inversion", "square model, zeros off the unit circle"
 
 
@@ -941,7 +957,7 @@ def feedforward(
         raise StructureError("the model has zero gain from drive to weighted outputs; nothing can be tracked")
     lam = float(reg) * g * g
     mu = float(reg_rate) * g * g
-    chosen, why = _choose_method(method, A, B, C, bounds)
+    chosen, why = _choose_method(method, A, B, C, bounds, reg)
     if chosen == "stable_inversion" and p != m:
         raise DesignError(
             f"method 'stable_inversion' needs a square model (p = m); this one has p = {p}, m = {m}: "

@@ -179,6 +179,8 @@ def _feedforward(problem: Problem, model: DiscretePlant, r):
         if w.shape != (model.p,):
             raise ProblemError(f"[feedforward].weights has {w.size} entries, the plant has p = {model.p} outputs")
         kwargs["weights"] = np.diag(w)
+    if "limits" in spec:  # drive bounds -> constrained QP (studio.feedforward.normalize_limits)
+        kwargs["limits"] = dict(spec["limits"])
     return feedforward(
         model, r, method=spec.get("method", "auto"), reg=float(spec.get("reg", 1e-6)),
         reg_rate=float(spec.get("reg_rate", 0.0)), **kwargs,

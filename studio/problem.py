@@ -73,6 +73,8 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "reg": Key(_num, False, "dimensionless drive regularisation (default 1e-6)"),
         "reg_rate": Key(_num, False, "dimensionless drive-rate regularisation (default 0)"),
         "weights": Key(_list, False, "per-output weights (default 1/var of each target channel)"),
+        "limits": Key((dict,), False, "drive bounds {displacement, velocity, acceleration} (drive units, one "
+                      "number or one per input) and QP options {qp_solver, window, preview}"),
     },
     "controller": {
         "kinds": Key(_list, False, "controllers to design: any of 'smc', 'smc_de', 'smc_seo' (default all; [] = feed-forward only)"),
@@ -97,6 +99,9 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
 PLANT_SOURCES = ["builder", "A"]
 
 _SURFACE_KEYS = {"radius": "disk radius for the movable sliding eigenvalues", "S": "S given directly (m x p)"}
+_LIMIT_KEYS = {"displacement": "|u| bound", "velocity": "|du/dt| bound", "acceleration": "|d2u/dt2| bound",
+               "qp_solver": "osqp (default), proxqp or qrqp", "window": "samples kept per QP window",
+               "preview": "samples of preview beyond the window"}
 _OBSERVER_KEYS = {"poles": "'deadbeat' or a list of n-p poles", "radius": "spread real poles in [r/2, r]",
                   "L": "gain given directly ((n-p) x m)"}
 
@@ -265,6 +270,7 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
         r = _number(surf["radius"], "[controller.surface].radius")
         if not 0 <= r < 1:
             raise ProblemError(f"[controller.surface].radius must be in [0, 1), got {r}")
+    _check_keys(data.get("feedforward", {}).get("limits", {}), _LIMIT_KEYS, "[feedforward.limits]")
     obs = ctrl.get("observer", {})
     _check_keys(obs, _OBSERVER_KEYS, "[controller.observer]")
     if len(obs) > 1:

@@ -196,3 +196,272 @@ def test_nonzero_D_rejected(qc_target):
     model.D = np.ones((2, 1))
     with pytest.raises(StructureError, match="D"):
         feedforward(model, qc_target)
+
+
+# ---------------------------------------------------------------------------------------------------
+# square stable inversion (methods.md §4.1)
+# ---------------------------------------------------------------------------------------------------
+
+
+def two_mass_shaker(m1=2.0, m2=10.0, k1=2e4, c1=40.0, k2=4e5, c2=300.0, Ts=0.005):
+    """Force on the armature m1, displacement of the table m2 (non-collocated): continuous relative degree
+    3, so the sampled model has a zero outside the unit circle (methods.md §4.3)."""
+    Ac = np.array(
+        [
+            [0, 0, 1, 0],
+            [0, 0, 0, 1],
+            [-(k1 + k2) / m1, k2 / m1, -(c1 + c2) / m1, c2 / m1],
+            [k2 / m2, -k2 / m2, c2 / m2, -c2 / m2],
+        ]
+    )
+    Bc = np.array([[0.0], [0.0], [1.0 / m1], [0.0]])
+    A, B = zoh(Ac, Bc, Ts)
+    return Plant(A, B, np.array([[0.0, 1.0, 0.0, 0.0]]), Ts)
+
+
+def burst(rng, N, p, quiet=200, scale=1e-3):
+    """Band-limited random target with quiet lead-in and lead-out (pre-/post-actuation room)."""
+    x = smooth_noise(rng, N, p, 0.9)
+    win = np.zeros(N)
+    win[quiet : N - quiet] = 1.0
+    h = np.hanning(quiet // 2)
+    win = np.convolve(win, h / h.sum(), "same")
+    return scale * x * win[:, None]
+
+
+def naive_inverse(plant, r):
+    """Causal inverse u_k = (CB)^-1 (r_{k+1} - C A x_k) from rest (unstable for an NMP model)."""
+    A, B, C = plant.A, plant.B, plant.C
+    CBi = np.linalg.inv(C @ B)
+    x = np.zeros(A.shape[0])
+    us = []
+    with np.errstate(all="ignore"):
+        for k in range(r.shape[0] - 1):
+            u = CBi @ (r[k + 1] - C @ A @ x)
+            us.append(u)
+            x = A @ x + B @ u
+    return np.array(us)
+
+
+def random_nmp(rng, n=5, m=2):
+    """Square random model with invariant zeros outside the unit circle."""
+    while True:
+        A = rng.standard_normal((n, n))
+        A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+        B = rng.standard_normal((n, m))
+        C = rng.standard_normal((m, n))
+        Ainv = (np.eye(n) - B @ np.linalg.solve(C @ B, C)) @ A
+        a = np.abs(np.linalg.eigvals(Ainv))
+        if np.any(a > 1.2) and np.all(np.abs(a - 1) > 0.1):
+            return Plant(A, B, C)
+
+
+def test_stable_inversion_nmp_shaker_tracks_while_naive_inverse_diverges():
+    plant = two_mass_shaker()
+    rng = np.random.default_rng(3)
+    r = burst(rng, 1500, 1)
+    drv = feedforward(plant, r)
+    rep = drv.report
+    assert drv.method == "stable_inversion"
+    classes = [z["class"] for z in rep["zeros"]]
+    assert "unstable" in classes
+    assert rep["solver"]["n_unstable"] == 1 and rep["solver"]["lead_in_samples"] > 0
+    assert np.linalg.norm(drv.y_d - r) <= 1e-8 * np.linalg.norm(r)
+    assert np.allclose(drv.y_d, simulate(plant, drv.u_ff), rtol=0, atol=1e-10 * np.abs(r).max())
+    assert np.abs(drv.u_ff).max() < 1e4 * np.abs(r).max() * np.linalg.norm(plant.A) / np.abs(plant.C @ plant.B).max()
+    u_naive = naive_inverse(plant, r)
+    assert not np.all(np.isfinite(u_naive)) or np.abs(u_naive).max() > 1e10 * np.abs(drv.u_ff).max()
+    json.dumps(rep)
+
+
+@pytest.mark.parametrize("case", ["shaker", "mimo"])
+def test_stable_inversion_equals_dense_lifted(case):
+    rng = np.random.default_rng(11)
+    plant = two_mass_shaker() if case == "shaker" else random_nmp(rng)
+    N = 260
+    r = burst(rng, N, plant.C.shape[0], quiet=60, scale=1.0)
+    drv = feedforward(plant, r, method="stable_inversion")
+    assert drv.report["solver"]["n_unstable"] >= 1
+    W = np.asarray(drv.report["weights"]["W"])
+    g = drv.report["peak_gain"]
+    u_ref = dense_lifted(plant, r, W, 1e-14 * g * g, 0.0)
+    assert relerr(drv.u_ff[: N - 1], u_ref[: N - 1]) < 1e-6
+    assert np.linalg.norm(drv.y_d - r) <= 1e-8 * np.linalg.norm(r)
+
+
+def test_stable_inversion_relative_degree_two_by_output_shifting():
+    rng = np.random.default_rng(8)  # zeros 0.33 and a pair of modulus 1.64 (NMP)
+    n, m = 5, 1
+    A = rng.standard_normal((n, n))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    B = rng.standard_normal((n, m))
+    C = rng.standard_normal((m, n))
+    C = C - (C @ B) @ np.linalg.pinv(B)  # CB = 0, CAB != 0: relative degree 2
+    plant = Plant(A, B, C)
+    r = burst(rng, 400, 1, quiet=80, scale=1.0)
+    drv = feedforward(plant, r, method="stable_inversion")
+    assert drv.report["solver"]["relative_degree"] == [2]
+    assert drv.report["solver"]["n_unstable"] == 2 and drv.report["solver"]["lead_in_samples"] < 80
+    assert np.linalg.norm(drv.y_d - r) <= 1e-8 * np.linalg.norm(r)
+    W = np.asarray(drv.report["weights"]["W"])
+    u_ref = dense_lifted(plant, r, W, 1e-14 * drv.report["peak_gain"] ** 2, 0.0)
+    assert relerr(drv.u_ff[:-2], u_ref[:-2]) < 1e-6
+
+
+def test_stable_inversion_rejects_non_square(qc_target):
+    with pytest.raises(DesignError, match="square"):
+        feedforward(quarter_car(), qc_target, method="stable_inversion")
+
+
+# ---------------------------------------------------------------------------------------------------
+# zeros on the unit circle (methods.md §4.3)
+# ---------------------------------------------------------------------------------------------------
+
+
+def accel_only(car):
+    return Plant(car.A, car.B, car.C[1:], car.Ts)
+
+
+def test_unit_circle_zeros_detected_and_handled():
+    # body acceleration only: zeros at z = 1 (twice, s = 0) -> no dichotomy; auto uses the regularised optimum
+    model = accel_only(quarter_car())
+    system = accel_only(quarter_car(m_c=300.0, m_w=30.0, c_c=7000.0, c_w=22000.0, d_c=1100.0))
+    rng = np.random.default_rng(2)
+    road = burst(rng, 1200, 1, quiet=100, scale=0.02)
+    r = simulate(system, road)
+    drv = feedforward(model, r)
+    rep = drv.report
+    assert drv.method == "lq_tracking" and "unit circle" in rep["method_reason"]
+    # sampled s = 0 double zero: one exactly at z = 1, one at 1.00004 (methods.md §4.3)
+    classes = [z["class"] for z in rep["zeros"]]
+    assert classes.count("unit_circle_dc") == 1 and classes.count("near_unit_circle") == 2
+    assert rep["residual"]["relative"][0] < 0.05
+    # explicit stable inversion: unit-circle zeros moved radially by sqrt(reg); residual stated and small
+    si = feedforward(model, r, method="stable_inversion", reg=1e-6)
+    s = si.report["solver"]
+    assert s["n_unit_circle"] == 2 and s["radial_perturbation"] == pytest.approx(1e-3)
+    assert np.all(np.isfinite(si.u_ff))
+    assert si.report["residual"]["relative"][0] == pytest.approx(
+        np.sqrt(np.mean((si.y_d - r) ** 2)) / np.sqrt(np.mean(r**2))
+    )
+    assert si.report["residual"]["relative"][0] < 0.05
+
+
+# ---------------------------------------------------------------------------------------------------
+# drive limits: windowed CasADi QP
+# ---------------------------------------------------------------------------------------------------
+
+
+def dense_qp_clarabel(plant, r, W, lam, mu, U=None, V=None, Acc=None):
+    """Dense lifted QP (methods.md §4.2 with bounds), solved by cvxpy + Clarabel: the second solver."""
+    import cvxpy as cp
+
+    A, B, C = plant.A, plant.B, plant.C
+    N, p = r.shape
+    mark = []
+    Ak = np.eye(A.shape[0])
+    for _ in range(N):
+        mark.append(C @ Ak @ B)
+        Ak = A @ Ak
+    G = np.zeros((N * p, N))
+    for i in range(N):
+        for j in range(i):
+            G[i * p : (i + 1) * p, j] = mark[i - j - 1][:, 0]
+    Wh = sla.sqrtm(W).real
+    u = cp.Variable(N)
+    res = (np.kron(np.eye(N), Wh) @ G) @ u - np.kron(np.eye(N), Wh) @ r.reshape(-1)
+    du = cp.hstack([u[0:1], u[1:] - u[:-1]])
+    dd = cp.hstack([u[0:1], u[1:2] - 2 * u[0:1], u[2:] - 2 * u[1:-1] + u[:-2]])
+    cons = []
+    if U is not None:
+        cons.append(cp.abs(u) <= U)
+    if V is not None:
+        cons.append(cp.abs(du) <= V * plant.Ts)
+    if Acc is not None:
+        cons.append(cp.abs(dd) <= Acc * plant.Ts**2)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(res) + lam * cp.sum_squares(u) + mu * cp.sum_squares(du)), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert prob.status == "optimal"
+    return np.asarray(u.value).reshape(N, 1)
+
+
+@pytest.fixture(scope="module")
+def limited_case(qc_target):
+    model = quarter_car()
+    unc = feedforward(model, qc_target, reg=1e-6, reg_rate=1e-5)
+    u = unc.u_ff[:, 0]
+    U = 0.7 * np.abs(u).max()
+    V = 0.7 * np.abs(np.diff(np.r_[0.0, u])).max() / model.Ts
+    Acc = 0.8 * np.abs(np.diff(np.r_[0.0, 0.0, u], 2)).max() / model.Ts**2
+    return model, qc_target, unc, U, V, Acc
+
+
+def test_constrained_qp_matches_clarabel_and_respects_bounds(limited_case):
+    model, r, unc, U, V, Acc = limited_case
+    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": U, "velocity": V, "acceleration": Acc})
+    rep = drv.report
+    assert drv.method == "constrained_qp" and rep["solver"]["windows"] == 1
+    u = drv.u_ff[:, 0]
+    up = np.r_[0.0, 0.0, u]
+    assert np.abs(u).max() <= U
+    assert np.abs(np.diff(up[1:])).max() <= V * model.Ts
+    assert np.abs(np.diff(up, 2)).max() <= Acc * model.Ts**2
+    assert all(v == 0.0 for v in rep["limits"]["violation"].values())
+    assert sum(sum(a["active_samples"]) for a in rep["limits"]["active"].values()) > 0
+    W = np.asarray(rep["weights"]["W"])
+    u_ref = dense_qp_clarabel(model, r, W, rep["lam"], rep["mu"], U, V, Acc)
+    assert relerr(drv.u_ff, u_ref) < 1e-6
+    # what the limits cost: more residual than the unconstrained optimum, and it is reported
+    lim = rep["limits"]
+    assert lim["cost_constrained"] > lim["cost_unconstrained"]
+    assert lim["cost_unconstrained"] == pytest.approx(unc.report["cost"], rel=1e-9)
+    assert np.all(np.array(lim["residual_relative_constrained"]) > np.array(lim["residual_relative_unconstrained"]))
+    json.dumps(rep)
+
+
+def test_windowed_qp_inactive_limits_reproduce_exact_optimum(limited_case):
+    # terminal cost = unconstrained cost-to-go: with inactive bounds the windows give the exact LQ optimum
+    model, r, unc, U, V, Acc = limited_case
+    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": 10 * U, "window": 60, "preview": 40})
+    assert drv.report["solver"]["windows"] >= 4
+    assert relerr(drv.u_ff, unc.u_ff) < 1e-6
+
+
+def test_windowed_qp_close_to_full_horizon():
+    # a preview of ~0.8 of the model's decay (0.9928^800 = 3e-3) already costs < 0.1 % against one QP
+    # over the whole horizon
+    model = quarter_car()
+    rng = np.random.default_rng(7)
+    system = quarter_car(m_c=300.0, m_w=30.0, c_c=7000.0, c_w=22000.0, d_c=1100.0)
+    r = simulate(system, 0.01 * smooth_noise(rng, 1600, 1, 0.95))
+    unc = feedforward(model, r, reg=1e-6, reg_rate=1e-5)
+    U = 0.7 * np.abs(unc.u_ff).max()
+    lim = {"displacement": U}
+    full = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, window=1600))
+    win = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, window=300, preview=800))
+    assert full.report["solver"]["windows"] == 1 and win.report["solver"]["windows"] == 3
+    assert np.abs(win.u_ff).max() <= U
+    assert full.report["cost"] * (1 - 1e-9) <= win.report["cost"] <= full.report["cost"] * 1.001
+    assert relerr(win.u_ff, full.u_ff) < 0.02
+
+
+LIMIT_BAD = [
+    ({"stroke": 1.0}, DesignError, "allowed"),
+    ({"displacement": -1.0}, DesignError, "> 0"),
+    ({"displacement": [1.0, 2.0]}, DimensionError, "one per drive channel"),
+    ({"displacement": 1.0, "qp_solver": "nope"}, DesignError, "osqp"),
+    ({"displacement": 1.0, "window": 0}, DesignError, "window"),
+]
+
+
+@pytest.mark.parametrize("limits,exc,match", LIMIT_BAD)
+def test_bad_limits(qc_target, limits, exc, match):
+    with pytest.raises(exc, match=match):
+        feedforward(quarter_car(), qc_target, limits=limits)
+
+
+def test_limits_need_constrained_method(qc_target):
+    with pytest.raises(DesignError, match="constrained_qp"):
+        feedforward(quarter_car(), qc_target, method="lq_tracking", limits={"displacement": 1.0})
+    with pytest.raises(DesignError, match="needs limits"):
+        feedforward(quarter_car(), qc_target, method="constrained_qp")

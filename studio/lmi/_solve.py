@@ -8,6 +8,7 @@ treated as "no proof" (methods.md §2.8). The caller re-checks every accepted so
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import cvxpy as cp
@@ -56,8 +57,11 @@ def solve(problem: cp.Problem) -> SolveRecord:
     t0 = time.perf_counter()
     message = ""
     try:
-        problem.solve(solver=cp.CLARABEL)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            problem.solve(solver=cp.CLARABEL)
         status = str(problem.status)
+        message = "; ".join(str(w.message)[:120] for w in caught)
     except cp.error.SolverError as exc:  # near the feasibility boundary (methods.md §2.8)
         status, message = "solver_error", str(exc)[:200]
     total = time.perf_counter() - t0

@@ -382,6 +382,7 @@ def parameter_margin(
     method: str = "pdlf",
     gamma_max: float = 4.0,
     tol: float = 1e-2,
+    gamma_min: float = 1e-3,
     margin: float = DEFAULT_MARGIN,
 ) -> MarginResult:
     """Parameter margin γ*: the largest scaling γ of the set about its nominal point that stays certified.
@@ -398,6 +399,8 @@ def parameter_margin(
         Upper end of the search; ``capped`` is set if γ = gamma_max is certified.
     tol : float
         Relative bracket width at which the bisection stops.
+    gamma_min : float
+        Smallest γ tried when looking for a first certified γ (halving from min(1, gamma_max/2)).
     """
     import time
 
@@ -420,7 +423,7 @@ def parameter_margin(
     best = best_set = None
     g = min(1.0, gamma_max / 2)
     # find a certified γ first (γ = 1, then halving), then bisect
-    while g > tol * gamma_max:
+    while g >= gamma_min:
         res, ms = test(g)
         if res is not None and res.feasible:
             lo, best, best_set = g, res, ms

@@ -732,11 +732,13 @@ def _delta(lift: Lift, mid, h, center, Dx, Dc, K: dict):
     # Σ_k h_k/2 ‖X_k‖ and Σ_k h_k/2 ‖Dk C_k‖
     sXk = hk @ nXj.T  # (Kc, G)
     sDkCk = hk @ nDkC.T
-    var = growth.T[:, None, :] * (  # (Kc, r, G)
-        (nXj.T[None] ** 2) * sXk[:, None, :] * nW.T[:, None, :]
-        + (nXj2.T[None] + nXj.T[None] ** 2 * nX.T[:, None, :] / 3.0) * sDkCk[:, None, :]
-        + 2.0 * nXj.T[None] * sXk[:, None, :] * nDkC.T[None]
-    )
+    with np.errstate(over="ignore", invalid="ignore"):
+        var = growth.T[:, None, :] * (  # (Kc, r, G)
+            (nXj.T[None] ** 2) * sXk[:, None, :] * nW.T[:, None, :]
+            + (nXj2.T[None] + nXj.T[None] ** 2 * nX.T[:, None, :] / 3.0) * sDkCk[:, None, :]
+            + 2.0 * nXj.T[None] * sXk[:, None, :] * nDkC.T[None]
+        )
+    var = np.where(np.isnan(var), np.inf, var)
     sup = cn + var.min(axis=-1)  # (Kc, r)
     delta = ((h**2 / 8.0) * sup).sum(axis=1) * (1 + 1e-12)
     return delta, {"centre": cn.max(axis=1).tolist(), "variation": var.min(axis=-1).max(axis=1).tolist()}
@@ -800,6 +802,8 @@ class Cover:
     scaling : (ncl,) array
         ``T = diag(scaling)`` (plant states, then controller states).
     basis : (ncl, nr) array, V⊥ (identity if nothing was deflated)
+    lyapunov_transform : (nr, nr) array R; certificate matrices are ``R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹`` and the
+        radius is multiplied by ``κ₂(R)``
     deflated : (ncl, k) array, the removed invariant unit-circle directions (scaled coordinates)
     deflation_proof : str
     structure_residual : float
@@ -816,6 +820,7 @@ class Cover:
     full_matrices: np.ndarray
     scaling: np.ndarray
     basis: np.ndarray
+    lyapunov_transform: np.ndarray
     deflated: np.ndarray
     deflation_proof: str
     structure_residual: float
@@ -905,6 +910,7 @@ def cover_box(
     lift: Lift | None = None,
     scaling=None,
     deflate: bool = True,
+    conditioning: bool = False,
 ) -> Cover:
     """Build the sound cover of the closed loop over ``box`` (module docstring).
 
@@ -972,6 +978,19 @@ def cover_box(
         elif V.shape[1] > 1:
             proof = f"{V.shape[1]} common unit-circle directions: not deflated (the exact argument covers one)"
     mats = np.einsum("ji,njk,kl->nil", basis, scaled, basis)
+    # Lyapunov coordinates of the mean node matrix: near-cancelling modes (e.g. the near-zero
+    # exp(-Ts c_c/d_c)) make eigenvectors ill-conditioned, and the LMI margin shrinks with κ(P);
+    # in x' = R x (P0 = RᵀR) it does not, while the radius grows by κ(R) only.
+    R = np.eye(mats.shape[1])
+    Abar = mats.mean(axis=0)
+    if conditioning and mats.shape[1] and max(abs(np.linalg.eigvals(Abar))) < 1 - 1e-9:
+        P0 = sla.solve_discrete_lyapunov(Abar.T, np.eye(mats.shape[1]))
+        P0 = 0.5 * (P0 + P0.T)
+        R = np.linalg.cholesky(P0 / np.linalg.norm(P0, 2)).T
+        kappa = float(np.linalg.cond(R, 2)) * (1 + 1e-12)
+        mats = R[None] @ mats @ np.linalg.inv(R)[None]
+        delta = delta * kappa
+        comps["kappa_R"] = kappa
     return Cover(
         lift=lift,
         counts=tuple(int(k) for k in counts),
@@ -982,6 +1001,7 @@ def cover_box(
         full_matrices=_ro(fulls),
         scaling=_ro(T),
         basis=_ro(basis),
+        lyapunov_transform=_ro(R),
         deflated=_ro(V0),
         deflation_proof=proof,
         structure_residual=resid,

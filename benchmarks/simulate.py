@@ -1,0 +1,147 @@
+"""Benchmark: the batched closed-loop simulator against per-sample loops of scipy and python-control.
+
+1000 parameter points drawn uniformly from the quarter car's box x 120,000 steps (10 min at Ts = 5 ms)
+of the paper's closed loop (plant + sliding-mode controller, built by studio.loop.closed_loop), driven by
+an ISO 8608 road target and its feed-forward drive.
+
+``scipy.signal.dlsim`` and ``control.forced_response`` (and the package's single-run ``lsim``) are Python
+or per-sample loops: they are run on a few samples only and the time for 1000 samples is EXTRAPOLATED
+linearly (said so in the table). The batch is run in full, on all 1000 samples; its results are checked
+against dlsim on the samples both ran.
+
+Usage::
+
+    .venv/bin/python benchmarks/simulate.py [--samples 1000] [--steps 120000] [--controller smc_seo]
+                                            [--loop-samples 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _timed(fn, repeat=1):
+    best = np.inf
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=120_000)
+    ap.add_argument("--controller", default="smc_seo", choices=["smc", "smc_de", "smc_seo"])
+    ap.add_argument("--loop-samples", type=int, default=3, help="samples run by the per-sample loops")
+    ap.add_argument("--problem", default=str(ROOT / "problems" / "quarter_car_paper.toml"))
+    args = ap.parse_args(argv)
+
+    import control
+    import scipy.signal
+
+    from studio import batch
+    from studio.batch import ActuatorLimits, MeasurementNoise, box_points, loops_at_points, simulate_loops
+    from studio.discretize import discretize
+    from studio.feedforward import feedforward
+    from studio.loop import closed_loop
+    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.problem import load_problem
+    from studio.signals import iso8608_road
+    from studio.simulate import lsim
+
+    problem = load_problem(args.problem)
+    sp = symbolic_plant(problem)
+    model, system = model_plants(problem, sp)
+    ctrl = make_design(problem, model).controllers[args.controller]
+    ts = problem.ts
+    N = args.steps
+    tgt = problem.section("target")
+    road = iso8608_road(road_class=tgt["road_class"], speed=float(tgt["speed"]), length=N * ts, ts=ts,
+                        seed=int(tgt["seed"]))
+    r, _ = lsim(system.A, system.B, system.C, system.D, road[:, None])
+    u_ff = np.asarray(feedforward(model, r).u_ff)
+    points = box_points(problem.box, problem.params_model, kind="random", n=args.samples, seed=0)
+
+    t_build, stack = _timed(lambda: loops_at_points(sp, points, ctrl, ts=ts))
+    # warm-up (numba compiles once and caches on disk)
+    t_jit, _ = _timed(lambda: simulate_loops(stack, u_ff[:50], r[:50], ts=ts))
+    t_batch, sim = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts))
+    limits = ActuatorLimits(u_min=[-0.05], u_max=[0.05], rate_max=[0.5])
+    noise = MeasurementNoise(std=0.01 * np.sqrt(np.mean(r**2, axis=0)), seed=1)
+    simulate_loops(stack, u_ff[:50], r[:50], ts=ts, limits=limits, noise=noise)
+    t_rig, rig = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise))
+    del rig
+
+    k = min(args.loop_samples, args.samples)
+    w = np.hstack([u_ff, r])
+    loops = []
+    for pt in points[:k]:
+        d = discretize(sp, pt, ts)
+        cl = closed_loop(d.A, d.B, d.C, ctrl)
+        loops.append(cl)
+
+    def run_dlsim():
+        return [scipy.signal.dlsim((cl.A, cl.B, cl.C, cl.D, ts), w)[1] for cl in loops]
+
+    def run_control():
+        T = np.arange(N) * ts
+        return [control.forced_response(control.ss(cl.A, cl.B, cl.C, cl.D, ts), T=T, U=w.T).outputs.T
+                for cl in loops]
+
+    def run_lsim():
+        return [lsim(cl.A, cl.B, cl.C, cl.D, w)[0] for cl in loops]
+
+    t_dlsim, ys_dlsim = _timed(run_dlsim)
+    t_control, ys_control = _timed(run_control)
+    t_lsim, _ = _timed(run_lsim)
+    p, m = system.p, system.m
+    err = max(
+        np.max(np.abs(sim.y[s] - ys_dlsim[s][:, :p])) / np.max(np.abs(ys_dlsim[s][:, :p])) for s in range(k)
+    )
+    err_c = max(
+        np.max(np.abs(sim.u[s] - ys_control[s][:, p:p + m])) / np.max(np.abs(ys_control[s][:, p:p + m]))
+        for s in range(k)
+    )
+
+    S = args.samples
+    rows = [
+        ("studio.batch.simulate_loops (linear)", S, t_batch, t_batch, "measured"),
+        ("studio.batch.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, "measured"),
+        ("scipy.signal.dlsim, looped", k, t_dlsim, t_dlsim * S / k, f"extrapolated from {k}"),
+        ("control.forced_response, looped", k, t_control, t_control * S / k, f"extrapolated from {k}"),
+        ("studio.simulate.lsim (numpy), looped", k, t_lsim, t_lsim * S / k, f"extrapolated from {k}"),
+    ]
+    nx = stack.nx
+    print(f"quarter car, controller {args.controller} (closed loop: {nx} states, inputs [u_ff; r], outputs "
+          f"[y; u]), {S} parameter points x {N} steps (Ts = {ts} s, {N * ts:.0f} s of road)")
+    print(f"threads: {batch.threads()}, CPUs: {os.cpu_count()}, load average before: "
+          f"{os.getloadavg()[0]:.2f}; numba warm-up (cached compile) {t_jit:.2f} s; "
+          f"building {S} loops {t_build:.2f} s")
+    head = f"{'method':52s}{'samples run':>12s}{'time run [s]':>14s}{'time for ' + str(S) + ' [s]':>18s}" \
+           f"{'x batch':>10s}  how"
+    print(head)
+    print("-" * len(head))
+    for name, n_run, t_run, t_all, how in rows:
+        print(f"{name:52s}{n_run:12d}{t_run:14.3f}{t_all:18.2f}{t_all / t_batch:10.1f}  {how}")
+    print(f"batch vs dlsim on the {k} common samples: max relative difference {err:.1e} (y); "
+          f"vs forced_response {err_c:.1e} (u)")
+    target = 5.0
+    print(f"target: the batch in under {target:.0f} s on 2 cores -> {'met' if t_batch < target else 'NOT met'} "
+          f"({t_batch:.2f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
