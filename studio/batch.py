@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import types
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Mapping, Sequence
@@ -588,6 +589,12 @@ class NonlinearTerms:
             self._compiled["fns"] = (fs, gs)
         return self._compiled["fns"]
 
+    def kernel(self):
+        """The rig-loop kernel calling these terms (compiled on first use, then kept)."""
+        if "kernel" not in self._compiled:
+            self._compiled["kernel"] = _rig_kernel_for(*self.numba_functions())
+        return self._compiled["kernel"]
+
     def theta(self, params: Mapping[str, float]):
         missing = [n for n in self.param_names if n not in params]
         if missing:
@@ -781,17 +788,17 @@ class BatchSimulation:
         return self.y - (self.r if self.r.ndim == 3 else self.r[None])
 
 
-@nb.njit(nogil=True)
-def _rig_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init, theta, E,
-                f_fun, has_f, g_fun, has_g, n, m, p, y, u_out, limited, chunk, s_begin,
-                s_end):  # pragma: no cover - compiled
+def _rig_kernel_py(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init, theta, E,
+                   has_f, has_g, n, m, p, y, u_out, limited, chunk, s_begin,
+                   s_end):  # pragma: no cover - compiled
     """The rig loop for samples ``s_begin .. s_end-1``; see :func:`simulate_loops` for the algebra.
 
     Chunks of samples run side by side with the sample as the innermost, contiguous axis
     ("batch-last"), as in :func:`_lti_kernel`. One function on purpose: numba reference-counts every
     array argument of a call, so helper calls inside the time loop would cost more than the arithmetic.
-    Not cached on disk (the nonlinear terms are function arguments): compiled once per process and set
-    of terms. The drive correction ``delta`` is computed at every step; where no limit acts it is
+    The nonlinear terms are the globals ``_output_term`` and ``_state_term``: the module's kernel
+    :data:`_rig_kernel` sees the no-op functions and is cached on disk; :func:`_rig_kernel_for` compiles
+    a copy whose globals are a set of compiled terms (once per set and process). The drive correction ``delta`` is computed at every step; where no limit acts it is
     exactly zero, so unlimited samples follow the linear recursion bit for bit.
     """
     nx = A.shape[1]
@@ -850,7 +857,7 @@ def _rig_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step,
                 for l in range(L):
                     for i in range(n):
                         xp[i] = x[i, l]
-                    g_fun(xp, theta[s0 + l], gv)
+                    _output_term(xp, theta[s0 + l], gv)
                     for i in range(p):
                         G[i, l] = gv[i]
             # closed-loop input corrected for output terms and noise: r_eff = r - g - noise
@@ -921,7 +928,7 @@ def _rig_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step,
                         xp[i] = x[i, l]
                     for j in range(m):
                         uv[j] = uprev[j, l]
-                    f_fun(xp, uv, theta[s0 + l], fv)
+                    _state_term(xp, uv, theta[s0 + l], fv)
                     for j in range(nf):
                         F[j, l] = fv[j]
             for i in range(nx):
@@ -942,6 +949,21 @@ def _rig_kernel(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step,
             x, xn = xn, x
         for l in range(L):
             limited[s0 + l] = count[l]
+
+
+_state_term = _no_state_term
+_output_term = _no_output_term
+_rig_kernel = nb.njit(nogil=True, cache=True)(_rig_kernel_py)
+
+
+def _rig_kernel_for(f_fun, g_fun):
+    """The rig kernel calling the compiled nonlinear terms ``f_fun(x, u, theta, out)`` and
+    ``g_fun(x, theta, out)``: the same code with other globals, compiled (not cached) on first call."""
+    glb = dict(_rig_kernel_py.__globals__)
+    glb["_state_term"] = f_fun
+    glb["_output_term"] = g_fun
+    fn = types.FunctionType(_rig_kernel_py.__code__, glb, "_rig_kernel_nonlinear")
+    return nb.njit(nogil=True)(fn)
 
 
 def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | None = None,
@@ -1007,12 +1029,12 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
         nz = noise.draw(S, N)
     else:
         nz = np.zeros((1, 1, p))
-    f_fun, g_fun = _no_state_term, _no_output_term
+    kernel = _rig_kernel
     has_f = has_g = False
     theta_arr = np.zeros((S, 0))
     E = np.zeros((S, n, 0))
     if nonlinear is not None:
-        f_fun, g_fun = nonlinear.numba_functions()
+        kernel = nonlinear.kernel()
         has_f, has_g = nonlinear.state is not None, nonlinear.output is not None
         q = len(nonlinear.param_names)
         theta_arr = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
@@ -1034,7 +1056,7 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     args = tuple(_own(a) for a in (stack.A, stack.B, stack.C, stack.D, Duu_inv, w, nz))
     args += (noise is not None,)
     args += tuple(_own(a) for a in (umin, umax, rate_step, u_init, theta_arr, E))
-    args += (f_fun, has_f, g_fun, has_g, n, m, p, y, u, limited, _chunk_size(S, min(threads(), S)))
-    _run_ranges(_rig_kernel, S, args)
+    args += (has_f, has_g, n, m, p, y, u, limited, _chunk_size(S, min(threads(), S)))
+    _run_ranges(kernel, S, args)
     y_meas = y + nz if noise is not None else None
     return BatchSimulation(y=y, u=u, r=r_out, y_measured=y_meas, limited=limited, ts=float(ts))

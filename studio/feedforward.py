@@ -358,7 +358,7 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
             P = None
     except (np.linalg.LinAlgError, ValueError):
         P = None
-    extras = {"Az": Az, "Bz": Bz, "P": None, "pz": None}
+    extras = {"Az": Az, "Bz": Bz, "Qz": Qz, "Sz": Sz, "R": R, "q": q, "P": None, "pz": None}
     if P is None:
         u = _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0)
         info.update(algorithm="time-varying Riccati sweep (no stabilising stationary solution)")
@@ -377,7 +377,7 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
         pN = np.linalg.solve(np.eye(nz) + P @ Gamma, -P @ z[N])
         z, v, pz = sweep(pN)
         u = -(z[:N] @ K.T) - v
-        extras.update(P=P, pz=np.vstack([np.zeros((1, nz)), pz]), Fc=Fc)  # pz[k] = p_k, k = 1..N
+        extras.update(P=P, pz=np.vstack([np.zeros((1, nz)), pz]), Fc=Fc, K=K, H=H, Hb=Hb)  # pz[k] = p_k
         info.update(
             algorithm="stationary Riccati decoupling + terminal correction (exact finite horizon)",
             closed_loop_radius=rho,
@@ -654,37 +654,66 @@ def _repair(u, U, V, Acc):
     return u
 
 
+def _tv_policy(Az, Bz, Qz, Sz, R, q, P_end, p_end):
+    """Time-varying LQ policy over a segment: ``u_k* = -K_k z_k - h_k`` and ``H_k`` (k = 0..L-1), backward
+    from the cost-to-go ``z'P_end z + 2 p_end' z`` at the segment's end (zero at the horizon's end)."""
+    L, nz = q.shape
+    m = Bz.shape[1]
+    P = np.array(P_end, float)
+    pv = np.array(p_end, float)
+    Ks = np.empty((L, m, nz))
+    Hs = np.empty((L, m, m))
+    hs = np.empty((L, m))
+    for k in range(L - 1, -1, -1):
+        H = R + Bz.T @ P @ Bz
+        H = 0.5 * (H + H.T)
+        sol = np.linalg.solve(H, np.hstack([Sz.T + Bz.T @ P @ Az, (Bz.T @ pv)[:, None]]))
+        K = sol[:, :nz]
+        Ks[k], Hs[k], hs[k] = K, H, sol[:, nz]
+        pv = q[k] + (Az - Bz @ K).T @ pv
+        P = Qz + Az.T @ P @ Az - (Sz + Az.T @ P @ Bz) @ K
+        P = 0.5 * (P + P.T)
+    return Ks, Hs, hs
+
+
 class _WindowQP:
-    """CasADi Opti('conic') QP of one window of length L (built once, re-solved with new parameters).
+    """CasADi Opti('conic') QP of one window of L samples (built once, re-solved with new parameters).
 
-    Variables X (n, L+1), U (m, L); parameters: initial state, the two previous drive samples, the target
-    window (p, L) and the linear part of the terminal cost. Cost and constraints as in J, with the bounds
-    on u, its first and second differences."""
+    Variables X (n, L+1) and U (m, L) with the model as equality constraints and the drive bounds on u, its
+    first and second differences (u_{-1}, u_{-2} from the previous window). The objective is the window's
+    part of J plus the unconstrained cost-to-go at its end, written in completed-square form
+    ``sum_k ||H_k^(1/2) (u_k + K_k z_k + h_k)||^2`` (z_k = [x_k; u_{k-1}], LQ policy ``u* = -K z - h``):
+    equal to it up to a constant (telescoping the Riccati recursion), but with a Hessian that is well
+    conditioned in the drive, so the first-order QP solver needs far fewer iterations."""
 
-    def __init__(self, A, B, C, Wh, lam, mu, P, L, terminal, U, V, Acc, solver):
+    def __init__(self, A, B, nz, L, U, V, Acc, solver):
         import casadi as ca
 
         n, m = B.shape
-        p = C.shape[0]
-        self.n, self.m, self.L = n, m, L
+        self.n, self.m, self.L, self.nz = n, m, L, nz
         opti = ca.Opti("conic")
         self.X = X = opti.variable(n, L + 1)
         self.U = Uv = opti.variable(m, L)
         self.x_init = opti.parameter(n)
         self.u_prev = opti.parameter(m)
         self.u_prev2 = opti.parameter(m)
-        self.r_win = opti.parameter(p, L)
-        nz = P.shape[0] if P is not None else n
-        self.p_term = opti.parameter(nz)
+        self.Kp = opti.parameter(m * nz, L)
+        self.Hp = opti.parameter(m * m, L)
+        self.hp = opti.parameter(m, L)
         opti.subject_to(X[:, 0] == self.x_init)
         opti.subject_to(X[:, 1:] == ca.mtimes(ca.DM(A), X[:, :L]) + ca.mtimes(ca.DM(B), Uv))
-        E = ca.mtimes(ca.DM(Wh @ C), X[:, :L]) - ca.mtimes(ca.DM(Wh), self.r_win)
-        dU = ca.horzcat(Uv[:, 0] - self.u_prev, Uv[:, 1:] - Uv[:, :-1]) if L > 1 else Uv[:, 0] - self.u_prev
-        J = ca.sumsqr(E) + lam * ca.sumsqr(Uv) + mu * ca.sumsqr(dU)
-        if terminal and P is not None:
-            zL = ca.vertcat(X[:, L], Uv[:, L - 1]) if nz > n else X[:, L]
-            J = J + ca.bilin(ca.DM(P), zL, zL) + 2 * ca.dot(self.p_term, zL)
+        Uprev = ca.horzcat(self.u_prev, Uv[:, :-1]) if L > 1 else self.u_prev
+        Z = ca.vertcat(X[:, :L], Uprev) if nz > n else X[:, :L]
+        KZ = ca.vertcat(*[ca.sum1(self.Kp[i * nz : (i + 1) * nz, :] * Z) for i in range(m)])
+        D = Uv + KZ + self.hp
+        J = 0
+        for i in range(m):
+            Ei = 0
+            for j in range(m):
+                Ei = Ei + self.Hp[i * m + j, :] * D[j, :]
+            J = J + ca.sumsqr(Ei)
         opti.minimize(J)
+        dU = ca.horzcat(Uv[:, 0] - self.u_prev, Uv[:, 1:] - Uv[:, :-1]) if L > 1 else Uv[:, 0] - self.u_prev
 
         def rep(b):
             return ca.repmat(ca.DM(b), 1, L)
@@ -699,31 +728,34 @@ class _WindowQP:
             opti.subject_to(opti.bounded(-rep(Acc), ddU, rep(Acc)))
         opts = {"error_on_fail": False}
         if solver == "osqp":
-            # loose ADMM tolerance, then polishing: the polished solution solves the KKT system of the
+            # moderate ADMM tolerance, then polishing: the polished solution solves the KKT system of the
             # detected active set exactly (checked against Clarabel in the tests)
             opts["osqp"] = {
                 "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 200000, "polish": True,
                 "polish_refine_iter": 10, "verbose": False,
             }
-        elif solver == "qrqp":
+        elif solver in ("qrqp",):
             opts.update(print_iter=False, print_header=False, print_info=False, max_iter=100000)
         opti.solver(solver, opts)
         self.opti = opti
 
-    def solve(self, x_init, u_prev, u_prev2, r_win, p_term, U0, X0):
+    def solve(self, x_init, u_prev, u_prev2, Ks, Hs, hs, U0, X0):
+        """Ks (L, m, nz), Hs (L, m, m) the policy's H_k (its Cholesky factor is used), hs (L, m)."""
         o = self.opti
+        L, m, nz = self.L, self.m, self.nz
+        Hc = np.transpose(np.linalg.cholesky(Hs), (0, 2, 1))  # upper factors: H = Hc' Hc
         o.set_value(self.x_init, x_init)
         o.set_value(self.u_prev, u_prev)
         o.set_value(self.u_prev2, u_prev2)
-        o.set_value(self.r_win, r_win)
-        o.set_value(self.p_term, p_term)
+        o.set_value(self.Kp, Ks.reshape(L, m * nz).T)
+        o.set_value(self.Hp, Hc.reshape(L, m * m).T)
+        o.set_value(self.hp, hs.T)
         o.set_initial(self.U, U0)
         o.set_initial(self.X, X0)
         try:
-            sol = o.solve_limited()  # status checked below (solve() raises on any non-success)
+            sol = o.solve_limited()  # status checked by the caller (solve() raises on any non-success)
         except RuntimeError as exc:
-            status = str(o.stats().get("return_status", exc))
-            return None, None, status, False
+            return None, None, str(o.stats().get("return_status", exc)), False
         st = o.stats()
         U = np.asarray(sol.value(self.U), float).reshape(self.m, self.L)
         X = np.asarray(sol.value(self.X), float).reshape(self.n, self.L + 1)
@@ -733,9 +765,10 @@ class _WindowQP:
 def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     """Windowed QP (methods.md §4.2 with bounds). ``unc`` = (u, x, info, extras) of the unconstrained optimum.
 
-    Each window of length ``window + preview`` is solved with the drive bounds and a terminal cost
-    ``z'P z + 2 p_k' z`` (stationary Riccati matrix and the exact unconstrained costate), so a window whose
-    bounds are inactive reproduces the exact unconstrained optimum; the first ``window`` samples are kept
+    Each window of length ``window + preview`` is solved with the drive bounds and, as terminal cost, the
+    unconstrained cost-to-go ``z'P z + 2 p_k' z`` (stationary Riccati matrix and the exact costate), so a
+    window whose bounds are inactive reproduces the exact unconstrained optimum (see :class:`_WindowQP` for
+    the completed-square form actually passed to the solver); the first ``window`` samples are kept
     and the next window starts from the resulting state. The preview is chosen from the model's decay
     (samples until the slowest plant mode has decayed to 1e-3, clamped to [20, 4000]); the window
     keeps 3 previews."""
@@ -748,8 +781,12 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     preview = opts.get("preview", int(min(4000, max(20, _decay_samples(rho, 1e-3)))))
     window = opts.get("window", max(200, 3 * preview))
     U, V, Acc = _bound_steps(bounds, Ts)
-    Wh = _sqrtm_psd(W)
     solver = opts["qp_solver"]
+    Az, Bz, q = extras["Az"], extras["Bz"], extras["q"]
+    nz = Az.shape[0]
+    tv_all = None
+    if P is None:  # no stationary solution: time-varying policy over the whole horizon (slow, exact)
+        tv_all = _tv_policy(Az, Bz, extras["Qz"], extras["Sz"], extras["R"], q, np.zeros((nz, nz)), np.zeros(nz))
     fns = {}
     u = np.empty((N, m))
     x_cur = np.array(x0, float)
@@ -758,17 +795,22 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     statuses = {}
     k0 = 0
     nwin = 0
-    nz = P.shape[0] if P is not None else n
     while k0 < N:
         L = min(window + preview, N - k0)
         last = k0 + L == N
         keep = L if last else window
-        key = (L, not last)
-        if key not in fns:
-            fns[key] = _WindowQP(A, B, C, Wh, lam, mu, P, L, not last, U, V, Acc, solver)
-        p_term = pz[k0 + L] if (not last and pz is not None) else np.zeros(nz)
+        if L not in fns:
+            fns[L] = _WindowQP(A, B, nz, L, U, V, Acc, solver)
+        if tv_all is not None:
+            Ks, Hs, hs = (a[k0 : k0 + L] for a in tv_all)
+        elif last:  # exact finite-horizon policy (cost-to-go zero at N)
+            Ks, Hs, hs = _tv_policy(Az, Bz, extras["Qz"], extras["Sz"], extras["R"], q[k0:], np.zeros((nz, nz)), np.zeros(nz))
+        else:  # stationary policy; the costate p carries the rest of the horizon (exact when unconstrained)
+            Ks = np.broadcast_to(extras["K"], (L, m, nz))
+            Hs = np.broadcast_to(extras["H"], (L, m, m))
+            hs = pz[k0 + 1 : k0 + L + 1] @ extras["Hb"].T
         X0 = x_unc[k0 : k0 + L + 1].T
-        Uw, Xw, status, ok = fns[key].solve(x_cur, up1, up2, r[k0 : k0 + L].T, p_term, u_unc[k0 : k0 + L].T, X0)
+        Uw, Xw, status, ok = fns[L].solve(x_cur, up1, up2, Ks, Hs, hs, u_unc[k0 : k0 + L].T, X0)
         statuses[status] = statuses.get(status, 0) + 1
         if not ok or Uw is None or not np.all(np.isfinite(Uw)):
             raise DesignError(
@@ -791,7 +833,8 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         "preview": int(preview),
         "preview_from_decay_radius": rho,
         "windows": int(nwin),
-        "terminal_cost": "stationary Riccati + exact costate" if P is not None else "none (no stationary solution)",
+        "objective": "completed square around the LQ policy (stationary Riccati + exact costate; exact "
+        "time-varying policy in the last window)" if P is not None else "completed square, time-varying policy",
         "violation_before_repair": viol_before,
         "repair_max_change": float(np.abs(u_fixed - u).max()),
     }

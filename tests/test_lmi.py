@@ -175,6 +175,11 @@ def test_certified_claims_never_below_dense_grid_spectral_radius(path):
     sp = symbolic_plant(pr)
     model, _ = model_plants(pr, sp)
     des = make_design(pr, model)
+    if des is None:  # feed-forward only: no feedback loop, nothing is claimed
+        from studio.lmi.certify import certify_problem
+
+        assert certify_problem(pr)["controllers"] == {}
+        return
     box = box_of_problem(pr, sp)
     n_claims = 0
     for kind in ("smc", "smc_de"):

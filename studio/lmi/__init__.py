@@ -30,6 +30,8 @@ _EXPORTS = {
     "Box": "cover",
     "Cover": "cover",
     "cover_box": "cover",
+    "Lift": "cover",
+    "affine_lift": "cover",
     # closed loops over the box, certification and synthesis (cvxpy)
     "certify_problem": "certify",
     "certify_controller": "certify",

@@ -193,7 +193,7 @@ def certify_problem(problem, *, kinds=None, method: str = "pdlf", counts=None, g
     model, _ = model_plants(problem, sp)
     design = design if design is not None else make_design(problem, model)
     box = box_of_problem(problem, sp)
-    controllers: Mapping = design.controllers
+    controllers: Mapping = design.controllers if design is not None else {}
     kinds = list(kinds) if kinds else list(controllers)
     out = {
         "problem": problem.name,
@@ -204,6 +204,8 @@ def certify_problem(problem, *, kinds=None, method: str = "pdlf", counts=None, g
         "versions": solver_versions(),
         "controllers": {},
     }
+    if design is None:
+        out["note"] = "feed-forward only ([controller] kinds = []): no feedback loop to certify"
     for kind in kinds:
         K = controllers[kind]
         entry = certify_controller(sp, problem.ts, box, K, method=method, counts=counts, gamma_max=gamma_max,

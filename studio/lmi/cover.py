@@ -5,28 +5,25 @@ No cvxpy here (NumPy, SciPy and CasADi only), so :mod:`studio.certificate` can r
 Problem: ``A_d(θ) = e^{A_c(θ) Ts}`` is not affine in masses and stiffnesses, so stability at the box
 vertices proves nothing in between. The argument used (stated in every certificate):
 
-1. **Grid and cells.** The box is cut into ``Π(k_j - 1)`` cells by ``k_j`` nodes per parameter. In a cell
-   with widths ``h_j``, the multilinear interpolant ``I f(θ) = Σ_i α_i(θ) f(θ_i)`` over its ``2^d``
-   corners has weights ``α_i >= 0`` summing to one, and for any matrix function f (any norm)
-   ``‖f(θ) - I f(θ)‖ <= Σ_j h_j²/8 · sup_cell ‖∂²f/∂θ_j²‖`` (tensor product of 1-D linear
-   interpolation, each a convex combination with error ``h²/8 sup‖f''‖``).
-2. **Plant remainder.** With ``X(θ) = Ts [[A_c, B_c], [0, 0]]`` and ``E = e^X`` (``E[:n] = [A_d, B_d]``),
-   ``∂_j E = ∫₀¹ e^{sX} X_j e^{(1-s)X} ds`` and the second derivative is a sum of such integrals, so
-   ``‖∂_jj E‖ <= e^{μ̄} (‖X_jj‖ + ‖X_j‖²)`` with ``μ̄`` an upper bound of the logarithmic norm
-   ``μ₂(X) = λ_max((X + Xᵀ)/2)`` over the cell. ``sup ‖X_j‖``, ``sup ‖X_jj‖``, ``μ̄`` and
-   ``sup ‖C_jj‖`` come from interval arithmetic (outward rounded) on the CasADi expressions of the plant
-   and their symbolic derivatives, evaluated over each cell (:func:`interval_eval`). All norms are
-   taken in scaled coordinates (a fixed diagonal similarity of states, input and controller states,
-   chosen to make the bound small); stability is similarity invariant.
-3. **Closed loop.** The loop of ``studio.loop.closed_loop_matrix`` is (checked at every node)
-   ``A_cl = [[A + B Dk C, B Ck], [Bk C, Ak]] = [[[I 0] E W(C)], [Bk C, Ak]]``,
-   ``W(C) = [[I, 0], [Dk C, Ck]]``: affine in E, affine in C, bilinear in (E, C). With ``Ē = Σ α_i E_i``,
-   ``C̄ = Σ α_i C_i``, ``R_E = E - Ē``, ``R_C = C - C̄``:
-   ``A_cl(θ) - Σ α_i A_cl(θ_i) = [[I 0](R_E W(C) + Ē [[0,0],[Dk R_C, 0]] - Σ α_i (E_i - Ē)(W_i - W̄))], [Bk R_C]]``,
-   whose norm is at most ``δ_c = sqrt(top² + bottom²)`` with
-   ``top = ρ_E ‖W‖̄ + max‖E_i‖ ‖Dk‖ ρ_C + diam(E) ‖Dk‖ diam(C)``, ``bottom = ‖Bk‖ ρ_C``.
-   So every closed-loop matrix of the box lies in ``conv{A_cl(θ_i), i in cell} + δ_c``-ball for its cell,
-   which is what :mod:`studio.lmi.analysis` certifies.
+1. **Exact affine lift.** The entries of ``[A_c, B_c; C](θ)`` are written exactly as affine functions
+   of a few of them, ``φ = (φ_1..φ_r)`` (e.g. ``c_c/m_c``, ``c_c/m_w``, ...): :func:`affine_lift` finds
+   the relations and proves them in exact rational arithmetic (:func:`rational_identity`). The physical
+   box maps into the φ-box, the outward-rounded interval hull of φ over the box
+   (:func:`interval_eval`); certifying the φ-box (a superset) certifies the physical box.
+2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j. In a cell with widths
+   ``h_j`` the multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
+   ``α_i >= 0`` summing to one, and ``‖f - I f‖ <= Σ_j h_j²/8 · sup_cell ‖∂²f/∂φ_j²‖`` (tensor product
+   of 1-D linear interpolation, each a convex combination with error ``h²/8 sup‖f''‖``, any norm).
+3. **Curvature of the sampled loop.** With ``X(φ) = Ts [[A_c, B_c], [0, 0]]`` affine, ``E = e^X``
+   (``E[:n] = [A_d, B_d]``) and C affine, the loop of ``studio.loop.closed_loop_matrix`` (checked at
+   every node) is ``[[[I 0] E W(C)], [Bk C, Ak]]`` with ``W(C) = [[I, 0], [Dk C, Ck]]``, so
+   ``∂_jj A_cl = [[I 0](E_jj W + 2 E_j W_j)], [0]]``. Its value at the cell centre is computed exactly
+   (block-triangular exponential, Van Loan), its variation over the cell bounded by the third
+   derivatives ``‖∂_k E_jj‖ <= e^{μ⁺}‖X_j‖²‖X_k‖`` etc. (μ⁺ the positive part of the logarithmic norm of
+   X over the cell), all in scaled coordinates (a diagonal similarity of plant and controller states,
+   chosen to make the bound small; stability is similarity invariant). This gives ``δ_c`` with
+   ``A_cl(φ) ∈ conv{A_cl(φ_i) : i in cell} + {Δ : ‖Δ‖₂ <= δ_c}``, which :mod:`studio.lmi.analysis`
+   certifies.
 4. **Unit-circle modes** (optional deflation). If all node matrices share an eigenvector ``v`` for the
    eigenvalue 1 (e.g. the invariant zero z = 1 of velocity/acceleration outputs meeting an integrator of
    the controller), and the plant part of ``v`` satisfies ``A_c(θ) x₀ + B_c(θ) u₀ = 0``, ``C(θ) x₀ = 0``
@@ -65,13 +62,13 @@ __all__ = [
 ]
 
 ARGUMENT = (
-    "grid-interpolation cover: the box is cut into cells by a grid; in each cell every sampled "
-    "closed-loop matrix equals a convex combination of the cell's corner matrices (multilinear weights) "
-    "plus a remainder of spectral norm <= delta_cell, bounded by h_j^2/8 times interval-arithmetic bounds "
-    "of the second parameter derivatives of expm(Ts [[Ac, Bc], [0, 0]]) (via ||d2 e^X|| <= e^mu (||X_jj|| + "
-    "||X_j||^2), mu the logarithmic norm) and of C, composed through the closed-loop structure "
-    "[[A + B Dk C, B Ck], [Bk C, Ak]]; the LMIs hold at every node with a margin larger than delta_cell "
-    "times the norm of the slack (PDLF) or Lyapunov (QS) matrix, which proves every matrix of the box"
+    "grid-interpolation cover of the continuum: the plant matrices are proven (exact rational arithmetic) to be "
+    "affine in a few ratios phi (e.g. c_c/m_c); the physical box lies in the interval hull of phi (the phi-box); "
+    "the phi-box is cut into grid cells, and in each cell every sampled closed-loop matrix equals a convex "
+    "combination of the cell's corner matrices plus a remainder of spectral norm <= delta_cell = sum_j h_j^2/8 "
+    "sup |d2 A_cl/dphi_j^2| (exact at the cell centre via a block-triangular matrix exponential, plus a bound "
+    "of the third derivatives over the cell); the LMIs hold at every node with a margin larger than "
+    "delta_cell times the norm of the slack G (PDLF) or of P (QS), which proves every matrix of the box"
 )
 
 

@@ -1,0 +1,288 @@
+"""Leaf module: ride-comfort and rig-engineering metrics of tracking runs (single runs and batches).
+
+* ISO 2631-1 frequency weighting ``W_k`` (vertical whole-body vibration, seated) from the standard's
+  analogue definition (ISO 2631-1:1997, Annex A): band limiting (2nd-order Butterworth high pass at
+  0.4 Hz and low pass at 100 Hz), acceleration-velocity transition (f3 = f4 = 12.5 Hz, Q4 = 0.63) and
+  upward step (f5 = 2.37 Hz, Q5 = 0.91, f6 = 3.35 Hz, Q6 = 0.91). It is applied in the frequency domain
+  (FFT of the zero-padded record times the complex analogue response), not by a discretised filter: at
+  Ts = 5 ms the 100 Hz band limit sits exactly at the Nyquist frequency, where a bilinear transform
+  cannot place it even with prewarping. The gains match the standard's table :data:`WK_TABLE` to
+  0.3 % (the table has three significant digits), see tests/test_comfort.py.
+* Error spectra: Welch PSD of the tracking error on an evaluation band, its band RMS, and the PSD
+  error of response against target in dB, the quantities drive-file iteration is judged by
+  (methods.md §6, step 5).
+* Per-output tracking metrics (VAF as paper.md defines it, RMS and peak error, relative RMS error) and
+  drive metrics (RMS, peak, stroke = max - min, velocity), for one run ``(N, channels)`` or a batch
+  ``(S, N, channels)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal
+
+from .errors import DimensionError, ProblemError
+
+__all__ = [
+    "WK_TABLE",
+    "wk_response",
+    "apply_wk",
+    "wk_rms",
+    "welch_psd",
+    "band_rms",
+    "error_psd",
+    "default_band",
+    "tracking_metrics",
+    "TrackingMetrics",
+]
+
+#: ISO 2631-1:1997 Table 3, weighting W_k: (one-third-octave centre frequency in Hz, factor).
+WK_TABLE = (
+    (0.1, 0.0312), (0.125, 0.0486), (0.16, 0.0790), (0.2, 0.121), (0.25, 0.182), (0.315, 0.263),
+    (0.4, 0.352), (0.5, 0.418), (0.63, 0.459), (0.8, 0.477), (1.0, 0.482), (1.25, 0.484),
+    (1.6, 0.494), (2.0, 0.531), (2.5, 0.631), (3.15, 0.804), (4.0, 0.967), (5.0, 1.039),
+    (6.3, 1.054), (8.0, 1.036), (10.0, 0.988), (12.5, 0.902), (16.0, 0.768), (20.0, 0.636),
+    (25.0, 0.513), (31.5, 0.405), (40.0, 0.314), (50.0, 0.246), (63.0, 0.186), (80.0, 0.132),
+    (100.0, 0.0887), (125.0, 0.0540), (160.0, 0.0285), (200.0, 0.0152), (250.0, 0.00790),
+    (315.0, 0.00398), (400.0, 0.00195),
+)
+
+# ISO 2631-1 Annex A, Table A.2, row W_k
+_WK = {"f1": 0.4, "f2": 100.0, "f3": 12.5, "f4": 12.5, "Q4": 0.63, "f5": 2.37, "Q5": 0.91,
+       "f6": 3.35, "Q6": 0.91}
+
+
+def wk_response(freqs) -> np.ndarray:
+    """Complex analogue response ``W_k(j 2 pi f)`` of the ISO 2631-1 weighting (dimensionless).
+
+    ``H = H_h H_l H_t H_s`` with, for ``p = j 2 pi f`` and ``w_i = 2 pi f_i``:
+    ``H_h = 1 / (1 + sqrt2 w1/p + (w1/p)^2)``, ``H_l = 1 / (1 + sqrt2 p/w2 + (p/w2)^2)``,
+    ``H_t = (1 + p/w3) / (1 + p/(Q4 w4) + (p/w4)^2)``,
+    ``H_s = (1 + p/(Q5 w5) + (p/w5)^2) / (1 + p/(Q6 w6) + (p/w6)^2) (w5/w6)^2``.
+    ``W_k(0) = 0`` (the band limit removes the mean).
+    """
+    f = np.asarray(freqs, dtype=float)
+    out = np.zeros(f.shape, dtype=complex)
+    nz = f != 0
+    p = 2j * math.pi * f[nz]
+    w = {k: 2 * math.pi * v for k, v in _WK.items() if k.startswith("f")}
+    Hh = 1.0 / (1.0 + math.sqrt(2.0) * w["f1"] / p + (w["f1"] / p) ** 2)
+    Hl = 1.0 / (1.0 + math.sqrt(2.0) * p / w["f2"] + (p / w["f2"]) ** 2)
+    Ht = (1.0 + p / w["f3"]) / (1.0 + p / (_WK["Q4"] * w["f4"]) + (p / w["f4"]) ** 2)
+    Hs = ((1.0 + p / (_WK["Q5"] * w["f5"]) + (p / w["f5"]) ** 2)
+          / (1.0 + p / (_WK["Q6"] * w["f6"]) + (p / w["f6"]) ** 2) * (w["f5"] / w["f6"]) ** 2)
+    out[nz] = Hh * Hl * Ht * Hs
+    return out
+
+
+def _signals(name, x, *, batch_ok=True):
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim not in ((2, 3) if batch_ok else (2,)):
+        raise DimensionError(
+            f"{name} has shape {x.shape}, expected (N, channels) or (S, N, channels) (time on the "
+            f"axis before the channels)"
+        )
+    if not np.all(np.isfinite(x)):
+        raise DimensionError(f"{name} contains NaN or inf; clean the signal first")
+    return x
+
+
+def apply_wk(x, ts) -> np.ndarray:
+    """The W_k-weighted acceleration of ``x`` (m/s^2), same shape as ``x``.
+
+    ``x`` is ``(N, channels)`` or ``(S, N, channels)``; time is the axis before the channels. The
+    record is zero-padded to at least twice its length before the FFT so that the filter's response
+    does not wrap around; the weighting starts from rest like the analogue filter.
+    """
+    x = _signals("x", x)
+    tax = x.ndim - 2
+    N = x.shape[tax]
+    nfft = 1 << max(4, int(math.ceil(math.log2(2 * N))))
+    X = np.fft.rfft(x, n=nfft, axis=tax)
+    W = wk_response(np.fft.rfftfreq(nfft, ts))
+    shape = [1] * x.ndim
+    shape[tax] = W.size
+    y = np.fft.irfft(X * W.reshape(shape), n=nfft, axis=tax)
+    return np.take(y, np.arange(N), axis=tax)
+
+
+def wk_rms(x, ts) -> np.ndarray:
+    """ISO 2631-1 weighted RMS acceleration ``a_w`` per channel (shape ``x.shape`` without time)."""
+    a = apply_wk(x, ts)
+    return np.sqrt(np.mean(a**2, axis=a.ndim - 2))
+
+
+def default_band(ts, *, lo=0.5, hi=50.0):
+    """Evaluation band a rig engineer would use for road replication: 0.5-50 Hz (ride and comfort
+    content of a road target), cut at 80 % of the Nyquist frequency."""
+    return (float(lo), float(min(hi, 0.8 * 0.5 / ts)))
+
+
+def _nperseg(N, ts, band):
+    # segments long enough to resolve the band's low edge with >= 4 bins, at most N/4
+    want = int(2 ** math.ceil(math.log2(max(16.0, 4.0 / (band[0] * ts)))))
+    return int(max(16, min(want, 2 ** int(math.floor(math.log2(max(N // 4, 16)))))))
+
+
+def welch_psd(x, ts, *, band=None, nperseg=None):
+    """One-sided Welch PSD (Hann window, 50 % overlap, mean removed): ``(freqs (F,), P)`` with ``P``
+    shaped like ``x`` with the time axis replaced by F (units^2 / Hz)."""
+    x = _signals("x", x)
+    tax = x.ndim - 2
+    band = default_band(ts) if band is None else band
+    nper = nperseg or _nperseg(x.shape[tax], ts, band)
+    f, P = scipy.signal.welch(x, fs=1.0 / ts, window="hann", nperseg=nper, noverlap=nper // 2,
+                              detrend="constant", axis=tax)
+    return f, P
+
+
+def _band_mask(f, band):
+    lo, hi = band
+    if not (0 <= lo < hi):
+        raise ProblemError(f"evaluation band must be [lo, hi] Hz with 0 <= lo < hi; got {band}")
+    mask = (f >= lo) & (f <= hi)
+    if mask.sum() < 2:
+        raise ProblemError(
+            f"evaluation band {band} Hz holds {mask.sum()} frequency bins of the PSD; widen it or use "
+            f"a longer record"
+        )
+    return mask
+
+
+def band_rms(x, ts, *, band=None, nperseg=None) -> np.ndarray:
+    """RMS of ``x`` within the band: square root of the Welch PSD integrated over the band."""
+    band = default_band(ts) if band is None else tuple(band)
+    f, P = welch_psd(x, ts, band=band, nperseg=nperseg)
+    mask = _band_mask(f, band)
+    tax = P.ndim - 2
+    df = f[1] - f[0]
+    return np.sqrt(np.sum(np.compress(mask, P, axis=tax), axis=tax) * df)
+
+
+def error_psd(y, r, ts, *, band=None, nperseg=None):
+    """Error spectra on the evaluation band (methods.md §6, step 5).
+
+    Returns
+    -------
+    dict with ``freqs`` (F,), ``P_error`` / ``P_target`` / ``P_response`` (PSDs, shaped like the
+    signals with time replaced by F), ``band`` and, per channel, ``band_rms_error`` (RMS of the error in
+    the band), ``relative_band_error`` (that over the target's band RMS) and ``psd_error_db`` (mean over
+    the band of ``|10 log10(P_response / P_target)|``, the spectral match a rig engineer reads).
+    """
+    y = _signals("y", y)
+    r = _signals("r", r)
+    if r.ndim == 2 and y.ndim == 3:
+        r = np.broadcast_to(r, y.shape)
+    if y.shape != r.shape:
+        raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
+    band = default_band(ts) if band is None else tuple(band)
+    f, Pe = welch_psd(y - r, ts, band=band, nperseg=nperseg)
+    _, Pr = welch_psd(r, ts, band=band, nperseg=nperseg)
+    _, Py = welch_psd(y, ts, band=band, nperseg=nperseg)
+    mask = _band_mask(f, band)
+    tax = Pe.ndim - 2
+    df = f[1] - f[0]
+    sel = lambda P: np.compress(mask, P, axis=tax)  # noqa: E731
+    e_b = np.sqrt(np.sum(sel(Pe), axis=tax) * df)
+    r_b = np.sqrt(np.sum(sel(Pr), axis=tax) * df)
+    tiny = np.finfo(float).tiny
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(r_b > 0, e_b / np.where(r_b > 0, r_b, 1.0), np.inf)
+        db = np.mean(np.abs(10.0 * np.log10((sel(Py) + tiny) / (sel(Pr) + tiny))), axis=tax)
+    return {"freqs": f, "P_error": Pe, "P_target": Pr, "P_response": Py, "band": band,
+            "band_rms_error": e_b, "relative_band_error": rel, "psd_error_db": db}
+
+
+def _vaf(y, r):
+    """Paper's VAF per channel, ``(1 - var(y - r) / var(y)) * 100``, on (N, p) or (S, N, p); the
+    definition of :func:`studio.metrics.vaf`, vectorised over a batch."""
+    tax = y.ndim - 2
+    vy = np.var(y, axis=tax)
+    ve = np.var(y - r, axis=tax)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0,
+                        np.where(ve == 0, 100.0, -np.inf))
+
+
+@dataclass(frozen=True)
+class TrackingMetrics:
+    """Per-output and drive metrics of one run or a batch (leading sample axis ``S`` for a batch).
+
+    Output metrics have shape ``(p,)`` (or ``(S, p)``); drive metrics ``(m,)`` (or ``(S, m)``).
+    ``wk_rms_target`` / ``wk_rms_response`` are NaN for outputs that are not accelerations.
+    """
+
+    vaf: np.ndarray
+    rms_error: np.ndarray
+    peak_error: np.ndarray
+    relative_rms_error: np.ndarray
+    band_rms_error: np.ndarray
+    relative_band_error: np.ndarray
+    psd_error_db: np.ndarray
+    wk_rms_target: np.ndarray
+    wk_rms_response: np.ndarray
+    drive_rms: np.ndarray
+    drive_peak: np.ndarray
+    drive_stroke: np.ndarray
+    drive_velocity_rms: np.ndarray
+    drive_velocity_peak: np.ndarray
+    band: tuple
+
+    def as_dict(self) -> dict:
+        """JSON-able: every array as nested lists."""
+        return {k: (np.asarray(v).tolist() if not isinstance(v, tuple) else list(v))
+                for k, v in self.__dict__.items()}
+
+
+def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) -> TrackingMetrics:
+    """All tracking and drive metrics of one run or a batch.
+
+    Parameters
+    ----------
+    y : (N, p) or (S, N, p) response (what the rig's sensors are judged on)
+    r : (N, p) or (S, N, p) target
+    u : (N, m) or (S, N, m) applied drive
+    ts : float, sampling time in s
+    band : (lo, hi) evaluation band in Hz (default :func:`default_band`)
+    wk_channels : indices of outputs that are accelerations in m/s^2 (W_k applies to those only)
+    """
+    y = _signals("y", y)
+    r = _signals("r", r)
+    u = _signals("u", u)
+    if r.ndim == 2 and y.ndim == 3:
+        r = np.broadcast_to(r, y.shape)
+    if y.shape != r.shape:
+        raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
+    if u.shape[:-1] != y.shape[:-1]:
+        raise DimensionError(f"u has shape {u.shape}, expected {y.shape[:-1] + (None,)} like y")
+    band = default_band(ts) if band is None else tuple(float(b) for b in band)
+    tax = y.ndim - 2
+    e = y - r
+    rms = lambda x: np.sqrt(np.mean(x**2, axis=tax))  # noqa: E731
+    rms_e = rms(e)
+    rms_r = rms(r)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(rms_r > 0, rms_e / np.where(rms_r > 0, rms_r, 1.0), np.inf)
+    spec = error_psd(y, r, ts, band=band, nperseg=nperseg)
+    wk_t = np.full(rms_e.shape, np.nan)
+    wk_y = np.full(rms_e.shape, np.nan)
+    ch = [int(c) for c in wk_channels]
+    if ch:
+        wk_t[..., ch] = wk_rms(np.take(r, ch, axis=-1), ts)
+        wk_y[..., ch] = wk_rms(np.take(y, ch, axis=-1), ts)
+    du = np.diff(u, axis=tax) / ts
+    return TrackingMetrics(
+        vaf=_vaf(y, r), rms_error=rms_e, peak_error=np.max(np.abs(e), axis=tax),
+        relative_rms_error=rel, band_rms_error=spec["band_rms_error"],
+        relative_band_error=spec["relative_band_error"], psd_error_db=spec["psd_error_db"],
+        wk_rms_target=wk_t, wk_rms_response=wk_y,
+        drive_rms=rms(u), drive_peak=np.max(np.abs(u), axis=tax),
+        drive_stroke=np.max(u, axis=tax) - np.min(u, axis=tax),
+        drive_velocity_rms=np.sqrt(np.mean(du**2, axis=tax)), drive_velocity_peak=np.max(np.abs(du), axis=tax),
+        band=band,
+    )

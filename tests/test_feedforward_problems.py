@@ -1,0 +1,77 @@
+"""The NMP and limited-drive rigs end to end through ``studio run`` (problems/two_mass_shaker_nmp.toml,
+problems/quarter_car_limited.toml), with the feed-forward report in results.json checked a second way."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import PROBLEMS
+from studio.cli import main
+from studio.errors import ProblemError
+from studio.problem import load_problem
+from studio.signals import read_target_csv
+
+
+def _run(tmp_path_factory, name):
+    out = tmp_path_factory.mktemp(name)
+    assert main(["run", str(PROBLEMS / f"{name}.toml"), "--out", str(out)]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def nmp_run(tmp_path_factory):
+    return _run(tmp_path_factory, "two_mass_shaker_nmp")
+
+
+@pytest.fixture(scope="module")
+def limited_run(tmp_path_factory):
+    return _run(tmp_path_factory, "quarter_car_limited")
+
+
+def test_nmp_rig_stable_inversion(nmp_run):
+    _, res = nmp_run
+    ff = res["feedforward"]
+    assert ff["method"] == "stable_inversion"
+    unstable = [z for z in ff["zeros"] if z["class"] == "unstable"]
+    assert len(unstable) == 1 and unstable[0]["re"] < -1.0  # the sampling zero of relative degree 3
+    s = ff["solver"]
+    assert s["lead_in_sufficient"] and s["target_quiet_lead_in"] >= s["lead_in_samples"] > 0
+    assert max(ff["residual"]["relative"]) < 1e-8  # exact tracking of the model
+    # second way: the model's residual is far below the model error seen on the system
+    assert 50.0 < res["controllers"]["ff"]["vaf"][0] < 99.99
+    assert set(res["controllers"]) == {"ff"}
+
+
+def test_nmp_target_file_matches_generator():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mk", PROBLEMS / "make_shaker_target.py")
+    mk = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mk)
+    _, r = read_target_csv(PROBLEMS / "two_mass_shaker_target.csv", output_names=["table_displacement"], ts=0.005)
+    assert np.allclose(r[:, 0], mk.shaker_target(), rtol=1e-8, atol=1e-15)
+
+
+def test_limited_rig_respects_limits(limited_run):
+    _, res = limited_run
+    ff = res["feedforward"]
+    assert ff["method"] == "constrained_qp"
+    lim = ff["limits"]
+    spec = load_problem(PROBLEMS / "quarter_car_limited.toml").section("feedforward")["limits"]
+    for key in ("displacement", "velocity", "acceleration"):
+        assert lim["active"][key]["bound"] == [pytest.approx(spec[key])]
+        assert lim["violation"][key] <= 1e-12
+        assert lim["active"][key]["peak_fraction"][0] <= 1 + 1e-12
+    assert ff["drive"]["peak"][0] <= spec["displacement"] * (1 + 1e-12)
+    assert lim["cost_constrained"] > lim["cost_unconstrained"] > 0
+    assert all(c < 0.1 for c in lim["residual_relative_constrained"])
+    assert set(res["controllers"]) == {"ff", "smc", "smc_de", "smc_seo"}
+
+
+def test_unknown_limit_key_rejected_at_load(tmp_path):
+    text = (PROBLEMS / "quarter_car_limited.toml").read_text().replace("velocity = 0.5", "stroke = 0.5")
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    with pytest.raises(ProblemError, match="feedforward.limits"):
+        load_problem(p)
