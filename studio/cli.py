@@ -24,9 +24,10 @@ def _cmd_run(args) -> int:
     problem = load_problem(args.problem)
     res = run(problem, target_csv=args.target)
     out = Path(args.out) if args.out else Path("out") / problem.name
-    write_results(res, out)
+    write_results(res, out, report=not args.no_report)
     print(vaf_table(res))
-    print(f"\nwrote {out / 'results.json'} and figures to {out}/")
+    print(f"\nwrote {out / 'results.json'} and figures to {out}/"
+          + ("" if args.no_report else f"; report: {out / 'report.html'}"))
     return EXIT_OK
 
 
@@ -35,6 +36,8 @@ def _add_run(sub):
     p.add_argument("problem", help="problem file (TOML), e.g. problems/quarter_car_paper.toml")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
     p.add_argument("--target", help="measured target CSV (header t,<outputs...>) replacing the problem's target")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip report.html (box verification, drive-file iteration baseline, comfort metrics)")
     p.set_defaults(func=_cmd_run)
 
 

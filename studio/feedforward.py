@@ -1,11 +1,28 @@
 """Feed-forward drive design: the drive ``u_ff`` that makes the *model* track a target.
 
-Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md). Three methods:
+Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md; paper.md step 2). Methods:
 
 ``"lq_tracking"``
     Exact finite-horizon weighted optimal tracking with regularisation on drive and drive rate
-    (methods.md §4.2), solved by a backward Riccati + costate sweep and a forward pass. The result equals
-    the dense lifted least-squares solution; time and memory are linear in the target length.
+    (methods.md §4.2) for any p >= m: the stationary Riccati solution decouples the KKT system, a finite
+    Stein sum supplies the exact terminal correction, and four passes of stable linear recursions give the
+    optimum. Equal to the dense lifted least-squares solution; time and memory linear in N.
+``"stable_inversion"``
+    Square models (p = m): the bounded non-causal inverse of methods.md §4.1 (output shifting for relative
+    degree > 1, ordered Schur split, Sylvester decoupling, stable part forward, unstable part backward),
+    exact tracking of the model for non-minimum-phase models; zeros on/at the unit circle are moved
+    radially inside (methods.md §4.3 (c)) and the residual is measured.
+``"constrained_qp"``
+    Drive bounds (displacement, velocity, acceleration): a CasADi ``Opti('conic')`` QP (OSQP by default)
+    over overlapping windows whose preview follows the model's decay, with the exact unconstrained
+    cost-to-go as terminal cost; reports what the limits cost.
+``"auto"``
+    ``constrained_qp`` with limits, ``stable_inversion`` for square models with zeros off the unit
+    circle, ``lq_tracking`` otherwise (non-square, or zeros on the unit circle: the regularised optimum).
+
+Long targets: every recursion runs through :func:`_lti_run`, which vectorises ``s[k+1] = F s[k] + G w[k]``
+by blocks (one matrix product with the lifted block-Toeplitz map per block, boundary states propagated
+sequentially): plain NumPy, no compiled extension, ~20 ms for 120,000 steps of a 5-state recursion.
 
 Conventions (binding for every method)::
 
@@ -27,7 +44,18 @@ import numpy as np
 
 from studio.errors import DesignError, DimensionError, StructureError, TargetError
 
-__all__ = ["Drive", "feedforward", "peak_gain", "METHODS"]
+__all__ = [
+    "Drive",
+    "feedforward",
+    "peak_gain",
+    "vector_relative_degree",
+    "classify_zero",
+    "normalize_limits",
+    "limit_violation",
+    "METHODS",
+    "LIMIT_KEYS",
+    "QP_SOLVERS",
+]
 
 METHODS = ("auto", "lq_tracking", "stable_inversion", "constrained_qp")
 
@@ -174,22 +202,16 @@ def peak_gain(A, B, C, *, n_grid=1024):
     C = np.asarray(C, float)
     n = A.shape[0]
     eig = np.linalg.eigvals(A)
-    w = np.concatenate([np.linspace(0.0, np.pi, n_grid), np.abs(np.angle(eig))])
-    w = np.unique(w)
-    best = 0.0
-    I = np.eye(n)
-    for wk in w:
-        z = np.exp(1j * wk)
-        if np.min(np.abs(eig - z)) < 1e-9:
-            continue
-        try:
-            G = C @ np.linalg.solve(z * I - A, B)
-        except np.linalg.LinAlgError:
-            continue
-        s = np.linalg.svd(G, compute_uv=False)[0]
-        if np.isfinite(s):
-            best = max(best, float(s))
-    return best
+    w = np.unique(np.concatenate([np.linspace(0.0, np.pi, n_grid), np.abs(np.angle(eig))]))
+    z = np.exp(1j * w)
+    dist = np.min(np.abs(eig[None, :] - z[:, None]), axis=1)
+    z = z[dist >= 1e-9]  # skip points on a pole (integrators)
+    M = z[:, None, None] * np.eye(n)[None] - A[None].astype(complex)
+    with np.errstate(all="ignore"):
+        G = C[None] @ np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size,) + B.shape))
+        s = np.linalg.svd(G, compute_uv=False)[:, 0]
+    s = s[np.isfinite(s)]
+    return float(s.max()) if s.size else 0.0
 
 
 def _lti_run(F, G, w, s0, *, block=128):
@@ -629,6 +651,18 @@ def limit_violation(u, bounds, Ts):
     return out
 
 
+def _window_violation(Uw, up1, up2, U, V, Acc):
+    """Largest relative bound violation of a window's drive (m, L) given the two samples before it."""
+    if Uw is None or not np.all(np.isfinite(Uw)):
+        return np.inf
+    full = np.hstack([np.reshape(up2, (-1, 1)), np.reshape(up1, (-1, 1)), Uw])
+    worst = 0.0
+    for val, b in ((full[:, 2:], U), (full[:, 2:] - full[:, 1:-1], V), (full[:, 2:] - 2 * full[:, 1:-1] + full[:, :-2], Acc)):
+        if b is not None:
+            worst = max(worst, float(np.max((np.abs(val) - b[:, None]) / b[:, None])))
+    return worst
+
+
 def _repair(u, U, V, Acc):
     """Forward pass that moves each sample into the interval allowed by the bounds given the past.
 
@@ -726,21 +760,33 @@ class _WindowQP:
             up = ca.horzcat(self.u_prev2, self.u_prev, Uv)
             ddU = up[:, 2:] - 2 * up[:, 1:-1] + up[:, :-2]
             opti.subject_to(opti.bounded(-rep(Acc), ddU, rep(Acc)))
+        self.opti = opti
+        self.solver = solver
+        self.tight = None
+        self._configure(False)
+
+    def _configure(self, tight):
+        if tight == self.tight:
+            return
         opts = {"error_on_fail": False}
-        if solver == "osqp":
-            # moderate ADMM tolerance, then polishing: the polished solution solves the KKT system of the
-            # detected active set exactly (checked against Clarabel in the tests)
+        if self.solver == "osqp":
+            # ADMM to a moderate tolerance, then polishing: the polished solution solves the KKT system of
+            # the detected active set exactly (checked against Clarabel in the tests). alpha = 1.8 halves
+            # the iterations on these problems; a window whose polished solution still violates a bound
+            # is solved again with tight tolerances (``tight``).
+            eps = 1e-9 if tight else 1e-6
             opts["osqp"] = {
-                "eps_abs": 1e-7, "eps_rel": 1e-7, "max_iter": 200000, "polish": True,
+                "eps_abs": eps, "eps_rel": eps, "alpha": 1.8, "max_iter": 400000, "polish": True,
                 "polish_refine_iter": 10, "verbose": False,
             }
-        elif solver in ("qrqp",):
+        elif self.solver == "qrqp":
             opts.update(print_iter=False, print_header=False, print_info=False, max_iter=100000)
-        opti.solver(solver, opts)
-        self.opti = opti
+        self.opti.solver(self.solver, opts)
+        self.tight = tight
 
-    def solve(self, x_init, u_prev, u_prev2, Ks, Hs, hs, U0, X0):
+    def solve(self, x_init, u_prev, u_prev2, Ks, Hs, hs, U0, X0, *, tight=False):
         """Ks (L, m, nz), Hs (L, m, m) the policy's H_k (its Cholesky factor is used), hs (L, m)."""
+        self._configure(tight)
         o = self.opti
         L, m, nz = self.L, self.m, self.nz
         Hc = np.transpose(np.linalg.cholesky(Hs), (0, 2, 1))  # upper factors: H = Hc' Hc
@@ -795,6 +841,7 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     statuses = {}
     k0 = 0
     nwin = 0
+    refined = 0
     while k0 < N:
         L = min(window + preview, N - k0)
         last = k0 + L == N
@@ -810,7 +857,11 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
             Hs = np.broadcast_to(extras["H"], (L, m, m))
             hs = pz[k0 + 1 : k0 + L + 1] @ extras["Hb"].T
         X0 = x_unc[k0 : k0 + L + 1].T
-        Uw, Xw, status, ok = fns[L].solve(x_cur, up1, up2, Ks, Hs, hs, u_unc[k0 : k0 + L].T, X0)
+        args = (x_cur, up1, up2, Ks, Hs, hs, u_unc[k0 : k0 + L].T, X0)
+        Uw, Xw, status, ok = fns[L].solve(*args)
+        if ok and solver == "osqp" and _window_violation(Uw, up1, up2, U, V, Acc) > 1e-10:
+            Uw, Xw, status, ok = fns[L].solve(*args, tight=True)  # polishing did not find the active set
+            refined += 1
         statuses[status] = statuses.get(status, 0) + 1
         if not ok or Uw is None or not np.all(np.isfinite(Uw)):
             raise DesignError(
@@ -833,6 +884,7 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         "preview": int(preview),
         "preview_from_decay_radius": rho,
         "windows": int(nwin),
+        "windows_resolved_tight": int(refined),
         "objective": "completed square around the LQ policy (stationary Riccati + exact costate; exact "
         "time-varying policy in the last window)" if P is not None else "completed square, time-varying policy",
         "violation_before_repair": viol_before,
@@ -1063,7 +1115,7 @@ def feedforward(
         ):
             if b is not None:
                 act[key] = {
-                    "bound": (b / (Ts ** {"displacement": 0, "velocity": 1, "acceleration": 2}[key] if Ts else b)).tolist(),
+                    "bound": bounds[key].tolist(),
                     "active_samples": np.sum(np.abs(val) >= b * (1 - 1e-7), axis=0).astype(int).tolist(),
                     "peak_fraction": (np.abs(val).max(axis=0) / b).tolist(),
                 }

@@ -93,6 +93,30 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "remove_means": Key((bool,), False, "subtract the record means first (sensor offsets; default false)"),
         "blocking_zeros": Key(_list, False, "points z where H(z) = 0 is imposed, e.g. [1.0] for velocity/acceleration outputs"),
     },
+    "verify": {  # the verifier over the box (studio.batch.VerifySettings; report.html)
+        "points": Key(_list, False, "points of the box besides model and system: any of 'vertices', 'grid', 'random' (default ['vertices', 'random'])"),
+        "samples": Key((int,), False, "number of random points (default 200)"),
+        "grid": Key((int,), False, "values per parameter of the grid (default 3)"),
+        "seed": Key((int,), False, "seed of the random points and of the measurement noise (default 0)"),
+        "band": Key(_list, False, "evaluation band [lo, hi] in Hz (default [0.5, 50], at most 0.8 x Nyquist)"),
+        "noise": Key(_list, False, "measurement noise std per output, in output units (default none)"),
+        "u_min": Key(_list, False, "actuator stroke limit per input, lower (default none)"),
+        "u_max": Key(_list, False, "actuator stroke limit per input, upper (default none)"),
+        "rate_max": Key(_list, False, "actuator velocity limit per input, drive units per second (default none)"),
+        "nonlinear": Key((dict,), False, "additive nonlinear plant terms: {state = {state = 'expr'}, output = "
+                         "{output = 'expr'}, parameters = {name = value}}, expressions of state, input and parameter names"),
+    },
+    "baseline": {  # the drive-file iteration baseline (studio.twr.settings_from_problem)
+        "alpha": Key(_num, False, "iteration gain, 0 < alpha <= 1 (default 0.7)"),
+        "beta": Key(_num, False, "regularisation relative to the largest squared weighted gain in the band (default 1e-3)"),
+        "coherence_min": Key(_num, False, "coherence below which an output is not used at a frequency (default 0.9)"),
+        "band": Key(_list, False, "iteration band [lo, hi] Hz (default: 99.95 % of each target channel's power)"),
+        "iterations": Key((int,), False, "updates after the initial drive (default 30)"),
+        "nperseg": Key((int,), False, "FRF segment length in samples (default 4096)"),
+        "ident_seconds": Key(_num, False, "length of the identification noise run in s (default 240)"),
+        "ident_seed": Key((int,), False, "seed of the identification noise (default 0)"),
+        "ident_rms": Key(_num, False, "RMS of the identification noise drive (default: RMS of the feed-forward drive)"),
+    },
 }
 
 #: keys of [plant] that say where the model comes from; exactly one must be given ("A" stands for A, B, C)

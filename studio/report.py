@@ -166,8 +166,11 @@ def plot_tracking(res, kind, path) -> None:
     plt.close(fig)
 
 
-def write_results(res, out_dir) -> dict:
-    """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict."""
+def write_results(res, out_dir, *, report: bool = False) -> dict:
+    """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict.
+
+    ``report=True`` also runs the verifier (box, baseline, comfort; :func:`studio.html.write_report`),
+    writes ``report.html`` and adds its summary to ``results.json``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     d = results_dict(res)
@@ -184,5 +187,9 @@ def write_results(res, out_dir) -> dict:
         sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
         d["identification"] = write_identification(ident, val, out / "identification",
                                                    record=res.problem.section("plant")["identify"], true_model=sysm)
+    if report:  # verifier page: worst case over the box, drive-file iteration baseline, comfort
+        from .html import write_report
+
+        d.update(write_report(res, out, d))
     (out / "results.json").write_text(json.dumps(d, indent=2, allow_nan=True))
     return d

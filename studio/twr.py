@@ -375,3 +375,50 @@ def compare_runs(result: TWRResult, controller_vaf: Mapping[str, object]) -> dic
 
 
 __all__.append("compare_runs")
+
+
+#: keys of the problem file's [baseline] section (all optional) and what they mean
+BASELINE_KEYS = {
+    "alpha": "iteration gain (default 0.7)",
+    "beta": "regularisation, relative to the largest squared weighted gain in the band (default 1e-3)",
+    "coherence_min": "coherence gate (default 0.9)",
+    "band": "iteration band [lo, hi] Hz (default: 99.95 % of each target channel's power)",
+    "iterations": "updates after the initial drive (default 30)",
+    "nperseg": "FRF segment length in samples (default 4096)",
+    "ident_seconds": "length of the identification noise run, s (default 240)",
+    "ident_seed": "seed of the identification noise (default 0)",
+    "ident_rms": "RMS of the identification noise drive, drive units (default: RMS of the feed-forward drive)",
+}
+
+
+def settings_from_problem(problem, *, drive_rms=None) -> TWRSettings:
+    """:class:`TWRSettings` from the problem's ``[baseline]`` section (defaults where absent)."""
+    spec = dict(problem.section("baseline"))
+    unknown = [k for k in spec if k not in BASELINE_KEYS]
+    if unknown:
+        raise ProblemError(f"unknown key(s) {unknown} in [baseline]; allowed keys: {sorted(BASELINE_KEYS)}")
+    kw = {}
+    for k in ("alpha", "beta", "coherence_min", "ident_seconds", "ident_rms"):
+        if k in spec:
+            kw[k] = float(spec[k])
+    for k in ("iterations", "nperseg", "ident_seed"):
+        if k in spec:
+            kw[k] = int(spec[k])
+    if "band" in spec:
+        kw["band"] = tuple(float(b) for b in spec["band"])
+    if "ident_rms" not in kw and drive_rms is not None and drive_rms > 0:
+        kw["ident_rms"] = float(drive_rms)
+    return TWRSettings(**kw)
+
+
+def baseline_for_results(res) -> tuple:
+    """The drive-file iteration on the *system* of one :func:`studio.pipeline.run` result, for its
+    target, and its comparison with every controller's single run: ``(TWRResult, comparison dict)``."""
+    u_ff = np.asarray(res.drive.u_ff)
+    settings = settings_from_problem(res.problem, drive_rms=float(np.sqrt(np.mean(u_ff**2))))
+    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings)
+    comparison = compare_runs(result, {k: m["vaf"] for k, m in res.metrics.items()})
+    return result, comparison
+
+
+__all__ += ["BASELINE_KEYS", "settings_from_problem", "baseline_for_results"]

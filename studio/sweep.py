@@ -1,0 +1,316 @@
+"""Studies beyond one machine: a grid of designs x targets x parameter points on Dask.
+
+``studio sweep PROBLEM`` varies the design (sliding-disk radius, reaching-law Φ) and the synthetic
+target (ISO 8608 seed, speed, class) of a problem file, and verifies every design on every target at
+the points of the parameter box (:func:`studio.batch.verify_over_box`). One task is one
+(design, target) pair: it runs the pipeline (design on the model, feed-forward for that target) and
+the batched simulation over all points at once, so tasks are seconds long and Dask's per-task overhead
+(~3 ms) does not matter.
+
+Execution: ``dask.distributed`` on a local cluster by default (``n_workers`` processes, one thread
+each), on an existing scheduler with ``scheduler="tcp://host:8786"``, or serially without Dask
+(``scheduler="serial"``). Every path calls the same task function, and the rows are sorted the same
+way, so the table does not depend on where it was computed (tests/test_sweep.py checks a two-worker
+cluster against the serial path).
+
+Output: one CSV table (one row per design x target x controller x point) and a summary figure
+(worst VAF per output over targets and points, per design and controller).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .errors import ProblemError
+
+__all__ = ["SweepSpec", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table", "plot_summary",
+           "add_parser"]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """The grid of a sweep. Empty tuples mean "the problem file's value".
+
+    radius : sliding-disk radii of the surface design; phi : reaching-law values (same for every input)
+    seeds, speeds, road_classes : synthetic ISO 8608 targets; length : target length in s (None: file's)
+    points : kinds of box points ('vertices', 'grid', 'random'); samples : random points; grid : values
+    per parameter; point_seed : seed of the random points; kinds : controllers (empty: the file's)
+    """
+
+    radius: tuple = ()
+    phi: tuple = ()
+    seeds: tuple = ()
+    speeds: tuple = ()
+    road_classes: tuple = ()
+    length: float | None = None
+    points: tuple = ("vertices",)
+    samples: int = 50
+    grid: int = 3
+    point_seed: int = 0
+    kinds: tuple = ()
+
+    def designs(self, raw) -> list:
+        ctrl = raw.get("controller", {})
+        surf = ctrl.get("surface", {})
+        radii = self.radius or ((surf["radius"],) if "radius" in surf else (None,))
+        phis = self.phi or ((None,))
+        return [{"radius": r, "phi": ph} for r, ph in itertools.product(radii, phis)]
+
+    def targets(self, raw) -> list:
+        tgt = raw.get("target", {})
+        if tgt.get("kind") != "iso8608" and (self.seeds or self.speeds or self.road_classes):
+            raise ProblemError("sweeping targets needs a synthetic target ([target] kind = 'iso8608')")
+        seeds = self.seeds or (tgt.get("seed"),)
+        speeds = self.speeds or (tgt.get("speed"),)
+        classes = self.road_classes or (tgt.get("road_class"),)
+        return [{"seed": s, "speed": v, "road_class": c} for c, v, s in itertools.product(classes, speeds, seeds)]
+
+
+def _modified(raw, design, target, spec):
+    data = json.loads(json.dumps(raw))  # deep copy of plain TOML data
+    ctrl = data.setdefault("controller", {})
+    if spec.kinds:
+        ctrl["kinds"] = list(spec.kinds)
+    if design["radius"] is not None:
+        ctrl["surface"] = {"radius": float(design["radius"])}
+    if design["phi"] is not None:
+        m = len(ctrl.get("Phi", [0.0]))
+        ctrl["Phi"] = [float(design["phi"])] * m
+    tgt = data.get("target", {})
+    if tgt.get("kind") == "iso8608":
+        for k in ("seed", "speed", "road_class"):
+            if target[k] is not None:
+                tgt[k] = target[k]
+        if spec.length is not None:
+            tgt["length"] = float(spec.length)
+    ver = data.setdefault("verify", {})
+    ver["points"] = list(spec.points)
+    ver["samples"] = int(spec.samples)
+    ver["grid"] = int(spec.grid)
+    ver["seed"] = int(spec.point_seed)
+    return data
+
+
+def sweep_tasks(problem_path, spec: SweepSpec) -> list:
+    """The task list: one dict per (design, target) with everything a worker needs (plain data)."""
+    path = Path(problem_path).resolve()
+    if not path.is_file():
+        raise ProblemError(f"problem file {str(path)!r} does not exist")
+    raw = tomllib.loads(path.read_text())
+    tasks = []
+    for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(raw)), enumerate(spec.targets(raw))):
+        tasks.append({"problem_path": str(path), "design_id": di, "target_id": ti, "design": design,
+                      "target": target, "data": _modified(raw, design, target, spec)})
+    return tasks
+
+
+def run_task(task) -> list:
+    """Design, feed-forward and box verification for one (design, target); returns the table rows."""
+    from .batch import VerifySettings, verify_over_box
+    from .pipeline import run
+    from .problem import parse_problem
+
+    problem = parse_problem(task["data"], path=Path(task["problem_path"]), file_hash="")
+    res = run(problem)
+    controllers = {"ff": None}
+    if res.design is not None:
+        controllers.update(res.design.controllers)
+    wk = [i for i, nm in enumerate(problem.outputs) if "acceleration" in nm]
+    ver = verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts, box=problem.box,
+                          model_params=problem.params_model, system_params=problem.params_system,
+                          settings=VerifySettings.from_problem(problem), wk_channels=wk)
+    rows = []
+    outs = list(problem.outputs)
+    surf = res.design.surface if res.design is not None else None
+    for kind, mt in ver.metrics.items():
+        for i, (pt, lab) in enumerate(zip(ver.points, ver.labels)):
+            row = {
+                "design_id": task["design_id"], "radius": task["design"]["radius"], "phi": task["design"]["phi"],
+                "movable_sliding_radius": float(np.max(np.abs(surf.movable))) if surf is not None and surf.movable.size
+                else None,
+                "target_id": task["target_id"], "road_class": task["target"]["road_class"],
+                "speed": task["target"]["speed"], "seed": task["target"]["seed"],
+                "kind": kind, "point_id": i, "point": lab,
+            }
+            row.update({f"param_{k}": float(v) for k, v in sorted(pt.items())})
+            row["spectral_radius"] = float(ver.spectral_radius[kind][i])
+            for j, o in enumerate(outs):
+                row[f"vaf_{o}"] = float(mt.vaf[i, j])
+                row[f"rms_error_{o}"] = float(mt.rms_error[i, j])
+                row[f"relative_rms_error_{o}"] = float(mt.relative_rms_error[i, j])
+                row[f"band_rms_error_{o}"] = float(mt.band_rms_error[i, j])
+            row["drive_peak"] = float(np.max(mt.drive_peak[i]))
+            row["drive_stroke"] = float(np.max(mt.drive_stroke[i]))
+            row["drive_velocity_peak"] = float(np.max(mt.drive_velocity_peak[i]))
+            rows.append(row)
+    return rows
+
+
+def _sort_key(row):
+    return (row["design_id"], row["target_id"], row["kind"], row["point_id"])
+
+
+def run_sweep(problem_path, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
+              progress: bool = True) -> list:
+    """Run every task and gather the rows (sorted by design, target, controller, point).
+
+    ``scheduler``: None -> a new ``LocalCluster(n_workers, threads_per_worker=1)``; ``"serial"`` -> no
+    Dask; anything else -> the address of a running ``dask.distributed`` scheduler.
+    """
+    tasks = sweep_tasks(problem_path, spec)
+    if scheduler == "serial":
+        rows = [r for t in tasks for r in run_task(t)]
+        return sorted(rows, key=_sort_key)
+    try:
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import progress as dask_progress
+    except ImportError as exc:  # pragma: no cover - dask is a dependency
+        raise ProblemError("studio sweep needs dask[distributed]; install it with pip install 'dask[distributed]'") from exc
+    cluster = None
+    env = {k: os.environ.get(k, "1") for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    env["STUDIO_THREADS"] = os.environ.get("STUDIO_THREADS", "1")
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
+                               dashboard_address=None, env=env)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = client.map(run_task, tasks, pure=False)
+        if progress:
+            dask_progress(futures)
+            print()
+        results = client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    rows = [r for rs in results for r in rs]
+    return sorted(rows, key=_sort_key)
+
+
+def write_table(rows: Sequence[dict], path) -> Path:
+    """CSV with a header; floats written with full precision (``repr``), None as empty."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(rows[0]) if rows else []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k])) for k in keys})
+    return path
+
+
+def read_table(path) -> list:
+    """Rows of a table written by :func:`write_table` (numbers parsed back to int/float)."""
+    def conv(v):
+        if v == "":
+            return None
+        for typ in (int, float):
+            try:
+                return typ(v)
+            except ValueError:
+                pass
+        return v
+
+    with Path(path).open(newline="") as fh:
+        return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def plot_summary(rows: Sequence[dict], path, *, outputs) -> Path:
+    """Worst VAF per output (over targets and points) for every design and controller: bars of
+    ``100 - VAF`` on a log axis; diverged loops are drawn at the top and marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    designs = sorted({(r["design_id"], r["radius"], r["phi"]) for r in rows}, key=lambda t: t[0])
+    kinds = list(dict.fromkeys(r["kind"] for r in rows))
+    fig, axes = plt.subplots(1, len(outputs), figsize=(6 * len(outputs), 3.8), squeeze=False)
+    width = 0.8 / max(1, len(kinds))
+    for j, o in enumerate(outputs):
+        ax = axes[0, j]
+        for k, kind in enumerate(kinds):
+            worst = []
+            for d in designs:
+                vals = [r[f"vaf_{o}"] for r in rows if r["design_id"] == d[0] and r["kind"] == kind]
+                worst.append(min(vals) if vals else np.nan)
+            loss = np.array([1e3 if not np.isfinite(v) else max(100.0 - v, 1e-8) for v in worst])
+            x = np.arange(len(designs)) + k * width
+            ax.bar(x, loss, width=width, label=kind)
+            for xi, v in zip(x, worst):
+                if not np.isfinite(v):
+                    ax.text(xi, 1e3, "x", ha="center", va="bottom", color="r")
+        ax.set_yscale("log")
+        ax.set_xticks(np.arange(len(designs)) + 0.4 - width / 2,
+                      [f"r={d[1]}, phi={d[2]}" for d in designs], fontsize=8, rotation=20)
+        ax.set_ylabel(f"100 - worst VAF [%], {o}")
+        ax.set_title("worst over targets and box points (x: diverged)", fontsize=9)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# -------------------------------------------------------------------------------------------------- CLI
+def _cmd_sweep(args) -> int:
+    from .errors import EXIT_OK
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)  # validates the file before any work is sent out
+    spec = SweepSpec(radius=tuple(args.radius or ()), phi=tuple(args.phi or ()), seeds=tuple(args.seeds or ()),
+                     speeds=tuple(args.speeds or ()), road_classes=tuple(args.road_classes or ()),
+                     length=args.length, points=tuple(args.points), samples=args.samples, grid=args.grid,
+                     point_seed=args.point_seed, kinds=tuple(args.kinds or ()))
+    out = Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep"
+    ntasks = len(sweep_tasks(args.problem, spec))
+    where = "serially" if args.scheduler == "serial" else (
+        f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
+    print(f"sweep of {problem.name}: {ntasks} tasks (designs x targets) {where}")
+    rows = run_sweep(args.problem, spec, scheduler=args.scheduler, n_workers=args.workers,
+                     progress=not args.no_progress)
+    table = write_table(rows, out / "sweep.csv")
+    fig = plot_summary(rows, out / "sweep_summary.png", outputs=list(problem.outputs))
+    print(f"{len(rows)} rows -> {table}; summary figure -> {fig}")
+    return EXIT_OK
+
+
+def add_parser(sub):
+    """Register ``studio sweep`` on an argparse sub-parser collection (used by :mod:`studio.cli`)."""
+    p = sub.add_parser("sweep", help="grid of designs x targets x box points on Dask; one CSV table + a figure")
+    p.add_argument("problem", help="problem file (TOML)")
+    p.add_argument("--out", help="output folder (default out/<problem name>_sweep)")
+    p.add_argument("--scheduler", help="address of a running dask.distributed scheduler (tcp://host:8786), or "
+                                       "'serial' for no Dask (default: a new local cluster)")
+    p.add_argument("--workers", type=int, default=2, help="workers of the local cluster (default 2)")
+    p.add_argument("--radius", type=float, nargs="+", help="sliding-disk radii to design for")
+    p.add_argument("--phi", type=float, nargs="+", help="reaching-law values Phi (0 = dead-beat)")
+    p.add_argument("--kinds", nargs="+", choices=["smc", "smc_de", "smc_seo"], help="controllers (default: the file's)")
+    p.add_argument("--seeds", type=int, nargs="+", help="ISO 8608 road seeds (targets)")
+    p.add_argument("--speeds", type=float, nargs="+", help="vehicle speeds in m/s (targets)")
+    p.add_argument("--road-classes", nargs="+", help="ISO 8608 road classes A..H (targets)")
+    p.add_argument("--length", type=float, help="target length in s (default: the file's)")
+    p.add_argument("--points", nargs="+", default=["vertices"], choices=["vertices", "grid", "random"],
+                   help="points of the box (default: vertices); model and system points are always included")
+    p.add_argument("--samples", type=int, default=50, help="random points (default 50)")
+    p.add_argument("--grid", type=int, default=3, help="grid values per parameter (default 3)")
+    p.add_argument("--point-seed", type=int, default=0, help="seed of the random points")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
