@@ -104,7 +104,7 @@ def dense_qp(plant, r, W, lam, mu, limits):
             cp.abs(dd) <= limits["acceleration"] * Ts**2]
     obj = cp.sum_squares((Wb @ G) @ u - Wb @ r.reshape(-1)) + lam * cp.sum_squares(u) + mu * cp.sum_squares(du)
     prob = cp.Problem(cp.Minimize(obj), cons)
-    prob.solve(solver=cp.CLARABEL)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
     return np.asarray(u.value).reshape(N, 1)
 
 

@@ -23,20 +23,29 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# small dense matrices: threaded BLAS only oversubscribes the two cores (as ./run sets it)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
 def _timed(fn, repeat=1):
-    best = np.inf
+    """Best wall time over ``repeat`` runs (the machine is shared: the best run is the least disturbed)
+    and the CPU time of that run (all threads)."""
+    best, cpu = np.inf, np.nan
     out = None
     for _ in range(repeat):
-        t = time.perf_counter()
+        out = None
+        t, c = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        if dt < best:
+            best, cpu = dt, dc
+    return best, out, cpu
 
 
 def main(argv=None):
@@ -45,6 +54,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=120_000)
     ap.add_argument("--controller", default="smc_seo", choices=["smc", "smc_de", "smc_seo"])
     ap.add_argument("--loop-samples", type=int, default=3, help="samples run by the per-sample loops")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of the batch; the best is reported")
     ap.add_argument("--problem", default=str(ROOT / "problems" / "quarter_car_paper.toml"))
     args = ap.parse_args(argv)
 
@@ -74,17 +84,19 @@ def main(argv=None):
     u_ff = np.asarray(feedforward(model, r).u_ff)
     points = box_points(problem.box, problem.params_model, kind="random", n=args.samples, seed=0)
 
-    t_build, stack = _timed(lambda: loops_at_points(sp, points, ctrl, ts=ts))
+    t_build, stack, _ = _timed(lambda: loops_at_points(sp, points, ctrl, ts=ts))
     # warm-up (numba compiles once and caches on disk)
-    t_jit, _ = _timed(lambda: simulate_loops(stack, u_ff[:50], r[:50], ts=ts))
-    t_batch, sim = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts))
+    t_jit, _, _ = _timed(lambda: simulate_loops(stack, u_ff[:50], r[:50], ts=ts))
+    t_batch, sim, c_batch = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts), repeat=args.repeat)
+    k = min(args.loop_samples, args.samples)
+    y_first, u_first = sim.y[:k].copy(), sim.u[:k].copy()
+    del sim  # 1000 x 120,000 x 3 doubles = 2.9 GB
     limits = ActuatorLimits(u_min=[-0.05], u_max=[0.05], rate_max=[0.5])
     noise = MeasurementNoise(std=0.01 * np.sqrt(np.mean(r**2, axis=0)), seed=1)
     simulate_loops(stack, u_ff[:50], r[:50], ts=ts, limits=limits, noise=noise)
-    t_rig, rig = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise))
+    t_rig, rig, c_rig = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise))
     del rig
 
-    k = min(args.loop_samples, args.samples)
     w = np.hstack([u_ff, r])
     loops = []
     for pt in points[:k]:
@@ -103,22 +115,23 @@ def main(argv=None):
     def run_lsim():
         return [lsim(cl.A, cl.B, cl.C, cl.D, w)[0] for cl in loops]
 
-    t_dlsim, ys_dlsim = _timed(run_dlsim)
-    t_control, ys_control = _timed(run_control)
-    t_lsim, _ = _timed(run_lsim)
+    t_dlsim, ys_dlsim, _ = _timed(run_dlsim)
+    t_control, ys_control, _ = _timed(run_control)
+    t_lsim, _, _ = _timed(run_lsim)
     p, m = system.p, system.m
     err = max(
-        np.max(np.abs(sim.y[s] - ys_dlsim[s][:, :p])) / np.max(np.abs(ys_dlsim[s][:, :p])) for s in range(k)
+        np.max(np.abs(y_first[s] - ys_dlsim[s][:, :p])) / np.max(np.abs(ys_dlsim[s][:, :p])) for s in range(k)
     )
     err_c = max(
-        np.max(np.abs(sim.u[s] - ys_control[s][:, p:p + m])) / np.max(np.abs(ys_control[s][:, p:p + m]))
+        np.max(np.abs(u_first[s] - ys_control[s][:, p:p + m])) / np.max(np.abs(ys_control[s][:, p:p + m]))
         for s in range(k)
     )
 
     S = args.samples
     rows = [
-        ("studio.batch.simulate_loops (linear)", S, t_batch, t_batch, "measured"),
-        ("studio.batch.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, "measured"),
+        ("studio.batch.simulate_loops (linear)", S, t_batch, t_batch,
+         f"measured, best of {args.repeat}; CPU {c_batch:.2f} s"),
+        ("studio.batch.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, f"measured; CPU {c_rig:.2f} s"),
         ("scipy.signal.dlsim, looped", k, t_dlsim, t_dlsim * S / k, f"extrapolated from {k}"),
         ("control.forced_response, looped", k, t_control, t_control * S / k, f"extrapolated from {k}"),
         ("studio.simulate.lsim (numpy), looped", k, t_lsim, t_lsim * S / k, f"extrapolated from {k}"),
@@ -139,7 +152,7 @@ def main(argv=None):
           f"vs forced_response {err_c:.1e} (u)")
     target = 5.0
     print(f"target: the batch in under {target:.0f} s on 2 cores -> {'met' if t_batch < target else 'NOT met'} "
-          f"({t_batch:.2f} s)")
+          f"({t_batch:.2f} s wall, {c_batch:.2f} s CPU; load average after: {os.getloadavg()[0]:.2f})")
     return 0
 
 

@@ -36,7 +36,7 @@ import os
 import types
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -409,8 +409,6 @@ def compile_casadi(fun, *, name="f"):
     the single output. Supported: arithmetic, powers, elementary functions, min/max, comparisons and
     ``if_else``; anything else raises :class:`ProblemError`.
     """
-    import casadi as ca
-
     table, ca = _op_table()
     if not isinstance(fun, ca.Function):
         raise ProblemError(f"expected a casadi.Function, got {type(fun).__name__}")
@@ -1259,9 +1257,6 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
 
     The loops are built by :func:`loops_at_points` (exact ZOH + :func:`studio.loop.closed_loop`).
     """
-    from studio.comfort import tracking_metrics
-    from studio.loop import closed_loop_matrix
-
     settings = settings or VerifySettings()
     points = [dict(model_params), dict(system_params)]
     labels = ["model", "system"]
@@ -1275,7 +1270,6 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
         nonlinear, extra = _nonlinear_from_settings(settings, symbolic_plant)
     u_ff = np.asarray(u_ff, dtype=float)
     r = np.asarray(r, dtype=float)
-    p = r.shape[1]
     noise = None if settings.noise is None else MeasurementNoise(std=settings.noise, seed=settings.seed)
     limits = settings.limits(u_ff.shape[1])
     metrics, rho, limited = {}, {}, {}

@@ -116,8 +116,15 @@ def _add_check(sub):
     p.set_defaults(func=_cmd_check)
 
 
+def _add_sweep(sub):
+    from .sweep import add_parser
+
+    add_parser(sub)
+
+
 #: (name, function adding the sub-parser). Further sub-commands register here.
-SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check)]
+SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check),
+               ("sweep", _add_sweep)]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -42,7 +42,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from studio.errors import DesignError, DimensionError, StructureError, TargetError
+from .errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
 
 __all__ = [
     "Drive",
@@ -591,10 +591,10 @@ def normalize_limits(limits, m, Ts):
     if limits is None:
         return None, {}
     if not isinstance(limits, Mapping):
-        raise DesignError(f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}")
+        raise ProblemError(f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}")
     unknown = sorted(set(limits) - set(LIMIT_KEYS) - set(LIMIT_OPTIONS))
     if unknown:
-        raise DesignError(
+        raise ProblemError(
             f"unknown drive-limit key(s) {unknown}; allowed: {', '.join(LIMIT_KEYS + LIMIT_OPTIONS)}"
         )
     bounds = {}
@@ -607,22 +607,22 @@ def normalize_limits(limits, m, Ts):
         if v.shape != (m,):
             raise DimensionError(f"limits[{key!r}] has {v.size} entries, expected 1 or {m} (one per drive channel)")
         if np.any(np.isnan(v)) or np.any(v <= 0):
-            raise DesignError(f"limits[{key!r}] must be > 0 (use inf for no bound); got {v.tolist()}")
+            raise ProblemError(f"limits[{key!r}] must be > 0 (use inf for no bound); got {v.tolist()}")
         if np.all(np.isinf(v)):
             continue
         if key != "displacement" and not (Ts and Ts > 0):
-            raise DesignError(f"limits[{key!r}] needs the plant's sampling time Ts > 0")
+            raise ProblemError(f"limits[{key!r}] needs the plant's sampling time Ts > 0")
         bounds[key] = v
     opts = {"qp_solver": "osqp"}
     if "qp_solver" in limits:
         if limits["qp_solver"] not in QP_SOLVERS:
-            raise DesignError(f"limits['qp_solver'] = {limits['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
+            raise ProblemError(f"limits['qp_solver'] = {limits['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
         opts["qp_solver"] = limits["qp_solver"]
     for key in ("window", "preview"):
         if key in limits and limits[key] is not None:
             val = limits[key]
             if not (isinstance(val, (int, np.integer)) and val >= (1 if key == "window" else 0)):
-                raise DesignError(f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}")
+                raise ProblemError(f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}")
             opts[key] = int(val)
     return (bounds or None), opts
 
@@ -1037,14 +1037,14 @@ def feedforward(
             raise DimensionError("x0 contains NaN or inf")
     for name, val in (("reg", reg), ("reg_rate", reg_rate)):
         if isinstance(val, bool) or not (isinstance(val, (int, float, np.floating)) and np.isfinite(val) and val >= 0):
-            raise DesignError(f"{name} must be a finite number >= 0; got {val!r}")
+            raise ProblemError(f"{name} must be a finite number >= 0; got {val!r}")
     if method not in METHODS:
-        raise DesignError(f"unknown feed-forward method {method!r}; allowed: {', '.join(METHODS)}")
+        raise ProblemError(f"unknown feed-forward method {method!r}; allowed: {', '.join(METHODS)}")
     bounds, qp_opts = normalize_limits(limits, m, Ts)
     if bounds and method not in ("auto", "constrained_qp"):
-        raise DesignError(f"drive limits are handled by method 'constrained_qp' only, not {method!r}")
+        raise ProblemError(f"drive limits are handled by method 'constrained_qp' only, not {method!r}")
     if method == "constrained_qp" and not bounds:
-        raise DesignError("method 'constrained_qp' needs limits (displacement, velocity and/or acceleration)")
+        raise ProblemError("method 'constrained_qp' needs limits (displacement, velocity and/or acceleration)")
     W, w_src = _weights(weights, r)
     Wh = _sqrtm_psd(W)
     g = peak_gain(A, B, Wh @ C)

@@ -29,7 +29,7 @@ h1{font-size:1.6em;border-bottom:2px solid #444}h2{font-size:1.25em;margin-top:1
 table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
 th{background:#f0f0f0}td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
 .note{color:#555;font-size:.9em}.bad{color:#b00;font-weight:bold}.good{color:#070}
-code{background:#f4f4f4;padding:0 3px}
+code{background:#f4f4f4;padding:0 3px}.scroll{overflow-x:auto}details{margin:.5em 0}
 """
 
 _LABELS = {
@@ -66,7 +66,7 @@ def _table(header, rows, *, left=1):
             txt = c if raw else (html.escape(c) if isinstance(c, str) else _fmt(c))
             cells.append(f"<td class='l'>{txt}</td>" if i < left else f"<td>{txt}</td>")
         body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table><tr>{h}</tr>{''.join(body)}</table>"
+    return f"<div class='scroll'><table><tr>{h}</tr>{''.join(body)}</table></div>"
 
 
 def _png(fig, path) -> str:
@@ -264,6 +264,19 @@ def _certificate_section(out):
                       "z = 1 mode", "note"], rows))
 
 
+def _tracking_figures(res, out):
+    """The tracking figures of :func:`studio.report.plot_tracking` (paper Figs 3-6), when written."""
+    parts = []
+    for kind in res.simulations:
+        fp = Path(out) / f"tracking_{kind}.png"
+        if fp.exists():
+            parts.append(_img(base64.b64encode(fp.read_bytes()).decode("ascii"), f"tracking {kind}"))
+    if not parts:
+        return ""
+    return ("<details><summary>Target vs response and error, per controller (as the paper's Figs 3-6)</summary>"
+            + "".join(parts) + "</details>")
+
+
 def _vaf_section(res):
     from .pipeline import PAPER_VAF
 
@@ -313,7 +326,6 @@ def _baseline_section(twr, comparison, fig, outs):
                     + ["not reached" if it is None else str(it),
                        "&ndash;" if it is None else str(c["rig_runs"])]
                     + ["not reached" if i is None else str(i) for i in c["iterations_per_output"]])
-    p = twr.vaf.shape[1]
     head = (["controller (1 rig run)"] + [f"VAF {o}" for o in outs]
             + ["baseline iterations to match", "baseline rig runs"] + [f"iterations to match {o} alone" for o in outs])
     hist = [[i] + list(twr.vaf[i]) for i in range(twr.vaf.shape[0])]
@@ -388,7 +400,7 @@ def write_report(res, out_dir, results: dict | None = None, *, verification=None
     if cert is not None:
         sections.append(("Certificate", cert))
     sections += [
-        ("VAF on the system, next to the paper", _vaf_section(res)),
+        ("VAF on the system, next to the paper", _vaf_section(res) + _tracking_figures(res, out)),
         ("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
         ("Industrial baseline: drive-file iteration",
          _baseline_section(twr, comparison, figs["baseline"], list(res.problem.outputs))),

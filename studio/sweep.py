@@ -24,7 +24,7 @@ import itertools
 import json
 import os
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -180,7 +180,7 @@ def run_sweep(problem_path, spec: SweepSpec, *, scheduler: str | None = None, n_
     env["STUDIO_THREADS"] = os.environ.get("STUDIO_THREADS", "1")
     if scheduler is None:
         cluster = LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                               dashboard_address=None, env=env)
+                               dashboard_address=None, worker_dashboard_address=None, env=env)
         client = Client(cluster)
     else:
         client = Client(scheduler)

@@ -411,14 +411,52 @@ def settings_from_problem(problem, *, drive_rms=None) -> TWRSettings:
     return TWRSettings(**kw)
 
 
+def rig_runner(symbolic_plant, params, *, ts, verify=None):
+    """A rig run on the plant at ``params`` with the rig effects of a
+    :class:`studio.batch.VerifySettings` (sensor noise, actuator limits, nonlinear terms), open loop:
+    ``u (N, m) -> measured y (N, p)``. Each run draws fresh noise (seeded by the run number)."""
+    from .batch import _nonlinear_from_settings, loops_at_points, simulate_loops, MeasurementNoise
+
+    nonlinear, extra = (None, {})
+    if verify is not None and verify.nonlinear is not None:
+        nonlinear, extra = _nonlinear_from_settings(verify, symbolic_plant)
+    stack = loops_at_points(symbolic_plant, [dict(params)], None, ts=ts, with_gamma=nonlinear is not None)
+    theta = None
+    if nonlinear is not None:
+        full = dict(params, **extra)
+        theta = np.array([[full[nm] for nm in nonlinear.param_names]])
+    count = [0]
+
+    def run(u):
+        u = np.asarray(u, dtype=float)
+        noise = None
+        if verify is not None and verify.noise is not None:
+            noise = MeasurementNoise(std=verify.noise, seed=int(verify.seed) * 1000 + count[0])
+        count[0] += 1
+        sim = simulate_loops(stack, u, np.zeros((u.shape[0], stack.p)), ts=ts,
+                             limits=None if verify is None else verify.limits(stack.m), noise=noise,
+                             nonlinear=nonlinear, theta=theta)
+        return (sim.y_measured if sim.y_measured is not None else sim.y)[0]
+
+    return run
+
+
 def baseline_for_results(res) -> tuple:
     """The drive-file iteration on the *system* of one :func:`studio.pipeline.run` result, for its
-    target, and its comparison with every controller's single run: ``(TWRResult, comparison dict)``."""
+    target, and its comparison with every controller's single run: ``(TWRResult, comparison dict)``.
+
+    The rig runs include the problem's rig effects (``[verify]`` noise, actuator limits, nonlinear
+    terms), as the controllers' verification does."""
+    from .batch import VerifySettings
+
     u_ff = np.asarray(res.drive.u_ff)
     settings = settings_from_problem(res.problem, drive_rms=float(np.sqrt(np.mean(u_ff**2))))
-    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings)
+    verify = VerifySettings.from_problem(res.problem)
+    effects = any(v is not None for v in (verify.noise, verify.u_min, verify.u_max, verify.rate_max, verify.nonlinear))
+    run = rig_runner(res.symbolic, res.problem.params_system, ts=res.problem.ts, verify=verify) if effects else None
+    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run)
     comparison = compare_runs(result, {k: m["vaf"] for k, m in res.metrics.items()})
     return result, comparison
 
 
-__all__ += ["BASELINE_KEYS", "settings_from_problem", "baseline_for_results"]
+__all__ += ["BASELINE_KEYS", "settings_from_problem", "baseline_for_results", "rig_runner"]

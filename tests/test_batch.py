@@ -168,10 +168,9 @@ def test_casadi_terms_compile_to_numba_exactly():
 
 def test_unsupported_casadi_operation_is_a_clear_error():
     x = ca.SX.sym("x", 2)
-    fun = ca.Function("f", [x], [ca.erfinv(x[0]) if hasattr(ca, "erfinv") else ca.floor(x[0]) * 0 + x])
-    if hasattr(ca, "erfinv"):
-        with pytest.raises(ProblemError, match="cannot compile"):
-            compile_casadi(fun)
+    fun = ca.Function("f", [x], [ca.erfinv(x[0])])
+    with pytest.raises(ProblemError, match="cannot compile"):
+        compile_casadi(fun)
 
 
 def test_nonlinear_quarter_car_equals_reference():

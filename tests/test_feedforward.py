@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from studio.errors import DesignError, DimensionError, StructureError, TargetError
+from studio.errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
 from studio.feedforward import Drive, feedforward, peak_gain
 
 
@@ -178,8 +178,8 @@ BAD = [
     (lambda m, r: (m, r), {"x0": np.zeros(3)}, DimensionError, "x0"),
     (lambda m, r: (m, r), {"weights": np.ones(3)}, DimensionError, "weights"),
     (lambda m, r: (m, r), {"weights": np.array([[1.0, 2.0], [0.0, 1.0]])}, DimensionError, "symmetric"),
-    (lambda m, r: (m, r), {"method": "magic"}, DesignError, "allowed"),
-    (lambda m, r: (m, r), {"reg": -1.0}, DesignError, "reg"),
+    (lambda m, r: (m, r), {"method": "magic"}, ProblemError, "allowed"),
+    (lambda m, r: (m, r), {"reg": -1.0}, ProblemError, "reg"),
     (lambda m, r: (m, r), {"reg": 0.0, "reg_rate": 0.0, "method": "lq_tracking"}, DesignError, "not unique"),
 ]
 
@@ -358,31 +358,49 @@ def dense_qp_clarabel(plant, r, W, lam, mu, U=None, V=None, Acc=None):
 
     A, B, C = plant.A, plant.B, plant.C
     N, p = r.shape
+    m = B.shape[1]
     mark = []
     Ak = np.eye(A.shape[0])
     for _ in range(N):
         mark.append(C @ Ak @ B)
         Ak = A @ Ak
-    G = np.zeros((N * p, N))
+    G = np.zeros((N * p, N * m))
     for i in range(N):
         for j in range(i):
-            G[i * p : (i + 1) * p, j] = mark[i - j - 1][:, 0]
+            G[i * p : (i + 1) * p, j * m : (j + 1) * m] = mark[i - j - 1]
     Wh = sla.sqrtm(W).real
-    u = cp.Variable(N)
-    res = (np.kron(np.eye(N), Wh) @ G) @ u - np.kron(np.eye(N), Wh) @ r.reshape(-1)
-    du = cp.hstack([u[0:1], u[1:] - u[:-1]])
-    dd = cp.hstack([u[0:1], u[1:2] - 2 * u[0:1], u[2:] - 2 * u[1:-1] + u[:-2]])
+    u = cp.Variable((N, m))
+    res = (np.kron(np.eye(N), Wh) @ G) @ cp.reshape(u, (N * m,), order="C") - np.kron(np.eye(N), Wh) @ r.reshape(-1)
+    du = cp.vstack([u[0:1], u[1:] - u[:-1]])
+    dd = cp.vstack([u[0:1], u[1:2] - 2 * u[0:1], u[2:] - 2 * u[1:-1] + u[:-2]])
     cons = []
-    if U is not None:
-        cons.append(cp.abs(u) <= U)
-    if V is not None:
-        cons.append(cp.abs(du) <= V * plant.Ts)
-    if Acc is not None:
-        cons.append(cp.abs(dd) <= Acc * plant.Ts**2)
+    for val, b, scale in ((u, U, 1.0), (du, V, plant.Ts), (dd, Acc, plant.Ts**2)):
+        if b is not None:
+            cons.append(cp.abs(val) <= np.broadcast_to(np.asarray(b, float) * scale, (N, m)))
     prob = cp.Problem(cp.Minimize(cp.sum_squares(res) + lam * cp.sum_squares(u) + mu * cp.sum_squares(du)), cons)
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
     assert prob.status == "optimal"
-    return np.asarray(u.value).reshape(N, 1)
+    return np.asarray(u.value)
+
+
+def test_constrained_qp_two_drives_matches_clarabel():
+    rng = np.random.default_rng(21)
+    n, m, p = 5, 2, 3
+    A = rng.standard_normal((n, n))
+    A *= 0.9 / max(abs(np.linalg.eigvals(A)))
+    plant = Plant(A, rng.standard_normal((n, m)), rng.standard_normal((p, n)), Ts=0.01)
+    r = smooth_noise(rng, 160, p, 0.8)
+    unc = feedforward(plant, r, reg=1e-4, reg_rate=1e-4)
+    U = 0.6 * np.abs(unc.u_ff).max(axis=0)
+    V = 0.6 * np.abs(np.diff(np.vstack([np.zeros((1, m)), unc.u_ff]), axis=0)).max(axis=0) / plant.Ts
+    drv = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits={"displacement": U.tolist(), "velocity": V.tolist()})
+    assert np.all(np.abs(drv.u_ff) <= U)
+    rep = drv.report
+    u_ref = dense_qp_clarabel(plant, r, np.asarray(rep["weights"]["W"]), rep["lam"], rep["mu"], U, V)
+    assert relerr(drv.u_ff, u_ref) < 1e-6
+    # windows with inactive bounds reproduce the exact optimum for m = 2 as well
+    free = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits={"displacement": 100 * U.max(), "window": 40, "preview": 30})
+    assert free.report["solver"]["windows"] >= 3 and relerr(free.u_ff, unc.u_ff) < 1e-6
 
 
 @pytest.fixture(scope="module")
@@ -446,11 +464,11 @@ def test_windowed_qp_close_to_full_horizon():
 
 
 LIMIT_BAD = [
-    ({"stroke": 1.0}, DesignError, "allowed"),
-    ({"displacement": -1.0}, DesignError, "> 0"),
+    ({"stroke": 1.0}, ProblemError, "allowed"),
+    ({"displacement": -1.0}, ProblemError, "> 0"),
     ({"displacement": [1.0, 2.0]}, DimensionError, "one per drive channel"),
-    ({"displacement": 1.0, "qp_solver": "nope"}, DesignError, "osqp"),
-    ({"displacement": 1.0, "window": 0}, DesignError, "window"),
+    ({"displacement": 1.0, "qp_solver": "nope"}, ProblemError, "osqp"),
+    ({"displacement": 1.0, "window": 0}, ProblemError, "window"),
 ]
 
 
@@ -461,7 +479,7 @@ def test_bad_limits(qc_target, limits, exc, match):
 
 
 def test_limits_need_constrained_method(qc_target):
-    with pytest.raises(DesignError, match="constrained_qp"):
+    with pytest.raises(ProblemError, match="constrained_qp"):
         feedforward(quarter_car(), qc_target, method="lq_tracking", limits={"displacement": 1.0})
-    with pytest.raises(DesignError, match="needs limits"):
+    with pytest.raises(ProblemError, match="needs limits"):
         feedforward(quarter_car(), qc_target, method="constrained_qp")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from studio.errors import DimensionError, ProblemError
+from studio.errors import ProblemError
 from studio.frf import FRF, frf_of_model
 from studio.pipeline import model_plants, symbolic_plant
 from studio.problem import load_problem
@@ -14,7 +14,6 @@ from studio.simulate import lsim
 from studio.twr import (
     TWRSettings,
     apply_inverse,
-    compare_runs,
     exact_frf,
     identify_rig,
     plant_runner,

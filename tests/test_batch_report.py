@@ -1,0 +1,91 @@
+"""The verifier at the scale of a problem: box verification, baseline and report.html (studio.html)."""
+
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio import pipeline
+from studio.batch import VerifySettings, verify_results
+from studio.errors import ProblemError
+from studio.problem import parse_problem
+from studio.report import write_results
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
+
+
+def _problem(name, **verify):
+    path = PROBLEMS / name
+    data = tomllib.loads(path.read_text())
+    data.setdefault("verify", {}).update(verify)
+    return parse_problem(data, path=path, file_hash="")
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    return pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=4))
+
+
+def test_box_verification_at_the_system_point_equals_the_single_run(paper_run):
+    ver = verify_results(paper_run)
+    assert ver.labels[:2] == ("model", "system") and len(ver.points) == 6
+    for kind, met in paper_run.metrics.items():
+        np.testing.assert_allclose(ver.metrics[kind].vaf[1], met["vaf"], rtol=1e-9)
+        np.testing.assert_allclose(ver.metrics[kind].rms_error[1], met["rms_error"], rtol=1e-9)
+        assert ver.spectral_radius[kind][1] == pytest.approx(met["spectral_radius"], rel=1e-12)
+        w = ver.worst(kind)
+        assert all(wv <= sv + 1e-12 for wv, sv in zip(w["vaf"], met["vaf"]))
+    d = ver.distribution("smc")
+    assert d["percentiles"] == [0, 5, 50, 95, 100] and len(d["vaf"]) == 2
+
+
+def test_report_html_is_self_contained(paper_run, tmp_path):
+    (tmp_path / "certificate.json").write_text(json.dumps({
+        "format": "studio-certificate/1", "digest": "0" * 64,
+        "controllers": {"smc": {"method": "pdlf", "strict": True, "rate": 0.9995, "gamma": 0.2}}}))
+    d = write_results(paper_run, tmp_path, report=True)
+    page = (tmp_path / "report.html").read_text()
+    for heading in ("Problem", "Design", "Certificate", "VAF on the system, next to the paper",
+                    "Industrial baseline: drive-file iteration", "Worst case over the parameter box"):
+        assert f"<h2>{heading}" in page, heading
+    srcs = re.findall(r"src='([^']*)'", page)
+    assert len(srcs) >= 4 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert "http://" not in page and "https://" not in page
+    for name in d["report_figures"].values():
+        assert (tmp_path / name).stat().st_size > 1000
+    res_json = json.loads((tmp_path / "results.json").read_text())
+    assert set(res_json["verification"]["worst"]) == {"ff", "smc", "smc_de", "smc_seo"}
+    cmp_ = res_json["baseline"]["comparison"]
+    assert cmp_["ff"]["iterations"] == 0  # one drive-file run beats feed-forward alone
+    for kind, c in cmp_.items():
+        if c["iterations"] is not None:
+            it = c["iterations"]
+            assert all(v >= cv for v, cv in zip(res_json["baseline"]["vaf"][it], c["controller_vaf"]))
+            assert c["rig_runs"] == it + 2  # identification run + drives 0..it
+    assert "0.9995" in page  # the certificate's rate is shown
+
+
+def test_rig_effects_from_the_problem_file(tmp_path):
+    problem = _problem("quarter_car_rig.toml", points=["random"], samples=3)
+    st = VerifySettings.from_problem(problem)
+    assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear["parameters"]["k3"] == 2.0e7
+    res = pipeline.run(problem)
+    ver = verify_results(res)
+    lin = verify_results(pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=3)))
+    # the spring and the noise change the responses; feed-forward only stays bounded
+    assert not np.allclose(ver.metrics["smc"].vaf, lin.metrics["smc"].vaf)
+    assert np.all(np.isfinite(ver.metrics["ff"].vaf))
+    assert ver.as_dict()["settings"]["nonlinear"]["parameters"]["k3"] == 2.0e7
+    assert np.all(np.isfinite(ver.metrics["ff"].wk_rms_response[:, 1]))
+
+
+def test_bad_verify_section():
+    with pytest.raises(ProblemError, match="points"):
+        VerifySettings.from_problem(_problem("quarter_car_paper.toml", points=["corners"]))
+    with pytest.raises(ProblemError, match="unknown key"):
+        _problem("quarter_car_paper.toml", spread=3)
