@@ -148,7 +148,7 @@ def _fig_error_psd(res, out, band):
     return _png(fig, out / "report_error_psd.png")
 
 
-def _fig_baseline(twr, res, out):
+def _fig_baseline(twr, res, out, single):
     plt = _pyplot()
     p = twr.vaf.shape[1]
     fig, axes = plt.subplots(1, p, figsize=(6 * p, 3.6), squeeze=False)
@@ -157,10 +157,10 @@ def _fig_baseline(twr, res, out):
         ax = axes[0, j]
         loss = np.maximum(100.0 - twr.vaf[:, j], 1e-8)
         ax.semilogy(its, loss, "ko-", ms=3, label="drive-file iteration")
-        for kind, met in res.metrics.items():
-            if kind == "ff":
+        for kind, vaf in single.items():
+            if kind == "ff" or not np.isfinite(vaf[j]):
                 continue
-            ax.axhline(max(100.0 - met["vaf"][j], 1e-8), lw=1, ls="--", color=f"C{list(_LABELS).index(kind)}",
+            ax.axhline(max(100.0 - vaf[j], 1e-8), lw=1, ls="--", color=f"C{list(_LABELS).index(kind) % 10}",
                        label=f"{_LABELS.get(kind, kind)} (1 run)")
         ax.set_xlabel("iteration (0 = initial drive H+ r)")
         ax.set_ylabel(f"100 - VAF [%], {name}")
@@ -326,7 +326,7 @@ def _baseline_section(twr, comparison, fig, outs):
                     + ["not reached" if it is None else str(it),
                        "&ndash;" if it is None else str(c["rig_runs"])]
                     + ["not reached" if i is None else str(i) for i in c["iterations_per_output"]])
-    head = (["controller (1 rig run)"] + [f"VAF {o}" for o in outs]
+    head = (["controller (1 rig run, system point, same rig effects)"] + [f"VAF {o}" for o in outs]
             + ["baseline iterations to match", "baseline rig runs"] + [f"iterations to match {o} alone" for o in outs])
     hist = [[i] + list(twr.vaf[i]) for i in range(twr.vaf.shape[0])]
     return (f"<p>Industrial drive-file iteration (methods.md &sect;6) on the system: FRF {twr.frf_source} from "
@@ -390,11 +390,13 @@ def write_report(res, out_dir, results: dict | None = None, *, verification=None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ver = verification if verification is not None else verify_results(res)
-    twr, comparison = baseline if baseline is not None else baseline_for_results(res)
+    # the controllers' single runs at the system point of the verification: same rig effects as the baseline
+    single = {k: ver.metrics[k].vaf[ver.labels.index("system")] for k in ver.metrics}
+    twr, comparison = baseline if baseline is not None else baseline_for_results(res, controller_vaf=single)
     comfort = comfort_on_system(res, band=ver.settings.band)
     band = next(iter(comfort.values())).band
     figs = {"target": _fig_target(res, out), "psd": _fig_error_psd(res, out, band),
-            "baseline": _fig_baseline(twr, res, out), "box": _fig_box(ver, out)}
+            "baseline": _fig_baseline(twr, res, out, single), "box": _fig_box(ver, out)}
     sections = [("Problem", _problem_section(res, figs["target"])), ("Design", _design_section(res))]
     cert = _certificate_section(out)
     if cert is not None:

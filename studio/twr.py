@@ -204,9 +204,13 @@ def iteration_band(r, ts, *, power=0.9995, nperseg=None):
     return float(lo), float(min(hi, 0.8 * 0.5 / ts))
 
 
-def identify_rig(run, *, ts, m, band, seconds=240.0, rms=1.0, seed=0, nperseg=4096) -> FRF:
+def identify_rig(run, *, ts, m, band, seconds=240.0, rms=1.0, seed=0, nperseg=4096, peak_max=None,
+                 rate_max=None) -> FRF:
     """FRF from one random-noise rig run: Gaussian noise band-limited to ``band`` (FFT mask), RMS
-    ``rms`` per input, uncorrelated between inputs; H1 with Welch averaging (:func:`estimate_frf`)."""
+    ``rms`` per input, uncorrelated between inputs; H1 with Welch averaging (:func:`estimate_frf`).
+
+    With actuator limits (``peak_max`` stroke, ``rate_max`` velocity, per input) the noise is scaled
+    down so that it stays within 80 % of them, as a rig engineer keeps the identification run linear."""
     N = int(round(seconds / ts))
     if N < 2 * nperseg:
         raise ProblemError(
@@ -220,6 +224,13 @@ def identify_rig(run, *, ts, m, band, seconds=240.0, rms=1.0, seed=0, nperseg=40
     X[(f < 0.5 * lo) | (f > min(1.25 * hi, 0.5 / ts))] = 0.0
     u = np.fft.irfft(X, n=N, axis=0)
     u *= rms / np.sqrt(np.mean(u**2, axis=0))
+    scale = np.ones(m)
+    if peak_max is not None:
+        scale = np.minimum(scale, 0.8 * np.asarray(peak_max, dtype=float) / np.max(np.abs(u), axis=0))
+    if rate_max is not None:
+        vel = np.max(np.abs(np.diff(u, axis=0)), axis=0) / ts
+        scale = np.minimum(scale, 0.8 * np.asarray(rate_max, dtype=float) / vel)
+    u = u * scale
     y = run(u)
     return estimate_frf(u, y, ts=ts, nperseg=nperseg)
 
@@ -326,12 +337,13 @@ def drive_iteration(run, r, inv: InverseFRF, *, alpha, iterations, keep_drives=F
 
 
 def twr_baseline(system, r, *, settings: TWRSettings | None = None, frf: FRF | None = None, run=None,
-                 keep_drives=False) -> TWRResult:
+                 keep_drives=False, peak_max=None, rate_max=None) -> TWRResult:
     """The drive-file iteration on ``system`` (a DiscretePlant) for the target ``r`` (N, p).
 
     ``frf=None`` identifies the FRF from a noise run on the system (the industrial procedure, one rig
     run); pass :func:`exact_frf` of a plant for the ideal case. ``run`` replaces the rig
-    (default :func:`plant_runner` of ``system``).
+    (default :func:`plant_runner` of ``system``); ``peak_max`` / ``rate_max`` (per input) keep the
+    identification noise within the actuator's stroke and velocity.
     """
     settings = settings or TWRSettings()
     r = np.asarray(r, dtype=float)
@@ -344,7 +356,7 @@ def twr_baseline(system, r, *, settings: TWRSettings | None = None, frf: FRF | N
     if frf is None:
         frf_used = identify_rig(run, ts=ts, m=system.m, band=band, seconds=settings.ident_seconds,
                                 rms=settings.ident_rms or 1.0, seed=settings.ident_seed,
-                                nperseg=settings.nperseg)
+                                nperseg=settings.nperseg, peak_max=peak_max, rate_max=rate_max)
         source, ident_runs = "identified", 1
     else:
         frf_used, source, ident_runs = frf, "exact", 0
@@ -441,12 +453,14 @@ def rig_runner(symbolic_plant, params, *, ts, verify=None):
     return run
 
 
-def baseline_for_results(res) -> tuple:
+def baseline_for_results(res, *, controller_vaf=None) -> tuple:
     """The drive-file iteration on the *system* of one :func:`studio.pipeline.run` result, for its
     target, and its comparison with every controller's single run: ``(TWRResult, comparison dict)``.
 
     The rig runs include the problem's rig effects (``[verify]`` noise, actuator limits, nonlinear
-    terms), as the controllers' verification does."""
+    terms), as the controllers' verification does; ``controller_vaf`` (kind -> VAF per output) should
+    then be the controllers' single runs under the same effects (default: the pipeline's runs on the
+    linear system, ``res.metrics``)."""
     from .batch import VerifySettings
 
     u_ff = np.asarray(res.drive.u_ff)
@@ -454,8 +468,15 @@ def baseline_for_results(res) -> tuple:
     verify = VerifySettings.from_problem(res.problem)
     effects = any(v is not None for v in (verify.noise, verify.u_min, verify.u_max, verify.rate_max, verify.nonlinear))
     run = rig_runner(res.symbolic, res.problem.params_system, ts=res.problem.ts, verify=verify) if effects else None
-    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run)
-    comparison = compare_runs(result, {k: m["vaf"] for k, m in res.metrics.items()})
+    peak_max = None
+    if verify.u_min is not None or verify.u_max is not None:
+        lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)
+        hi = np.full(res.system.m, np.inf) if verify.u_max is None else np.asarray(verify.u_max)
+        peak_max = np.minimum(lo, hi)
+    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run, peak_max=peak_max,
+                          rate_max=verify.rate_max)
+    vafs = controller_vaf if controller_vaf is not None else {k: m["vaf"] for k, m in res.metrics.items()}
+    comparison = compare_runs(result, vafs)
     return result, comparison
 
 

@@ -73,14 +73,14 @@ def test_report_html_is_self_contained(paper_run, tmp_path):
 def test_rig_effects_from_the_problem_file(tmp_path):
     problem = _problem("quarter_car_rig.toml", points=["random"], samples=3)
     st = VerifySettings.from_problem(problem)
-    assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear["parameters"]["k3"] == 2.0e7
+    assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear["parameters"]["k3"] == 2.0e6
     res = pipeline.run(problem)
     ver = verify_results(res)
     lin = verify_results(pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=3)))
     # the spring and the noise change the responses; feed-forward only stays bounded
     assert not np.allclose(ver.metrics["smc"].vaf, lin.metrics["smc"].vaf)
     assert np.all(np.isfinite(ver.metrics["ff"].vaf))
-    assert ver.as_dict()["settings"]["nonlinear"]["parameters"]["k3"] == 2.0e7
+    assert ver.as_dict()["settings"]["nonlinear"]["parameters"]["k3"] == 2.0e6
     assert np.all(np.isfinite(ver.metrics["ff"].wk_rms_response[:, 1]))
 
 

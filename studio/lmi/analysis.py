@@ -22,6 +22,25 @@ perturbation has norm ``<= δ ‖G‖₂`` (``δ ‖P‖₂``). So ``λ_min(M_i)
 proves ``[[ρP, AG], [·, ρ(G+Gᵀ-P)]] ≻ 0``, hence ``A/ρ`` Schur, i.e. every eigenvalue of every matrix of
 the set has modulus ``< ρ``. ``δ_i`` is the largest ``δ_c`` over the cells that contain node ``i``.
 
+**Structured remainder** (what :func:`studio.lmi.cover.cover_box` produces). The remainder of a cell is
+``Δ = U Θ Vr`` with fixed maps U (nr × nu), Vr (nv × nr) and an unknown Θ whose entries are bounded,
+``|Θ_ab| <= D_ab`` (``D`` per node: the largest bound of the cells containing it). Instead of a norm bound
+of Δ, row multipliers ``ℓ ∈ R^nu`` and column multipliers ``λ ∈ R^nv`` (per node) are used
+(S-procedure)::
+
+    PDLF:  [[M_i - Ū diag(ℓ_i) Ūᵀ, V̄ᵀ], [V̄, diag(λ_i)]] ⪰ t I,   diag(ℓ_i) ⪰ D_i diag(λ_i) D_iᵀ
+           Ū = [U; 0], V̄ = [0, Vr G]
+    QS:    [[M_i - V̄ᵀ diag(λ_i) V̄, Ū], [Ūᵀ, diag(ℓ_i)]] ⪰ t I,   diag(λ_i) ⪰ D_iᵀ diag(ℓ_i) D_i
+           Ū = [0; P U], V̄ = [Vr, 0]
+
+Why this covers every Θ: for ``|Θ| <= D`` entrywise and any vector x,
+``xᵀ Θ diag(λ) Θᵀ x <= |x|ᵀ D diag(λ) Dᵀ |x| <= |x|ᵀ diag(ℓ) |x| = xᵀ diag(ℓ) x``, hence
+``[[diag(ℓ), -Θ], [-Θᵀ, diag(λ)⁻¹]] ⪰ 0`` and ``ŪΘV̄ + (ŪΘV̄)ᵀ ⪯ Ū diag(ℓ) Ūᵀ + V̄ᵀ diag(λ)⁻¹ V̄``, which the
+first LMI dominates (Schur complement). Within a cell all these conditions are affine in
+``(M_i, ℓ_i, λ_i)`` for the common G (PDLF) or P (QS), and the side condition survives the convex
+combination because ``D_cell <= D_i`` entrywise (the same |x| argument), so the LMI at every point of the
+cell holds with ``P(α) = Σ α_i P_i``, ``ℓ(α)``, ``λ(α)``.
+
 Solver status is evidence, not a verdict: only ``'optimal'`` is accepted and every solution is re-checked
 in NumPy with the exact inequality above (:func:`lmi_blocks`, :func:`recheck`).
 """
@@ -65,7 +84,7 @@ def _ro(a) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MatrixSet:
-    """Matrices ``A_i`` grouped into cells with remainder radii (module docstring).
+    """Matrices ``A_i`` grouped into cells with remainder bounds (module docstring).
 
     Attributes
     ----------
@@ -73,14 +92,22 @@ class MatrixSet:
     cells : tuple of tuple of int
         Node indices of each cell (default: one cell with all nodes).
     delta : (n_cells,) array
-        Spectral-norm radius of the remainder of each cell (default zeros).
+        Spectral-norm radius of an unstructured remainder of each cell (default zeros).
     description : str
+    entries : (n_cells, nu, nv) array or None
+        Entry bounds ``D`` of a structured remainder ``U Θ Vr`` per cell (module docstring).
+    U : (n, nu) array or None
+    V : (nv, n) array or None
+        The maps ``U`` and ``Vr`` of the structured remainder.
     """
 
     matrices: np.ndarray
     cells: tuple = ()
     delta: np.ndarray = None
     description: str = "polytope"
+    entries: np.ndarray | None = None
+    U: np.ndarray | None = None
+    V: np.ndarray | None = None
 
     def __post_init__(self):
         mats = np.asarray(self.matrices, dtype=float)
@@ -105,6 +132,20 @@ class MatrixSet:
         object.__setattr__(self, "matrices", _ro(mats))
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "delta", _ro(delta))
+        if self.entries is not None:
+            n = mats.shape[1]
+            E = np.asarray(self.entries, dtype=float)
+            U = np.asarray(self.U, dtype=float)
+            V = np.asarray(self.V, dtype=float)
+            if (E.ndim != 3 or E.shape[0] != len(cells) or U.shape != (n, E.shape[1]) or V.shape != (E.shape[2], n)
+                    or (E < 0).any() or not (np.isfinite(E).all() and np.isfinite(U).all() and np.isfinite(V).all())):
+                raise DimensionError(
+                    f"MatrixSet structured remainder: need entries (n_cells={len(cells)}, nu, nv) >= 0, U ({n}, nu), "
+                    f"V (nv, {n}); got {E.shape}, {U.shape}, {V.shape}"
+                )
+            object.__setattr__(self, "entries", _ro(E))
+            object.__setattr__(self, "U", _ro(U))
+            object.__setattr__(self, "V", _ro(V))
 
     @property
     def n(self) -> int:
@@ -115,6 +156,10 @@ class MatrixSet:
         return self.matrices.shape[0]
 
     @property
+    def structured(self) -> bool:
+        return self.entries is not None
+
+    @property
     def node_delta(self) -> np.ndarray:
         """``δ_i = max over cells containing node i of δ_c`` (0 for nodes in no cell)."""
         out = np.zeros(self.size)
@@ -123,8 +168,25 @@ class MatrixSet:
             out[idx] = np.maximum(out[idx], d)
         return out
 
+    @property
+    def node_entries(self) -> np.ndarray | None:
+        """``D_i`` = entrywise max over the cells containing node i (structured remainder), (N, nu, nv)."""
+        if self.entries is None:
+            return None
+        return node_entry_bounds(self.entries, self.cells, self.size)
+
     def spectral_radii(self) -> np.ndarray:
         return np.array([max(abs(np.linalg.eigvals(A))) for A in self.matrices])
+
+
+def node_entry_bounds(entries, cells, N) -> np.ndarray:
+    """Entrywise max of the cell bounds over the cells containing each node, (N, nu, nv)."""
+    entries = np.asarray(entries, dtype=float)
+    out = np.zeros((N,) + entries.shape[1:])
+    for c, E in zip(cells, entries):
+        idx = np.array(c)
+        out[idx] = np.maximum(out[idx], E[None])
+    return out
 
 
 @dataclass(frozen=True)

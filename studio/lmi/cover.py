@@ -10,33 +10,44 @@ vertices proves nothing in between. The argument used (stated in every certifica
    the relations and proves them in exact rational arithmetic (:func:`rational_identity`). The physical
    box maps into the φ-box, the outward-rounded interval hull of φ over the box
    (:func:`interval_eval`); certifying the φ-box (a superset) certifies the physical box.
-2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j. In a cell with widths
-   ``h_j`` the multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
-   ``α_i >= 0`` summing to one, and ``‖f - I f‖ <= Σ_j h_j²/8 · sup_cell ‖∂²f/∂φ_j²‖`` (tensor product
-   of 1-D linear interpolation, each a convex combination with error ``h²/8 sup‖f''‖``, any norm).
-3. **Curvature of the sampled loop.** With ``X(φ) = Ts [[A_c, B_c], [0, 0]]`` affine, ``E = e^X``
-   (``E[:n] = [A_d, B_d]``) and C affine, the loop of ``studio.loop.closed_loop_matrix`` (checked at
-   every node) is ``[[[I 0] E W(C)], [Bk C, Ak]]`` with ``W(C) = [[I, 0], [Dk C, Ck]]``, so
-   ``∂_jj A_cl = [[I 0](E_jj W + 2 E_j W_j)], [0]]``. Its value at the cell centre is computed exactly
-   (block-triangular exponential, Van Loan), its variation over the cell bounded by the third
-   derivatives ``‖∂_k E_jj‖ <= e^{μ⁺}‖X_j‖²‖X_k‖`` etc. (μ⁺ the positive part of the logarithmic norm of
-   X over the cell), all in scaled coordinates (a diagonal similarity of plant and controller states,
-   chosen to make the bound small; stability is similarity invariant). This gives ``δ_c`` with
-   ``A_cl(φ) ∈ conv{A_cl(φ_i) : i in cell} + {Δ : ‖Δ‖₂ <= δ_c}``, which :mod:`studio.lmi.analysis`
-   certifies.
+2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j (per-parameter counts,
+   refined where the remainder matters, :func:`studio.lmi.certify.refine_counts`). In a cell with widths ``h_j`` the
+   multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
+   ``α_i >= 0`` summing to one, and for every scalar entry ``|f - I f| <= Σ_j h_j²/8 · sup_cell
+   |∂²f/∂φ_j²|`` (tensor product of 1-D linear interpolation, each a convex combination with error
+   ``h²/8 sup|f''|``).
+3. **Entrywise curvature of the sampled loop.** With ``X(φ) = Ts [[A_c, B_c], [0, 0]]`` affine,
+   ``E = e^X`` (``E[:n] = [A_d, B_d]``) and C affine, the loop of ``studio.loop.closed_loop_matrix``
+   (checked at every node) is ``[[[I 0] E W(C)], [Bk C, Ak]]`` with ``W(C) = [[I, 0], [Dk C, Ck]]``.
+   The controller rows ``[Bk C, Ak]`` are affine in φ, so interpolation is exact there; the plant rows
+   have ``∂_jj = [I 0](E_jj W + 2 E_j W_j)``. Its value at the cell centre is computed exactly
+   (block-triangular exponential, Van Loan); its variation over the cell is bounded entry by entry
+   through ``∂_k∂_jj = [I 0](E_jjk W + E_jj W_k + 2 E_jk W_j)`` and the Dyson-series form of the
+   derivatives of the exponential, ``|e^{sX}| <= Ē := e^{M⁺}`` for ``s ∈ [0, 1]`` (M⁺ the
+   non-negative part of the Metzler majorant of X over the cell), so that e.g.
+   ``|E_jjk| <= (Ē|X_j|Ē|X_j|Ē|X_k|Ē + Ē|X_j|Ē|X_k|Ē|X_j|Ē + Ē|X_k|Ē|X_j|Ē|X_j|Ē)/3``. The result is an
+   entrywise bound ``|Δ_ab| <= D_ab`` on the remainder ``Δ = A_cl(φ) - I A_cl(φ)`` (plant rows only).
+   Entrywise majorants are invariant under diagonal scaling, so no scaling has to be chosen.
 4. **Unit-circle modes** (optional deflation). If all node matrices share an eigenvector ``v`` for the
    eigenvalue 1 (e.g. the invariant zero z = 1 of velocity/acceleration outputs meeting an integrator of
    the controller), and the plant part of ``v`` satisfies ``A_c(θ) x₀ + B_c(θ) u₀ = 0``, ``C(θ) x₀ = 0``
    identically in θ (proven by :func:`rational_identity` in exact rational arithmetic), then
    ``e^{X(θ)} [x₀; u₀] = [x₀; u₀]`` for every θ, span(v) is invariant for the whole box, and the dynamics
    on the quotient are ``Ã(θ) = V⊥ᵀ A_cl(θ) V⊥`` (V⊥ an orthonormal basis of v⊥): the spectrum is
-   ``{1} ∪ λ(Ã(θ))``. The cover is then built for ``Ã`` (the compression by V⊥ does not increase norms).
+   ``{1} ∪ λ(Ã(θ))``.
+5. **Certificate coordinates.** The matrices handed to the LMIs are ``R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹`` (T a
+   power-of-two balancing of the mean node matrix, R the Cholesky factor of its Lyapunov matrix; both
+   only improve the numerics). The remainder keeps its structure exactly:
+   ``R V⊥ᵀ T Δ T⁻¹ V⊥ R⁻¹ = U Θ Vr`` with ``U = R V⊥ᵀ [I; 0] T_x``, ``Vr = T⁻¹ V⊥ R⁻¹`` and
+   ``|Θ_ab| <= D_ab``; :mod:`studio.lmi.analysis` certifies it with row and column multipliers
+   (an S-procedure), no norm bound of Δ is used.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Callable, Mapping, Sequence
@@ -58,17 +69,22 @@ __all__ = [
     "affine_lift",
     "loop_structure_residual",
     "cover_box",
+    "remainder_maps",
+    "balancing",
+    "lyapunov_coordinates",
+    "entry_bounds",
     "ARGUMENT",
 ]
 
 ARGUMENT = (
     "grid-interpolation cover of the continuum: the plant matrices are proven (exact rational arithmetic) to be "
     "affine in a few ratios phi (e.g. c_c/m_c); the physical box lies in the interval hull of phi (the phi-box); "
-    "the phi-box is cut into grid cells, and in each cell every sampled closed-loop matrix equals a convex "
-    "combination of the cell's corner matrices plus a remainder of spectral norm <= delta_cell = sum_j h_j^2/8 "
-    "sup |d2 A_cl/dphi_j^2| (exact at the cell centre via a block-triangular matrix exponential, plus a bound "
-    "of the third derivatives over the cell); the LMIs hold at every node with a margin larger than "
-    "delta_cell times the norm of the slack G (PDLF) or of P (QS), which proves every matrix of the box"
+    "the phi-box is cut into grid cells (per-parameter node counts), and in each cell every sampled closed-loop "
+    "matrix equals a convex combination of the cell's corner matrices plus a remainder whose entries are bounded "
+    "by |Delta_ab| <= sum_j h_j^2/8 sup |d2 A_cl,ab/dphi_j^2| (exact at the cell centre via a block-triangular "
+    "matrix exponential, plus an entrywise Dyson-series majorant of the third derivatives over the cell; the "
+    "controller rows are affine, hence exact); the LMIs with row/column multipliers (S-procedure) hold at every "
+    "node for every remainder with these entry bounds, which proves every matrix of the box"
 )
 
 
@@ -638,15 +654,6 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
 # ------------------------------------------------------------------------------------- remainder bound
 
 
-def _norm2(M):
-    """Spectral norms of a stack of matrices (last two axes), rounded up by a relative 1e-12."""
-    return np.linalg.norm(M, 2, axis=(-2, -1)) * (1 + 1e-12) if M.size else np.zeros(M.shape[:-2])
-
-
-_DU_GRID = 10.0 ** np.arange(-6.0, 6.5, 1.0)
-_SCALE_LIMIT = 7.0  # |log| of the automatic scalings (keeps the LMIs well conditioned)
-
-
 def _zoh_derivatives(X: np.ndarray, Y: np.ndarray):
     """``(∂e^X[Y], ∂²e^X[Y, Y])`` exactly, from ``expm([[X, Y, 0], [0, X, Y], [0, 0, X]])`` (Van Loan)."""
     q = X.shape[0]
@@ -659,102 +666,112 @@ def _zoh_derivatives(X: np.ndarray, Y: np.ndarray):
     return F[:q, q : 2 * q], 2.0 * F[:q, 2 * q :]
 
 
+def _W(lift: Lift, C: np.ndarray, K: dict) -> np.ndarray:
+    """``W(C) = [[I, 0], [Dk C, Ck]]``: closed-loop state ``[x; xc]`` -> plant input space ``[x; u]``."""
+    n, m = lift.n, lift.m
+    nc = K["Ck"].shape[1]
+    W = np.zeros((n + m, n + nc))
+    W[:n, :n] = np.eye(n)
+    W[n:, :n] = K["Dk"] @ C
+    W[n:, n:] = K["Ck"]
+    return W
+
+
+def _W_slopes(lift: Lift, K: dict) -> np.ndarray:
+    """``W_k = ∂W/∂φ_k = [[0, 0], [Dk C_k, 0]]`` (r, n + m, n + nc)."""
+    n, m = lift.n, lift.m
+    nc = K["Ck"].shape[1]
+    r = lift.Xk.shape[0]
+    out = np.zeros((r, n + m, n + nc))
+    for k in range(r):
+        out[k, n:, :n] = K["Dk"] @ lift.Ck[k]
+    return out
+
+
 def _center_data(lift: Lift, mid: np.ndarray, K: dict) -> np.ndarray:
     """Exact ``∂²A_cl/∂φ_j²`` (top block rows; the bottom rows ``Bk C`` are affine) at the cell centres.
 
     ``∂_jj [I 0] E W(C) = [I 0] (E_jj W + 2 E_j W_j)`` with ``W_j = [[0, 0], [Dk C_j, 0]]`` (C affine).
     Returns (Kc, r, n, n + nc) in original coordinates.
     """
-    n, m = lift.n, lift.m
-    Dk, Ck = K["Dk"], K["Ck"]
-    nc = Ck.shape[1]
+    n = lift.n
+    nc = K["Ck"].shape[1]
     r = lift.Xk.shape[0]
+    Wk = _W_slopes(lift, K)
     out = np.zeros((mid.shape[0], r, n, n + nc))
     for c, ph in enumerate(mid):
         X = lift.X0 + np.tensordot(ph, lift.Xk, axes=1)
-        C = lift.C0 + np.tensordot(ph, lift.Ck, axes=1)
-        W = np.zeros((n + m, n + nc))
-        W[:n, :n] = np.eye(n)
-        W[n:, :n] = Dk @ C
-        W[n:, n:] = Ck
+        W = _W(lift, lift.C0 + np.tensordot(ph, lift.Ck, axes=1), K)
         for j in range(r):
             Ej, Ejj = _zoh_derivatives(X, lift.Xk[j])
-            Wj = np.zeros_like(W)
-            Wj[n:, :n] = Dk @ lift.Ck[j]
-            out[c, j] = (Ejj @ W + 2.0 * Ej @ Wj)[:n]
+            out[c, j] = (Ejj @ W + 2.0 * Ej @ Wk[j])[:n]
     return out
 
 
-def _delta(lift: Lift, mid, h, center, Dx, Dc, K: dict):
-    """Remainder radius per cell in the coordinates ``T = diag(Dx, Dc)`` (module docstring, steps 1-3).
+def _majorant_variation(lift: Lift, mid: np.ndarray, h: np.ndarray, K: dict) -> np.ndarray:
+    """Entrywise bound of ``sup_cell |∂_jj A_cl - ∂_jj A_cl(centre)|`` (module docstring, step 3).
 
-    ``δ_c = Σ_j h_j²/8 · sup_cell ‖∂_jj A_cl‖`` with
-    ``sup_cell ‖∂_jj A_cl‖ <= ‖∂_jj A_cl(centre)‖ + Σ_k h_k/2 · e^{μ⁺} [‖X_j‖² ‖X_k‖ ‖W‖ +
-    (‖X_j²‖ + ‖X_j‖² ‖X‖/3) ‖Dk C_k‖ + 2 ‖X_j‖ ‖X_k‖ ‖Dk C_j‖]`` (bounds of the third derivatives of
-    ``[I 0] e^X W`` for affine X and C: ``‖∂_k ∂_jj e^X‖ <= e^{μ⁺}‖X_j‖²‖X_k‖``,
-    ``‖∂_jj e^X‖ <= e^{μ⁺}(‖X_j²‖ + ‖X_j‖²‖X‖/3)``, ``‖∂_jk e^X‖ <= e^{μ⁺}‖X_j‖‖X_k‖``), the
-    exponential's norms taken with the input scaled by u and the minimum over u used.
+    Mean value theorem along the segment from the centre: ``|∂_jj f(φ) - ∂_jj f(c)| <= Σ_k h_k/2 ·
+    sup |∂_k ∂_jj f|`` entrywise, with ``∂_k ∂_jj f = [I 0](E_jjk W + E_jj W_k + 2 E_jk W_j)`` and
+    ``|E_jj| <= Ē|X_j|Ē|X_j|Ē``, ``|E_jk| <= (Ē|X_j|Ē|X_k|Ē + Ē|X_k|Ē|X_j|Ē)/2``, ``|E_jjk|`` as in
+    the module docstring (each derivative of order q of ``e^X`` is a sum over the q! orderings of
+    simplex integrals of volume 1/q!). Returns (Kc, r, n, n + nc).
     """
-    n = Dx.size
-    T = np.concatenate([Dx, Dc])
-    cn = _norm2(Dx[None, None, :, None] * center / T[None, None, None, :])  # (Kc, r)
-    G = _DU_GRID.size
-    D = np.empty((G, n + lift.m))
-    D[:, :n] = Dx[None]
-    D[:, n:] = _DU_GRID[:, None]
-    Sq = D[:, :, None] / D[:, None, :]
-    Xm = lift.X0[None] + np.tensordot(mid, lift.Xk, axes=1)
-    Xr = np.tensordot(h / 2.0, np.abs(lift.Xk), axes=1)
-    Xm_s = Xm[None] * Sq[:, None]
-    Xr_s = Xr[None] * Sq[:, None]
-    smid = 0.5 * (Xm_s + np.swapaxes(Xm_s, -1, -2))
-    srad = 0.5 * (Xr_s + np.swapaxes(Xr_s, -1, -2))
-    mu = np.linalg.eigvalsh(smid)[..., -1] + _norm2(srad)  # (G, Kc)
-    with np.errstate(over="ignore"):
-        growth = np.exp(np.clip(mu, 0.0, 700.0))
-    nX = _norm2(Xm_s) + _norm2(Xr_s)  # (G, Kc)
-    Xj = lift.Xk[None] * Sq[:, None]  # (G, r, q, q)
-    nXj = _norm2(Xj)  # (G, r)
-    nXj2 = _norm2(Xj @ Xj)
-    Dk, Ck = K["Dk"], K["Ck"]
-    u = _DU_GRID[:, None]
-    DkC = np.array([Dk @ Cj for Cj in lift.Ck])  # (r, m, n)
-    nDkC = _norm2(DkC[None] / Dx[None, None, None, :]) * u  # (G, r)
-    Cm = lift.C0[None] + np.tensordot(mid, lift.Ck, axes=1)  # (Kc, p, n)
-    nDkCm = _norm2((Dk[None] @ Cm)[None] / Dx[None, None, None, :]) * u  # (G, Kc)
-    nDkCr = np.tensordot(h / 2.0, _norm2(DkC / Dx[None, None, :]), axes=1)[None] * u  # (G, Kc)
-    nCk = (float(np.linalg.norm(Ck / Dc[None, :], 2)) if Ck.size else 0.0) * _DU_GRID[:, None]
-    nW = np.sqrt(1.0 + (nDkCm + nDkCr + nCk) ** 2)  # (G, Kc)
-    hk = h / 2.0  # (Kc, r)
-    # Σ_k h_k/2 ‖X_k‖ and Σ_k h_k/2 ‖Dk C_k‖
-    sXk = hk @ nXj.T  # (Kc, G)
-    sDkCk = hk @ nDkC.T
-    with np.errstate(over="ignore", invalid="ignore"):
-        var = growth.T[:, None, :] * (  # (Kc, r, G)
-            (nXj.T[None] ** 2) * sXk[:, None, :] * nW.T[:, None, :]
-            + (nXj2.T[None] + nXj.T[None] ** 2 * nX.T[:, None, :] / 3.0) * sDkCk[:, None, :]
-            + 2.0 * nXj.T[None] * sXk[:, None, :] * nDkC.T[None]
-        )
-    var = np.where(np.isnan(var), np.inf, var)
-    sup = cn + var.min(axis=-1)  # (Kc, r)
-    delta = ((h**2 / 8.0) * sup).sum(axis=1) * (1 + 1e-12)
-    return delta, {"centre": cn.max(axis=1).tolist(), "variation": var.min(axis=-1).max(axis=1).tolist()}
+    n = lift.n
+    nc = K["Ck"].shape[1]
+    r = lift.Xk.shape[0]
+    aXk = np.abs(lift.Xk)
+    Wk = _W_slopes(lift, K)
+    aWk = np.abs(Wk)
+    out = np.zeros((mid.shape[0], r, n, n + nc))
+    for c in range(mid.shape[0]):
+        hk = h[c] / 2.0
+        Xm = lift.X0 + np.tensordot(mid[c], lift.Xk, axes=1)
+        Xr = np.tensordot(hk, aXk, axes=1)
+        Mj = np.abs(Xm) + Xr  # Metzler majorant of X over the cell ...
+        np.fill_diagonal(Mj, np.maximum(np.diag(Xm) + np.diag(Xr), 0.0))  # ... with its diagonal clipped at 0
+        Eb = sla.expm(Mj)  # >= |e^{sX}| for all s in [0, 1] and X in the cell
+        aW = np.abs(_W(lift, lift.C0 + np.tensordot(mid[c], lift.Ck, axes=1), K)) + np.tensordot(hk, aWk, axes=1)
+        EX = np.array([Eb @ aXk[j] for j in range(r)])  # Ē|X_j|
+        EXE = EX @ Eb  # Ē|X_j|Ē
+        for j in range(r):
+            Ejj = EX[j] @ EXE[j]  # Ē|Xj|Ē|Xj|Ē
+            tot = np.zeros_like(aW)
+            for k in range(r):
+                if hk[k] == 0.0:
+                    continue
+                Ejjk = (EX[j] @ EX[j] @ EXE[k] + EX[j] @ EX[k] @ EXE[j] + EX[k] @ EX[j] @ EXE[j]) / 3.0
+                Ejk = 0.5 * (EX[j] @ EXE[k] + EX[k] @ EXE[j])
+                tot += hk[k] * (Ejjk @ aW + Ejj @ aWk[k] + 2.0 * Ejk @ aWk[j])
+            out[c, j] = tot[:n]
+    return out
 
 
-def _auto_scaling(lift, mid, h, center, n, nc, K, iters: int = 200):
-    """Diagonal scalings of plant and controller states minimising the largest cell radius."""
-    import scipy.optimize as so
+def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controller_mats: dict):
+    """Entrywise remainder bound of the multilinear interpolation of ``A_cl`` over each cell.
 
-    def unpack(z):
-        z = np.clip(z, -_SCALE_LIMIT, _SCALE_LIMIT)
-        return np.exp(np.concatenate([[0.0], z[: n - 1]])), np.exp(z[n - 1 :])
+    Parameters
+    ----------
+    lift : Lift
+    cell_lo, cell_hi : (Kc, r) arrays, the cells of the φ-grid
+    controller_mats : dict with ``Ak, Bk, Ck, Dk``
 
-    def f(z):
-        return float(np.log(_delta(lift, mid, h, center, *unpack(z), K)[0].max() + 1e-300))
-
-    z0 = np.zeros(n - 1 + nc)
-    best = so.minimize(f, z0, method="Powell", options={"maxiter": iters, "xtol": 1e-2, "ftol": 1e-3})
-    return unpack(best.x if best.fun < f(z0) else z0)
+    Returns
+    -------
+    bounds : (Kc, n, n + nc) array
+        ``|A_cl(φ) - Σ α_i A_cl(φ_i)|_ab <= bounds[c, a, b]`` for every φ of cell c (plant rows a < n;
+        the controller rows are exact).
+    terms : (Kc, r, n, n + nc) array
+        The contribution of each φ_j (``h_j²/8 · sup|∂_jj|``), for refinement.
+    """
+    mid, h = 0.5 * (cell_lo + cell_hi), cell_hi - cell_lo
+    center = _center_data(lift, mid, controller_mats)
+    var = _majorant_variation(lift, mid, h, controller_mats)
+    # floating point: the centre values are exact to ~1e-15 relative; inflate generously
+    sup = np.abs(center) * (1 + 1e-9) + var * (1 + 1e-9)
+    sup = sup + 1e-13 * np.abs(center).max(axis=(2, 3), initial=0.0)[:, :, None, None]
+    terms = (h**2 / 8.0)[:, :, None, None] * sup
+    return terms.sum(axis=1) * (1 + 1e-12), terms
 
 
 # ---------------------------------------------------------------------------------------------- cover
@@ -779,6 +796,19 @@ def _controller_mats(controller):
     return Ak.reshape(nc, nc), Bk.reshape(nc, p), Ck.reshape(m, nc), Dk
 
 
+def remainder_maps(n: int, scaling, basis, lyapunov_transform):
+    """``(U, Vr)`` with ``R V⊥ᵀ T Δ T⁻¹ V⊥ R⁻¹ = U Θ Vr`` for a remainder ``Δ = [Θ; 0]`` in plant rows."""
+    T = np.asarray(scaling, dtype=float)
+    V = np.asarray(basis, dtype=float)
+    R = np.asarray(lyapunov_transform, dtype=float)
+    ncl = T.size
+    top = np.zeros((ncl, n))
+    top[:n, :n] = np.diag(T[:n])
+    U = R @ V.T @ top
+    Vr = (V / T[:, None]) @ np.linalg.inv(R)
+    return U, Vr
+
+
 @dataclass(frozen=True)
 class Cover:
     """The sound cover of the closed loop over a box (module docstring).
@@ -790,21 +820,21 @@ class Cover:
         Grid nodes per φ.
     nodes : (N, r) array of φ points
     cells : tuple of tuples of node indices
-    delta : (n_cells,) array
-        Remainder radius per cell, in certificate coordinates.
+    entries : (n_cells, n, ncl) array
+        Entrywise remainder bound per cell (original coordinates, plant rows).
     matrices : (N, nr, nr) array
-        Certificate matrices ``V⊥ᵀ T A_cl T⁻¹ V⊥`` at the nodes.
+        Certificate matrices ``R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹`` at the nodes.
     full_matrices : (N, ncl, ncl) array
         ``closed_loop_matrix`` at the nodes (original coordinates).
     scaling : (ncl,) array
-        ``T = diag(scaling)`` (plant states, then controller states).
+        ``T = diag(scaling)`` (plant states, then controller states), powers of two.
     basis : (ncl, nr) array, V⊥ (identity if nothing was deflated)
-    lyapunov_transform : (nr, nr) array R; certificate matrices are ``R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹`` and the
-        radius is multiplied by ``κ₂(R)``
+    lyapunov_transform : (nr, nr) array R
     deflated : (ncl, k) array, the removed invariant unit-circle directions (scaled coordinates)
     deflation_proof : str
     structure_residual : float
     components : dict
+        ``dim_scores`` (weighted share of each φ_j in the remainder, for refinement), ``kappa_R``, ...
     argument : str
     """
 
@@ -812,7 +842,7 @@ class Cover:
     counts: tuple
     nodes: np.ndarray
     cells: tuple
-    delta: np.ndarray
+    entries: np.ndarray
     matrices: np.ndarray
     full_matrices: np.ndarray
     scaling: np.ndarray
@@ -828,17 +858,22 @@ class Cover:
     def box(self) -> Box:
         return self.lift.theta_box
 
+    @property
+    def maps(self):
+        """``(U, Vr)`` of :func:`remainder_maps`."""
+        return remainder_maps(self.lift.n, self.scaling, self.basis, self.lyapunov_transform)
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Spectral norm of the entry-bound matrix per cell (an upper bound of ``‖Δ‖₂``; for reports)."""
+        return np.array([np.linalg.norm(E, 2) for E in self.entries])
+
     def matrix_set(self):
         from .analysis import MatrixSet  # local: keeps this module importable without cvxpy
 
-        return MatrixSet(self.matrices, self.cells, self.delta, description=f"phi-grid {list(self.counts)}")
-
-
-def _box_corner_nodes(box: Box, nodes: np.ndarray) -> list:
-    out = []
-    for corner in itertools.product(*[(lo, hi) if hi > lo else (lo,) for lo, hi in zip(box.lo, box.hi)]):
-        out.append(int(np.argmin(np.abs(nodes - np.array(corner)[None]).max(axis=1))))
-    return out
+        U, Vr = self.maps
+        return MatrixSet(self.matrices, self.cells, description=f"phi-grid {list(self.counts)}",
+                         entries=self.entries, U=U, V=Vr)
 
 
 def _unit_circle_subspace(mats: np.ndarray, tol: float) -> np.ndarray:
@@ -873,7 +908,7 @@ def _prove_invariance(lift: Lift, v: np.ndarray, Ak, Ck, Dk) -> tuple[bool, str]
     txt = "[" + ", ".join(str(f) for f in w) + "]"
     # exact: X0 w = 0, Xk w = 0, C0 x0 = 0, Ck x0 = 0 with the exact lift coefficients (×Ts irrelevant)
     coeffs = [[Fraction(s) for s in row] for row in lift.coefficients]
-    q, p = n + lift.m, lift.p
+    p = lift.p
     for k in range(len(coeffs[0])):
         col = [row[k] for row in coeffs]
         a = [col[: n * n][j * n : (j + 1) * n] for j in range(n)]  # a[j][i] = A[i, j]
@@ -896,6 +931,39 @@ def _prove_invariance(lift: Lift, v: np.ndarray, Ak, Ck, Dk) -> tuple[bool, str]
     )
 
 
+def balancing(A: np.ndarray) -> np.ndarray:
+    """Power-of-two diagonal scaling T with ``T A T⁻¹`` balanced (exact in floating point)."""
+    if A.size == 0:
+        return np.ones(0)
+    _, (s, _) = sla.matrix_balance(A, permute=False, separate=True)
+    s = np.clip(s, 2.0**-30, 2.0**30)
+    return 1.0 / s
+
+
+def lyapunov_coordinates(A: np.ndarray, *, kappa_max: float = 1e8) -> np.ndarray:
+    """R with ``A^T P0 A - P0 = -I``, ``P0 = Rᵀ R`` (scaled to ‖R‖ = 1); identity if A is not Schur.
+
+    In ``x' = R x`` the mean node matrix is a contraction, which keeps the LMI margins O(1 - ρ) instead of
+    O((1 - ρ)/κ): only the numerics change, the remainder maps carry R exactly.
+    """
+    k = A.shape[0]
+    if k == 0 or max(abs(np.linalg.eigvals(A))) >= 1 - 1e-9:
+        return np.eye(k)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        P0 = sla.solve_discrete_lyapunov(A.T, np.eye(k))
+    P0 = 0.5 * (P0 + P0.T)
+    if not np.isfinite(P0).all():
+        return np.eye(k)
+    try:
+        R = np.linalg.cholesky(P0 / np.linalg.norm(P0, 2)).T
+    except np.linalg.LinAlgError:
+        return np.eye(k)
+    if np.linalg.cond(R) > kappa_max:
+        return np.eye(k)
+    return R
+
+
 def cover_box(
     plant,
     Ts: float,
@@ -905,9 +973,8 @@ def cover_box(
     closed_loop: Callable,
     counts: Sequence[int] | None = None,
     lift: Lift | None = None,
-    scaling=None,
     deflate: bool = True,
-    conditioning: bool = False,
+    conditioning: bool = True,
 ) -> Cover:
     """Build the sound cover of the closed loop over ``box`` (module docstring).
 
@@ -921,44 +988,35 @@ def cover_box(
         ``studio.loop.closed_loop_matrix`` (the function the simulator uses).
     counts : grid nodes per φ (default 2 each).
     lift : a precomputed :func:`affine_lift` of ``box`` (else computed).
-    scaling : None (automatic), or ``(Dx, Dc)`` positive vectors (plant, controller states).
     deflate : remove a common unit-circle mode if it is proven invariant (step 4).
+    conditioning : use Lyapunov coordinates R of the mean node matrix (step 5); else R = I.
     """
     from ..discretize import zoh
 
     Ak, Bk, Ck, Dk = _controller_mats(controller)
     lift = lift if lift is not None else affine_lift(plant, box, Ts)
     pbox = lift.box
-    counts = [2] * pbox.d if counts is None else list(counts)
+    counts = [2] * pbox.d if counts is None else [int(k) for k in counts]
     nodes, cells, clo, chi = grid_cells(pbox, counts)
-    fulls, Etops, Cs, resid = [], [], [], 0.0
+    fulls, resid = [], 0.0
     for ph in nodes:
         Ac, Bc, C = lift.matrices(ph)
         Ad, Bd = zoh(Ac, Bc, Ts)
         Acl = np.asarray(closed_loop(Ad, Bd, C, controller), dtype=float)
         resid = max(resid, loop_structure_residual(Acl, Ad, Bd, C, Ak, Bk, Ck, Dk))
         fulls.append(Acl)
-        Etops.append(np.hstack([Ad, Bd]))
-        Cs.append(C)
     if resid > 1e-10:
         raise StudioError(
             f"closed_loop_matrix differs from [[A + B Dk C, B Ck], [Bk C, Ak]] by {resid:.2e} (relative); "
             f"the cover needs the state order [plant; controller] with u = u_ff + Ck xc + Dk e_y"
         )
-    fulls, Etops, Cs = np.array(fulls), np.array(Etops), np.array(Cs)
-    n, m, p, nc = lift.n, lift.m, lift.p, Ak.shape[0]
+    fulls = np.array(fulls)
+    n = lift.n
     K = {"Ak": Ak, "Bk": Bk, "Ck": Ck, "Dk": Dk}
-    mid, h = 0.5 * (clo + chi), chi - clo
-    center = _center_data(lift, mid, K)
-    if scaling is None:
-        whole_mid = 0.5 * (pbox.lo + pbox.hi)[None]
-        Dx, Dc = _auto_scaling(lift, whole_mid, pbox.widths[None], _center_data(lift, whole_mid, K), n, nc, K)
-    else:
-        Dx, Dc = (np.asarray(s_, dtype=float).reshape(-1) for s_ in scaling)
-    delta, comps = _delta(lift, mid, h, center, Dx, Dc, K)
-    T = np.concatenate([Dx, Dc])
+    entries, terms = entry_bounds(lift, clo, chi, K)
+    T = balancing(fulls.mean(axis=0))
     scaled = T[None, :, None] * fulls / T[None, None, :]
-    ncl = n + nc
+    ncl = fulls.shape[1]
     basis = np.eye(ncl)
     V0 = np.zeros((ncl, 0))
     proof = "no common unit-circle eigenvector at the nodes: nothing deflated"
@@ -975,25 +1033,23 @@ def cover_box(
         elif V.shape[1] > 1:
             proof = f"{V.shape[1]} common unit-circle directions: not deflated (the exact argument covers one)"
     mats = np.einsum("ji,njk,kl->nil", basis, scaled, basis)
-    # Lyapunov coordinates of the mean node matrix: near-cancelling modes (e.g. the near-zero
-    # exp(-Ts c_c/d_c)) make eigenvectors ill-conditioned, and the LMI margin shrinks with κ(P);
-    # in x' = R x (P0 = RᵀR) it does not, while the radius grows by κ(R) only.
-    R = np.eye(mats.shape[1])
-    Abar = mats.mean(axis=0)
-    if conditioning and mats.shape[1] and max(abs(np.linalg.eigvals(Abar))) < 1 - 1e-9:
-        P0 = sla.solve_discrete_lyapunov(Abar.T, np.eye(mats.shape[1]))
-        P0 = 0.5 * (P0 + P0.T)
-        R = np.linalg.cholesky(P0 / np.linalg.norm(P0, 2)).T
-        kappa = float(np.linalg.cond(R, 2)) * (1 + 1e-12)
-        mats = R[None] @ mats @ np.linalg.inv(R)[None]
-        delta = delta * kappa
-        comps["kappa_R"] = kappa
+    R = lyapunov_coordinates(mats.mean(axis=0)) if conditioning else np.eye(mats.shape[1])
+    mats = R[None] @ mats @ np.linalg.inv(R)[None]
+    U, Vr = remainder_maps(n, T, basis, R)
+    w = np.linalg.norm(U, axis=0)[:, None] * np.linalg.norm(Vr, axis=1)[None, :]  # (n, ncl) sensitivity proxy
+    scores = (terms * w[None, None]).sum(axis=(2, 3)).max(axis=0) if len(cells) else np.zeros(pbox.d)
+    comps = {
+        "kappa_R": float(np.linalg.cond(R)) if R.size else 1.0,
+        "dim_scores": scores.tolist(),
+        "entry_max": float(entries.max(initial=0.0)),
+        "delta_norm_max": float(max((np.linalg.norm(E, 2) for E in entries), default=0.0)),
+    }
     return Cover(
         lift=lift,
-        counts=tuple(int(k) for k in counts),
+        counts=tuple(counts),
         nodes=_ro(nodes),
         cells=tuple(cells),
-        delta=_ro(delta),
+        entries=_ro(entries),
         matrices=_ro(mats),
         full_matrices=_ro(fulls),
         scaling=_ro(T),
