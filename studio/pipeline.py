@@ -163,8 +163,9 @@ def make_design(problem: Problem, model: DiscretePlant) -> Design | None:
     elif "poles" in obs:
         observer["poles"] = obs["poles"] if isinstance(obs["poles"], str) else list(obs["poles"])
     controllers = {}
+    leak = float(ctrl.get("estimator_leak", 1.0))
     for kind in kinds:
-        extra = observer if kind == "smc_seo" else {}
+        extra = observer if kind == "smc_seo" else ({"leak": leak} if kind == "smc_de" else {})
         controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
     return Design(canonical=cf, surface=surface, Phi=readonly(Phi), controllers=controllers)
 

@@ -81,6 +81,7 @@ SCHEMA: dict[str, dict[str, Key] | None] = {
         "Phi": Key(_list, False, "reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)"),
         "surface": Key((dict,), False, "{radius = r} to design M, or {S = [[...]]} to give S (needed unless kinds = [])"),
         "observer": Key((dict,), False, "{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}"),
+        "estimator_leak": Key(_num, False, "leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... (default 1, the paper's)"),
     },
     "identification": {  # options of [plant].identify (studio.identify.identify_record)
         "order": Key((int,), False, "model order (default: gap rule on the singular values)"),
@@ -299,6 +300,10 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     _check_keys(obs, _OBSERVER_KEYS, "[controller.observer]")
     if len(obs) > 1:
         raise ProblemError("[controller.observer] takes one of poles, radius or L")
+    if "estimator_leak" in ctrl:
+        lk = _number(ctrl["estimator_leak"], "[controller].estimator_leak")
+        if not 0 < lk <= 1:
+            raise ProblemError(f"[controller].estimator_leak = {lk}: it must satisfy 0 < leak <= 1 (1 = the paper's estimator)")
     for i, ph in enumerate(ctrl.get("Phi", [])):
         ph = _number(ph, f"[controller].Phi[{i}]")
         if not 0 <= ph < 1:

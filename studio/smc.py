@@ -364,20 +364,31 @@ def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts) -> Contro
                       S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z)
 
 
-def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts) -> Controller:
+def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: float = 1.0) -> Controller:
     """Laws (21)-(22): ``d[k] = d[k-1] + σ[k] - Φσ[k-1]``, ``u_fb = (Φ - Ā44)σ - Ā43 e_y1 - d[k]``.
 
-    Controller state ``[d[k-1]; σ[k-1]]``: ``Ak = [[I, -Φ], [0, 0]]``, ``Bk = [S; S]``, ``Ck = [-I, Φ]``,
-    ``Dk = F - S`` with F of law (19).
+    Controller state ``[d[k-1]; σ[k-1]]``: ``Ak = [[λI, -Φ], [0, 0]]``, ``Bk = [S; S]``, ``Ck = [-λI, Φ]``,
+    ``Dk = F - S`` with F of law (19) and ``λ = leak``.
+
+    ``leak = 1`` (default) is the paper's estimator. ``0 < leak < 1`` makes it forget,
+    ``d[k] = λ d[k-1] + σ[k] - Φσ[k-1]``: where an invariant zero at z = 1 meets the estimator's integrator
+    (velocity/acceleration outputs cannot see a constant drive offset), the closed loop has an eigenvalue
+    exactly at 1 and sensor noise makes the drive wander along that unseen direction; a leak moves that mode
+    to λ, at the price of a small steady error under constant disturbances.
     """
+    if not (0.0 < float(leak) <= 1.0):
+        raise DesignError(f"estimator leak must lie in (0, 1], got {leak}")
     Phi = _phi(Phi, cf.m)
     sc = sigma_coordinates(cf, surface.S)
     F = _direct_gain(sc, surface.S, Phi, cf.T)
     m = cf.m
     I, Z = np.eye(m), np.zeros((m, m))
+    lam = float(leak)
     S = np.asarray(surface.S)
-    return Controller(kind="smc_de", Ak=np.block([[I, -Phi], [Z, Z]]), Bk=np.vstack([S, S]), Ck=np.hstack([-I, Phi]),
-                      Dk=F - S, Ts=Ts, S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z)
+    notes = () if lam == 1.0 else (f"leaky disturbance estimator, leak = {lam}",)
+    return Controller(kind="smc_de", Ak=np.block([[lam * I, -Phi], [Z, Z]]), Bk=np.vstack([S, S]),
+                      Ck=np.hstack([-lam * I, Phi]), Dk=F - S, Ts=Ts, S=surface.S, Phi=readonly(Phi), L=None,
+                      T_z=sc.T_z, notes=notes)
 
 
 def observer_blocks(cf: CanonicalForm, S):
@@ -469,12 +480,13 @@ def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None,
                       L=readonly(L), T_z=sc.T_z)
 
 
-def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **observer) -> Controller:
-    """Dispatch on ``kind`` in :data:`CONTROLLER_KINDS`."""
+def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **options) -> Controller:
+    """Dispatch on ``kind`` in :data:`CONTROLLER_KINDS`; ``options`` go to the builder of that kind
+    (``leak`` for ``"smc_de"``; ``L``, ``poles`` or ``radius`` for ``"smc_seo"``)."""
     if kind == "smc":
         return direct_controller(cf, surface, Phi, Ts=Ts)
     if kind == "smc_de":
-        return estimator_controller(cf, surface, Phi, Ts=Ts)
+        return estimator_controller(cf, surface, Phi, Ts=Ts, **options)
     if kind == "smc_seo":
-        return observer_controller(cf, surface, Phi, Ts=Ts, **observer)
+        return observer_controller(cf, surface, Phi, Ts=Ts, **options)
     raise DesignError(f"unknown controller kind {kind!r}; choose from {list(CONTROLLER_KINDS)}")

@@ -195,3 +195,21 @@ def test_design_surface_multi_input(seed):
     expected = np.concatenate([surf.eigenvalues, [0.1, 0.2], np.linalg.eigvals(Axx + ctrl.L @ Asx)])
     got = np.linalg.eigvals(closed_loop_matrix(A, B, C, ctrl))
     assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
+
+
+def test_leaky_estimator_removes_the_unit_circle_mode(quarter_car_plants):
+    """leak = 1 is the paper's (21); leak < 1 moves the closed-loop eigenvalue at z = 1 (the invariant
+    zero meeting the estimator's integrator) inside the unit circle, on model and system alike."""
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.zeros((1, 1))
+    paper = build_controller("smc_de", cf, surf, Phi, Ts=model.Ts)
+    same = build_controller("smc_de", cf, surf, Phi, Ts=model.Ts, leak=1.0)
+    assert np.array_equal(paper.Ak, same.Ak) and np.array_equal(paper.Dk, same.Dk)
+    for P in (model, system):
+        lam = np.abs(np.linalg.eigvals(closed_loop_matrix(P.A, P.B, P.C, paper)))
+        assert np.min(np.abs(lam - 1.0)) < 1e-9
+        leaky = build_controller("smc_de", cf, surf, Phi, Ts=model.Ts, leak=0.98)
+        lam2 = np.abs(np.linalg.eigvals(closed_loop_matrix(P.A, P.B, P.C, leaky)))
+        assert np.max(lam2) < 1.0 - 1e-6
+    with pytest.raises(DesignError, match="leak"):
+        build_controller("smc_de", cf, surf, Phi, Ts=model.Ts, leak=1.5)

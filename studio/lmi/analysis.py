@@ -62,6 +62,8 @@ __all__ = [
     "RateResult",
     "MarginResult",
     "lmi_blocks",
+    "structured_blocks",
+    "node_entry_bounds",
     "recheck",
     "lyapunov_lmi",
     "best_rate",
@@ -208,9 +210,13 @@ class LMIResult:
     G : (n, n) array or None
         PDLF slack.
     slack : (N,) array or None
-        NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂`` (QS: ``‖P‖₂``) per node; all must be ``>= CHECK_TOL``.
+        NumPy re-check per node: unstructured ``λ_min(M_i) - δ_i ‖G‖₂`` (QS: ``‖P‖₂``); structured the
+        smallest eigenvalue of the multiplier LMI (and ``-inf`` where the side condition fails); all must be
+        ``>= CHECK_TOL``.
     reason : str
         Why it is not feasible (empty if it is).
+    ell, lam : (N, nu), (N, nv) arrays or None
+        Row and column multipliers of the structured remainder (module docstring).
     """
 
     method: str
@@ -222,6 +228,8 @@ class LMIResult:
     G: np.ndarray | None = None
     slack: np.ndarray | None = None
     reason: str = ""
+    ell: np.ndarray | None = None
+    lam: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -279,12 +287,46 @@ def lmi_blocks(method: str, matrices, rate: float, P: Sequence[np.ndarray], G=No
     return out
 
 
-def recheck(method: str, mset: MatrixSet, rate: float, P, G=None) -> np.ndarray:
-    """NumPy re-check: per node ``λ_min(M_i) - δ_i · ‖G‖₂`` (QS: ``‖P‖₂``); a proof needs all ``>= CHECK_TOL``."""
+def structured_blocks(method: str, A, rate: float, P, G, U, V, D, ell, lam):
+    """``(big, side)`` of the structured-remainder LMIs of one node (module docstring), in NumPy.
+
+    ``P`` is the node's Lyapunov matrix (QS: the common one), ``D`` the node's entry bounds (nu, nv).
+    """
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    nu, nv = np.shape(D)
+    if method == "pdlf":
+        M = np.block([[rate * P, A @ G], [G.T @ A.T, rate * (G + G.T - P)]])
+        Ub = np.vstack([U, np.zeros((n, nu))])
+        Vb = np.hstack([np.zeros((nv, n)), V @ G])
+        big = np.block([[M - (Ub * ell[None, :]) @ Ub.T, Vb.T], [Vb, np.diag(lam)]])
+        side = np.diag(ell) - (D * lam[None, :]) @ D.T
+    elif method == "qs":
+        M = np.block([[rate * P, A.T @ P], [P @ A, rate * P]])
+        Ub = np.vstack([np.zeros((n, nu)), P @ U])
+        Vb = np.hstack([V, np.zeros((nv, n))])
+        big = np.block([[M - (Vb.T * lam[None, :]) @ Vb, Ub], [Ub.T, np.diag(ell)]])
+        side = np.diag(lam) - (D.T * ell[None, :]) @ D
+    else:
+        raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+    return 0.5 * (big + big.T), 0.5 * (side + side.T)
+
+
+def recheck(method: str, mset: MatrixSet, rate: float, P, G=None, ell=None, lam=None) -> np.ndarray:
+    """NumPy re-check per node; a proof needs all values ``>= CHECK_TOL`` (see :class:`LMIResult`.slack)."""
+    if mset.structured:
+        D = mset.node_entries
+        out = np.empty(mset.size)
+        for i, A in enumerate(mset.matrices):
+            Pi = P[0] if method == "qs" else P[i]
+            big, side = structured_blocks(method, A, rate, Pi, G, mset.U, mset.V, D[i], ell[i], lam[i])
+            lo = float(np.linalg.eigvalsh(big)[0])
+            out[i] = lo if float(np.linalg.eigvalsh(side)[0]) >= 0.0 else -np.inf
+        return out
     norm = float(np.linalg.norm(P[0] if method == "qs" else G, 2))
     blocks = lmi_blocks(method, mset.matrices, rate, P, G)
-    lam = np.array([np.linalg.eigvalsh(M)[0] for M in blocks])
-    return lam - mset.node_delta * norm
+    lam_ = np.array([np.linalg.eigvalsh(M)[0] for M in blocks])
+    return lam_ - mset.node_delta * norm
 
 
 class _Compiled:
@@ -292,10 +334,12 @@ class _Compiled:
 
     def __init__(self, method: str, N: int, n: int):
         self.method = method
+        self.structured = False
         self.rate = cp.Parameter(nonneg=True, name="rate")
         self.A = [cp.Parameter((n, n), name=f"A{i}") for i in range(N)]
         self.delta = [cp.Parameter(nonneg=True, name=f"delta{i}") for i in range(N)]
         self.t = cp.Variable(name="t")
+        self.ell = self.lam = None
         I2 = np.eye(2 * n)
         cons = [self.t <= 1.0]
         if method == "qs":
@@ -329,20 +373,136 @@ class _Compiled:
         return solve(self.problem)
 
 
+class _CompiledStructured:
+    """The structured-remainder LMIs for N nodes (DPP: matrices, maps and bounds are parameters).
+
+    ``D diag(λ) Dᵀ = Σ_b λ_b d_b d_bᵀ`` and ``Ū diag(ℓ) Ūᵀ = Σ_a ℓ_a u_a u_aᵀ`` (QS transposed), so every
+    product is a parameter times a variable.
+    """
+
+    def __init__(self, method: str, N: int, n: int, nu: int, nv: int):
+        if method not in METHODS:
+            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+        self.method = method
+        self.structured = True
+        self.rate = cp.Parameter(nonneg=True, name="rate")
+        self.A = [cp.Parameter((n, n), name=f"A{i}") for i in range(N)]
+        # the side condition as Σ_b λ_b d_b d_bᵀ (PDLF) / Σ_a ℓ_a e_a e_aᵀ (QS), e_a the rows of D
+        kside = nv if method == "pdlf" else nu
+        self.Q = [[cp.Parameter((nu if method == "pdlf" else nv,) * 2, PSD=True, name=f"Q{i}_{b}")
+                   for b in range(kside)] for i in range(N)]
+        self.t = cp.Variable(name="t")
+        self.ell = cp.Variable((N, nu), nonneg=True, name="ell")
+        self.lam = cp.Variable((N, nv), nonneg=True, name="lam")
+        cons = [self.t <= 1.0]
+        if method == "pdlf":
+            self.O = [cp.Parameter((n, n), PSD=True, name=f"Ou{a}") for a in range(nu)]  # u_a u_aᵀ
+            self.V = cp.Parameter((nv, n), name="V")
+            self.P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
+            self.G = G = cp.Variable((n, n), name="G")
+            In = np.eye(n)
+            Gn = cp.bmat([[In, G], [G.T, In]])
+            cons.append(0.5 * (Gn + Gn.T) >> 0)
+            VG = self.V @ G
+            Ibig = np.eye(2 * n + nv)
+            Znn, Znv = np.zeros((n, n)), np.zeros((n, nv))
+            for i in range(N):
+                A, P = self.A[i], self.P[i]
+                UU = sum(self.ell[i, a] * self.O[a] for a in range(nu)) if nu else Znn
+                big = cp.bmat([
+                    [self.rate * P - UU, A @ G, Znv],
+                    [G.T @ A.T, self.rate * (G + G.T - P), VG.T],
+                    [Znv.T, VG, cp.diag(self.lam[i])],
+                ])
+                cons.append(0.5 * (big + big.T) >> self.t * Ibig)
+                side = cp.diag(self.ell[i]) - sum(self.lam[i, b] * self.Q[i][b] for b in range(nv))
+                cons.append(0.5 * (side + side.T) >> 0)
+        else:
+            self.O = [cp.Parameter((n, n), PSD=True, name=f"Ov{b}") for b in range(nv)]  # v_bᵀ v_b
+            self.U = cp.Parameter((n, nu), name="U")
+            self.P = [cp.Variable((n, n), symmetric=True, name="P")]
+            self.G = None
+            P = self.P[0]
+            cons.append(P << np.eye(n))
+            PU = P @ self.U
+            Ibig = np.eye(2 * n + nu)
+            Znn, Znu = np.zeros((n, n)), np.zeros((n, nu))
+            for i in range(N):
+                A = self.A[i]
+                VV = sum(self.lam[i, b] * self.O[b] for b in range(nv)) if nv else Znn
+                big = cp.bmat([
+                    [self.rate * P - VV, A.T @ P, Znu],
+                    [P @ A, self.rate * P, PU],
+                    [Znu.T, PU.T, cp.diag(self.ell[i])],
+                ])
+                cons.append(0.5 * (big + big.T) >> self.t * Ibig)
+                side = cp.diag(self.lam[i]) - sum(self.ell[i, a] * self.Q[i][a] for a in range(nu))
+                cons.append(0.5 * (side + side.T) >> 0)
+        self.problem = cp.Problem(cp.Maximize(self.t), cons)
+
+    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+        self.rate.value = float(rate)
+        for par, A in zip(self.A, mset.matrices):
+            par.value = np.array(A)
+        for pars, D in zip(self.Q, mset.node_entries):
+            cols = D.T if self.method == "pdlf" else D  # PDLF: columns d_b of D; QS: rows e_a of D
+            for par, d in zip(pars, cols):
+                par.value = np.outer(d, d)
+        U, V = np.asarray(mset.U), np.asarray(mset.V)
+        if self.method == "pdlf":
+            for a, par in enumerate(self.O):
+                par.value = np.outer(U[:, a], U[:, a])
+            self.V.value = V
+        else:
+            for b, par in enumerate(self.O):
+                par.value = np.outer(V[b], V[b])
+            self.U.value = U
+        return solve(self.problem)
+
+
 _CACHE: dict = {}
 
 
-def _compiled(method: str, N: int, n: int) -> _Compiled:
-    key = (method, N, n)
+def _compiled(method: str, mset: MatrixSet):
+    if mset.structured:
+        key = ("structured", method, mset.size, mset.n, mset.U.shape[1], mset.V.shape[0])
+    else:
+        key = (method, mset.size, mset.n)
     if key not in _CACHE:
         if len(_CACHE) > 16:
             _CACHE.clear()
-        _CACHE[key] = _Compiled(method, N, n)
+        _CACHE[key] = (_CompiledStructured(method, *key[2:]) if mset.structured
+                       else _Compiled(method, mset.size, mset.n))
     return _CACHE[key]
 
 
 def _as_set(mset) -> MatrixSet:
     return mset if isinstance(mset, MatrixSet) else MatrixSet(matrices=np.asarray(mset, dtype=float))
+
+
+def _repair_side(method, mset, ell, lam):
+    """Raise the multipliers on the 'free' side just enough that the side condition holds exactly.
+
+    The solver meets ``diag(ℓ) ⪰ D diag(λ) Dᵀ`` (PDLF) only to its tolerance; adding ``s ≥ -λ_min`` to ℓ
+    makes it hold in floating point and costs the main LMI at most ``s ‖Ū‖²`` (checked afterwards).
+    """
+    D = mset.node_entries
+    ell, lam = np.maximum(ell, 0.0), np.maximum(lam, 0.0)
+    for i in range(mset.size):
+        for _ in range(3):
+            if method == "pdlf":
+                side = np.diag(ell[i]) - (D[i] * lam[i][None, :]) @ D[i].T
+            else:
+                side = np.diag(lam[i]) - (D[i].T * ell[i][None, :]) @ D[i]
+            lo = float(np.linalg.eigvalsh(0.5 * (side + side.T))[0])
+            if lo >= 0.0:
+                break
+            bump = -lo * (1 + 1e-6) + 1e-14 * max(1.0, float(np.abs(side).max()))
+            if method == "pdlf":
+                ell[i] = ell[i] + bump
+            else:
+                lam[i] = lam[i] + bump
+    return ell, lam
 
 
 def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEFAULT_MARGIN) -> LMIResult:
@@ -351,6 +511,7 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
     Parameters
     ----------
     mset : MatrixSet or sequence of (n, n) arrays
+        With a structured remainder (``entries``, ``U``, ``V``) the multiplier LMIs are used.
     rate : float
         ρ > 0.
     method : ``'qs'`` or ``'pdlf'``
@@ -367,23 +528,28 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
         raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
     if not rate > 0:
         raise ValueError(f"rate must be positive, got {rate!r}")
-    comp = _compiled(method, mset.size, mset.n)
+    comp = _compiled(method, mset)
     rec = comp.run(mset, rate)
     if not rec.accepted or comp.t.value is None:
         return LMIResult(method, float(rate), False, rec, reason=f"solver status {rec.status!r} is not a proof")
     t = float(comp.t.value)
     P = tuple(_ro(0.5 * (p.value + p.value.T)) for p in comp.P)
     G = None if comp.G is None else _ro(comp.G.value)
-    slack = _ro(recheck(method, mset, rate, P, G))
+    ell = lam = None
+    if comp.structured:
+        ell, lam = _repair_side(method, mset, np.array(comp.ell.value), np.array(comp.lam.value))
+        ell, lam = _ro(ell), _ro(lam)
+    slack = _ro(recheck(method, mset, rate, P, G, ell, lam))
     if t < margin:
-        return LMIResult(method, float(rate), False, rec, t, P, G, slack, reason=f"margin t = {t:.3g} < {margin:g}")
+        return LMIResult(method, float(rate), False, rec, t, P, G, slack, reason=f"margin t = {t:.3g} < {margin:g}",
+                         ell=ell, lam=lam)
     if slack.min() < CHECK_TOL:
         i = int(np.argmin(slack))
         return LMIResult(
             method, float(rate), False, rec, t, P, G, slack,
-            reason=f"NumPy re-check failed at node {i}: λ_min - δ‖·‖ = {slack[i]:.3g} < {CHECK_TOL:g}",
+            reason=f"NumPy re-check failed at node {i}: slack = {slack[i]:.3g} < {CHECK_TOL:g}", ell=ell, lam=lam,
         )
-    return LMIResult(method, float(rate), True, rec, t, P, G, slack)
+    return LMIResult(method, float(rate), True, rec, t, P, G, slack, ell=ell, lam=lam)
 
 
 def best_rate(
