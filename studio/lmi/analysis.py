@@ -217,6 +217,7 @@ class LMIResult:
         Why it is not feasible (empty if it is).
     ell, lam : (N, nu), (N, nv) arrays or None
         Row and column multipliers of the structured remainder (module docstring).
+    solved_rate : float or None
     """
 
     method: str
@@ -230,6 +231,8 @@ class LMIResult:
     reason: str = ""
     ell: np.ndarray | None = None
     lam: np.ndarray | None = None
+    solved_rate: float | None = None
+    """The rate the solver was run at, if the variables were re-verified (NumPy) at a lower ``rate``."""
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ certified stable). Everything needed to re-check the result without a solver goe
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import time
 from typing import Mapping
@@ -89,16 +90,12 @@ def proof_record(cover, res: LMIResult, *, gamma: float, claim: str) -> dict:
         "G": None if res.G is None else res.G.tolist(),
         "multipliers": {"ell": np.asarray(res.ell).tolist(), "lam": np.asarray(res.lam).tolist()},
         "solver": {**res.record.to_dict(), "t": res.t, "min_slack": float(np.min(res.slack)),
-                   "solved_rate": float(getattr(res, "solved_rate", res.rate))},
+                   "solved_rate": float(res.solved_rate if res.solved_rate is not None else res.rate)},
         "argument": ARGUMENT,
     }
 
 
 # ------------------------------------------------------------------------------------------ rate search
-
-
-class _Proof(LMIResult):
-    """An :class:`LMIResult` re-verified (NumPy only) at a rate below the one it was solved at."""
 
 
 def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
@@ -125,9 +122,8 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
     if hi >= res.rate:
         return res
     slack = recheck(res.method, mset, hi, res.P, res.G, res.ell, res.lam)
-    out = _Proof(res.method, float(hi), True, res.record, res.t, res.P, res.G, slack, "", res.ell, res.lam)
-    object.__setattr__(out, "solved_rate", float(getattr(res, "solved_rate", res.rate)))
-    return out
+    return dataclasses.replace(res, rate=float(hi), slack=slack,
+                               solved_rate=float(res.solved_rate if res.solved_rate is not None else res.rate))
 
 
 def best_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
