@@ -2,9 +2,12 @@
 
 A certificate (JSON) states, per controller, what is proven over the problem's parameter box
 (``strict``, ``rate``, ``gamma``, ``argument``, ``unit_circle_mode``) and carries one *proof* record per
-claim: the φ-lift of the plant and its box, the grid and cells, the remainder radius per cell, the
-coordinate transform (scaling, deflation basis), the closed-loop and certificate matrices at the nodes,
-the Lyapunov matrices ``P`` (and slack ``G``), and the solver's evidence (status, timings, versions).
+claim: the φ-lift of the plant and its box, the grid and cells, the entrywise remainder bound per cell,
+the coordinate transform (scaling, deflation basis, Lyapunov coordinates), the closed-loop and certificate
+matrices at the nodes, the Lyapunov matrices ``P`` (and slack ``G``), the row/column multipliers of the
+remainder, and the solver's evidence (status, timings, versions). With ``studio certify --synthesize``
+each controller entry also carries ``designs`` (hand-picked, pole placement, synthesised), each an entry
+of the same form with its own proofs.
 
 :func:`check` trusts none of it. It imports NumPy/SciPy only (never cvxpy; the optional re-derivation
 from the problem file uses CasADi through :mod:`studio.plant`, still no solver) and:
@@ -13,10 +16,12 @@ from the problem file uses CasADi through :mod:`studio.plant`, still no solver) 
    (``[[A + B Dk C, B Ck], [Bk C, Ak]]``, ZOH by ``scipy.linalg.expm``), and, with ``rebuild``, also
    through ``studio.loop.closed_loop_matrix`` from the problem file, whose lift must match;
 2. recomputes the grid, the certificate matrices, the deflation (exact invariance argument) and the
-   remainder radius of every cell, which may not exceed the stored one;
-3. re-checks every LMI at the stated rate: ``λ_min(M_i) - δ_i ‖G‖₂ >= tol`` (QS: ``‖P‖₂``), with
-   ``M_i`` of :mod:`studio.lmi.analysis` (methods.md §2.1, §2.2);
-4. checks that the headline numbers are backed by a proof, and the content digest.
+   entrywise remainder bound of every cell, which may not exceed the stored one;
+3. re-checks every LMI at the stated rate with the stored Lyapunov matrices and multipliers: the
+   multiplier LMI ``λ_min >= tol`` and the side condition ``λ_min >= 0`` of :mod:`studio.lmi.analysis`
+   (methods.md §2.1, §2.2, structured remainder) at every node;
+4. checks that the headline numbers are backed by a proof (also for every compared design of
+   ``studio certify --synthesize``), and the content digest.
 
 It returns the failing node (its φ point), the LMI and its eigenvalue when something does not hold.
 """
@@ -25,7 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -36,7 +41,7 @@ from .errors import CertificateError
 
 __all__ = ["FORMAT", "Certificate", "CheckResult", "Failure", "digest", "issue", "load", "check", "CHECK_TOL"]
 
-FORMAT = "studio-certificate/1"
+FORMAT = "studio-certificate/2"
 CHECK_TOL = 1e-9
 """Required positive slack of every LMI: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL``."""
 MATRIX_RTOL = 1e-9
@@ -173,18 +178,31 @@ def _loop(A, B, C, Ak, Bk, Ck, Dk):
     return np.block([[A + B @ Dk @ C, B @ Ck], [Bk @ C, Ak]])
 
 
-def _lmi_slack(method, A, rate, P, G, delta):
-    """``(λ_min(M), λ_min(M) - δ‖·‖)`` of one node's LMI (methods.md §2.1 QS / §2.2 PDLF, Schur form)."""
-    if method == "qs":
-        M = np.block([[rate * P, A.T @ P], [P @ A, rate * P]])
-        norm = np.linalg.norm(P, 2)
-    elif method == "pdlf":
+def _structured_slack(method, A, rate, P, G, U, V, D, ell, lam):
+    """``(λ_min(big), λ_min(side))`` of one node's multiplier LMIs (structured remainder, methods.md §2.1-2.2).
+
+    PDLF: ``[[M - Ū diag(ℓ) Ūᵀ, V̄ᵀ], [V̄, diag(λ)]]`` with ``M = [[ρP, AG], [GᵀAᵀ, ρ(G+Gᵀ-P)]]``,
+    ``Ū = [U; 0]``, ``V̄ = [0, V G]`` and ``diag(ℓ) - D diag(λ) Dᵀ``; QS: ``[[M - V̄ᵀ diag(λ) V̄, Ū], [Ūᵀ,
+    diag(ℓ)]]`` with ``M = [[ρP, AᵀP], [PA, ρP]]``, ``Ū = [0; P U]``, ``V̄ = [V, 0]`` and
+    ``diag(λ) - Dᵀ diag(ℓ) D``. Written out here, independently of the solver side.
+    """
+    n = A.shape[0]
+    nu, nv = D.shape
+    if method == "pdlf":
         M = np.block([[rate * P, A @ G], [G.T @ A.T, rate * (G + G.T - P)]])
-        norm = np.linalg.norm(G, 2)
+        Ub = np.vstack([U, np.zeros((n, nu))])
+        Vb = np.hstack([np.zeros((nv, n)), V @ G])
+        big = np.block([[M - Ub @ np.diag(ell) @ Ub.T, Vb.T], [Vb, np.diag(lam)]])
+        side = np.diag(ell) - D @ np.diag(lam) @ D.T
+    elif method == "qs":
+        M = np.block([[rate * P, A.T @ P], [P @ A, rate * P]])
+        Ub = np.vstack([np.zeros((n, nu)), P @ U])
+        Vb = np.hstack([V, np.zeros((nv, n))])
+        big = np.block([[M - Vb.T @ np.diag(lam) @ Vb, Ub], [Ub.T, np.diag(ell)]])
+        side = np.diag(lam) - D.T @ np.diag(ell) @ D
     else:
         raise CertificateError(f"unknown LMI method {method!r} in the certificate (expected 'qs' or 'pdlf')")
-    lam = float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
-    return lam, lam - delta * norm
+    return float(np.linalg.eigvalsh(0.5 * (big + big.T))[0]), float(np.linalg.eigvalsh(0.5 * (side + side.T))[0])
 
 
 # -------------------------------------------------------------------------------------------- check
@@ -263,40 +281,55 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
     if not _close(mats, _arr(pr["matrices"], "matrices")):
         fail("the certificate matrices are not R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹ of the rebuilt closed loop")
         return
-    # 4. remainder radius
+    # 4. entrywise remainder bound
     K = {"Ak": Ak, "Bk": Bk, "Ck": Ckc, "Dk": Dk}
-    mid, h = 0.5 * (clo + chi), chi - clo
-    delta_re, _ = cv._delta(lift, mid, h, cv._center_data(lift, mid, K), T[:n], T[n:], K)
-    delta_re = delta_re * float(np.linalg.cond(R, 2))
-    delta = _arr(pr["delta"], "delta", 1)
-    if delta.shape != (len(cells),) or (delta < delta_re * (1 - 1e-9)).any():
-        c = int(np.argmax(delta_re - (delta if delta.shape == delta_re.shape else 0)))
-        fail(f"the stored remainder radius of cell {c} is smaller than the bound recomputed ({delta_re[c]:.3g})")
+    if pr.get("remainder", {}).get("kind") != "entrywise":
+        fail("the proof has no entrywise remainder bound (format studio-certificate/2)")
         return
-    done.append(f"{kind}/{i}: remainder radius recomputed for all {len(cells)} cells (max {delta.max():.3g})")
-    # 5. LMIs
+    ent_re, _ = cv.entry_bounds(lift, clo, chi, K)
+    ent = _arr(pr["remainder"]["entries"], "remainder.entries")
+    if ent.shape != ent_re.shape or (ent < ent_re * (1 - 1e-9)).any():
+        if ent.shape != ent_re.shape:
+            fail(f"the stored remainder bounds have shape {ent.shape}, expected {ent_re.shape}")
+        else:
+            c, a_, b_ = np.unravel_index(int(np.argmax(ent_re - ent)), ent.shape)
+            fail(f"the stored remainder bound of cell {c}, entry ({a_}, {b_}) is smaller than the bound "
+                 f"recomputed ({ent_re[c, a_, b_]:.3g})")
+        return
+    done.append(f"{kind}/{i}: entrywise remainder bound recomputed for all {len(cells)} cells (max {ent.max():.3g})")
+    # 5. LMIs with the multipliers
     method, rate = pr["method"], float(pr["rate"])
     P = [_arr(x, "P", 2) for x in pr["P"]]
     G = None if pr.get("G") is None else _arr(pr["G"], "G", 2)
+    ell = _arr(pr["multipliers"]["ell"], "multipliers.ell", 2)
+    lam = _arr(pr["multipliers"]["lam"], "multipliers.lam", 2)
     if any(not _close(Pi, Pi.T, 1e-12) for Pi in P):
         fail("a Lyapunov matrix P is not symmetric")
         return
     if (method == "qs" and len(P) != 1) or (method == "pdlf" and (len(P) != len(nodes) or G is None)):
         fail("the Lyapunov data do not match the method and the number of nodes")
         return
-    node_delta = np.zeros(len(nodes))
+    if ell.shape != (len(nodes), n) or lam.shape != (len(nodes), n + nc) or (ell < 0).any() or (lam < 0).any():
+        fail("the multipliers are not non-negative arrays of shape (nodes, n) and (nodes, n + nc)")
+        return
+    U, Vr = cv.remainder_maps(n, T, V, R)
+    Dn = np.zeros((len(nodes), n, n + nc))
     for c, cell in enumerate(cells):
-        node_delta[list(cell)] = np.maximum(node_delta[list(cell)], delta[c])
+        Dn[list(cell)] = np.maximum(Dn[list(cell)], ent[c][None])
     worst = np.inf
     for a in range(len(nodes)):
         Pi = P[0] if method == "qs" else P[a]
-        lam, slack = _lmi_slack(method, mats[a], rate, Pi, G, node_delta[a])
-        worst = min(worst, slack)
-        if slack < CHECK_TOL:
-            fail(f"LMI ({method}) at rate {rate:.8g} does not hold: lambda_min - delta*norm = {slack:.3g}",
-                 node=a, point=nodes[a].tolist(), eigenvalue=lam)
+        lo, side = _structured_slack(method, mats[a], rate, Pi, G, U, Vr, Dn[a], ell[a], lam[a])
+        worst = min(worst, lo)
+        if side < 0.0:
+            fail(f"the multiplier side condition ({method}) does not hold: lambda_min = {side:.3g}",
+                 node=a, point=nodes[a].tolist(), eigenvalue=side)
             return
-    done.append(f"{kind}/{i}: {len(nodes)} {method} LMIs hold at rate {rate:.8g} (min slack {worst:.3g})")
+        if lo < CHECK_TOL:
+            fail(f"LMI ({method}) at rate {rate:.8g} does not hold: lambda_min = {lo:.3g}",
+                 node=a, point=nodes[a].tolist(), eigenvalue=lo)
+            return
+    done.append(f"{kind}/{i}: {len(nodes)} {method} multiplier LMIs hold at rate {rate:.8g} (min {worst:.3g})")
     if pr["solver"].get("status") != "optimal":
         fail(f"the solver status {pr['solver'].get('status')!r} was recorded as a proof (only 'optimal' counts)")
     # 6. lift against the problem file
@@ -310,28 +343,59 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
         done.append(f"{kind}/{i}: lift re-derived from the problem file (exact identity) and its phi-box contains the box")
 
 
-def _rebuild_context(cert, kind):
+def _rebuild_context(cert, kind, ctrl, cache):
     from .lmi.cover import Box
     from .loop import closed_loop_matrix
     from .pipeline import symbolic_plant
     from .problem import load_problem
     from .smc import Controller
 
-    problem = load_problem(cert["problem_file"])
-    if cert.get("problem_hash") and problem.file_hash != cert["problem_hash"]:
-        raise CertificateError(
-            f"the problem file {cert['problem_file']} changed since the certificate was issued (hash differs); "
-            f"re-run `studio certify` or check with --no-rebuild"
-        )
-    ctrl = cert["controllers"][kind]["controller"]
+    if "plant" not in cache:
+        problem = load_problem(cert["problem_file"])
+        if cert.get("problem_hash") and problem.file_hash != cert["problem_hash"]:
+            raise CertificateError(
+                f"the problem file {cert['problem_file']} changed since the certificate was issued (hash differs); "
+                f"re-run `studio certify` or check with --no-rebuild"
+            )
+        cache["plant"] = symbolic_plant(problem)
     m, p = len(ctrl["Dk"]), len(ctrl["Dk"][0])
     nc = len(ctrl["Ak"])
     K = Controller(kind=kind, Ak=np.asarray(ctrl["Ak"], float).reshape(nc, nc),
                    Bk=np.asarray(ctrl["Bk"], float).reshape(nc, p), Ck=np.asarray(ctrl["Ck"], float).reshape(m, nc),
                    Dk=np.asarray(ctrl["Dk"], float), Ts=float(cert["ts"]), S=np.asarray(ctrl["S"], float),
                    Phi=np.asarray(ctrl["Phi"], float))
-    return {"plant": symbolic_plant(problem), "box": Box.from_dict(cert["box"]), "closed_loop": closed_loop_matrix,
+    return {"plant": cache["plant"], "box": Box.from_dict(cert["box"]), "closed_loop": closed_loop_matrix,
             "controller": K}
+
+
+def _check_entry(cert, label, kind, entry, fails, done, rebuild, cache):
+    try:
+        ctx = _rebuild_context(cert, kind, entry["controller"], cache) if rebuild else None
+        proofs = entry.get("proofs", [])
+        for i, pr in enumerate(proofs):
+            _check_proof(label, i, pr, entry["controller"], fails, done, ctx)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        fails.append(Failure(label, None, f"malformed certificate entry ({type(exc).__name__}: {exc})"))
+        return
+    # headline claims must be backed by a proof
+    rates = {round(float(p["rate"]), 12) for p in proofs if float(p["gamma"]) == 1.0}
+    gammas = {round(float(p["gamma"]), 12) for p in proofs if float(p["rate"]) <= 1.0}
+    deflated = any(np.size(p["transform"]["deflated"]) for p in proofs)
+    for key in ("rate", "complement_rate"):
+        val = entry.get(key)
+        if val is not None and round(float(val), 12) not in rates:
+            fails.append(Failure(label, None, f"the stated {key} {val} is not the rate of any proof on the box"))
+    if entry.get("rate") is not None and deflated:
+        fails.append(Failure(label, None, "a full-state rate is stated although a unit-circle mode was deflated"))
+    if entry.get("rate") is not None and float(entry["rate"]) >= 1.0:
+        fails.append(Failure(label, None, "a rate >= 1 is not a strict margin"))
+    if entry.get("strict") and (entry.get("rate") is None or deflated):
+        fails.append(Failure(label, None, "'strict' is true but no full-state rate < 1 is proven"))
+    g = entry.get("gamma")
+    if g is not None and float(g) != 1.0 and round(float(g), 12) not in gammas:
+        fails.append(Failure(label, None, f"the stated gamma {g} is not the gamma of any proof"))
+    if g is not None and float(g) == 1.0 and not (rates or gammas):
+        fails.append(Failure(label, None, "gamma = 1 is stated without a proof on the box"))
 
 
 def check(cert, *, rebuild: bool | None = None) -> CheckResult:
@@ -360,32 +424,10 @@ def check(cert, *, rebuild: bool | None = None) -> CheckResult:
     pf = cert.get("problem_file")
     if rebuild is None:
         rebuild = bool(pf) and Path(pf).exists()
+    cache: dict = {}
     for kind, entry in cert.get("controllers", {}).items():
-        try:
-            ctx = _rebuild_context(cert, kind) if rebuild else None
-            proofs = entry.get("proofs", [])
-            for i, pr in enumerate(proofs):
-                _check_proof(kind, i, pr, entry["controller"], fails, done, ctx)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            fails.append(Failure(kind, None, f"malformed certificate entry ({type(exc).__name__}: {exc})"))
-            continue
-        # headline claims must be backed by a proof
-        rates = {round(float(p["rate"]), 12) for p in proofs if float(p["gamma"]) == 1.0}
-        gammas = {round(float(p["gamma"]), 12) for p in proofs if float(p["rate"]) <= 1.0}
-        deflated = any(np.size(p["transform"]["deflated"]) for p in proofs)
-        for key in ("rate", "complement_rate"):
-            val = entry.get(key)
-            if val is not None and round(float(val), 12) not in rates:
-                fails.append(Failure(kind, None, f"the stated {key} {val} is not the rate of any proof on the box"))
-        if entry.get("rate") is not None and deflated:
-            fails.append(Failure(kind, None, "a full-state rate is stated although a unit-circle mode was deflated"))
-        if entry.get("rate") is not None and float(entry["rate"]) >= 1.0:
-            fails.append(Failure(kind, None, "a rate >= 1 is not a strict margin"))
-        if entry.get("strict") and (entry.get("rate") is None or deflated):
-            fails.append(Failure(kind, None, "'strict' is true but no full-state rate < 1 is proven"))
-        g = entry.get("gamma")
-        if g is not None and float(g) != 1.0 and round(float(g), 12) not in gammas:
-            fails.append(Failure(kind, None, f"the stated gamma {g} is not the gamma of any proof"))
-        if g is not None and float(g) == 1.0 and not (rates or gammas):
-            fails.append(Failure(kind, None, "gamma = 1 is stated without a proof on the box"))
+        _check_entry(cert, kind, kind, entry, fails, done, rebuild, cache)
+        for name, d in (entry.get("designs") or {}).items():
+            if isinstance(d, Mapping) and "controller" in d:
+                _check_entry(cert, f"{kind}/{name}", kind, d, fails, done, rebuild, cache)
     return CheckResult(valid=not fails, failures=tuple(fails), checked=tuple(done), rebuilt=bool(rebuild))

@@ -79,15 +79,28 @@ def _cmd_certify(args) -> int:
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma)
+    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
+                           synthesize=args.synthesize)
     out = Path(args.out) if args.out else Path("out") / problem.name
     path = Certificate(cert).to_json(out / "certificate.json")
-    for kind, e in cert["controllers"].items():
-        rate = "-" if e["rate"] is None else f"{e['rate']:.6f}"
+
+    def fmt(e):
+        rate = "-" if e.get("rate") is None else f"{e['rate']:.6f}"
         crate = "" if e.get("complement_rate") is None else f" (complement of z=1: {e['complement_rate']:.6f})"
-        gamma = "-" if e["gamma"] is None else f"{e['gamma']:.4g}"
-        print(f"{kind:8s} strict={str(e['strict']):5s} rate={rate}{crate} gamma={gamma}")
-    print(f"\nwrote {path}")
+        capped = ">=" if (e.get("gamma_search") or {}).get("capped") else ""
+        gamma = "-" if e.get("gamma") is None else f"{capped}{e['gamma']:.4g}"
+        return f"strict={str(e.get('strict')):5s} rate={rate}{crate} gamma={gamma}"
+
+    for kind, e in cert["controllers"].items():
+        print(f"{kind:8s} {fmt(e)}")
+        for name, d in (e.get("designs") or {}).items():
+            if isinstance(d, dict) and "controller" in d:
+                c = d["controller"]
+                L = "" if c.get("L") is None else f" L={[round(x[0], 4) for x in c['L']]}"
+                print(f"    {name:15s} {fmt(d)}  S={[round(x, 5) for x in c['S'][0]]} Phi={c['Phi'][0][0]:g}{L}")
+            elif isinstance(d, dict) and "note" in d:
+                print(f"    {name:15s} {d['note']}")
+    print(f"\nwrote {path} ({cert['timing']['total']:.1f} s)")
     return EXIT_OK
 
 
@@ -98,6 +111,9 @@ def _add_certify(sub):
     p.add_argument("--kinds", nargs="+", choices=["smc", "smc_de", "smc_seo"], help="controllers (default all)")
     p.add_argument("--method", choices=["pdlf", "qs"], default="pdlf", help="Lyapunov certificate (default pdlf)")
     p.add_argument("--no-gamma", action="store_true", help="skip the parameter-margin search")
+    p.add_argument("--synthesize", action="store_true",
+                   help="also synthesise S, Phi, L by LMIs and certify the hand-picked, pole-placement and "
+                        "synthesised designs side by side (slower)")
     p.set_defaults(func=_cmd_certify)
 
 

@@ -1,8 +1,7 @@
-"""The certificate file and its solver-free checker (studio.certificate, studio check)."""
+"""The certificate file and its solver-free checker (studio.certificate, studio certify / check)."""
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
 import sys
@@ -26,6 +25,16 @@ def cert_path(tmp_path_factory):
     return Certificate(cert).to_json(tmp_path_factory.mktemp("cert") / "certificate.json")
 
 
+@pytest.fixture(scope="module")
+def synth_path(tmp_path_factory):
+    """`studio certify --synthesize` through the command line (direct law only, to stay fast)."""
+    from studio.cli import main
+
+    out = tmp_path_factory.mktemp("synth")
+    assert main(["certify", str(PROBLEM), "--out", str(out), "--kinds", "smc", "--synthesize"]) == 0
+    return out / "certificate.json"
+
+
 def test_certificate_schema_and_honesty(cert_path):
     data = load(cert_path)
     assert data["problem"] == "quarter_car_paper"
@@ -35,11 +44,15 @@ def test_certificate_schema_and_honesty(cert_path):
         assert isinstance(e["strict"], bool)
         for p in e["proofs"]:
             assert p["solver"]["status"] == "optimal"
-            assert p["P"] and p["matrices"] and p["delta"]
+            assert p["P"] and p["matrices"] and p["remainder"]["entries"] and p["multipliers"]["ell"]
+    smc = data["controllers"]["smc"]
+    assert smc["strict"] and 0 < smc["rate"] < 1 and smc["gamma"] >= 1  # the whole box, strictly
     de = data["controllers"]["smc_de"]
     # z = 1 meets the estimator's integrator: no strict margin, and the certificate says so
     assert de["strict"] is False and de["rate"] is None
     assert "z = 1" in de["unit_circle_mode"] and "Remedy" in de["unit_circle_mode"]
+    # Φ = 0: the φ-hull of the box has unstable (non-physical) corners; the reason names them, with numbers
+    assert "phi" in de["why_no_rate"] and de["gamma"] is not None and de["gamma"] < 1
     assert data["versions"]["cvxpy"] and data["versions"]["clarabel"]
 
 
@@ -50,14 +63,14 @@ def test_valid_certificate_checks(cert_path, rebuild):
     assert res.rebuilt is rebuild and res.checked
 
 
-def _tampered(cert_path, edit, *, restamp):
-    data = json.loads(Path(cert_path).read_text())
+def _tampered(path, edit, *, restamp):
+    data = json.loads(Path(path).read_text())
     edit(data)
     return issue(data) if restamp else data
 
 
-def _first_proof(data):
-    return data["controllers"]["smc"]["proofs"][0]
+def _first_proof(data, kind="smc"):
+    return data["controllers"][kind]["proofs"][0]
 
 
 @pytest.mark.parametrize("restamp", [False, True])
@@ -73,15 +86,26 @@ def test_edited_lyapunov_entry_fails_with_point_and_eigenvalue(cert_path, restam
 
 def test_edited_rate_fails(cert_path):
     def edit(d):
-        _first_proof(d)["rate"] = 0.99  # claims more than proven (the proof is at rate 1)
+        p = _first_proof(d)
+        p["rate"] = p["rate"] - 1e-3  # claims more than proven
+        d["controllers"]["smc"]["rate"] = p["rate"]
 
     res = check(_tampered(cert_path, edit, restamp=True), rebuild=False)
     assert not res.valid and any("LMI" in f.what for f in res.failures)
 
 
+def test_edited_multiplier_fails(cert_path):
+    def edit(d):
+        ell = _first_proof(d)["multipliers"]["ell"]
+        ell[0] = [0.0 for _ in ell[0]]
+
+    res = check(_tampered(cert_path, edit, restamp=True), rebuild=False)
+    assert not res.valid and any("side condition" in f.what or "LMI" in f.what for f in res.failures)
+
+
 def test_unbacked_headline_numbers_fail(cert_path):
     def edit(d):
-        d["controllers"]["smc"]["gamma"] = 0.9
+        d["controllers"]["smc"]["gamma"] = 3.0
         d["controllers"]["smc_de"]["rate"] = 0.97
         d["controllers"]["smc_de"]["strict"] = True
 
@@ -90,12 +114,21 @@ def test_unbacked_headline_numbers_fail(cert_path):
     assert not res.valid and "gamma" in whats and "rate" in whats and "strict" in whats
 
 
-def test_smaller_remainder_radius_fails(cert_path):
+def test_smaller_remainder_bound_fails(cert_path):
     def edit(d):
-        _first_proof(d)["delta"] = [0.0 for _ in _first_proof(d)["delta"]]
+        p = _first_proof(d)
+        p["remainder"]["entries"] = [[[0.0 for _ in row] for row in cell] for cell in p["remainder"]["entries"]]
 
     res = check(_tampered(cert_path, edit, restamp=True), rebuild=False)
     assert not res.valid and any("remainder" in f.what for f in res.failures)
+
+
+def test_edited_closed_loop_matrix_fails(cert_path):
+    def edit(d):
+        _first_proof(d)["closed_loop"][0][0][0] += 1e-3
+
+    res = check(_tampered(cert_path, edit, restamp=True), rebuild=False)
+    assert not res.valid and any("closed-loop" in f.what for f in res.failures)
 
 
 def test_edit_without_restamp_is_evident(cert_path):
@@ -141,3 +174,52 @@ def test_cli_check_exit_codes(cert_path, tmp_path, capsys):
     bad.write_text(json.dumps(data))
     assert main(["check", str(bad), "--no-rebuild"]) == 1
     assert "eigenvalue" in capsys.readouterr().out
+
+
+def test_synthesize_writes_three_designs_side_by_side(synth_path):
+    data = load(synth_path)
+    designs = data["controllers"]["smc"]["designs"]
+    assert {"hand_picked", "pole_placement", "synthesised", "summary"} <= set(designs)
+    for name in ("hand_picked", "pole_placement", "synthesised"):
+        d = designs[name]
+        assert {"strict", "rate", "gamma", "controller", "proofs"} <= set(d)
+        assert {"S", "Phi", "L"} <= set(d["controller"])
+        assert designs["summary"][name]["S"] == d["controller"]["S"]
+    hand, syn = designs["hand_picked"], designs["synthesised"]
+    assert hand["controller"]["Phi"] == [[0.0]]
+    assert syn["strict"] and syn["rate"] < hand["rate"] < 1.0 and syn["gamma"] >= hand["gamma"]
+    assert syn["design"]["synthesis"]["lmi"] and all(r["status"] for r in syn["design"]["synthesis"]["lmi"])
+    res = check(synth_path, rebuild=True)
+    assert res.valid, res.summary()
+    assert any(c.startswith("smc/synthesised") for c in res.checked)
+    # second way: the synthesised loop, rebuilt from the certificate, on a dense grid of the physical box
+    import itertools
+
+    import numpy as np
+
+    from studio.discretize import zoh
+    from studio.lmi.cover import Box
+    from studio.loop import closed_loop_matrix
+    from studio.pipeline import symbolic_plant
+    from studio.problem import load_problem
+    from studio.smc import Controller
+
+    c = syn["controller"]
+    K = Controller(kind="smc", Ak=np.zeros((0, 0)), Bk=np.zeros((0, 2)), Ck=np.zeros((1, 0)),
+                   Dk=np.array(c["Dk"]), Ts=data["ts"], S=np.array(c["S"]), Phi=np.array(c["Phi"]))
+    sp, box = symbolic_plant(load_problem(PROBLEM)), Box.from_dict(data["box"])
+    worst = 0.0
+    for th in itertools.product(*[np.linspace(lo, hi, 5) for lo, hi in zip(box.lo, box.hi)]):
+        Ac, Bc, C = sp.matrices(box.params(th))
+        Ad, Bd = zoh(Ac, Bc, data["ts"])
+        worst = max(worst, max(abs(np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, K)))))
+    assert worst < syn["rate"]
+
+
+def test_tampered_compared_design_fails(synth_path):
+    def edit(d):
+        syn = d["controllers"]["smc"]["designs"]["synthesised"]
+        syn["rate"] = syn["rate"] - 0.01
+
+    res = check(_tampered(synth_path, edit, restamp=True), rebuild=False)
+    assert not res.valid and any(f.controller == "smc/synthesised" for f in res.failures)

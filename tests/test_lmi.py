@@ -1,7 +1,8 @@
-"""LMI analysis, the sound box cover and the certified margins (methods.md §2.1, §2.2, §2.8)."""
+"""LMI analysis, the sound box cover, certified margins and LMI synthesis (methods.md §2, §3.2, §3.3)."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import casadi as ca
@@ -14,7 +15,8 @@ from studio.lmi.analysis import MatrixSet, best_rate, lyapunov_lmi, parameter_ma
 from studio.lmi.cover import Box, affine_lift, cover_box, grid_cells, interval_eval, rational_identity
 from studio.loop import closed_loop_matrix
 
-PROBLEMS = sorted(Path(__file__).resolve().parents[1].joinpath("problems").glob("*.toml"))
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = sorted(ROOT.joinpath("problems").glob("*.toml"))
 
 A1 = np.array([[-0.517, -0.929], [-0.457, 0.03]])
 A2 = np.array([[-0.89, -0.084], [-0.477, -0.28]])
@@ -42,6 +44,33 @@ def test_two_vertex_case_pdlf_tight_where_qs_fails():
         assert np.linalg.eigvalsh(0.5 * (M + M.T))[0] > 0
 
 
+def _structured_pair(scale):
+    """The two-vertex set with an entrywise-bounded remainder in the first row (U = e_1, V = I)."""
+    D = np.array([[[scale, scale]]])  # one cell, nu = 1, nv = 2
+    return MatrixSet([A1 * 0.9, A2 * 0.9], entries=D, U=np.array([[1.0], [0.0]]), V=np.eye(2))
+
+
+@pytest.mark.parametrize("method", ["pdlf", "qs"])
+def test_structured_remainder_lmi_is_sound(method):
+    """A proof with entry bounds D holds for every Θ with |Θ| <= D (second way: sampled eigenvalues)."""
+    ms = _structured_pair(0.01)
+    res = lyapunov_lmi(ms, 1.0, method=method)
+    assert res.feasible, res.reason
+    rr = best_rate(ms, method=method, tol=1e-4, rate_max=1.0)
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(400):
+        a = rng.random()
+        theta = rng.uniform(-0.01, 0.01, size=(1, 2))
+        A = (1 - a) * ms.matrices[0] + a * ms.matrices[1] + ms.U @ theta @ ms.V
+        worst = max(worst, max(abs(np.linalg.eigvals(A))))
+    assert worst < rr.rate <= 1.0
+    # a bound far beyond what the margin allows is not certified, and an edited multiplier fails the re-check
+    assert not lyapunov_lmi(_structured_pair(0.5), 1.0, method=method).feasible
+    bad_ell = np.array(res.ell) * 0.0
+    assert analysis.recheck(method, ms, 1.0, res.P, res.G, bad_ell, res.lam).min() < analysis.CHECK_TOL
+
+
 def test_optimal_inaccurate_is_never_a_proof(monkeypatch):
     real = analysis.solve
 
@@ -50,11 +79,10 @@ def test_optimal_inaccurate_is_never_a_proof(monkeypatch):
         return analysis.SolveRecord("optimal_inaccurate", False, rec.compile_time, rec.solve_time, rec.total_time)
 
     monkeypatch.setattr(analysis, "solve", fake)
-    analysis._CACHE.clear()
     res = lyapunov_lmi([A1, A2], 1.5, method="pdlf")
     assert not res.feasible and "optimal_inaccurate" in res.reason
     assert best_rate([A1, A2], method="pdlf").rate is None
-    analysis._CACHE.clear()
+    assert not lyapunov_lmi(_structured_pair(0.01), 1.0, method="pdlf").feasible  # structured path too
 
 
 def test_numpy_recheck_rejects_a_violated_remainder():
@@ -71,7 +99,6 @@ def test_parameter_margin_on_an_affine_family():
     """γ* of A(γ) = A0 + γ E with a known stability boundary (second way: eigenvalues)."""
     A0 = np.array([[0.5, 0.2], [0.0, 0.4]])
     E = np.array([[0.25, 0.0], [0.0, 0.0]])
-    # vertices A0 ± γE; spectral radius hits 1 at γ = 2 (0.5 + 0.25 γ)
     mr = parameter_margin(lambda g: MatrixSet([A0 - g * E, A0 + g * E]), rate=1.0, method="pdlf", gamma_max=4.0,
                           tol=1e-3)
     assert mr.gamma == pytest.approx(2.0, rel=5e-3) and mr.gamma < 2.0
@@ -105,14 +132,14 @@ def quarter_car():
     from studio.pipeline import make_design, model_plants, symbolic_plant
     from studio.problem import load_problem
 
-    pr = load_problem(Path(__file__).resolve().parents[1] / "problems" / "quarter_car_paper.toml")
+    pr = load_problem(ROOT / "problems" / "quarter_car_paper.toml")
     sp = symbolic_plant(pr)
     model, _ = model_plants(pr, sp)
-    return pr, sp, make_design(pr, model), box_of_problem(pr, sp)
+    return pr, sp, model, make_design(pr, model), box_of_problem(pr, sp)
 
 
 def test_affine_lift_is_exact_and_covers_the_box(quarter_car):
-    pr, sp, _, box = quarter_car
+    pr, sp, _, _, box = quarter_car
     lift = affine_lift(sp, box, pr.ts)
     assert len(lift.basis) == 5
     rng = np.random.default_rng(1)
@@ -124,49 +151,75 @@ def test_affine_lift_is_exact_and_covers_the_box(quarter_car):
         assert np.allclose(A2_, Ac, rtol=1e-12, atol=1e-9) and np.allclose(B2_, Bc) and np.allclose(C2_, C)
 
 
-@pytest.mark.parametrize("kind", ["smc", "smc_de"])
-def test_cover_remainder_bounds_the_true_interpolation_error(quarter_car, kind):
-    """Sampled points of the φ-box: |A(φ) - Σ α_i A(φ_i)| <= δ_cell in certificate coordinates."""
-    pr, sp, des, box = quarter_car
+@pytest.mark.parametrize("kind,counts", [("smc", [2, 2, 2, 2, 2]), ("smc_de", [2, 2, 2, 3, 2]),
+                                         ("smc_seo", [2, 2, 2, 2, 2])])
+def test_entry_bounds_dominate_the_true_interpolation_error(quarter_car, kind, counts):
+    """Sampled points of every cell: |A_cl(φ) - Σ α_i A_cl(φ_i)| <= the entry bound, entry by entry, and
+    the bound is not vacuous (within a factor 30 of the worst sampled error on the dominant entries)."""
+    pr, sp, _, des, box = quarter_car
     K = des.controllers[kind]
-    b = box.scaled(0.5)
-    cov = cover_box(sp, pr.ts, b, K, closed_loop=closed_loop_matrix, counts=[2, 2, 3, 2, 2])
+    cov = cover_box(sp, pr.ts, box, K, closed_loop=closed_loop_matrix, counts=counts)
     nodes, cells, clo, chi = grid_cells(cov.lift.box, cov.counts)
-    T, V = cov.scaling, cov.basis
+    n = cov.lift.n
     rng = np.random.default_rng(2)
-    worst = 0.0
+    worst = np.zeros_like(cov.entries)
     for c in range(len(cells)):
-        for _ in range(15):
+        for _ in range(40):
             u = rng.random(len(clo[c]))
             ph = clo[c] + u * (chi[c] - clo[c])
             Ac, Bc, C = cov.lift.matrices(ph)
             Ad, Bd = zoh(Ac, Bc, pr.ts)
-            M = V.T @ (T[:, None] * closed_loop_matrix(Ad, Bd, C, K) / T[None, :]) @ V
+            M = closed_loop_matrix(Ad, Bd, C, K)
             interp = np.zeros_like(M)
             for idx in cells[c]:
                 w = np.prod([u[j] if nodes[idx][j] > clo[c][j] + 1e-12 * abs(clo[c][j]) else 1 - u[j]
                              for j in range(len(u))])
-                interp += w * cov.matrices[idx]
-            worst = max(worst, np.linalg.norm(M - interp, 2) / cov.delta[c])
-    assert 0 < worst <= 1.0
+                interp += w * cov.full_matrices[idx]
+            err = np.abs(M - interp)
+            assert err[n:].max(initial=0.0) < 1e-9 * max(1.0, np.abs(M).max())  # controller rows: exact
+            worst[c] = np.maximum(worst[c], err[:n])
+    assert (worst <= cov.entries).all()
+    big = cov.entries > 0.1 * cov.entries.max()
+    assert (cov.entries[big] / np.maximum(worst[big], 1e-300)).min() < 30
 
 
 def _problems_with_box():
     from studio.problem import load_problem
 
-    out = []
-    for path in PROBLEMS:
-        pr = load_problem(path)
-        if pr.box:
-            out.append(path)
-    return out
+    return [path for path in PROBLEMS if load_problem(path).box]
+
+
+_CERTIFIED: dict = {}
+
+
+def _loop_key(sp, Ts, box, K):
+    """The closed loop at the box corners (rounded) and the box: equal keys mean the same certificate."""
+    mats = []
+    for th in (box.lo, box.hi, box.nominal):
+        Ac, Bc, C = sp.matrices(box.params(th))
+        Ad, Bd = zoh(Ac, Bc, Ts)
+        mats.append(np.round(closed_loop_matrix(Ad, Bd, C, K), 12))
+    return (K.kind, np.array(mats).tobytes(), tuple(box.lo), tuple(box.hi), tuple(box.nominal), Ts)
+
+
+def _dense_worst(sp, Ts, box, K, deflated, k=4):
+    worst = 0.0
+    axes = [np.linspace(lo, hi, k) for lo, hi in zip(box.lo, box.hi)]
+    for th in itertools.product(*axes):
+        Ac, Bc, C = sp.matrices(box.params(th))
+        Ad, Bd = zoh(Ac, Bc, Ts)
+        lam = np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, K))
+        if deflated:  # the claim is about the complement of the proven z = 1 mode
+            lam = np.delete(lam, np.argmin(abs(lam - 1.0)))
+        worst = max(worst, float(abs(lam).max()))
+    return worst
 
 
 @pytest.mark.parametrize("path", _problems_with_box(), ids=lambda p: p.stem)
 def test_certified_claims_never_below_dense_grid_spectral_radius(path):
-    """Every proven (rate, γ) claim dominates the spectral radius on a dense grid of the box scaled by γ."""
-    import itertools
-
+    """Every proven (rate, γ) claim dominates the spectral radius on a dense grid (4^5 points) of the box
+    scaled by γ. Non-vacuous: each problem has at least one claim, and where the full box gives no rate the
+    claim on the γ*-scaled box is the one checked."""
     from studio.lmi.certify import box_of_problem, certify_controller
     from studio.pipeline import make_design, model_plants, symbolic_plant
     from studio.problem import load_problem
@@ -186,22 +239,96 @@ def test_certified_claims_never_below_dense_grid_spectral_radius(path):
         if kind not in des.controllers:
             continue
         K = des.controllers[kind]
-        entry = certify_controller(sp, pr.ts, box, K, gamma_tol=0.1)
+        key = _loop_key(sp, pr.ts, box, K)
+        if key not in _CERTIFIED:  # several problem files share plant, box and design: certify once
+            _CERTIFIED[key] = certify_controller(sp, pr.ts, box, K, gamma_tol=0.2, gamma_max=1.3)
+        entry = _CERTIFIED[key]
         for proof in entry["proofs"]:
             n_claims += 1
             g, rate = proof["gamma"], proof["rate"]
             deflated = len(proof["transform"]["deflated"]) and len(proof["transform"]["deflated"][0])
-            b = box.scaled(g)
-            axes = [np.linspace(lo, hi, 4) for lo, hi in zip(b.lo, b.hi)]
-            worst = 0.0
-            for th in itertools.product(*axes):
-                Ac, Bc, C = sp.matrices(b.params(th))
-                Ad, Bd = zoh(Ac, Bc, pr.ts)
-                lam = np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, K))
-                if deflated:  # the claim is about the complement of the proven z = 1 mode
-                    lam = np.delete(lam, np.argmin(abs(lam - 1.0)))
-                worst = max(worst, float(abs(lam).max()))
+            worst = _dense_worst(sp, pr.ts, box.scaled(g), K, deflated)
             assert worst < rate, (kind, g, worst, rate)
         if entry["rate"] is None and entry["complement_rate"] is None:
-            assert entry["why_no_rate"]
+            assert entry["why_no_rate"] and (entry["gamma"] is None or entry["gamma"] < 1)
     assert n_claims >= 1
+
+
+def test_certified_smc_rate_on_the_whole_paper_box(quarter_car):
+    """The direct law (19) of the problem file is strictly certified on the whole box: ρ* < 1, between the
+    largest node radius and 1, and the remainder, not the nodes, decides how close to them."""
+    from studio.lmi.certify import certify_controller
+
+    pr, sp, _, des, box = quarter_car
+    e = certify_controller(sp, pr.ts, box, des.controllers["smc"], find_gamma=False)
+    assert e["strict"] and e["rate"] is not None
+    assert e["nodes"]["max_spectral_radius"] < e["rate"] < 1.0
+    assert e["physical"]["max_spectral_radius"] < e["rate"]
+
+
+# ------------------------------------------------------------------------------------------ synthesis
+
+
+def _polytope_sof_example(seed=4):
+    """A 4-vertex polytope of order 4 with m = 2 inputs and p - m = 2 measured states (methods.md §2.4 [V]):
+    a nominal pair made unstable around a known stabilising K0, plus small vertex perturbations."""
+    rng = np.random.default_rng(seed)
+    nx, m, q = 4, 2, 2
+    B0 = rng.standard_normal((nx, m))
+    K0 = rng.standard_normal((m, q))
+    Ct = np.hstack([np.zeros((q, nx - q)), np.eye(q)])
+    Q, _ = np.linalg.qr(rng.standard_normal((nx, nx)))
+    Ades = Q @ np.diag([0.5, -0.4, 0.3, 0.2]) @ Q.T
+    A0 = Ades - B0 @ K0 @ Ct
+    As = [A0 + 0.02 * rng.standard_normal((nx, nx)) for _ in range(4)]
+    Bs = [B0 + 0.02 * rng.standard_normal((nx, m)) for _ in range(4)]
+    return As, Bs, q
+
+
+def test_sof_structured_slack_lmi_known_example():
+    from studio.lmi.synthesis import sof_structured_slack
+
+    As, Bs, q = _polytope_sof_example()
+    assert max(max(abs(np.linalg.eigvals(A))) for A in As) > 1.0  # open loop unstable
+    res = sof_structured_slack(As, Bs, q, center=0.0, radius=0.9)
+    assert res["feasible"] and res["status"] == "optimal"
+    Ct = np.hstack([np.zeros((q, 4 - q)), np.eye(q)])
+    radii = [max(abs(np.linalg.eigvals(A + B @ res["K"] @ Ct))) for A, B in zip(As, Bs)]
+    assert max(radii) < 0.9
+    # second way: a PDLF certificate of the four closed loops (and of their hull) at rate 0.9
+    assert lyapunov_lmi([A + B @ res["K"] @ Ct for A, B in zip(As, Bs)], 0.9, method="pdlf").feasible
+
+
+def test_robust_observer_gain_lmi_our_sign_convention():
+    """methods.md §3.2 with the error dynamics A_ξξ + L A_σξ (studio.smc.observer_gain convention)."""
+    from studio.lmi.synthesis import robust_observer_gain
+
+    rng = np.random.default_rng(5)
+    Axx0 = np.array([[1.0, 0.1], [0.0, 0.9]])
+    Asx0 = np.array([[1.0, 0.3]])
+    Axx = [Axx0 + 0.02 * rng.standard_normal((2, 2)) for _ in range(4)]
+    Asx = [Asx0 + 0.02 * rng.standard_normal((1, 2)) for _ in range(4)]
+    res = robust_observer_gain(Axx, Asx, center=0.0, radius=0.5)
+    assert res["feasible"]
+    radii = [max(abs(np.linalg.eigvals(A + res["L"] @ B))) for A, B in zip(Axx, Asx)]
+    assert max(radii) < 0.5
+    # the opposite sign is not what was designed
+    assert max(max(abs(np.linalg.eigvals(A - res["L"] @ B))) for A, B in zip(Axx, Asx)) > 0.5
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de"])
+def test_synthesised_margin_at_least_hand_picked(quarter_car, kind):
+    """The LMI-synthesised design's certified margin on the whole box is at least the paper's hand-picked
+    one's (strict rate, else complement rate, else γ*), and its proof is an ordinary certificate entry."""
+    from studio.lmi.synthesis import _margin_key, compare_designs
+
+    pr, sp, model, des, box = quarter_car
+    out = compare_designs(pr, sp, model, des, box, kind, baseline={"strict": False}, find_gamma=False,
+                          n_certify=1)
+    hand, syn = out["hand_picked"], out["synthesised"]
+    assert "controller" in syn and syn["proofs"], syn
+    assert _margin_key(syn) >= _margin_key(hand)
+    if kind == "smc":
+        assert syn["strict"] and hand["strict"] and syn["rate"] < hand["rate"] < 1.0
+    else:
+        assert syn["complement_rate"] is not None and syn["unit_circle_mode"]

@@ -32,10 +32,17 @@ _EXPORTS = {
     "cover_box": "cover",
     "Lift": "cover",
     "affine_lift": "cover",
+    "entry_bounds": "cover",
     # closed loops over the box, certification and synthesis (cvxpy)
     "certify_problem": "certify",
     "certify_controller": "certify",
-    "synthesize": "synthesis",
+    "best_certified_rate": "certify",
+    "refine_counts": "certify",
+    # synthesis (cvxpy)
+    "sof_structured_slack": "synthesis",
+    "robust_observer_gain": "synthesis",
+    "candidate_designs": "synthesis",
+    "compare_designs": "synthesis",
 }
 
 __all__ = sorted(_EXPORTS)

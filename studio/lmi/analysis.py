@@ -1,9 +1,11 @@
 """Robust stability analysis of a set of matrices by LMIs (methods.md §2.1, §2.2, §2.8).
 
 The set is a :class:`MatrixSet`: matrices ``A_i`` (nodes) grouped into *cells*; every matrix the set
-stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}``. A plain polytope is
-one cell with ``δ = 0``; :func:`studio.lmi.cover.cover_box` builds cells that cover a whole parameter box
-(the sampled matrices are not affine in the physical parameters, methods.md §2.8).
+stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}`` (unstructured
+remainder) or in ``conv{A_i : i in c} + {U Θ Vr : |Θ| <= D_c entrywise}`` (structured remainder, below).
+A plain polytope is one cell with ``δ = 0``; :func:`studio.lmi.cover.cover_box` builds cells with a
+structured remainder that cover a whole parameter box (the sampled matrices are not affine in the
+physical parameters, methods.md §2.8).
 
 Two certificates, both in Schur / slack form (affine in the data, DPP in the rate):
 
@@ -47,7 +49,7 @@ in NumPy with the exact inequality above (:func:`lmi_blocks`, :func:`recheck`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import cvxpy as cp
@@ -417,9 +419,9 @@ class _CompiledStructured:
                     [G.T @ A.T, self.rate * (G + G.T - P), VG.T],
                     [Znv.T, VG, cp.diag(self.lam[i])],
                 ])
-                cons.append(0.5 * (big + big.T) >> self.t * Ibig)
+                cons.append(big >> self.t * Ibig)  # symmetric by construction (cvxpy uses the symmetric part)
                 side = cp.diag(self.ell[i]) - sum(self.lam[i, b] * self.Q[i][b] for b in range(nv))
-                cons.append(0.5 * (side + side.T) >> 0)
+                cons.append(side >> 0)
         else:
             self.O = [cp.Parameter((n, n), PSD=True, name=f"Ov{b}") for b in range(nv)]  # v_bᵀ v_b
             self.U = cp.Parameter((n, nu), name="U")
@@ -438,9 +440,9 @@ class _CompiledStructured:
                     [P @ A, self.rate * P, PU],
                     [Znu.T, PU.T, cp.diag(self.ell[i])],
                 ])
-                cons.append(0.5 * (big + big.T) >> self.t * Ibig)
+                cons.append(big >> self.t * Ibig)  # symmetric by construction
                 side = cp.diag(self.lam[i]) - sum(self.ell[i, a] * self.Q[i][a] for a in range(nu))
-                cons.append(0.5 * (side + side.T) >> 0)
+                cons.append(side >> 0)
         self.problem = cp.Problem(cp.Maximize(self.t), cons)
 
     def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
@@ -498,9 +500,10 @@ def _repair_side(method, mset, ell, lam):
             else:
                 side = np.diag(lam[i]) - (D[i].T * ell[i][None, :]) @ D[i]
             lo = float(np.linalg.eigvalsh(0.5 * (side + side.T))[0])
-            if lo >= 0.0:
+            floor = 1e-12 * max(1.0, float(np.abs(side).max()))  # well above rounding: checkers agree
+            if lo >= floor:
                 break
-            bump = -lo * (1 + 1e-6) + 1e-14 * max(1.0, float(np.abs(side).max()))
+            bump = floor - lo * (1 + 1e-6) + floor
             if method == "pdlf":
                 ell[i] = ell[i] + bump
             else:

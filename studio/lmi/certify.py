@@ -3,8 +3,8 @@
 For each controller: the sound cover of :mod:`studio.lmi.cover` (affine lift, grid, entrywise remainder
 bounds, exact deflation of a proven unit-circle mode), refined per parameter where the remainder is what
 stands in the way (:func:`refine_counts`), the PDLF (or QS) multiplier LMIs of :mod:`studio.lmi.analysis`,
-the best certified rate ρ* (bisection with secant steps and a solver-free descent, :func:`best_rate`) and
-the parameter margin γ* (largest scaling of the box about the nominal point whose whole continuum is
+the best certified rate ρ* (bisection with secant steps and a solver-free descent,
+:func:`best_certified_rate`) and the parameter margin γ* (largest scaling of the box about the nominal point whose whole continuum is
 certified stable). Everything needed to re-check the result without a solver goes into the certificate
 (:mod:`studio.certificate`). Where nothing can be proven the entry says why, with the numbers.
 """
@@ -30,7 +30,7 @@ __all__ = [
     "certify_problem",
     "proof_record",
     "refine_counts",
-    "best_rate",
+    "best_certified_rate",
     "physical_radius",
     "controller_record",
 ]
@@ -104,8 +104,8 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
     The LMIs depend on ρ only through ``ρ·diag(P, G+Gᵀ-P)`` (QS: ``ρ·diag(P, P)``), so a solution at ρ with
     margin t stays valid a little below ρ; this finds how far by bisection on the re-check (no solver).
     """
-    def ok(r):
-        return r > 0 and recheck(res.method, mset, r, res.P, res.G, res.ell, res.lam).min() >= CHECK_TOL
+    def ok(r):  # 10 x the checker's tolerance, so an independent re-check agrees
+        return r > 0 and recheck(res.method, mset, r, res.P, res.G, res.ell, res.lam).min() >= 10 * CHECK_TOL
 
     hi, a = res.rate, max(lo, 1e-9)
     if ok(a):
@@ -126,7 +126,7 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
                                solved_rate=float(res.solved_rate if res.solved_rate is not None else res.rate))
 
 
-def best_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
+def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
               margin: float = DEFAULT_MARGIN) -> dict:
     """Smallest certified rate ρ* (methods.md §2.1 "decay-rate margin"), few solves.
 
@@ -152,12 +152,14 @@ def best_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float 
     hi = best.rate
     while hi - lo > tol and len(recs) < 14:
         cand = 0.5 * (lo + hi)
-        if len(pts) >= 2:
-            (r1, t1), (r2, t2) = sorted(pts)[:2]
-            if t2 > t1 > 0:
-                est = r1 - t1 * (r2 - r1) / (t2 - t1)
-                cand = est + 0.25 * (hi - est) if est < hi else cand
-        cand = min(max(cand, lo + 0.2 * (hi - lo)), hi - 0.2 * (hi - lo))
+        (r1, t1), rest = sorted(pts)[0], sorted(pts)[1:]
+        if rest and rest[0][1] > t1 > 0:
+            r2, t2 = rest[0]
+            est = r1 - t1 * (r2 - r1) / (t2 - t1)  # secant root of the margin t(ρ)
+            cand = est + 0.25 * (hi - est) if est < hi else cand
+        elif len(recs) == 1 and t1 > 0:
+            cand = r1 - 1.5 * t1  # first step: the margin falls about 1:1 with ρ in these coordinates
+        cand = min(max(cand, lo + 0.05 * (hi - lo)), hi - 0.05 * (hi - lo))
         res = test(cand)
         if res.feasible:
             best = _descend(mset, res, lo)
@@ -235,9 +237,7 @@ def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: b
     """
     from ..discretize import zoh
 
-    axes = [np.linspace(lo, hi, k) if hi > lo else np.array([lo]) for lo, hi in zip(box.lo, box.hi)]
-    worst, at = -1.0, None
-    for th in itertools.product(*axes):
+    def radius(th):
         Ac, Bc, C = plant.matrices(box.params(th))
         Ad, Bd = zoh(Ac, Bc, Ts)
         lam = np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, controller))
@@ -245,10 +245,15 @@ def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: b
             j = int(np.argmin(abs(lam - 1.0)))
             if abs(lam[j] - 1.0) < 1e-9:
                 lam = np.delete(lam, j)
-        r = float(abs(lam).max()) if lam.size else 0.0
+        return float(abs(lam).max()) if lam.size else 0.0
+
+    axes = [np.linspace(lo, hi, k) if hi > lo else np.array([lo]) for lo, hi in zip(box.lo, box.hi)]
+    worst, at = -1.0, None
+    for th in itertools.product(*axes):
+        r = radius(th)
         if r > worst:
             worst, at = r, dict(zip(box.names, map(float, th)))
-    return {"grid": k, "max_spectral_radius": worst, "at": at}
+    return {"grid": k, "max_spectral_radius": worst, "at": at, "nominal_radius": radius(box.nominal)}
 
 
 def _mode_text(cover) -> str:
@@ -300,7 +305,7 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
         eig_limit = a
     else:
         eig_limit = b
-    info = {"eigenvalue_limit": eig_limit, "capped": False}
+    info = {"node_radius_limit": eig_limit, "capped": False}  # the cover nodes leave the unit disk beyond it
     # 2. LMI bisection in (lo, eig_limit]
     best = None
     g_lo, g_hi = lo, eig_limit
@@ -352,8 +357,9 @@ def certify_controller(
     Keys: ``strict`` (spectral radius < 1 proven for the whole box, for the full state), ``rate`` (the
     certified ρ* over the box, or None), ``complement_rate`` (ρ* of the deflated loop if a unit-circle
     mode was removed), ``gamma`` (γ*, or None), ``argument``, ``unit_circle_mode``, ``proofs`` (checkable
-    records), ``nodes`` (the cover used), ``physical`` (radius on the physical corners), ``refinement``,
-    ``why_no_rate``, ``timing``.
+    records), ``scope`` (full state, or the motion relative to a proven z = 1 mode), ``nodes`` (the cover
+    used), ``physical`` (radius on the physical corners and at the nominal point), ``refinement``,
+    ``rate_search``, ``gamma_search``, ``why_no_rate``, ``timing``.
     """
     t0 = time.perf_counter()
     out: dict = {"kind": controller.kind, "method": method, "argument": ARGUMENT}
@@ -384,12 +390,13 @@ def certify_controller(
     out["unit_circle_mode"] = _mode_text(cover) if deflated else None
     proofs = []
     rate = None
+    scope = "the motion relative to the invariant z = 1 line" if deflated else "the full closed-loop state"
+    out["scope"] = scope
     if res1 is not None and res1.feasible:
-        rr = best_rate(ms, method=method, tol=rate_tol, rate_max=1.0)
+        rr = best_certified_rate(ms, method=method, tol=rate_tol, rate_max=1.0)
         out["rate_search"] = {k: v for k, v in rr.items() if k != "result"}
         rate = rr["rate"]
         if rate is not None:
-            scope = "the motion relative to the invariant z = 1 line" if deflated else "the full closed-loop state"
             proofs.append(proof_record(cover, rr["result"], gamma=1.0,
                                        claim=f"every eigenvalue of {scope} has modulus < rate, for every point of the box"))
     gamma = None
@@ -405,7 +412,8 @@ def certify_controller(
                                             tol=gamma_tol, deflated=cover.deflated.shape[1], solves=solves)
             gamma = g
         if g is not None:
-            proofs.append(proof_record(cg, rg, gamma=g, claim="stability (modulus < rate = 1) on the box scaled by gamma"))
+            proofs.append(proof_record(cg, rg, gamma=g, claim=f"every eigenvalue of {scope} has modulus < rate = 1, "
+                                                              f"for every point of the box scaled by gamma"))
         out["gamma_search"] = {**info, "n_solves": len(solves), "statuses": sorted({r.status for r in solves}),
                                "total_time": float(sum(r.total_time for r in solves))}
     out["strict"] = bool(rate is not None and not deflated)
@@ -415,6 +423,9 @@ def certify_controller(
     out["proofs"] = proofs
     if rate is None:
         out["why_no_rate"] = _why_no_rate(cover, res1, history, out["physical"], deflated)
+        if gamma is None and out["physical"]["nominal_radius"] >= 1.0:
+            out["why_no_rate"] += (f"; the loop is not even stable at the nominal point (spectral radius "
+                                   f"{out['physical']['nominal_radius']:.6f}), so no box of any size is certified")
     out["timing"] = {"total": time.perf_counter() - t0}
     return out
 

@@ -653,6 +653,10 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
 
 # ------------------------------------------------------------------------------------- remainder bound
 
+ROUNDING_FLOOR = 1e-12
+"""Added to every plant-row remainder bound: covers the floating-point error of the node matrices (the ZOH
+by ``scipy.linalg.expm`` is accurate to ~1e-15 on these O(1) matrices)."""
+
 
 def _zoh_derivatives(X: np.ndarray, Y: np.ndarray):
     """``(∂e^X[Y], ∂²e^X[Y, Y])`` exactly, from ``expm([[X, Y, 0], [0, X, Y], [0, 0, X]])`` (Van Loan)."""
@@ -771,7 +775,8 @@ def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controlle
     sup = np.abs(center) * (1 + 1e-9) + var * (1 + 1e-9)
     sup = sup + 1e-13 * np.abs(center).max(axis=(2, 3), initial=0.0)[:, :, None, None]
     terms = (h**2 / 8.0)[:, :, None, None] * sup
-    return terms.sum(axis=1) * (1 + 1e-12), terms
+    # plus an absolute floor for the rounding of the node matrices themselves (ZOH by expm, ~1e-15)
+    return terms.sum(axis=1) * (1 + 1e-12) + ROUNDING_FLOOR, terms
 
 
 # ---------------------------------------------------------------------------------------------- cover

@@ -1,62 +1,388 @@
-"""Choose the surface (M), Φ and L for the largest *certified* parameter margin (methods.md §2.6).
+"""Synthesis of the surface M, the reaching law Φ and the observer gain L (methods.md §2.4, §3.2, §7).
 
-The closed loop is bilinear in (M, Φ, L) and the plant parameters, so the design is a non-smooth
-search over the designer's knobs (the movable sliding-eigenvalue radius of the surface, the reaching
-law Φ, the observer pole radius), each candidate built by :mod:`studio.smc` and judged by its
-certified γ* from :func:`studio.lmi.certify.certify_controller` (sound cover + PDLF LMIs, NumPy
-re-check): a search followed by an LMI certificate, never a margin that is not proven.
+The LMIs only *propose*; the certificate (:mod:`studio.lmi.certify`, sound cover of the whole box) decides.
+
+* **Surface** (methods.md §1.2, §2.4, §7 step 4): choosing M is a static-output-feedback problem for the
+  reduced triples ``(Ã_i, B̃_i, C̃ = [0 I])`` of the vertex plants, taken in the *nominal* canonical
+  coordinates. The structured-slack LMI (Dong & Yang 2007 idea) with ``G = [[G11, G12], [0, G22]]``
+  (so ``C̃ G = G22 C̃``) and ``W = K G22``::
+
+      [[P_i, ((A_i - cI) G + B_i [0 W]) / r], [(·)ᵀ, G + Gᵀ - P_i]] ≻ 0   for all i,   K = W G22⁻¹
+
+  with ``A_i = Ã_i``, ``B_i = -B̃_i``, ``K = M`` places every sliding eigenvalue of every vertex in the
+  disk ``D(c, r)`` (sufficient, by the PDLF argument of §2.2).
+* **Observer** (methods.md §3.2): the error dynamics of (23)-(24) are ``A_ξξ + L A_σξ`` in our sign
+  convention (:func:`studio.smc.observer_gain`), so the primal extended LMI with ``Y = G L`` reads::
+
+      [[P_i, ((G A_ξξ,i + Y A_σξ,i - cG) / r)ᵀ], [(G A_ξξ,i + Y A_σξ,i - cG) / r, G + Gᵀ - P_i]] ≻ 0
+
+  over the vertex pairs, ``L = G⁻¹ Y`` (methods.md writes ``-Y A_mξ`` for the paper's ``- L`` form).
+* **Φ** and the disks are chosen by a small search; every candidate loop is built by :mod:`studio.smc`
+  and :func:`studio.loop.closed_loop_matrix`, screened by the spectral radii at the nodes of the same
+  cover the certificate uses (a necessary condition), and the best few are certified over the whole box.
+
+Vertex set: the corners of the φ-box of the certificate's lift (a superset of the physical box), so the
+designs are robust exactly where the certificate needs them.
 """
 
 from __future__ import annotations
 
 import itertools
+import time
 from typing import Sequence
 
+import cvxpy as cp
 import numpy as np
 
-from ..errors import DesignError, StructureError
-from ..smc import build_controller, design_surface
-from .certify import certify_controller
+from ..errors import DesignError, DimensionError, StructureError, StudioError
+from ..loop import closed_loop_matrix
+from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
+from ..structure import canonical_form
+from ._solve import solve
+from .cover import affine_lift, cover_box, grid_cells
 
-__all__ = ["synthesize"]
+__all__ = [
+    "sof_structured_slack",
+    "robust_observer_gain",
+    "vertex_plants",
+    "reduced_triples",
+    "observer_pairs",
+    "candidate_designs",
+    "compare_designs",
+    "HAND_PICKED",
+]
+
+HAND_PICKED = {"S": [[0.123, 0.00058]], "Phi": [0.0], "observer": "deadbeat"}
+"""The paper's settings (paper.md): S = [0.123, 0.00058], Φ = 0, dead-beat observer."""
+
+SURFACE_DISKS = ((0.0, 0.995), (0.5, 0.495), (0.7, 0.295), (0.8, 0.195), (0.88, 0.115), (0.92, 0.075))
+"""(centre, radius) of the sliding-eigenvalue disks tried; all reach 0.99 so the near-fixed mode fits."""
+PHIS = (0.0, 0.3, 0.5, 0.7, 0.85)
+OBSERVER_DISKS = ((0.0, 0.9), (0.0, 0.95), (0.45, 0.5), (0.6, 0.38))
+"""Observer-error disks tried (robust over the vertex pairs; small disks are infeasible on the quarter car)."""
 
 
-def synthesize(
-    plant,
-    Ts: float,
-    box,
-    canonical,
-    *,
-    kind: str = "smc",
-    radii: Sequence[float] = (0.3, 0.6, 0.9),
-    phis: Sequence[float] = (0.0, 0.5),
-    observer_radii: Sequence[float] = (0.3,),
-    gamma_max: float = 2.0,
-    gamma_tol: float = 0.1,
-) -> dict:
-    """Search the design knobs of one controller kind for the largest certified γ*.
+def _disk_radii(mats, center, radius):
+    return np.array([np.max(np.abs(np.linalg.eigvals(M) - center)) / radius if M.size else 0.0 for M in mats])
 
-    Returns ``{"best": {...}, "candidates": [...]}``; each candidate records its knobs, γ*, the
-    certified rate (if any) and ``S``, ``Phi``, ``L``.
+
+_COMPILED: dict = {}
+
+
+def _sof_problem(N: int, nx: int, m: int, q: int):
+    """DPP problem of :func:`sof_structured_slack` for N vertices (parameters ``(A_i - cI)/r``, ``B_i/r``)."""
+    key = ("sof", N, nx, m, q)
+    if key in _COMPILED:
+        return _COMPILED[key]
+    n1 = nx - q
+    G22 = cp.Variable((q, q))
+    W = cp.Variable((m, q))
+    if n1:
+        G = cp.bmat([[cp.Variable((n1, n1)), cp.Variable((n1, q))], [np.zeros((q, n1)), G22]])
+        WC = cp.hstack([np.zeros((m, n1)), W])
+    else:
+        G, WC = G22, W
+    t = cp.Variable()
+    A = [cp.Parameter((nx, nx)) for _ in range(N)]
+    B = [cp.Parameter((nx, m)) for _ in range(N)]
+    cons = [t <= 1.0, cp.bmat([[np.eye(nx), G], [G.T, np.eye(nx)]]) >> 0]
+    for Ai, Bi in zip(A, B):
+        P = cp.Variable((nx, nx), symmetric=True)
+        X = Ai @ G + Bi @ WC
+        L = cp.bmat([[P, X], [X.T, G + G.T - P]])
+        cons.append(0.5 * (L + L.T) >> t * np.eye(2 * nx))
+    prob = cp.Problem(cp.Maximize(t), cons)
+    _COMPILED[key] = (prob, A, B, t, G22, W)
+    return _COMPILED[key]
+
+
+def sof_structured_slack(A_list, B_list, q: int, *, center: float = 0.0, radius: float = 1.0,
+                         margin: float = 1e-7) -> dict:
+    """Robust static output feedback ``A_i + B_i K [0 I_q]`` in the disk ``D(center, radius)`` (methods.md §2.4).
+
+    Parameters
+    ----------
+    A_list : sequence of (nx, nx) arrays, B_list : sequence of (nx, m) arrays
+        Vertices of the polytope (for the surface: ``Ã_i`` and ``-B̃_i``).
+    q : int
+        Number of measured (last) states, ``C = [0 I_q]``.
+    center, radius : float
+        The disk.
+
+    Returns
+    -------
+    dict
+        ``K`` (m, q) or None, ``feasible`` (status 'optimal', margin t >= margin and every vertex loop
+        inside the disk in NumPy), ``status``, ``t``, ``vertex_radii`` (max |λ - c| / r per vertex).
     """
-    m = canonical.m
-    cands = []
-    obs = observer_radii if kind == "smc_seo" else (None,)
-    for r, phi, ro in itertools.product(radii, phis, obs):
-        try:
-            surf = design_surface(canonical, radius=float(r))
-            extra = {"radius": float(ro)} if ro is not None else {}
-            K = build_controller(kind, canonical, surf, np.diag([float(phi)] * m), Ts=Ts, **extra)
-        except (DesignError, StructureError) as exc:
-            cands.append({"radius": r, "phi": phi, "observer_radius": ro, "gamma": None, "error": str(exc)})
-            continue
-        e = certify_controller(plant, Ts, box, K, gamma_max=gamma_max, gamma_tol=gamma_tol)
-        cands.append({
-            "radius": r, "phi": phi, "observer_radius": ro, "gamma": e["gamma"], "rate": e["rate"],
-            "complement_rate": e["complement_rate"], "strict": e["strict"],
-            "S": np.asarray(K.S).tolist(), "Phi": np.asarray(K.Phi).tolist(),
-            "L": None if K.L is None else np.asarray(K.L).tolist(),
-        })
-    ok = [c for c in cands if c.get("gamma") is not None]
-    best = max(ok, key=lambda c: c["gamma"]) if ok else None
-    return {"kind": kind, "best": best, "candidates": cands}
+    A_list = [np.asarray(A, dtype=float) for A in A_list]
+    B_list = [np.asarray(B, dtype=float) for B in B_list]
+    if not A_list or len(A_list) != len(B_list):
+        raise DimensionError("sof_structured_slack needs as many A_i as B_i (at least one vertex)")
+    nx, m = B_list[0].shape
+    if not 0 <= q <= nx or radius <= 0:
+        raise DimensionError(f"sof_structured_slack: need 0 <= q <= {nx} measured states and radius > 0")
+    if q == 0:
+        rad = _disk_radii(A_list, center, radius)
+        return {"K": np.zeros((m, 0)), "feasible": bool(rad.max() < 1), "status": "no freedom", "t": None,
+                "vertex_radii": rad.tolist()}
+    prob, A, B, t, G22, W = _sof_problem(len(A_list), nx, m, q)
+    for par, Ai in zip(A, A_list):
+        par.value = (Ai - center * np.eye(nx)) / radius
+    for par, Bi in zip(B, B_list):
+        par.value = Bi / radius
+    rec = solve(prob)
+    out = {"K": None, "feasible": False, "status": rec.status, "t": None, "vertex_radii": None}
+    if not rec.accepted or t.value is None:
+        return out
+    out["t"] = float(t.value)
+    G22v = np.array(G22.value)
+    if np.linalg.svd(G22v, compute_uv=False)[-1] < 1e-12:
+        return out
+    K = np.array(W.value) @ np.linalg.inv(G22v)
+    Ct = np.hstack([np.zeros((q, nx - q)), np.eye(q)])
+    rad = _disk_radii([Ai + Bi @ K @ Ct for Ai, Bi in zip(A_list, B_list)], center, radius)
+    out.update(K=K, vertex_radii=rad.tolist(), feasible=bool(out["t"] >= margin and rad.max() < 1.0))
+    return out
+
+
+def _observer_problem(N: int, k: int, m: int):
+    key = ("obs", N, k, m)
+    if key in _COMPILED:
+        return _COMPILED[key]
+    G = cp.Variable((k, k))
+    Y = cp.Variable((k, m))
+    t = cp.Variable()
+    A = [cp.Parameter((k, k)) for _ in range(N)]
+    B = [cp.Parameter((m, k)) for _ in range(N)]
+    cons = [t <= 1.0, cp.bmat([[np.eye(k), G], [G.T, np.eye(k)]]) >> 0]
+    for Ai, Bi in zip(A, B):
+        P = cp.Variable((k, k), symmetric=True)
+        X = G @ Ai + Y @ Bi
+        L = cp.bmat([[P, X.T], [X, G + G.T - P]])
+        cons.append(0.5 * (L + L.T) >> t * np.eye(2 * k))
+    prob = cp.Problem(cp.Maximize(t), cons)
+    _COMPILED[key] = (prob, A, B, t, G, Y)
+    return _COMPILED[key]
+
+
+def robust_observer_gain(Axx_list, Asx_list, *, center: float = 0.0, radius: float = 0.5,
+                         margin: float = 1e-7) -> dict:
+    """Observer gain L with ``A_ξξ,i + L A_σξ,i`` in ``D(center, radius)`` at every vertex (methods.md §3.2).
+
+    Returns ``{"L", "feasible", "status", "t", "vertex_radii"}`` (``feasible``: status 'optimal', margin
+    and the NumPy check of every vertex).
+    """
+    Axx_list = [np.asarray(A, dtype=float) for A in Axx_list]
+    Asx_list = [np.asarray(A, dtype=float) for A in Asx_list]
+    k = Axx_list[0].shape[0]
+    m = Asx_list[0].shape[0]
+    if k == 0:
+        return {"L": np.zeros((0, m)), "feasible": True, "status": "no observer", "t": None, "vertex_radii": []}
+    prob, A, B, t, G, Y = _observer_problem(len(Axx_list), k, m)
+    for par, Ai in zip(A, Axx_list):
+        par.value = (Ai - center * np.eye(k)) / radius
+    for par, Bi in zip(B, Asx_list):
+        par.value = Bi / radius
+    rec = solve(prob)
+    out = {"L": None, "feasible": False, "status": rec.status, "t": None, "vertex_radii": None}
+    if not rec.accepted or t.value is None:
+        return out
+    out["t"] = float(t.value)
+    Gv = np.array(G.value)
+    if np.linalg.svd(Gv, compute_uv=False)[-1] < 1e-12:
+        return out
+    Lg = np.linalg.solve(Gv, np.array(Y.value))
+    rad = _disk_radii([Axx + Lg @ Asx for Axx, Asx in zip(Axx_list, Asx_list)], center, radius)
+    out.update(L=Lg, vertex_radii=rad.tolist(), feasible=bool(out["t"] >= margin and rad.max() < 1.0))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ vertex data
+
+
+def vertex_plants(lift, Ts: float) -> list:
+    """``(A_d, B_d, C)`` at the corners of the lift's φ-box (exact ZOH)."""
+    from ..discretize import zoh
+
+    nodes, _, _, _ = grid_cells(lift.box, [2] * lift.box.d)
+    out = []
+    for ph in nodes:
+        Ac, Bc, C = lift.matrices(ph)
+        Ad, Bd = zoh(Ac, Bc, Ts)
+        out.append((Ad, Bd, C))
+    return out
+
+
+def reduced_triples(cf, plants) -> tuple[list, list]:
+    """``(Ã_i, B̃_i)`` of each vertex plant in the nominal canonical coordinates ``T_can`` (methods.md §7.4)."""
+    r, n1, q, m = cf.sizes
+    s = slice(r, r + n1 + q)
+    At, Bt = [], []
+    for A, B, _ in plants:
+        Ac = cf.T_can @ A @ cf.T_can_inv
+        At.append(Ac[s, s])
+        Bt.append(Ac[s, r + n1 + q :])
+    return At, Bt
+
+
+def observer_pairs(cf, S, plants) -> tuple[list, list]:
+    """``(A_ξξ,i, A_σξ,i)`` of each vertex plant in the nominal M–S coordinates of the surface S."""
+    T_z = sigma_coordinates(cf, S).T_z
+    Tzi = np.linalg.inv(T_z)
+    n, p, m = cf.n, cf.p, cf.m
+    Axx, Asx = [], []
+    for A, _, _ in plants:
+        Az = T_z @ A @ Tzi
+        Axx.append(Az[: n - p, : n - p])
+        Asx.append(Az[n - m :, : n - p])
+    return Axx, Asx
+
+
+# ------------------------------------------------------------------------------------------- candidates
+
+
+def _node_radius(plant, Ts, box, K, lift) -> float:
+    """Largest spectral radius of the certificate matrices at the cover nodes (no solver)."""
+    cov = cover_box(plant, Ts, box, K, closed_loop=closed_loop_matrix, lift=lift)
+    return float(cov.matrix_set().spectral_radii().max())
+
+
+def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
+                      surface_disks: Sequence = SURFACE_DISKS, phis: Sequence = PHIS,
+                      observer_disks: Sequence = OBSERVER_DISKS) -> dict:
+    """LMI proposals for one controller kind, screened at the cover nodes (module docstring).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant; Ts : float; box : Box (physical)
+    kind : ``"smc"``, ``"smc_de"`` or ``"smc_seo"``
+    nominal : DiscretePlant
+        The nominal physical model the canonical form (and the controllers) are built on.
+
+    Returns
+    -------
+    dict
+        ``candidates`` (list, best screened first: surface disk, Φ, observer disk, S, M, L, node radius,
+        the Controller under ``"controller"``), ``lmi`` (statuses of every synthesis LMI), ``time``.
+    """
+    t0 = time.perf_counter()
+    lift = lift if lift is not None else affine_lift(plant, box, Ts)
+    cf = canonical_form(nominal.A, nominal.B, nominal.C)
+    plants = vertex_plants(lift, Ts)
+    At, Bt = reduced_triples(cf, plants)
+    r, n1, q, m = cf.sizes
+    lmi_log, cands = [], []
+    surfaces = []
+    for c, rad in surface_disks:
+        res = sof_structured_slack(At, [-B for B in Bt], q, center=c, radius=rad)
+        lmi_log.append({"what": "surface (methods §2.4)", "disk": [c, rad], "status": res["status"],
+                        "feasible": res["feasible"], "t": res["t"]})
+        if res["feasible"]:
+            try:
+                surfaces.append(((c, rad), surface_from_M(cf, res["K"], how="lmi")))
+            except (DesignError, StructureError):
+                continue
+    observers: dict = {}
+    for (disk, surf), phi in itertools.product(surfaces, phis):
+        Phi = np.diag([float(phi)] * m)
+        obs_list = [(None, None)]
+        if kind == "smc_seo":
+            key = tuple(disk)
+            if key not in observers:
+                observers[key] = []
+                Axx, Asx = observer_pairs(cf, surf.S, plants)
+                for oc, orad in observer_disks:
+                    ores = robust_observer_gain(Axx, Asx, center=oc, radius=orad)
+                    lmi_log.append({"what": "observer (methods §3.2)", "surface_disk": list(disk), "disk": [oc, orad],
+                                    "status": ores["status"], "feasible": ores["feasible"], "t": ores["t"]})
+                    if ores["feasible"]:
+                        observers[key].append(((oc, orad), ores["L"]))
+            obs_list = observers[key]
+        for odisk, L in obs_list:
+            try:
+                extra = {"L": L} if kind == "smc_seo" else {}
+                K = build_controller(kind, cf, surf, Phi, Ts=Ts, **extra)
+                rad = _node_radius(plant, Ts, box, K, lift)
+            except (DesignError, StructureError, StudioError, np.linalg.LinAlgError):
+                continue
+            cands.append({"surface_disk": list(disk), "Phi": float(phi), "observer_disk": None if odisk is None
+                          else list(odisk), "node_radius": rad, "controller": K,
+                          "S": np.asarray(surf.S).tolist(), "M": np.asarray(surf.M).tolist(),
+                          "L": None if K.L is None else np.asarray(K.L).tolist()})
+    cands.sort(key=lambda d: d["node_radius"])
+    return {"candidates": cands, "lmi": lmi_log, "time": time.perf_counter() - t0}
+
+
+def _margin_key(e: dict):
+    """Order of certified results: strict rate, then complement rate, then γ (larger is better)."""
+    if e.get("strict") and e.get("rate") is not None:
+        return (3, -e["rate"], e.get("gamma") or 0.0)
+    if e.get("complement_rate") is not None:
+        return (2, -e["complement_rate"], e.get("gamma") or 0.0)
+    return (1, e.get("gamma") or 0.0, 0.0)
+
+
+def _summary(e: dict) -> dict:
+    c = e.get("controller", {})
+    return {"strict": e.get("strict"), "rate": e.get("rate"), "complement_rate": e.get("complement_rate"),
+            "gamma": e.get("gamma"), "S": c.get("S"), "Phi": c.get("Phi"), "L": c.get("L")}
+
+
+def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: dict, method="pdlf", counts=None,
+                    gamma_max=2.0, find_gamma=True, max_nodes=64, n_certify: int = 2, search=None,
+                    rate_tol: float = 1e-4) -> dict:
+    """The three designs of one controller kind side by side, each certified over the same box.
+
+    ``hand_picked``: the paper's S, Φ = 0, dead-beat L (on the problem's design model; only for p = 2,
+    m = 1 plants); ``pole_placement``: the problem file's design (``baseline``, already certified);
+    ``synthesised``: the best certified of the ``n_certify`` best-screened LMI proposals of
+    :func:`candidate_designs` (on the nominal physical model; ``search`` may narrow its ``surface_disks``,
+    ``phis``, ``observer_disks``). Returns ``{name: entry, ..., "summary"}``.
+    """
+    from ..discretize import discretize
+    from .certify import certify_controller, controller_record
+
+    Ts = problem.ts
+    opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes,
+                rate_tol=rate_tol)
+    pp = {k: v for k, v in baseline.items() if k != "designs"}
+    if "controller" not in pp and kind in design.controllers:
+        pp["controller"] = controller_record(design.controllers[kind])
+        pp["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
+    out: dict = {"pole_placement": pp}
+    cf_model = design.canonical
+    if cf_model.m == 1 and cf_model.p == 2:
+        surf = surface_from_S(cf_model, HAND_PICKED["S"], model.C, model.B)
+        extra = {"poles": "deadbeat"} if kind == "smc_seo" else {}
+        K = build_controller(kind, cf_model, surf, np.diag(HAND_PICKED["Phi"]), Ts=Ts, **extra)
+        e = certify_controller(plant, Ts, box, K, **opts)
+        e["controller"] = controller_record(K)
+        e["design"] = {"name": "hand_picked", "source": "paper.md: S = [0.123, 0.00058], Phi = 0, dead-beat L"}
+        out["hand_picked"] = e
+    else:
+        out["hand_picked"] = {"note": f"the paper's S is for p = 2, m = 1; this plant has p = {cf_model.p}, "
+                                      f"m = {cf_model.m}"}
+    nominal = discretize(plant, dict(problem.params_model), Ts)
+    cand = candidate_designs(plant, Ts, box, kind, nominal=nominal, **(search or {}))
+    tried = []
+    best = None
+    for c in cand["candidates"][:n_certify]:
+        e = certify_controller(plant, Ts, box, c["controller"], **opts)
+        e["controller"] = controller_record(c["controller"])
+        e["design"] = {"name": "synthesised", "source": "LMI proposals (methods §2.4 surface, §3.2 observer) + Phi "
+                       "search, screened at the cover nodes, certified over the box",
+                       "surface_disk": c["surface_disk"], "Phi": c["Phi"], "observer_disk": c["observer_disk"],
+                       "M": c["M"], "node_radius": c["node_radius"]}
+        tried.append({k: v for k, v in _summary(e).items()} | {"surface_disk": c["surface_disk"], "Phi": c["Phi"],
+                                                              "observer_disk": c["observer_disk"]})
+        if best is None or _margin_key(e) > _margin_key(best):
+            best = e
+    if best is None:
+        out["synthesised"] = {"note": "no LMI proposal passed the screening", "lmi": cand["lmi"]}
+    else:
+        best["design"]["synthesis"] = {"lmi": cand["lmi"], "screened": len(cand["candidates"]),
+                                       "certified": tried, "time": cand["time"]}
+        out["synthesised"] = best
+    out["summary"] = {name: _summary(e) for name, e in out.items() if isinstance(e, dict) and "controller" in e}
+    return out
