@@ -66,7 +66,7 @@ import scipy.linalg as sla
 from scipy import signal as _signal
 
 from studio.errors import DimensionError, StudioError, TargetError, check_shape
-from studio.frf import FRF, estimate_frf, frf_of_model
+from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
 
 try:  # the paper's VAF lives in studio.metrics; keep a private copy until that module exists
     from studio.metrics import vaf as _vaf
@@ -271,25 +271,6 @@ class Validation:
 
 
 # ----------------------------------------------------------------------------------------------- helpers
-
-
-def _as_record(name, x):
-    x = np.asarray(x)
-    if x.ndim != 2:
-        raise DimensionError(
-            f"{name} has shape {x.shape}, expected (N, channels) with time along axis 0; "
-            f"for a single channel pass {name}.reshape(-1, 1)"
-        )
-    if not np.issubdtype(x.dtype, np.number) or np.iscomplexobj(x):
-        raise TargetError(f"{name} must hold real numbers, got dtype {x.dtype}; convert it to float")
-    x = x.astype(float)
-    if not np.all(np.isfinite(x)):
-        bad = np.argwhere(~np.isfinite(x))[0]
-        raise TargetError(
-            f"{name} contains NaN or inf (first at sample {bad[0]}, channel {bad[1]}); expected finite "
-            f"samples; remove or interpolate the missing samples"
-        )
-    return x
 
 
 def _check_pair(u, y):
