@@ -41,6 +41,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.linalg
 
+from studio.discretize import readonly
 from studio.errors import DimensionError, ProblemError, StructureError
 
 try:  # numba is a declared dependency; the import guard only gives a clear message if it is missing
@@ -68,12 +69,6 @@ __all__ = [
 ]
 
 _MAX_CHUNK = 32
-
-
-def _readonly(a):
-    a = np.array(a, dtype=float, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 def _as_float(name, a):
@@ -125,6 +120,20 @@ def _run_ranges(kernel, S, args):
 # linear kernel
 # --------------------------------------------------------------------------------------------------
 @nb.njit(nogil=True, cache=True)
+def _batch_last(M, s0, L):  # pragma: no cover - compiled
+    """Samples ``s0 .. s0+L-1`` of the stack ``M`` (S, a, b) as an (a, b, L) array: the sample is the
+    innermost, contiguous axis of the kernels ("batch-last"). Called once per chunk, outside the time loop."""
+    a = M.shape[1]
+    b = M.shape[2]
+    out = np.empty((a, b, L))
+    for l in range(L):
+        for i in range(a):
+            for j in range(b):
+                out[i, j, l] = M[s0 + l, i, j]
+    return out
+
+
+@nb.njit(nogil=True, cache=True)
 def _lti_kernel(A, B, C, D, w, x0, y, chunk, s_begin, s_end):  # pragma: no cover - compiled
     nx = A.shape[1]
     nw = B.shape[2]
@@ -133,27 +142,17 @@ def _lti_kernel(A, B, C, D, w, x0, y, chunk, s_begin, s_end):  # pragma: no cove
     w_per_sample = w.shape[0] > 1
     for s0 in range(s_begin, s_end, chunk):
         L = min(chunk, s_end - s0)
-        At = np.empty((nx, nx, L))
-        Bt = np.empty((nx, nw, L))
-        Ct = np.empty((ny, nx, L))
-        Dt = np.empty((ny, nw, L))
+        At = _batch_last(A, s0, L)
+        Bt = _batch_last(B, s0, L)
+        Ct = _batch_last(C, s0, L)
+        Dt = _batch_last(D, s0, L)
         x = np.empty((nx, L))
         xn = np.empty((nx, L))
         wl = np.empty((nw, L))
         acc = np.empty(L)
         for l in range(L):
-            s = s0 + l
             for i in range(nx):
-                x[i, l] = x0[s, i]
-                for j in range(nx):
-                    At[i, j, l] = A[s, i, j]
-                for j in range(nw):
-                    Bt[i, j, l] = B[s, i, j]
-            for i in range(ny):
-                for j in range(nx):
-                    Ct[i, j, l] = C[s, i, j]
-                for j in range(nw):
-                    Dt[i, j, l] = D[s, i, j]
+                x[i, l] = x0[s0 + l, i]
         for k in range(N):
             if w_per_sample:
                 for j in range(nw):
@@ -305,22 +304,22 @@ class ActuatorLimits:
             raise ProblemError(
                 f"actuator limits need u_min < u_max per input; got u_min={lo}, u_max={hi}"
             )
-        object.__setattr__(self, "u_min", _readonly(lo))
-        object.__setattr__(self, "u_max", _readonly(hi))
+        object.__setattr__(self, "u_min", readonly(lo))
+        object.__setattr__(self, "u_max", readonly(hi))
         if self.rate_max is not None:
             rate = np.broadcast_to(np.asarray(self.rate_max, dtype=float), lo.shape)
             if np.any(~(rate > 0)):
                 raise ProblemError(
                     f"rate_max must be positive per input (drive units per second); got {rate}"
                 )
-            object.__setattr__(self, "rate_max", _readonly(rate))
+            object.__setattr__(self, "rate_max", readonly(rate))
         u_init = np.zeros_like(lo) if self.u_initial is None else np.broadcast_to(
             np.asarray(self.u_initial, dtype=float), lo.shape)
         if np.any(u_init < lo) or np.any(u_init > hi):
             raise ProblemError(
                 f"u_initial {u_init} lies outside the stroke limits [{lo}, {hi}]; start inside them"
             )
-        object.__setattr__(self, "u_initial", _readonly(u_init))
+        object.__setattr__(self, "u_initial", readonly(u_init))
 
     @property
     def m(self):
@@ -348,7 +347,7 @@ class MeasurementNoise:
         std = np.atleast_1d(np.asarray(self.std, dtype=float))
         if std.ndim != 1 or np.any(~(std >= 0)):
             raise ProblemError(f"noise std must be a non-negative vector, one per output; got {std}")
-        object.__setattr__(self, "std", _readonly(std))
+        object.__setattr__(self, "std", readonly(std))
 
     def draw(self, S, N, *, first_sample=0):
         """Noise of samples ``first_sample .. first_sample+S-1``, shape (S, N, p)."""
@@ -644,7 +643,7 @@ class LoopStack:
                                ("D", self.D, (S, self.p + self.m, self.m + self.p))):
             if np.shape(M) != shape:
                 raise DimensionError(f"LoopStack.{name} has shape {np.shape(M)}, expected {shape}")
-            object.__setattr__(self, name, _readonly(M))
+            object.__setattr__(self, name, readonly(M))
         if not 0 < self.n <= nx:
             raise DimensionError(f"LoopStack.n = {self.n} must lie in 1..{nx}")
         if self.Gamma is not None:
@@ -652,7 +651,7 @@ class LoopStack:
                 raise DimensionError(
                     f"LoopStack.Gamma has shape {np.shape(self.Gamma)}, expected {(S, self.n, self.n)}"
                 )
-            object.__setattr__(self, "Gamma", _readonly(self.Gamma))
+            object.__setattr__(self, "Gamma", readonly(self.Gamma))
         object.__setattr__(self, "params", tuple(dict(p) for p in self.params))
 
     @property
@@ -817,30 +816,12 @@ def _rig_kernel_py(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_st
     w_per_sample = w.shape[0] > 1
     for s0 in range(s_begin, s_end, chunk):
         L = min(chunk, s_end - s0)
-        At = np.empty((nx, nx, L))
-        Bt = np.empty((nx, nw, L))
-        Ct = np.empty((ny, nx, L))
-        Dt = np.empty((ny, nw, L))
-        Dui = np.empty((m, m, L))
-        Et = np.empty((n, nf, L))
-        for l in range(L):
-            s = s0 + l
-            for i in range(nx):
-                for j in range(nx):
-                    At[i, j, l] = A[s, i, j]
-                for j in range(nw):
-                    Bt[i, j, l] = B[s, i, j]
-            for i in range(ny):
-                for j in range(nx):
-                    Ct[i, j, l] = C[s, i, j]
-                for j in range(nw):
-                    Dt[i, j, l] = D[s, i, j]
-            for i in range(m):
-                for j in range(m):
-                    Dui[i, j, l] = Duu_inv[s, i, j]
-            for i in range(n):
-                for j in range(nf):
-                    Et[i, j, l] = E[s, i, j]
+        At = _batch_last(A, s0, L)
+        Bt = _batch_last(B, s0, L)
+        Ct = _batch_last(C, s0, L)
+        Dt = _batch_last(D, s0, L)
+        Dui = _batch_last(Duu_inv, s0, L)
+        Et = _batch_last(E, s0, L)
         x = np.zeros((nx, L))
         xn = np.empty((nx, L))
         weff = np.empty((nw, L))

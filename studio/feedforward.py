@@ -42,6 +42,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
 
 __all__ = [
@@ -58,12 +59,6 @@ __all__ = [
 ]
 
 METHODS = ("auto", "lq_tracking", "stable_inversion", "constrained_qp")
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float, copy=True)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True)
@@ -93,7 +88,7 @@ class Drive:
 
     def __post_init__(self):
         for name in ("u_ff", "x_d", "y_d"):
-            object.__setattr__(self, name, _readonly(getattr(self, name)))
+            object.__setattr__(self, name, readonly(getattr(self, name)))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -26,18 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal as _signal
 
+from studio.discretize import readonly
 from studio.errors import DimensionError, TargetError, check_shape
 
 __all__ = ["FRF", "estimate_frf", "frf_of_model"]
 
 #: Relative reciprocal condition below which S_uu(f) counts as singular (inputs linearly dependent).
 _RCOND = 1e-10
-
-
-def _readonly(a, dtype):
-    a = np.array(a, dtype=dtype, copy=True)
-    a.flags.writeable = False
-    return a
 
 
 @dataclass(frozen=True)
@@ -62,9 +57,9 @@ class FRF:
     ts: float
 
     def __post_init__(self):
-        object.__setattr__(self, "freqs", _readonly(self.freqs, float))
-        object.__setattr__(self, "H", _readonly(self.H, complex))
-        object.__setattr__(self, "coherence", _readonly(self.coherence, float))
+        object.__setattr__(self, "freqs", readonly(self.freqs, float))
+        object.__setattr__(self, "H", readonly(self.H, complex))
+        object.__setattr__(self, "coherence", readonly(self.coherence, float))
         object.__setattr__(self, "ts", float(self.ts))
         F = self.freqs.shape[0] if self.freqs.ndim == 1 else None
         check_shape("FRF.freqs", self.freqs, (None,))

@@ -58,13 +58,13 @@ by least squares, as the identification does) and reports the paper's VAF per ou
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 import scipy.linalg as sla
-from scipy import signal as _signal
 
+from studio.discretize import readonly
 from studio.errors import DimensionError, StudioError, TargetError, check_shape
 from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
 
@@ -105,12 +105,6 @@ FEEDTHROUGH = ("auto", "estimate", "zero")
 
 class IdentificationError(StudioError, ValueError):
     """The record cannot give a model with the requested settings (too short, order too high, ...)."""
-
-
-def _ro(a, dtype=float):
-    a = np.array(a, dtype=dtype, copy=True)
-    a.flags.writeable = False
-    return a
 
 
 def vaf(y, yhat) -> np.ndarray:
@@ -180,7 +174,7 @@ class IdentifiedModel:
     def __post_init__(self):
         object.__setattr__(self, "blocking_zeros", tuple(complex(z) for z in self.blocking_zeros))
         for name in ("A", "B", "C", "D", "singular_values", "d_ratio", "fit_vaf", "x0"):
-            object.__setattr__(self, name, _ro(getattr(self, name)))
+            object.__setattr__(self, name, readonly(getattr(self, name)))
         n = self.A.shape[0]
         check_shape("A", self.A, (n, n))
         check_shape("B", self.B, (n, None))
@@ -267,7 +261,7 @@ class Validation:
 
     def __post_init__(self):
         for name in ("vaf", "yhat", "y", "x0", "H_model", "freqs_fine", "H_fine"):
-            object.__setattr__(self, name, _ro(getattr(self, name), complex if name.startswith("H_") else float))
+            object.__setattr__(self, name, readonly(getattr(self, name), complex if name.startswith("H_") else float))
 
 
 # ----------------------------------------------------------------------------------------------- helpers

@@ -6,7 +6,6 @@ Arrays of signals are (time, channels) throughout.
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .discretize import readonly
-from .errors import DimensionError, StructureError, check_shape
+from .errors import StructureError, check_shape
 
 __all__ = [
     "CanonicalForm",
@@ -263,7 +263,6 @@ def canonical_form(A, B, C, *, tol=None) -> CanonicalForm:
     Q, _ = np.linalg.qr(CB, mode="complete")
     Tb = Q[:, ::-1]
     T1 = sla.block_diag(np.eye(n - p), Tb.T) @ Tc
-    T1inv = np.linalg.inv(T1)
     B1 = T1 @ B
     B2 = B1[n - m :, :]
     # 3. clear the unmeasured rows of B

@@ -55,6 +55,7 @@ from typing import Callable, Sequence
 import cvxpy as cp
 import numpy as np
 
+from ..discretize import readonly
 from ..errors import DimensionError, InfeasibleError
 from ._solve import SolveRecord, solve
 
@@ -78,12 +79,6 @@ DEFAULT_MARGIN = 1e-7
 """Margin ``t >= margin`` asked of the solver (LMIs are normalised, so entries are O(1))."""
 CHECK_TOL = 1e-9
 """NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL`` (well below the solver margin, above rounding)."""
-
-
-def _ro(a) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True)
@@ -133,9 +128,9 @@ class MatrixSet:
             raise DimensionError(
                 f"MatrixSet.delta must be {len(cells)} finite non-negative radii (one per cell), got {delta!r:.80}"
             )
-        object.__setattr__(self, "matrices", _ro(mats))
+        object.__setattr__(self, "matrices", readonly(mats))
         object.__setattr__(self, "cells", cells)
-        object.__setattr__(self, "delta", _ro(delta))
+        object.__setattr__(self, "delta", readonly(delta))
         if self.entries is not None:
             n = mats.shape[1]
             E = np.asarray(self.entries, dtype=float)
@@ -147,9 +142,9 @@ class MatrixSet:
                     f"MatrixSet structured remainder: need entries (n_cells={len(cells)}, nu, nv) >= 0, U ({n}, nu), "
                     f"V (nv, {n}); got {E.shape}, {U.shape}, {V.shape}"
                 )
-            object.__setattr__(self, "entries", _ro(E))
-            object.__setattr__(self, "U", _ro(U))
-            object.__setattr__(self, "V", _ro(V))
+            object.__setattr__(self, "entries", readonly(E))
+            object.__setattr__(self, "U", readonly(U))
+            object.__setattr__(self, "V", readonly(V))
 
     @property
     def n(self) -> int:
@@ -539,13 +534,13 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
     if not rec.accepted or comp.t.value is None:
         return LMIResult(method, float(rate), False, rec, reason=f"solver status {rec.status!r} is not a proof")
     t = float(comp.t.value)
-    P = tuple(_ro(0.5 * (p.value + p.value.T)) for p in comp.P)
-    G = None if comp.G is None else _ro(comp.G.value)
+    P = tuple(readonly(0.5 * (p.value + p.value.T)) for p in comp.P)
+    G = None if comp.G is None else readonly(comp.G.value)
     ell = lam = None
     if comp.structured:
         ell, lam = _repair_side(method, mset, np.array(comp.ell.value), np.array(comp.lam.value))
-        ell, lam = _ro(ell), _ro(lam)
-    slack = _ro(recheck(method, mset, rate, P, G, ell, lam))
+        ell, lam = readonly(ell), readonly(lam)
+    slack = readonly(recheck(method, mset, rate, P, G, ell, lam))
     if t < margin:
         return LMIResult(method, float(rate), False, rec, t, P, G, slack, reason=f"margin t = {t:.3g} < {margin:g}",
                          ell=ell, lam=lam)

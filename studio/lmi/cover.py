@@ -56,6 +56,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
+from ..discretize import readonly
 from ..errors import DimensionError, ProblemError, StudioError
 
 __all__ = [
@@ -92,12 +93,6 @@ class IntervalUnsupported(StudioError, ValueError):
     """An expression uses an operation that the interval evaluator does not bound."""
 
 
-def _ro(a) -> np.ndarray:
-    out = np.array(a, dtype=float, copy=True)
-    out.setflags(write=False)
-    return out
-
-
 # ----------------------------------------------------------------------------------------------- box
 
 
@@ -126,9 +121,9 @@ class Box:
                 f"Box: the nominal point {nom.tolist()} is outside [lo, hi]; widen the box to contain it"
             )
         object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "lo", _ro(lo))
-        object.__setattr__(self, "hi", _ro(hi))
-        object.__setattr__(self, "nominal", _ro(nom))
+        object.__setattr__(self, "lo", readonly(lo))
+        object.__setattr__(self, "hi", readonly(hi))
+        object.__setattr__(self, "nominal", readonly(nom))
         object.__setattr__(self, "fixed", {k: float(v) for k, v in dict(self.fixed).items()})
 
     @property
@@ -636,10 +631,10 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
         basis=names,
         box=pbox,
         theta_box=box,
-        X0=_ro(X0),
-        Xk=_ro(Xk),
-        C0=_ro(C0),
-        Ck=_ro(Ck),
+        X0=readonly(X0),
+        Xk=readonly(Xk),
+        C0=readonly(C0),
+        Ck=readonly(Ck),
         coefficients=cstr,
         n=n,
         m=m,
@@ -1052,15 +1047,15 @@ def cover_box(
     return Cover(
         lift=lift,
         counts=tuple(counts),
-        nodes=_ro(nodes),
+        nodes=readonly(nodes),
         cells=tuple(cells),
-        entries=_ro(entries),
-        matrices=_ro(mats),
-        full_matrices=_ro(fulls),
-        scaling=_ro(T),
-        basis=_ro(basis),
-        lyapunov_transform=_ro(R),
-        deflated=_ro(V0),
+        entries=readonly(entries),
+        matrices=readonly(mats),
+        full_matrices=readonly(fulls),
+        scaling=readonly(T),
+        basis=readonly(basis),
+        lyapunov_transform=readonly(R),
+        deflated=readonly(V0),
         deflation_proof=proof,
         structure_residual=resid,
         components=comps,
