@@ -34,9 +34,9 @@ from __future__ import annotations
 import math
 import os
 import types
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -1085,7 +1085,7 @@ class VerifySettings:
     nonlinear: Mapping | None = None
 
     @classmethod
-    def from_problem(cls, problem) -> "VerifySettings":
+    def from_problem(cls, problem) -> VerifySettings:
         spec = dict(problem.section("verify"))
         unknown = [k for k in spec if k not in VERIFY_KEYS]
         if unknown:

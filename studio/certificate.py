@@ -30,9 +30,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -86,7 +87,7 @@ class Certificate:
         return path
 
     @classmethod
-    def from_json(cls, path) -> "Certificate":
+    def from_json(cls, path) -> Certificate:
         return cls(load(path))
 
 

@@ -7,8 +7,8 @@ wheel has no working ``expm``). ``C_d = C``, ``D = 0``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 import scipy.linalg as sla

@@ -37,8 +37,9 @@ peak gain (largest singular value over a frequency grid) of ``W^(1/2) C (zI - A)
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 

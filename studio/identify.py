@@ -58,8 +58,8 @@ by least squares, as the identification does) and reports the paper's VAF per ou
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import scipy.linalg as sla

@@ -6,15 +6,16 @@ the notebooks call :func:`run` (or the steps one by one).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .loop import closed_loop_matrix, marginal_modes
 from .errors import ProblemError
+from .loop import closed_loop_matrix, marginal_modes
 from .plant import BUILDERS, SymbolicPlant, plant_from_matrices
 from .problem import Problem
 from .signals import check_target, iso8608_road, read_target_csv

@@ -27,8 +27,8 @@ one run (its design uses the model, not the rig).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
 
 import numpy as np
 import scipy.signal
@@ -427,7 +427,7 @@ def rig_runner(symbolic_plant, params, *, ts, verify=None):
     """A rig run on the plant at ``params`` with the rig effects of a
     :class:`studio.batch.VerifySettings` (sensor noise, actuator limits, nonlinear terms), open loop:
     ``u (N, m) -> measured y (N, p)``. Each run draws fresh noise (seeded by the run number)."""
-    from .batch import _nonlinear_from_settings, loops_at_points, simulate_loops, MeasurementNoise
+    from .batch import MeasurementNoise, _nonlinear_from_settings, loops_at_points, simulate_loops
 
     nonlinear, extra = (None, {})
     if verify is not None and verify.nonlinear is not None:

@@ -4,8 +4,8 @@ import tomllib
 
 import numpy as np
 import pytest
-
 from conftest import PROBLEMS
+
 from studio.cli import main
 from studio.discretize import DiscretePlant
 from studio.errors import (

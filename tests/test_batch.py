@@ -217,10 +217,10 @@ def test_nonlinear_quarter_car_equals_reference():
 
 
 def test_batch_equals_single_run_simulator_on_the_paper_loop():
+    from studio.discretize import discretize
     from studio.pipeline import make_design, model_plants, symbolic_plant
     from studio.problem import load_problem
     from studio.simulate import simulate
-    from studio.discretize import discretize
 
     problem = load_problem("problems/quarter_car_paper.toml")
     sp = symbolic_plant(problem)

@@ -5,8 +5,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import PROBLEMS
+
 from studio.cli import main
 from studio.errors import ProblemError
 from studio.problem import load_problem

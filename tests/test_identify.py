@@ -25,8 +25,8 @@ from studio.identify import (
     select_order,
     simulate_lti,
     to_discrete_plant,
-    validate,
     vaf,
+    validate,
 )
 
 TS = 0.01

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import scipy.signal as ss
-
 from conftest import MODEL, TS
+
 from studio.discretize import zoh
 from studio.plant import parse_expression, plant_from_matrices, quarter_car
 from studio.signals import ISO8608_CLASSES, iso8608_road

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import PROBLEMS
+
 from studio.cli import main
 from studio.discretize import DiscretePlant
 from studio.loop import closed_loop_matrix

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from conftest import random_system_with_zeros
+
 from studio.errors import DesignError, StructureError
 from studio.loop import closed_loop_matrix
 from studio.smc import (

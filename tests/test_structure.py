@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import scipy.linalg as sla
-
 from conftest import random_system_with_zeros
+
 from studio.errors import StructureError
 from studio.structure import canonical_form, invariant_zeros, rosenbrock_singular_values
 

@@ -49,8 +49,8 @@ in NumPy with the exact inequality above (:func:`lmi_blocks`, :func:`recheck`).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import cvxpy as cp
 import numpy as np

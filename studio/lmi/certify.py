@@ -14,14 +14,14 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
 from ..errors import StudioError
 from ..loop import closed_loop_matrix
 from ._solve import solver_versions
-from .analysis import DEFAULT_MARGIN, CHECK_TOL, LMIResult, lyapunov_lmi, recheck
+from .analysis import CHECK_TOL, DEFAULT_MARGIN, LMIResult, lyapunov_lmi, recheck
 from .cover import ARGUMENT, Box, IntervalUnsupported, affine_lift, cover_box
 
 __all__ = [

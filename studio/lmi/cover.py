@@ -48,9 +48,9 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -134,7 +134,7 @@ class Box:
     def widths(self) -> np.ndarray:
         return self.hi - self.lo
 
-    def scaled(self, gamma: float) -> "Box":
+    def scaled(self, gamma: float) -> Box:
         """The box scaled by γ about the nominal point (γ = 1: itself; γ = 0: the nominal point)."""
         g = float(gamma)
         return Box(
@@ -161,7 +161,7 @@ class Box:
         }
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "Box":
+    def from_dict(cls, d: Mapping) -> Box:
         return cls(tuple(d["names"]), d["lo"], d["hi"], d["nominal"], d.get("fixed", {}))
 
 
@@ -524,7 +524,7 @@ class Lift:
     def _phi_fun(self):
         return self.__dict__["_fun"]
 
-    def scaled(self, gamma: float, plant) -> "Lift":
+    def scaled(self, gamma: float, plant) -> Lift:
         """The lift of the physical box scaled by γ about its nominal point."""
         return affine_lift(plant, self.theta_box.scaled(gamma), self.Ts)
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import cvxpy as cp
 import numpy as np
