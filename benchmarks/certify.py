@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 
 from studio.lmi import analysis
-from studio.lmi.certify import best_certified_rate, box_of_problem, certify_problem
+from studio.lmi.certify import best_certified_rate
 from studio.lmi.cover import cover_box
 from studio.loop import closed_loop_matrix
-from studio.pipeline import make_design, model_plants, symbolic_plant
+from studio.pipeline import box_of, design_of, plant_of, plants_of
+from studio.pipeline import certify as certify_problem
 from studio.problem import load_problem
 from studio.smc import build_controller, surface_from_S
 
@@ -48,10 +49,10 @@ def one(label, ms, method="pdlf"):
 
 def main():
     pr = load_problem(ROOT / "problems" / "quarter_car_paper.toml")
-    sp = symbolic_plant(pr)
-    model, _ = model_plants(pr, sp)
-    des = make_design(pr, model)
-    box = box_of_problem(pr, sp)
+    sp = plant_of(pr)
+    model, _ = plants_of(pr, sp)
+    des = design_of(pr, model)
+    box = box_of(pr, sp)
     worst = 0.0
     cases = [(f"problem {k} gamma={g}", des.controllers[k], g, None)
              for k, g in (("smc", 1.0), ("smc_de", 0.6), ("smc_seo", 0.28))]

@@ -37,7 +37,7 @@ from studio.simulate import lsim  # noqa: E402
 
 def load_model(name):
     problem = load_problem(ROOT / "problems" / f"{name}.toml")
-    model, system = pipeline.model_plants(problem, pipeline.symbolic_plant(problem))
+    model, system = pipeline.plants_of(problem, pipeline.plant_of(problem))
     return problem, model, system
 
 
@@ -133,7 +133,7 @@ def main(argv=None):
 
     _, shaker, _ = load_model("two_mass_shaker_nmp")
     lim_problem, car, car_system = load_model("quarter_car_limited")
-    limits = dict(lim_problem.section("feedforward")["limits"])
+    limits = lim_problem.feedforward.limits.as_mapping()
     ts = car.Ts
     cases = [
         ("stable_inversion", "NMP shaker (p = m = 1)", shaker, lambda n: shaker_target(n, ts), {}),

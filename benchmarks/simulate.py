@@ -66,20 +66,19 @@ def main(argv=None):
     from studio.discretize import discretize
     from studio.feedforward import feedforward
     from studio.loop import closed_loop
-    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.pipeline import design_of, plant_of, plants_of
     from studio.problem import load_problem
     from studio.signals import iso8608_road
     from studio.simulate import lsim
 
     problem = load_problem(args.problem)
-    sp = symbolic_plant(problem)
-    model, system = model_plants(problem, sp)
-    ctrl = make_design(problem, model).controllers[args.controller]
+    sp = plant_of(problem)
+    model, system = plants_of(problem, sp)
+    ctrl = design_of(problem, model).controllers[args.controller]
     ts = problem.ts
     N = args.steps
-    tgt = problem.section("target")
-    road = iso8608_road(road_class=tgt["road_class"], speed=float(tgt["speed"]), length=N * ts, ts=ts,
-                        seed=int(tgt["seed"]))
+    tgt = problem.target
+    road = iso8608_road(road_class=tgt.road_class, speed=tgt.speed, length=N * ts, ts=ts, seed=tgt.seed)
     r, _ = lsim(system.A, system.B, system.C, system.D, road[:, None])
     u_ff = np.asarray(feedforward(model, r).u_ff)
     points = box_points(problem.box, problem.params_model, kind="random", n=args.samples, seed=0)

@@ -1085,31 +1085,14 @@ class VerifySettings:
     nonlinear: Mapping | None = None
 
     @classmethod
-    def from_problem(cls, problem) -> VerifySettings:
-        spec = dict(problem.section("verify"))
-        unknown = [k for k in spec if k not in VERIFY_KEYS]
-        if unknown:
-            raise ProblemError(f"unknown key(s) {unknown} in [verify]; allowed keys: {sorted(VERIFY_KEYS)}")
-        kw = {}
-        if "points" in spec:
-            pts = tuple(spec["points"])
-            bad = [p for p in pts if p not in BOX_KINDS]
-            if bad or not pts:
-                raise ProblemError(f"[verify].points has {list(pts)}; choose from {list(BOX_KINDS)}")
-            kw["points"] = pts
-        for k in ("samples", "grid", "seed"):
-            if k in spec:
-                kw[k] = int(spec[k])
-        for k in ("band", "noise", "u_min", "u_max", "rate_max"):
-            if k in spec:
-                kw[k] = tuple(float(x) for x in spec[k])
-        if "nonlinear" in spec:
-            nl = dict(spec["nonlinear"])
-            bad = [k for k in nl if k not in ("state", "output", "parameters")]
-            if bad:
-                raise ProblemError(f"unknown key(s) {bad} in [verify.nonlinear]; allowed: state, output, parameters")
-            kw["nonlinear"] = nl
-        return cls(**kw)
+    def from_spec(cls, spec) -> VerifySettings:
+        """From a problem's :class:`studio.problem.VerifySpec`."""
+        nl = None
+        if spec.nonlinear is not None:
+            nl = {"state": dict(spec.nonlinear.state), "output": dict(spec.nonlinear.output),
+                  "parameters": dict(spec.nonlinear.parameters)}
+        return cls(points=spec.points, samples=spec.samples, grid=spec.grid, seed=spec.seed, band=spec.band,
+                   noise=spec.noise, u_min=spec.u_min, u_max=spec.u_max, rate_max=spec.rate_max, nonlinear=nl)
 
     def limits(self, m):
         if self.u_min is None and self.u_max is None and self.rate_max is None:
@@ -1272,17 +1255,4 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
                            steps=int(r.shape[0]))
 
 
-def verify_results(res) -> BoxVerification:
-    """:func:`verify_over_box` for one :func:`studio.pipeline.run` result (its problem, design, target
-    and drive); the outputs named ``*acceleration*`` get the ISO 2631-1 W_k metrics."""
-    problem = res.problem
-    controllers = {"ff": None}
-    if res.design is not None:
-        controllers.update(res.design.controllers)
-    wk = [i for i, nm in enumerate(problem.outputs) if "acceleration" in nm]
-    return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts, box=problem.box,
-                           model_params=problem.params_model, system_params=problem.params_system,
-                           settings=VerifySettings.from_problem(problem), wk_channels=wk)
-
-
-__all__ += ["VerifySettings", "VERIFY_KEYS", "BoxVerification", "verify_over_box", "verify_results"]
+__all__ += ["VerifySettings", "VERIFY_KEYS", "BoxVerification", "verify_over_box"]

@@ -344,34 +344,24 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
         done.append(f"{kind}/{i}: lift re-derived from the problem file (exact identity) and its phi-box contains the box")
 
 
-def _rebuild_context(cert, kind, ctrl, cache):
+def _rebuild_context(cert, kind, ctrl, plant):
     from .lmi.cover import Box
     from .loop import closed_loop_matrix
-    from .pipeline import symbolic_plant
-    from .problem import load_problem
     from .smc import Controller
 
-    if "plant" not in cache:
-        problem = load_problem(cert["problem_file"])
-        if cert.get("problem_hash") and problem.file_hash != cert["problem_hash"]:
-            raise CertificateError(
-                f"the problem file {cert['problem_file']} changed since the certificate was issued (hash differs); "
-                f"re-run `studio certify` or check with --no-rebuild"
-            )
-        cache["plant"] = symbolic_plant(problem)
     m, p = len(ctrl["Dk"]), len(ctrl["Dk"][0])
     nc = len(ctrl["Ak"])
     K = Controller(kind=kind, Ak=np.asarray(ctrl["Ak"], float).reshape(nc, nc),
                    Bk=np.asarray(ctrl["Bk"], float).reshape(nc, p), Ck=np.asarray(ctrl["Ck"], float).reshape(m, nc),
                    Dk=np.asarray(ctrl["Dk"], float), Ts=float(cert["ts"]), S=np.asarray(ctrl["S"], float),
                    Phi=np.asarray(ctrl["Phi"], float))
-    return {"plant": cache["plant"], "box": Box.from_dict(cert["box"]), "closed_loop": closed_loop_matrix,
+    return {"plant": plant, "box": Box.from_dict(cert["box"]), "closed_loop": closed_loop_matrix,
             "controller": K}
 
 
-def _check_entry(cert, label, kind, entry, fails, done, rebuild, cache):
+def _check_entry(cert, label, kind, entry, fails, done, plant):
     try:
-        ctx = _rebuild_context(cert, kind, entry["controller"], cache) if rebuild else None
+        ctx = _rebuild_context(cert, kind, entry["controller"], plant) if plant is not None else None
         proofs = entry.get("proofs", [])
         for i, pr in enumerate(proofs):
             _check_proof(label, i, pr, entry["controller"], fails, done, ctx)
@@ -399,15 +389,16 @@ def _check_entry(cert, label, kind, entry, fails, done, rebuild, cache):
         fails.append(Failure(label, None, "gamma = 1 is stated without a proof on the box"))
 
 
-def check(cert, *, rebuild: bool | None = None) -> CheckResult:
+def check(cert, *, plant=None) -> CheckResult:
     """Re-verify a certificate without any solver (module docstring).
 
     Parameters
     ----------
     cert : dict, Certificate or path
-    rebuild : bool or None
-        Also re-derive the plant lift and the closed loop from the problem file through
-        ``studio.loop.closed_loop_matrix``. None: if the problem file exists.
+    plant : SymbolicPlant or None
+        The plant of the problem file the certificate names (the orchestration layer loads it:
+        :func:`studio.pipeline.check`). Given, the plant lift and the closed loop are also re-derived from
+        it through ``studio.loop.closed_loop_matrix``; None checks the stored data alone.
 
     Returns
     -------
@@ -422,13 +413,9 @@ def check(cert, *, rebuild: bool | None = None) -> CheckResult:
     done: list[str] = []
     if cert.get("digest") != digest(cert):
         fails.append(Failure("*", None, "content digest mismatch: the certificate was edited after it was issued"))
-    pf = cert.get("problem_file")
-    if rebuild is None:
-        rebuild = bool(pf) and Path(pf).exists()
-    cache: dict = {}
     for kind, entry in cert.get("controllers", {}).items():
-        _check_entry(cert, kind, kind, entry, fails, done, rebuild, cache)
+        _check_entry(cert, kind, kind, entry, fails, done, plant)
         for name, d in (entry.get("designs") or {}).items():
             if isinstance(d, Mapping) and "controller" in d:
-                _check_entry(cert, f"{kind}/{name}", kind, d, fails, done, rebuild, cache)
-    return CheckResult(valid=not fails, failures=tuple(fails), checked=tuple(done), rebuilt=bool(rebuild))
+                _check_entry(cert, f"{kind}/{name}", kind, d, fails, done, plant)
+    return CheckResult(valid=not fails, failures=tuple(fails), checked=tuple(done), rebuilt=plant is not None)

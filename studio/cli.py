@@ -1,8 +1,13 @@
-"""Command line: ``studio SUBCOMMAND ...`` (one sub-command per public pipeline function).
+"""Command line: ``studio SUBCOMMAND ...`` (one sub-command per public function of :mod:`studio.pipeline`).
 
 Errors of the :class:`~studio.errors.StudioError` family are printed as one message without a traceback.
-Exit codes: 0 success, 1 a check that ran and failed (e.g. ``studio check`` on an invalid certificate),
-2 bad input (problem file, target, options).
+
+Exit codes (every command):
+  0  success
+  1  a check that ran and failed (studio check: the certificate does not hold)
+  2  bad input: problem file, target, record, options, certificate file
+  3  a design that cannot be met (the message says what would make it feasible)
+  130  interrupted (Ctrl-C); the previous complete output is left in place
 """
 
 from __future__ import annotations
@@ -11,9 +16,24 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import EXIT_OK, EXIT_USER_ERROR, StudioError
+from . import __version__
+from .errors import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, StudioError, exit_code
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
+
+EPILOG = """exit codes: 0 success, 1 a check that ran and failed, 2 bad input, 3 a design that cannot be met,
+130 interrupted. What the printed numbers mean: README.md, section "What the numbers mean"."""
+
+
+def _status(args):
+    """A one-line status on stderr for long work (None with --quiet)."""
+    if getattr(args, "quiet", False):
+        return None
+
+    def say(text):
+        print(f"  ... {text}", file=sys.stderr, flush=True)
+
+    return say
 
 
 def _cmd_run(args) -> int:
@@ -22,9 +42,12 @@ def _cmd_run(args) -> int:
     from .report import vaf_table, write_results
 
     problem = load_problem(args.problem)
-    res = run(problem, target_csv=args.target)
     out = Path(args.out) if args.out else Path("out") / problem.name
-    write_results(res, out, report=not args.no_report)
+    cert = out / "certificate.json"
+    report = not args.no_report
+    res = run(problem, target_file=args.target, verify=report, baseline=report,
+              certificate=cert if (report and cert.exists()) else None, progress=_status(args))
+    write_results(res, out, report=report)
     print(vaf_table(res))
     print(f"\nwrote {out / 'results.json'} and figures to {out}/"
           + ("" if args.no_report else f"; report: {out / 'report.html'}"))
@@ -32,20 +55,25 @@ def _cmd_run(args) -> int:
 
 
 def _add_run(sub):
-    p = sub.add_parser("run", help="design and verify one problem end to end, write results.json and figures")
+    p = sub.add_parser("run", help="design and verify one problem end to end, write results.json and figures",
+                       epilog=EPILOG)
     p.add_argument("problem", help="problem file (TOML), e.g. problems/quarter_car_paper.toml")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
     p.add_argument("--target", help="measured target CSV (header t,<outputs...>) replacing the problem's target")
     p.add_argument("--no-report", action="store_true",
                    help="skip report.html (box verification, drive-file iteration baseline, comfort metrics)")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_run)
 
 
 def _cmd_identify(args) -> int:
-    from .identify import identification_text, identify_record, write_identification
+    from .identify import identification_text, write_identification
+    from .pipeline import identify
 
-    split = lambda names: [c for n in names for c in n.split(",") if c]  # noqa: E731  "a,b" or "a b"
-    model, val = identify_record(
+    def split(names):
+        return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
+
+    model, val = identify(
         args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts, validation=args.validate,
         order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
         blocking_zeros=tuple(args.blocking_zero or ()),
@@ -56,31 +84,45 @@ def _cmd_identify(args) -> int:
     return EXIT_OK
 
 
+def _finite(text):
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return v
+
+
 def _add_identify(sub):
-    p = sub.add_parser("identify", help="identify a discrete-time model (A, B, C, D) from a noise-run record (CSV)")
+    p = sub.add_parser("identify", help="identify a discrete-time model (A, B, C, D) from a noise-run record (CSV)",
+                       epilog=EPILOG)
     p.add_argument("record", help="CSV with header t,<inputs...>,<outputs...> (t in s, uniform steps)")
     p.add_argument("--inputs", nargs="+", required=True, help="input (drive) column names")
     p.add_argument("--outputs", nargs="+", required=True, help="output (response) column names")
-    p.add_argument("--ts", type=float, help="sampling time in s (default: from the t column; checked)")
+    p.add_argument("--ts", type=_finite, help="sampling time in s (default: from the t column; checked)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--validate", help="second record for validation (default: hold out the last 25 %%)")
     p.add_argument("--order", type=int, help="model order (default: gap rule on the singular values)")
     p.add_argument("--horizon", type=int, help="block rows of the Hankel matrices (default 30)")
     p.add_argument("--method", default="moesp", choices=["moesp", "n4sid"])
     p.add_argument("--feedthrough", default="auto", choices=["auto", "estimate", "zero"])
-    p.add_argument("--blocking-zero", type=float, action="append",
+    p.add_argument("--blocking-zero", type=_finite, action="append",
                    help="impose H(z) = 0 at this z (repeatable), e.g. 1 for velocity/acceleration outputs")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_identify)
 
 
 def _cmd_certify(args) -> int:
     from .certificate import Certificate
-    from .lmi.certify import certify_problem
+    from .pipeline import certify
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
-                           synthesize=args.synthesize)
+    cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
+                   synthesize=args.synthesize, progress=_status(args))
     out = Path(args.out) if args.out else Path("out") / problem.name
     path = Certificate(cert).to_json(out / "certificate.json")
 
@@ -105,28 +147,33 @@ def _cmd_certify(args) -> int:
 
 
 def _add_certify(sub):
-    p = sub.add_parser("certify", help="certify the controllers over the parameter box, write certificate.json")
+    from .problem import CONTROLLER_KINDS
+
+    p = sub.add_parser("certify", help="certify the controllers over the parameter box, write certificate.json",
+                       epilog=EPILOG)
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
-    p.add_argument("--kinds", nargs="+", choices=["smc", "smc_de", "smc_seo"], help="controllers (default all)")
+    p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="controllers (default all)")
     p.add_argument("--method", choices=["pdlf", "qs"], default="pdlf", help="Lyapunov certificate (default pdlf)")
     p.add_argument("--no-gamma", action="store_true", help="skip the parameter-margin search")
     p.add_argument("--synthesize", action="store_true",
                    help="also synthesise S, Phi, L by LMIs and certify the hand-picked, pole-placement and "
                         "synthesised designs side by side (slower)")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_certify)
 
 
 def _cmd_check(args) -> int:
-    from .certificate import check
+    from .pipeline import check
 
     res = check(args.certificate, rebuild=False if args.no_rebuild else None)
     print(res.summary())
-    return 0 if res.valid else 1  # EXIT_OK / EXIT_CHECK_FAILED
+    return EXIT_OK if res.valid else EXIT_CHECK_FAILED
 
 
 def _add_check(sub):
-    p = sub.add_parser("check", help="re-verify a certificate without any solver (exit 0 valid, 1 invalid)")
+    p = sub.add_parser("check", help="re-verify a certificate without any solver (exit 0 valid, 1 invalid)",
+                       epilog=EPILOG)
     p.add_argument("certificate", help="certificate.json written by `studio certify`")
     p.add_argument("--no-rebuild", action="store_true", help="do not re-derive the plant from the problem file")
     p.set_defaults(func=_cmd_check)
@@ -144,7 +191,9 @@ SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="studio", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="studio", description=__doc__.splitlines()[0], epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"studio {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for _, add in SUBCOMMANDS:
         add(sub)
@@ -158,7 +207,10 @@ def main(argv=None) -> int:
         return int(args.func(args))
     except StudioError as exc:
         print(f"studio {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USER_ERROR
+        return exit_code(exc)
+    except KeyboardInterrupt:
+        print(f"studio {args.command}: interrupted; nothing new was published", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -1,21 +1,60 @@
-"""One error family for the whole package (architecture.md, style rule 2).
+"""One error family for the whole package (architecture.md, style rule 2), and the exit codes.
 
 Every error says what was wrong, what was expected, what was found, and how to fix it. Each class
-subclasses a builtin so that callers may catch ``ValueError`` etc. The CLI prints the message without a
-traceback and exits with :data:`EXIT_USER_ERROR`.
+subclasses a builtin so that callers may catch ``ValueError`` etc. The command line prints the message
+without a traceback and exits with the code of its class (:func:`exit_code`):
+
+====  =====================================================================================
+ 0    success
+ 1    a check that ran and failed (``studio check`` on a certificate that does not hold)
+ 2    bad input: problem file, target, record, options, certificate file, plant structure
+ 3    a design that cannot be met (an infeasible LMI, an unreachable surface disk); the message says
+      what would make it feasible
+====  =====================================================================================
 """
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
 EXIT_USER_ERROR = 2
+EXIT_INFEASIBLE = 3
+EXIT_INTERRUPTED = 130
+
+__all__ = [
+    "EXIT_OK",
+    "EXIT_CHECK_FAILED",
+    "EXIT_USER_ERROR",
+    "EXIT_INFEASIBLE",
+    "EXIT_INTERRUPTED",
+    "StudioError",
+    "ProblemError",
+    "OptionError",
+    "ExpressionError",
+    "DimensionError",
+    "StructureError",
+    "TargetError",
+    "IdentificationError",
+    "DesignError",
+    "InfeasibleError",
+    "CertificateError",
+    "IntervalUnsupported",
+    "OutputError",
+    "check_shape",
+    "exit_code",
+]
 
 
 class StudioError(Exception):
     """Base class of every error this package raises on purpose."""
 
+    exit_code = EXIT_USER_ERROR
+
 
 class ProblemError(StudioError, ValueError):
     """A problem file (TOML) is malformed: unknown key, missing key, wrong type or value."""
+
+
+class OptionError(StudioError, TypeError):
+    """A function was called with a keyword option it does not have, or of the wrong type."""
 
 
 class ExpressionError(ProblemError):
@@ -31,11 +70,17 @@ class StructureError(StudioError, ValueError):
 
 
 class TargetError(StudioError, ValueError):
-    """A target signal is unusable (NaN, wrong sampling time, missing column, too short)."""
+    """A target signal or record is unusable (NaN, wrong sampling time, missing column, too short)."""
+
+
+class IdentificationError(StudioError, ValueError):
+    """The record cannot give a model with the requested settings (too short, order too high, ...)."""
 
 
 class DesignError(StudioError, RuntimeError):
     """A design step cannot meet its specification (e.g. the requested sliding disk is unreachable)."""
+
+    exit_code = EXIT_INFEASIBLE
 
 
 class InfeasibleError(DesignError):
@@ -43,7 +88,22 @@ class InfeasibleError(DesignError):
 
 
 class CertificateError(StudioError, ValueError):
-    """A certificate file is malformed or does not prove what it claims."""
+    """A certificate file is malformed, or does not belong to the problem it names."""
+
+
+class IntervalUnsupported(StudioError, ValueError):
+    """An expression uses an operation that the interval evaluator does not bound."""
+
+
+class OutputError(StudioError, OSError):
+    """The output folder cannot be written (it is a file, read-only, or busy with another run)."""
+
+
+def exit_code(exc: BaseException) -> int:
+    """The documented exit code of an error (module docstring)."""
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_INTERRUPTED
+    return int(getattr(exc, "exit_code", EXIT_USER_ERROR)) if isinstance(exc, StudioError) else EXIT_USER_ERROR
 
 
 def check_shape(name, array, expected):

@@ -6,8 +6,8 @@ zeros), the certificate summary when ``DIR/certificate.json`` exists, the VAF ta
 paper's, comfort and spectral metrics on the system, the industrial drive-file iteration baseline
 against each controller's single run, and the worst case and distribution over the parameter box.
 
-Numbers come from :func:`studio.batch.verify_results`, :func:`studio.twr.baseline_for_results` and
-:func:`studio.comfort.tracking_metrics`; this module only formats them.
+It renders a finished :class:`studio.pipeline.Results` (with its verification, baseline, comfort metrics
+and checked certificate summary, all computed by :mod:`studio.pipeline`); it computes nothing.
 """
 
 from __future__ import annotations
@@ -20,7 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_report", "comfort_on_system", "render_page"]
+from .paper import PAPER_VAF, is_paper_example
+from .pipeline import acceleration_outputs
+
+__all__ = ["write_report", "render_page"]
 
 _CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1180px;margin:2em auto;
@@ -92,16 +95,6 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def comfort_on_system(res, *, band=None) -> dict:
-    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics)."""
-    from .comfort import tracking_metrics
-
-    wk = [i for i, nm in enumerate(res.problem.outputs) if "acceleration" in nm]
-    r = np.asarray(res.target.r)
-    return {k: tracking_metrics(np.asarray(s.y), r, np.asarray(s.u), res.problem.ts, band=band, wk_channels=wk)
-            for k, s in res.simulations.items()}
 
 
 # ------------------------------------------------------------------------------------------------ figures
@@ -208,7 +201,7 @@ def render_page(title, sections) -> str:
 
 def _problem_section(res, fig_target):
     pr = res.problem
-    units = dict(pr.section("parameters").get("units", {}))
+    units = dict(pr.parameters.units)
     rows = []
     for k in pr.params_model:
         box = pr.box.get(k)
@@ -244,22 +237,21 @@ def _design_section(res):
             + _table(["controller", "order", "spectral radius on the system"], ctrl_rows))
 
 
-def _certificate_section(out):
-    path = Path(out) / "certificate.json"
-    if not path.exists():
+def _certificate_section(summary):
+    """The certificate beside the run, only as :func:`studio.pipeline.certificate_summary` checked it."""
+    if summary is None:
         return None
-    try:
-        cert = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        return f"<p class='bad'>certificate.json could not be read: {html.escape(str(exc))}</p>"
+    if not summary.get("valid"):
+        return (f"<p class='bad'>certificate.json is not shown: it does not check against this run's problem "
+                f"({html.escape(str(summary.get('reason', '')))}).</p>")
     rows = []
-    for kind, c in dict(cert.get("controllers", {})).items():
+    for kind, c in dict(summary.get("controllers", {})).items():
         rows.append([_LABELS.get(kind, kind), str(c.get("method", "")), "yes" if c.get("strict") else "no",
                      c.get("rate"), c.get("complement_rate"), c.get("gamma"),
                      "yes" if c.get("unit_circle_mode") else "no", str(c.get("why_no_rate") or "")[:220]])
-    return (f"<p>From <code>certificate.json</code> (format {html.escape(str(cert.get('format')))}, digest "
-            f"<code>{html.escape(str(cert.get('digest', ''))[:16])}</code>&hellip;; re-check with "
-            f"<code>studio check certificate.json</code>).</p>"
+    return (f"<p>From <code>certificate.json</code>, re-checked against this problem without any solver (format "
+            f"{html.escape(str(summary.get('format')))}, digest <code>{html.escape(str(summary.get('digest', ''))[:16])}"
+            f"</code>&hellip;; re-check with <code>studio check certificate.json</code>).</p>"
             + _table(["controller", "method", "strict", "certified rate", "rate off z=1", "parameter margin gamma",
                       "z = 1 mode", "note"], rows))
 
@@ -278,10 +270,8 @@ def _tracking_figures(res, out):
 
 
 def _vaf_section(res):
-    from .pipeline import PAPER_VAF
-
     outs = list(res.problem.outputs)
-    paper = len(outs) == 2
+    paper = is_paper_example(outs, res.model.input_names)
     head = ["controller"] + [f"VAF {o} [%]" for o in outs] + ([f"paper {o}" for o in outs] if paper else [])
     head += ["RMS error " + o for o in outs]
     rows = []
@@ -299,9 +289,9 @@ def _comfort_section(res, comfort, fig_psd):
     outs = list(res.problem.outputs)
     head = (["controller"] + [f"rel. RMS err {o}" for o in outs] + [f"peak err {o}" for o in outs]
             + [f"band RMS err {o}" for o in outs] + [f"PSD err {o} [dB]" for o in outs]
-            + [f"W_k a_w {o} [m/s&sup2;]" for o in outs if "acceleration" in o]
+            + [f"W_k a_w {outs[i]} [m/s&sup2;]" for i in acceleration_outputs(res.symbolic)]
             + ["drive RMS", "drive peak", "stroke", "drive vel. peak"])
-    wk = [i for i, o in enumerate(outs) if "acceleration" in o]
+    wk = acceleration_outputs(res.symbolic)
     rows = []
     first = next(iter(comfort.values()))
     if wk:
@@ -380,29 +370,25 @@ def _box_section(ver, fig):
             + _table(["controller", "point"] + keys, wrows, left=2))
 
 
-def write_report(res, out_dir, results: dict | None = None, *, verification=None, baseline=None) -> dict:
-    """Compute the verifier's numbers for one pipeline result, write ``report.html`` (self-contained)
-    and its figures as PNG into ``out_dir``; return the summary to merge into ``results.json``
+def write_report(res, out_dir) -> dict:
+    """Write ``report.html`` (self-contained) and its figures as PNG into ``out_dir`` for one finished
+    run (verification and baseline included); return the summary to merge into ``results.json``
     (``verification``, ``baseline``, ``comfort``, ``report``)."""
-    from .batch import verify_results
-    from .twr import baseline_for_results
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ver = verification if verification is not None else verify_results(res)
-    # the controllers' single runs at the system point of the verification: same rig effects as the baseline
-    single = {k: ver.metrics[k].vaf[ver.labels.index("system")] for k in ver.metrics}
-    twr, comparison = baseline if baseline is not None else baseline_for_results(res, controller_vaf=single)
-    comfort = comfort_on_system(res, band=ver.settings.band)
+    ver = res.verification
+    twr, comparison, single = res.baseline.result, res.baseline.comparison, res.baseline.single_run_vaf
+    comfort = res.comfort
     band = next(iter(comfort.values())).band
     figs = {"target": _fig_target(res, out), "psd": _fig_error_psd(res, out, band),
             "baseline": _fig_baseline(twr, res, out, single), "box": _fig_box(ver, out)}
     sections = [("Problem", _problem_section(res, figs["target"])), ("Design", _design_section(res))]
-    cert = _certificate_section(out)
+    cert = _certificate_section(res.certificate)
     if cert is not None:
         sections.append(("Certificate", cert))
     sections += [
-        ("VAF on the system, next to the paper", _vaf_section(res) + _tracking_figures(res, out)),
+        ("VAF on the system" + (", next to the paper" if is_paper_example(res.problem.outputs, res.model.input_names)
+                                else ""), _vaf_section(res) + _tracking_figures(res, out)),
         ("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
         ("Industrial baseline: drive-file iteration",
          _baseline_section(twr, comparison, figs["baseline"], list(res.problem.outputs))),
@@ -412,9 +398,11 @@ def write_report(res, out_dir, results: dict | None = None, *, verification=None
     (out / "report.html").write_text(page, encoding="utf-8")
     summary = {
         "verification": ver.as_dict(),
-        "baseline": {**twr.as_dict(), "comparison": comparison},
+        "baseline": {**twr.as_dict(), "comparison": dict(comparison)},
         "comfort": {k: m.as_dict() for k, m in comfort.items()},
         "report": "report.html",
         "report_figures": {k: f"report_{k if k != 'psd' else 'error_psd'}.png" for k in figs},
     }
+    if res.certificate is not None:
+        summary["certificate"] = dict(res.certificate)
     return summary

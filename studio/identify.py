@@ -31,8 +31,8 @@ Identification*, §9.6), with every step a stable factorisation:
 
 Records, files and the pipeline: :func:`read_record_csv` (CSV ``t, inputs..., outputs...``),
 :func:`identify_record` + :func:`write_identification` (``studio identify``: ``model.npz``,
-``plant.toml``, ``validation.png``, ``identification.json``), :func:`plant_from_problem`
-(``[plant] identify = "FILE.csv"`` in a problem file).
+``plant.toml``, ``validation.png``, ``identification.json``); ``[plant] identify = "FILE.csv"`` in a problem
+file is read by :mod:`studio.pipeline`.
 
 A second route, ``method="n4sid"`` (Van Overschee & De Moor 1994: oblique projection
 ``O = L32 L22^+ [U_p; Y_p]``, SVD, state sequence ``X = S^{1/2} V^T``, then ``[A B; C D]`` by one least
@@ -65,7 +65,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from studio.discretize import readonly
-from studio.errors import DimensionError, StudioError, TargetError, check_shape
+from studio.errors import DimensionError, IdentificationError, TargetError, check_shape
 from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
 
 try:  # the paper's VAF lives in studio.metrics; keep a private copy until that module exists
@@ -90,7 +90,6 @@ __all__ = [
     "read_record_csv",
     "identify_record",
     "write_identification",
-    "plant_from_problem",
     "identification_text",
     "IdentificationError",
     "RECORD_MIN_SAMPLES",
@@ -101,10 +100,6 @@ RECORD_MIN_SAMPLES = 200
 
 METHODS = ("moesp", "n4sid")
 FEEDTHROUGH = ("auto", "estimate", "zero")
-
-
-class IdentificationError(StudioError, ValueError):
-    """The record cannot give a model with the requested settings (too short, order too high, ...)."""
 
 
 def vaf(y, yhat) -> np.ndarray:
@@ -1122,62 +1117,3 @@ def identification_text(info: dict) -> str:
         lines.append(f"{o:24s}{info['fit_vaf'][i]:14.3f}{info['validation_vaf'][i]:20.3f}")
     lines.append(f"FRF: max |H1 - H_model| / max |H_model| = {info['validation_frf_error']:.3g} (coherence >= 0.9)")
     return "\n".join(lines)
-
-
-#: last results of :func:`plant_from_problem`, keyed by the record contents and the options (the pipeline
-#: and the report both ask for the identification of one problem; identifying twice would cost ~1 s)
-_IDENTIFIED: dict = {}
-
-
-def _file_key(path):
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None and path.is_file() else None
-
-
-def plant_from_problem(problem):
-    """The design model of a problem whose ``[plant]`` names a record (``identify = "FILE.csv"``).
-
-    Columns: ``[plant].inputs`` (default: the builder's input names) and ``[plant].outputs``; options
-    from the ``[identification]`` section (order, horizon, method, feedthrough, gap, validate,
-    validation_fraction, remove_means, blocking_zeros). Returns ``(DiscretePlant, IdentifiedModel, Validation)``.
-
-    Raises
-    ------
-    ProblemError
-        The record cannot be identified with these options.
-    TargetError
-        The record is unreadable, lacks a column, or its sampling time differs from ``[plant].ts``.
-    StructureError
-        The identified model has a significant direct feedthrough D (the method needs y = C x).
-    """
-    from studio.errors import ProblemError
-
-    spec = problem.section("plant")
-    opts = dict(problem.section("identification"))
-    inputs = list(spec.get("inputs", ()))
-    if not inputs:
-        from studio.pipeline import symbolic_plant
-
-        inputs = list(symbolic_plant(problem).input_names)
-    record = problem.resolve(spec["identify"])
-    validation = problem.resolve(opts["validate"]) if "validate" in opts else None
-    key = (str(record), _file_key(record), str(validation), _file_key(validation), tuple(inputs),
-           tuple(problem.outputs), problem.ts, tuple(sorted(opts.items())))
-    if key in _IDENTIFIED:
-        return _IDENTIFIED[key]
-    try:
-        model, val = identify_record(
-            record, inputs=inputs, outputs=list(problem.outputs), ts=problem.ts, validation=validation,
-            validation_fraction=float(opts.get("validation_fraction", 0.25)),
-            order=opts.get("order"), horizon=opts.get("horizon"), method=opts.get("method", "moesp"),
-            feedthrough=opts.get("feedthrough", "auto"), gap=float(opts.get("gap", 3.0)),
-            remove_means=bool(opts.get("remove_means", False)),
-            blocking_zeros=tuple(opts.get("blocking_zeros", ())),
-        )
-    except IdentificationError as exc:
-        raise ProblemError(f"[plant].identify = {spec['identify']!r}: {exc}") from None
-    out = (to_discrete_plant(model), model, val)
-    _IDENTIFIED.clear()
-    _IDENTIFIED[key] = out
-    return out

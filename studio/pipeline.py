@@ -1,33 +1,66 @@
-"""Orchestration only: problem -> plant -> discretize -> structure -> feed-forward -> design -> verify.
+"""Orchestration: the only reader of a :class:`~studio.problem.Problem`.
 
-No numerics of its own (architecture.md); every step is a function of the stage modules. The CLI and
-the notebooks call :func:`run` (or the steps one by one).
+Every public function here takes a problem (or a file), hands each stage the typed section it needs and
+returns frozen values; it has no numerics of its own (architecture.md). The command line, the notebooks
+and :mod:`studio.sweep` call these functions; :mod:`studio.report` and :mod:`studio.html` only render the
+finished :class:`Results`.
+
+    run(problem)            plant -> (identified) model and system -> design -> target -> drive ->
+                            single runs on the system (+ box verification, baseline, comfort, certificate)
+    certify(problem)        LMI certificates of the problem's laws over its box (+ design comparison)
+    check(path)             re-verify a certificate without any solver, against the problem it names
+    identify(record, ...)   a model from a noise-run record (``studio identify``)
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import ProblemError
+from .errors import CertificateError, ProblemError, StudioError
 from .loop import closed_loop_matrix, marginal_modes
-from .plant import BUILDERS, SymbolicPlant, plant_from_matrices
-from .problem import Problem
+from .plant import SymbolicPlant, symbolic_plant
+from .problem import Problem, load_problem
 from .signals import check_target, iso8608_road, read_target_csv
 from .simulate import Simulation, lsim, simulate
-from .smc import CONTROLLER_KINDS, Controller, Surface, build_controller, design_surface, surface_from_S
-from .structure import CanonicalForm, canonical_form
+from .smc import Design, design_laws
 
-__all__ = ["Target", "Design", "Results", "symbolic_plant", "model_plants", "make_target", "make_design", "run",
-           "PAPER_VAF"]
+__all__ = [
+    "Target",
+    "Identification",
+    "Baseline",
+    "Results",
+    "plant_of",
+    "identification_of",
+    "plants_of",
+    "target_of",
+    "design_of",
+    "drive_of",
+    "box_of",
+    "acceleration_outputs",
+    "run",
+    "verify_box",
+    "baseline_of",
+    "comfort_of",
+    "certify",
+    "check",
+    "identify",
+]
 
-#: The paper's VAF table (paper.md), in percent: (body velocity, body acceleration).
-PAPER_VAF = {"ff": (73.3, 81.6), "smc": (86.8, 96.1), "smc_de": (99.9, 99.6), "smc_seo": (100.0, 99.7)}
+Progress = Callable[[str], None] | None
+
+
+def _say(progress: Progress, text: str) -> None:
+    if progress is not None:
+        progress(text)
 
 
 @dataclass(frozen=True)
@@ -41,18 +74,32 @@ class Target:
 
 
 @dataclass(frozen=True)
-class Design:
-    """Canonical form of the nominal model, the sliding surface, Φ and the controllers by kind."""
+class Identification:
+    """The design model identified from a record: the plant, the subspace model and its validation."""
 
-    canonical: CanonicalForm
-    surface: Surface
-    Phi: np.ndarray
-    controllers: Mapping[str, Controller]
+    plant: DiscretePlant
+    model: Any
+    validation: Any
+    record: Path
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """The drive-file iteration on the system (:class:`studio.twr.TWRResult`) and its comparison with
+    each controller's single run (``studio.twr.compare_runs``)."""
+
+    result: Any
+    comparison: Mapping[str, Any]
+    single_run_vaf: Mapping[str, Any]
 
 
 @dataclass(frozen=True)
 class Results:
-    """Everything one run produced; :mod:`studio.report` turns it into files."""
+    """Everything one run produced; :mod:`studio.report` and :mod:`studio.html` turn it into files.
+
+    ``verification`` (box verifier), ``baseline``, ``comfort`` (tracking metrics of each single run) and
+    ``certificate`` (the checked summary of a certificate beside the run) are None when not computed.
+    """
 
     problem: Problem
     symbolic: SymbolicPlant
@@ -62,134 +109,125 @@ class Results:
     drive: Any
     design: Design | None
     simulations: Mapping[str, Simulation]
-    metrics: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    metrics: Mapping[str, Mapping[str, Any]]
+    identification: Identification | None = None
+    verification: Any = None
+    baseline: Baseline | None = None
+    comfort: Mapping[str, Any] | None = None
+    certificate: Mapping[str, Any] | None = None
+    timing: Mapping[str, float] | None = None
 
 
-def symbolic_plant(problem: Problem) -> SymbolicPlant:
-    """The CasADi plant the problem names (builder or expression matrices)."""
-    spec = problem.section("plant")
-    if "builder" in spec:
-        name = spec["builder"]
-        if name not in BUILDERS:
-            raise ProblemError(f"[plant].builder {name!r} is unknown; available builders: {sorted(BUILDERS)}")
-        sp = BUILDERS[name](outputs=problem.outputs)
-    else:
-        sp = plant_from_matrices(
-            name=problem.name,
-            param_names=list(problem.params_model),
-            A=[list(r) for r in spec["A"]],
-            B=[list(r) for r in spec["B"]],
-            C=[list(r) for r in spec["C"]],
-            state_names=spec.get("states"),
-            input_names=spec.get("inputs"),
-            output_names=problem.outputs,
-        )
-    missing = [k for k in sp.param_names if k not in problem.params_model]
-    if missing:
-        raise ProblemError(f"[parameters.model] is missing {missing}, which plant {sp.name!r} needs")
-    unused = [k for k in problem.params_model if k not in sp.param_names]
-    if unused and "builder" in spec:
-        raise ProblemError(
-            f"[parameters.model] has {unused}, which plant {sp.name!r} does not use; its parameters are {list(sp.param_names)}"
-        )
-    return sp
+# ------------------------------------------------------------------------------------------ stages
 
 
-def model_plants(problem: Problem, sp: SymbolicPlant) -> tuple[DiscretePlant, DiscretePlant]:
-    """``(model, system)``: the nominal design model and the true plant, both sampled with exact ZOH.
+def plant_of(problem: Problem) -> SymbolicPlant:
+    """The CasADi plant of the problem (builder or expression matrices)."""
+    return symbolic_plant(problem.plant, problem.parameters, name=problem.name)
 
-    With ``[plant] identify = "FILE.csv"`` the design model is identified from that record instead
-    (:func:`studio.identify.plant_from_problem`); the system still comes from the builder/matrices.
+
+def acceleration_outputs(sp: SymbolicPlant) -> list[int]:
+    """Indices of the outputs that are accelerations in m/s^2 (ISO 2631-1 W_k applies to those only)."""
+    return [i for i, nm in enumerate(sp.output_names) if "acceleration" in nm]
+
+
+def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | None:
+    """The design model identified from ``[plant] identify`` (None when the problem names no record).
+
+    Columns: ``[plant].inputs`` (default: the plant's input names) and ``[plant].outputs``; the options
+    of ``[identification]``.
     """
-    if "identify" in problem.section("plant"):
-        from .identify import plant_from_problem
+    from .errors import IdentificationError
+    from .identify import identify_record, to_discrete_plant
 
-        return plant_from_problem(problem)[0], discretize(sp, problem.params_system, problem.ts)
-    return discretize(sp, problem.params_model, problem.ts), discretize(sp, problem.params_system, problem.ts)
+    spec = problem.plant
+    if spec.identify is None:
+        return None
+    opts = problem.identification
+    inputs = list(spec.inputs or sp.input_names)
+    try:
+        model, val = identify_record(
+            spec.identify, inputs=inputs, outputs=list(problem.outputs), ts=problem.ts, validation=opts.validate,
+            validation_fraction=opts.validation_fraction, order=opts.order, horizon=opts.horizon,
+            method=opts.method, feedthrough=opts.feedthrough, gap=opts.gap, remove_means=opts.remove_means,
+            blocking_zeros=tuple(opts.blocking_zeros),
+        )
+    except IdentificationError as exc:
+        raise ProblemError(f"[plant].identify = {spec.identify.name!r}: {exc}") from None
+    return Identification(plant=to_discrete_plant(model), model=model, validation=val, record=spec.identify)
 
 
-def make_target(problem: Problem, system: DiscretePlant, *, target_csv=None) -> Target:
-    """The target r: a CSV (``target_csv`` or ``[target] kind = 'file'``) or an ISO 8608 road driven
+def plants_of(problem: Problem, sp: SymbolicPlant, identification: Identification | None = None):
+    """``(model, system)``: the design model (sampled at the nominal values, or identified) and the true
+    plant, both sampled with exact ZOH."""
+    system = discretize(sp, problem.params_system, problem.ts)
+    if identification is not None:
+        return identification.plant, system
+    return discretize(sp, problem.params_model, problem.ts), system
+
+
+def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> Target:
+    """The target r: a file (``target_file`` or ``[target] kind = 'file'``) or an ISO 8608 road driven
     through the *system* from rest (``kind = 'iso8608'``)."""
-    spec = problem.section("target")
-    if target_csv is not None or spec.get("kind") == "file":
-        path = target_csv if target_csv is not None else problem.resolve(spec["file"])
+    spec = problem.target
+    if target_file is not None or (spec is not None and spec.kind == "file"):
+        path = Path(target_file) if target_file is not None else spec.file
         t, r = read_target_csv(path, output_names=problem.outputs, ts=problem.ts)
         info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
-        return Target(t=readonly(t), r=readonly(r), info=info)
-    if not spec:
+        return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
+    if spec is None:
         raise ProblemError("the problem has no [target] section; add one or pass --target FILE.csv")
-    road = iso8608_road(
-        road_class=spec["road_class"], speed=float(spec["speed"]), length=float(spec["length"]), ts=problem.ts,
-        seed=int(spec["seed"]), taper=float(spec.get("taper", 1.0)),
-        n_min=float(spec.get("n_min", 0.011)), n_max=float(spec.get("n_max", 2.83)),
-    )
+    road = iso8608_road(road_class=spec.road_class, speed=spec.speed, length=spec.length, ts=problem.ts,
+                        seed=spec.seed, taper=spec.taper, n_min=spec.n_min, n_max=spec.n_max)
     r, _ = lsim(system.A, system.B, system.C, system.D, road[:, None])
     r = check_target(r, names=problem.outputs)
     t = np.arange(r.shape[0]) * problem.ts
     info = {
-        "source": "iso8608", "road_class": spec["road_class"], "speed": float(spec["speed"]),
-        "length": float(spec["length"]), "seed": int(spec["seed"]), "taper": float(spec.get("taper", 1.0)),
-        "samples": int(r.shape[0]), "driven_through": "system",
+        "source": "iso8608", "road_class": spec.road_class, "speed": spec.speed, "length": spec.length,
+        "seed": spec.seed, "taper": spec.taper, "samples": int(r.shape[0]), "driven_through": "system",
         "road_rms": float(np.sqrt(np.mean(road**2))),
     }
-    return Target(t=readonly(t), r=readonly(r), info=info, road=readonly(road))
+    return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info), road=readonly(road))
 
 
-def make_design(problem: Problem, model: DiscretePlant) -> Design | None:
-    """Canonical form, surface (disk design or given S), Φ and each requested controller
-    (None when ``[controller] kinds = []``: feed-forward only)."""
-    ctrl = problem.section("controller")
-    kinds = ctrl.get("kinds", CONTROLLER_KINDS)
-    if not kinds:
-        return None
-    tol = problem.section("plant").get("rank_tol")
-    cf = canonical_form(model.A, model.B, model.C, tol=tol)
-    surf_spec = ctrl["surface"]
-    if "S" in surf_spec:
-        surface = surface_from_S(cf, [list(r) for r in surf_spec["S"]], model.C, model.B)
-    else:
-        surface = design_surface(cf, radius=float(surf_spec["radius"]))
-    m = model.m
-    phi = [float(x) for x in ctrl.get("Phi", [0.0] * m)]
-    if len(phi) != m:
-        raise ProblemError(f"[controller].Phi has {len(phi)} entries, the plant has m = {m} inputs")
-    Phi = np.diag(phi)
-    obs = dict(ctrl.get("observer", {}))
-    observer = {}
-    if "L" in obs:
-        observer["L"] = np.array([list(r) for r in obs["L"]], dtype=float)
-    elif "radius" in obs:
-        observer["radius"] = float(obs["radius"])
-    elif "poles" in obs:
-        observer["poles"] = obs["poles"] if isinstance(obs["poles"], str) else list(obs["poles"])
-    controllers = {}
-    leak = float(ctrl.get("estimator_leak", 1.0))
-    for kind in kinds:
-        extra = observer if kind == "smc_seo" else ({"leak": leak} if kind == "smc_de" else {})
-        controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
-    return Design(canonical=cf, surface=surface, Phi=readonly(Phi), controllers=controllers)
+def design_of(problem: Problem, model: DiscretePlant) -> Design | None:
+    """Canonical form, surface, Φ and each requested law (None for a feed-forward-only problem)."""
+    return design_laws(model, problem.controller, rank_tol=problem.plant.rank_tol)
 
 
-def _feedforward(problem: Problem, model: DiscretePlant, r):
+def drive_of(problem: Problem, model: DiscretePlant, r):
+    """The feed-forward drive for the target ``r`` on the design model (``[feedforward]``)."""
     from .feedforward import feedforward
 
-    spec = dict(problem.section("feedforward"))
+    spec = problem.feedforward
     kwargs = {}
-    if "weights" in spec:
-        w = np.asarray(spec["weights"], dtype=float)
+    if spec.weights is not None:
+        w = np.asarray(spec.weights, dtype=float)
         if w.shape != (model.p,):
             raise ProblemError(f"[feedforward].weights has {w.size} entries, the plant has p = {model.p} outputs")
         kwargs["weights"] = np.diag(w)
-    if "limits" in spec:  # drive bounds -> constrained QP (studio.feedforward.normalize_limits)
-        kwargs["limits"] = dict(spec["limits"])
-    return feedforward(
-        model, r, method=spec.get("method", "auto"), reg=float(spec.get("reg", 1e-6)),
-        reg_rate=float(spec.get("reg_rate", 0.0)), **kwargs,
-    )
+    if spec.limits is not None:
+        lim = spec.limits.as_mapping()
+        lim["qp_solver"] = spec.qp.qp_solver
+        for k in ("window", "preview"):
+            if getattr(spec.qp, k) is not None:
+                lim[k] = getattr(spec.qp, k)
+        kwargs["limits"] = lim
+    return feedforward(model, r, method=spec.method, reg=spec.reg, reg_rate=spec.reg_rate, **kwargs)
 
 
-def run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
+def box_of(problem: Problem, sp: SymbolicPlant):
+    """The problem's parameter box (``[parameters.box]``) as a :class:`Box`; other parameters fixed at
+    their model values."""
+    from .lmi.cover import Box
+
+    names = tuple(k for k in sp.param_names if k in problem.box)
+    fixed = {k: float(problem.params_model[k]) for k in sp.param_names if k not in problem.box}
+    return Box(names, [problem.box[k][0] for k in names], [problem.box[k][1] for k in names],
+               [problem.params_model[k] for k in names], fixed)
+
+
+def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius and the
     closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs)."""
     marg = marginal_modes(Acl) if Acl is not None else np.zeros(0, complex)
@@ -203,20 +241,246 @@ def run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     }
 
 
-def run(problem: Problem, *, target_csv=None) -> Results:
-    """The whole pipeline on one problem: design on the model, simulate on the system."""
-    sp = symbolic_plant(problem)
-    model, system = model_plants(problem, sp)
-    design = make_design(problem, model)
-    target = make_target(problem, system, target_csv=target_csv)
-    drive = _feedforward(problem, model, target.r)
+def verify_box(problem: Problem, res: Results):
+    """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
+    target and drive: :class:`studio.batch.BoxVerification`."""
+    from .batch import VerifySettings, verify_over_box
+
+    controllers = {"ff": None}
+    if res.design is not None:
+        controllers.update(res.design.controllers)
+    return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts,
+                           box=problem.box, model_params=problem.params_model,
+                           system_params=problem.params_system, settings=VerifySettings.from_spec(problem.verify),
+                           wk_channels=acceleration_outputs(res.symbolic))
+
+
+def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> Baseline:
+    """The drive-file iteration on the *system* for the run's target (``[baseline]``), with the rig effects
+    of ``[verify]`` (noise, actuator limits, nonlinear terms) as the controllers' verification has them,
+    compared with each controller's single run (``controller_vaf``: kind -> VAF per output)."""
+    from dataclasses import replace
+
+    from .batch import VerifySettings
+    from .twr import compare_runs, rig_runner, twr_baseline
+
+    u_ff = np.asarray(res.drive.u_ff)
+    settings = problem.baseline
+    if settings.ident_rms is None:
+        rms = float(np.sqrt(np.mean(u_ff**2)))
+        if rms > 0:
+            settings = replace(settings, ident_rms=rms)
+    verify = VerifySettings.from_spec(problem.verify)
+    run_ = None
+    if problem.verify.has_rig_effects:
+        run_ = rig_runner(res.symbolic, problem.params_system, ts=problem.ts, verify=verify)
+    peak_max = None
+    if verify.u_min is not None or verify.u_max is not None:
+        lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)
+        hi = np.full(res.system.m, np.inf) if verify.u_max is None else np.asarray(verify.u_max)
+        peak_max = np.minimum(lo, hi)
+    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run_, peak_max=peak_max,
+                          rate_max=verify.rate_max)
+    vafs = {k: [float(x) for x in v] for k, v in controller_vaf.items()}
+    return Baseline(result=result, comparison=MappingProxyType(compare_runs(result, vafs)),
+                    single_run_vaf=MappingProxyType(vafs))
+
+
+def comfort_of(problem: Problem, res: Results, *, band=None) -> dict:
+    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics)."""
+    from .comfort import tracking_metrics
+
+    wk = acceleration_outputs(res.symbolic)
+    r = np.asarray(res.target.r)
+    return {k: tracking_metrics(np.asarray(s.y), r, np.asarray(s.u), problem.ts, band=band, wk_channels=wk)
+            for k, s in res.simulations.items()}
+
+
+def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: bool = False,
+        certificate=None, progress: Progress = None) -> Results:
+    """The whole pipeline on one problem: design on the model, simulate on the system.
+
+    Parameters
+    ----------
+    target_file : path, optional
+        A measured target replacing the problem's ``[target]``.
+    verify : bool
+        Also run the verifier over the box (``[verify]``) and the comfort metrics of each single run.
+    baseline : bool
+        Also run the drive-file iteration baseline (needs ``verify``: it is compared with the controllers'
+        single runs under the same rig effects).
+    certificate : path, optional
+        A certificate (``certificate.json``) to check against this problem and summarise in the results;
+        one that does not check is reported as such, never embedded as valid.
+    progress : callable, optional
+        Receives a short status line before each long step.
+    """
+    import dataclasses
+
+    t0 = time.perf_counter()
+    timing = {}
+    sp = plant_of(problem)
+    ident = None
+    if problem.plant.identify is not None:
+        _say(progress, "identifying the design model from the record")
+        ident = identification_of(problem, sp)
+    model, system = plants_of(problem, sp, ident)
+    _say(progress, "designing the sliding-mode laws")
+    design = design_of(problem, model)
+    target = target_of(problem, system, target_file=target_file)
+    _say(progress, "feed-forward drive")
+    drive = drive_of(problem, model, target.r)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     controllers = design.controllers if design is not None else {}
     for kind, ctrl in controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
     mets = {
-        k: run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, controllers.get(k)))
+        k: single_run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, controllers.get(k)))
         for k, s in sims.items()
     }
-    return Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
-                   design=design, simulations=sims, metrics=mets)
+    timing["design_and_runs"] = time.perf_counter() - t0
+    res = Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
+                  design=design, simulations=MappingProxyType(sims), metrics=MappingProxyType(mets),
+                  identification=ident)
+    extra: dict = {}
+    if verify or baseline:
+        t1 = time.perf_counter()
+        _say(progress, "verifying over the parameter box")
+        ver = verify_box(problem, res)
+        extra["verification"] = ver
+        extra["comfort"] = MappingProxyType(comfort_of(problem, res, band=ver.settings.band))
+        timing["verification"] = time.perf_counter() - t1
+        if baseline:
+            t1 = time.perf_counter()
+            _say(progress, "drive-file iteration baseline")
+            single = {k: ver.metrics[k].vaf[ver.labels.index("system")] for k in ver.metrics}
+            extra["baseline"] = baseline_of(problem, res, controller_vaf=single)
+            timing["baseline"] = time.perf_counter() - t1
+    if certificate is not None:
+        extra["certificate"] = certificate_summary(problem, sp, certificate)
+    timing["total"] = time.perf_counter() - t0
+    return dataclasses.replace(res, timing=MappingProxyType(timing), **extra)
+
+
+# ------------------------------------------------------------------------------------------ certificates
+
+
+def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
+            find_gamma: bool = True, design: Design | None = None, synthesize: bool = False,
+            max_nodes: int | None = None, progress: Progress = None) -> dict:
+    """The certificate (dict) of every controller of a problem over its box; see :mod:`studio.certificate`.
+
+    With ``synthesize``, each controller entry also carries ``designs``: the paper's hand-picked design,
+    the problem file's pole-placement design and the LMI-synthesised one (:mod:`studio.lmi.synthesis`),
+    each certified over the same box (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L).
+    """
+    from .certificate import issue
+    from .lmi._solve import solver_versions
+    from .lmi.certify import DEFAULT_MAX_NODES, certify_controller, controller_record
+
+    t0 = time.perf_counter()
+    sp = plant_of(problem)
+    ident = identification_of(problem, sp) if problem.plant.identify is not None else None
+    model, _ = plants_of(problem, sp, ident)
+    design = design if design is not None else design_of(problem, model)
+    box = box_of(problem, sp)
+    controllers: Mapping = design.controllers if design is not None else {}
+    kinds = list(kinds) if kinds else list(controllers)
+    unknown = [k for k in kinds if k not in controllers]
+    if unknown:
+        raise ProblemError(f"the problem designs {list(controllers)}; cannot certify {unknown}")
+    out = {
+        "problem": problem.name,
+        "problem_file": str(problem.path) if problem.path else None,
+        "problem_hash": problem.file_hash,
+        "ts": problem.ts,
+        "box": box.to_dict(),
+        "versions": solver_versions(),
+        "controllers": {},
+    }
+    if design is None:
+        out["note"] = "feed-forward only ([controller] kinds = []): no feedback loop to certify"
+    opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma,
+                max_nodes=DEFAULT_MAX_NODES if max_nodes is None else max_nodes)
+    for kind in kinds:
+        _say(progress, f"certifying {kind}")
+        K = controllers[kind]
+        entry = certify_controller(sp, problem.ts, box, K, **opts)
+        entry["controller"] = controller_record(K)
+        entry["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
+        out["controllers"][kind] = entry
+    if synthesize and design is not None:
+        from .lmi.synthesis import compare_designs
+
+        for kind in kinds:
+            _say(progress, f"synthesising and comparing designs of {kind}")
+            out["controllers"][kind]["designs"] = compare_designs(
+                sp, problem.ts, problem.params_model, model, design, box, kind,
+                baseline=out["controllers"][kind], **opts)
+    out["timing"] = {"total": time.perf_counter() - t0}
+    return issue(out)
+
+
+def check(certificate, *, rebuild: bool | None = None):
+    """Re-verify a certificate without any solver (:func:`studio.certificate.check`).
+
+    ``rebuild`` (default: when the problem file it names exists) also re-derives the plant lift and the
+    closed loop from that problem file, which must not have changed since the certificate was issued.
+    """
+    from .certificate import check as check_certificate
+    from .certificate import load
+
+    cert = load(certificate) if not isinstance(certificate, Mapping) else dict(certificate)
+    pf = cert.get("problem_file")
+    if rebuild is None:
+        rebuild = bool(pf) and Path(pf).exists()
+    plant = None
+    if rebuild:
+        problem = load_problem(pf)
+        if cert.get("problem_hash") and problem.file_hash != cert["problem_hash"]:
+            raise CertificateError(
+                f"the problem file {pf} changed since the certificate was issued (hash differs); "
+                f"re-run `studio certify` or check with --no-rebuild"
+            )
+        plant = plant_of(problem)
+    return check_certificate(cert, plant=plant)
+
+
+def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
+    """What a report shows of a certificate beside a run: checked first, against this problem."""
+    path = Path(path)
+    out: dict = {"file": str(path)}
+    try:
+        res = check(path)
+    except (StudioError, OSError) as exc:  # unreadable, foreign or changed problem: not embedded, with the reason
+        return out | {"valid": False, "reason": str(exc)}
+    from .certificate import load
+
+    cert = load(path)
+    if cert.get("problem_hash") != problem.file_hash:
+        return out | {"valid": False, "reason": "the certificate was issued for another problem file"}
+    out["valid"] = bool(res.valid)
+    if not res.valid:
+        out["reason"] = "; ".join(str(f) for f in res.failures[:3])
+        return out
+    out["format"] = cert.get("format")
+    out["digest"] = cert.get("digest")
+    out["controllers"] = {
+        k: {key: c.get(key) for key in ("method", "strict", "rate", "complement_rate", "gamma", "unit_circle_mode",
+                                         "why_no_rate")}
+        for k, c in dict(cert.get("controllers", {})).items()
+    }
+    return out
+
+
+# ------------------------------------------------------------------------------------------ identification
+
+
+def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
+             feedthrough="auto", blocking_zeros=()):
+    """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``)."""
+    from .identify import identify_record
+
+    return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,
+                           horizon=horizon, method=method, feedthrough=feedthrough,
+                           blocking_zeros=tuple(blocking_zeros))

@@ -21,7 +21,7 @@ import numpy as np
 
 from .errors import DimensionError, ExpressionError, ProblemError
 
-__all__ = ["SymbolicPlant", "parse_expression", "plant_from_matrices", "quarter_car", "BUILDERS"]
+__all__ = ["SymbolicPlant", "parse_expression", "plant_from_matrices", "quarter_car", "BUILDERS", "symbolic_plant"]
 
 _BINOPS = {
     ast.Add: lambda a, b: a + b,
@@ -314,3 +314,37 @@ def quarter_car(*, outputs: Sequence[str] = ("body_velocity", "body_acceleration
 
 
 BUILDERS = {"quarter_car": quarter_car}
+
+
+def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
+    """The CasADi plant a problem's ``[plant]`` section names: a builder or expression matrices.
+
+    Parameters
+    ----------
+    spec : studio.problem.PlantSpec
+    parameters : studio.problem.ParameterSpec
+        Its ``model`` values name the parameters (every one the plant uses must be given; a builder's
+        plant may not be given others).
+    name : str
+        Name of a matrix-form plant (the problem's name).
+    """
+    if spec.builder is not None:
+        if spec.builder not in BUILDERS:
+            raise ProblemError(f"[plant].builder {spec.builder!r} is unknown; available builders: {sorted(BUILDERS)}")
+        sp = BUILDERS[spec.builder](outputs=spec.outputs)
+    else:
+        sp = plant_from_matrices(
+            name=name, param_names=list(parameters.model), A=[list(r) for r in spec.A],
+            B=[list(r) for r in spec.B], C=[list(r) for r in spec.C], state_names=spec.states,
+            input_names=spec.inputs, output_names=spec.outputs,
+        )
+    missing = [k for k in sp.param_names if k not in parameters.model]
+    if missing:
+        raise ProblemError(f"[parameters.model] is missing {missing}, which plant {sp.name!r} needs")
+    unused = [k for k in parameters.model if k not in sp.param_names]
+    if unused and spec.builder is not None:
+        raise ProblemError(
+            f"[parameters.model] has {unused}, which plant {sp.name!r} does not use; its parameters are "
+            f"{list(sp.param_names)}"
+        )
+    return sp

@@ -1,258 +1,578 @@
-"""Stage *load*: a TOML problem file -> a validated, immutable :class:`Problem` (SI units).
+"""Stage *load*: a TOML problem file -> a validated, immutable :class:`Problem` with typed sections.
 
-The schema is the table :data:`SCHEMA` (section -> key -> :class:`Key`); ``problems/README.md`` documents
-it. Unknown sections or keys are rejected with the list of allowed ones; types and values are checked here,
-so later stages can trust what they get.
+Every section of the file becomes one frozen dataclass (:class:`PlantSpec`, :class:`ParameterSpec`,
+:class:`TargetSpec`, :class:`FeedforwardSpec` with :class:`LimitsSpec` and :class:`QPOptions`,
+:class:`ControllerSpec` with :class:`SurfaceSpec` and :class:`ObserverSpec`, :class:`IdentificationSpec`,
+:class:`VerifySpec` with :class:`NonlinearSpec`, :class:`BaselineSpec`). The dataclass *is* the schema:
+each key of the file is a field, its default is the field's default (defined here and nowhere else),
+and its meaning is the field's ``doc`` metadata, which ``problems/README.md`` documents (a test checks
+that every key is documented). Unknown keys are rejected with the list of allowed ones; types, ranges
+and cross-section consistency are checked here, so later stages can trust what they get.
+
+Studies vary a problem with :func:`dataclasses.replace` on these values (``studio.sweep``), never by
+editing TOML dictionaries. Only the orchestration layer (:mod:`studio.pipeline`) reads a
+:class:`Problem`; every stage below it takes the typed section it needs.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import MappingProxyType
-from typing import Any
+from typing import Any, Literal, get_args
 
 from .errors import ProblemError
 
-__all__ = ["Key", "SCHEMA", "Problem", "load_problem", "parse_problem"]
+__all__ = [
+    "CONTROLLER_KINDS",
+    "ROAD_CLASSES",
+    "PlantSpec",
+    "ParameterSpec",
+    "TargetSpec",
+    "LimitsSpec",
+    "QPOptions",
+    "FeedforwardSpec",
+    "SurfaceSpec",
+    "ObserverSpec",
+    "ControllerSpec",
+    "IdentificationSpec",
+    "NonlinearSpec",
+    "VerifySpec",
+    "BaselineSpec",
+    "Problem",
+    "SECTIONS",
+    "load_problem",
+    "parse_problem",
+    "section_keys",
+    "FrozenMap",
+]
+
+Kind = Literal["smc", "smc_de", "smc_seo"]
+#: the three sliding-mode laws of the paper: direct (19), disturbance estimator (21)-(22), observer (23)-(24)
+CONTROLLER_KINDS: tuple[str, ...] = get_args(Kind)
+#: ISO 8608 road classes (the geometric-mean PSD of each lives in studio.signals)
+ROAD_CLASSES = ("A", "B", "C", "D", "E", "F", "G", "H")
+BOX_POINT_KINDS = ("vertices", "grid", "random")
+
+
+def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None):
+    """A field that is a key of the problem file: its default and its documentation, in one place."""
+    meta = {"doc": doc, "toml": toml}
+    if isinstance(default, (list, dict, set)):
+        raise TypeError("problem keys must have immutable defaults")  # programming error, not user input
+    if default is dataclasses.MISSING:
+        return field(metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def section_keys(cls) -> dict[str, str]:
+    """``{toml key: doc}`` of a section dataclass (the allowed keys of that table)."""
+    return {(f.metadata.get("toml") or f.name): f.metadata["doc"] for f in dataclasses.fields(cls)
+            if "doc" in f.metadata}
+
+
+# ------------------------------------------------------------------------------------------ values
+
+
+class FrozenMap(Mapping):
+    """A read-only, hashable, picklable mapping (section values travel to sweep workers by pickle,
+    which ``types.FrozenMap`` does not support)."""
+
+    __slots__ = ("_d",)
+
+    def __init__(self, data=()):
+        object.__setattr__(self, "_d", dict(data))
+
+    def __getitem__(self, key):
+        return self._d[key]
+
+    def __iter__(self):
+        return iter(self._d)
+
+    def __len__(self):
+        return len(self._d)
+
+    def __hash__(self):
+        return hash(tuple(sorted((k, _hashable(v)) for k, v in self._d.items())))
+
+    def __eq__(self, other):
+        return isinstance(other, Mapping) and dict(self._d) == dict(other)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("FrozenMap is read-only")
+
+    def __repr__(self):
+        return f"FrozenMap({self._d!r})"
+
+    def __reduce__(self):
+        return (FrozenMap, (self._d,))
+
+
+def _hashable(v):
+    if isinstance(v, (list, tuple)):
+        return tuple(_hashable(x) for x in v)
+    if isinstance(v, Mapping):
+        return tuple(sorted((k, _hashable(x)) for k, x in v.items()))
+    return v
+
+
+
+def _check_keys(table: Mapping, allowed, where: str):
+    unknown = [k for k in table if k not in allowed]
+    if unknown:
+        raise ProblemError(f"unknown key(s) {unknown} in {where}; allowed keys: {sorted(allowed)}")
+
+
+def _table(v, where) -> dict:
+    if not isinstance(v, dict):
+        raise ProblemError(f"{where} must be a table, got {type(v).__name__} ({v!r:.60})")
+    return v
+
+
+def _number(v, where, *, positive=False, nonneg=False, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ProblemError(f"{where} must be a finite number, got {v!r:.60}")
+    x = float(v)
+    if positive and not x > 0:
+        raise ProblemError(f"{where} must be positive, got {v!r}")
+    if nonneg and not x >= 0:
+        raise ProblemError(f"{where} must be >= 0, got {v!r}")
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        raise ProblemError(f"{where} = {v!r} must be {'>' if lo_open else '>='} {lo}")
+    if hi is not None and (x > hi or (hi_open and x == hi)):
+        raise ProblemError(f"{where} = {v!r} must be {'<' if hi_open else '<='} {hi}")
+    return x
+
+
+def _integer(v, where, *, lo=None) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ProblemError(f"{where} must be an integer, got {v!r:.60}")
+    if lo is not None and v < lo:
+        raise ProblemError(f"{where} = {v} must be >= {lo}")
+    return int(v)
+
+
+def _string(v, where, *, choices=None) -> str:
+    if not isinstance(v, str):
+        raise ProblemError(f"{where} must be a string, got {type(v).__name__} ({v!r:.60})")
+    if choices is not None and v not in choices:
+        raise ProblemError(f"{where} = {v!r} is not allowed; choose from {list(choices)}")
+    return v
+
+
+def _bool(v, where) -> bool:
+    if not isinstance(v, bool):
+        raise ProblemError(f"{where} must be true or false, got {v!r:.60}")
+    return v
+
+
+def _names(v, where, *, nonempty=True) -> tuple[str, ...]:
+    if not isinstance(v, list) or (nonempty and not v) or not all(isinstance(x, str) and x for x in v):
+        raise ProblemError(f"{where} must be a {'non-empty ' if nonempty else ''}list of names, got {v!r:.80}")
+    if len(set(v)) != len(v):
+        raise ProblemError(f"{where} has repeated names: {v}")
+    return tuple(v)
+
+
+def _numbers(v, where, *, length=None, positive=False, nonneg=False, allow_inf=False) -> tuple[float, ...]:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        v = [v]
+    if not isinstance(v, list) or not v:
+        raise ProblemError(f"{where} must be a list of numbers, got {v!r:.80}")
+    out = []
+    for i, x in enumerate(v):
+        w = f"{where}[{i}]"
+        if allow_inf and isinstance(x, float) and math.isinf(x) and x > 0:
+            out.append(x)
+            continue
+        out.append(_number(x, w, positive=positive, nonneg=nonneg))
+    if length is not None and len(out) != length:
+        raise ProblemError(f"{where} has {len(out)} entries, expected {length}")
+    return tuple(out)
+
+
+def _band(v, where) -> tuple[float, float]:
+    lo, hi = _numbers(v, where, length=2, nonneg=True)
+    if not lo < hi:
+        raise ProblemError(f"{where} = {list(v)} must be [lo, hi] Hz with lo < hi")
+    return (lo, hi)
+
+
+def _matrix(v, where) -> tuple:
+    if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
+        raise ProblemError(f"{where} must be a list of rows (a list of lists), got {v!r:.80}")
+    for i, row in enumerate(v):
+        for j, x in enumerate(row):
+            if isinstance(x, bool) or not isinstance(x, (int, float, str)):
+                raise ProblemError(f"{where}[{i}][{j}] must be a number or an expression string, got {x!r:.60}")
+    return tuple(tuple(r) for r in v)
+
+
+def _number_matrix(v, where) -> tuple:
+    rows = _matrix(v, where)
+    width = len(rows[0])
+    for i, r in enumerate(rows):
+        if len(r) != width:
+            raise ProblemError(f"{where}: row {i} has {len(r)} entries, row 0 has {width}; rows must be equal")
+    return tuple(tuple(_number(x, f"{where}[{i}][{j}]") for j, x in enumerate(r)) for i, r in enumerate(rows))
+
+
+# ------------------------------------------------------------------------------------------ sections
 
 
 @dataclass(frozen=True)
-class Key:
-    """One allowed key: accepted Python types after TOML parsing, whether it is required, a description."""
+class PlantSpec:
+    """``[plant]``: where the model comes from and what is measured."""
 
-    types: tuple
-    required: bool = False
-    doc: str = ""
+    outputs: tuple = _key(doc="output names, one per measured channel (p >= m)")
+    ts: float = _key(doc="sampling time in seconds (exact zero-order hold)")
+    builder: str | None = _key(None, doc="name of a built-in model, e.g. 'quarter_car' (or give A, B, C)")
+    states: tuple | None = _key(None, doc="state names (matrix form)")
+    inputs: tuple | None = _key(None, doc="input names (matrix form; record columns of the drives with identify)")
+    A: tuple | None = _key(None, doc="continuous-time A: rows of numbers or expressions of the parameters")
+    B: tuple | None = _key(None, doc="continuous-time B")
+    C: tuple | None = _key(None, doc="output matrix C (y = C x)")
+    rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)")
+    identify: Path | None = _key(None, doc="CSV record (header t, inputs, outputs) the design model is identified "
+                                      "from, path relative to the problem file; the builder/matrices then give "
+                                      "the verified system")
 
-
-_num = (int, float)
-_list = (list,)
-
-#: section -> key -> Key. Sections whose value is a free table of numbers (parameter values) map to None.
-SCHEMA: dict[str, dict[str, Key] | None] = {
-    "problem": {
-        "name": Key((str,), True, "identifier used in reports"),
-        "description": Key((str,), False, "free text"),
-    },
-    "plant": {
-        "builder": Key((str,), False, "name of a built-in model, e.g. 'quarter_car' (or give A, B, C)"),
-        "outputs": Key(_list, True, "output names, one per measured channel (p >= m)"),
-        "ts": Key(_num, True, "sampling time in seconds"),
-        "states": Key(_list, False, "state names (matrix form)"),
-        "inputs": Key(_list, False, "input names (matrix form)"),
-        "A": Key(_list, False, "continuous-time A: rows of numbers or expressions of the parameters"),
-        "B": Key(_list, False, "continuous-time B"),
-        "C": Key(_list, False, "output matrix C (y = C x)"),
-        "rank_tol": Key(_num, False, "absolute tolerance of rank decisions (zeros, canonical form)"),
-        "identify": Key((str,), False, "CSV record (header t, inputs, outputs) the design model is identified "
-                        "from, path relative to the problem file; the builder/matrices then give the verified system"),
-    },
-    "parameters": {
-        "model": Key((dict,), True, "nominal parameter values the design uses"),
-        "system": Key((dict,), False, "true parameter values the verifier simulates (default: model)"),
-        "box": Key((dict,), False, "name = [lo, hi] per uncertain parameter (default: spanned by model and system)"),
-        "units": Key((dict,), False, "name = unit string, for reports"),
-    },
-    "target": {
-        "kind": Key((str,), True, "'iso8608' (synthetic road through the system) or 'file' (CSV)"),
-        "road_class": Key((str,), False, "ISO 8608 class A..H"),
-        "speed": Key(_num, False, "vehicle speed, m/s"),
-        "length": Key(_num, False, "record length, s"),
-        "seed": Key((int,), False, "random seed of the road phases"),
-        "taper": Key(_num, False, "fade in/out at both ends, s (default 1)"),
-        "n_min": Key(_num, False, "lowest spatial frequency, cycles/m (default 0.011)"),
-        "n_max": Key(_num, False, "highest spatial frequency, cycles/m (default 2.83)"),
-        "file": Key((str,), False, "CSV target, path relative to the problem file (kind = 'file')"),
-    },
-    "feedforward": {
-        "method": Key((str,), False, "'auto' or a method of studio.feedforward"),
-        "reg": Key(_num, False, "dimensionless drive regularisation (default 1e-6)"),
-        "reg_rate": Key(_num, False, "dimensionless drive-rate regularisation (default 0)"),
-        "weights": Key(_list, False, "per-output weights (default 1/var of each target channel)"),
-        "limits": Key((dict,), False, "drive bounds {displacement, velocity, acceleration} (drive units, one "
-                      "number or one per input) and QP options {qp_solver, window, preview}"),
-    },
-    "controller": {
-        "kinds": Key(_list, False, "controllers to design: any of 'smc', 'smc_de', 'smc_seo' (default all; [] = feed-forward only)"),
-        "Phi": Key(_list, False, "reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)"),
-        "surface": Key((dict,), False, "{radius = r} to design M, or {S = [[...]]} to give S (needed unless kinds = [])"),
-        "observer": Key((dict,), False, "{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}"),
-        "estimator_leak": Key(_num, False, "leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... (default 1, the paper's)"),
-    },
-    "identification": {  # options of [plant].identify (studio.identify.identify_record)
-        "order": Key((int,), False, "model order (default: gap rule on the singular values)"),
-        "horizon": Key((int,), False, "block rows of the Hankel matrices (default 30)"),
-        "method": Key((str,), False, "'moesp' (default) or 'n4sid'"),
-        "feedthrough": Key((str,), False, "'auto' (default: D set to zero if negligible), 'estimate' or 'zero'"),
-        "gap": Key(_num, False, "singular-value ratio the gap rule counts as a gap (default 3)"),
-        "validate": Key((str,), False, "second CSV record for validation (default: hold out the end of the record)"),
-        "validation_fraction": Key(_num, False, "fraction held out when no validate file is given (default 0.25)"),
-        "remove_means": Key((bool,), False, "subtract the record means first (sensor offsets; default false)"),
-        "blocking_zeros": Key(_list, False, "points z where H(z) = 0 is imposed, e.g. [1.0] for velocity/acceleration outputs"),
-    },
-    "verify": {  # the verifier over the box (studio.batch.VerifySettings; report.html)
-        "points": Key(_list, False, "points of the box besides model and system: any of 'vertices', 'grid', 'random' (default ['vertices', 'random'])"),
-        "samples": Key((int,), False, "number of random points (default 200)"),
-        "grid": Key((int,), False, "values per parameter of the grid (default 3)"),
-        "seed": Key((int,), False, "seed of the random points and of the measurement noise (default 0)"),
-        "band": Key(_list, False, "evaluation band [lo, hi] in Hz (default [0.5, 50], at most 0.8 x Nyquist)"),
-        "noise": Key(_list, False, "measurement noise std per output, in output units (default none)"),
-        "u_min": Key(_list, False, "actuator stroke limit per input, lower (default none)"),
-        "u_max": Key(_list, False, "actuator stroke limit per input, upper (default none)"),
-        "rate_max": Key(_list, False, "actuator velocity limit per input, drive units per second (default none)"),
-        "nonlinear": Key((dict,), False, "additive nonlinear plant terms: {state = {state = 'expr'}, output = "
-                         "{output = 'expr'}, parameters = {name = value}}, expressions of state, input and parameter names"),
-    },
-    "baseline": {  # the drive-file iteration baseline (studio.twr.settings_from_problem)
-        "alpha": Key(_num, False, "iteration gain, 0 < alpha <= 1 (default 0.7)"),
-        "beta": Key(_num, False, "regularisation relative to the largest squared weighted gain in the band (default 1e-3)"),
-        "coherence_min": Key(_num, False, "coherence below which an output is not used at a frequency (default 0.9)"),
-        "band": Key(_list, False, "iteration band [lo, hi] Hz (default: 99.95 % of each target channel's power)"),
-        "iterations": Key((int,), False, "updates after the initial drive (default 30)"),
-        "nperseg": Key((int,), False, "FRF segment length in samples (default 4096)"),
-        "ident_seconds": Key(_num, False, "length of the identification noise run in s (default 240)"),
-        "ident_seed": Key((int,), False, "seed of the identification noise (default 0)"),
-        "ident_rms": Key(_num, False, "RMS of the identification noise drive (default: RMS of the feed-forward drive)"),
-    },
-}
-
-#: keys of [plant] that say where the model comes from; exactly one must be given ("A" stands for A, B, C)
-PLANT_SOURCES = ["builder", "A"]
-
-_SURFACE_KEYS = {"radius": "disk radius for the movable sliding eigenvalues", "S": "S given directly (m x p)"}
-_LIMIT_KEYS = {"displacement": "|u| bound", "velocity": "|du/dt| bound", "acceleration": "|d2u/dt2| bound",
-               "qp_solver": "osqp (default), proxqp or qrqp", "window": "samples kept per QP window",
-               "preview": "samples of preview beyond the window"}
-_OBSERVER_KEYS = {"poles": "'deadbeat' or a list of n-p poles", "radius": "spread real poles in [r/2, r]",
-                  "L": "gain given directly ((n-p) x m)"}
+    @property
+    def source(self) -> str:
+        """``"builder"`` or ``"matrices"``."""
+        return "builder" if self.builder is not None else "matrices"
 
 
-def _freeze(x):
-    if isinstance(x, dict):
-        return MappingProxyType({k: _freeze(v) for k, v in x.items()})
-    if isinstance(x, list):
-        return tuple(_freeze(v) for v in x)
+@dataclass(frozen=True)
+class ParameterSpec:
+    """``[parameters]``: nominal (design) values, the true specimen, the uncertainty box, units."""
+
+    model: Mapping = _key(doc="nominal parameter values the design uses")
+    system: Mapping = _key(None, doc="true parameter values the verifier simulates (default: model)")
+    box: Mapping = _key(None, doc="name = [lo, hi] per uncertain parameter (default: spanned by model and system)")
+    units: Mapping = _key(None, doc="name = unit string, for reports")
+
+
+@dataclass(frozen=True)
+class TargetSpec:
+    """``[target]``: a synthetic ISO 8608 road driven through the system, or a measured file."""
+
+    kind: Literal["iso8608", "file"] = _key(doc="'iso8608' (synthetic road through the system) or 'file' (CSV)")
+    road_class: str | None = _key(None, doc="ISO 8608 class A..H")
+    speed: float | None = _key(None, doc="vehicle speed, m/s")
+    length: float | None = _key(None, doc="record length, s")
+    seed: int | None = _key(None, doc="random seed of the road phases")
+    taper: float = _key(1.0, doc="fade in/out at both ends, s")
+    n_min: float = _key(0.011, doc="lowest spatial frequency, cycles/m")
+    n_max: float = _key(2.83, doc="highest spatial frequency, cycles/m")
+    file: Path | None = _key(None, doc="CSV target, path relative to the problem file (kind = 'file')")
+
+
+@dataclass(frozen=True)
+class LimitsSpec:
+    """The drive bounds of ``[feedforward.limits]`` (drive units; one number or one per input)."""
+
+    displacement: tuple | None = _key(None, doc="|u| bound")
+    velocity: tuple | None = _key(None, doc="|du/dt| bound")
+    acceleration: tuple | None = _key(None, doc="|d2u/dt2| bound")
+
+    def as_mapping(self) -> dict:
+        """``{kind: bounds}`` of the bounds given (``studio.feedforward.normalize_limits``)."""
+        return {k: list(v) for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class QPOptions:
+    """The QP options written in ``[feedforward.limits]`` beside the bounds."""
+
+    qp_solver: str = _key("osqp", doc="osqp (default), proxqp or qrqp")
+    window: int | None = _key(None, doc="samples kept per QP window (default from the model's decay)")
+    preview: int | None = _key(None, doc="samples of preview beyond the window (default from the model's decay)")
+
+
+@dataclass(frozen=True)
+class FeedforwardSpec:
+    """``[feedforward]``: how the drive ``u_ff`` is designed (studio.feedforward)."""
+
+    method: str = _key("auto", doc="'auto' or a method of studio.feedforward")
+    reg: float = _key(1e-6, doc="dimensionless drive regularisation")
+    reg_rate: float = _key(0.0, doc="dimensionless drive-rate regularisation")
+    weights: tuple | None = _key(None, doc="per-output weights (default 1/var of each target channel)")
+    limits: LimitsSpec | None = _key(None, doc="drive bounds {displacement, velocity, acceleration} (drive units, "
+                                          "one number or one per input) and QP options {qp_solver, window, preview}")
+    qp: QPOptions = field(default_factory=QPOptions)
+
+
+@dataclass(frozen=True)
+class SurfaceSpec:
+    """``[controller.surface]``: a disk radius for the designed surface, or S given."""
+
+    radius: float | None = _key(None, doc="disk radius for the movable sliding eigenvalues")
+    S: tuple | None = _key(None, doc="S given directly (m x p)")
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """``[controller.observer]``: the gain L of the state-error observer (23)-(24)."""
+
+    poles: str | tuple | None = _key(None, doc="'deadbeat' or a list of n-p poles")
+    radius: float | None = _key(None, doc="spread real poles in [r/2, r]")
+    L: tuple | None = _key(None, doc="gain given directly ((n-p) x m)")
+
+    def options(self) -> dict:
+        """Keyword options of ``studio.smc.observer_controller`` (``{}``: dead-beat)."""
+        if self.L is not None:
+            return {"L": self.L}
+        if self.radius is not None:
+            return {"radius": self.radius}
+        if self.poles is not None:
+            return {"poles": self.poles if isinstance(self.poles, str) else list(self.poles)}
+        return {}
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """``[controller]``: which laws, the reaching law Φ, the surface and the observer."""
+
+    kinds: tuple = _key(CONTROLLER_KINDS, doc="controllers to design: any of 'smc', 'smc_de', 'smc_seo' "
+                                              "(default all; [] = feed-forward only)")
+    Phi: tuple | None = _key(None, doc="reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)")
+    surface: SurfaceSpec | None = _key(None, doc="{radius = r} to design M, or {S = [[...]]} to give S "
+                                            "(needed unless kinds = [])")
+    observer: ObserverSpec = _key(ObserverSpec(), doc="{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}")
+    estimator_leak: float = _key(1.0, doc="leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... "
+                                         "(default 1, the paper's)")
+
+
+@dataclass(frozen=True)
+class IdentificationSpec:
+    """``[identification]``: options of ``[plant] identify`` (studio.identify)."""
+
+    order: int | None = _key(None, doc="model order (default: gap rule on the singular values)")
+    horizon: int | None = _key(None, doc="block rows of the Hankel matrices (default 30)")
+    method: str = _key("moesp", doc="'moesp' (default) or 'n4sid'")
+    feedthrough: str = _key("auto", doc="'auto' (default: D set to zero if negligible), 'estimate' or 'zero'")
+    gap: float = _key(3.0, doc="singular-value ratio the gap rule counts as a gap")
+    validate: Path | None = _key(None, doc="second CSV record for validation (default: hold out the end of the record)")
+    validation_fraction: float = _key(0.25, doc="fraction held out when no validate file is given")
+    remove_means: bool = _key(False, doc="subtract the record means first (sensor offsets)")
+    blocking_zeros: tuple = _key((), doc="points z where H(z) = 0 is imposed, e.g. [1.0] for velocity/acceleration "
+                                         "outputs")
+
+
+@dataclass(frozen=True)
+class NonlinearSpec:
+    """``[verify.nonlinear]``: additive nonlinear plant terms (continuous time), as expressions."""
+
+    state: Mapping = _key(None, doc="state = 'expr' added to the state derivative")
+    output: Mapping = _key(None, doc="output = 'expr' added to the output")
+    parameters: Mapping = _key(None, doc="name = value of the extra parameters the expressions use")
+
+
+@dataclass(frozen=True)
+class VerifySpec:
+    """``[verify]``: the verifier over the box and the rig effects it simulates (studio.verify, report.html)."""
+
+    points: tuple = _key(("vertices", "random"), doc="points of the box besides model and system: any of 'vertices', "
+                                                     "'grid', 'random'")
+    samples: int = _key(200, doc="number of random points")
+    grid: int = _key(3, doc="values per parameter of the grid")
+    seed: int = _key(0, doc="seed of the random points and of the measurement noise")
+    band: tuple | None = _key(None, doc="evaluation band [lo, hi] in Hz (default [0.5, 50], at most 0.8 x Nyquist)")
+    noise: tuple | None = _key(None, doc="measurement noise std per output, in output units (default none)")
+    u_min: tuple | None = _key(None, doc="actuator stroke limit per input, lower (default none)")
+    u_max: tuple | None = _key(None, doc="actuator stroke limit per input, upper (default none)")
+    rate_max: tuple | None = _key(None, doc="actuator velocity limit per input, drive units per second (default none)")
+    nonlinear: NonlinearSpec | None = _key(None, doc="additive nonlinear plant terms: {state = {state = 'expr'}, "
+                                                "output = {output = 'expr'}, parameters = {name = value}}")
+
+    @property
+    def has_rig_effects(self) -> bool:
+        """Noise, actuator limits or nonlinear terms are given."""
+        return any(v is not None for v in (self.noise, self.u_min, self.u_max, self.rate_max, self.nonlinear))
+
+    def as_dict(self) -> dict:
+        return _plain(self)
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """``[baseline]``: the drive-file iteration of the industrial tools (studio.twr), defaults of a rig engineer."""
+
+    alpha: float = _key(0.7, doc="iteration gain, 0 < alpha <= 1")
+    beta: float = _key(1e-3, doc="regularisation relative to the largest squared weighted gain in the band")
+    coherence_min: float = _key(0.9, doc="coherence below which an output is not used at a frequency")
+    band: tuple | None = _key(None, doc="iteration band [lo, hi] Hz (default: band_power of each target channel's power)")
+    band_power: float = _key(0.9995, doc="fraction of each target channel's power the automatic band holds")
+    iterations: int = _key(30, doc="updates after the initial drive")
+    nperseg: int = _key(4096, doc="FRF segment length in samples")
+    ident_seconds: float = _key(240.0, doc="length of the identification noise run in s")
+    ident_seed: int = _key(0, doc="seed of the identification noise")
+    ident_rms: float | None = _key(None, doc="RMS of the identification noise drive (default: RMS of the "
+                                        "feed-forward drive)")
+
+    def __post_init__(self):  # also built directly from Python (studio.twr): the ranges hold either way
+        if not 0 < self.alpha <= 1:
+            raise ProblemError(f"alpha must satisfy 0 < alpha <= 1 (iteration gain), got {self.alpha}")
+        if not self.beta >= 0:
+            raise ProblemError(f"beta must be >= 0, got {self.beta}")
+        if not 0 <= self.coherence_min < 1:
+            raise ProblemError(f"coherence_min must lie in [0, 1), got {self.coherence_min}")
+        if not 0 < self.band_power <= 1:
+            raise ProblemError(f"band_power must lie in (0, 1], got {self.band_power}")
+        if int(self.iterations) < 0:
+            raise ProblemError(f"iterations must be >= 0, got {self.iterations}")
+        if self.band is not None:
+            lo, hi = (float(b) for b in self.band)
+            if not 0 <= lo < hi:
+                raise ProblemError(f"band must be [lo, hi] Hz with 0 <= lo < hi, got {self.band}")
+            object.__setattr__(self, "band", (lo, hi))
+
+
+def _plain(x):
+    """JSON-able copy of a section value."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return {f.name: _plain(getattr(x, f.name)) for f in dataclasses.fields(x)}
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (tuple, list)):
+        return [_plain(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
     return x
+
+
+#: top-level sections of a problem file -> their documentation
+SECTIONS = {
+    "problem": "name and description",
+    "plant": "the model: builder or matrices, outputs, sampling time (PlantSpec)",
+    "parameters": "model, system, box and units of the parameters (ParameterSpec)",
+    "target": "the target r (TargetSpec)",
+    "feedforward": "the drive design (FeedforwardSpec)",
+    "controller": "the sliding-mode laws (ControllerSpec)",
+    "identification": "options of [plant] identify (IdentificationSpec)",
+    "verify": "the verifier over the box and rig effects (VerifySpec)",
+    "baseline": "the drive-file iteration baseline (BaselineSpec)",
+}
 
 
 @dataclass(frozen=True)
 class Problem:
-    """A validated problem (immutable). Sections other than the typed fields are kept in :attr:`sections`.
+    """A validated problem (immutable): one typed value per section of the file.
 
     Attributes
     ----------
     name, description : str
     path : Path or None; file_hash : sha256 of the file bytes (provenance)
-    ts : float; outputs : tuple of str
-    params_model, params_system : mapping name -> float
-    box : mapping name -> (lo, hi); every other parameter is fixed at its model value
-    sections : mapping section -> mapping (read-only) of the raw, validated TOML
+    plant, parameters, target, feedforward, controller, identification, verify, baseline : section values
+    target is None when the file has no ``[target]`` (a target file must then be given to ``run``).
     """
 
     name: str
     description: str
     path: Path | None
     file_hash: str
-    ts: float
-    outputs: tuple
-    params_model: Mapping[str, float]
-    params_system: Mapping[str, float]
-    box: Mapping[str, tuple]
-    sections: Mapping[str, Any] = field(repr=False)
+    plant: PlantSpec
+    parameters: ParameterSpec
+    target: TargetSpec | None
+    feedforward: FeedforwardSpec
+    controller: ControllerSpec
+    identification: IdentificationSpec
+    verify: VerifySpec
+    baseline: BaselineSpec
 
-    def section(self, name: str) -> Mapping[str, Any]:
-        return self.sections.get(name, MappingProxyType({}))
+    # shorthands used throughout the orchestration layer
+    @property
+    def ts(self) -> float:
+        return self.plant.ts
 
-    def resolve(self, relpath: str) -> Path:
+    @property
+    def outputs(self) -> tuple:
+        return self.plant.outputs
+
+    @property
+    def params_model(self) -> Mapping[str, float]:
+        return self.parameters.model
+
+    @property
+    def params_system(self) -> Mapping[str, float]:
+        return self.parameters.system
+
+    @property
+    def box(self) -> Mapping[str, tuple]:
+        return self.parameters.box
+
+    def resolve(self, relpath) -> Path:
         """A path in the problem file, relative to the file's folder."""
         base = self.path.parent if self.path is not None else Path.cwd()
         return (base / relpath).resolve()
 
-
-def _check_keys(table: Mapping, allowed: Mapping, where: str):
-    unknown = [k for k in table if k not in allowed]
-    if unknown:
-        raise ProblemError(
-            f"unknown key(s) {unknown} in {where}; allowed keys: {sorted(allowed)}"
-        )
+    def as_dict(self) -> dict:
+        """JSON-able view of every section (results.json provenance)."""
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)
+                if f.name not in ("path", "file_hash")}
 
 
-def _number(v, where, *, positive=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise ProblemError(f"{where} must be a finite number, got {v!r}")
-    if positive and not float(v) > 0:
-        raise ProblemError(f"{where} must be positive, got {v!r}")
-    return float(v)
+# ------------------------------------------------------------------------------------------ parsing
 
 
-def _params(table, where) -> dict:
-    if not isinstance(table, dict):
-        raise ProblemError(f"{where} must be a table of name = number")
-    return {k: _number(v, f"{where}.{k}") for k, v in table.items()}
-
-
-def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "") -> Problem:
-    """Validate the parsed TOML ``data`` and build a :class:`Problem`."""
-    _check_keys(data, SCHEMA, "the problem file (top-level sections)")
-    for sec, keys in SCHEMA.items():
-        if sec not in data:
-            if keys and any(k.required for k in keys.values()) and sec not in ("target",):
-                raise ProblemError(f"missing section [{sec}]; it needs the keys {[k for k, v in keys.items() if v.required]}")
-            continue
-        table = data[sec]
-        if not isinstance(table, dict):
-            raise ProblemError(f"[{sec}] must be a table, got {type(table).__name__}")
-        if keys is None:
-            continue
-        _check_keys(table, keys, f"[{sec}]")
-        for k, spec in keys.items():
-            if k not in table:
-                if spec.required:
-                    raise ProblemError(f"[{sec}] is missing the required key {k!r} ({spec.doc})")
-                continue
-            v = table[k]
-            if isinstance(v, bool) and bool not in spec.types:
-                raise ProblemError(f"[{sec}].{k} must be {'/'.join(t.__name__ for t in spec.types)}, got a boolean")
-            if not isinstance(v, spec.types):
-                raise ProblemError(
-                    f"[{sec}].{k} must be {'/'.join(t.__name__ for t in spec.types)}, got {type(v).__name__} ({v!r:.60})"
-                )
-    prob = data["problem"]
-    plant = data["plant"]
-    ts = _number(plant["ts"], "[plant].ts", positive=True)
-    outputs = tuple(plant["outputs"])
-    if not outputs or not all(isinstance(o, str) for o in outputs):
-        raise ProblemError("[plant].outputs must be a non-empty list of names")
-    if len(set(outputs)) != len(outputs):
-        raise ProblemError(f"[plant].outputs has repeated names: {list(outputs)}")
-    has_matrices = any(k in plant for k in ("A", "B", "C"))
-    # how the plant is given: exactly one source (more sources may be added to PLANT_SOURCES)
-    sources = [k for k in PLANT_SOURCES if k in plant]
-    if has_matrices and not all(k in plant for k in ("A", "B", "C")):
+def _parse_plant(t, base) -> PlantSpec:
+    _check_keys(t, section_keys(PlantSpec), "[plant]")
+    for k in ("outputs", "ts"):
+        if k not in t:
+            raise ProblemError(f"[plant] is missing the required key {k!r} ({section_keys(PlantSpec)[k]})")
+    outputs = _names(t["outputs"], "[plant].outputs")
+    ts = _number(t["ts"], "[plant].ts", positive=True)
+    has = [k for k in ("A", "B", "C") if k in t]
+    if has and len(has) != 3:
         raise ProblemError("[plant] matrix form needs all of A, B and C")
+    sources = (["builder"] if "builder" in t else []) + (["A"] if has else [])
     if len(sources) != 1:
         raise ProblemError(
-            f"[plant] must give exactly one of {list(PLANT_SOURCES)} (builder = 'quarter_car', or the matrices "
+            f"[plant] must give exactly one of ['builder', 'A'] (builder = 'quarter_car', or the matrices "
             f"A, B, C); found {sources or 'none'}"
         )
+    kw: dict = {"outputs": outputs, "ts": ts}
+    if "builder" in t:
+        kw["builder"] = _string(t["builder"], "[plant].builder")
+    for k in ("A", "B", "C"):
+        if k in t:
+            kw[k] = _matrix(t[k], f"[plant].{k}")
+    for k in ("states", "inputs"):
+        if k in t:
+            kw[k] = _names(t[k], f"[plant].{k}")
+    if "rank_tol" in t:
+        kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol", positive=True)
+    if "identify" in t:
+        kw["identify"] = (base / _string(t["identify"], "[plant].identify")).resolve()
+    return PlantSpec(**kw)
 
-    params = data["parameters"]
-    _check_keys(params, SCHEMA["parameters"], "[parameters]")
-    model = _params(params["model"], "[parameters.model]")
-    system = _params(params.get("system", model), "[parameters.system]")
+
+def _parse_parameters(t) -> ParameterSpec:
+    _check_keys(t, section_keys(ParameterSpec), "[parameters]")
+    if "model" not in t:
+        raise ProblemError("[parameters] is missing the required table [parameters.model] (nominal values)")
+
+    def values(tab, where):
+        _table(tab, where)
+        return {k: _number(v, f"{where}.{k}") for k, v in tab.items()}
+
+    model = values(t["model"], "[parameters.model]")
+    if not model:
+        raise ProblemError("[parameters.model] is empty; give the nominal value of every plant parameter")
+    system = values(t.get("system", model), "[parameters.system]")
     if set(system) != set(model):
         raise ProblemError(
             f"[parameters.system] must name the same parameters as [parameters.model]: "
             f"missing {sorted(set(model) - set(system))}, extra {sorted(set(system) - set(model))}"
         )
-    if "box" in params:
+    if "box" in t:
         box = {}
-        for k, v in params["box"].items():
+        for k, v in _table(t["box"], "[parameters.box]").items():
             if k not in model:
                 raise ProblemError(f"[parameters.box].{k} is not a parameter; parameters: {sorted(model)}")
             if not (isinstance(v, list) and len(v) == 2):
@@ -265,62 +585,254 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
             box[k] = (lo, hi)
     else:
         box = {k: (min(model[k], system[k]), max(model[k], system[k])) for k in model if model[k] != system[k]}
+    units = {k: _string(v, f"[parameters.units].{k}") for k, v in _table(t.get("units", {}), "[parameters.units]").items()}
+    return ParameterSpec(model=FrozenMap(model), system=FrozenMap(system),
+                         box=FrozenMap(box), units=FrozenMap(units))
 
-    if "target" in data:
-        tgt = data["target"]
-        kind = tgt["kind"]
-        if kind == "iso8608":
-            need = ["road_class", "speed", "length", "seed"]
-            miss = [k for k in need if k not in tgt]
-            if miss:
-                raise ProblemError(f"[target] kind = 'iso8608' needs {miss}")
-        elif kind == "file":
-            if "file" not in tgt:
-                raise ProblemError("[target] kind = 'file' needs file = 'path/to/target.csv'")
+
+def _parse_target(t, base) -> TargetSpec:
+    _check_keys(t, section_keys(TargetSpec), "[target]")
+    if "kind" not in t:
+        raise ProblemError("[target] is missing the required key 'kind' ('iso8608' or 'file')")
+    kind = _string(t["kind"], "[target].kind")
+    if kind == "iso8608":
+        miss = [k for k in ("road_class", "speed", "length", "seed") if k not in t]
+        if miss:
+            raise ProblemError(f"[target] kind = 'iso8608' needs {miss}")
+        n_min = _number(t.get("n_min", 0.011), "[target].n_min", positive=True)
+        n_max = _number(t.get("n_max", 2.83), "[target].n_max", positive=True)
+        if not n_min < n_max:
+            raise ProblemError(f"[target] needs n_min < n_max (spatial band, cycles/m), got {n_min} and {n_max}")
+        return TargetSpec(
+            kind="iso8608", road_class=_string(t["road_class"], "[target].road_class", choices=ROAD_CLASSES),
+            speed=_number(t["speed"], "[target].speed", positive=True),
+            length=_number(t["length"], "[target].length", positive=True),
+            seed=_integer(t["seed"], "[target].seed", lo=0),
+            taper=_number(t.get("taper", 1.0), "[target].taper", nonneg=True), n_min=n_min, n_max=n_max,
+        )
+    if kind == "file":
+        if "file" not in t:
+            raise ProblemError("[target] kind = 'file' needs file = 'path/to/target.csv'")
+        extra = [k for k in t if k not in ("kind", "file")]
+        if extra:
+            raise ProblemError(f"[target] kind = 'file' takes only 'file'; remove {extra}")
+        return TargetSpec(kind="file", file=(base / _string(t["file"], "[target].file")).resolve())
+    raise ProblemError(f"[target].kind must be 'iso8608' or 'file', got {kind!r}")
+
+
+def _parse_feedforward(t) -> FeedforwardSpec:
+    _check_keys(t, section_keys(FeedforwardSpec), "[feedforward]")
+    kw: dict = {}
+    if "method" in t:
+        kw["method"] = _string(t["method"], "[feedforward].method")
+    for k in ("reg", "reg_rate"):
+        if k in t:
+            kw[k] = _number(t[k], f"[feedforward].{k}", nonneg=True)
+    if "weights" in t:
+        kw["weights"] = _numbers(t["weights"], "[feedforward].weights", positive=True)
+    if "limits" in t:
+        lim = _table(t["limits"], "[feedforward.limits]")
+        _check_keys(lim, section_keys(LimitsSpec) | section_keys(QPOptions), "[feedforward.limits]")
+        bounds = {k: _numbers(lim[k], f"[feedforward.limits].{k}", positive=True, allow_inf=True)
+                  for k in section_keys(LimitsSpec) if k in lim}
+        qp: dict = {}
+        if "qp_solver" in lim:
+            qp["qp_solver"] = _string(lim["qp_solver"], "[feedforward.limits].qp_solver")
+        if "window" in lim:
+            qp["window"] = _integer(lim["window"], "[feedforward.limits].window", lo=1)
+        if "preview" in lim:
+            qp["preview"] = _integer(lim["preview"], "[feedforward.limits].preview", lo=0)
+        kw["limits"] = LimitsSpec(**bounds) if bounds else None
+        kw["qp"] = QPOptions(**qp)
+    return FeedforwardSpec(**kw)
+
+
+def _parse_controller(t) -> ControllerSpec:
+    _check_keys(t, section_keys(ControllerSpec), "[controller]")
+    kw: dict = {}
+    if "kinds" in t:
+        kinds = t["kinds"]
+        if not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds):
+            raise ProblemError(f"[controller].kinds must be a list of names, got {kinds!r:.60}")
+        bad = [k for k in kinds if k not in CONTROLLER_KINDS]
+        if bad:
+            raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from {list(CONTROLLER_KINDS)}")
+        if len(set(kinds)) != len(kinds):
+            raise ProblemError(f"[controller].kinds has repeated controllers: {kinds}")
+        kw["kinds"] = tuple(kinds)
+    kinds = kw.get("kinds", CONTROLLER_KINDS)
+    if "Phi" in t:
+        phi = _numbers(t["Phi"], "[controller].Phi")
+        for i, ph in enumerate(phi):
+            if not 0 <= ph < 1:
+                raise ProblemError(f"[controller].Phi[{i}] = {ph}: reaching-law entries must satisfy 0 <= phi < 1")
+        kw["Phi"] = phi
+    if "surface" in t:
+        s = _table(t["surface"], "[controller.surface]")
+        _check_keys(s, section_keys(SurfaceSpec), "[controller.surface]")
+        if ("radius" in s) == ("S" in s):
+            raise ProblemError("[controller.surface] needs exactly one of radius = r or S = [[...]]")
+        if "radius" in s:
+            r = _number(s["radius"], "[controller.surface].radius")
+            if not 0 <= r < 1:
+                raise ProblemError(f"[controller.surface].radius must be in [0, 1), got {r}")
+            kw["surface"] = SurfaceSpec(radius=r)
         else:
-            raise ProblemError(f"[target].kind must be 'iso8608' or 'file', got {kind!r}")
-
-    ctrl = data["controller"]
-    kinds = ctrl.get("kinds", ["smc", "smc_de", "smc_seo"])
-    bad = [k for k in kinds if k not in ("smc", "smc_de", "smc_seo")]
-    if bad:
-        raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from ['smc', 'smc_de', 'smc_seo']")
-    surf = ctrl.get("surface", {})
-    if kinds and "surface" not in ctrl:
+            kw["surface"] = SurfaceSpec(S=_number_matrix(s["S"], "[controller.surface].S"))
+    elif kinds:
         raise ProblemError("[controller] needs a [controller.surface] table (radius = r or S = [[...]]) "
                            "unless kinds = [] (feed-forward only)")
-    _check_keys(surf, _SURFACE_KEYS, "[controller.surface]")
-    if kinds and ("radius" in surf) == ("S" in surf):
-        raise ProblemError("[controller.surface] needs exactly one of radius = r or S = [[...]]")
-    if "radius" in surf:
-        r = _number(surf["radius"], "[controller.surface].radius")
-        if not 0 <= r < 1:
-            raise ProblemError(f"[controller.surface].radius must be in [0, 1), got {r}")
-    _check_keys(data.get("feedforward", {}).get("limits", {}), _LIMIT_KEYS, "[feedforward.limits]")
-    obs = ctrl.get("observer", {})
-    _check_keys(obs, _OBSERVER_KEYS, "[controller.observer]")
-    if len(obs) > 1:
-        raise ProblemError("[controller.observer] takes one of poles, radius or L")
-    if "estimator_leak" in ctrl:
-        lk = _number(ctrl["estimator_leak"], "[controller].estimator_leak")
+    if "observer" in t:
+        o = _table(t["observer"], "[controller.observer]")
+        _check_keys(o, section_keys(ObserverSpec), "[controller.observer]")
+        if len(o) > 1:
+            raise ProblemError("[controller.observer] takes one of poles, radius or L")
+        ob: dict = {}
+        if "poles" in o:
+            p = o["poles"]
+            if isinstance(p, str):
+                ob["poles"] = _string(p, "[controller.observer].poles", choices=("deadbeat",))
+            else:
+                ob["poles"] = _numbers(p, "[controller.observer].poles")
+        if "radius" in o:
+            ob["radius"] = _number(o["radius"], "[controller.observer].radius")
+            if not 0 <= ob["radius"] < 1:
+                raise ProblemError(f"[controller.observer].radius must be in [0, 1), got {ob['radius']}")
+        if "L" in o:
+            ob["L"] = _number_matrix(o["L"], "[controller.observer].L")
+        kw["observer"] = ObserverSpec(**ob)
+    if "estimator_leak" in t:
+        lk = _number(t["estimator_leak"], "[controller].estimator_leak")
         if not 0 < lk <= 1:
             raise ProblemError(f"[controller].estimator_leak = {lk}: it must satisfy 0 < leak <= 1 (1 = the paper's estimator)")
-    for i, ph in enumerate(ctrl.get("Phi", [])):
-        ph = _number(ph, f"[controller].Phi[{i}]")
-        if not 0 <= ph < 1:
-            raise ProblemError(f"[controller].Phi[{i}] = {ph}: reaching-law entries must satisfy 0 <= phi < 1")
+        kw["estimator_leak"] = lk
+    return ControllerSpec(**kw)
 
+
+def _parse_identification(t, base) -> IdentificationSpec:
+    _check_keys(t, section_keys(IdentificationSpec), "[identification]")
+    kw: dict = {}
+    if "order" in t:
+        kw["order"] = _integer(t["order"], "[identification].order", lo=1)
+    if "horizon" in t:
+        kw["horizon"] = _integer(t["horizon"], "[identification].horizon", lo=2)
+    if "method" in t:
+        kw["method"] = _string(t["method"], "[identification].method", choices=("moesp", "n4sid"))
+    if "feedthrough" in t:
+        kw["feedthrough"] = _string(t["feedthrough"], "[identification].feedthrough",
+                                    choices=("auto", "estimate", "zero"))
+    if "gap" in t:
+        kw["gap"] = _number(t["gap"], "[identification].gap", lo=1.0, lo_open=True)
+    if "validate" in t:
+        kw["validate"] = (base / _string(t["validate"], "[identification].validate")).resolve()
+    if "validation_fraction" in t:
+        kw["validation_fraction"] = _number(t["validation_fraction"], "[identification].validation_fraction",
+                                            lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+    if "remove_means" in t:
+        kw["remove_means"] = _bool(t["remove_means"], "[identification].remove_means")
+    if "blocking_zeros" in t:
+        kw["blocking_zeros"] = _numbers(t["blocking_zeros"], "[identification].blocking_zeros")
+    return IdentificationSpec(**kw)
+
+
+def _parse_verify(t) -> VerifySpec:
+    _check_keys(t, section_keys(VerifySpec), "[verify]")
+    kw: dict = {}
+    if "points" in t:
+        pts = t["points"]
+        if not isinstance(pts, list) or not pts or any(p not in BOX_POINT_KINDS for p in pts):
+            raise ProblemError(f"[verify].points has {pts!r:.60}; choose from {list(BOX_POINT_KINDS)}")
+        kw["points"] = tuple(pts)
+    if "samples" in t:
+        kw["samples"] = _integer(t["samples"], "[verify].samples", lo=0)
+    if "grid" in t:
+        kw["grid"] = _integer(t["grid"], "[verify].grid", lo=2)
+    if "seed" in t:
+        kw["seed"] = _integer(t["seed"], "[verify].seed", lo=0)
+    if "band" in t:
+        kw["band"] = _band(t["band"], "[verify].band")
+    if "noise" in t:
+        kw["noise"] = _numbers(t["noise"], "[verify].noise", nonneg=True)
+    for k in ("u_min", "u_max"):
+        if k in t:
+            kw[k] = _numbers(t[k], f"[verify].{k}")
+    if "rate_max" in t:
+        kw["rate_max"] = _numbers(t["rate_max"], "[verify].rate_max", positive=True)
+    if "nonlinear" in t:
+        nl = _table(t["nonlinear"], "[verify.nonlinear]")
+        bad = [k for k in nl if k not in section_keys(NonlinearSpec)]
+        if bad:
+            raise ProblemError(f"unknown key(s) {bad} in [verify.nonlinear]; allowed: state, output, parameters")
+        terms = {}
+        for k in ("state", "output"):
+            tab = _table(nl.get(k, {}), f"[verify.nonlinear].{k}")
+            for n, e in tab.items():
+                if isinstance(e, bool) or not isinstance(e, (str, int, float)):
+                    raise ProblemError(f"[verify.nonlinear].{k}.{n} must be an expression string, got {e!r:.60}")
+            terms[k] = FrozenMap(dict(tab))
+        pars = _table(nl.get("parameters", {}), "[verify.nonlinear].parameters")
+        terms["parameters"] = FrozenMap({n: _number(v, f"[verify.nonlinear].parameters.{n}")
+                                                for n, v in pars.items()})
+        kw["nonlinear"] = NonlinearSpec(**terms)
+    return VerifySpec(**kw)
+
+
+def _parse_baseline(t) -> BaselineSpec:
+    _check_keys(t, section_keys(BaselineSpec), "[baseline]")
+    kw: dict = {}
+    if "alpha" in t:
+        kw["alpha"] = _number(t["alpha"], "[baseline].alpha", lo=0.0, hi=1.0, lo_open=True)
+    if "beta" in t:
+        kw["beta"] = _number(t["beta"], "[baseline].beta", nonneg=True)
+    if "coherence_min" in t:
+        kw["coherence_min"] = _number(t["coherence_min"], "[baseline].coherence_min", lo=0.0, hi=1.0, hi_open=True)
+    if "band" in t:
+        kw["band"] = _band(t["band"], "[baseline].band")
+    if "band_power" in t:
+        kw["band_power"] = _number(t["band_power"], "[baseline].band_power", lo=0.0, hi=1.0, lo_open=True)
+    if "iterations" in t:
+        kw["iterations"] = _integer(t["iterations"], "[baseline].iterations", lo=0)
+    if "nperseg" in t:
+        kw["nperseg"] = _integer(t["nperseg"], "[baseline].nperseg", lo=16)
+    if "ident_seconds" in t:
+        kw["ident_seconds"] = _number(t["ident_seconds"], "[baseline].ident_seconds", positive=True)
+    if "ident_seed" in t:
+        kw["ident_seed"] = _integer(t["ident_seed"], "[baseline].ident_seed", lo=0)
+    if "ident_rms" in t:
+        kw["ident_rms"] = _number(t["ident_rms"], "[baseline].ident_rms", positive=True)
+    return BaselineSpec(**kw)
+
+
+def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "") -> Problem:
+    """Validate the parsed TOML ``data`` and build a :class:`Problem` (relative paths resolve against
+    ``path``'s folder, or the working directory without a path)."""
+    _check_keys(data, SECTIONS, "the problem file (top-level sections)")
+    for sec in ("problem", "plant", "parameters"):
+        if sec not in data:
+            raise ProblemError(f"missing section [{sec}] ({SECTIONS[sec]})")
+    for sec in data:
+        _table(data[sec], f"[{sec}]")
+    base = path.parent if path is not None else Path.cwd()
+    prob = data["problem"]
+    _check_keys(prob, {"name": 0, "description": 0}, "[problem]")
+    if "name" not in prob:
+        raise ProblemError("[problem] is missing the required key 'name' (identifier used in reports)")
+    name = _string(prob["name"], "[problem].name")
+    if not name.strip():
+        raise ProblemError("[problem].name is empty; give an identifier such as 'quarter_car_paper'")
     return Problem(
-        name=prob["name"],
-        description=prob.get("description", ""),
+        name=name,
+        description=_string(prob.get("description", ""), "[problem].description"),
         path=path,
         file_hash=file_hash,
-        ts=ts,
-        outputs=outputs,
-        params_model=MappingProxyType(model),
-        params_system=MappingProxyType(system),
-        box=MappingProxyType(box),
-        sections=_freeze({k: v for k, v in data.items()}),
+        plant=_parse_plant(data["plant"], base),
+        parameters=_parse_parameters(data["parameters"]),
+        target=_parse_target(data["target"], base) if "target" in data else None,
+        feedforward=_parse_feedforward(data.get("feedforward", {})),
+        controller=_parse_controller(data.get("controller", {})),
+        identification=_parse_identification(data.get("identification", {}), base),
+        verify=_parse_verify(data.get("verify", {})),
+        baseline=_parse_baseline(data.get("baseline", {})),
     )
 
 
@@ -328,8 +840,11 @@ def load_problem(path) -> Problem:
     """Read and validate a problem file (see ``problems/README.md``)."""
     path = Path(path)
     if not path.is_file():
-        raise ProblemError(f"problem file {str(path)!r} does not exist")
-    raw = path.read_bytes()
+        raise ProblemError(f"problem file {str(path)!r} does not exist or is not a file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ProblemError(f"problem file {str(path)!r} cannot be read: {exc.strerror}") from None
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -11,6 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import OutputError
+from .paper import PAPER_VAF, is_paper_example
+
 __all__ = ["results_dict", "write_results", "vaf_table", "plot_tracking", "versions", "LABELS"]
 
 LABELS = {
@@ -60,7 +63,8 @@ def results_dict(res) -> dict:
         "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
-        "paper_vaf": _paper_vaf(),
+        "paper_vaf": ({k: list(v) for k, v in PAPER_VAF.items()}
+                      if is_paper_example(res.problem.outputs, res.model.input_names) else None),
         "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
                        "problem_sha256": res.problem.file_hash, "versions": versions()},
     }
@@ -85,32 +89,28 @@ def _design_dict(d) -> dict:
     }
 
 
-def _paper_vaf():
-    from .pipeline import PAPER_VAF
-
-    return {k: list(v) for k, v in PAPER_VAF.items()}
-
-
 def _jsonable(x):
+    """Strict JSON: arrays to lists, numpy scalars to Python, non-finite numbers to None (``null``; the
+    key ``"nonfinite"`` of a run's results says where a value was not finite and why)."""
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, np.ndarray):
         return _jsonable(x.tolist())
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        x = x.item()
     if isinstance(x, complex):
-        return [x.real, x.imag]
+        return [_jsonable(x.real), _jsonable(x.imag)]
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
     return x
 
 
 def vaf_table(res, *, paper: bool = True) -> str:
-    """A text table of VAF per output beside the paper's (when the outputs are the paper's two)."""
-    from .pipeline import PAPER_VAF
-
+    """A text table of VAF per output beside the paper's (only where the run measures the paper's outputs)."""
     outs = list(res.problem.outputs)
-    show_paper = paper and len(outs) == 2
+    show_paper = paper and is_paper_example(outs, res.model.input_names)
     head = f"{'controller':40s}" + "".join(f"{'VAF ' + o:>24s}" for o in outs)
     if show_paper:
         head += f"{'paper ' + outs[0][:10]:>20s}{'paper ' + outs[1][:10]:>20s}"
@@ -169,8 +169,10 @@ def plot_tracking(res, kind, path) -> None:
 def write_results(res, out_dir, *, report: bool = False) -> dict:
     """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict.
 
-    ``report=True`` also runs the verifier (box, baseline, comfort; :func:`studio.html.write_report`),
-    writes ``report.html`` and adds its summary to ``results.json``."""
+    Renders a finished :class:`studio.pipeline.Results` only: the identification files when the design
+    model was identified (``identification/``), and with ``report`` (which needs a result computed with
+    the verifier, ``run(..., verify=True, baseline=True)``) ``report.html`` and its summary in
+    ``results.json``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     d = results_dict(res)
@@ -180,16 +182,21 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         plot_tracking(res, kind, fp)
         figs[kind] = fp.name
     d["figures"] = figs
-    if res.model.method == "identified":  # design model identified from a record (studio.identify)
-        from .identify import plant_from_problem, write_identification
+    if res.identification is not None:  # design model identified from a record (studio.identify)
+        from .identify import write_identification
 
-        _, ident, val = plant_from_problem(res.problem)
+        ident = res.identification
         sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
-        d["identification"] = write_identification(ident, val, out / "identification",
-                                                   record=res.problem.section("plant")["identify"], true_model=sysm)
-    if report:  # verifier page: worst case over the box, drive-file iteration baseline, comfort
+        d["identification"] = write_identification(ident.model, ident.validation, out / "identification",
+                                                   record=ident.record.name, true_model=sysm)
+    if res.timing is not None:
+        d["timing"] = dict(res.timing)
+    if report:
+        if res.verification is None or res.baseline is None:
+            raise OutputError("report.html needs the box verification and the baseline: run the pipeline with "
+                              "verify=True, baseline=True")
         from .html import write_report
 
-        d.update(write_report(res, out, d))
-    (out / "results.json").write_text(json.dumps(d, indent=2, allow_nan=True))
+        d.update(write_report(res, out))
+    (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
     return d

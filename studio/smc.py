@@ -15,7 +15,9 @@ All are built from the nominal design model in the M–S coordinates ``z = T_z e
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 import scipy.linalg as sla
@@ -23,6 +25,7 @@ import scipy.optimize as so
 
 from .discretize import readonly
 from .errors import DesignError, DimensionError, StructureError, check_shape
+from .problem import CONTROLLER_KINDS
 from .structure import CanonicalForm, invariant_zeros
 
 __all__ = [
@@ -39,9 +42,10 @@ __all__ = [
     "build_controller",
     "check_minimum_phase",
     "CONTROLLER_KINDS",
+    "Design",
+    "design_laws",
 ]
 
-CONTROLLER_KINDS = ("smc", "smc_de", "smc_seo")
 
 
 @dataclass(frozen=True)
@@ -490,3 +494,64 @@ def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts,
     if kind == "smc_seo":
         return observer_controller(cf, surface, Phi, Ts=Ts, **options)
     raise DesignError(f"unknown controller kind {kind!r}; choose from {list(CONTROLLER_KINDS)}")
+
+
+# ------------------------------------------------------------------------------------------ design stage
+
+
+@dataclass(frozen=True)
+class Design:
+    """Stage *design*: canonical form of the nominal model, the sliding surface, Φ and the laws by kind."""
+
+    canonical: CanonicalForm
+    surface: Surface
+    Phi: np.ndarray
+    controllers: Mapping[str, Controller]
+
+
+def design_laws(model, spec, *, rank_tol=None) -> Design | None:
+    """The sliding surface, Φ and every law ``spec`` asks for, on the nominal model (paper (6)-(24)).
+
+    Parameters
+    ----------
+    model : DiscretePlant
+        The design model.
+    spec : studio.problem.ControllerSpec
+        Kinds, Φ, surface (disk radius or S), observer and estimator leak.
+    rank_tol : float, optional
+        Tolerance of the rank decisions of the canonical form.
+
+    Returns
+    -------
+    Design, or None when ``spec.kinds`` is empty (feed-forward only).
+    """
+    from .structure import canonical_form
+
+    if not spec.kinds:
+        return None
+    cf = canonical_form(model.A, model.B, model.C, tol=rank_tol)
+    if spec.surface is None:
+        raise DesignError("no sliding surface is specified; give [controller.surface] radius = r or S = [[...]]")
+    if spec.surface.S is not None:
+        surface = surface_from_S(cf, [list(r) for r in spec.surface.S], model.C, model.B)
+    else:
+        surface = design_surface(cf, radius=float(spec.surface.radius))
+    m = model.m
+    phi = [float(x) for x in (spec.Phi if spec.Phi is not None else [0.0] * m)]
+    if len(phi) != m:
+        raise DimensionError(f"[controller].Phi has {len(phi)} entries, the plant has m = {m} inputs; give one per input")
+    Phi = np.diag(phi)
+    observer = dict(spec.observer.options())
+    if "L" in observer:
+        L = np.array([list(r) for r in observer["L"]], dtype=float)
+        k = cf.n - cf.p
+        if L.shape != (k, m):
+            raise DimensionError(
+                f"[controller.observer].L has shape {L.shape}, expected (n - p, m) = ({k}, {m}) for this plant"
+            )
+        observer["L"] = L
+    controllers = {}
+    for kind in spec.kinds:
+        extra = observer if kind == "smc_seo" else ({"leak": spec.estimator_leak} if kind == "smc_de" else {})
+        controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
+    return Design(canonical=cf, surface=surface, Phi=readonly(Phi), controllers=MappingProxyType(controllers))

@@ -21,18 +21,17 @@ from __future__ import annotations
 
 import csv
 import itertools
-import json
 import os
-import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .errors import ProblemError
+from .problem import CONTROLLER_KINDS, SurfaceSpec
 
-__all__ = ["SweepSpec", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table", "plot_summary",
+__all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table", "plot_summary",
            "add_parser"]
 
 
@@ -58,76 +57,61 @@ class SweepSpec:
     point_seed: int = 0
     kinds: tuple = ()
 
-    def designs(self, raw) -> list:
-        ctrl = raw.get("controller", {})
-        surf = ctrl.get("surface", {})
-        radii = self.radius or ((surf["radius"],) if "radius" in surf else (None,))
+    def designs(self, problem) -> list:
+        surf = problem.controller.surface
+        radii = self.radius or ((surf.radius,) if surf is not None and surf.radius is not None else (None,))
         phis = self.phi or ((None,))
         return [{"radius": r, "phi": ph} for r, ph in itertools.product(radii, phis)]
 
-    def targets(self, raw) -> list:
-        tgt = raw.get("target", {})
-        if tgt.get("kind") != "iso8608" and (self.seeds or self.speeds or self.road_classes):
+    def targets(self, problem) -> list:
+        tgt = problem.target
+        synthetic = tgt is not None and tgt.kind == "iso8608"
+        if not synthetic and (self.seeds or self.speeds or self.road_classes or self.length is not None):
             raise ProblemError("sweeping targets needs a synthetic target ([target] kind = 'iso8608')")
-        seeds = self.seeds or (tgt.get("seed"),)
-        speeds = self.speeds or (tgt.get("speed"),)
-        classes = self.road_classes or (tgt.get("road_class"),)
+        seeds = self.seeds or ((tgt.seed,) if synthetic else (None,))
+        speeds = self.speeds or ((tgt.speed,) if synthetic else (None,))
+        classes = self.road_classes or ((tgt.road_class,) if synthetic else (None,))
         return [{"seed": s, "speed": v, "road_class": c} for c, v, s in itertools.product(classes, speeds, seeds)]
 
 
-def _modified(raw, design, target, spec):
-    data = json.loads(json.dumps(raw))  # deep copy of plain TOML data
-    ctrl = data.setdefault("controller", {})
+def varied_problem(problem, design: dict, target: dict, spec: SweepSpec):
+    """The problem with one design and one target of the sweep (``dataclasses.replace`` on its sections)."""
+    ctrl = problem.controller
     if spec.kinds:
-        ctrl["kinds"] = list(spec.kinds)
+        ctrl = replace(ctrl, kinds=tuple(spec.kinds))
     if design["radius"] is not None:
-        ctrl["surface"] = {"radius": float(design["radius"])}
+        ctrl = replace(ctrl, surface=SurfaceSpec(radius=float(design["radius"])))
     if design["phi"] is not None:
-        m = len(ctrl.get("Phi", [0.0]))
-        ctrl["Phi"] = [float(design["phi"])] * m
-    tgt = data.get("target", {})
-    if tgt.get("kind") == "iso8608":
-        for k in ("seed", "speed", "road_class"):
-            if target[k] is not None:
-                tgt[k] = target[k]
+        m = len(ctrl.Phi) if ctrl.Phi is not None else 1
+        ctrl = replace(ctrl, Phi=(float(design["phi"]),) * m)
+    tgt = problem.target
+    if tgt is not None and tgt.kind == "iso8608":
+        changes = {k: target[k] for k in ("seed", "speed", "road_class") if target[k] is not None}
         if spec.length is not None:
-            tgt["length"] = float(spec.length)
-    ver = data.setdefault("verify", {})
-    ver["points"] = list(spec.points)
-    ver["samples"] = int(spec.samples)
-    ver["grid"] = int(spec.grid)
-    ver["seed"] = int(spec.point_seed)
-    return data
+            changes["length"] = float(spec.length)
+        tgt = replace(tgt, **changes)
+    ver = replace(problem.verify, points=tuple(spec.points), samples=int(spec.samples), grid=int(spec.grid),
+                  seed=int(spec.point_seed))
+    return replace(problem, controller=ctrl, target=tgt, verify=ver)
 
 
-def sweep_tasks(problem_path, spec: SweepSpec) -> list:
-    """The task list: one dict per (design, target) with everything a worker needs (plain data)."""
-    path = Path(problem_path).resolve()
-    if not path.is_file():
-        raise ProblemError(f"problem file {str(path)!r} does not exist")
-    raw = tomllib.loads(path.read_text())
+def sweep_tasks(problem, spec: SweepSpec) -> list:
+    """The task list: one dict per (design, target) with the varied problem a worker runs."""
     tasks = []
-    for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(raw)), enumerate(spec.targets(raw))):
-        tasks.append({"problem_path": str(path), "design_id": di, "target_id": ti, "design": design,
-                      "target": target, "data": _modified(raw, design, target, spec)})
+    for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(problem)),
+                                                        enumerate(spec.targets(problem))):
+        tasks.append({"design_id": di, "target_id": ti, "design": design, "target": target,
+                      "problem": varied_problem(problem, design, target, spec)})
     return tasks
 
 
 def run_task(task) -> list:
     """Design, feed-forward and box verification for one (design, target); returns the table rows."""
-    from .batch import VerifySettings, verify_over_box
-    from .pipeline import run
-    from .problem import parse_problem
+    from .pipeline import run, verify_box
 
-    problem = parse_problem(task["data"], path=Path(task["problem_path"]), file_hash="")
+    problem = task["problem"]
     res = run(problem)
-    controllers = {"ff": None}
-    if res.design is not None:
-        controllers.update(res.design.controllers)
-    wk = [i for i, nm in enumerate(problem.outputs) if "acceleration" in nm]
-    ver = verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts, box=problem.box,
-                          model_params=problem.params_model, system_params=problem.params_system,
-                          settings=VerifySettings.from_problem(problem), wk_channels=wk)
+    ver = verify_box(problem, res)
     rows = []
     outs = list(problem.outputs)
     surf = res.design.surface if res.design is not None else None
@@ -159,14 +143,14 @@ def _sort_key(row):
     return (row["design_id"], row["target_id"], row["kind"], row["point_id"])
 
 
-def run_sweep(problem_path, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
+def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
               progress: bool = True) -> list:
     """Run every task and gather the rows (sorted by design, target, controller, point).
 
     ``scheduler``: None -> a new ``LocalCluster(n_workers, threads_per_worker=1)``; ``"serial"`` -> no
     Dask; anything else -> the address of a running ``dask.distributed`` scheduler.
     """
-    tasks = sweep_tasks(problem_path, spec)
+    tasks = sweep_tasks(problem, spec)
     if scheduler == "serial":
         rows = [r for t in tasks for r in run_task(t)]
         return sorted(rows, key=_sort_key)
@@ -280,11 +264,11 @@ def _cmd_sweep(args) -> int:
                      length=args.length, points=tuple(args.points), samples=args.samples, grid=args.grid,
                      point_seed=args.point_seed, kinds=tuple(args.kinds or ()))
     out = Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep"
-    ntasks = len(sweep_tasks(args.problem, spec))
+    ntasks = len(sweep_tasks(problem, spec))
     where = "serially" if args.scheduler == "serial" else (
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
     print(f"sweep of {problem.name}: {ntasks} tasks (designs x targets) {where}")
-    rows = run_sweep(args.problem, spec, scheduler=args.scheduler, n_workers=args.workers,
+    rows = run_sweep(problem, spec, scheduler=args.scheduler, n_workers=args.workers,
                      progress=not args.no_progress)
     table = write_table(rows, out / "sweep.csv")
     fig = plot_summary(rows, out / "sweep_summary.png", outputs=list(problem.outputs))
@@ -302,7 +286,7 @@ def add_parser(sub):
     p.add_argument("--workers", type=int, default=2, help="workers of the local cluster (default 2)")
     p.add_argument("--radius", type=float, nargs="+", help="sliding-disk radii to design for")
     p.add_argument("--phi", type=float, nargs="+", help="reaching-law values Phi (0 = dead-beat)")
-    p.add_argument("--kinds", nargs="+", choices=["smc", "smc_de", "smc_seo"], help="controllers (default: the file's)")
+    p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="controllers (default: the file's)")
     p.add_argument("--seeds", type=int, nargs="+", help="ISO 8608 road seeds (targets)")
     p.add_argument("--speeds", type=float, nargs="+", help="vehicle speeds in m/s (targets)")
     p.add_argument("--road-classes", nargs="+", help="ISO 8608 road classes A..H (targets)")

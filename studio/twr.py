@@ -35,9 +35,9 @@ import scipy.signal
 
 from .errors import DimensionError, ProblemError
 from .frf import FRF, estimate_frf, frf_of_model
+from .problem import BaselineSpec
 
 __all__ = [
-    "TWRSettings",
     "InverseFRF",
     "TWRResult",
     "plant_runner",
@@ -50,51 +50,6 @@ __all__ = [
     "twr_baseline",
     "runs_to_match",
 ]
-
-
-@dataclass(frozen=True)
-class TWRSettings:
-    """Settings of the drive-file iteration (defaults: see the module docstring).
-
-    alpha : iteration gain, 0 < alpha <= 1
-    beta : Tikhonov regularisation relative to the largest squared weighted gain in the band
-    coherence_min : the inverse is zeroed where any output's coherence is below this
-    band : (lo, hi) Hz, or None for the band holding ``band_power`` of the target's power
-    band_power : fraction of the target's weighted power the automatic band holds
-    iterations : number of updates after the initial drive
-    nperseg : FRF segment length (frequency resolution ``1 / (nperseg ts)``)
-    ident_seconds : length of the identification noise run, s
-    ident_seed : seed of the noise drive
-    ident_rms : RMS of the noise drive in drive units (None: 1.0)
-    """
-
-    alpha: float = 0.7
-    beta: float = 1e-3
-    coherence_min: float = 0.9
-    band: tuple | None = None
-    band_power: float = 0.9995
-    iterations: int = 30
-    nperseg: int = 4096
-    ident_seconds: float = 240.0
-    ident_seed: int = 0
-    ident_rms: float | None = None
-
-    def __post_init__(self):
-        if not 0 < self.alpha <= 1:
-            raise ProblemError(f"alpha must satisfy 0 < alpha <= 1 (iteration gain), got {self.alpha}")
-        if not self.beta >= 0:
-            raise ProblemError(f"beta must be >= 0, got {self.beta}")
-        if not 0 <= self.coherence_min < 1:
-            raise ProblemError(f"coherence_min must lie in [0, 1), got {self.coherence_min}")
-        if not 0 < self.band_power <= 1:
-            raise ProblemError(f"band_power must lie in (0, 1], got {self.band_power}")
-        if int(self.iterations) < 0:
-            raise ProblemError(f"iterations must be >= 0, got {self.iterations}")
-        if self.band is not None:
-            lo, hi = (float(b) for b in self.band)
-            if not 0 <= lo < hi:
-                raise ProblemError(f"band must be [lo, hi] Hz with 0 <= lo < hi, got {self.band}")
-            object.__setattr__(self, "band", (lo, hi))
 
 
 @dataclass(frozen=True)
@@ -120,7 +75,7 @@ class TWRResult:
 
     vaf : (I+1, p) VAF per output after each played drive (row 0: the initial drive ``u_0``)
     rms_error : (I+1, p); u : (N, m) last drive; y : (N, p) last response
-    settings : TWRSettings; band : (lo, hi) Hz used; frf : the FRF used; frf_source : "identified" or
+    settings : BaselineSpec; band : (lo, hi) Hz used; frf : the FRF used; frf_source : "identified" or
     "exact"; ident_runs : rig runs spent on identification (0 for an exact FRF)
     """
 
@@ -128,7 +83,7 @@ class TWRResult:
     rms_error: np.ndarray
     u: np.ndarray
     y: np.ndarray
-    settings: TWRSettings
+    settings: BaselineSpec
     band: tuple
     frf: FRF
     frf_source: str
@@ -336,7 +291,7 @@ def drive_iteration(run, r, inv: InverseFRF, *, alpha, iterations, keep_drives=F
     return np.array(vafs), np.array(rmss), u, y, tuple(drives)
 
 
-def twr_baseline(system, r, *, settings: TWRSettings | None = None, frf: FRF | None = None, run=None,
+def twr_baseline(system, r, *, settings: BaselineSpec | None = None, frf: FRF | None = None, run=None,
                  keep_drives=False, peak_max=None, rate_max=None) -> TWRResult:
     """The drive-file iteration on ``system`` (a DiscretePlant) for the target ``r`` (N, p).
 
@@ -345,7 +300,7 @@ def twr_baseline(system, r, *, settings: TWRSettings | None = None, frf: FRF | N
     (default :func:`plant_runner` of ``system``); ``peak_max`` / ``rate_max`` (per input) keep the
     identification noise within the actuator's stroke and velocity.
     """
-    settings = settings or TWRSettings()
+    settings = settings or BaselineSpec()
     r = np.asarray(r, dtype=float)
     if r.ndim != 2 or r.shape[1] != system.p:
         raise DimensionError(f"r has shape {r.shape}, expected (N, {system.p})")
@@ -389,40 +344,6 @@ def compare_runs(result: TWRResult, controller_vaf: Mapping[str, object]) -> dic
 __all__.append("compare_runs")
 
 
-#: keys of the problem file's [baseline] section (all optional) and what they mean
-BASELINE_KEYS = {
-    "alpha": "iteration gain (default 0.7)",
-    "beta": "regularisation, relative to the largest squared weighted gain in the band (default 1e-3)",
-    "coherence_min": "coherence gate (default 0.9)",
-    "band": "iteration band [lo, hi] Hz (default: 99.95 % of each target channel's power)",
-    "iterations": "updates after the initial drive (default 30)",
-    "nperseg": "FRF segment length in samples (default 4096)",
-    "ident_seconds": "length of the identification noise run, s (default 240)",
-    "ident_seed": "seed of the identification noise (default 0)",
-    "ident_rms": "RMS of the identification noise drive, drive units (default: RMS of the feed-forward drive)",
-}
-
-
-def settings_from_problem(problem, *, drive_rms=None) -> TWRSettings:
-    """:class:`TWRSettings` from the problem's ``[baseline]`` section (defaults where absent)."""
-    spec = dict(problem.section("baseline"))
-    unknown = [k for k in spec if k not in BASELINE_KEYS]
-    if unknown:
-        raise ProblemError(f"unknown key(s) {unknown} in [baseline]; allowed keys: {sorted(BASELINE_KEYS)}")
-    kw = {}
-    for k in ("alpha", "beta", "coherence_min", "ident_seconds", "ident_rms"):
-        if k in spec:
-            kw[k] = float(spec[k])
-    for k in ("iterations", "nperseg", "ident_seed"):
-        if k in spec:
-            kw[k] = int(spec[k])
-    if "band" in spec:
-        kw["band"] = tuple(float(b) for b in spec["band"])
-    if "ident_rms" not in kw and drive_rms is not None and drive_rms > 0:
-        kw["ident_rms"] = float(drive_rms)
-    return TWRSettings(**kw)
-
-
 def rig_runner(symbolic_plant, params, *, ts, verify=None):
     """A rig run on the plant at ``params`` with the rig effects of a
     :class:`studio.batch.VerifySettings` (sensor noise, actuator limits, nonlinear terms), open loop:
@@ -453,31 +374,4 @@ def rig_runner(symbolic_plant, params, *, ts, verify=None):
     return run
 
 
-def baseline_for_results(res, *, controller_vaf=None) -> tuple:
-    """The drive-file iteration on the *system* of one :func:`studio.pipeline.run` result, for its
-    target, and its comparison with every controller's single run: ``(TWRResult, comparison dict)``.
-
-    The rig runs include the problem's rig effects (``[verify]`` noise, actuator limits, nonlinear
-    terms), as the controllers' verification does; ``controller_vaf`` (kind -> VAF per output) should
-    then be the controllers' single runs under the same effects (default: the pipeline's runs on the
-    linear system, ``res.metrics``)."""
-    from .batch import VerifySettings
-
-    u_ff = np.asarray(res.drive.u_ff)
-    settings = settings_from_problem(res.problem, drive_rms=float(np.sqrt(np.mean(u_ff**2))))
-    verify = VerifySettings.from_problem(res.problem)
-    effects = any(v is not None for v in (verify.noise, verify.u_min, verify.u_max, verify.rate_max, verify.nonlinear))
-    run = rig_runner(res.symbolic, res.problem.params_system, ts=res.problem.ts, verify=verify) if effects else None
-    peak_max = None
-    if verify.u_min is not None or verify.u_max is not None:
-        lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)
-        hi = np.full(res.system.m, np.inf) if verify.u_max is None else np.asarray(verify.u_max)
-        peak_max = np.minimum(lo, hi)
-    result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run, peak_max=peak_max,
-                          rate_max=verify.rate_max)
-    vafs = controller_vaf if controller_vaf is not None else {k: m["vaf"] for k, m in res.metrics.items()}
-    comparison = compare_runs(result, vafs)
-    return result, comparison
-
-
-__all__ += ["BASELINE_KEYS", "settings_from_problem", "baseline_for_results", "rig_runner"]
+__all__ += ["rig_runner"]

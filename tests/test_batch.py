@@ -175,13 +175,13 @@ def test_unsupported_casadi_operation_is_a_clear_error():
 
 def test_nonlinear_quarter_car_equals_reference():
     """Progressive spring on the quarter car under the direct SMC law, with saturation."""
-    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.pipeline import design_of, plant_of, plants_of
     from studio.problem import load_problem
 
     problem = load_problem("problems/quarter_car_paper.toml")
-    sp = symbolic_plant(problem)
-    model, _ = model_plants(problem, sp)
-    ctrl = make_design(problem, model).controllers["smc"]
+    sp = plant_of(problem)
+    model, _ = plants_of(problem, sp)
+    ctrl = design_of(problem, model).controllers["smc"]
     names = list(sp.param_names) + ["k3"]
     pts = box_points(problem.box, problem.params_model, kind="vertices")[:3]
     pts = [dict(pt, k3=5.0e9) for pt in pts]
@@ -218,14 +218,14 @@ def test_nonlinear_quarter_car_equals_reference():
 
 def test_batch_equals_single_run_simulator_on_the_paper_loop():
     from studio.discretize import discretize
-    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.pipeline import design_of, plant_of, plants_of
     from studio.problem import load_problem
     from studio.simulate import simulate
 
     problem = load_problem("problems/quarter_car_paper.toml")
-    sp = symbolic_plant(problem)
-    model, _ = model_plants(problem, sp)
-    design = make_design(problem, model)
+    sp = plant_of(problem)
+    model, _ = plants_of(problem, sp)
+    design = design_of(problem, model)
     pts = box_points(problem.box, problem.params_model, kind="random", n=3, seed=5)
     rng = np.random.default_rng(6)
     u_ff = 0.01 * rng.standard_normal((500, 1))

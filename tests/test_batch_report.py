@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from studio import pipeline
-from studio.batch import VerifySettings, verify_results
+from studio.batch import VerifySettings
 from studio.errors import ProblemError
 from studio.problem import parse_problem
 from studio.report import write_results
@@ -26,9 +26,13 @@ def _problem(name, **verify):
     return parse_problem(data, path=path, file_hash="")
 
 
+def verify_results(res):
+    return pipeline.verify_box(res.problem, res)
+
+
 @pytest.fixture(scope="module")
 def paper_run():
-    return pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=4))
+    return pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=4), verify=True, baseline=True)
 
 
 def test_box_verification_at_the_system_point_equals_the_single_run(paper_run):
@@ -44,11 +48,25 @@ def test_box_verification_at_the_system_point_equals_the_single_run(paper_run):
     assert d["percentiles"] == [0, 5, 50, 95, 100] and len(d["vaf"]) == 2
 
 
-def test_report_html_is_self_contained(paper_run, tmp_path):
-    (tmp_path / "certificate.json").write_text(json.dumps({
-        "format": "studio-certificate/1", "digest": "0" * 64,
-        "controllers": {"smc": {"method": "pdlf", "strict": True, "rate": 0.9995, "gamma": 0.2}}}))
-    d = write_results(paper_run, tmp_path, report=True)
+@pytest.fixture(scope="module")
+def certificate_file(tmp_path_factory):
+    """A real certificate of the direct law of the paper problem (no parameter-margin search: fast)."""
+    from studio.certificate import Certificate
+
+    path = tmp_path_factory.mktemp("cert") / "certificate.json"
+    problem = pipeline.load_problem(PROBLEMS / "quarter_car_paper.toml")
+    return Certificate(pipeline.certify(problem, kinds=["smc"], find_gamma=False)).to_json(path)
+
+
+def test_report_html_is_self_contained(paper_run, certificate_file, tmp_path):
+    import dataclasses
+
+    problem = pipeline.load_problem(PROBLEMS / "quarter_car_paper.toml")
+    # the run's problem must be the certificate's problem file, so check against that file
+    res = dataclasses.replace(paper_run, certificate=pipeline.certificate_summary(problem, paper_run.symbolic,
+                                                                                  certificate_file))
+    assert res.certificate["valid"], res.certificate
+    d = write_results(res, tmp_path, report=True)
     page = (tmp_path / "report.html").read_text()
     for heading in ("Problem", "Design", "Certificate", "VAF on the system, next to the paper",
                     "Industrial baseline: drive-file iteration", "Worst case over the parameter box"):
@@ -67,12 +85,28 @@ def test_report_html_is_self_contained(paper_run, tmp_path):
             it = c["iterations"]
             assert all(v >= cv for v, cv in zip(res_json["baseline"]["vaf"][it], c["controller_vaf"]))
             assert c["rig_runs"] == it + 2  # identification run + drives 0..it
-    assert "0.9995" in page  # the certificate's rate is shown
+    rate = json.loads(certificate_file.read_text())["controllers"]["smc"]["rate"]
+    assert f"{rate:.7g}" in page  # the certificate's rate is shown
+
+
+def test_forged_certificate_is_not_embedded(paper_run, certificate_file, tmp_path):
+    import dataclasses
+
+    forged = json.loads(certificate_file.read_text())
+    forged["controllers"]["smc"]["rate"] = 0.5
+    path = tmp_path / "certificate.json"
+    path.write_text(json.dumps(forged))
+    problem = pipeline.load_problem(PROBLEMS / "quarter_car_paper.toml")
+    summary = pipeline.certificate_summary(problem, paper_run.symbolic, path)
+    assert not summary["valid"] and "digest" in summary["reason"]
+    write_results(dataclasses.replace(paper_run, certificate=summary), tmp_path, report=True)
+    page = (tmp_path / "report.html").read_text()
+    assert "is not shown" in page and "0.5</td>" not in page
 
 
 def test_rig_effects_from_the_problem_file(tmp_path):
     problem = _problem("quarter_car_rig.toml", points=["random"], samples=3)
-    st = VerifySettings.from_problem(problem)
+    st = VerifySettings.from_spec(problem.verify)
     assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear["parameters"]["k3"] == 2.0e6
     res = pipeline.run(problem)
     ver = verify_results(res)
@@ -86,6 +120,6 @@ def test_rig_effects_from_the_problem_file(tmp_path):
 
 def test_bad_verify_section():
     with pytest.raises(ProblemError, match="points"):
-        VerifySettings.from_problem(_problem("quarter_car_paper.toml", points=["corners"]))
+        _problem("quarter_car_paper.toml", points=["corners"])
     with pytest.raises(ProblemError, match="unknown key"):
         _problem("quarter_car_paper.toml", spread=3)

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from studio.certificate import Certificate, check, digest, issue, load
+from studio.certificate import Certificate, digest, issue, load
+from studio.pipeline import check
 from studio.errors import CertificateError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -18,7 +19,7 @@ PROBLEM = ROOT / "problems" / "quarter_car_paper.toml"
 
 @pytest.fixture(scope="module")
 def cert_path(tmp_path_factory):
-    from studio.lmi.certify import certify_problem
+    from studio.pipeline import certify as certify_problem
     from studio.problem import load_problem
 
     cert = certify_problem(load_problem(PROBLEM), kinds=["smc", "smc_de"])
@@ -157,7 +158,7 @@ def test_not_a_certificate(tmp_path):
 
 def test_checker_never_imports_cvxpy(cert_path):
     code = (
-        "import sys; from studio.certificate import check; r = check(sys.argv[1], rebuild=True); "
+        "import sys; from studio.pipeline import check; r = check(sys.argv[1], rebuild=True); "
         "assert r.valid, r.summary(); assert 'cvxpy' not in sys.modules, 'cvxpy imported'; print('ok')"
     )
     out = subprocess.run([sys.executable, "-c", code, str(cert_path)], capture_output=True, text=True, timeout=120)
@@ -200,14 +201,14 @@ def test_synthesize_writes_three_designs_side_by_side(synth_path):
     from studio.discretize import zoh
     from studio.lmi.cover import Box
     from studio.loop import closed_loop_matrix
-    from studio.pipeline import symbolic_plant
+    from studio.pipeline import plant_of
     from studio.problem import load_problem
     from studio.smc import Controller
 
     c = syn["controller"]
     K = Controller(kind="smc", Ak=np.zeros((0, 0)), Bk=np.zeros((0, 2)), Ck=np.zeros((1, 0)),
                    Dk=np.array(c["Dk"]), Ts=data["ts"], S=np.array(c["S"]), Phi=np.array(c["Phi"]))
-    sp, box = symbolic_plant(load_problem(PROBLEM)), Box.from_dict(data["box"])
+    sp, box = plant_of(load_problem(PROBLEM)), Box.from_dict(data["box"])
     worst = 0.0
     for th in itertools.product(*[np.linspace(lo, hi, 5) for lo, hi in zip(box.lo, box.hi)]):
         Ac, Bc, C = sp.matrices(box.params(th))

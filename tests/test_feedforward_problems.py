@@ -58,12 +58,12 @@ def test_limited_rig_respects_limits(limited_run):
     ff = res["feedforward"]
     assert ff["method"] == "constrained_qp"
     lim = ff["limits"]
-    spec = load_problem(PROBLEMS / "quarter_car_limited.toml").section("feedforward")["limits"]
+    spec = load_problem(PROBLEMS / "quarter_car_limited.toml").feedforward.limits.as_mapping()
     for key in ("displacement", "velocity", "acceleration"):
-        assert lim["active"][key]["bound"] == [pytest.approx(spec[key])]
+        assert lim["active"][key]["bound"] == pytest.approx(spec[key])
         assert lim["violation"][key] <= 1e-12
         assert lim["active"][key]["peak_fraction"][0] <= 1 + 1e-12
-    assert ff["drive"]["peak"][0] <= spec["displacement"] * (1 + 1e-12)
+    assert ff["drive"]["peak"][0] <= spec["displacement"][0] * (1 + 1e-12)
     assert lim["cost_constrained"] > lim["cost_unconstrained"] > 0
     assert all(c < 0.1 for c in lim["residual_relative_constrained"])
     assert set(res["controllers"]) == {"ff", "smc", "smc_de", "smc_seo"}

@@ -25,8 +25,8 @@ import pytest
 from studio.cli import main
 from studio.errors import ProblemError, TargetError
 from studio.frf import frf_of_model
-from studio.identify import load_model, plant_from_problem, read_record_csv
-from studio.pipeline import model_plants, run, symbolic_plant
+from studio.identify import load_model, read_record_csv
+from studio.pipeline import identification_of, plant_of, plants_of, run
 from studio.problem import load_problem, parse_problem
 from studio.structure import canonical_form
 
@@ -69,12 +69,13 @@ def test_record_is_regenerated_by_its_script():
 
 def test_identified_quarter_car_model():
     problem = load_problem(PROBLEM)
-    plant, model, val = plant_from_problem(problem)
+    ident = identification_of(problem, plant_of(problem))
+    plant, model, val = ident.plant, ident.model, ident.validation
     assert model.order == 4 and model.order_selected == "gap"
     assert model.feedthrough == "zero" and np.all(model.d_ratio < 1e-3) and not np.any(plant.D)
     assert np.all(val.vaf >= 99.9), val.vaf
     assert np.all(model.fit_vaf >= 99.9)
-    system = model_plants(problem, symbolic_plant(problem))[1]
+    system = plants_of(problem, plant_of(problem))[1]
     f = np.linspace(0.0, 100.0, 801)
     Ht = frf_of_model(system.A, system.B, system.C, system.D, ts=0.005, freqs=f)
     err = np.abs(model.frf(f) - Ht).max(axis=0) / np.abs(Ht).max(axis=0)
@@ -85,8 +86,10 @@ def test_identified_quarter_car_model():
     cf_true = canonical_form(system.A, system.B, system.C)
     assert cf_id.sizes == cf_true.sizes == (1, 1, 1, 1)
     np.testing.assert_allclose(cf_id.zeros, [1.0], atol=1e-8)
-    # the pipeline's design model is this identified plant (cached: the same object)
-    assert model_plants(problem, symbolic_plant(problem))[0] is plant
+    # the pipeline's design model is the identified plant (identified once, carried by the results)
+    res = run(problem)
+    np.testing.assert_array_equal(res.model.A, plant.A)
+    assert res.identification is not None and res.identification.model.order == model.order
 
 
 def test_design_from_data_tracks_like_design_from_exact_model(results):
@@ -147,7 +150,7 @@ def test_cli_run_on_identified_problem(tmp_path, capsys):
         (lambda d: d["plant"].__setitem__("ts", 0.01), TargetError, "differs from ts"),
         (lambda d: d["identification"].__setitem__("orders", 4), ProblemError, "allowed keys"),
         (lambda d: d["identification"].__setitem__("horizon", 5000), ProblemError, "too few"),
-        (lambda d: d["identification"].__setitem__("order", "four"), ProblemError, "must be int"),
+        (lambda d: d["identification"].__setitem__("order", "four"), ProblemError, "must be an integer"),
     ],
     ids=["missing record", "wrong ts", "unknown key", "horizon too long", "order type"],
 )
@@ -156,4 +159,4 @@ def test_problem_identify_errors(edit, exc, match):
     edit(data)
     with pytest.raises(exc, match=match):
         problem = parse_problem(data, path=PROBLEM)
-        plant_from_problem(problem)
+        identification_of(problem, plant_of(problem))

@@ -128,14 +128,13 @@ def test_rational_identity_is_exact():
 
 @pytest.fixture(scope="module")
 def quarter_car():
-    from studio.lmi.certify import box_of_problem
-    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.pipeline import box_of, design_of, plant_of, plants_of
     from studio.problem import load_problem
 
     pr = load_problem(ROOT / "problems" / "quarter_car_paper.toml")
-    sp = symbolic_plant(pr)
-    model, _ = model_plants(pr, sp)
-    return pr, sp, model, make_design(pr, model), box_of_problem(pr, sp)
+    sp = plant_of(pr)
+    model, _ = plants_of(pr, sp)
+    return pr, sp, model, design_of(pr, model), box_of(pr, sp)
 
 
 def test_affine_lift_is_exact_and_covers_the_box(quarter_car):
@@ -220,20 +219,20 @@ def test_certified_claims_never_below_dense_grid_spectral_radius(path):
     """Every proven (rate, γ) claim dominates the spectral radius on a dense grid (4^5 points) of the box
     scaled by γ. Non-vacuous: each problem has at least one claim, and where the full box gives no rate the
     claim on the γ*-scaled box is the one checked."""
-    from studio.lmi.certify import box_of_problem, certify_controller
-    from studio.pipeline import make_design, model_plants, symbolic_plant
+    from studio.lmi.certify import certify_controller
+    from studio.pipeline import box_of, design_of, plant_of, plants_of
     from studio.problem import load_problem
 
     pr = load_problem(path)
-    sp = symbolic_plant(pr)
-    model, _ = model_plants(pr, sp)
-    des = make_design(pr, model)
+    sp = plant_of(pr)
+    model, _ = plants_of(pr, sp)
+    des = design_of(pr, model)
     if des is None:  # feed-forward only: no feedback loop, nothing is claimed
-        from studio.lmi.certify import certify_problem
+        from studio.pipeline import certify as certify_problem
 
         assert certify_problem(pr)["controllers"] == {}
         return
-    box = box_of_problem(pr, sp)
+    box = box_of(pr, sp)
     n_claims = 0
     for kind in ("smc", "smc_de"):
         if kind not in des.controllers:
@@ -323,7 +322,7 @@ def test_synthesised_margin_at_least_hand_picked(quarter_car, kind):
     from studio.lmi.synthesis import _margin_key, compare_designs
 
     pr, sp, model, des, box = quarter_car
-    out = compare_designs(pr, sp, model, des, box, kind, baseline={"strict": False}, find_gamma=False,
+    out = compare_designs(sp, pr.ts, pr.params_model, model, des, box, kind, baseline={"strict": False}, find_gamma=False,
                           n_certify=1)
     hand, syn = out["hand_picked"], out["synthesised"]
     assert "controller" in syn and syn["proofs"], syn

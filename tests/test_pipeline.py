@@ -55,9 +55,9 @@ def test_lti_in_results_rebuilds_the_reported_loop(paper_run):
     """Second way: the controller stored in results.json, closed around the system, has the reported radius."""
     _, res = paper_run
     problem = load_problem(PROBLEMS / "quarter_car_paper.toml")
-    from studio.pipeline import model_plants, symbolic_plant
+    from studio.pipeline import plant_of, plants_of
 
-    _, system = model_plants(problem, symbolic_plant(problem))
+    _, system = plants_of(problem, plant_of(problem))
     for kind in ("smc", "smc_de", "smc_seo"):
         lti = {k: np.array(v, dtype=float) for k, v in res["controllers"][kind]["lti"].items()}
         nc = lti["D"].shape[0] * 0 + (lti["A"].shape[0] if lti["A"].size else 0)
@@ -74,7 +74,7 @@ def test_measured_target_csv_gives_same_result(tmp_path, paper_run):
     r0 = run(problem)
     p = tmp_path / "road.csv"
     write_target_csv(p, r0.target.t, r0.target.r, output_names=problem.outputs)
-    r1 = run(problem, target_csv=p)
+    r1 = run(problem, target_file=p)
     assert r1.target.info["source"] == "file"
     for kind in r0.metrics:
         assert np.allclose(r1.metrics[kind]["vaf"], res["controllers"][kind]["vaf"], rtol=1e-9)

@@ -8,9 +8,11 @@ from pathlib import Path
 import pytest
 
 from studio.cli import main
+from studio.problem import load_problem
 from studio.sweep import SweepSpec, read_table, run_sweep, sweep_tasks
 
-PROBLEM = Path(__file__).resolve().parents[1] / "problems" / "quarter_car_paper.toml"
+PROBLEM_FILE = Path(__file__).resolve().parents[1] / "problems" / "quarter_car_paper.toml"
+PROBLEM = load_problem(PROBLEM_FILE)
 SPEC = SweepSpec(radius=(0.2, 0.4), seeds=(1,), length=4.0, points=("vertices",), kinds=("smc", "smc_de"))
 
 
@@ -44,7 +46,7 @@ def test_two_worker_cluster_gives_the_serial_table():
 
 
 def test_cli_sweep_writes_table_and_figure(tmp_path, capsys):
-    code = main(["sweep", str(PROBLEM), "--scheduler", "serial", "--radius", "0.3", "--seeds", "1", "2",
+    code = main(["sweep", str(PROBLEM_FILE), "--scheduler", "serial", "--radius", "0.3", "--seeds", "1", "2",
                  "--length", "4", "--kinds", "smc", "--out", str(tmp_path), "--no-progress"])
     assert code == 0
     rows = read_table(tmp_path / "sweep.csv")
@@ -59,8 +61,10 @@ def test_cli_sweep_writes_table_and_figure(tmp_path, capsys):
 def test_sweep_rejects_target_sweeps_of_file_targets(tmp_path):
     from studio.errors import ProblemError
 
-    text = PROBLEM.read_text().replace('kind = "iso8608"', 'kind = "file"\nfile = "x.csv"')
-    p = tmp_path / "p.toml"
-    p.write_text(text)
+    import dataclasses
+
+    from studio.problem import TargetSpec
+
+    p = dataclasses.replace(PROBLEM, target=TargetSpec(kind="file", file=tmp_path / "x.csv"))
     with pytest.raises(ProblemError, match="synthetic target"):
         sweep_tasks(p, SweepSpec(seeds=(1, 2)))

@@ -7,12 +7,11 @@ import pytest
 
 from studio.errors import ProblemError
 from studio.frf import FRF, frf_of_model
-from studio.pipeline import model_plants, symbolic_plant
-from studio.problem import load_problem
+from studio.pipeline import plant_of, plants_of
+from studio.problem import BaselineSpec, load_problem
 from studio.signals import iso8608_road
 from studio.simulate import lsim
 from studio.twr import (
-    TWRSettings,
     apply_inverse,
     exact_frf,
     identify_rig,
@@ -26,7 +25,7 @@ from studio.twr import (
 @pytest.fixture(scope="module")
 def quarter_car():
     problem = load_problem("problems/quarter_car_paper.toml")
-    model, system = model_plants(problem, symbolic_plant(problem))
+    model, system = plants_of(problem, plant_of(problem))
     road = iso8608_road(road_class="C", speed=20.0, length=20.0, ts=problem.ts, seed=3)
     return model, system, road
 
@@ -34,7 +33,7 @@ def quarter_car():
 def test_converges_on_the_nominal_system_with_an_exact_frf(quarter_car):
     model, _, road = quarter_car
     r, _ = lsim(model.A, model.B, model.C, model.D, road[:, None])
-    settings = TWRSettings(alpha=0.7, iterations=12)
+    settings = BaselineSpec(alpha=0.7, iterations=12)
     res = twr_baseline(model, r, settings=settings, frf=exact_frf(model))
     assert res.frf_source == "exact" and res.ident_runs == 0
     err = res.rms_error / np.sqrt(np.mean(r**2, axis=0))
@@ -57,7 +56,7 @@ def test_identified_frf_matches_the_exact_one_and_converges(quarter_car):
     sel = (frf.freqs > 2.0) & (frf.freqs < 40.0)
     assert np.max(np.abs(frf.H[sel] - Hx[sel]) / np.abs(Hx[sel])) < 0.01
     r, _ = lsim(system.A, system.B, system.C, system.D, road[:, None])
-    res = twr_baseline(system, r, settings=TWRSettings(iterations=5, ident_seconds=120.0, nperseg=2048))
+    res = twr_baseline(system, r, settings=BaselineSpec(iterations=5, ident_seconds=120.0, nperseg=2048))
     assert res.frf_source == "identified" and res.ident_runs == 1 and res.rig_runs(0) == 2
     assert np.all(res.vaf[-1] > res.vaf[0]) and np.all(res.vaf[-1] > 99.8)
 
@@ -98,8 +97,8 @@ def test_runs_to_match_and_comparison():
 
 def test_bad_settings():
     with pytest.raises(ProblemError, match="alpha"):
-        TWRSettings(alpha=1.5)
+        BaselineSpec(alpha=1.5)
     with pytest.raises(ProblemError, match="band"):
-        TWRSettings(band=(10.0, 1.0))
+        BaselineSpec(band=(10.0, 1.0))
     with pytest.raises(ProblemError, match="identification run"):
         identify_rig(lambda u: u, ts=0.005, m=1, band=(1.0, 10.0), seconds=1.0, nperseg=1024)

@@ -34,7 +34,6 @@ _EXPORTS = {
     "affine_lift": "cover",
     "entry_bounds": "cover",
     # closed loops over the box, certification and synthesis (cvxpy)
-    "certify_problem": "certify",
     "certify_controller": "certify",
     "best_certified_rate": "certify",
     "refine_counts": "certify",

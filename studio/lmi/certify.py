@@ -14,20 +14,16 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
-from collections.abc import Mapping
 
 import numpy as np
 
 from ..errors import StudioError
 from ..loop import closed_loop_matrix
-from ._solve import solver_versions
 from .analysis import CHECK_TOL, DEFAULT_MARGIN, LMIResult, lyapunov_lmi, recheck
 from .cover import ARGUMENT, Box, IntervalUnsupported, affine_lift, cover_box
 
 __all__ = [
-    "box_of_problem",
     "certify_controller",
-    "certify_problem",
     "proof_record",
     "refine_counts",
     "best_certified_rate",
@@ -37,19 +33,6 @@ __all__ = [
 
 DEFAULT_MAX_NODES = 64
 """Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
-
-
-def box_of_problem(problem, plant) -> Box:
-    """The problem's parameter box (``[parameters.box]``), other parameters fixed at their model values."""
-    names = tuple(k for k in plant.param_names if k in problem.box)
-    fixed = {k: float(problem.params_model[k]) for k in plant.param_names if k not in problem.box}
-    return Box(
-        names,
-        [problem.box[k][0] for k in names],
-        [problem.box[k][1] for k in names],
-        [problem.params_model[k] for k in names],
-        fixed,
-    )
 
 
 def proof_record(cover, res: LMIResult, *, gamma: float, claim: str) -> dict:
@@ -461,51 +444,3 @@ def controller_record(K) -> dict:
         "S": np.asarray(K.S).tolist(), "Phi": np.asarray(K.Phi).tolist(),
         "L": None if K.L is None else np.asarray(K.L).tolist(),
     }
-
-
-def certify_problem(problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
-                    find_gamma: bool = True, design=None, synthesize: bool = False,
-                    max_nodes: int = DEFAULT_MAX_NODES) -> dict:
-    """The certificate (dict) of every controller of a problem; see :mod:`studio.certificate`.
-
-    With ``synthesize``, each controller entry also carries ``designs``: the paper's hand-picked design,
-    the problem file's pole-placement design and the LMI-synthesised one (:mod:`studio.lmi.synthesis`),
-    each certified over the same box (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L).
-    """
-    from ..pipeline import make_design, model_plants, symbolic_plant
-
-    t0 = time.perf_counter()
-    sp = symbolic_plant(problem)
-    model, _ = model_plants(problem, sp)
-    design = design if design is not None else make_design(problem, model)
-    box = box_of_problem(problem, sp)
-    controllers: Mapping = design.controllers if design is not None else {}
-    kinds = list(kinds) if kinds else list(controllers)
-    out = {
-        "problem": problem.name,
-        "problem_file": str(problem.path) if problem.path else None,
-        "problem_hash": problem.file_hash,
-        "ts": problem.ts,
-        "box": box.to_dict(),
-        "versions": solver_versions(),
-        "controllers": {},
-    }
-    if design is None:
-        out["note"] = "feed-forward only ([controller] kinds = []): no feedback loop to certify"
-    opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
-    for kind in kinds:
-        K = controllers[kind]
-        entry = certify_controller(sp, problem.ts, box, K, **opts)
-        entry["controller"] = controller_record(K)
-        entry["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
-        out["controllers"][kind] = entry
-    if synthesize and design is not None:
-        from .synthesis import compare_designs
-
-        for kind in kinds:
-            out["controllers"][kind]["designs"] = compare_designs(
-                problem, sp, model, design, box, kind, baseline=out["controllers"][kind], **opts)
-    out["timing"] = {"total": time.perf_counter() - t0}
-    from ..certificate import issue
-
-    return issue(out)

@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..discretize import readonly
-from ..errors import DimensionError, ProblemError, StudioError
+from ..errors import DimensionError, IntervalUnsupported, ProblemError, StudioError
 
 __all__ = [
     "Box",
@@ -89,8 +89,6 @@ ARGUMENT = (
 )
 
 
-class IntervalUnsupported(StudioError, ValueError):
-    """An expression uses an operation that the interval evaluator does not bound."""
 
 
 # ----------------------------------------------------------------------------------------------- box

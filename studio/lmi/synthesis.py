@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import DesignError, DimensionError, StructureError, StudioError
 from ..loop import closed_loop_matrix
+from ..paper import HAND_PICKED
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
@@ -49,11 +50,8 @@ __all__ = [
     "observer_pairs",
     "candidate_designs",
     "compare_designs",
-    "HAND_PICKED",
 ]
 
-HAND_PICKED = {"S": [[0.123, 0.00058]], "Phi": [0.0], "observer": "deadbeat"}
-"""The paper's settings (paper.md): S = [0.123, 0.00058], Φ = 0, dead-beat observer."""
 
 SURFACE_DISKS = ((0.0, 0.995), (0.5, 0.495), (0.7, 0.295), (0.8, 0.195), (0.88, 0.115), (0.92, 0.075))
 """(centre, radius) of the sliding-eigenvalue disks tried; all reach 0.99 so the near-fixed mode fits."""
@@ -329,11 +327,14 @@ def _summary(e: dict) -> dict:
             "gamma": e.get("gamma"), "S": c.get("S"), "Phi": c.get("Phi"), "L": c.get("L")}
 
 
-def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: dict, method="pdlf", counts=None,
+def compare_designs(plant, Ts: float, nominal_params, model, design, box, kind: str, *, baseline: dict,
+                    method="pdlf", counts=None,
                     gamma_max=2.0, find_gamma=True, max_nodes=64, n_certify: int = 2, search=None,
                     rate_tol: float = 1e-4) -> dict:
     """The three designs of one controller kind side by side, each certified over the same box.
 
+    ``plant`` is the SymbolicPlant, ``nominal_params`` its nominal parameter values, ``model`` the design
+    model (DiscretePlant) and ``design`` the problem file's Design.
     ``hand_picked``: the paper's S, Φ = 0, dead-beat L (on the problem's design model; only for p = 2,
     m = 1 plants); ``pole_placement``: the problem file's design (``baseline``, already certified);
     ``synthesised``: the best certified of the ``n_certify`` best-screened LMI proposals of
@@ -343,7 +344,6 @@ def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: 
     from ..discretize import discretize
     from .certify import certify_controller, controller_record
 
-    Ts = problem.ts
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes,
                 rate_tol=rate_tol)
     pp = {k: v for k, v in baseline.items() if k != "designs"}
@@ -353,7 +353,7 @@ def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: 
     out: dict = {"pole_placement": pp}
     cf_model = design.canonical
     if cf_model.m == 1 and cf_model.p == 2:
-        surf = surface_from_S(cf_model, HAND_PICKED["S"], model.C, model.B)
+        surf = surface_from_S(cf_model, [list(r) for r in HAND_PICKED["S"]], model.C, model.B)
         extra = {"poles": "deadbeat"} if kind == "smc_seo" else {}
         K = build_controller(kind, cf_model, surf, np.diag(HAND_PICKED["Phi"]), Ts=Ts, **extra)
         e = certify_controller(plant, Ts, box, K, **opts)
@@ -363,7 +363,7 @@ def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: 
     else:
         out["hand_picked"] = {"note": f"the paper's S is for p = 2, m = 1; this plant has p = {cf_model.p}, "
                                       f"m = {cf_model.m}"}
-    nominal = discretize(plant, dict(problem.params_model), Ts)
+    nominal = discretize(plant, dict(nominal_params), Ts)
     cand = candidate_designs(plant, Ts, box, kind, nominal=nominal, **(search or {}))
     tried = []
     best = None
