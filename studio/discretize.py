@@ -93,6 +93,65 @@ class DiscretePlant:
     def p(self) -> int:
         return self.C.shape[0]
 
+    def to_control(self):
+        """This plant as a python-control ``StateSpace`` with ``dt = Ts`` and the state, input and output names.
+
+        python-control is imported here rather than at module level: it takes about a second to import and
+        only the interoperation needs it.
+        """
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, self.Ts, states=list(self.state_names),
+                          inputs=list(self.input_names), outputs=list(self.output_names))
+
+    @classmethod
+    def from_control(cls, sys, *, method: str = "control") -> DiscretePlant:
+        """A plant from a discrete-time python-control ``StateSpace`` or ``TransferFunction`` (converted).
+
+        ``Ts`` is ``sys.dt``; names of states, inputs and outputs are carried over unless they are
+        python-control's generated ones (``x[0]``, ``u[0]``, ``y[0]``, ...), which give this class's
+        defaults (``x0``, ``u0``, ``y0``, ...). ``method`` records where the model came from.
+
+        Raises
+        ------
+        ProblemError
+            ``sys`` is not a StateSpace/TransferFunction, is continuous-time (``dt = 0``) or has no
+            sampling time (``dt`` True or None), or the transfer function cannot be realised (improper).
+        """
+        import control
+
+        if not isinstance(sys, (control.StateSpace, control.TransferFunction)):
+            raise ProblemError(
+                f"DiscretePlant.from_control expects a control.StateSpace or control.TransferFunction, got "
+                f"{type(sys).__name__}; build one with control.ss(A, B, C, D, dt) or control.tf(num, den, dt)"
+            )
+        dt = sys.dt
+        if dt is None or isinstance(dt, bool):
+            raise ProblemError(
+                f"the python-control system has no sampling time (dt = {dt!r}); give it one, e.g. "
+                f"control.ss(A, B, C, D, dt=Ts)"
+            )
+        if dt == 0:
+            raise ProblemError(
+                "the python-control system is continuous-time (dt = 0); sample it first, e.g. "
+                "control.c2d(sys, Ts, method='zoh') or studio.discretize.zoh(Ac, Bc, Ts)"
+            )
+        if isinstance(sys, control.TransferFunction):
+            try:
+                sys = control.ss(sys)
+            except (ValueError, NotImplementedError, control.ControlMIMONotImplemented) as exc:
+                raise ProblemError(f"the transfer function cannot be turned into a state space: {exc}; a "
+                                   f"proper transfer function (degree of num <= degree of den) is needed") from None
+
+        def names(labels, prefix):
+            labels = tuple(labels)
+            generated = all(lab == f"{prefix}[{i}]" for i, lab in enumerate(labels))
+            return () if generated else labels
+
+        return cls(A=sys.A, B=sys.B, C=sys.C, D=sys.D, Ts=float(dt),
+                   state_names=names(sys.state_labels, "x"), input_names=names(sys.input_labels, "u"),
+                   output_names=names(sys.output_labels, "y"), method=method)
+
 
 def zoh(Ac, Bc, Ts) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH: ``(A_d, B_d)`` from ``expm([[Ac, Bc], [0, 0]] Ts)`` (methods.md §4.4)."""

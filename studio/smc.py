@@ -117,6 +117,34 @@ class Controller:
     def nc(self) -> int:
         return self.Ak.shape[0]
 
+    def to_control(self, *, output_names=None, input_names=None):
+        """This controller as a python-control ``StateSpace`` from ``e_y`` to ``u_fb`` with ``dt = Ts``.
+
+        Inputs are named ``e_<output>``, outputs ``u_fb_<input>``, states ``xc0, xc1, ...``; the plant's
+        ``output_names`` (p) and ``input_names`` (m) default to ``y0, ...`` and ``u0, ...``. If the controller
+        has an anti-windup matrix ``Baw`` (nc, m), its inputs ``du_<input>`` (``u_applied - u_cmd``) follow the
+        errors: ``B = [Bk Baw]``, ``D = [Dk 0]``. python-control is imported here (about a second to import).
+        """
+        import control
+
+        m, p = self.Dk.shape
+        outs = tuple(f"y{i}" for i in range(p)) if output_names is None else tuple(output_names)
+        ins = tuple(f"u{i}" for i in range(m)) if input_names is None else tuple(input_names)
+        if len(outs) != p or len(ins) != m:
+            raise DimensionError(
+                f"{len(outs)} output and {len(ins)} input names given; the controller maps p = {p} errors to "
+                f"m = {m} drives"
+            )
+        B, D, inputs = self.Bk, self.Dk, [f"e_{o}" for o in outs]
+        Baw = getattr(self, "Baw", None)
+        if Baw is not None:
+            Baw = np.asarray(Baw, dtype=float)
+            check_shape("Baw", Baw, (self.nc, m))
+            B, D = np.hstack([B, Baw]), np.hstack([D, np.zeros((m, m))])
+            inputs += [f"du_{u}" for u in ins]
+        return control.ss(self.Ak, B, self.Ck, D, self.Ts, inputs=inputs, outputs=[f"u_fb_{u}" for u in ins],
+                          states=[f"xc{i}" for i in range(self.nc)], name=self.kind)
+
     def as_dict(self) -> dict:
         """``{"A", "B", "C", "D"}`` as nested lists (results.json "lti")."""
         return {k: np.asarray(v).tolist() for k, v in zip("ABCD", (self.Ak, self.Bk, self.Ck, self.Dk))}
