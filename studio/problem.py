@@ -406,7 +406,8 @@ class BaselineSpec:
     alpha: float = _key(0.7, doc="iteration gain, 0 < alpha <= 1")
     beta: float = _key(1e-3, doc="regularisation relative to the largest squared weighted gain in the band")
     coherence_min: float = _key(0.9, doc="coherence below which an output is not used at a frequency")
-    band: tuple | None = _key(None, doc="iteration band [lo, hi] Hz (default: band_power of each target channel's power)")
+    band: tuple | None = _key(None, doc="iteration band [lo, hi] Hz (default: band_power of each target "
+                                        "channel's power)")
     band_power: float = _key(0.9995, doc="fraction of each target channel's power the automatic band holds")
     iterations: int = _key(30, doc="updates after the initial drive")
     nperseg: int = _key(4096, doc="FRF segment length in samples")
@@ -585,7 +586,8 @@ def _parse_parameters(t) -> ParameterSpec:
             box[k] = (lo, hi)
     else:
         box = {k: (min(model[k], system[k]), max(model[k], system[k])) for k in model if model[k] != system[k]}
-    units = {k: _string(v, f"[parameters.units].{k}") for k, v in _table(t.get("units", {}), "[parameters.units]").items()}
+    units_table = _table(t.get("units", {}), "[parameters.units]")
+    units = {k: _string(v, f"[parameters.units].{k}") for k, v in units_table.items()}
     return ParameterSpec(model=FrozenMap(model), system=FrozenMap(system),
                          box=FrozenMap(box), units=FrozenMap(units))
 
@@ -656,7 +658,8 @@ def _parse_controller(t) -> ControllerSpec:
             raise ProblemError(f"[controller].kinds must be a list of names, got {kinds!r:.60}")
         bad = [k for k in kinds if k not in CONTROLLER_KINDS]
         if bad:
-            raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from {list(CONTROLLER_KINDS)}")
+            raise ProblemError(f"[controller].kinds has unknown controller(s) {bad}; choose from "
+                               f"{list(CONTROLLER_KINDS)}")
         if len(set(kinds)) != len(kinds):
             raise ProblemError(f"[controller].kinds has repeated controllers: {kinds}")
         kw["kinds"] = tuple(kinds)
@@ -704,7 +707,8 @@ def _parse_controller(t) -> ControllerSpec:
     if "estimator_leak" in t:
         lk = _number(t["estimator_leak"], "[controller].estimator_leak")
         if not 0 < lk <= 1:
-            raise ProblemError(f"[controller].estimator_leak = {lk}: it must satisfy 0 < leak <= 1 (1 = the paper's estimator)")
+            raise ProblemError(f"[controller].estimator_leak = {lk}: it must satisfy 0 < leak <= 1 "
+                               f"(1 = the paper's estimator)")
         kw["estimator_leak"] = lk
     return ControllerSpec(**kw)
 

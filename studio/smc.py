@@ -567,7 +567,8 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     m = model.m
     phi = [float(x) for x in (spec.Phi if spec.Phi is not None else [0.0] * m)]
     if len(phi) != m:
-        raise DimensionError(f"[controller].Phi has {len(phi)} entries, the plant has m = {m} inputs; give one per input")
+        raise DimensionError(f"[controller].Phi has {len(phi)} entries, the plant has m = {m} inputs; "
+                             f"give one per input")
     Phi = np.diag(phi)
     observer = dict(spec.observer.options())
     if "L" in observer:

@@ -31,7 +31,8 @@ import numpy as np
 from .errors import ProblemError
 from .problem import CONTROLLER_KINDS, SurfaceSpec
 
-__all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table", "plot_summary",
+__all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table",
+           "plot_summary",
            "add_parser"]
 
 
@@ -158,7 +159,8 @@ def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_worke
         from dask.distributed import Client, LocalCluster
         from dask.distributed import progress as dask_progress
     except ImportError as exc:  # pragma: no cover - dask is a dependency
-        raise ProblemError("studio sweep needs dask[distributed]; install it with pip install 'dask[distributed]'") from exc
+        raise ProblemError("studio sweep needs dask[distributed]; install it with "
+                           "pip install 'dask[distributed]'") from exc
     cluster = None
     env = {k: os.environ.get(k, "1") for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
     env["STUDIO_THREADS"] = os.environ.get("STUDIO_THREADS", "1")
@@ -195,7 +197,8 @@ def write_table(rows: Sequence[dict], path) -> Path:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k])) for k in keys})
+            w.writerow({k: ("" if r.get(k) is None else (repr(r[k]) if isinstance(r[k], float) else r[k]))
+                        for k in keys})
     return path
 
 

@@ -80,7 +80,7 @@ def test_report_html_is_self_contained(paper_run, certificate_file, tmp_path):
     assert set(res_json["verification"]["worst"]) == {"ff", "smc", "smc_de", "smc_seo"}
     cmp_ = res_json["baseline"]["comparison"]
     assert cmp_["ff"]["iterations"] == 0  # one drive-file run beats feed-forward alone
-    for kind, c in cmp_.items():
+    for c in cmp_.values():
         if c["iterations"] is not None:
             it = c["iterations"]
             assert all(v >= cv for v, cv in zip(res_json["baseline"]["vaf"][it], c["controller_vaf"]))

@@ -87,6 +87,12 @@ def test_matrix_form_equals_builder():
         assert isinstance(P, DiscretePlant)
         for k in "ABC":
             assert np.allclose(getattr(P, k), getattr(Q, k), rtol=1e-13, atol=1e-15)
-    # the paper's S, given directly: its movable sliding eigenvalue is 0.313
-    assert abs(abs(b.design.surface.movable[0]) - 0.3133) < 1e-3
+    # the paper's S, given directly: its sliding eigenvalues, derived a second way from the equivalent
+    # control on sigma = S C x = 0: x+ = (I - B (S C B)^-1 S C) A x has the sliding eigenvalues and m zeros
+    S, M = np.asarray(b.design.surface.S), b.model
+    P = np.eye(M.n) - M.B @ np.linalg.solve(S @ M.C @ M.B, S @ M.C)
+    lam = np.linalg.eigvals(P @ M.A)
+    lam = np.delete(lam, np.argsort(np.abs(lam))[: M.m])  # drop the m eigenvalues at 0
+    np.testing.assert_allclose(np.sort_complex(lam), np.sort_complex(b.design.surface.eigenvalues), atol=1e-9)
+    assert b.design.surface.movable.size == 1 and 0.3 < abs(b.design.surface.movable[0]) < 0.33
     assert b.metrics["smc_de"]["vaf"][1] >= 99.6

@@ -59,10 +59,9 @@ def test_cli_sweep_writes_table_and_figure(tmp_path, capsys):
 
 
 def test_sweep_rejects_target_sweeps_of_file_targets(tmp_path):
-    from studio.errors import ProblemError
-
     import dataclasses
 
+    from studio.errors import ProblemError
     from studio.problem import TargetSpec
 
     p = dataclasses.replace(PROBLEM, target=TargetSpec(kind="file", file=tmp_path / "x.csv"))

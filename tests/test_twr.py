@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import PROBLEMS
 
 from studio.errors import ProblemError
 from studio.frf import FRF, frf_of_model
@@ -24,7 +25,7 @@ from studio.twr import (
 
 @pytest.fixture(scope="module")
 def quarter_car():
-    problem = load_problem("problems/quarter_car_paper.toml")
+    problem = load_problem(PROBLEMS / "quarter_car_paper.toml")
     model, system = plants_of(problem, plant_of(problem))
     road = iso8608_road(road_class="C", speed=20.0, length=20.0, ts=problem.ts, seed=3)
     return model, system, road
