@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.cover import cover_box
 from studio.lmi import analysis
 from studio.lmi.certify import best_certified_rate, box_of_problem, certify_problem
-from studio.lmi.cover import cover_box
 from studio.loop import closed_loop_matrix
 from studio.pipeline import make_design, model_plants, symbolic_plant
 from studio.problem import load_problem

@@ -38,13 +38,16 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
+from .box import Box, grid_cells
 from .errors import CertificateError
 
 __all__ = ["FORMAT", "Certificate", "CheckResult", "Failure", "digest", "issue", "load", "check", "CHECK_TOL"]
 
 FORMAT = "studio-certificate/2"
 CHECK_TOL = 1e-9
-"""Required positive slack of every LMI: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL``."""
+"""Required positive slack of every LMI in a NumPy re-check, by the solver side (:mod:`studio.lmi`) and by
+:func:`check` alike: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL``; well below the solver margin
+(``studio.lmi.analysis.DEFAULT_MARGIN = 1e-7``), well above rounding of the O(1) normalised blocks."""
 MATRIX_RTOL = 1e-9
 
 
@@ -210,7 +213,7 @@ def _structured_slack(method, A, rate, P, G, U, V, D, ell, lam):
 
 
 def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
-    from .lmi import cover as cv  # NumPy/SciPy/CasADi only; importing it never imports cvxpy
+    from . import cover as cv  # NumPy/SciPy/CasADi only; importing it never imports cvxpy
 
     def fail(what, **kw):
         fails.append(Failure(kind, i, what, **kw))
@@ -221,8 +224,8 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
     Xk = _arr(lift_d["Xk"], "Xk").reshape(-1, n + m, n + m)
     C0 = _arr(lift_d["C0"], "C0", 2)
     Ck_l = _arr(lift_d["Ck"], "Ck").reshape(-1, p, n)
-    pbox = cv.Box.from_dict(lift_d["phi_box"])
-    lift = cv.Lift(tuple(lift_d["basis"]), pbox, cv.Box.from_dict(pr["box"]), X0, Xk, C0, Ck_l,
+    pbox = Box.from_dict(lift_d["phi_box"])
+    lift = cv.Lift(tuple(lift_d["basis"]), pbox, Box.from_dict(pr["box"]), X0, Xk, C0, Ck_l,
                    lift_d["coefficients"], n, m, p, Ts, lift_d.get("proof", ""))
     nc = len(ctrl["Ak"])
     Ak = _arr(ctrl["Ak"], "Ak").reshape(nc, nc)
@@ -231,7 +234,7 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
     Dk = _arr(ctrl["Dk"], "Dk", 2)
     # 1. grid
     counts = [int(k) for k in pr["grid"]["counts"]]
-    nodes, cells, clo, chi = cv.grid_cells(pbox, counts)
+    nodes, cells, clo, chi = grid_cells(pbox, counts)
     if not _close(nodes, _arr(pr["grid"]["nodes"], "nodes")) or [list(c) for c in cells] != pr["grid"]["cells"]:
         fail("the grid nodes/cells are not the grid of the stated phi-box and counts")
         return
@@ -345,7 +348,6 @@ def _check_proof(kind, i, pr, ctrl, fails, done, rebuild_ctx):
 
 
 def _rebuild_context(cert, kind, ctrl, cache):
-    from .lmi.cover import Box
     from .loop import closed_loop_matrix
     from .pipeline import symbolic_plant
     from .problem import load_problem

@@ -197,8 +197,8 @@ def test_synthesize_writes_three_designs_side_by_side(synth_path):
 
     import numpy as np
 
+    from studio.box import Box
     from studio.discretize import zoh
-    from studio.lmi.cover import Box
     from studio.loop import closed_loop_matrix
     from studio.pipeline import symbolic_plant
     from studio.problem import load_problem

@@ -9,11 +9,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from studio.box import Box, grid_cells
+from studio.cover import affine_lift, cover_box, rational_identity
 from studio.discretize import zoh
 from studio.lmi import analysis
 from studio.lmi.analysis import MatrixSet, best_rate, lyapunov_lmi, parameter_margin
-from studio.lmi.cover import Box, affine_lift, cover_box, grid_cells, interval_eval, rational_identity
 from studio.loop import closed_loop_matrix
+from studio.symbolic import interval_eval
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = sorted(ROOT.joinpath("problems").glob("*.toml"))

@@ -3,10 +3,10 @@
 This sub-package is the only user of cvxpy in :mod:`studio` (solver: Clarabel, always passed explicitly;
 only the status ``'optimal'`` is accepted and every solution is re-checked in NumPy).
 
-The cvxpy-free parts (:mod:`studio.lmi.cover`, the sound covering of a parameter box by a polytope plus a
-remainder bound) can be imported without importing cvxpy: the names below are resolved lazily
-(PEP 562), so ``import studio.lmi.cover`` does not pull in the solver. :mod:`studio.certificate` relies
-on this to stay solver-free.
+What needs no solver lives outside this package: the sound cover of the box (:mod:`studio.cover`), the
+box itself (:mod:`studio.box`) and the certificate checker (:mod:`studio.certificate`), which never
+imports cvxpy. The names below are still resolved lazily (PEP 562), so ``import studio.lmi`` alone
+does not pull in the solver.
 """
 
 from __future__ import annotations
@@ -26,13 +26,6 @@ _EXPORTS = {
     # solver bookkeeping (cvxpy)
     "SolveRecord": "_solve",
     "solver_versions": "_solve",
-    # box covering (NumPy + CasADi, no cvxpy)
-    "Box": "cover",
-    "Cover": "cover",
-    "cover_box": "cover",
-    "Lift": "cover",
-    "affine_lift": "cover",
-    "entry_bounds": "cover",
     # closed loops over the box, certification and synthesis (cvxpy)
     "certify_problem": "certify",
     "certify_controller": "certify",

@@ -3,7 +3,7 @@
 The set is a :class:`MatrixSet`: matrices ``A_i`` (nodes) grouped into *cells*; every matrix the set
 stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}`` (unstructured
 remainder) or in ``conv{A_i : i in c} + {U Θ Vr : |Θ| <= D_c entrywise}`` (structured remainder, below).
-A plain polytope is one cell with ``δ = 0``; :func:`studio.lmi.cover.cover_box` builds cells with a
+A plain polytope is one cell with ``δ = 0``; :func:`studio.cover.cover_box` builds cells with a
 structured remainder that cover a whole parameter box (the sampled matrices are not affine in the
 physical parameters, methods.md §2.8).
 
@@ -24,7 +24,7 @@ perturbation has norm ``<= δ ‖G‖₂`` (``δ ‖P‖₂``). So ``λ_min(M_i)
 proves ``[[ρP, AG], [·, ρ(G+Gᵀ-P)]] ≻ 0``, hence ``A/ρ`` Schur, i.e. every eigenvalue of every matrix of
 the set has modulus ``< ρ``. ``δ_i`` is the largest ``δ_c`` over the cells that contain node ``i``.
 
-**Structured remainder** (what :func:`studio.lmi.cover.cover_box` produces). The remainder of a cell is
+**Structured remainder** (what :func:`studio.cover.cover_box` produces). The remainder of a cell is
 ``Δ = U Θ Vr`` with fixed maps U (nr × nu), Vr (nv × nr) and an unknown Θ whose entries are bounded,
 ``|Θ_ab| <= D_ab`` (``D`` per node: the largest bound of the cells containing it). Instead of a norm bound
 of Δ, row multipliers ``ℓ ∈ R^nu`` and column multipliers ``λ ∈ R^nv`` (per node) are used
@@ -55,6 +55,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
+from ..certificate import CHECK_TOL
 from ..discretize import readonly
 from ..errors import DimensionError, InfeasibleError
 from ._solve import SolveRecord, solve
@@ -77,8 +78,6 @@ __all__ = [
 METHODS = ("qs", "pdlf")
 DEFAULT_MARGIN = 1e-7
 """Margin ``t >= margin`` asked of the solver (LMIs are normalised, so entries are O(1))."""
-CHECK_TOL = 1e-9
-"""NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL`` (well below the solver margin, above rounding)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Certify the paper's controllers over a problem's parameter box (stage *certify*, solver side).
 
-For each controller: the sound cover of :mod:`studio.lmi.cover` (affine lift, grid, entrywise remainder
+For each controller: the sound cover of :mod:`studio.cover` (affine lift, grid, entrywise remainder
 bounds, exact deflation of a proven unit-circle mode), refined per parameter where the remainder is what
 stands in the way (:func:`refine_counts`), the PDLF (or QS) multiplier LMIs of :mod:`studio.lmi.analysis`,
 the best certified rate ρ* (bisection with secant steps and a solver-free descent,
@@ -18,11 +18,14 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ..box import Box
+from ..certificate import CHECK_TOL
+from ..cover import ARGUMENT, affine_lift, cover_box
 from ..errors import StudioError
 from ..loop import closed_loop_matrix
+from ..symbolic import IntervalUnsupported
 from ._solve import solver_versions
-from .analysis import CHECK_TOL, DEFAULT_MARGIN, LMIResult, lyapunov_lmi, recheck
-from .cover import ARGUMENT, Box, IntervalUnsupported, affine_lift, cover_box
+from .analysis import DEFAULT_MARGIN, LMIResult, lyapunov_lmi, recheck
 
 __all__ = [
     "box_of_problem",

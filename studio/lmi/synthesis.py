@@ -34,12 +34,13 @@ from collections.abc import Sequence
 import cvxpy as cp
 import numpy as np
 
+from ..box import grid_cells
+from ..cover import affine_lift, cover_box
 from ..errors import DesignError, DimensionError, StructureError, StudioError
 from ..loop import closed_loop_matrix
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .cover import affine_lift, cover_box, grid_cells
 
 __all__ = [
     "sof_structured_slack",

@@ -1,6 +1,9 @@
 """A sound polytopic cover of the sampled closed loop over a whole parameter box (methods.md §2.8).
 
-No cvxpy here (NumPy, SciPy and CasADi only), so :mod:`studio.certificate` can re-run it.
+No cvxpy here (NumPy, SciPy and CasADi only), so :mod:`studio.certificate` can re-run it. The box and
+its grid are :mod:`studio.box`; the interval, exact-rational and degree evaluations of CasADi graphs are
+:mod:`studio.symbolic`; this module owns the argument built from them: the lift, the cells' remainder
+bounds, the deflation and the certificate coordinates.
 
 Problem: ``A_d(θ) = e^{A_c(θ) Ts}`` is not affine in masses and stiffnesses, so stability at the box
 vertices proves nothing in between. The argument used (stated in every certificate):
@@ -9,7 +12,7 @@ vertices proves nothing in between. The argument used (stated in every certifica
    of a few of them, ``φ = (φ_1..φ_r)`` (e.g. ``c_c/m_c``, ``c_c/m_w``, ...): :func:`affine_lift` finds
    the relations and proves them in exact rational arithmetic (:func:`rational_identity`). The physical
    box maps into the φ-box, the outward-rounded interval hull of φ over the box
-   (:func:`interval_eval`); certifying the φ-box (a superset) certifies the physical box.
+   (:func:`studio.symbolic.interval_eval`); certifying the φ-box (a superset) certifies the physical box.
 2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j (per-parameter counts,
    refined where the remainder matters, :func:`studio.lmi.certify.refine_counts`). In a cell with widths ``h_j`` the
    multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
@@ -48,23 +51,21 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from fractions import Fraction
 
 import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ..discretize import readonly
-from ..errors import DimensionError, ProblemError, StudioError
+from .box import Box, grid_cells
+from .discretize import readonly
+from .errors import ProblemError, StudioError
+from .symbolic import IntervalUnsupported, degree_bounds, interval_eval, program, rational_eval
 
 __all__ = [
-    "Box",
     "Cover",
-    "IntervalUnsupported",
-    "grid_cells",
-    "interval_eval",
     "rational_identity",
     "Lift",
     "affine_lift",
@@ -89,351 +90,23 @@ ARGUMENT = (
 )
 
 
-class IntervalUnsupported(StudioError, ValueError):
-    """An expression uses an operation that the interval evaluator does not bound."""
-
-
-# ----------------------------------------------------------------------------------------------- box
-
-
-@dataclass(frozen=True)
-class Box:
-    """A parameter box ``lo <= θ <= hi`` around a nominal point (SI units, plant parameter order).
-
-    Parameters outside the box (fixed ones) are not listed: give them in ``fixed``.
-    """
-
-    names: tuple
-    lo: np.ndarray
-    hi: np.ndarray
-    nominal: np.ndarray
-    fixed: Mapping[str, float] = field(default_factory=dict)
-
-    def __post_init__(self):
-        lo, hi, nom = (np.asarray(v, dtype=float).reshape(-1) for v in (self.lo, self.hi, self.nominal))
-        d = len(self.names)
-        if not (lo.shape == hi.shape == nom.shape == (d,)):
-            raise DimensionError(f"Box: names, lo, hi, nominal must all have {d} entries")
-        if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (lo > hi).any():
-            raise ProblemError(f"Box: need finite lo <= hi, got lo={lo.tolist()}, hi={hi.tolist()}")
-        if ((nom < lo - 1e-12 * abs(lo)) | (nom > hi + 1e-12 * abs(hi))).any():
-            raise ProblemError(
-                f"Box: the nominal point {nom.tolist()} is outside [lo, hi]; widen the box to contain it"
-            )
-        object.__setattr__(self, "names", tuple(self.names))
-        object.__setattr__(self, "lo", readonly(lo))
-        object.__setattr__(self, "hi", readonly(hi))
-        object.__setattr__(self, "nominal", readonly(nom))
-        object.__setattr__(self, "fixed", {k: float(v) for k, v in dict(self.fixed).items()})
-
-    @property
-    def d(self) -> int:
-        return len(self.names)
-
-    @property
-    def widths(self) -> np.ndarray:
-        return self.hi - self.lo
-
-    def scaled(self, gamma: float) -> Box:
-        """The box scaled by γ about the nominal point (γ = 1: itself; γ = 0: the nominal point)."""
-        g = float(gamma)
-        return Box(
-            self.names,
-            self.nominal + g * (self.lo - self.nominal),
-            self.nominal + g * (self.hi - self.nominal),
-            self.nominal,
-            self.fixed,
-        )
-
-    def params(self, theta) -> dict:
-        """A full parameter mapping (box parameters at θ, fixed ones at their values)."""
-        out = dict(self.fixed)
-        out.update({k: float(v) for k, v in zip(self.names, np.asarray(theta, dtype=float))})
-        return out
-
-    def to_dict(self) -> dict:
-        return {
-            "names": list(self.names),
-            "lo": self.lo.tolist(),
-            "hi": self.hi.tolist(),
-            "nominal": self.nominal.tolist(),
-            "fixed": dict(self.fixed),
-        }
-
-    @classmethod
-    def from_dict(cls, d: Mapping) -> Box:
-        return cls(tuple(d["names"]), d["lo"], d["hi"], d["nominal"], d.get("fixed", {}))
-
-
-def grid_cells(box: Box, counts: Sequence[int]):
-    """Nodes of a tensor grid and its cells.
-
-    Returns
-    -------
-    nodes : (N, d) array, N = Π counts (C order: last parameter fastest)
-    cells : list of tuples of 2^d node indices (corners of each cell)
-    cell_lo, cell_hi : (Nc, d) arrays
-    """
-    counts = [int(k) for k in counts]
-    if len(counts) != box.d or min(counts, default=2) < 1:
-        raise DimensionError(f"grid counts {counts} must give >= 1 node for each of the {box.d} parameters")
-    axes = []
-    for j, k in enumerate(counts):
-        if box.widths[j] == 0 or k == 1:
-            axes.append(np.array([box.lo[j]]) if box.widths[j] == 0 else np.array([box.lo[j], box.hi[j]]))
-        else:
-            axes.append(np.linspace(box.lo[j], box.hi[j], k))
-    shape = tuple(len(a) for a in axes)
-    nodes = np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, box.d)
-    index = np.arange(nodes.shape[0]).reshape(shape)
-    cells, lo, hi = [], [], []
-    for start in itertools.product(*[range(max(s - 1, 1)) for s in shape]):
-        corners = []
-        for off in itertools.product(*[(0, 1) if s > 1 else (0,) for s in shape]):
-            corners.append(int(index[tuple(a + b for a, b in zip(start, off))]))
-        cells.append(tuple(corners))
-        lo.append([axes[j][start[j]] for j in range(box.d)])
-        hi.append([axes[j][start[j] + 1] if shape[j] > 1 else axes[j][0] for j in range(box.d)])
-    return nodes, cells, np.array(lo), np.array(hi)
-
-
-# ------------------------------------------------------------------------------- interval arithmetic
-
-
-def _down(x):
-    return np.nextafter(x, -np.inf)
-
-
-def _up(x):
-    return np.nextafter(x, np.inf)
-
-
-def _imul(a, b, c, d):
-    with np.errstate(invalid="ignore", over="ignore"):
-        prods = np.stack([a * c, a * d, b * c, b * d])
-    prods = np.where(np.isnan(prods), 0.0, prods)  # 0 * inf = 0 for interval end points
-    return prods.min(axis=0), prods.max(axis=0)
-
-
-def _iinv(c, d):
-    bad = (c <= 0) & (d >= 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lo = np.where(bad, -np.inf, 1.0 / d)
-        hi = np.where(bad, np.inf, 1.0 / c)
-    return lo, hi
-
-
-def _isq(a, b):
-    lo = np.where(a >= 0, a * a, np.where(b <= 0, b * b, 0.0))
-    hi = np.maximum(a * a, b * b)
-    return lo, hi
-
-
-def interval_eval(fun: ca.Function, lo: np.ndarray, hi: np.ndarray):
-    """Outward-rounded interval enclosure of a CasADi SX function of one vector input over boxes.
-
-    Parameters
-    ----------
-    fun : casadi.Function
-        SX function with one input (d,) and one column-vector output (q,).
-    lo, hi : (K, d) arrays
-        K boxes, evaluated at once (vectorised over the boxes).
-
-    Returns
-    -------
-    out_lo, out_hi : (K, q) arrays with ``out_lo <= f(θ) <= out_hi`` for every θ in each box.
-
-    Raises
-    ------
-    IntervalUnsupported
-        If the expression uses an operation other than ``+ - * /``, negation, squares, integer powers,
-        ``sqrt``, ``exp``, ``log``, ``abs``.
-    """
-    if not fun.is_a("SXFunction"):
-        raise IntervalUnsupported("interval_eval needs an SX function (built from casadi.SX expressions)")
-    lo = np.atleast_2d(np.asarray(lo, dtype=float))
-    hi = np.atleast_2d(np.asarray(hi, dtype=float))
-    K = lo.shape[0]
-    sp = fun.sparsity_out(0)
-    q = sp.numel()
-    rows = np.array(sp.row(), dtype=int) if sp.size2() == 1 else np.array(sp.find(), dtype=int)
-    out_lo = np.zeros((K, q))
-    out_hi = np.zeros((K, q))
-    w: dict = {}
-    for k in range(fun.n_instructions()):
-        op = fun.instruction_id(k)
-        ins = fun.instruction_input(k)
-        outs = fun.instruction_output(k)
-        if op == ca.OP_CONST:
-            c = fun.instruction_constant(k)
-            w[outs[0]] = (np.full(K, c), np.full(K, c))
-            continue
-        if op == ca.OP_INPUT:
-            w[outs[0]] = (lo[:, ins[1]].copy(), hi[:, ins[1]].copy())
-            continue
-        if op == ca.OP_OUTPUT:
-            a, b = w[ins[0]]
-            out_lo[:, rows[outs[1]]] = a
-            out_hi[:, rows[outs[1]]] = b
-            continue
-        a, b = w[ins[0]]
-        if op == ca.OP_ASSIGN:
-            r = (a, b)
-        elif op == ca.OP_ADD:
-            c, d = w[ins[1]]
-            r = (a + c, b + d)
-        elif op == ca.OP_SUB:
-            c, d = w[ins[1]]
-            r = (a - d, b - c)
-        elif op == ca.OP_MUL:
-            c, d = w[ins[1]]
-            r = _imul(a, b, c, d)
-        elif op == ca.OP_DIV:
-            c, d = w[ins[1]]
-            r = _imul(a, b, *_iinv(c, d))
-        elif op == ca.OP_NEG:
-            r = (-b, -a)
-        elif op == ca.OP_TWICE:
-            r = (2 * a, 2 * b)
-        elif op == ca.OP_SQ:
-            r = _isq(a, b)
-        elif op == ca.OP_INV:
-            r = _iinv(a, b)
-        elif op == ca.OP_SQRT:
-            with np.errstate(invalid="ignore"):
-                r = (np.where(a < 0, np.nan, np.sqrt(np.maximum(a, 0))), np.sqrt(np.maximum(b, 0)))
-            if np.isnan(r[0]).any():
-                raise IntervalUnsupported("sqrt of an interval reaching below zero")
-        elif op == ca.OP_EXP:
-            r = (np.exp(a), np.exp(b))
-        elif op == ca.OP_LOG:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                r = (np.where(a <= 0, -np.inf, np.log(np.maximum(a, 1e-300))), np.log(b))
-        elif op == ca.OP_FABS:
-            r = (np.where(a >= 0, a, np.where(b <= 0, -b, 0.0)), np.maximum(-a, b))
-        elif op in (ca.OP_CONSTPOW, ca.OP_POW):
-            c, d = w[ins[1]]
-            e = float(c[0])
-            if not (np.all(c == e) and np.all(d == e) and e == int(e)):
-                raise IntervalUnsupported("powers are bounded only for constant integer exponents")
-            e = int(e)
-            base = (a, b) if e >= 0 else _iinv(a, b)
-            e = abs(e)
-            if e == 0:
-                r = (np.ones(K), np.ones(K))
-            elif e % 2 == 1:
-                r = (base[0] ** e, base[1] ** e)
-            else:
-                sq = _isq(*base)
-                r = (sq[0] ** (e // 2), sq[1] ** (e // 2))
-        else:
-            raise IntervalUnsupported(
-                f"operation code {op} is not bounded by the interval evaluator (use + - * / ** sqrt exp log abs)"
-            )
-        w[outs[0]] = (_down(r[0]), _up(r[1]))
-    return out_lo, out_hi
-
-
 # ----------------------------------------------------------------------- exact rational identity test
-
-
-def _degrees(fun: ca.Function, d: int):
-    """Per-variable degree bounds (numerator, denominator) of each output of a rational SX function."""
-    w: dict = {}
-    sp = fun.sparsity_out(0)
-    rows = np.array(sp.row(), dtype=int) if sp.size2() == 1 else np.array(sp.find(), dtype=int)
-    out = {}
-    zero = np.zeros(d, dtype=int)
-    for k in range(fun.n_instructions()):
-        op = fun.instruction_id(k)
-        ins = fun.instruction_input(k)
-        outs = fun.instruction_output(k)
-        if op == ca.OP_CONST:
-            w[outs[0]] = (zero, zero)
-            continue
-        if op == ca.OP_INPUT:
-            e = zero.copy()
-            e[ins[1]] = 1
-            w[outs[0]] = (e, zero)
-            continue
-        if op == ca.OP_OUTPUT:
-            out[int(rows[outs[1]])] = w[ins[0]]
-            continue
-        na, da = w[ins[0]]
-        if op in (ca.OP_ASSIGN, ca.OP_NEG, ca.OP_TWICE):
-            r = (na, da)
-        elif op in (ca.OP_ADD, ca.OP_SUB):
-            nb, db = w[ins[1]]
-            r = (np.maximum(na + db, nb + da), da + db)
-        elif op == ca.OP_MUL:
-            nb, db = w[ins[1]]
-            r = (na + nb, da + db)
-        elif op == ca.OP_DIV:
-            nb, db = w[ins[1]]
-            r = (na + db, da + nb)
-        elif op == ca.OP_SQ:
-            r = (2 * na, 2 * da)
-        elif op == ca.OP_INV:
-            r = (da, na)
-        else:
-            raise IntervalUnsupported(f"operation code {op} is not rational (identity test needs + - * /)")
-        w[outs[0]] = r
-    return out
-
-
-def _frac_eval(fun: ca.Function, theta: Sequence[Fraction]) -> list:
-    w: dict = {}
-    sp = fun.sparsity_out(0)
-    rows = np.array(sp.row(), dtype=int) if sp.size2() == 1 else np.array(sp.find(), dtype=int)
-    out = [Fraction(0)] * sp.numel()
-    for k in range(fun.n_instructions()):
-        op = fun.instruction_id(k)
-        ins = fun.instruction_input(k)
-        outs = fun.instruction_output(k)
-        if op == ca.OP_CONST:
-            w[outs[0]] = Fraction(fun.instruction_constant(k))
-        elif op == ca.OP_INPUT:
-            w[outs[0]] = theta[ins[1]]
-        elif op == ca.OP_OUTPUT:
-            out[int(rows[outs[1]])] = w[ins[0]]
-        else:
-            a = w[ins[0]]
-            if op == ca.OP_ASSIGN:
-                r = a
-            elif op == ca.OP_ADD:
-                r = a + w[ins[1]]
-            elif op == ca.OP_SUB:
-                r = a - w[ins[1]]
-            elif op == ca.OP_MUL:
-                r = a * w[ins[1]]
-            elif op == ca.OP_DIV:
-                r = a / w[ins[1]]
-            elif op == ca.OP_NEG:
-                r = -a
-            elif op == ca.OP_TWICE:
-                r = 2 * a
-            elif op == ca.OP_SQ:
-                r = a * a
-            elif op == ca.OP_INV:
-                r = 1 / a
-            else:
-                raise IntervalUnsupported(f"operation code {op} is not rational")
-            w[outs[0]] = r
-    return out
 
 
 def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000) -> tuple[bool, str]:
     """Prove ``fun(θ) ≡ 0`` for a rational SX function (exactly, not by sampling).
 
     Each output is a rational function ``N/D`` whose per-variable degrees are bounded by walking the
-    expression graph. It is evaluated in exact rational arithmetic (:class:`fractions.Fraction`) on a
+    expression graph (:func:`studio.symbolic.degree_bounds`). It is evaluated in exact rational arithmetic
+    (:func:`studio.symbolic.rational_eval`) on a
     product grid with ``deg_j(N) + 1`` points per variable inside the box; where no division by zero
     occurs, ``D ≠ 0`` there, so a zero value means ``N = 0``; a polynomial vanishing on such a grid is
     identically zero (the product-grid form of the Schwartz–Zippel lemma). Returns ``(proven, detail)``.
     """
     d = box.d
     try:
-        degs = _degrees(fun, d)
+        prog = program(fun)
+        degs = degree_bounds(prog)
     except IntervalUnsupported as exc:
         return False, f"not a rational expression ({exc})"
     nmax = np.zeros(d, dtype=int)
@@ -453,7 +126,7 @@ def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000) ->
         axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
     for point in itertools.product(*axes):
         try:
-            vals = _frac_eval(fun, point)
+            vals = rational_eval(prog, point)
         except ZeroDivisionError:
             return False, f"division by zero at the exact grid point {[float(x) for x in point]}"
         bad = [i for i, v in enumerate(vals) if v != 0]
@@ -869,7 +542,7 @@ class Cover:
         return np.array([np.linalg.norm(E, 2) for E in self.entries])
 
     def matrix_set(self):
-        from .analysis import MatrixSet  # local: keeps this module importable without cvxpy
+        from .lmi.analysis import MatrixSet  # local: keeps this module importable without cvxpy
 
         U, Vr = self.maps
         return MatrixSet(self.matrices, self.cells, description=f"phi-grid {list(self.counts)}",
@@ -991,7 +664,7 @@ def cover_box(
     deflate : remove a common unit-circle mode if it is proven invariant (step 4).
     conditioning : use Lyapunov coordinates R of the mean node matrix (step 5); else R = I.
     """
-    from ..discretize import zoh
+    from .discretize import zoh
 
     Ak, Bk, Ck, Dk = _controller_mats(controller)
     lift = lift if lift is not None else affine_lift(plant, box, Ts)
