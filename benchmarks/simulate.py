@@ -61,15 +61,18 @@ def main(argv=None):
     import control
     import scipy.signal
 
-    from studio import batch
-    from studio.batch import ActuatorLimits, MeasurementNoise, box_points, loops_at_points, simulate_loops
+    from studio import kernels
+    from studio.box import box_points
     from studio.discretize import discretize
     from studio.feedforward import feedforward
+    from studio.kernels import simulate_loops
     from studio.loop import closed_loop
     from studio.pipeline import make_design, model_plants, symbolic_plant
     from studio.problem import load_problem
+    from studio.rig import ActuatorLimits, MeasurementNoise
     from studio.signals import iso8608_road
     from studio.simulate import lsim
+    from studio.verify import loops_at_points
 
     problem = load_problem(args.problem)
     sp = symbolic_plant(problem)
@@ -129,9 +132,9 @@ def main(argv=None):
 
     S = args.samples
     rows = [
-        ("studio.batch.simulate_loops (linear)", S, t_batch, t_batch,
+        ("studio.kernels.simulate_loops (linear)", S, t_batch, t_batch,
          f"measured, best of {args.repeat}; CPU {c_batch:.2f} s"),
-        ("studio.batch.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, f"measured; CPU {c_rig:.2f} s"),
+        ("studio.kernels.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, f"measured; CPU {c_rig:.2f} s"),
         ("scipy.signal.dlsim, looped", k, t_dlsim, t_dlsim * S / k, f"extrapolated from {k}"),
         ("control.forced_response, looped", k, t_control, t_control * S / k, f"extrapolated from {k}"),
         ("studio.simulate.lsim (numpy), looped", k, t_lsim, t_lsim * S / k, f"extrapolated from {k}"),
@@ -139,7 +142,7 @@ def main(argv=None):
     nx = stack.nx
     print(f"quarter car, controller {args.controller} (closed loop: {nx} states, inputs [u_ff; r], outputs "
           f"[y; u]), {S} parameter points x {N} steps (Ts = {ts} s, {N * ts:.0f} s of road)")
-    print(f"threads: {batch.threads()}, CPUs: {os.cpu_count()}, load average before: "
+    print(f"threads: {kernels.threads()}, CPUs: {os.cpu_count()}, load average before: "
           f"{os.getloadavg()[0]:.2f}; numba warm-up (cached compile) {t_jit:.2f} s; "
           f"building {S} loops {t_build:.2f} s")
     head = f"{'method':52s}{'samples run':>12s}{'time run [s]':>14s}{'time for ' + str(S) + ' [s]':>18s}" \

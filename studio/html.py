@@ -6,7 +6,7 @@ zeros), the certificate summary when ``DIR/certificate.json`` exists, the VAF ta
 paper's, comfort and spectral metrics on the system, the industrial drive-file iteration baseline
 against each controller's single run, and the worst case and distribution over the parameter box.
 
-Numbers come from :func:`studio.batch.verify_results`, :func:`studio.twr.baseline_for_results` and
+Numbers come from :func:`studio.verify.verify_results`, :func:`studio.twr.baseline_for_results` and
 :func:`studio.comfort.tracking_metrics`; this module only formats them.
 """
 
@@ -384,7 +384,7 @@ def write_report(res, out_dir, results: dict | None = None, *, verification=None
     """Compute the verifier's numbers for one pipeline result, write ``report.html`` (self-contained)
     and its figures as PNG into ``out_dir``; return the summary to merge into ``results.json``
     (``verification``, ``baseline``, ``comfort``, ``report``)."""
-    from .batch import verify_results
+    from .verify import verify_results
     from .twr import baseline_for_results
 
     out = Path(out_dir)

@@ -2,7 +2,7 @@
 
 The state recursion is the augmented system of :func:`studio.loop.closed_loop`, so the simulated loop is
 the one whose spectral radius and certificate are reported. Batched studies over many parameter points
-live in :mod:`studio.batch`.
+live in :mod:`studio.verify` (on the kernels of :mod:`studio.kernels`).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 ``studio sweep PROBLEM`` varies the design (sliding-disk radius, reaching-law Φ) and the synthetic
 target (ISO 8608 seed, speed, class) of a problem file, and verifies every design on every target at
-the points of the parameter box (:func:`studio.batch.verify_over_box`). One task is one
+the points of the parameter box (:func:`studio.verify.verify_over_box`). One task is one
 (design, target) pair: it runs the pipeline (design on the model, feed-forward for that target) and
 the batched simulation over all points at once, so tasks are seconds long and Dask's per-task overhead
 (~3 ms) does not matter.
@@ -115,7 +115,7 @@ def sweep_tasks(problem_path, spec: SweepSpec) -> list:
 
 def run_task(task) -> list:
     """Design, feed-forward and box verification for one (design, target); returns the table rows."""
-    from .batch import VerifySettings, verify_over_box
+    from .verify import VerifySettings, verify_over_box
     from .pipeline import run
     from .problem import parse_problem
 

@@ -26,6 +26,7 @@ one run (its design uses the model, not the rig).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -35,6 +36,7 @@ import scipy.signal
 
 from .errors import DimensionError, ProblemError
 from .frf import FRF, estimate_frf, frf_of_model
+from .rig import Rig, rig_from_settings
 
 __all__ = [
     "TWRSettings",
@@ -174,7 +176,7 @@ def plant_runner(plant, *, noise_std=None, seed=0) -> Callable[[np.ndarray], np.
 
     With ``noise_std`` (p,), each run adds fresh white measurement noise (seeded by run number).
     """
-    from .batch import simulate_lti
+    from .kernels import simulate_lti
 
     count = [0]
 
@@ -423,31 +425,27 @@ def settings_from_problem(problem, *, drive_rms=None) -> TWRSettings:
     return TWRSettings(**kw)
 
 
-def rig_runner(symbolic_plant, params, *, ts, verify=None):
-    """A rig run on the plant at ``params`` with the rig effects of a
-    :class:`studio.batch.VerifySettings` (sensor noise, actuator limits, nonlinear terms), open loop:
-    ``u (N, m) -> measured y (N, p)``. Each run draws fresh noise (seeded by the run number)."""
-    from .batch import MeasurementNoise, _nonlinear_from_settings, loops_at_points, simulate_loops
+def rig_runner(symbolic_plant, params, *, ts, rig: Rig | None = None):
+    """A rig run on the plant at ``params`` with the effects of a :class:`studio.rig.Rig` (actuator
+    limits, sensor noise, nonlinear terms; default none), open loop: ``u (N, m) -> measured y (N, p)``.
 
-    nonlinear, extra = (None, {})
-    if verify is not None and verify.nonlinear is not None:
-        nonlinear, extra = _nonlinear_from_settings(verify, symbolic_plant)
-    stack = loops_at_points(symbolic_plant, [dict(params)], None, ts=ts, with_gamma=nonlinear is not None)
-    theta = None
-    if nonlinear is not None:
-        full = dict(params, **extra)
-        theta = np.array([[full[nm] for nm in nonlinear.param_names]])
+    Each run draws fresh noise: run ``i`` uses the seed ``rig.noise.seed * 1000 + i``."""
+    from .kernels import simulate_loops
+    from .verify import loops_at_points
+
+    rig = rig if rig is not None else Rig()
+    stack = loops_at_points(symbolic_plant, [dict(params)], None, ts=ts, with_gamma=rig.nonlinear is not None)
+    theta = rig.theta([params])
     count = [0]
 
     def run(u):
         u = np.asarray(u, dtype=float)
         noise = None
-        if verify is not None and verify.noise is not None:
-            noise = MeasurementNoise(std=verify.noise, seed=int(verify.seed) * 1000 + count[0])
+        if rig.noise is not None:
+            noise = dataclasses.replace(rig.noise, seed=int(rig.noise.seed) * 1000 + count[0])
         count[0] += 1
-        sim = simulate_loops(stack, u, np.zeros((u.shape[0], stack.p)), ts=ts,
-                             limits=None if verify is None else verify.limits(stack.m), noise=noise,
-                             nonlinear=nonlinear, theta=theta)
+        sim = simulate_loops(stack, u, np.zeros((u.shape[0], stack.p)), ts=ts, limits=rig.limits, noise=noise,
+                             nonlinear=rig.nonlinear, theta=theta)
         return (sim.y_measured if sim.y_measured is not None else sim.y)[0]
 
     return run
@@ -461,13 +459,13 @@ def baseline_for_results(res, *, controller_vaf=None) -> tuple:
     terms), as the controllers' verification does; ``controller_vaf`` (kind -> VAF per output) should
     then be the controllers' single runs under the same effects (default: the pipeline's runs on the
     linear system, ``res.metrics``)."""
-    from .batch import VerifySettings
+    from .verify import VerifySettings
 
     u_ff = np.asarray(res.drive.u_ff)
     settings = settings_from_problem(res.problem, drive_rms=float(np.sqrt(np.mean(u_ff**2))))
     verify = VerifySettings.from_problem(res.problem)
-    effects = any(v is not None for v in (verify.noise, verify.u_min, verify.u_max, verify.rate_max, verify.nonlinear))
-    run = rig_runner(res.symbolic, res.problem.params_system, ts=res.problem.ts, verify=verify) if effects else None
+    rig = rig_from_settings(verify, res.symbolic)
+    run = rig_runner(res.symbolic, res.problem.params_system, ts=res.problem.ts, rig=rig) if rig.active else None
     peak_max = None
     if verify.u_min is not None or verify.u_max is not None:
         lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)

@@ -1,4 +1,4 @@
-"""Batched closed-loop simulation (studio.batch) against step-by-step references."""
+"""Batched closed-loop simulation (studio.kernels, studio.rig, studio.verify) against step-by-step references."""
 
 from __future__ import annotations
 
@@ -6,21 +6,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from studio.batch import (
-    ActuatorLimits,
-    MeasurementNoise,
-    NonlinearTerms,
-    box_points,
-    compile_casadi,
-    loops_at_points,
-    simulate_loops,
-    simulate_lti,
-    stack_loops,
-    zoh_gamma,
-)
+from studio.box import box_points
 from studio.errors import DimensionError, ProblemError
+from studio.kernels import compile_casadi, simulate_loops, simulate_lti, stack_loops
 from studio.loop import closed_loop
+from studio.rig import ActuatorLimits, MeasurementNoise, NonlinearTerms, Rig, rig_from_settings, zoh_gamma
 from studio.smc import Controller
+from studio.verify import VerifySettings, loops_at_points
 
 RTOL = 1e-12
 
@@ -207,8 +199,8 @@ def test_nonlinear_quarter_car_equals_reference():
         d = discretize(sp, pt, problem.ts)
         Ac = sp.matrices(pt)[0]
         Y, U = _reference_rig((d.A, d.B, d.C), ctrl, u_ff, r, lo=-0.04, hi=0.04, rate_step=None,
-                              f=lambda x, u: np.array(f_ca(x, u, theta[s])).ravel(),
-                              g=lambda x: np.array(g_ca(x, theta[s])).ravel(), Gamma=zoh_gamma(Ac, problem.ts))
+                              f=lambda x, u, th=theta[s]: np.array(f_ca(x, u, th)).ravel(),
+                              g=lambda x, th=theta[s]: np.array(g_ca(x, th)).ravel(), Gamma=zoh_gamma(Ac, problem.ts))
         assert np.max(np.abs(sim.y[s] - Y)) <= 1e-10 * np.max(np.abs(Y))
         assert np.max(np.abs(sim.u[s] - U)) <= 1e-10 * np.max(np.abs(U))
     # the spring matters: the linear loop differs
@@ -272,3 +264,66 @@ def test_bad_inputs():
         simulate_loops(stack, np.zeros((10, 1)), np.zeros((11, 2)), ts=0.01)
     with pytest.raises(DimensionError, match="noise std"):
         simulate_loops(stack, np.zeros((10, 1)), np.zeros((10, 2)), ts=0.01, noise=MeasurementNoise(std=[1.0]))
+
+
+# ---------------------------------------------------------------------------------------------- rig
+def test_rig_from_settings_holds_every_effect_of_the_verify_section():
+    from studio.pipeline import symbolic_plant
+    from studio.problem import load_problem
+
+    problem = load_problem("problems/quarter_car_rig.toml")
+    sp = symbolic_plant(problem)
+    st = VerifySettings.from_problem(problem)
+    rig = rig_from_settings(st, sp)
+    assert rig.active
+    np.testing.assert_array_equal(rig.limits.u_min, st.u_min)
+    np.testing.assert_array_equal(rig.limits.u_max, st.u_max)
+    np.testing.assert_array_equal(rig.limits.rate_max, st.rate_max)
+    np.testing.assert_array_equal(rig.noise.std, st.noise)
+    assert rig.noise.seed == st.seed
+    assert rig.nonlinear.param_names == tuple(sp.param_names) + ("k3",) and rig.extra_params == {"k3": 2.0e6}
+    theta = rig.theta([problem.params_model, dict(problem.params_system, k3=1.0)])
+    assert theta.shape == (2, len(sp.param_names) + 1)
+    assert theta[1, -1] == 2.0e6  # the rig's extra parameters win over a point's value
+    np.testing.assert_array_equal(theta[0, :-1], [problem.params_model[nm] for nm in sp.param_names])
+    # one side of the stroke only: the other is unbounded; nothing at all: the linear plant
+    half = rig_from_settings(VerifySettings(u_max=(0.1,)), sp)
+    assert half.limits.u_min[0] == -np.inf and half.limits.rate_max is None and half.noise is None
+    assert not rig_from_settings(VerifySettings(), sp).active and Rig().theta([{}]) is None
+    with pytest.raises(ProblemError, match="Rig.noise"):
+        Rig(noise=[0.1])
+
+
+def test_baseline_rig_runner_equals_the_step_by_step_rig():
+    """studio.twr.rig_runner on the Rig of the rig problem (spring, stroke and rate limits, noise) against
+    the plant stepped by hand; run i draws the noise seeded seed * 1000 + i."""
+    import dataclasses
+
+    from studio.discretize import discretize
+    from studio.pipeline import symbolic_plant
+    from studio.problem import load_problem
+    from studio.twr import rig_runner
+
+    problem = load_problem("problems/quarter_car_rig.toml")
+    sp = symbolic_plant(problem)
+    st = VerifySettings.from_problem(problem)
+    rig = rig_from_settings(st, sp)
+    params, ts, N = problem.params_system, problem.ts, 1500
+    rng = np.random.default_rng(8)
+    u = np.cumsum(rng.standard_normal((N, 1)), axis=0) * 4e-3  # reaches the stroke and the rate limit
+    d = discretize(sp, params, ts)
+    th = rig.theta([params])[0]
+    f_ca, g_ca = rig.nonlinear.state, rig.nonlinear.output
+    m, p = d.B.shape[1], d.C.shape[0]
+    open_loop = Controller(kind="smc", Ak=np.zeros((0, 0)), Bk=np.zeros((0, p)), Ck=np.zeros((m, 0)),
+                           Dk=np.zeros((m, p)), Ts=ts, S=np.zeros((m, p)), Phi=np.zeros((m, m)))
+    Y, U = _reference_rig((d.A, d.B, d.C), open_loop, u, np.zeros((N, p)), lo=st.u_min[0], hi=st.u_max[0],
+                          rate_step=st.rate_max[0] * ts, f=lambda x, uu: np.array(f_ca(x, uu, th)).ravel(),
+                          g=lambda x: np.array(g_ca(x, th)).ravel(), Gamma=zoh_gamma(sp.matrices(params)[0], ts))
+    assert np.any(np.abs(U) == st.u_max[0]) and np.any(U != u)  # the limits act
+    quiet = rig_runner(sp, params, ts=ts, rig=dataclasses.replace(rig, noise=None))
+    np.testing.assert_allclose(quiet(u), Y, rtol=0, atol=1e-10 * np.abs(Y).max())
+    noisy = rig_runner(sp, params, ts=ts, rig=rig)
+    for i in range(2):
+        nz = MeasurementNoise(std=st.noise, seed=st.seed * 1000 + i).draw(1, N)[0]
+        np.testing.assert_allclose(noisy(u) - nz, Y, rtol=0, atol=1e-10 * np.abs(Y).max())

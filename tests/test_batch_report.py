@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from studio import pipeline
-from studio.batch import VerifySettings, verify_results
 from studio.errors import ProblemError
 from studio.problem import parse_problem
 from studio.report import write_results
+from studio.verify import VerifySettings, verify_results
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
@@ -62,7 +62,7 @@ def test_report_html_is_self_contained(paper_run, tmp_path):
     assert set(res_json["verification"]["worst"]) == {"ff", "smc", "smc_de", "smc_seo"}
     cmp_ = res_json["baseline"]["comparison"]
     assert cmp_["ff"]["iterations"] == 0  # one drive-file run beats feed-forward alone
-    for kind, c in cmp_.items():
+    for c in cmp_.values():
         if c["iterations"] is not None:
             it = c["iterations"]
             assert all(v >= cv for v, cv in zip(res_json["baseline"]["vaf"][it], c["controller_vaf"]))

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from studio.errors import DimensionError, ProblemError
+from studio.kernels import compile_casadi
 from studio.symbolic import (
     OPS,
     IntervalUnsupported,
@@ -259,3 +260,40 @@ def test_degree_bounds_of_a_rational_function_per_entry():
     np.testing.assert_array_equal(degs[0][1], [0, 2])
     np.testing.assert_array_equal(degs[2][0], [2, 2])  # x0^2 x1 - 1/x1 = (x0^2 x1^2 - 1) / x1
     np.testing.assert_array_equal(degs[2][1], [0, 1])
+
+
+# -------------------------------------------------------------------------------------------- numba
+
+
+def test_numba_equals_casadi_on_random_expressions():
+    rng = np.random.default_rng(13)
+    funs = [_random_function(rng, _ALL, d=3, q=3, depth=4) for _ in range(30)]
+    used = _used_ops(funs)
+    from studio.symbolic import _NumbaSource
+
+    missing = set(_NumbaSource.rules) - used - {"assign"}  # CasADi emits no assignments for these graphs
+    assert not missing, missing
+    for i, f in enumerate(funs):
+        g = compile_casadi(f, name=f"rand{i}")
+        pts = rng.uniform(-2.0, 2.0, size=(20, 3))
+        ref = _eval(f, pts)
+        out = np.empty(3)
+        for k in range(pts.shape[0]):
+            g(pts[k], out)
+            np.testing.assert_allclose(out, ref[k], rtol=1e-14, atol=1e-14)
+
+
+def test_numba_source_keeps_the_output_layout_and_structural_zeros():
+    x = ca.SX.sym("x", 2, 2)  # a matrix input: dense column-major entries
+    e = ca.SX(2, 2)
+    e[1, 0] = x[0, 1] * 3.0
+    e[0, 1] = ca.inf + x[1, 1] * 0
+    f = ca.Function("f", [x], [e])
+    src = numba_source(f, name="layout")
+    assert src.startswith("def layout(in0, out):") and "math.inf" in src
+    g = compile_casadi(f, name="layout")
+    xv = np.array([[1.0, 2.0], [3.0, 4.0]])
+    out = np.full(4, np.nan)
+    g(xv.ravel(order="F"), out)
+    np.testing.assert_array_equal(out, np.array(ca.densify(f(xv))).ravel(order="F"))
+    assert out[0] == 0.0 and out[3] == 0.0

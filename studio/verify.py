@@ -1,0 +1,285 @@
+"""Stage *verify* over the box: every controller simulated on the rig at many points of the parameter box.
+
+Owns the verifier's settings (:class:`VerifySettings`, the problem's ``[verify]`` section), the points it
+simulates (the model point, the system point, and vertices / a grid / random samples of the box,
+:func:`studio.box.box_points`), the closed loops at those points (:func:`loops_at_points`: exact ZOH and
+:func:`studio.loop.closed_loop`, the same loop the certificate is about, methods.md §3.3) and the
+result, :class:`BoxVerification`: tracking, comfort and drive metrics and the closed-loop spectral
+radius at every point, with the worst case and the distribution over the box.
+
+The rig effects (actuator limits, noise, nonlinear terms) are one :class:`studio.rig.Rig`; the
+simulation is :func:`studio.kernels.simulate_loops`. A run that diverges (an unstable loop at some point)
+counts as the worst case there, not as an error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .box import BOX_KINDS, box_points
+from .comfort import TrackingMetrics, tracking_metrics
+from .discretize import discretize
+from .errors import DimensionError, ProblemError
+from .kernels import LoopStack, simulate_loops, stack_loops
+from .loop import closed_loop
+from .rig import Rig, rig_from_settings, zoh_gamma
+
+__all__ = [
+    "VERIFY_KEYS",
+    "VerifySettings",
+    "BoxVerification",
+    "plants_at_points",
+    "loops_at_points",
+    "verify_over_box",
+    "verify_results",
+]
+
+VERIFY_KEYS = {
+    "points": "which points of the box: a list of 'vertices', 'grid', 'random' (default ['vertices', 'random'])",
+    "samples": "number of random points (default 200)",
+    "grid": "values per parameter of the grid (default 3)",
+    "seed": "seed of the random points and of the measurement noise (default 0)",
+    "band": "evaluation band [lo, hi] in Hz (default [0.5, 50], cut at 0.8 x Nyquist)",
+    "noise": "measurement noise std per output, in output units (default none)",
+    "u_min": "stroke limit per input, lower (default none)",
+    "u_max": "stroke limit per input, upper (default none)",
+    "rate_max": "drive velocity limit per input, units/s (default none)",
+    "nonlinear": "table {state = {state = 'expr'}, output = {output = 'expr'}, parameters = {name = value}}: "
+                 "additive nonlinear plant terms (continuous time) in the state, input and parameter names",
+}
+
+
+@dataclass(frozen=True)
+class VerifySettings:
+    """What the box verification simulates (parsed from the problem's ``[verify]`` section).
+
+    The points of the box (``points``, ``samples``, ``grid``, ``seed``) and the evaluation ``band`` are
+    read here; the rig effects (``noise``, ``u_min``, ``u_max``, ``rate_max``, ``nonlinear``, and
+    ``seed`` for the noise) become a :class:`studio.rig.Rig` through :func:`studio.rig.rig_from_settings`.
+    """
+
+    points: tuple = ("vertices", "random")
+    samples: int = 200
+    grid: int = 3
+    seed: int = 0
+    band: tuple | None = None
+    noise: tuple | None = None
+    u_min: tuple | None = None
+    u_max: tuple | None = None
+    rate_max: tuple | None = None
+    nonlinear: Mapping | None = None
+
+    @classmethod
+    def from_problem(cls, problem) -> VerifySettings:
+        spec = dict(problem.section("verify"))
+        unknown = [k for k in spec if k not in VERIFY_KEYS]
+        if unknown:
+            raise ProblemError(f"unknown key(s) {unknown} in [verify]; allowed keys: {sorted(VERIFY_KEYS)}")
+        kw = {}
+        if "points" in spec:
+            pts = tuple(spec["points"])
+            bad = [p for p in pts if p not in BOX_KINDS]
+            if bad or not pts:
+                raise ProblemError(f"[verify].points has {list(pts)}; choose from {list(BOX_KINDS)}")
+            kw["points"] = pts
+        for k in ("samples", "grid", "seed"):
+            if k in spec:
+                kw[k] = int(spec[k])
+        for k in ("band", "noise", "u_min", "u_max", "rate_max"):
+            if k in spec:
+                kw[k] = tuple(float(x) for x in spec[k])
+        if "nonlinear" in spec:
+            nl = dict(spec["nonlinear"])
+            bad = [k for k in nl if k not in ("state", "output", "parameters")]
+            if bad:
+                raise ProblemError(f"unknown key(s) {bad} in [verify.nonlinear]; allowed: state, output, parameters")
+            kw["nonlinear"] = nl
+        return cls(**kw)
+
+    def as_dict(self):
+        out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        if self.nonlinear is not None:
+            out["nonlinear"] = {k: dict(v) for k, v in self.nonlinear.items()}
+        return out
+
+
+@dataclass(frozen=True)
+class BoxVerification:
+    """The verifier's view of every controller at every point of the box.
+
+    points : the parameter sets; labels : "model", "system", "vertex", "grid" or "random" per point
+    metrics : kind -> :class:`studio.comfort.TrackingMetrics` over the points (leading axis S)
+    spectral_radius, limited : kind -> (S,) arrays; output_names; settings : VerifySettings
+    """
+
+    points: tuple
+    labels: tuple
+    metrics: Mapping
+    spectral_radius: Mapping
+    limited: Mapping
+    output_names: tuple
+    settings: VerifySettings
+    steps: int
+
+    def worst(self, kind) -> dict:
+        """Worst case over the box for one controller: per output the lowest VAF (and where), the
+        largest RMS / peak / band error; the largest drive peak, stroke and velocity; the largest
+        closed-loop spectral radius."""
+        mt = self.metrics[kind]
+        i_vaf = np.argmin(mt.vaf, axis=0)
+        i_rho = int(np.argmax(self.spectral_radius[kind]))
+        return {
+            "vaf": [float(mt.vaf[i, j]) for j, i in enumerate(i_vaf)],
+            "vaf_point": [dict(self.points[i]) for i in i_vaf],
+            "vaf_point_label": [self.labels[i] for i in i_vaf],
+            "rms_error": np.max(mt.rms_error, axis=0).tolist(),
+            "peak_error": np.max(mt.peak_error, axis=0).tolist(),
+            "relative_rms_error": np.max(mt.relative_rms_error, axis=0).tolist(),
+            "band_rms_error": np.max(mt.band_rms_error, axis=0).tolist(),
+            "psd_error_db": np.max(mt.psd_error_db, axis=0).tolist(),
+            "drive_peak": np.max(mt.drive_peak, axis=0).tolist(),
+            "drive_stroke": np.max(mt.drive_stroke, axis=0).tolist(),
+            "drive_velocity_peak": np.max(mt.drive_velocity_peak, axis=0).tolist(),
+            "spectral_radius": float(self.spectral_radius[kind][i_rho]),
+            "spectral_radius_point": dict(self.points[i_rho]),
+            "points_limited": int(np.count_nonzero(self.limited[kind])),
+        }
+
+    def distribution(self, kind, q=(0, 5, 50, 95, 100)) -> dict:
+        """Percentiles over the points of VAF and relative RMS error per output, and of the spectral radius."""
+        mt = self.metrics[kind]
+        return {
+            "percentiles": list(q),
+            "vaf": np.percentile(mt.vaf, q, axis=0, method="nearest").T.tolist(),
+            "relative_rms_error": np.percentile(mt.relative_rms_error, q, axis=0, method="nearest").T.tolist(),
+            "spectral_radius": np.percentile(self.spectral_radius[kind], q, method="nearest").tolist(),
+        }
+
+    def as_dict(self) -> dict:
+        return {
+            "points": len(self.points),
+            "labels": {lab: self.labels.count(lab) for lab in sorted(set(self.labels))},
+            "steps": self.steps,
+            "outputs": list(self.output_names),
+            "settings": self.settings.as_dict(),
+            "worst": {k: self.worst(k) for k in self.metrics},
+            "distribution": {k: self.distribution(k) for k in self.metrics},
+        }
+
+
+def plants_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], *, ts) -> list:
+    """The plant sampled (exact ZOH, :func:`studio.discretize.discretize`) at each point."""
+    return [discretize(symbolic_plant, pt, ts) for pt in points]
+
+
+def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], controller, *, ts,
+                    with_gamma: bool = False, plants=None) -> LoopStack:
+    """Closed loops of one controller at many parameter points, stacked.
+
+    Each point's plant is sampled with :func:`studio.discretize.discretize` (exact ZOH; or taken from
+    ``plants``, :func:`plants_at_points`) and closed with :func:`studio.loop.closed_loop`, the one
+    interconnection of the package; ``controller=None`` gives the open loop (feed-forward only).
+    ``with_gamma`` adds :func:`studio.rig.zoh_gamma` of each point's continuous A (for a nonlinear state
+    term).
+    """
+    plants = plants if plants is not None else plants_at_points(symbolic_plant, points, ts=ts)
+    if len(plants) != len(points):
+        raise DimensionError(f"{len(plants)} plants given for {len(points)} points; give one per point")
+    loops, gammas = [], []
+    for pt, d in zip(points, plants):
+        loops.append(closed_loop(d.A, d.B, d.C, controller))
+        if with_gamma:
+            gammas.append(zoh_gamma(symbolic_plant.matrices(pt)[0], ts))
+    return stack_loops(loops, params=[dict(p) for p in points], Gamma=gammas if with_gamma else None)
+
+
+def _metrics_where_finite(y, r, u, ts, *, band, wk_channels):
+    """Metrics of the samples whose run stayed finite; a diverged run (an unstable loop at that point)
+    gets VAF -inf and error/drive metrics +inf, so it is the worst case wherever it occurs."""
+    ok = np.isfinite(y).all(axis=(1, 2)) & np.isfinite(u).all(axis=(1, 2)) & (np.abs(y).max(axis=(1, 2)) < 1e100)
+    if ok.all():
+        return tracking_metrics(y, r, u, ts, band=band, wk_channels=wk_channels)
+    S = y.shape[0]
+    if ok.any():
+        good = tracking_metrics(y[ok], r, u[ok], ts, band=band, wk_channels=wk_channels)
+    else:
+        good = tracking_metrics(np.zeros((1,) + y.shape[1:]) + r, r, np.zeros((1,) + u.shape[1:]), ts, band=band,
+                                wk_channels=wk_channels)
+    fields = {}
+    for name, val in good.__dict__.items():
+        if name == "band":
+            continue
+        full = np.full((S,) + val.shape[1:], -np.inf if name == "vaf" else np.inf)
+        if name in ("wk_rms_target",):
+            full[:] = val[0]
+        full[ok] = val if ok.any() else full[ok]
+        fields[name] = full
+    return TrackingMetrics(band=good.band, **fields)
+
+
+def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, model_params, system_params,
+                    settings: VerifySettings | None = None, rig: Rig | None = None,
+                    wk_channels=()) -> BoxVerification:
+    """Simulate every controller (``None`` = feed-forward only) at the model point, the system point
+    and the requested points of the box, on the rig, and compute the tracking, comfort and drive metrics
+    at every point (:func:`studio.comfort.tracking_metrics`).
+
+    Parameters
+    ----------
+    symbolic_plant : studio.plant.SymbolicPlant
+    controllers : mapping kind -> studio.smc.Controller or None
+    u_ff : (N, m) feed-forward drive; r : (N, p) target
+    ts : float, sampling time in s
+    box : mapping name -> (lo, hi), the problem's parameter box
+    model_params, system_params : mappings name -> value
+    settings : VerifySettings, optional
+        Which points, the band (default :class:`VerifySettings`).
+    rig : studio.rig.Rig, optional
+        The rig effects; default :func:`studio.rig.rig_from_settings` of ``settings``.
+    wk_channels : outputs that get the ISO 2631-1 W_k metrics
+
+    The loops are built by :func:`loops_at_points` (exact ZOH + :func:`studio.loop.closed_loop`).
+    """
+    settings = settings or VerifySettings()
+    rig = rig if rig is not None else rig_from_settings(settings, symbolic_plant)
+    points = [dict(model_params), dict(system_params)]
+    labels = ["model", "system"]
+    for kind in settings.points:
+        pts = box_points(box, model_params, kind=kind, n=settings.samples if kind == "random" else settings.grid,
+                         seed=settings.seed)
+        points += pts
+        labels += ["vertex" if kind == "vertices" else kind] * len(pts)
+    u_ff = np.asarray(u_ff, dtype=float)
+    r = np.asarray(r, dtype=float)
+    metrics, rho, limited = {}, {}, {}
+    theta = rig.theta(points)
+    plants = plants_at_points(symbolic_plant, points, ts=ts)
+    for kind, ctrl in controllers.items():
+        stack = loops_at_points(symbolic_plant, points, ctrl, ts=ts, with_gamma=rig.nonlinear is not None,
+                                plants=plants)
+        sim = simulate_loops(stack, u_ff, r, ts=ts, limits=rig.limits, noise=rig.noise, nonlinear=rig.nonlinear,
+                             theta=theta)
+        y = sim.y_measured if sim.y_measured is not None else sim.y
+        metrics[kind] = _metrics_where_finite(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels)
+        rho[kind] = np.array([np.max(np.abs(np.linalg.eigvals(A))) for A in stack.A])
+        limited[kind] = sim.limited
+        del sim
+    return BoxVerification(points=tuple(points), labels=tuple(labels), metrics=metrics, spectral_radius=rho,
+                           limited=limited, output_names=tuple(symbolic_plant.output_names), settings=settings,
+                           steps=int(r.shape[0]))
+
+
+def verify_results(res) -> BoxVerification:
+    """:func:`verify_over_box` for one :func:`studio.pipeline.run` result (its problem, design, target
+    and drive); the outputs named ``*acceleration*`` get the ISO 2631-1 W_k metrics."""
+    problem = res.problem
+    controllers = {"ff": None}
+    if res.design is not None:
+        controllers.update(res.design.controllers)
+    wk = [i for i, nm in enumerate(problem.outputs) if "acceleration" in nm]
+    return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts, box=problem.box,
+                           model_params=problem.params_model, system_params=problem.params_system,
+                           settings=VerifySettings.from_problem(problem), wk_channels=wk)
