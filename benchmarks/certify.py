@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.cover import cover_box
 from studio.lmi import analysis
 from studio.lmi.certify import best_certified_rate
-from studio.lmi.cover import cover_box
 from studio.loop import closed_loop_matrix
 from studio.pipeline import box_of, design_of, plant_of, plants_of
 from studio.pipeline import certify as certify_problem

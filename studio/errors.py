@@ -92,7 +92,7 @@ class CertificateError(StudioError, ValueError):
 
 
 class IntervalUnsupported(StudioError, ValueError):
-    """An expression uses an operation that the interval evaluator does not bound."""
+    """An expression uses an operation that the interval, rational or degree evaluation does not handle."""
 
 
 class OutputError(StudioError, OSError):

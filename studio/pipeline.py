@@ -219,7 +219,7 @@ def drive_of(problem: Problem, model: DiscretePlant, r):
 def box_of(problem: Problem, sp: SymbolicPlant):
     """The problem's parameter box (``[parameters.box]``) as a :class:`Box`; other parameters fixed at
     their model values."""
-    from .lmi.cover import Box
+    from .box import Box
 
     names = tuple(k for k in sp.param_names if k in problem.box)
     fixed = {k: float(problem.params_model[k]) for k in sp.param_names if k not in problem.box}
@@ -243,15 +243,15 @@ def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
 
 def verify_box(problem: Problem, res: Results):
     """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
-    target and drive: :class:`studio.batch.BoxVerification`."""
-    from .batch import VerifySettings, verify_over_box
+    target and drive: :class:`studio.verify.BoxVerification`."""
+    from .verify import verify_over_box
 
     controllers = {"ff": None}
     if res.design is not None:
         controllers.update(res.design.controllers)
     return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts,
                            box=problem.box, model_params=problem.params_model,
-                           system_params=problem.params_system, settings=VerifySettings.from_spec(problem.verify),
+                           system_params=problem.params_system, settings=problem.verify,
                            wk_channels=acceleration_outputs(res.symbolic))
 
 
@@ -261,7 +261,7 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
     compared with each controller's single run (``controller_vaf``: kind -> VAF per output)."""
     from dataclasses import replace
 
-    from .batch import VerifySettings
+    from .rig import rig_from_settings
     from .twr import compare_runs, rig_runner, twr_baseline
 
     u_ff = np.asarray(res.drive.u_ff)
@@ -270,10 +270,9 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
         rms = float(np.sqrt(np.mean(u_ff**2)))
         if rms > 0:
             settings = replace(settings, ident_rms=rms)
-    verify = VerifySettings.from_spec(problem.verify)
-    run_ = None
-    if problem.verify.has_rig_effects:
-        run_ = rig_runner(res.symbolic, problem.params_system, ts=problem.ts, verify=verify)
+    verify = problem.verify
+    rig = rig_from_settings(verify, res.symbolic)
+    run_ = rig_runner(res.symbolic, problem.params_system, ts=problem.ts, rig=rig) if rig.active else None
     peak_max = None
     if verify.u_min is not None or verify.u_max is not None:
         lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)

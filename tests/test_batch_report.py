@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from studio import pipeline
-from studio.batch import VerifySettings
 from studio.errors import ProblemError
 from studio.problem import parse_problem
 from studio.report import write_results
@@ -106,8 +105,8 @@ def test_forged_certificate_is_not_embedded(paper_run, certificate_file, tmp_pat
 
 def test_rig_effects_from_the_problem_file(tmp_path):
     problem = _problem("quarter_car_rig.toml", points=["random"], samples=3)
-    st = VerifySettings.from_spec(problem.verify)
-    assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear["parameters"]["k3"] == 2.0e6
+    st = problem.verify
+    assert st.noise is not None and st.u_max == (0.075,) and st.nonlinear.parameters["k3"] == 2.0e6
     res = pipeline.run(problem)
     ver = verify_results(res)
     lin = verify_results(pipeline.run(_problem("quarter_car_paper.toml", points=["random"], samples=3)))

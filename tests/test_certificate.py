@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from studio.certificate import Certificate, digest, issue, load
-from studio.pipeline import check
 from studio.errors import CertificateError
+from studio.pipeline import check
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEM = ROOT / "problems" / "quarter_car_paper.toml"
@@ -198,8 +198,8 @@ def test_synthesize_writes_three_designs_side_by_side(synth_path):
 
     import numpy as np
 
+    from studio.box import Box
     from studio.discretize import zoh
-    from studio.lmi.cover import Box
     from studio.loop import closed_loop_matrix
     from studio.pipeline import plant_of
     from studio.problem import load_problem

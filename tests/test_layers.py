@@ -20,7 +20,7 @@ LAYERS = [
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
-    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "batch", "twr"],
+    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr"],
     ["io", "export"],
     ["pipeline"],
     ["report", "html", "figures", "sweep"],
@@ -39,7 +39,13 @@ def _imports(path: Path):
     tree = ast.parse(path.read_text(), filename=str(path))
     rel = path.relative_to(PKG)
     depth = len(rel.parts) - 1  # 0 for studio/x.py, 1 for studio/lmi/x.py
+    typing_only = set()  # imports under `if TYPE_CHECKING:` never run
     for node in ast.walk(tree):
+        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
+            typing_only.update(id(n) for b in node.body for n in ast.walk(b))
+    for node in ast.walk(tree):
+        if id(node) in typing_only:
+            continue
         if isinstance(node, ast.Import):
             for a in node.names:
                 parts = a.name.split(".")

@@ -3,7 +3,7 @@
 The set is a :class:`MatrixSet`: matrices ``A_i`` (nodes) grouped into *cells*; every matrix the set
 stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}`` (unstructured
 remainder) or in ``conv{A_i : i in c} + {U Θ Vr : |Θ| <= D_c entrywise}`` (structured remainder, below).
-A plain polytope is one cell with ``δ = 0``; :func:`studio.lmi.cover.cover_box` builds cells with a
+A plain polytope is one cell with ``δ = 0``; :func:`studio.cover.cover_box` builds cells with a
 structured remainder that cover a whole parameter box (the sampled matrices are not affine in the
 physical parameters, methods.md §2.8).
 
@@ -24,7 +24,7 @@ perturbation has norm ``<= δ ‖G‖₂`` (``δ ‖P‖₂``). So ``λ_min(M_i)
 proves ``[[ρP, AG], [·, ρ(G+Gᵀ-P)]] ≻ 0``, hence ``A/ρ`` Schur, i.e. every eigenvalue of every matrix of
 the set has modulus ``< ρ``. ``δ_i`` is the largest ``δ_c`` over the cells that contain node ``i``.
 
-**Structured remainder** (what :func:`studio.lmi.cover.cover_box` produces). The remainder of a cell is
+**Structured remainder** (what :func:`studio.cover.cover_box` produces). The remainder of a cell is
 ``Δ = U Θ Vr`` with fixed maps U (nr × nu), Vr (nv × nr) and an unknown Θ whose entries are bounded,
 ``|Θ_ab| <= D_ab`` (``D`` per node: the largest bound of the cells containing it). Instead of a norm bound
 of Δ, row multipliers ``ℓ ∈ R^nu`` and column multipliers ``λ ∈ R^nv`` (per node) are used
@@ -55,6 +55,8 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
+from ..certificate import CHECK_TOL
+from ..cover import MatrixSet, node_entry_bounds
 from ..discretize import readonly
 from ..errors import DimensionError, InfeasibleError
 from ._solve import SolveRecord, solve
@@ -77,115 +79,6 @@ __all__ = [
 METHODS = ("qs", "pdlf")
 DEFAULT_MARGIN = 1e-7
 """Margin ``t >= margin`` asked of the solver (LMIs are normalised, so entries are O(1))."""
-CHECK_TOL = 1e-9
-"""NumPy re-check: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL`` (well below the solver margin, above rounding)."""
-
-
-@dataclass(frozen=True)
-class MatrixSet:
-    """Matrices ``A_i`` grouped into cells with remainder bounds (module docstring).
-
-    Attributes
-    ----------
-    matrices : (N, n, n) array
-    cells : tuple of tuple of int
-        Node indices of each cell (default: one cell with all nodes).
-    delta : (n_cells,) array
-        Spectral-norm radius of an unstructured remainder of each cell (default zeros).
-    description : str
-    entries : (n_cells, nu, nv) array or None
-        Entry bounds ``D`` of a structured remainder ``U Θ Vr`` per cell (module docstring).
-    U : (n, nu) array or None
-    V : (nv, n) array or None
-        The maps ``U`` and ``Vr`` of the structured remainder.
-    """
-
-    matrices: np.ndarray
-    cells: tuple = ()
-    delta: np.ndarray = None
-    description: str = "polytope"
-    entries: np.ndarray | None = None
-    U: np.ndarray | None = None
-    V: np.ndarray | None = None
-
-    def __post_init__(self):
-        mats = np.asarray(self.matrices, dtype=float)
-        if mats.ndim == 2:
-            mats = mats[None]
-        if mats.ndim != 3 or mats.shape[1] != mats.shape[2] or mats.shape[0] == 0:
-            raise DimensionError(
-                f"MatrixSet.matrices has shape {mats.shape}, expected (N, n, n) with N >= 1 square matrices"
-            )
-        if not np.isfinite(mats).all():
-            raise DimensionError("MatrixSet.matrices contains NaN or inf; check the closed-loop matrices")
-        N = mats.shape[0]
-        cells = tuple(tuple(int(i) for i in c) for c in self.cells) or (tuple(range(N)),)
-        for c in cells:
-            if not c or min(c) < 0 or max(c) >= N:
-                raise DimensionError(f"MatrixSet cell {c} refers to nodes outside 0..{N - 1}")
-        delta = np.zeros(len(cells)) if self.delta is None else np.asarray(self.delta, dtype=float).reshape(-1)
-        if delta.shape != (len(cells),) or (delta < 0).any() or not np.isfinite(delta).all():
-            raise DimensionError(
-                f"MatrixSet.delta must be {len(cells)} finite non-negative radii (one per cell), got {delta!r:.80}"
-            )
-        object.__setattr__(self, "matrices", readonly(mats))
-        object.__setattr__(self, "cells", cells)
-        object.__setattr__(self, "delta", readonly(delta))
-        if self.entries is not None:
-            n = mats.shape[1]
-            E = np.asarray(self.entries, dtype=float)
-            U = np.asarray(self.U, dtype=float)
-            V = np.asarray(self.V, dtype=float)
-            if (E.ndim != 3 or E.shape[0] != len(cells) or U.shape != (n, E.shape[1]) or V.shape != (E.shape[2], n)
-                    or (E < 0).any() or not (np.isfinite(E).all() and np.isfinite(U).all() and np.isfinite(V).all())):
-                raise DimensionError(
-                    f"MatrixSet structured remainder: need entries (n_cells={len(cells)}, nu, nv) >= 0, U ({n}, nu), "
-                    f"V (nv, {n}); got {E.shape}, {U.shape}, {V.shape}"
-                )
-            object.__setattr__(self, "entries", readonly(E))
-            object.__setattr__(self, "U", readonly(U))
-            object.__setattr__(self, "V", readonly(V))
-
-    @property
-    def n(self) -> int:
-        return self.matrices.shape[1]
-
-    @property
-    def size(self) -> int:
-        return self.matrices.shape[0]
-
-    @property
-    def structured(self) -> bool:
-        return self.entries is not None
-
-    @property
-    def node_delta(self) -> np.ndarray:
-        """``δ_i = max over cells containing node i of δ_c`` (0 for nodes in no cell)."""
-        out = np.zeros(self.size)
-        for c, d in zip(self.cells, self.delta):
-            idx = np.array(c)
-            out[idx] = np.maximum(out[idx], d)
-        return out
-
-    @property
-    def node_entries(self) -> np.ndarray | None:
-        """``D_i`` = entrywise max over the cells containing node i (structured remainder), (N, nu, nv)."""
-        if self.entries is None:
-            return None
-        return node_entry_bounds(self.entries, self.cells, self.size)
-
-    def spectral_radii(self) -> np.ndarray:
-        return np.array([max(abs(np.linalg.eigvals(A))) for A in self.matrices])
-
-
-def node_entry_bounds(entries, cells, N) -> np.ndarray:
-    """Entrywise max of the cell bounds over the cells containing each node, (N, nu, nv)."""
-    entries = np.asarray(entries, dtype=float)
-    out = np.zeros((N,) + entries.shape[1:])
-    for c, E in zip(cells, entries):
-        idx = np.array(c)
-        out[idx] = np.maximum(out[idx], E[None])
-    return out
 
 
 @dataclass(frozen=True)
