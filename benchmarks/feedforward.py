@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT))
 
 from studio import pipeline  # noqa: E402
 from studio.feedforward import feedforward  # noqa: E402
+from studio.lti import lsim  # noqa: E402
 from studio.problem import load_problem  # noqa: E402
 from studio.signals import iso8608_road  # noqa: E402
-from studio.simulate import lsim  # noqa: E402
 
 
 def load_model(name):

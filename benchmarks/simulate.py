@@ -4,7 +4,7 @@
 of the paper's closed loop (plant + sliding-mode controller, built by studio.loop.closed_loop), driven by
 an ISO 8608 road target and its feed-forward drive.
 
-``scipy.signal.dlsim`` and ``control.forced_response`` (and the package's single-run ``lsim``) are Python
+``scipy.signal.dlsim``, ``control.forced_response`` and the package's single-run ``studio.lti.lsim`` are Python
 or per-sample loops: they are run on a few samples only and the time for 1000 samples is EXTRAPOLATED
 linearly (said so in the table). The batch is run in full, on all 1000 samples; its results are checked
 against dlsim on the samples both ran.
@@ -66,10 +66,10 @@ def main(argv=None):
     from studio.discretize import discretize
     from studio.feedforward import feedforward
     from studio.loop import closed_loop
+    from studio.lti import lsim
     from studio.pipeline import make_design, model_plants, symbolic_plant
     from studio.problem import load_problem
     from studio.signals import iso8608_road
-    from studio.simulate import lsim
 
     problem = load_problem(args.problem)
     sp = symbolic_plant(problem)
@@ -134,7 +134,7 @@ def main(argv=None):
         ("studio.batch.simulate_loops (rig: limits + noise)", S, t_rig, t_rig, f"measured; CPU {c_rig:.2f} s"),
         ("scipy.signal.dlsim, looped", k, t_dlsim, t_dlsim * S / k, f"extrapolated from {k}"),
         ("control.forced_response, looped", k, t_control, t_control * S / k, f"extrapolated from {k}"),
-        ("studio.simulate.lsim (numpy), looped", k, t_lsim, t_lsim * S / k, f"extrapolated from {k}"),
+        ("studio.lti.lsim (blocked numpy), looped", k, t_lsim, t_lsim * S / k, f"extrapolated from {k}"),
     ]
     nx = stack.nx
     print(f"quarter car, controller {args.controller} (closed loop: {nx} states, inputs [u_ff; r], outputs "

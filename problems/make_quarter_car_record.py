@@ -25,7 +25,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from studio.discretize import discretize  # noqa: E402
-from studio.identify import simulate_lti  # noqa: E402
+from studio.lti import lsim  # noqa: E402
 from studio.plant import quarter_car  # noqa: E402
 
 SYSTEM = {"m_c": 300.0, "m_w": 30.0, "c_c": 7000.0, "c_w": 22000.0, "d_c": 1100.0}  # paper.md Table 1
@@ -42,7 +42,7 @@ def make_record(length, seed):
     rng = np.random.default_rng(seed)
     N = int(round(length / TS))
     u = DRIVE_RMS * rng.standard_normal((N, 1))
-    y = simulate_lti(plant.A, plant.B, plant.C, plant.D, u)
+    y, _ = lsim(plant.A, plant.B, plant.C, plant.D, u)
     y = y + NOISE * y.std(axis=0) * rng.standard_normal(y.shape)
     return np.arange(N) * TS, u, y
 

@@ -11,9 +11,9 @@
 * Error spectra: Welch PSD of the tracking error on an evaluation band, its band RMS, and the PSD
   error of response against target in dB, the quantities drive-file iteration is judged by
   (methods.md §6, step 5).
-* Per-output tracking metrics (VAF as paper.md defines it, RMS and peak error, relative RMS error) and
-  drive metrics (RMS, peak, stroke = max - min, velocity), for one run ``(N, channels)`` or a batch
-  ``(S, N, channels)``.
+* Per-output tracking metrics (VAF as paper.md defines it, :func:`studio.metrics.vaf`; RMS and peak
+  error, relative RMS error) and drive metrics (RMS, peak, stroke = max - min, velocity), for one run
+  ``(N, channels)`` or a batch ``(S, N, channels)``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import numpy as np
 import scipy.signal
 
 from .errors import DimensionError, ProblemError
+from .metrics import vaf
 
 __all__ = [
     "WK_TABLE",
@@ -198,17 +199,6 @@ def error_psd(y, r, ts, *, band=None, nperseg=None):
             "band_rms_error": e_b, "relative_band_error": rel, "psd_error_db": db}
 
 
-def _vaf(y, r):
-    """Paper's VAF per channel, ``(1 - var(y - r) / var(y)) * 100``, on (N, p) or (S, N, p); the
-    definition of :func:`studio.metrics.vaf`, vectorised over a batch."""
-    tax = y.ndim - 2
-    vy = np.var(y, axis=tax)
-    ve = np.var(y - r, axis=tax)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0,
-                        np.where(ve == 0, 100.0, -np.inf))
-
-
 @dataclass(frozen=True)
 class TrackingMetrics:
     """Per-output and drive metrics of one run or a batch (leading sample axis ``S`` for a batch).
@@ -277,7 +267,7 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
         wk_y[..., ch] = wk_rms(np.take(y, ch, axis=-1), ts)
     du = np.diff(u, axis=tax) / ts
     return TrackingMetrics(
-        vaf=_vaf(y, r), rms_error=rms_e, peak_error=np.max(np.abs(e), axis=tax),
+        vaf=vaf(y, r), rms_error=rms_e, peak_error=np.max(np.abs(e), axis=tax),
         relative_rms_error=rel, band_rms_error=spec["band_rms_error"],
         relative_band_error=spec["relative_band_error"], psd_error_db=spec["psd_error_db"],
         wk_rms_target=wk_t, wk_rms_response=wk_y,

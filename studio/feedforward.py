@@ -45,6 +45,7 @@ import numpy as np
 
 from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
+from .lti import run_recursion as _lti_run
 
 __all__ = [
     "Drive",
@@ -208,59 +209,6 @@ def peak_gain(A, B, C, *, n_grid=1024):
         s = np.linalg.svd(G, compute_uv=False)[:, 0]
     s = s[np.isfinite(s)]
     return float(s.max()) if s.size else 0.0
-
-
-def _lti_run(F, G, w, s0, *, block=128):
-    """Exact recursion ``s[k+1] = F s[k] + G w[k]``, k = 0..N-1; returns s, shape (N+1, ns).
-
-    Vectorised by blocks: within a block of length L the zero-state response is one matrix product with
-    the lifted (block-Toeplitz) map, and only the block boundary states are propagated sequentially
-    (N / L small steps). Same arithmetic as the plain loop up to rounding; for Schur-stable F (all uses
-    here: stable model parts, closed-loop LQ dynamics, the time-reversed unstable part) the rounding does
-    not accumulate.
-    """
-    F = np.asarray(F, float)
-    G = np.asarray(G, float)
-    w = np.asarray(w, float)
-    N = w.shape[0]
-    ns = F.shape[0]
-    nw = G.shape[1]
-    out = np.empty((N + 1, ns))
-    out[0] = s0
-    if N == 0:
-        return out
-    if N <= 2 * block:
-        s = np.array(s0, float)
-        Gw = w @ G.T
-        for k in range(N):
-            s = F @ s + Gw[k]
-            out[k + 1] = s
-        return out
-    L = block
-    nb = -(-N // L)
-    wp = np.zeros((nb * L, nw))
-    wp[:N] = w
-    # powers F^0..F^L and Markov blocks F^j G
-    Pw = np.empty((L + 1, ns, ns))
-    Pw[0] = np.eye(ns)
-    for j in range(1, L + 1):
-        Pw[j] = F @ Pw[j - 1]
-    Mk = Pw[:L] @ G  # (L, ns, nw): F^j G
-    # lifted map: state j+1 (j = 0..L-1) from inputs i <= j:  F^(j-i) G
-    T = np.zeros((L, ns, L, nw))
-    for j in range(L):
-        T[j, :, : j + 1, :] = np.transpose(Mk[j::-1], (1, 0, 2))
-    T = T.reshape(L * ns, L * nw)
-    Z = (wp.reshape(nb, L * nw) @ T.T).reshape(nb, L, ns)  # zero-state response, states 1..L of each block
-    sb = np.empty((nb, ns))
-    s = np.array(s0, float)
-    FL = Pw[L]
-    for b in range(nb):
-        sb[b] = s
-        s = FL @ s + Z[b, L - 1]
-    X = np.einsum("jkl,bl->bjk", Pw[1:], sb) + Z  # (nb, L, ns)
-    out[1:] = X.reshape(nb * L, ns)[:N]
-    return out
 
 
 # --------------------------------------------------------------------------------------------------

@@ -67,21 +67,16 @@ import scipy.linalg as sla
 from studio.discretize import readonly
 from studio.errors import DimensionError, StudioError, TargetError, check_shape
 from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
-
-try:  # the paper's VAF lives in studio.metrics; keep a private copy until that module exists
-    from studio.metrics import vaf as _vaf
-except ImportError:  # pragma: no cover - only before metrics.py exists
-    _vaf = None
+from studio.lti import lsim
+from studio.metrics import vaf
 
 __all__ = [
     "IdentifiedModel",
     "Validation",
     "identify",
     "validate",
-    "simulate_lti",
     "fit_initial_state",
     "select_order",
-    "vaf",
     "save_model",
     "load_model",
     "plant_fragment",
@@ -105,18 +100,6 @@ FEEDTHROUGH = ("auto", "estimate", "zero")
 
 class IdentificationError(StudioError, ValueError):
     """The record cannot give a model with the requested settings (too short, order too high, ...)."""
-
-
-def vaf(y, yhat) -> np.ndarray:
-    """Variance accounted for, per output, in percent: ``(1 - var(y - yhat) / var(y)) * 100`` (paper.md).
-
-    Uses :func:`studio.metrics.vaf` when that module is present (same definition).
-    """
-    if _vaf is not None:
-        return np.asarray(_vaf(y, yhat), dtype=float)
-    y = np.asarray(y, dtype=float)
-    yhat = np.asarray(yhat, dtype=float)
-    return (1.0 - np.var(y - yhat, axis=0) / np.var(y, axis=0)) * 100.0
 
 
 @dataclass(frozen=True)
@@ -333,53 +316,12 @@ def _conv_regressors(P, u):
     return out
 
 
-def simulate_lti(A, B, C, D, u, *, x0=None) -> np.ndarray:
-    """Free-run output of ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, ``x[0] = x0``.
-
-    Parameters
-    ----------
-    A, B, C, D : array_like, shapes (n, n), (n, m), (p, n), (p, m) (D may be None)
-    u : array_like, shape (N, m)
-    x0 : array_like, shape (n,), optional (default zero)
-
-    Returns
-    -------
-    ndarray, shape (N, p)
-
-    Notes
-    -----
-    For a Schur-stable ``A`` (all the models here) the response is the convolution with the Markov
-    parameters, evaluated by FFT (about 100x faster than a Python loop, agreeing with the recursion to
-    rounding, see tests); otherwise the recursion is run step by step.
-    """
-    A, B, C, D = _check_model(A, B, C, D)
-    u = _as_record("u", u)
-    check_shape("u", u, (None, B.shape[1]))
-    n = A.shape[0]
-    x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
-    check_shape("x0", x0, (n,))
-    N = u.shape[0]
-    rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0
-    if n == 0:
-        return u @ D.T
-    if rho >= 1.0 - 1e-9:
-        y = np.empty((N, C.shape[0]))
-        x = x0.copy()
-        Bu = u @ B.T
-        for k in range(N):
-            y[k] = C @ x
-            x = A @ x + Bu[k]
-        return y + u @ D.T
-    P = _powers_CA(A, C, N)
-    Phi = _conv_regressors(P, u)  # (N, p, n, m)
-    return np.einsum("kian,an->ki", Phi, B) + np.einsum("kia,a->ki", P, x0) + u @ D.T
-
-
 def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
-    """Least-squares initial state ``x0`` (n,) minimising ``||y - simulate_lti(A, B, C, D, u, x0=x0)||``."""
+    """Least-squares initial state ``x0`` (n,) minimising ``||y - lsim(A, B, C, D, u, x0=x0)[0]||``
+    (:func:`studio.lti.lsim`): the free response ``C A^k x0`` is linear in ``x0``."""
     A, B, C, D = _check_model(A, B, C, D)
     u, y = _check_pair(u, y)
-    y0 = simulate_lti(A, B, C, D, u)
+    y0, _ = lsim(A, B, C, D, u)
     P = _powers_CA(A, C, u.shape[0]) if A.shape[0] else np.zeros((u.shape[0], C.shape[0], 0))
     G = P.reshape(-1, A.shape[0])
     x0, *_ = np.linalg.lstsq(G, (y - y0).reshape(-1), rcond=None)
@@ -682,7 +624,7 @@ def identify(
     Bp = B / su[None, :]
     Cp = C * sy[:, None]
     Dp = D * sy[:, None] / su[None, :]
-    yhat = simulate_lti(A, Bp, Cp, Dp, u - u_mean, x0=x0) + y_mean
+    yhat = lsim(A, Bp, Cp, Dp, u - u_mean, x0=x0)[0] + y_mean
     return IdentifiedModel(
         A=A,
         B=Bp,
@@ -761,7 +703,7 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
         x0 = fit_initial_state(model.A, model.B, model.C, model.D, u0, y - y_mean)
     else:
         x0 = np.zeros(model.n)
-    yhat = simulate_lti(model.A, model.B, model.C, model.D, u0, x0=x0) + y_mean
+    yhat = lsim(model.A, model.B, model.C, model.D, u0, x0=x0)[0] + y_mean
     if nperseg is None:  # resolve slow modes: about 4 segments' worth of averaging (7 at 50 % overlap)
         nperseg = int(2 ** np.floor(np.log2(max(u.shape[0] / 4, 16))))
     est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg, detrend=remove_means)

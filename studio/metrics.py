@@ -1,4 +1,10 @@
-"""Leaf module: tracking metrics on signals shaped (time, channels)."""
+"""Leaf module: tracking metrics on signals shaped (time, channels).
+
+:func:`vaf` is the package's only implementation of the paper's VAF: every stage that reports one (the
+pipeline's tracking metrics, :mod:`studio.comfort` for runs and batches, the drive-file iteration of
+:mod:`studio.twr`, identification fit and validation in :mod:`studio.identify`) calls it, so they share
+one zero-variance rule.
+"""
 
 from __future__ import annotations
 
@@ -22,14 +28,53 @@ def _pair(y, r):
 
 
 def vaf(y, r) -> np.ndarray:
-    """Variance accounted for per channel, in percent, the paper's definition:
-    ``VAF(y, r) = (1 - var(y - r) / var(y)) * 100`` (paper.md, under Table "VAF")."""
-    y, r = _pair(y, r)
-    vy = np.var(y, axis=0)
-    ve = np.var(y - r, axis=0)
+    """Variance accounted for per channel, in percent: the paper's definition (paper.md, under Table "VAF")
+
+        ``VAF(y, r) = (1 - var(y - r) / var(y)) * 100``
+
+    with ``y`` the response being judged (the rig's or the system's output, or the measured output when a
+    model's prediction ``r`` is validated against it) and ``r`` the signal it should reproduce. VAF is
+    not symmetric: the variance of ``y`` is the denominator. Offsets do not count (variances only).
+
+    Parameters
+    ----------
+    y : array_like, shape (N, p) or (S, N, p)
+        Response, time on the axis before the channels; a batch of S runs on a leading axis. A 1-D
+        array is one channel, (N,) -> (N, 1).
+    r : array_like, shape like ``y``, or (N, p) shared by a batch ``y`` (S, N, p)
+
+    Returns
+    -------
+    ndarray, shape (p,) or (S, p)
+        Percent; 100 is a perfect match, any value below 0 is possible (the error varies more than ``y``).
+
+    Notes
+    -----
+    Zero variance of ``y`` (a constant response): 100 if ``var(y - r) = 0`` as well (``r`` equals ``y`` up
+    to an offset, which VAF ignores everywhere else too), ``-inf`` otherwise (the limit of the formula as
+    ``var(y) -> 0`` with a varying error). No warning is emitted in either case.
+
+    Raises
+    ------
+    DimensionError
+        ``y`` not 1-, 2- or 3-D, or ``r`` neither shaped like ``y`` nor like one run of the batch ``y``.
+    """
+    y = np.asarray(y, float)
+    r = np.asarray(r, float)
+    if y.ndim == 1:
+        y = y[:, None]
+    if r.ndim == 1:
+        r = r[:, None]
+    if y.ndim not in (2, 3) or not (r.shape == y.shape or (y.ndim == 3 and r.shape == y.shape[1:])):
+        raise DimensionError(
+            f"y has shape {y.shape} but r has shape {r.shape}; expected y (N, channels) or (S, N, channels) "
+            f"and r of the same shape (or (N, channels) shared by every run of a batch y)"
+        )
+    vy = np.var(y, axis=-2)
+    ve = np.var(y - r, axis=-2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        out = np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0, np.where(ve == 0, 100.0, -np.inf))
-    return out
+        return np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0,
+                        np.where(ve == 0, 100.0, -np.inf))
 
 
 def rms(x) -> np.ndarray:

@@ -16,10 +16,11 @@ from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import ProblemError
 from .loop import closed_loop_matrix, marginal_modes
+from .lti import lsim
 from .plant import BUILDERS, SymbolicPlant, plant_from_matrices
 from .problem import Problem
 from .signals import check_target, iso8608_road, read_target_csv
-from .simulate import Simulation, lsim, simulate
+from .simulate import Simulation, simulate
 from .smc import CONTROLLER_KINDS, Controller, Surface, build_controller, design_surface, surface_from_S
 from .structure import CanonicalForm, canonical_form
 

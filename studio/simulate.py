@@ -1,8 +1,9 @@
 """Stage *verify* (single run): simulate the closed loop of :mod:`studio.loop` on a plant.
 
 The state recursion is the augmented system of :func:`studio.loop.closed_loop`, so the simulated loop is
-the one whose spectral radius and certificate are reported. Batched studies over many parameter points
-live in :mod:`studio.batch`.
+the one whose spectral radius and certificate are reported; it is run by :func:`studio.lti.lsim`, the
+package's one single-system simulator. Batched studies over many parameter points live in
+:mod:`studio.batch`.
 """
 
 from __future__ import annotations
@@ -14,8 +15,9 @@ import numpy as np
 from .discretize import readonly
 from .errors import DimensionError, TargetError
 from .loop import closed_loop
+from .lti import lsim
 
-__all__ = ["Simulation", "simulate", "lsim"]
+__all__ = ["Simulation", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -32,30 +34,6 @@ class Simulation:
     e: np.ndarray
     x: np.ndarray
     spectral_radius: float
-
-
-def lsim(A, B, C, D, w, x0=None) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete-time response ``x[k+1] = A x + B w[k]``, ``z[k] = C x + D w[k]``; returns ``(z, x)``.
-
-    ``w`` is (N, nw); states are returned for k = 0..N-1.
-    """
-    A = np.asarray(A, float)
-    B = np.asarray(B, float)
-    C = np.asarray(C, float)
-    D = np.asarray(D, float)
-    w = np.asarray(w, float)
-    N = w.shape[0]
-    nx = A.shape[0]
-    X = np.empty((N, nx))
-    x = np.zeros(nx) if x0 is None else np.asarray(x0, float).copy()
-    # input contribution precomputed in one matrix product; the recursion itself is sequential
-    Bw = w @ B.T
-    At = A.T.copy()
-    for k in range(N):
-        X[k] = x
-        x = x @ At + Bw[k]
-    Z = X @ C.T + w @ D.T
-    return Z, X
 
 
 def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
@@ -81,7 +59,7 @@ def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
     if x0 is not None:
         xi0[: cl.n] = x0
     w = np.hstack([u_ff, r])
-    Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, xi0)
+    Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, x0=xi0)
     p, m = plant.p, plant.m
     y, u, e = Z[:, :p], Z[:, p : p + m], Z[:, p + m :]
     return Simulation(

@@ -35,6 +35,8 @@ import scipy.signal
 
 from .errors import DimensionError, ProblemError
 from .frf import FRF, estimate_frf, frf_of_model
+from .lti import lsim
+from .metrics import vaf
 
 __all__ = [
     "TWRSettings",
@@ -162,25 +164,15 @@ def runs_to_match(vaf_history, vaf_target) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def _vaf(y, r):
-    vy = np.var(y, axis=0)
-    ve = np.var(y - r, axis=0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0, -np.inf)
-
-
 def plant_runner(plant, *, noise_std=None, seed=0) -> Callable[[np.ndarray], np.ndarray]:
     """A rig run on a :class:`~studio.discretize.DiscretePlant` from rest: ``u (N, m) -> y (N, p)``.
 
     With ``noise_std`` (p,), each run adds fresh white measurement noise (seeded by run number).
     """
-    from .batch import simulate_lti
-
     count = [0]
 
     def run(u):
-        u = np.asarray(u, dtype=float)
-        y = simulate_lti(plant.A, plant.B, plant.C, plant.D, u)[0]
+        y, _ = lsim(plant.A, plant.B, plant.C, plant.D, u)
         if noise_std is not None:
             rng = np.random.default_rng([int(seed), count[0]])
             y = y + rng.standard_normal(y.shape) * np.asarray(noise_std, dtype=float)
@@ -325,7 +317,7 @@ def drive_iteration(run, r, inv: InverseFRF, *, alpha, iterations, keep_drives=F
     vafs, rmss, drives = [], [], []
     y = run(u)
     for i in range(int(iterations) + 1):
-        vafs.append(_vaf(y, r))
+        vafs.append(vaf(y, r))
         rmss.append(np.sqrt(np.mean((y - r) ** 2, axis=0)))
         if keep_drives:
             drives.append(u.copy())

@@ -23,11 +23,11 @@ from studio.identify import (
     plot_validation,
     save_model,
     select_order,
-    simulate_lti,
     to_discrete_plant,
-    vaf,
     validate,
 )
+from studio.lti import lsim
+from studio.metrics import vaf
 
 TS = 0.01
 FREQS = np.linspace(0.0, 0.5 / TS, 301)
@@ -155,9 +155,10 @@ def test_noisy_validation_vaf_at_least_99(seed, n, m, p):
     assert mod.feedthrough == "zero"
     val = validate(mod, uv, yv_noisy)
     assert np.all(val.vaf >= 99.0), val.vaf
+    np.testing.assert_array_equal(val.vaf, vaf(val.y, val.yhat))  # measured first: var(measured) divides
     assert np.all(val.vaf <= 100 * (1 - level**2 / (1 + level**2)) + 0.1)  # cannot beat the noise
     # against the noise-free validation output the model is better still
-    assert np.all(vaf(yv, simulate_lti(mod.A, mod.B, mod.C, mod.D, uv)) >= 99.9)
+    assert np.all(vaf(yv, lsim(mod.A, mod.B, mod.C, mod.D, uv)[0]) >= 99.9)
     assert rel_frf_error(mod, A, B, C, D) < 0.02
     # the H1 estimate of the validation record lies on the model where coherence is high
     good = val.frf.coherence.min(axis=1) > 0.95
@@ -181,21 +182,16 @@ def test_order_override_and_select_order_rule():
         select_order([1.0])
 
 
-def test_simulate_lti_matches_recursion_and_x0_fit():
+def test_initial_state_fit_recovers_x0():
+    """The least-squares x0 of a noise-free record is the true one (the model simulated by the recursion
+    written out above, not by the simulator the fit uses)."""
     rng = np.random.default_rng(6)
     A, B, C = random_stable(5, 2, 3, rng, radius=0.95)
     D = rng.standard_normal((3, 2))
     u = rng.standard_normal((3000, 2))
     x0 = rng.standard_normal(5)
     y = simulate_loop(A, B, C, D, u, x0)
-    np.testing.assert_allclose(simulate_lti(A, B, C, D, u, x0=x0), y, atol=1e-11 * np.abs(y).max())
     np.testing.assert_allclose(fit_initial_state(A, B, C, D, u, y), x0, atol=1e-9)
-    # marginally stable A takes the step-by-step path
-    Am = np.array([[1.0, TS], [0.0, 1.0]])
-    Bm, Cm = np.array([[0.0], [TS]]), np.array([[1.0, 0.0]])
-    um = rng.standard_normal((200, 1))
-    np.testing.assert_allclose(simulate_lti(Am, Bm, Cm, None, um), simulate_loop(Am, Bm, Cm, np.zeros((1, 1)), um),
-                               atol=1e-12)
 
 
 def test_feedthrough_options():

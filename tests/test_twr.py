@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from studio import metrics
 from studio.errors import ProblemError
 from studio.frf import FRF, frf_of_model
+from studio.lti import lsim
 from studio.pipeline import model_plants, symbolic_plant
 from studio.problem import load_problem
 from studio.signals import iso8608_road
-from studio.simulate import lsim
 from studio.twr import (
     TWRSettings,
     apply_inverse,
@@ -47,6 +48,8 @@ def test_converges_on_the_nominal_system_with_an_exact_frf(quarter_car):
     assert res.rig_runs(it) == it + 1
     print(f"exact FRF on the nominal quarter car: VAF {res.vaf[it]} reached at iteration {it}")
     assert np.all(res.vaf[-1] > 99.95)
+    # the history is the paper's VAF of the last response against the target (response first)
+    np.testing.assert_array_equal(res.vaf[-1], metrics.vaf(res.y, r))
 
 
 def test_identified_frf_matches_the_exact_one_and_converges(quarter_car):
