@@ -15,11 +15,12 @@ import numpy as np
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import ProblemError
+from .io.csv import read_csv
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
 from .plant import BUILDERS, SymbolicPlant, plant_from_matrices
 from .problem import Problem
-from .signals import check_target, iso8608_road, read_target_csv
+from .signals import MIN_SAMPLES, check_target, iso8608_road
 from .simulate import Simulation, simulate
 from .smc import CONTROLLER_KINDS, Controller, Surface, build_controller, design_surface, surface_from_S
 from .structure import CanonicalForm, canonical_form
@@ -115,7 +116,7 @@ def make_target(problem: Problem, system: DiscretePlant, *, target_csv=None) -> 
     spec = problem.section("target")
     if target_csv is not None or spec.get("kind") == "file":
         path = target_csv if target_csv is not None else problem.resolve(spec["file"])
-        t, r = read_target_csv(path, output_names=problem.outputs, ts=problem.ts)
+        t, r, _ = read_csv(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
         info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
         return Target(t=readonly(t), r=readonly(r), info=info)
     if not spec:

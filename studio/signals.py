@@ -1,18 +1,17 @@
-"""Leaf module: synthetic road targets (ISO 8608) and target files (CSV) in and out.
+"""Leaf module: synthetic road targets (ISO 8608) and the check of a target array.
+
+Measured targets are read from CSV files by :func:`studio.io.csv.read_csv`.
 
 Arrays of signals are (time, channels) throughout.
 """
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import numpy as np
 
 from .errors import TargetError
 
-__all__ = ["ISO8608_CLASSES", "iso8608_road", "read_target_csv", "write_target_csv", "check_target", "MIN_SAMPLES"]
+__all__ = ["ISO8608_CLASSES", "iso8608_road", "check_target", "MIN_SAMPLES"]
 
 #: Geometric mean of the displacement PSD G_d(n0) at n0 = 0.1 cycles/m, in m^3 (ISO 8608:2016, Table 1).
 ISO8608_CLASSES = {
@@ -38,7 +37,9 @@ def iso8608_road(*, road_class: str, speed: float, length: float, ts: float, see
     (N,) array, N = round(length / ts)
     """
     if road_class not in ISO8608_CLASSES:
-        raise TargetError(f"target.road_class {road_class!r} is not an ISO 8608 class; choose from {sorted(ISO8608_CLASSES)}")
+        raise TargetError(
+            f"target.road_class {road_class!r} is not an ISO 8608 class; choose from {sorted(ISO8608_CLASSES)}"
+        )
     if not (speed > 0 and length > 0 and ts > 0):
         raise TargetError(f"target speed, length and ts must be positive, got {speed}, {length}, {ts}")
     N = int(round(length / ts))
@@ -78,58 +79,3 @@ def check_target(r, *, names, where="target") -> np.ndarray:
     if r.shape[0] < MIN_SAMPLES:
         raise TargetError(f"{where} has {r.shape[0]} samples; at least {MIN_SAMPLES} are needed")
     return r
-
-
-def read_target_csv(path, *, output_names, ts, rtol=1e-6):
-    """Read a measured target: CSV with a header, first column ``t`` (s), then one column per output.
-
-    Returns ``(t, r)`` with r (N, p) in the order of ``output_names``. Errors: missing file, header or
-    column; first column not ``t``; NaN or non-numeric values; sampling time different from ``ts`` or
-    non-uniform; fewer than :data:`MIN_SAMPLES` rows.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise TargetError(f"target file {str(path)!r} does not exist")
-    with path.open(newline="") as fh:
-        rows = list(csv.reader(fh))
-    rows = [r for r in rows if r and any(c.strip() for c in r)]
-    if not rows:
-        raise TargetError(f"target file {str(path)!r} is empty; expected a header 't,{','.join(output_names)}' and rows")
-    header = [h.strip() for h in rows[0]]
-    if header[0] != "t":
-        raise TargetError(f"{path.name}: the first column must be 't' (time in s), found {header[0]!r}; header: {header}")
-    missing = [o for o in output_names if o not in header[1:]]
-    if missing:
-        raise TargetError(
-            f"{path.name}: missing column(s) {missing}; the problem's outputs are {list(output_names)} and the file "
-            f"has {header[1:]}"
-        )
-    try:
-        data = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
-    except ValueError as exc:
-        raise TargetError(f"{path.name}: non-numeric value ({exc}); every entry after the header must be a number") from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise TargetError(f"{path.name}: rows have a different number of entries than the header ({len(header)})")
-    t = data[:, 0]
-    r = data[:, [header.index(o) for o in output_names]]
-    if not np.isfinite(t).all():
-        raise TargetError(f"{path.name}: the time column has NaN/inf values")
-    r = check_target(r, names=tuple(output_names), where=path.name)
-    dt = np.diff(t)
-    if np.any(np.abs(dt - ts) > rtol * ts + 1e-12):
-        k = int(np.argmax(np.abs(dt - ts)))
-        raise TargetError(
-            f"{path.name}: sampling time {dt[k]:.6g} s at row {k + 2} differs from the problem's ts = {ts} s "
-            f"(mean step {dt.mean():.6g} s); resample the file to ts or change ts in the problem"
-        )
-    return t, r
-
-
-def write_target_csv(path, t, r, *, output_names) -> None:
-    """Write ``t`` and ``r`` (N, p) as a CSV readable by :func:`read_target_csv`."""
-    r = np.asarray(r, float)
-    with Path(path).open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t", *output_names])
-        for k in range(r.shape[0]):
-            w.writerow([repr(float(t[k]))] + [repr(float(v)) for v in r[k]])

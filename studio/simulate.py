@@ -1,9 +1,8 @@
 """Stage *verify* (single run): simulate the closed loop of :mod:`studio.loop` on a plant.
 
 The state recursion is the augmented system of :func:`studio.loop.closed_loop`, so the simulated loop is
-the one whose spectral radius and certificate are reported; it is run by :func:`studio.lti.lsim`, the
-package's one single-system simulator. Batched studies over many parameter points live in
-:mod:`studio.batch`.
+the one whose spectral radius and certificate are reported. Batched studies over many parameter points
+live in :mod:`studio.batch`.
 """
 
 from __future__ import annotations

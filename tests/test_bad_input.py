@@ -16,9 +16,10 @@ from studio.errors import (
     StudioError,
     TargetError,
 )
+from studio.io.csv import read_csv
 from studio.plant import parse_expression, plant_from_matrices
 from studio.problem import parse_problem
-from studio.signals import check_target, read_target_csv
+from studio.signals import MIN_SAMPLES, check_target
 from studio.structure import canonical_form
 
 BASE = tomllib.loads((PROBLEMS / "quarter_car_paper.toml").read_text())
@@ -45,8 +46,16 @@ def _csv(tmp_path, text):
     return p
 
 
-def _good_rows(n=100, ts=0.005):
-    return "".join(f"{k * ts},{np.sin(k / 7):.6f},{np.cos(k / 5):.6f}\n" for k in range(n))
+def _good_rows(n=100, ts=0.005, t0=0.0):
+    return "".join(f"{t0 + k * ts:.6g},{np.sin(k / 7):.6f},{np.cos(k / 5):.6f}\n" for k in range(n))
+
+
+_HEAD = "t,body_velocity,body_acceleration\n"
+
+
+def _read(path):
+    """A measured target as the pipeline reads it (studio.pipeline.make_target)."""
+    return read_csv(path, ("body_velocity", "body_acceleration"), ts=0.005, min_rows=MIN_SAMPLES)
 
 
 CASES = [
@@ -68,8 +77,9 @@ CASES = [
     ("plant with two sources",
      lambda tmp: parse_problem(_edit(plant__A=[[0]], plant__B=[[0]], plant__C=[[0]])), ProblemError,
      "exactly one of"),
-    ("wrong shape: B rows", lambda tmp: DiscretePlant(A=np.eye(3), B=np.ones((2, 1)), C=np.ones((1, 3)), D=None, Ts=0.1),
-     DimensionError, r"B has shape \(2, 1\), expected \(3, any\)"),
+    ("wrong shape: B rows",
+     lambda tmp: DiscretePlant(A=np.eye(3), B=np.ones((2, 1)), C=np.ones((1, 3)), D=None, Ts=0.1), DimensionError,
+     r"B has shape \(2, 1\), expected \(3, any\)"),
     ("wrong shape: C columns in expressions",
      lambda tmp: plant_from_matrices(name="x", param_names=["k"], A=[[0, 1], ["-k", 0]], B=[[0], [1]],
                                      C=[[1, 0, 0]], output_names=["y"]), DimensionError, r"plant\.C has shape"),
@@ -82,20 +92,14 @@ CASES = [
     ("NaN in target array", lambda tmp: check_target(np.array([[0.0, np.nan]] * 100), names=("a", "b")), TargetError,
      "NaN"),
     ("NaN in target CSV",
-     lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(50)
-                                      + "0.25,nan,1.0\n" + _good_rows(50).replace("0.", "1.", 1)),
-                                 output_names=("body_velocity", "body_acceleration"), ts=0.005), TargetError, "NaN"),
-    ("wrong Ts in CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(100, 0.01)),
-                                                   output_names=("body_velocity", "body_acceleration"), ts=0.005),
-     TargetError, r"differs from the problem's ts = 0\.005"),
-    ("missing column in CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,acc\n" + _good_rows(100)),
-                                                         output_names=("body_velocity", "body_acceleration"), ts=0.005),
-     TargetError, r"missing column\(s\) \['body_acceleration'\]"),
-    ("too-short CSV", lambda tmp: read_target_csv(_csv(tmp, "t,body_velocity,body_acceleration\n" + _good_rows(10)),
-                                                 output_names=("body_velocity", "body_acceleration"), ts=0.005),
-     TargetError, "at least 64"),
-    ("first column not t", lambda tmp: read_target_csv(_csv(tmp, "time,body_velocity,body_acceleration\n" + _good_rows(100)),
-                                                      output_names=("body_velocity", "body_acceleration"), ts=0.005),
+     lambda tmp: _read(_csv(tmp, _HEAD + _good_rows(50) + "0.25,nan,1.0\n" + _good_rows(50, t0=0.255))),
+     TargetError, r"NaN/inf .* line 52 \(data row 51\), column 'body_velocity'"),
+    ("wrong Ts in CSV", lambda tmp: _read(_csv(tmp, _HEAD + _good_rows(100, 0.01))),
+     TargetError, r"sampling time 0\.01 s at line 3 differs from ts = 0\.005"),
+    ("missing column in CSV", lambda tmp: _read(_csv(tmp, "t,body_velocity,acc\n" + _good_rows(100))),
+     TargetError, r"missing column\(s\) \['body_acceleration'\]; the file has \['body_velocity', 'acc'\]"),
+    ("too-short CSV", lambda tmp: _read(_csv(tmp, _HEAD + _good_rows(10))), TargetError, "at least 64"),
+    ("first column not t", lambda tmp: _read(_csv(tmp, "time,body_velocity,body_acceleration\n" + _good_rows(100))),
      TargetError, "first column must be 't'"),
 ]
 
@@ -122,4 +126,4 @@ def test_cli_wrong_ts_target(tmp_path, capsys):
     p = _csv(tmp_path, "t,body_velocity,body_acceleration\n" + _good_rows(200, 0.004))
     code = main(["run", str(PROBLEMS / "quarter_car_paper.toml"), "--target", str(p), "--out", str(tmp_path / "o")])
     assert code == 2
-    assert "differs from the problem's ts" in capsys.readouterr().err
+    assert "differs from ts = 0.005 s" in capsys.readouterr().err

@@ -35,7 +35,8 @@ def test_wk_gains_match_the_iso_2631_table():
 
 def test_wk_in_the_frequency_domain_equals_a_discretised_filter():
     """Second way: the analogue W_k discretised by the bilinear transform at 4 kHz (far above its
-    100 Hz band limit, so warping is negligible) and run as second-order sections on the same noise record gives the same weighted RMS."""
+    100 Hz band limit, so warping is negligible) and run as second-order sections on the same noise record
+    gives the same weighted RMS."""
     fs = 4000.0
     rng = np.random.default_rng(0)
     x = rng.standard_normal(fs.__int__() * 20)

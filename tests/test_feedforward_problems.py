@@ -9,8 +9,8 @@ from conftest import PROBLEMS
 
 from studio.cli import main
 from studio.errors import ProblemError
+from studio.io.csv import read_csv
 from studio.problem import load_problem
-from studio.signals import read_target_csv
 
 
 def _run(tmp_path_factory, name):
@@ -49,7 +49,7 @@ def test_nmp_target_file_matches_generator():
     spec = importlib.util.spec_from_file_location("mk", PROBLEMS / "make_shaker_target.py")
     mk = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mk)
-    _, r = read_target_csv(PROBLEMS / "two_mass_shaker_target.csv", output_names=["table_displacement"], ts=0.005)
+    _, r, _ = read_csv(PROBLEMS / "two_mass_shaker_target.csv", ["table_displacement"], ts=0.005)
     assert np.allclose(r[:, 0], mk.shaker_target(), rtol=1e-8, atol=1e-15)
 
 

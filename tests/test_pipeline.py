@@ -8,10 +8,10 @@ from conftest import PROBLEMS
 
 from studio.cli import main
 from studio.discretize import DiscretePlant
+from studio.io.csv import write_csv
 from studio.loop import closed_loop_matrix
 from studio.pipeline import run
 from studio.problem import load_problem
-from studio.signals import write_target_csv
 from studio.smc import Controller
 
 
@@ -73,7 +73,7 @@ def test_measured_target_csv_gives_same_result(tmp_path, paper_run):
     problem = load_problem(PROBLEMS / "quarter_car_paper.toml")
     r0 = run(problem)
     p = tmp_path / "road.csv"
-    write_target_csv(p, r0.target.t, r0.target.r, output_names=problem.outputs)
+    write_csv(p, r0.target.t, r0.target.r, columns=problem.outputs)
     r1 = run(problem, target_csv=p)
     assert r1.target.info["source"] == "file"
     for kind in r0.metrics:
