@@ -42,7 +42,8 @@ def _add_run(sub):
 
 
 def _cmd_identify(args) -> int:
-    from .identify import identification_text, identify_record, write_identification
+    from .figures import plot_validation
+    from .io.identification import identification_text, identify_record, write_identification
 
     split = lambda names: [c for n in names for c in n.split(",") if c]  # noqa: E731  "a,b" or "a b"
     model, val = identify_record(
@@ -50,7 +51,7 @@ def _cmd_identify(args) -> int:
         order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
         blocking_zeros=tuple(args.blocking_zero or ()),
     )
-    info = write_identification(model, val, args.out, record=args.record)
+    info = write_identification(model, val, args.out, record=args.record, plot=plot_validation)
     print(identification_text(info))
     print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
     return EXIT_OK

@@ -101,10 +101,10 @@ def model_plants(problem: Problem, sp: SymbolicPlant) -> tuple[DiscretePlant, Di
     """``(model, system)``: the nominal design model and the true plant, both sampled with exact ZOH.
 
     With ``[plant] identify = "FILE.csv"`` the design model is identified from that record instead
-    (:func:`studio.identify.plant_from_problem`); the system still comes from the builder/matrices.
+    (:func:`studio.io.identification.plant_from_problem`); the system still comes from the builder/matrices.
     """
     if "identify" in problem.section("plant"):
-        from .identify import plant_from_problem
+        from .io.identification import plant_from_problem
 
         return plant_from_problem(problem)[0], discretize(sp, problem.params_system, problem.ts)
     return discretize(sp, problem.params_model, problem.ts), discretize(sp, problem.params_system, problem.ts)

@@ -180,13 +180,15 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         plot_tracking(res, kind, fp)
         figs[kind] = fp.name
     d["figures"] = figs
-    if res.model.method == "identified":  # design model identified from a record (studio.identify)
-        from .identify import plant_from_problem, write_identification
+    if res.model.method == "identified":  # design model identified from a record (studio.io.identification)
+        from .figures import plot_validation
+        from .io.identification import plant_from_problem, write_identification
 
         _, ident, val = plant_from_problem(res.problem)
         sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
         d["identification"] = write_identification(ident, val, out / "identification",
-                                                   record=res.problem.section("plant")["identify"], true_model=sysm)
+                                                   record=res.problem.section("plant")["identify"], true_model=sysm,
+                                                   plot=plot_validation)
     if report:  # verifier page: worst case over the box, drive-file iteration baseline, comfort
         from .html import write_report
 

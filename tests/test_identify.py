@@ -8,24 +8,23 @@ on a separate validation record is at least 99 %.
 """
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from studio.errors import DimensionError, StructureError, StudioError, TargetError
+from studio.figures import plot_validation
 from studio.frf import frf_of_model
 from studio.identify import (
     IdentificationError,
     fit_initial_state,
     identify,
-    load_model,
-    plant_fragment,
-    plot_validation,
-    save_model,
     select_order,
     to_discrete_plant,
     validate,
 )
+from studio.io.identification import load_model, plant_fragment, save_model
 from studio.lti import lsim
 from studio.metrics import vaf
 
@@ -234,6 +233,46 @@ def test_save_load_fragment_and_figure(tmp_path):
     png = tmp_path / "validation.png"
     plot_validation(val, png, true_model=(A, B, C, None), title="test")
     assert png.stat().st_size > 10_000
+
+
+def test_write_identification_folder(tmp_path):
+    """The studio identify folder: the figure only when a plotter is passed (figures sit above files), the
+    JSON's VAF the model's and the validation's, the model file loading back bit for bit."""
+    import json
+
+    from studio.io.identification import write_identification
+
+    rng = np.random.default_rng(10)
+    A, B, C = random_stable(3, 1, 2, rng)
+    u = rng.standard_normal((1500, 1))
+    y = simulate_loop(A, B, C, np.zeros((2, 1)), u)
+    mod = identify(u, y, ts=TS, horizon=6)
+    val = validate(mod, u, y)
+    bare = write_identification(mod, val, tmp_path / "bare")
+    assert bare["files"] == ["model.npz", "plant.toml", "identification.json"]
+    assert not (tmp_path / "bare" / "validation.png").exists()
+    full = write_identification(mod, val, tmp_path / "full", plot=plot_validation, true_model=(A, B, C, None))
+    assert full["files"] == ["model.npz", "plant.toml", "validation.png", "identification.json"]
+    assert (tmp_path / "full" / "validation.png").stat().st_size > 10_000
+    on_disk = json.loads((tmp_path / "full" / "identification.json").read_text())
+    assert on_disk["fit_vaf"] == mod.fit_vaf.tolist() and on_disk["validation_vaf"] == val.vaf.tolist()
+    assert max(on_disk["frf_error_vs_true"]) < 1e-6
+    np.testing.assert_array_equal(load_model(tmp_path / "full" / "model.npz").B, mod.B)
+
+
+def test_algorithm_module_imports_nothing_above_it():
+    """identify.py is the algorithm: no import (module- or function-level) of files, figures or orchestration."""
+    import ast
+
+    import studio.identify
+
+    tree = ast.parse(Path(studio.identify.__file__).read_text())
+    names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    above = ("studio.io", "studio.figures", "studio.pipeline", "studio.report", "studio.html", "studio.cli",
+             "matplotlib")
+    assert not [m for m in names if m and m.startswith(above)], names
+    assert "studio.lti" in names and "studio.metrics" in names  # the one simulator, the one VAF
 
 
 @pytest.mark.parametrize(

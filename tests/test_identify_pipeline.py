@@ -25,7 +25,7 @@ import pytest
 from studio.cli import main
 from studio.errors import ProblemError, TargetError
 from studio.frf import frf_of_model
-from studio.identify import load_model, plant_from_problem, read_record_csv
+from studio.io.identification import load_model, plant_from_problem, read_record
 from studio.pipeline import model_plants, run, symbolic_plant
 from studio.problem import load_problem, parse_problem
 from studio.structure import canonical_form
@@ -60,7 +60,7 @@ def test_record_is_regenerated_by_its_script():
     spec.loader.exec_module(mod)
     for path, (length, seed) in ((RECORD, mod.RECORDS[RECORD.name]), (VALIDATION, mod.RECORDS[VALIDATION.name])):
         t, u, y = mod.make_record(length, seed)
-        t_f, u_f, y_f, ts = read_record_csv(path, inputs=["x_0"], outputs=OUTPUTS, ts=0.005)
+        t_f, u_f, y_f, ts = read_record(path, inputs=["x_0"], outputs=OUTPUTS, ts=0.005)
         assert ts == 0.005 and t_f.size == t.size
         np.testing.assert_allclose(u_f, u, rtol=1e-7, atol=0)
         np.testing.assert_allclose(y_f, y, rtol=1e-7, atol=1e-12)
