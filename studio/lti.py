@@ -138,7 +138,7 @@ def lsim(A, B, C, D, u, *, x0=None) -> tuple[np.ndarray, np.ndarray]:
     check_shape("x0", x0, (n,))
     for name, arr in (("u", u), ("x0", x0)):
         if not np.all(np.isfinite(arr)):
-            bad = np.argwhere(~np.isfinite(arr.reshape(arr.shape[0], -1)))[0]
+            bad = np.argwhere(~np.isfinite(arr))[0]
             raise TargetError(f"{name} contains NaN or inf (first at index {tuple(int(i) for i in bad)}); "
                               f"expected finite values; remove or interpolate the missing samples")
     N = u.shape[0]

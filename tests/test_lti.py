@@ -111,9 +111,10 @@ def test_run_recursion_blocks_agree_with_the_loop(block):
         (dict(B=np.zeros((3, 1))), DimensionError, "B has shape"),
         (dict(D=np.zeros((1, 1))), DimensionError, "D has shape"),
         (dict(x0=np.zeros(3)), DimensionError, "x0 has shape"),
-        (dict(u=np.array([[0.0], [np.nan]])), TargetError, "NaN"),
+        (dict(u=np.array([[0.0], [np.nan]])), TargetError, r"u contains NaN or inf \(first at index \(1, 0\)\)"),
+        (dict(x0=np.array([0.0, np.inf])), TargetError, r"x0 contains NaN or inf \(first at index \(1,\)\)"),
     ],
-    ids=["u 1-D", "u columns", "B rows", "D shape", "x0 size", "NaN input"],
+    ids=["u 1-D", "u columns", "B rows", "D shape", "x0 size", "NaN input", "inf state"],
 )
 def test_bad_input(args, exc, match):
     kw = dict(A=0.5 * np.eye(2), B=np.ones((2, 1)), C=np.ones((2, 2)), D=np.zeros((2, 1)), u=np.zeros((10, 1)))

@@ -13,12 +13,14 @@ the header, the numbers (finite in the columns read), the number of rows and the
 error is a :class:`~studio.errors.TargetError` that names the file and, where there is one, the line
 (1-based, as an editor shows it) and the column. :func:`write_csv` writes files it reads back bit for bit.
 
-Why by hand around ``np.loadtxt``: ``loadtxt`` parses the numbers (C parser: 3 ms for the 12,000-row
-problems/quarter_car_record.csv, against 10-20 ms for the csv-module readers this replaces), but it
-knows no header, its row counts skip comments and blank lines, and whitespace-only lines or a line of
-bare commas (what a spreadsheet exports for an empty row) stop it. So the header is found and checked
-here, a file ``loadtxt`` rejects gets one retry with such lines emptied (line numbers kept), and a file
-it still rejects is scanned line by line only to say where and why (ragged row, non-numeric value).
+Why by hand around ``np.loadtxt``: ``loadtxt`` parses the numbers (C parser), but it knows no header,
+its row counts skip comments and blank lines, and whitespace-only lines or a line of bare commas (what a
+spreadsheet exports for an empty row) stop it. So the header is found and checked here, a file
+``loadtxt`` rejects gets one retry with such lines emptied (line numbers kept), and a file it still
+rejects is scanned line by line only to say where and why (ragged row, non-numeric value). On the
+12,000-row problems/quarter_car_record.csv, measured side by side in one process (best of 40):
+``np.loadtxt`` alone 2.9 ms, :func:`read_csv` with all its checks 4.0 ms, the two csv-module readers it
+replaced 17.5 ms (targets) and 19.2 ms (records), with identical numbers.
 """
 
 from __future__ import annotations
