@@ -67,7 +67,8 @@ def _add_run(sub):
 
 
 def _cmd_identify(args) -> int:
-    from .identify import identification_text, write_identification
+    from .figures import plot_validation
+    from .io.identification import identification_text, write_identification
     from .pipeline import identify
 
     def split(names):
@@ -78,7 +79,7 @@ def _cmd_identify(args) -> int:
         order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
         blocking_zeros=tuple(args.blocking_zero or ()),
     )
-    info = write_identification(model, val, args.out, record=args.record)
+    info = write_identification(model, val, args.out, record=args.record, plot=plot_validation)
     print(identification_text(info))
     print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
     return EXIT_OK

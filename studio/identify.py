@@ -29,10 +29,10 @@ Identification*, §9.6), with every step a stable factorisation:
    base-driven rig) are imposed exactly in step 5, which is linear in B and D: the sliding-surface design
    needs the structural zero at z = 1 exact, not at ``1 + O(noise)`` (see :func:`identify`).
 
-Records, files and the pipeline: :func:`read_record_csv` (CSV ``t, inputs..., outputs...``),
-:func:`identify_record` + :func:`write_identification` (``studio identify``: ``model.npz``,
-``plant.toml``, ``validation.png``, ``identification.json``); ``[plant] identify = "FILE.csv"`` in a problem
-file is read by :mod:`studio.pipeline`.
+This module is the algorithm only: arrays in, :class:`IdentifiedModel` / :class:`Validation` out. Files
+live one layer up: records (CSV ``t, inputs..., outputs...``), ``model.npz``, the ``[plant]`` TOML
+fragment and the ``studio identify`` folder in :mod:`studio.io.identification`, the validation figure in
+:mod:`studio.figures`.
 
 A second route, ``method="n4sid"`` (Van Overschee & De Moor 1994: oblique projection
 ``O = L32 L22^+ [U_p; Y_p]``, SVD, state sequence ``X = S^{1/2} V^T``, then ``[A B; C D]`` by one least
@@ -67,51 +67,24 @@ import scipy.linalg as sla
 from studio.discretize import readonly
 from studio.errors import DimensionError, IdentificationError, TargetError, check_shape
 from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
-
-try:  # the paper's VAF lives in studio.metrics; keep a private copy until that module exists
-    from studio.metrics import vaf as _vaf
-except ImportError:  # pragma: no cover - only before metrics.py exists
-    _vaf = None
+from studio.lti import lsim
+from studio.metrics import vaf
 
 __all__ = [
     "IdentifiedModel",
     "Validation",
     "identify",
     "validate",
-    "simulate_lti",
     "fit_initial_state",
     "select_order",
-    "vaf",
-    "save_model",
-    "load_model",
-    "plant_fragment",
     "to_discrete_plant",
-    "plot_validation",
-    "read_record_csv",
-    "identify_record",
-    "write_identification",
-    "identification_text",
     "IdentificationError",
-    "RECORD_MIN_SAMPLES",
 ]
-
-#: Shortest record accepted by :func:`read_record_csv` (samples).
-RECORD_MIN_SAMPLES = 200
 
 METHODS = ("moesp", "n4sid")
 FEEDTHROUGH = ("auto", "estimate", "zero")
 
 
-def vaf(y, yhat) -> np.ndarray:
-    """Variance accounted for, per output, in percent: ``(1 - var(y - yhat) / var(y)) * 100`` (paper.md).
-
-    Uses :func:`studio.metrics.vaf` when that module is present (same definition).
-    """
-    if _vaf is not None:
-        return np.asarray(_vaf(y, yhat), dtype=float)
-    y = np.asarray(y, dtype=float)
-    yhat = np.asarray(yhat, dtype=float)
-    return (1.0 - np.var(y - yhat, axis=0) / np.var(y, axis=0)) * 100.0
 
 
 @dataclass(frozen=True)
@@ -328,53 +301,12 @@ def _conv_regressors(P, u):
     return out
 
 
-def simulate_lti(A, B, C, D, u, *, x0=None) -> np.ndarray:
-    """Free-run output of ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, ``x[0] = x0``.
-
-    Parameters
-    ----------
-    A, B, C, D : array_like, shapes (n, n), (n, m), (p, n), (p, m) (D may be None)
-    u : array_like, shape (N, m)
-    x0 : array_like, shape (n,), optional (default zero)
-
-    Returns
-    -------
-    ndarray, shape (N, p)
-
-    Notes
-    -----
-    For a Schur-stable ``A`` (all the models here) the response is the convolution with the Markov
-    parameters, evaluated by FFT (about 100x faster than a Python loop, agreeing with the recursion to
-    rounding, see tests); otherwise the recursion is run step by step.
-    """
-    A, B, C, D = _check_model(A, B, C, D)
-    u = _as_record("u", u)
-    check_shape("u", u, (None, B.shape[1]))
-    n = A.shape[0]
-    x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(-1)
-    check_shape("x0", x0, (n,))
-    N = u.shape[0]
-    rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0
-    if n == 0:
-        return u @ D.T
-    if rho >= 1.0 - 1e-9:
-        y = np.empty((N, C.shape[0]))
-        x = x0.copy()
-        Bu = u @ B.T
-        for k in range(N):
-            y[k] = C @ x
-            x = A @ x + Bu[k]
-        return y + u @ D.T
-    P = _powers_CA(A, C, N)
-    Phi = _conv_regressors(P, u)  # (N, p, n, m)
-    return np.einsum("kian,an->ki", Phi, B) + np.einsum("kia,a->ki", P, x0) + u @ D.T
-
-
 def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
-    """Least-squares initial state ``x0`` (n,) minimising ``||y - simulate_lti(A, B, C, D, u, x0=x0)||``."""
+    """Least-squares initial state ``x0`` (n,) minimising ``||y - lsim(A, B, C, D, u, x0=x0)[0]||``
+    (:func:`studio.lti.lsim`): the free response ``C A^k x0`` is linear in ``x0``."""
     A, B, C, D = _check_model(A, B, C, D)
     u, y = _check_pair(u, y)
-    y0 = simulate_lti(A, B, C, D, u)
+    y0, _ = lsim(A, B, C, D, u)
     P = _powers_CA(A, C, u.shape[0]) if A.shape[0] else np.zeros((u.shape[0], C.shape[0], 0))
     G = P.reshape(-1, A.shape[0])
     x0, *_ = np.linalg.lstsq(G, (y - y0).reshape(-1), rcond=None)
@@ -454,7 +386,9 @@ def _zero_constraints(A, C, m, zeros, with_D):
         try:
             G = C @ np.linalg.solve(complex(z) * np.eye(n) - A, np.eye(n))  # (p, n)
         except np.linalg.LinAlgError:
-            raise IdentificationError(f"blocking zero {z} is a pole of the identified model; it cannot be imposed") from None
+            raise IdentificationError(
+                f"blocking zero {z} is a pole of the identified model; it cannot be imposed"
+            ) from None
         K = np.zeros((p * m, n * m + n + (p * m if with_D else 0)), dtype=complex)
         for i in range(p):
             for j in range(m):
@@ -677,7 +611,7 @@ def identify(
     Bp = B / su[None, :]
     Cp = C * sy[:, None]
     Dp = D * sy[:, None] / su[None, :]
-    yhat = simulate_lti(A, Bp, Cp, Dp, u - u_mean, x0=x0) + y_mean
+    yhat = lsim(A, Bp, Cp, Dp, u - u_mean, x0=x0)[0] + y_mean
     return IdentifiedModel(
         A=A,
         B=Bp,
@@ -756,7 +690,7 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
         x0 = fit_initial_state(model.A, model.B, model.C, model.D, u0, y - y_mean)
     else:
         x0 = np.zeros(model.n)
-    yhat = simulate_lti(model.A, model.B, model.C, model.D, u0, x0=x0) + y_mean
+    yhat = lsim(model.A, model.B, model.C, model.D, u0, x0=x0)[0] + y_mean
     if nperseg is None:  # resolve slow modes: about 4 segments' worth of averaging (7 at 50 % overlap)
         nperseg = int(2 ** np.floor(np.log2(max(u.shape[0] / 4, 16))))
     est = estimate_frf(u, y, ts=model.ts, nperseg=nperseg, detrend=remove_means)
@@ -774,105 +708,6 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
         input_names=model.input_names,
         output_names=model.output_names,
     )
-
-
-# ------------------------------------------------------------------------------------------ persistence
-
-
-def save_model(model: IdentifiedModel, path) -> None:
-    """Write ``path`` (.npz) with arrays A, B, C, D, Ts (and the order decision for provenance)."""
-    np.savez(
-        path,
-        A=model.A,
-        B=model.B,
-        C=model.C,
-        D=model.D,
-        Ts=np.float64(model.ts),
-        singular_values=model.singular_values,
-        d_ratio=model.d_ratio,
-        fit_vaf=model.fit_vaf,
-        x0=model.x0,
-        input_names=np.array(model.input_names),
-        output_names=np.array(model.output_names),
-        method=np.array(model.method),
-        order_selected=np.array(model.order_selected),
-        feedthrough=np.array(model.feedthrough),
-        horizon=np.int64(model.horizon),
-        blocking_zeros=np.array(model.blocking_zeros, dtype=complex),
-    )
-
-
-def load_model(path) -> IdentifiedModel:
-    """Read a model written by :func:`save_model` (a file with only A, B, C, D, Ts also loads)."""
-    try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise TargetError(f"cannot read model file {path}: {exc}; expected an .npz with A, B, C, D, Ts") from None
-    with z:
-        missing = [k for k in ("A", "B", "C", "D", "Ts") if k not in z.files]
-        if missing:
-            raise TargetError(f"model file {path} lacks {missing}; expected arrays A, B, C, D and Ts")
-        A, B, C, D = (np.asarray(z[k], dtype=float) for k in "ABCD")
-        A, B, C, D = _check_model(A, B, C, D)
-        get = lambda k, default: z[k] if k in z.files else default  # noqa: E731
-        n, m, p = A.shape[0], B.shape[1], C.shape[0]
-        return IdentifiedModel(
-            A=A,
-            B=B,
-            C=C,
-            D=D,
-            ts=float(z["Ts"]),
-            order=n,
-            order_selected=str(get("order_selected", "given")),
-            singular_values=np.asarray(get("singular_values", np.zeros(0)), dtype=float),
-            method=str(get("method", "moesp")),
-            horizon=int(get("horizon", 0)),
-            feedthrough=str(get("feedthrough", "zero" if not np.any(D) else "estimated")),
-            d_ratio=np.asarray(get("d_ratio", np.zeros(p)), dtype=float),
-            fit_vaf=np.asarray(get("fit_vaf", np.full(p, np.nan)), dtype=float),
-            x0=np.asarray(get("x0", np.zeros(n)), dtype=float),
-            input_names=tuple(str(s) for s in get("input_names", [])),
-            output_names=tuple(str(s) for s in get("output_names", [])),
-            blocking_zeros=tuple(complex(v) for v in get("blocking_zeros", [])),
-        )
-
-
-def _toml_matrix(M):
-    rows = ", ".join("[" + ", ".join(repr(float(v)) for v in row) + "]" for row in np.atleast_2d(M))
-    return "[" + rows + "]"
-
-
-def plant_fragment(model: IdentifiedModel, *, record: str | None = None) -> str:
-    """A TOML ``[plant]`` fragment holding the identified discrete-time model (numbers, SI units).
-
-    ``[plant] discrete = {A, B, C, D}`` with ``Ts`` and the channel names; the identification summary
-    goes into comments so that the fragment stays a valid table.
-    """
-    s = model.summary()
-    lines = [
-        "# identified discrete-time model x[k+1] = A x[k] + B u[k], y[k] = C x[k] + D u[k]",
-        f"# method {s['method']}, order {s['order']} ({s['order_selected']}), horizon {s['horizon']}, "
-        f"D {s['feedthrough']} (rms(D u)/rms(y) = {', '.join(f'{v:.2e}' for v in s['d_ratio'])})",
-        f"# fit VAF on the identification record: {', '.join(f'{v:.3f}' for v in s['fit_vaf'])} %",
-    ]
-    if model.blocking_zeros:
-        lines.append("# H(z) = 0 imposed at z = " + ", ".join(f"{z:.6g}" for z in model.blocking_zeros))
-    if record is not None:
-        lines.append(f"# from record {record}")
-    lines += [
-        "[plant]",
-        f"ts = {model.ts!r}",
-        "inputs = [" + ", ".join(f'"{n}"' for n in model.input_names) + "]",
-        "outputs = [" + ", ".join(f'"{n}"' for n in model.output_names) + "]",
-        "",
-        "[plant.discrete]",
-        f"A = {_toml_matrix(model.A)}",
-        f"B = {_toml_matrix(model.B)}",
-        f"C = {_toml_matrix(model.C)}",
-        f"D = {_toml_matrix(model.D)}",
-        "",
-    ]
-    return "\n".join(lines)
 
 
 def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
@@ -902,218 +737,3 @@ def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
         output_names=model.output_names,
         method="identified",
     )
-
-
-# ---------------------------------------------------------------------------------------------- figures
-
-
-def plot_validation(validation: Validation, path, *, true_model=None, title=None, max_seconds=10.0) -> None:
-    """Write a PNG: per output and input the FRF magnitude (H1 of the validation record, identified model,
-    optionally the true model ``(A, B, C, D)``) with the coherence, and per output a free-run window
-    (measured, model, error). Uses the Agg canvas directly (no global backend change)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    est = validation.frf
-    p, m = validation.H_model.shape[1], validation.H_model.shape[2]
-    ff = validation.freqs_fine
-    H_true = None
-    if true_model is not None:
-        H_true = frf_of_model(*true_model, ts=validation.ts, freqs=ff)
-    fig = Figure(figsize=(4.4 * m + 4.4, 2.7 * p + 0.8), layout="constrained")
-    FigureCanvasAgg(fig)
-    grid = fig.add_gridspec(p, m + 1)
-    f = est.freqs[1:]
-    for i in range(p):
-        for j in range(m):
-            ax = fig.add_subplot(grid[i, j])
-            ax.loglog(f, np.abs(est.H[1:, i, j]), color="0.55", lw=1.0, label="H1 of the record")
-            ax.loglog(ff, np.abs(validation.H_fine[:, i, j]), color="C0", lw=1.2, label="identified model")
-            if H_true is not None:
-                ax.loglog(ff, np.abs(H_true[:, i, j]), "--", color="C3", lw=1.0, label="true")
-            ax2 = ax.twinx()
-            ax2.semilogx(f, est.coherence[1:, i], color="C2", lw=0.6, alpha=0.6)
-            ax2.set_ylim(0, 1.05)
-            ax2.set_ylabel("coherence", fontsize=7, color="C2")
-            ax2.tick_params(labelsize=6)
-            ax.set_title(f"|H| {validation.output_names[i]} / {validation.input_names[j]}", fontsize=8)
-            ax.set_xlabel("frequency [Hz]", fontsize=7)
-            ax.tick_params(labelsize=6, which="both")
-            if i == 0 and j == 0:
-                ax.legend(fontsize=6, loc="lower left")
-        ax = fig.add_subplot(grid[i, m])
-        k = min(validation.y.shape[0], max(2, int(max_seconds / validation.ts)))
-        t = np.arange(k) * validation.ts
-        ax.plot(t, validation.y[:k, i], color="0.55", lw=0.8, label="measured")
-        ax.plot(t, validation.yhat[:k, i], color="C0", lw=0.6, label="model (free run)")
-        ax.plot(t, validation.y[:k, i] - validation.yhat[:k, i], color="C3", lw=0.6, label="error")
-        ax.set_title(f"{validation.output_names[i]}: validation VAF {validation.vaf[i]:.3f} %", fontsize=8)
-        ax.set_xlabel("time [s]", fontsize=7)
-        ax.tick_params(labelsize=6)
-        if i == 0:
-            ax.legend(fontsize=6, loc="upper right")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.savefig(path, dpi=110)
-
-
-# ------------------------------------------------------------------------------------------ records, CLI
-
-
-def read_record_csv(path, *, inputs, outputs, ts=None, rtol=1e-6):
-    """Read an identification record: CSV with a header, first column ``t`` (s), then named columns.
-
-    Parameters
-    ----------
-    path : path-like
-    inputs, outputs : sequence of str
-        Column names of the drive channels and of the measured responses.
-    ts : float, optional
-        Expected sampling time; default: read from the ``t`` column.
-    rtol : float
-        Relative tolerance of the sampling-time check.
-
-    Returns
-    -------
-    (t, u, y, ts) : (N,), (N, m), (N, p), float
-
-    Raises
-    ------
-    TargetError
-        Missing file, header or column; first column not ``t``; non-numeric or NaN values; non-uniform
-        sampling or a sampling time different from ``ts``; fewer than :data:`RECORD_MIN_SAMPLES` rows.
-    """
-    import csv
-    from pathlib import Path
-
-    path = Path(path)
-    inputs, outputs = list(inputs), list(outputs)
-    if not inputs or not outputs:
-        raise TargetError(f"name at least one input and one output column of {path.name}; got inputs {inputs}, outputs {outputs}")
-    if not path.is_file():
-        raise TargetError(f"record file {str(path)!r} does not exist")
-    with path.open(newline="") as fh:
-        rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
-    if not rows:
-        raise TargetError(f"record file {str(path)!r} is empty; expected a header 't,{','.join(inputs + outputs)}' and rows")
-    header = [h.strip() for h in rows[0]]
-    if header[0] != "t":
-        raise TargetError(f"{path.name}: the first column must be 't' (time in s), found {header[0]!r}; header: {header}")
-    missing = [c for c in inputs + outputs if c not in header[1:]]
-    if missing:
-        raise TargetError(f"{path.name}: missing column(s) {missing}; the file has {header[1:]}")
-    try:
-        data = np.array([[float(c) for c in r] for r in rows[1:]], dtype=float)
-    except ValueError as exc:
-        raise TargetError(f"{path.name}: non-numeric value ({exc}); every entry after the header must be a number") from None
-    if data.ndim != 2 or data.shape[0] < RECORD_MIN_SAMPLES or data.shape[1] != len(header):
-        raise TargetError(
-            f"{path.name}: expected at least {RECORD_MIN_SAMPLES} rows of {len(header)} numbers, got "
-            f"{data.shape[0] if data.ndim == 2 else 0} rows"
-        )
-    bad = ~np.isfinite(data)
-    if bad.any():
-        k, j = np.argwhere(bad)[0]
-        raise TargetError(f"{path.name}: NaN/inf at data row {k + 1}, column {header[j]!r}; fill or cut the gaps")
-    t = data[:, 0]
-    dt = np.diff(t)
-    ts_file = float(np.mean(dt))
-    if ts is None:
-        ts = ts_file
-    ts = _check_ts(ts)
-    if np.any(np.abs(dt - ts) > rtol * ts + 1e-12):
-        k = int(np.argmax(np.abs(dt - ts)))
-        raise TargetError(
-            f"{path.name}: sampling time {dt[k]:.6g} s at data row {k + 2} differs from ts = {ts} s (mean step "
-            f"{ts_file:.6g} s); resample the record or give the right ts"
-        )
-    u = data[:, [header.index(c) for c in inputs]]
-    y = data[:, [header.index(c) for c in outputs]]
-    return t, u, y, ts
-
-
-def identify_record(
-    record,
-    *,
-    inputs,
-    outputs,
-    ts=None,
-    validation=None,
-    validation_fraction=0.25,
-    order=None,
-    horizon=None,
-    method="moesp",
-    feedthrough="auto",
-    gap=3.0,
-    remove_means=False,
-    blocking_zeros=(),
-):
-    """Identify from a CSV record and validate on a second record (or the held-out end of the first).
-
-    Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.
-    ``validation`` is a second CSV with the same columns; without it the last ``validation_fraction``
-    of the record is held out (and not used for identification).
-    """
-    _, u, y, ts = read_record_csv(record, inputs=inputs, outputs=outputs, ts=ts)
-    if validation is not None:
-        _, uv, yv, _ = read_record_csv(validation, inputs=inputs, outputs=outputs, ts=ts)
-    else:
-        if not (0.0 < float(validation_fraction) < 1.0):
-            raise IdentificationError(f"validation_fraction must be in (0, 1), got {validation_fraction}")
-        k = int(round(u.shape[0] * (1.0 - float(validation_fraction))))
-        u, uv, y, yv = u[:k], u[k:], y[:k], y[k:]
-    model = identify(
-        u, y, ts=ts, order=order, horizon=horizon, method=method, feedthrough=feedthrough, gap=gap,
-        remove_means=remove_means, blocking_zeros=blocking_zeros, input_names=inputs, output_names=outputs,
-    )
-    return model, validate(model, uv, yv, remove_means=remove_means)
-
-
-def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, record=None, true_model=None) -> dict:
-    """Write ``model.npz`` (A, B, C, D, Ts), ``plant.toml`` (fragment), ``validation.png`` and
-    ``identification.json`` (order and D decisions, identification and validation VAF) into ``out_dir``.
-
-    Returns the JSON content.
-    """
-    import json
-    from pathlib import Path
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_model(model, out / "model.npz")
-    (out / "plant.toml").write_text(plant_fragment(model, record=None if record is None else str(record)))
-    plot_validation(val, out / "validation.png", true_model=true_model,
-                    title=f"identified model (order {model.order}, {model.method}) against the validation record")
-    H = val.H_model
-    good = val.frf.coherence.min(axis=1) >= 0.9
-    frf_err = float(np.abs(val.frf.H - H)[good].max() / np.abs(H).max()) if good.any() else float("nan")
-    info = model.summary() | {
-        "record": None if record is None else str(record),
-        "validation_vaf": [float(v) for v in val.vaf],
-        "validation_frf_error": frf_err,
-        "validation_frf_error_note": "max |H1(record) - H(model)| / max |H(model)| over bins with coherence >= 0.9",
-        "files": ["model.npz", "plant.toml", "validation.png", "identification.json"],
-    }
-    if true_model is not None:
-        Ht = frf_of_model(*true_model, ts=model.ts, freqs=val.freqs_fine)
-        info["frf_error_vs_true"] = (np.abs(val.H_fine - Ht).max(axis=(0, 2)) / np.abs(Ht).max(axis=(0, 2))).tolist()
-        info["frf_error_vs_true_note"] = "per output: max |H_model - H_true| / max |H_true| on the figure's grid"
-    (out / "identification.json").write_text(json.dumps(info, indent=2))
-    return info
-
-
-def identification_text(info: dict) -> str:
-    """A short printed summary of :func:`write_identification`'s JSON."""
-    outs = info["outputs"]
-    sv = ", ".join(f"{v:.3g}" for v in info["singular_values"][: info["order"] + 3])
-    lines = [
-        f"identified order {info['order']} ({'gap rule' if info['order_selected'] == 'gap' else 'given'}; "
-        f"singular values {sv}, ...), method {info['method']}, {info['horizon']} block rows",
-        f"D: {info['feedthrough']} (rms(D u)/rms(y) = {', '.join(f'{v:.2e}' for v in info['d_ratio'])}); "
-        f"spectral radius {info['spectral_radius']:.6f}",
-        f"{'output':24s}{'fit VAF %':>14s}{'validation VAF %':>20s}",
-    ]
-    for i, o in enumerate(outs):
-        lines.append(f"{o:24s}{info['fit_vaf'][i]:14.3f}{info['validation_vaf'][i]:20.3f}")
-    lines.append(f"FRF: max |H1 - H_model| / max |H_model| = {info['validation_frf_error']:.3g} (coherence >= 0.9)")
-    return "\n".join(lines)

@@ -26,11 +26,13 @@ import numpy as np
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import CertificateError, ProblemError, StudioError
+from .io.csv import read_csv
 from .loop import closed_loop_matrix, marginal_modes
+from .lti import lsim
 from .plant import SymbolicPlant, symbolic_plant
 from .problem import Problem, load_problem
-from .signals import check_target, iso8608_road, read_target_csv
-from .simulate import Simulation, lsim, simulate
+from .signals import MIN_SAMPLES, check_target, iso8608_road
+from .simulate import Simulation, simulate
 from .smc import Design, design_laws
 
 __all__ = [
@@ -138,7 +140,8 @@ def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | N
     of ``[identification]``.
     """
     from .errors import IdentificationError
-    from .identify import identify_record, to_discrete_plant
+    from .identify import to_discrete_plant
+    from .io.identification import identify_record
 
     spec = problem.plant
     if spec.identify is None:
@@ -172,7 +175,7 @@ def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> T
     spec = problem.target
     if target_file is not None or (spec is not None and spec.kind == "file"):
         path = Path(target_file) if target_file is not None else spec.file
-        t, r = read_target_csv(path, output_names=problem.outputs, ts=problem.ts)
+        t, r, _ = read_csv(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
         info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
         return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
     if spec is None:
@@ -478,7 +481,7 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
 def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
              feedthrough="auto", blocking_zeros=()):
     """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``)."""
-    from .identify import identify_record
+    from .io.identification import identify_record
 
     return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,
                            horizon=horizon, method=method, feedthrough=feedthrough,

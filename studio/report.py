@@ -182,13 +182,14 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         plot_tracking(res, kind, fp)
         figs[kind] = fp.name
     d["figures"] = figs
-    if res.identification is not None:  # design model identified from a record (studio.identify)
-        from .identify import write_identification
+    if res.identification is not None:  # design model identified from a record (studio.io.identification)
+        from .figures import plot_validation
+        from .io.identification import write_identification
 
         ident = res.identification
         sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
         d["identification"] = write_identification(ident.model, ident.validation, out / "identification",
-                                                   record=ident.record.name, true_model=sysm)
+                                                   record=ident.record.name, true_model=sysm, plot=plot_validation)
     if res.timing is not None:
         d["timing"] = dict(res.timing)
     if report:

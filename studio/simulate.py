@@ -14,8 +14,9 @@ import numpy as np
 from .discretize import readonly
 from .errors import DimensionError, TargetError
 from .loop import closed_loop
+from .lti import lsim
 
-__all__ = ["Simulation", "simulate", "lsim"]
+__all__ = ["Simulation", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -32,30 +33,6 @@ class Simulation:
     e: np.ndarray
     x: np.ndarray
     spectral_radius: float
-
-
-def lsim(A, B, C, D, w, x0=None) -> tuple[np.ndarray, np.ndarray]:
-    """Discrete-time response ``x[k+1] = A x + B w[k]``, ``z[k] = C x + D w[k]``; returns ``(z, x)``.
-
-    ``w`` is (N, nw); states are returned for k = 0..N-1.
-    """
-    A = np.asarray(A, float)
-    B = np.asarray(B, float)
-    C = np.asarray(C, float)
-    D = np.asarray(D, float)
-    w = np.asarray(w, float)
-    N = w.shape[0]
-    nx = A.shape[0]
-    X = np.empty((N, nx))
-    x = np.zeros(nx) if x0 is None else np.asarray(x0, float).copy()
-    # input contribution precomputed in one matrix product; the recursion itself is sequential
-    Bw = w @ B.T
-    At = A.T.copy()
-    for k in range(N):
-        X[k] = x
-        x = x @ At + Bw[k]
-    Z = X @ C.T + w @ D.T
-    return Z, X
 
 
 def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
@@ -81,7 +58,7 @@ def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
     if x0 is not None:
         xi0[: cl.n] = x0
     w = np.hstack([u_ff, r])
-    Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, xi0)
+    Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, x0=xi0)
     p, m = plant.p, plant.m
     y, u, e = Z[:, :p], Z[:, p : p + m], Z[:, p + m :]
     return Simulation(

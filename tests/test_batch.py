@@ -270,11 +270,11 @@ def test_bad_inputs():
 
 # ---------------------------------------------------------------------------------------------- rig
 def test_rig_from_settings_holds_every_effect_of_the_verify_section():
-    from studio.pipeline import plant_of as symbolic_plant
+    from studio.pipeline import plant_of
     from studio.problem import load_problem
 
     problem = load_problem(PROBLEMS / "quarter_car_rig.toml")
-    sp = symbolic_plant(problem)
+    sp = plant_of(problem)
     st = problem.verify
     rig = rig_from_settings(st, sp)
     assert rig.active
@@ -302,12 +302,12 @@ def test_baseline_rig_runner_equals_the_step_by_step_rig():
     import dataclasses
 
     from studio.discretize import discretize
-    from studio.pipeline import plant_of as symbolic_plant
+    from studio.pipeline import plant_of
     from studio.problem import load_problem
     from studio.twr import rig_runner
 
     problem = load_problem(PROBLEMS / "quarter_car_rig.toml")
-    sp = symbolic_plant(problem)
+    sp = plant_of(problem)
     st = problem.verify
     rig = rig_from_settings(st, sp)
     params, ts, N = problem.params_system, problem.ts, 1500

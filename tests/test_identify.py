@@ -8,26 +8,25 @@ on a separate validation record is at least 99 %.
 """
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from studio.errors import DimensionError, StructureError, StudioError, TargetError
+from studio.figures import plot_validation
 from studio.frf import frf_of_model
 from studio.identify import (
     IdentificationError,
     fit_initial_state,
     identify,
-    load_model,
-    plant_fragment,
-    plot_validation,
-    save_model,
     select_order,
-    simulate_lti,
     to_discrete_plant,
-    vaf,
     validate,
 )
+from studio.io.identification import load_model, plant_fragment, save_model
+from studio.lti import lsim
+from studio.metrics import vaf
 
 TS = 0.01
 FREQS = np.linspace(0.0, 0.5 / TS, 301)
@@ -155,9 +154,10 @@ def test_noisy_validation_vaf_at_least_99(seed, n, m, p):
     assert mod.feedthrough == "zero"
     val = validate(mod, uv, yv_noisy)
     assert np.all(val.vaf >= 99.0), val.vaf
+    np.testing.assert_array_equal(val.vaf, vaf(val.y, val.yhat))  # measured first: var(measured) divides
     assert np.all(val.vaf <= 100 * (1 - level**2 / (1 + level**2)) + 0.1)  # cannot beat the noise
     # against the noise-free validation output the model is better still
-    assert np.all(vaf(yv, simulate_lti(mod.A, mod.B, mod.C, mod.D, uv)) >= 99.9)
+    assert np.all(vaf(yv, lsim(mod.A, mod.B, mod.C, mod.D, uv)[0]) >= 99.9)
     assert rel_frf_error(mod, A, B, C, D) < 0.02
     # the H1 estimate of the validation record lies on the model where coherence is high
     good = val.frf.coherence.min(axis=1) > 0.95
@@ -181,21 +181,16 @@ def test_order_override_and_select_order_rule():
         select_order([1.0])
 
 
-def test_simulate_lti_matches_recursion_and_x0_fit():
+def test_initial_state_fit_recovers_x0():
+    """The least-squares x0 of a noise-free record is the true one (the model simulated by the recursion
+    written out above, not by the simulator the fit uses)."""
     rng = np.random.default_rng(6)
     A, B, C = random_stable(5, 2, 3, rng, radius=0.95)
     D = rng.standard_normal((3, 2))
     u = rng.standard_normal((3000, 2))
     x0 = rng.standard_normal(5)
     y = simulate_loop(A, B, C, D, u, x0)
-    np.testing.assert_allclose(simulate_lti(A, B, C, D, u, x0=x0), y, atol=1e-11 * np.abs(y).max())
     np.testing.assert_allclose(fit_initial_state(A, B, C, D, u, y), x0, atol=1e-9)
-    # marginally stable A takes the step-by-step path
-    Am = np.array([[1.0, TS], [0.0, 1.0]])
-    Bm, Cm = np.array([[0.0], [TS]]), np.array([[1.0, 0.0]])
-    um = rng.standard_normal((200, 1))
-    np.testing.assert_allclose(simulate_lti(Am, Bm, Cm, None, um), simulate_loop(Am, Bm, Cm, np.zeros((1, 1)), um),
-                               atol=1e-12)
 
 
 def test_feedthrough_options():
@@ -238,6 +233,46 @@ def test_save_load_fragment_and_figure(tmp_path):
     png = tmp_path / "validation.png"
     plot_validation(val, png, true_model=(A, B, C, None), title="test")
     assert png.stat().st_size > 10_000
+
+
+def test_write_identification_folder(tmp_path):
+    """The studio identify folder: the figure only when a plotter is passed (figures sit above files), the
+    JSON's VAF the model's and the validation's, the model file loading back bit for bit."""
+    import json
+
+    from studio.io.identification import write_identification
+
+    rng = np.random.default_rng(10)
+    A, B, C = random_stable(3, 1, 2, rng)
+    u = rng.standard_normal((1500, 1))
+    y = simulate_loop(A, B, C, np.zeros((2, 1)), u)
+    mod = identify(u, y, ts=TS, horizon=6)
+    val = validate(mod, u, y)
+    bare = write_identification(mod, val, tmp_path / "bare")
+    assert bare["files"] == ["model.npz", "plant.toml", "identification.json"]
+    assert not (tmp_path / "bare" / "validation.png").exists()
+    full = write_identification(mod, val, tmp_path / "full", plot=plot_validation, true_model=(A, B, C, None))
+    assert full["files"] == ["model.npz", "plant.toml", "validation.png", "identification.json"]
+    assert (tmp_path / "full" / "validation.png").stat().st_size > 10_000
+    on_disk = json.loads((tmp_path / "full" / "identification.json").read_text())
+    assert on_disk["fit_vaf"] == mod.fit_vaf.tolist() and on_disk["validation_vaf"] == val.vaf.tolist()
+    assert max(on_disk["frf_error_vs_true"]) < 1e-6
+    np.testing.assert_array_equal(load_model(tmp_path / "full" / "model.npz").B, mod.B)
+
+
+def test_algorithm_module_imports_nothing_above_it():
+    """identify.py is the algorithm: no import (module- or function-level) of files, figures or orchestration."""
+    import ast
+
+    import studio.identify
+
+    tree = ast.parse(Path(studio.identify.__file__).read_text())
+    names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    above = ("studio.io", "studio.figures", "studio.pipeline", "studio.report", "studio.html", "studio.cli",
+             "matplotlib")
+    assert not [m for m in names if m and m.startswith(above)], names
+    assert "studio.lti" in names and "studio.metrics" in names  # the one simulator, the one VAF
 
 
 @pytest.mark.parametrize(

@@ -1,1 +1,11 @@
-"""Rig I/O: signal files in and out (CSV tables, MTS RPC III time histories, drive files)."""
+"""Files in and out: the package's readers and writers of data files (layer *io*, above the numerics).
+
+* :mod:`studio.io.csv` -- the one CSV reader (targets, identification records) and its writer;
+* :mod:`studio.io.rpc3` -- MTS RPC III time histories (`.rsp`, `.tim`), through the rpc3-file package;
+* :mod:`studio.io.drive` -- the drive file a rig plays (CSV and RPC III) and the predicted responses;
+* :mod:`studio.io.identification` -- identified models: ``model.npz``, the ``[plant]`` TOML fragment and the
+  ``studio identify`` output folder.
+
+Numerical stages never read files; they take arrays, and these modules turn files into arrays (with
+errors that name the file, the line and the column) and results into files.
+"""

@@ -58,7 +58,7 @@ import numpy as np
 from ..certificate import CHECK_TOL
 from ..cover import MatrixSet, node_entry_bounds
 from ..discretize import readonly
-from ..errors import DimensionError, InfeasibleError
+from ..errors import InfeasibleError
 from ._solve import SolveRecord, solve
 
 __all__ = [
