@@ -1,12 +1,20 @@
 """Stage *plant*: continuous-time models of rig and specimen as CasADi functions of named parameters.
 
 This is the only module that builds models with CasADi. A plant is given either by a builder name
-(:func:`quarter_car`, paper.md "The example") or by matrices whose entries are arithmetic expressions of
+(:func:`quarter_car`, paper.md "The example"; :func:`half_car` and :func:`full_car` for two-post and
+four-post rigs with several drives) or by matrices whose entries are arithmetic expressions of
 named parameters (e.g. ``"-c_c/m_c"``), parsed with Python's :mod:`ast` into CasADi SX (never ``eval``).
 
 The result, :class:`SymbolicPlant`, holds ``A(θ)``, ``B(θ)``, ``C(θ)`` as named ``casadi.Function`` objects
 of one parameter vector θ (ordered as :attr:`SymbolicPlant.param_names`) and their Jacobians in θ.
 Conversion from CasADi ``DM`` to NumPy happens in one place, :meth:`SymbolicPlant.matrices`.
+
+Every parameter, output and input may carry a unit and every output and input a physical quantity from
+one vocabulary, :data:`QUANTITIES` (used for ISO 2631 weighting of accelerations, axis labels and CSV
+headers). The vehicle builders share one assembly, :func:`_vehicle`: generalised coordinates
+``q = [body dofs; wheel displacements]``, ``M q̈ + D q̇ + K q = K_t u`` with the suspension acting between
+each wheel and the body point above it, written out by hand in CasADi so that the matrices stay symbolic
+in the parameters (the Jacobians in θ, the interval bounds and the rational lift of the box need that).
 """
 
 from __future__ import annotations
@@ -14,14 +22,54 @@ from __future__ import annotations
 import ast
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import casadi as ca
 import numpy as np
 
 from .errors import DimensionError, ExpressionError, ProblemError
 
-__all__ = ["SymbolicPlant", "parse_expression", "plant_from_matrices", "quarter_car", "BUILDERS"]
+__all__ = [
+    "SymbolicPlant",
+    "parse_expression",
+    "plant_from_matrices",
+    "quarter_car",
+    "half_car",
+    "full_car",
+    "BUILDERS",
+    "QUANTITIES",
+    "QUANTITY_UNITS",
+    "QUARTER_CAR_PARAMS",
+    "QUARTER_CAR_OUTPUTS",
+    "HALF_CAR_PARAMS",
+    "HALF_CAR_OUTPUTS",
+    "FULL_CAR_PARAMS",
+    "FULL_CAR_OUTPUTS",
+]
+
+#: The physical quantities an output or input may be (one vocabulary for the whole package).
+QUANTITIES = (
+    "displacement",
+    "velocity",
+    "acceleration",
+    "angle",
+    "angular_velocity",
+    "angular_acceleration",
+    "force",
+    "other",
+)
+#: SI unit of each quantity as written in problem files, axis labels and CSV headers.
+QUANTITY_UNITS = {
+    "displacement": "m",
+    "velocity": "m/s",
+    "acceleration": "m/s^2",
+    "angle": "rad",
+    "angular_velocity": "rad/s",
+    "angular_acceleration": "rad/s^2",
+    "force": "N",
+    "other": "",
+}
 
 _BINOPS = {
     ast.Add: lambda a, b: a + b,
@@ -121,6 +169,14 @@ class SymbolicPlant:
         ``θ -> A (n,n)``, ``θ -> B (n,m)``, ``θ -> C (p,n)``, in SI units.
     jac_fun : casadi.Function
         ``θ -> (dvec(A)/dθ, dvec(B)/dθ, dvec(C)/dθ)`` (column-major vec, as CasADi).
+    param_units : mapping of str to str, optional
+        Unit of each parameter as written in problem files (``"kg"``, ``"N/m"``, ``"N s/m"``, ``"kg m^2"``,
+        ``"m"``); read-only; names must be parameters. Empty when unknown.
+    output_units, input_units : tuple of str, optional
+        One unit per output / input (e.g. ``"m/s^2"``), or empty when unknown.
+    output_quantities, input_quantities : tuple of str, optional
+        One word of :data:`QUANTITIES` per output / input (``"acceleration"`` outputs get the ISO 2631
+        weighting), or empty when unknown.
     """
 
     name: str
@@ -132,6 +188,46 @@ class SymbolicPlant:
     B_fun: ca.Function
     C_fun: ca.Function
     jac_fun: ca.Function
+    param_units: Mapping[str, str] = field(default_factory=dict)
+    output_units: tuple = ()
+    input_units: tuple = ()
+    output_quantities: tuple = ()
+    input_quantities: tuple = ()
+
+    def __post_init__(self):
+        units = dict(self.param_units or {})
+        unknown = [k for k in units if k not in self.param_names]
+        if unknown:
+            raise ProblemError(
+                f"plant {self.name!r}: units given for {unknown}, which are not parameters; "
+                f"the parameters are {list(self.param_names)}"
+            )
+        bad = {k: v for k, v in units.items() if not isinstance(v, str)}
+        if bad:
+            raise ProblemError(f"plant {self.name!r}: parameter units must be strings such as \"N/m\", got {bad}")
+        object.__setattr__(self, "param_units", MappingProxyType(units))
+        for attr, names, kind in (
+            ("output_units", self.output_names, "output"),
+            ("input_units", self.input_names, "input"),
+            ("output_quantities", self.output_names, "output"),
+            ("input_quantities", self.input_names, "input"),
+        ):
+            vals = tuple(getattr(self, attr) or ())
+            if vals and len(vals) != len(names):
+                raise DimensionError(
+                    f"plant {self.name!r}: {attr} has {len(vals)} entries, expected one per {kind} "
+                    f"({len(names)}: {list(names)}), or none"
+                )
+            if not all(isinstance(v, str) for v in vals):
+                raise ProblemError(f"plant {self.name!r}: {attr} must be strings, got {list(vals)}")
+            if attr.endswith("quantities"):
+                wrong = [v for v in vals if v not in QUANTITIES]
+                if wrong:
+                    raise ProblemError(
+                        f"plant {self.name!r}: {attr} has {wrong}, which are not quantities; "
+                        f"choose from {list(QUANTITIES)}"
+                    )
+            object.__setattr__(self, attr, vals)
 
     @property
     def n(self) -> int:
@@ -170,7 +266,7 @@ class SymbolicPlant:
         return Ac, Bc, C
 
 
-def _make(name, theta_syms, A, B, C, state_names, input_names, output_names) -> SymbolicPlant:
+def _make(name, theta_syms, A, B, C, state_names, input_names, output_names, **units) -> SymbolicPlant:
     theta = ca.vertcat(*theta_syms) if theta_syms else ca.SX(0, 1)
     param_names = tuple(s.name() for s in theta_syms)
     A_fun = ca.Function(f"{name}_A", [theta], [A], ["theta"], ["A"])
@@ -193,6 +289,7 @@ def _make(name, theta_syms, A, B, C, state_names, input_names, output_names) -> 
         B_fun=B_fun,
         C_fun=C_fun,
         jac_fun=jac_fun,
+        **units,
     )
 
 
@@ -220,10 +317,16 @@ def plant_from_matrices(
     state_names: Sequence[str] | None = None,
     input_names: Sequence[str] | None = None,
     output_names: Sequence[str],
+    param_units: Mapping[str, str] | None = None,
+    output_units: Sequence[str] = (),
+    input_units: Sequence[str] = (),
+    output_quantities: Sequence[str] = (),
+    input_quantities: Sequence[str] = (),
 ) -> SymbolicPlant:
     """Build a :class:`SymbolicPlant` from matrices of expression strings (problem file ``[plant]``).
 
-    Shapes are checked: A square (n,n), B (n,m), C (p,n), with p = len(output_names).
+    Shapes are checked: A square (n,n), B (n,m), C (p,n), with p = len(output_names). Units and
+    quantities are optional (see :class:`SymbolicPlant`).
     """
     symbols = {k: ca.SX.sym(k) for k in param_names}
     As = _matrix(A, symbols, "plant.A")
@@ -247,7 +350,11 @@ def plant_from_matrices(
         raise DimensionError(f"plant.states names {len(state_names)} states, A has {n}")
     if len(input_names) != Bs.shape[1]:
         raise DimensionError(f"plant.inputs names {len(input_names)} inputs, B has {Bs.shape[1]} columns")
-    return _make(name, [symbols[k] for k in param_names], As, Bs, Cs, state_names, input_names, output_names)
+    return _make(
+        name, [symbols[k] for k in param_names], As, Bs, Cs, state_names, input_names, output_names,
+        param_units=dict(param_units or {}), output_units=tuple(output_units), input_units=tuple(input_units),
+        output_quantities=tuple(output_quantities), input_quantities=tuple(input_quantities),
+    )
 
 
 QUARTER_CAR_PARAMS = ("m_c", "m_w", "c_c", "c_w", "d_c")
@@ -260,6 +367,46 @@ QUARTER_CAR_OUTPUTS = (
     "wheel_acceleration",
     "suspension_deflection",
 )
+_QUARTER_CAR_UNITS = {"m_c": "kg", "m_w": "kg", "c_c": "N/m", "c_w": "N/m", "d_c": "N s/m"}
+
+
+def _quantity(output: str) -> str:
+    """Physical quantity of a builder output, read off its name (one rule for every builder)."""
+    if output.startswith(("pitch_", "roll_")):
+        kind = output.split("_", 1)[1]
+        return {"angle": "angle", "rate": "angular_velocity", "acceleration": "angular_acceleration"}[kind]
+    for word in ("acceleration", "velocity"):
+        if word in output:
+            return word
+    return "displacement"  # displacements and suspension deflections
+
+
+def _units_of(outputs, inputs, params) -> dict:
+    oq = tuple(_quantity(o) for o in outputs)
+    return {
+        "param_units": dict(params),
+        "output_units": tuple(QUANTITY_UNITS[q] for q in oq),
+        "output_quantities": oq,
+        "input_units": tuple("m" for _ in inputs),
+        "input_quantities": tuple("displacement" for _ in inputs),
+    }
+
+
+def _choose_outputs(builder, rows, allowed, outputs, feedthrough):
+    outputs = tuple(outputs)
+    bad = [o for o in outputs if o not in rows and o not in feedthrough]
+    if bad or not outputs:
+        raise ProblemError(f"{builder}: unknown outputs {bad or '(none given)'}; choose from {list(allowed)}")
+    direct = [o for o in outputs if o in feedthrough]
+    if direct:
+        raise ProblemError(
+            f"{builder}: {direct} have a direct feed-through from the base displacement (D != 0), which the method "
+            f"(y = Cx, relative degree one) does not allow; use the wheel velocities instead"
+        )
+    dup = sorted({o for o in outputs if outputs.count(o) > 1})
+    if dup:
+        raise ProblemError(f"{builder}: outputs {dup} are named more than once; name each output once")
+    return outputs
 
 
 def quarter_car(*, outputs: Sequence[str] = ("body_velocity", "body_acceleration")) -> SymbolicPlant:
@@ -285,21 +432,9 @@ def quarter_car(*, outputs: Sequence[str] = ("body_velocity", "body_acceleration
         "body_velocity": ca.horzcat(0, 0, 1, 0),
         "wheel_velocity": ca.horzcat(0, 0, 0, 1),
         "body_acceleration": A[2, :],
-        "wheel_acceleration": A[3, :],
         "suspension_deflection": ca.horzcat(1, -1, 0, 0),
     }
-    outputs = tuple(outputs)
-    bad = [o for o in outputs if o not in rows]
-    if bad or not outputs:
-        raise ProblemError(
-            f"quarter_car: unknown outputs {bad or '(none given)'}; choose from {list(QUARTER_CAR_OUTPUTS)}"
-        )
-    # The wheel acceleration depends on the input directly (D != 0): the method needs y = Cx.
-    if "wheel_acceleration" in outputs:
-        raise ProblemError(
-            "quarter_car: 'wheel_acceleration' has a direct feed-through from the base displacement (D != 0), "
-            "which the method (y = Cx, relative degree one) does not allow; use wheel_velocity instead"
-        )
+    outputs = _choose_outputs("quarter_car", rows, QUARTER_CAR_OUTPUTS, outputs, ("wheel_acceleration",))
     C = ca.vertcat(*[rows[o] for o in outputs])
     return _make(
         "quarter_car",
@@ -310,7 +445,193 @@ def quarter_car(*, outputs: Sequence[str] = ("body_velocity", "body_acceleration
         ("x_c", "x_w", "xdot_c", "xdot_w"),
         ("x_0",),
         outputs,
+        **_units_of(outputs, ("x_0",), _QUARTER_CAR_UNITS),
     )
 
 
-BUILDERS = {"quarter_car": quarter_car}
+# ------------------------------------------------------------------------------------ half and full car
+
+_HALF_CORNERS = ("f", "r")
+_FULL_CORNERS = ("fl", "fr", "rl", "rr")
+_CORNER_PARAMS = ("c_c", "d_c", "m_w", "c_w")  # suspension stiffness, damping, wheel mass, tyre stiffness
+_CORNER_UNITS = {"c_c": "N/m", "d_c": "N s/m", "m_w": "kg", "c_w": "N/m"}
+
+HALF_CAR_PARAMS = ("m_c", "I_p", "a_f", "a_r") + tuple(f"{p}{c}" for c in _HALF_CORNERS for p in _CORNER_PARAMS)
+FULL_CAR_PARAMS = ("m_c", "I_p", "I_r", "a_f", "a_r", "t_f", "t_r") + tuple(
+    f"{p}{c}" for c in _FULL_CORNERS for p in _CORNER_PARAMS
+)
+_BODY_UNITS = {"m_c": "kg", "I_p": "kg m^2", "I_r": "kg m^2", "a_f": "m", "a_r": "m", "t_f": "m", "t_r": "m"}
+
+
+def _corner_outputs(corners):
+    return tuple(
+        f"{kind}_{c}"
+        for c in corners
+        for kind in (
+            "body_displacement", "body_velocity", "body_acceleration",
+            "wheel_displacement", "wheel_velocity", "wheel_acceleration", "suspension_deflection",
+        )
+    )
+
+
+_BODY_OUTPUTS = ("heave_displacement", "heave_velocity", "heave_acceleration",
+                 "pitch_angle", "pitch_rate", "pitch_acceleration")
+_ROLL_OUTPUTS = ("roll_angle", "roll_rate", "roll_acceleration")
+HALF_CAR_OUTPUTS = _BODY_OUTPUTS + _corner_outputs(_HALF_CORNERS)
+FULL_CAR_OUTPUTS = _BODY_OUTPUTS + _ROLL_OUTPUTS + _corner_outputs(_FULL_CORNERS)
+
+
+def _vehicle(name, s, body_dofs, inertias, G, corners, outputs, allowed):
+    """Assemble ``ẋ = A x + B u`` of a rigid body on ``len(corners)`` suspended wheels, each on a post.
+
+    ``q = [body dofs; x_w per corner]`` (m and rad), ``x = [q; q̇]``, ``u`` = post displacements (m).
+    ``G`` (corners x body dofs, SX) maps body coordinates to the vertical displacement of the body point
+    above each wheel, ``x_b = G q_b``. Forces on the body: ``Gᵀ f`` with the suspension force
+    ``f_i = -c_ci (x_bi - x_wi) - d_ci (ẋ_bi - ẋ_wi)``; on wheel i: ``-f_i - c_wi (x_wi - u_i)``.
+    Hence ``K = [[Gᵀ K_c G, -Gᵀ K_c], [-K_c G, K_c + K_w]]``, ``D`` likewise with ``D_c``, input matrix
+    ``[0; K_w]``, ``M = diag(inertias, m_w)``.
+    """
+    nb, nw = len(body_dofs), len(corners)
+    nq = nb + nw
+    kc = [s[f"c_c{c}"] for c in corners]
+    dc = [s[f"d_c{c}"] for c in corners]
+    mw = [s[f"m_w{c}"] for c in corners]
+    kw = [s[f"c_w{c}"] for c in corners]
+    K = ca.SX.zeros(nq, nq)
+    D = ca.SX.zeros(nq, nq)
+    for i in range(nw):
+        # suspension i between body point G[i, :] q_b and wheel i: a spring-damper on the coordinate
+        # difference e_i = G[i] q_b - x_wi, energy 1/2 c e_i^2 -> stiffness c (g gᵀ) with g = [G[i]; -e_i]
+        g = ca.SX.zeros(nq, 1)
+        for j in range(nb):
+            g[j] = G[i, j]
+        g[nb + i] = -1
+        K += kc[i] * (g @ g.T)
+        D += dc[i] * (g @ g.T)
+        K[nb + i, nb + i] += kw[i]
+    Bq = ca.SX.zeros(nq, nw)
+    for i in range(nw):
+        Bq[nb + i, i] = kw[i]
+    mass = list(inertias) + mw
+    Minv = ca.diag(ca.vertcat(*[1 / mm for mm in mass]))
+    A = ca.SX.zeros(2 * nq, 2 * nq)
+    A[:nq, nq:] = ca.SX.eye(nq)
+    A[nq:, :nq] = -Minv @ K
+    A[nq:, nq:] = -Minv @ D
+    B = ca.SX.zeros(2 * nq, nw)
+    B[nq:, :] = Minv @ Bq
+    A = ca.simplify(A)
+    B = ca.simplify(B)
+
+    def pos(j):
+        r = ca.SX.zeros(1, 2 * nq)
+        r[j] = 1
+        return r
+
+    def vel(j):
+        r = ca.SX.zeros(1, 2 * nq)
+        r[nq + j] = 1
+        return r
+
+    def acc(j):
+        return A[nq + j, :]
+
+    rows = {}
+    body_names = {"heave": 0, "pitch": 1, "roll": 2}
+    for word, j in body_names.items():
+        if j >= nb:
+            continue
+        if word == "heave":
+            rows["heave_displacement"], rows["heave_velocity"], rows["heave_acceleration"] = pos(j), vel(j), acc(j)
+        else:
+            rows[f"{word}_angle"], rows[f"{word}_rate"], rows[f"{word}_acceleration"] = pos(j), vel(j), acc(j)
+    for i, c in enumerate(corners):
+        gb_pos = ca.SX.zeros(1, 2 * nq)
+        gb_vel = ca.SX.zeros(1, 2 * nq)
+        for j in range(nb):
+            gb_pos[j] = G[i, j]
+            gb_vel[nq + j] = G[i, j]
+        rows[f"body_displacement_{c}"] = gb_pos
+        rows[f"body_velocity_{c}"] = gb_vel
+        rows[f"body_acceleration_{c}"] = ca.simplify(G[i, :] @ A[nq : nq + nb, :])
+        rows[f"wheel_displacement_{c}"] = pos(nb + i)
+        rows[f"wheel_velocity_{c}"] = vel(nb + i)
+        rows[f"suspension_deflection_{c}"] = gb_pos - pos(nb + i)
+    feedthrough = tuple(f"wheel_acceleration_{c}" for c in corners)
+    outputs = _choose_outputs(name, rows, allowed, outputs, feedthrough)
+    C = ca.vertcat(*[rows[o] for o in outputs])
+    wheel_states = tuple(f"x_w{c}" for c in corners)
+    q_names = tuple(body_dofs) + wheel_states
+    state_names = q_names + tuple(f"{nm}dot" if not nm.startswith("x_") else f"xdot_{nm[2:]}" for nm in q_names)
+    input_names = tuple(f"x_0{c}" for c in corners)
+    params = [k for k in (HALF_CAR_PARAMS if name == "half_car" else FULL_CAR_PARAMS)]
+    units = {k: (_BODY_UNITS[k] if k in _BODY_UNITS else _CORNER_UNITS[k[:3]]) for k in params}
+    return _make(name, [s[k] for k in params], A, B, C, state_names, input_names, outputs,
+                 **_units_of(outputs, input_names, units))
+
+
+def half_car(
+    *, outputs: Sequence[str] = ("heave_velocity", "heave_acceleration", "pitch_rate", "pitch_acceleration")
+) -> SymbolicPlant:
+    """Half car (pitch plane) on a two-post rig: heave, pitch, front and rear wheel.
+
+    Axes as ISO 8855 (x forward, z up): heave ``x_c`` (m) upwards, pitch ``θ`` (rad) positive nose down,
+    so the body point above the front axle (``a_f`` ahead of the centre of mass) moves by ``x_c - a_f θ``
+    and the one above the rear axle (``a_r`` behind it) by ``x_c + a_r θ``. Each axle has a suspension
+    (stiffness ``c_c*``, damping ``d_c*``) to a wheel (mass ``m_w*``) on a tyre (stiffness ``c_w*``) standing
+    on a post whose displacement is the drive; ``*`` is ``f`` or ``r`` (the axle's two corners lumped).
+
+    State ``x = [x_c, θ, x_wf, x_wr, ẋ_c, θ̇, ẋ_wf, ẋ_wr]``, input ``u = [x_0f, x_0r]`` (m), parameters
+    :data:`HALF_CAR_PARAMS`: ``m_c`` (kg), ``I_p`` (kg m²), ``a_f, a_r`` (m), ``c_cf, c_cr`` (N/m),
+    ``d_cf, d_cr`` (N s/m), ``m_wf, m_wr`` (kg), ``c_wf, c_wr`` (N/m). Equations: :func:`_vehicle`.
+
+    Outputs by name from :data:`HALF_CAR_OUTPUTS` (heave, pitch, and per axle ``_f``/``_r`` the body point,
+    wheel and suspension deflection ``x_b - x_w``); ``wheel_acceleration_*`` is refused (it has a feed-through
+    from the post, D != 0). The default, heave and pitch rate and acceleration, has two invariant zeros at
+    z = 1 after sampling (constant post offsets move nothing that is measured).
+    """
+    s = {k: ca.SX.sym(k) for k in HALF_CAR_PARAMS}
+    G = ca.SX.zeros(2, 2)
+    G[0, 0], G[0, 1] = 1, -s["a_f"]
+    G[1, 0], G[1, 1] = 1, s["a_r"]
+    return _vehicle("half_car", s, ("x_c", "theta"), (s["m_c"], s["I_p"]), G, _HALF_CORNERS, outputs,
+                    HALF_CAR_OUTPUTS)
+
+
+def full_car(
+    *,
+    outputs: Sequence[str] = (
+        "heave_velocity", "heave_acceleration", "pitch_rate", "pitch_acceleration", "roll_rate", "roll_acceleration",
+        "wheel_velocity_fl", "wheel_velocity_fr", "wheel_velocity_rl", "wheel_velocity_rr",
+    ),
+) -> SymbolicPlant:
+    """Full car on a four-poster: heave, pitch, roll and four wheels, one post under each tyre.
+
+    Axes as ISO 8855 (x forward, y left, z up): heave ``x_c`` (m), pitch ``θ`` (rad, nose down), roll
+    ``φ`` (rad, left side up). The body point above corner ``i`` at ``(x_i, y_i)`` moves by
+    ``x_c - x_i θ + y_i φ`` with ``x = a_f`` (front) or ``-a_r`` (rear) and ``y = t_f, -t_f`` (front left,
+    front right) or ``t_r, -t_r`` (rear): ``t_*`` are half track widths. Corners in the order
+    ``fl, fr, rl, rr``, each with its own suspension (``c_c*``, ``d_c*``), wheel (``m_w*``) and tyre (``c_w*``).
+
+    State ``x = [x_c, θ, φ, x_wfl, x_wfr, x_wrl, x_wrr, then their rates]`` (14), input
+    ``u = [x_0fl, x_0fr, x_0rl, x_0rr]`` (m), parameters :data:`FULL_CAR_PARAMS` (units as
+    :func:`half_car`, plus ``I_r`` in kg m² and ``t_f, t_r`` in m). Outputs by name from
+    :data:`FULL_CAR_OUTPUTS`. The default is heave, pitch and roll rate and acceleration and the four wheel
+    velocities (p = 10): body outputs alone barely see the warp combination of the posts (``fl - fr - rl + rr``
+    twists the body only through the difference of front and rear roll stiffness), so ``C B`` is nearly
+    rank deficient and the sampled model gets an unstable zero; the wheel velocities see every post within
+    one sample. With only velocity/acceleration outputs the sampled model has four invariant zeros at z = 1
+    (constant post offsets are not measured).
+    """
+    s = {k: ca.SX.sym(k) for k in FULL_CAR_PARAMS}
+    G = ca.SX.zeros(4, 3)
+    pos = {"fl": (s["a_f"], s["t_f"]), "fr": (s["a_f"], -s["t_f"]), "rl": (-s["a_r"], s["t_r"]),
+           "rr": (-s["a_r"], -s["t_r"])}
+    for i, c in enumerate(_FULL_CORNERS):
+        x, y = pos[c]
+        G[i, 0], G[i, 1], G[i, 2] = 1, -x, y
+    return _vehicle("full_car", s, ("x_c", "theta", "phi"), (s["m_c"], s["I_p"], s["I_r"]), G, _FULL_CORNERS,
+                    outputs, FULL_CAR_OUTPUTS)
+
+
+BUILDERS = {"quarter_car": quarter_car, "half_car": half_car, "full_car": full_car}

@@ -22,7 +22,7 @@ import scipy.linalg as sla
 import scipy.optimize as so
 
 from .discretize import readonly
-from .errors import DesignError, DimensionError, StructureError, check_shape
+from .errors import DesignError, DimensionError, StructureError, StudioError, check_shape
 from .structure import CanonicalForm, invariant_zeros
 
 __all__ = [
@@ -33,6 +33,8 @@ __all__ = [
     "surface_from_S",
     "design_surface",
     "observer_gain",
+    "place",
+    "controllability_indices",
     "direct_controller",
     "estimator_controller",
     "observer_controller",
@@ -62,9 +64,13 @@ class Surface:
     movable : complex array
         The remaining sliding eigenvalues, the ones a choice of M places.
     how : str
-        ``"disk"`` (designed for a radius) or ``"given"`` (S from the user, normalised to S C B = I).
+        ``"disk"`` (designed for a radius), ``"auto"`` (smallest movable radius found by search) or
+        ``"given"`` (S from the user, normalised to S C B = I).
     radius : float or None
-        Requested radius for ``"disk"``.
+        Requested radius for ``"disk"``; the radius reached for ``"auto"``.
+    limited_by : str
+        For ``"auto"``: what bounds the sliding eigenvalues from below (fixed and near-fixed modes, the
+        count of movable eigenvalues against the m(p-m) gains, modes of the reduced triple no M moves).
     """
 
     S: np.ndarray
@@ -75,6 +81,12 @@ class Surface:
     movable: np.ndarray
     how: str
     radius: float | None = None
+    limited_by: str = ""
+
+    @property
+    def sliding_radius(self) -> float:
+        """Largest modulus of all sliding eigenvalues (fixed, near-fixed and movable)."""
+        return float(np.max(np.abs(self.eigenvalues))) if np.size(self.eigenvalues) else 0.0
 
 
 @dataclass(frozen=True)
@@ -169,7 +181,7 @@ def check_minimum_phase(cf: CanonicalForm, *, tol: float = 1e-9) -> None:
         )
 
 
-def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None) -> Surface:
+def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, limited_by: str = "") -> Surface:
     """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
     r, n1, q, m = cf.sizes
     check_minimum_phase(cf)
@@ -188,6 +200,7 @@ def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None) -> 
         movable=readonly(movable, complex),
         how=how,
         radius=radius,
+        limited_by=limited_by,
     )
 
 
@@ -215,8 +228,11 @@ def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
     return surf
 
 
-def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surface:
+def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> Surface:
     """Choose M so that the sliding eigenvalues M can move lie in the disk ``|z| <= radius``.
+
+    ``radius="auto"``: the smallest radius the search attains, see :func:`_design_surface_auto`; the
+    result has ``how="auto"``, the radius reached and :attr:`Surface.limited_by`.
 
     The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on a zero of the
     reduced triple, with an eigenvalue sensitivity ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are
@@ -230,6 +246,10 @@ def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surfac
     DesignError
         If no M found puts the movable eigenvalues inside the disk (states the best radius reached).
     """
+    if isinstance(radius, str):
+        if radius != "auto":
+            raise DesignError(f"controller.surface.radius must be a number in [0, 1) or \"auto\", got {radius!r}")
+        return _design_surface_auto(cf, seed=seed)
     r, n1, q, m = cf.sizes
     check_minimum_phase(cf)
     if not (0.0 <= radius < 1.0):
@@ -294,6 +314,153 @@ def design_surface(cf: CanonicalForm, *, radius: float, seed: int = 0) -> Surfac
                 lo = mid
         t = hi
     return surface_from_M(cf, (t * Mb).reshape(m, q), how="disk", radius=radius)
+
+
+def _fmt(z) -> str:
+    z = np.asarray(z, dtype=complex)
+    return "{" + ", ".join(f"{complex(v).real:.4g}" + (f"{complex(v).imag:+.3g}j" if abs(v.imag) > 1e-9 else "")
+                           for v in z) + "}"
+
+
+def _sof_fixed_modes(At, Bt, Ct, tol):
+    """Eigenvalues of Ã that no M moves: uncontrollable from B̃ or unobservable from C̃ (PBH tests)."""
+    lam = np.linalg.eigvals(At) if At.size else np.zeros(0, complex)
+    n = At.shape[0]
+    out = []
+    for l in lam:
+        Pc = np.hstack([At - l * np.eye(n), Bt])
+        Po = np.vstack([At - l * np.eye(n), Ct])
+        if np.linalg.svd(Pc, compute_uv=False)[-1] < tol or np.linalg.svd(Po, compute_uv=False)[-1] < tol:
+            out.append(l)
+    return np.array(out, dtype=complex)
+
+
+def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
+    """Smallest attainable radius of the movable sliding eigenvalues, by search, and what limits it.
+
+    The sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃MC̃)`` (methods.md §1.2). Eigenvalues of the second set
+    that settle on a zero of the reduced triple ``(Ã, B̃, C̃)`` with a sensitivity to M below 1 % of the
+    largest are near-fixed (see :func:`design_surface`): on the half car the zeros ``exp(-Ts c/d)`` of each
+    axle, images of the continuous zeros ``s = -c/d`` of the heave/pitch outputs that sampling turns into
+    near-zeros of the plant. At ``M = 0`` they need not sit there, so the search sets aside k of them.
+
+    1. ``n1 = 0`` (``C̃ = I``): choosing M is state feedback; :func:`place` puts every eigenvalue at 0 with
+       the smallest Jordan blocks the controllability indices of ``(Ã, B̃)`` allow.
+    2. Otherwise, for ``k = 0, 1, ..`` up to the number of reduced zeros: least squares (scipy ``trf``,
+       from several seeded starts) drives the ``n1 + q - k`` lowest coefficients of the characteristic
+       polynomial of ``Ã - B̃MC̃`` to zero (that many eigenvalues at 0, a smooth problem, unlike the
+       spectral radius); accepted if they vanish and :func:`surface_from_M` classifies the k others as
+       near-fixed.
+    3. If no k gives dead-beat: the largest modulus of the eigenvalues left after setting aside the k
+       closest to the reduced zeros is minimised by Nelder–Mead from several starts (non-smooth search,
+       methods.md §2.6), a candidate counting only if the k set aside are classified near-fixed; the
+       smallest movable radius wins (ties: fewer set aside, smaller ‖M‖).
+
+    Deterministic for a given ``seed``.
+    """
+    r, n1, q, m = cf.sizes
+    check_minimum_phase(cf)
+    pre = []
+    if cf.zeros.size:
+        pre.append(f"{cf.zeros.size} invariant zero(s) {_fmt(cf.zeros)} are fixed sliding modes (no surface moves "
+                   f"them)")
+    if n1 + q == 0 or q == 0:
+        surf = surface_from_M(cf, np.zeros((m, q)), how="auto")
+        rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
+        why = "p = m: the surface has no freedom (M is empty)" if q == 0 else "no sliding eigenvalue besides the zeros"
+        return surface_from_M(cf, np.zeros((m, q)), how="auto", radius=rho, limited_by="; ".join(pre + [why]))
+    At, Bt, Ct = cf.reduced_triple()
+    red_zeros = invariant_zeros(At, Bt, Ct) if n1 else np.zeros(0, complex)
+    n_red = n1 + q
+    scale = 1.0 / max(np.linalg.norm(Bt, 2) * np.linalg.norm(Ct, 2), 1e-12)
+    rng = np.random.default_rng(seed)
+    how_found = ""
+    chosen = None
+    if n1 == 0:
+        try:
+            M = place(At, Bt, np.zeros(n_red), seed=seed)
+            chosen = (M, surface_from_M(cf, M, how="auto"))
+            how_found = "state feedback (C̃ = I): exact placement at 0"
+        except StudioError:
+            chosen = None
+    if chosen is None and n1:
+        for k in range(red_zeros.size + 1):
+            nz = n_red - k
+
+            def coeffs(v, nz=nz):
+                c = np.real(np.poly(np.linalg.eigvals(At - Bt @ v.reshape(m, q) @ Ct)))
+                return c[n_red - nz + 1:]  # coefficients of z^(nz-1) .. z^0
+
+            found = None
+            for s in (0.0, 1.0, 1.0, 10.0, 10.0, 100.0):
+                x0 = rng.standard_normal(m * q) * scale * s
+                res = so.least_squares(coeffs, x0, method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                                       max_nfev=200 * m * q)
+                if np.max(np.abs(res.fun)) < 1e-12:
+                    surf = surface_from_M(cf, res.x.reshape(m, q), how="auto")
+                    if surf.near_fixed.size >= k and (found is None or np.linalg.norm(res.x) < found[0]):
+                        found = (float(np.linalg.norm(res.x)), res.x.reshape(m, q), surf)
+            if found is not None:
+                chosen = found[1:]
+                how_found = f"least squares on the characteristic polynomial: {nz} eigenvalue(s) at 0"
+                break
+    n_starts = 0
+    if chosen is None:
+        def objective(vecM, k):
+            lam = np.linalg.eigvals(At - Bt @ vecM.reshape(m, q) @ Ct)
+            if k:
+                d = np.min(np.abs(lam[:, None] - red_zeros[None, :]), axis=1)
+                lam = lam[np.argsort(d, kind="stable")[k:]]
+            return float(np.max(np.abs(lam))) if lam.size else 0.0
+
+        starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0, 100.0)]
+        n_starts = len(starts)
+        opts = {"xatol": 1e-12 * scale, "fatol": 1e-14, "maxiter": 2000 * m * q, "maxfev": 4000 * m * q}
+        candidates = []
+        for k in range(red_zeros.size + 1):
+            best = None
+            for x0 in starts:
+                res = so.minimize(objective, x0, args=(k,), method="Nelder-Mead", options=opts)
+                # one restart from the end point: Nelder–Mead stalls on a collapsed simplex at a kink
+                res2 = so.minimize(objective, res.x, args=(k,), method="Nelder-Mead", options=opts)
+                res = res2 if res2.fun <= res.fun else res
+                if best is None or res.fun < best.fun:
+                    best = res
+            M = best.x.reshape(m, q)
+            surf = surface_from_M(cf, M, how="auto")
+            if surf.near_fixed.size < k:
+                continue  # the modes set aside did not settle on the zeros
+            rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
+            candidates.append((rho, k, float(np.linalg.norm(M)), M, surf))
+        # k = 0 sets nothing aside and is always valid, so candidates is never empty
+        _, _, _, M, surf = min(candidates, key=lambda c: (round(c[0], 9), c[1], c[2]))
+        chosen = (M, surf)
+        how_found = f"Nelder–Mead on the largest movable modulus from {n_starts} starts"
+    M, surf = chosen
+    rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
+    sof_fixed = _sof_fixed_modes(At, Bt, Ct, cf.tol)
+    parts = list(pre)
+    if surf.near_fixed.size:
+        parts.append(
+            f"{surf.near_fixed.size} near-fixed mode(s) {_fmt(surf.near_fixed)} sit on zeros of the reduced triple "
+            f"(Ã, B̃, C̃) {_fmt(red_zeros)}, images of plant zeros that sampling made inexact (e.g. exp(-Ts c/d) "
+            f"of a suspension); M moves them only with a gain that grows without bound"
+        )
+    if sof_fixed.size:
+        parts.append(f"{sof_fixed.size} mode(s) {_fmt(sof_fixed)} of Ã are uncontrollable from B̃ or unobservable "
+                     f"from C̃: no M moves them")
+    n_mov = surf.movable.size
+    if n_starts == 0:
+        parts.append(f"the {n_mov} movable eigenvalue(s) are placed at 0 (dead-beat sliding; {how_found}); computed "
+                     f"moduli up to {rho:.2g} (a nilpotent matrix's eigenvalues are sensitive); the sliding radius "
+                     f"{surf.sliding_radius:.4g} is set by the fixed and near-fixed modes")
+    else:
+        kimura = "meets" if m + q > n_mov else "fails"
+        parts.append(
+            f"the {n_mov} movable eigenvalue(s) reach {rho:.4g} at best with m(p-m) = {m * q} gains ({kimura} "
+            f"Kimura's count m + (p-m) > {n_mov} for generic arbitrary placement; {how_found})"
+        )
+    return surface_from_M(cf, M, how="auto", radius=rho, limited_by="; ".join(parts))
 
 
 # ------------------------------------------------------------------------------------------ coordinates
@@ -408,6 +575,169 @@ def observer_blocks(cf: CanonicalForm, S):
     return Axx, Axm, Asx, Cm, sc
 
 
+def controllability_indices(A, B, *, tol=None) -> tuple:
+    """Controllability (Kronecker) indices of ``(A, B)``, largest first, from the ranks of the Krylov blocks.
+
+    ``κ_i = #{j : rank[B, AB, .., A^j B] - rank[B, .., A^(j-1) B] >= i}``; their sum is the dimension of the
+    controllable subspace (rank decisions with ``tol``, default ``1e-10 max(1, ‖A‖, ‖B‖)``).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n, m = B.shape
+    tol = 1e-10 * max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2)) if tol is None else tol
+    ranks = [0]
+    blk = B.copy()
+    K = np.zeros((n, 0))
+    for _ in range(n):
+        K = np.hstack([K, blk])
+        s = np.linalg.svd(K, compute_uv=False)
+        ranks.append(int(np.sum(s > tol * max(1.0, s[0]))))
+        if ranks[-1] == ranks[-2] or ranks[-1] == n:
+            break
+        blk = A @ blk
+    inc = np.diff(ranks)
+    return tuple(int(np.sum(inc >= i)) for i in range(1, m + 1))
+
+
+def _real_jordan(value: complex, size: int) -> np.ndarray:
+    """Real Jordan block: ``λ I + N`` (real λ, size b) or 2x2 rotation blocks coupled by I (pair, size 2b)."""
+    if abs(value.imag) == 0.0:
+        return value.real * np.eye(size) + np.eye(size, k=1)
+    a, b = value.real, abs(value.imag)
+    R = np.array([[a, b], [-b, a]])
+    J = np.kron(np.eye(size), R) + np.kron(np.eye(size, k=1), np.eye(2))
+    return J
+
+
+def _rosenbrock_ok(groups, kappa) -> bool:
+    """Rosenbrock's condition: invariant-factor degrees of the target majorise the controllability indices."""
+    m = len(kappa)
+    if any(len(sizes) > m for _, sizes in groups):
+        return False
+    d = np.zeros(m)
+    for value, sizes in groups:
+        w = 2 if value.imag != 0 else 1
+        for i, b in enumerate(sorted(sizes, reverse=True)):
+            d[i] += w * b
+    return bool(np.all(np.cumsum(d) >= np.cumsum(kappa) - 1e-9) and abs(d.sum() - sum(kappa)) < 1e-9)
+
+
+def _jordan_groups(target, m, kappa):
+    """Group equal poles and split each group into at most m Jordan blocks, as evenly as Rosenbrock allows."""
+    target = np.asarray(target, dtype=complex)
+    real = np.sort(target[np.abs(target.imag) <= 1e-12 * np.maximum(1.0, np.abs(target))].real)
+    cplx = target[np.abs(target.imag) > 1e-12 * np.maximum(1.0, np.abs(target))]
+    up = np.sort_complex(cplx[cplx.imag > 0])
+    down = np.sort_complex(np.conj(cplx[cplx.imag < 0]))
+    if up.size != down.size or not np.allclose(up, down, atol=1e-9 * max(1.0, float(np.max(np.abs(cplx), initial=0)))):
+        raise DimensionError(
+            f"the requested poles {np.array2string(target, precision=4)} are not closed under conjugation; give "
+            f"complex poles in conjugate pairs (the gain is real)"
+        )
+    groups = []
+    for vals, is_c in ((real, False), (up, True)):
+        i = 0
+        while i < vals.size:
+            j = i
+            while j + 1 < vals.size and abs(vals[j + 1] - vals[i]) <= 1e-12 * max(1.0, abs(vals[i])):
+                j += 1
+            mu = j - i + 1
+            v = complex(vals[i]) if is_c else complex(float(vals[i].real), 0.0)
+            nb = min(m, mu)
+            sizes = [mu // nb + (1 if t < mu % nb else 0) for t in range(nb)]
+            groups.append([v, sizes])
+            i = j + 1
+    # merge the two smallest blocks of the most split group until the structure is attainable
+    while not _rosenbrock_ok(groups, kappa):
+        g = max(groups, key=lambda gr: len(gr[1]))
+        if len(g[1]) == 1:
+            break
+        s = sorted(g[1])
+        g[1] = sorted([s[0] + s[1]] + s[2:], reverse=True)
+    return groups
+
+
+def place(A, B, poles, *, seed: int = 0, tries: int = 40) -> np.ndarray:
+    """State-feedback gain K with ``λ(A - B K)`` = ``poles`` (exact, repeated poles allowed), m >= 1.
+
+    Parametric eigenstructure assignment: with a real target matrix Λ (block diagonal, one real Jordan block
+    per group of equal poles, each group split into at most m blocks as evenly as Rosenbrock's theorem on
+    the controllability indices allows) and a parameter ``G`` (m x n), the Sylvester equation
+    ``A X - X Λ = B G`` gives ``(A - B G X⁻¹) X = X Λ``, so ``K = G X⁻¹`` places exactly λ(Λ) with the chosen
+    Jordan structure (dead-beat with m inputs: nilpotent of the largest controllability index). ``G`` is
+    the best conditioned ``X`` among ``tries`` draws of a generator seeded with ``seed`` (deterministic);
+    if λ(A) meets λ(Λ), a seeded pre-feedback ``K0`` separates them first. Written by hand because
+    ``scipy.signal.place_poles`` refuses poles of multiplicity above rank B and warns when its iteration
+    does not converge, and ``control.place_varga`` leaves dead-beat poles at ~1e-5 (methods.md §3.2).
+
+    Parameters
+    ----------
+    A : (n, n), B : (n, m) arrays; poles : n values (complex ones in conjugate pairs)
+
+    Returns
+    -------
+    K : (m, n) array
+
+    Raises
+    ------
+    StructureError
+        ``(A, B)`` is not controllable.
+    DesignError
+        No well-conditioned eigenvector matrix was found (the residual ``(A - BK)X - XΛ`` is stated).
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    n = A.shape[0]
+    check_shape("A", A, (n, n))
+    check_shape("B", B, (n, None))
+    m = B.shape[1]
+    target = np.asarray(poles, dtype=complex).ravel()
+    if target.size != n:
+        raise DimensionError(f"{target.size} poles given for a system of order {n}; give one pole per state")
+    if n == 0:
+        return np.zeros((m, 0))
+    kappa = controllability_indices(A, B)
+    if sum(kappa) < n:
+        raise StructureError(
+            f"the pair (A, B) is not controllable (controllable subspace of dimension {sum(kappa)} < {n}): its "
+            f"uncontrollable modes cannot be placed"
+        )
+    groups = _jordan_groups(target, m, kappa)
+    Lam = sla.block_diag(*[_real_jordan(v, b) for v, sizes in groups for b in sizes])
+    rng = np.random.default_rng(seed)
+    scale_a = max(1.0, np.linalg.norm(A, 2))
+    K0 = np.zeros((m, n))
+    lam_t = np.linalg.eigvals(Lam)
+    for _ in range(tries):
+        sep = np.min(np.abs(np.linalg.eigvals(A - B @ K0)[:, None] - lam_t[None, :]))
+        if sep > 1e-6 * scale_a:
+            break
+        K0 = rng.standard_normal((m, n)) * scale_a / max(np.linalg.norm(B, 2), 1e-300)
+    A0 = A - B @ K0
+    best = None
+    for _ in range(tries):
+        G = rng.standard_normal((m, n))
+        X = sla.solve_sylvester(A0, -Lam, B @ G)
+        c = np.linalg.cond(X)
+        if np.isfinite(c) and (best is None or c < best[0]):
+            best = (c, G, X)
+    c, G, X = best if best is not None else (np.inf, None, None)
+    if not np.isfinite(c) or c > 1e12:
+        raise DesignError(
+            f"pole placement failed: no eigenvector matrix with condition number below 1e12 found (best {c:.2e}) "
+            f"for poles {np.array2string(target, precision=4)}; choose distinct poles or a disk radius"
+        )
+    K = K0 + np.linalg.solve(X.T, G.T).T
+    Acl = A - B @ K
+    res = np.linalg.norm(Acl @ X - X @ Lam) / (np.linalg.norm(X) * max(1.0, np.linalg.norm(Acl)))
+    if not res < 1e-8:
+        raise DesignError(
+            f"pole placement residual ‖(A - BK)X - XΛ‖ is {res:.2e} (condition of X {c:.2e}); the requested poles "
+            f"{np.array2string(target, precision=4)} cannot be placed accurately; choose distinct poles or a radius"
+        )
+    return K
+
+
 def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
     """Gain L ((n-p) x m) placing ``λ(A_ξξ + L A_σξ)``, the observer error dynamics of (23)-(24).
 
@@ -418,6 +748,10 @@ def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
     ``poles="deadbeat"`` (all at 0, the paper's choice) or an explicit list; or ``radius`` r: distinct
     real poles spread over ``[0.5 r, r]`` (a disk-placed observer, less noise gain than dead-beat,
     methods.md §3.2).
+
+    m = 1: Ackermann's formula on the dual pair. m > 1: :func:`place` on the dual pair
+    ``(A_ξξᵀ, A_σξᵀ)``, exact also for repeated poles (dead-beat with m inputs becomes nilpotent of the
+    observability index, not of order n - p); no iterative fallback, so no convergence warning.
     """
     k, m = Axx.shape[0], Asx.shape[0]
     if k == 0:
@@ -449,13 +783,9 @@ def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
         e[0, -1] = 1.0
         K = e @ np.linalg.solve(Ctr, phiA)
         return -K.T
-    if np.unique(np.round(target, 12)).size < target.size:
-        # repeated poles with m > 1: spread them slightly (place_poles needs distinct values)
-        target = target + np.linspace(0, 1e-3, target.size)
-    from scipy.signal import place_poles
-
-    res = place_poles(Axx.T, Asx.T, target)
-    return -res.gain_matrix.T
+    # m > 1: exact eigenstructure assignment on the dual pair (repeated poles, e.g. dead-beat, included)
+    K = place(Axx.T, Asx.T, target)
+    return -K.T
 
 
 def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None, poles=None, radius=None) -> Controller:
