@@ -602,7 +602,7 @@ def full_car(
     *,
     outputs: Sequence[str] = (
         "heave_velocity", "heave_acceleration", "pitch_rate", "pitch_acceleration", "roll_rate", "roll_acceleration",
-        "wheel_velocity_fl", "wheel_velocity_fr", "wheel_velocity_rl", "wheel_velocity_rr",
+        "wheel_velocity_fl",
     ),
 ) -> SymbolicPlant:
     """Full car on a four-poster: heave, pitch, roll and four wheels, one post under each tyre.
@@ -616,12 +616,14 @@ def full_car(
     State ``x = [x_c, θ, φ, x_wfl, x_wfr, x_wrl, x_wrr, then their rates]`` (14), input
     ``u = [x_0fl, x_0fr, x_0rl, x_0rr]`` (m), parameters :data:`FULL_CAR_PARAMS` (units as
     :func:`half_car`, plus ``I_r`` in kg m² and ``t_f, t_r`` in m). Outputs by name from
-    :data:`FULL_CAR_OUTPUTS`. The default is heave, pitch and roll rate and acceleration and the four wheel
-    velocities (p = 10): body outputs alone barely see the warp combination of the posts (``fl - fr - rl + rr``
+    :data:`FULL_CAR_OUTPUTS`. The default is heave, pitch and roll rate and acceleration and one wheel
+    velocity (p = 7): body outputs alone barely see the warp combination of the posts (``fl - fr - rl + rr``
     twists the body only through the difference of front and rear roll stiffness), so ``C B`` is nearly
-    rank deficient and the sampled model gets an unstable zero; the wheel velocities see every post within
-    one sample. With only velocity/acceleration outputs the sampled model has four invariant zeros at z = 1
-    (constant post offsets are not measured).
+    rank deficient and the sampled model gets an unstable zero; one wheel velocity sees the warp within one
+    sample. All four wheel velocities (p = 10) make ``C̃ = I``: the surface becomes a state feedback of
+    high gain on the wheels that a 10 % spread of tyre stiffness and wheel mass destabilises. With only
+    velocity/acceleration outputs the sampled model has four invariant zeros at z = 1 (constant post
+    offsets are not measured).
     """
     s = {k: ca.SX.sym(k) for k in FULL_CAR_PARAMS}
     G = ca.SX.zeros(4, 3)

@@ -54,7 +54,9 @@ def iso8608_road(*, road_class: str, speed: float, length: float, ts: float, see
     (N,) array, N = round(length / ts)
     """
     if road_class not in ISO8608_CLASSES:
-        raise TargetError(f"target.road_class {road_class!r} is not an ISO 8608 class; choose from {sorted(ISO8608_CLASSES)}")
+        raise TargetError(
+            f"target.road_class {road_class!r} is not an ISO 8608 class; choose from {sorted(ISO8608_CLASSES)}"
+        )
     if not (speed > 0 and length > 0 and ts > 0):
         raise TargetError(f"target speed, length and ts must be positive, got {speed}, {length}, {ts}")
     N = int(round(length / ts))

@@ -151,7 +151,8 @@ def _classify(cf: CanonicalForm, M, red_zeros):
     lam, W, V = sla.eig(As, left=True, right=True)
     sens = np.array(
         [
-            np.linalg.norm(W[:, i].conj() @ Bt) * np.linalg.norm(Ct @ V[:, i]) / max(abs(W[:, i].conj() @ V[:, i]), 1e-300)
+            np.linalg.norm(W[:, i].conj() @ Bt) * np.linalg.norm(Ct @ V[:, i])
+            / max(abs(W[:, i].conj() @ V[:, i]), 1e-300)
             for i in range(len(lam))
         ]
     )
@@ -294,11 +295,17 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
             best = res
         if best.fun <= goal:
             break
+    if best.fun > radius and m > 1 and red_zeros.size > k_near:
+        # m > 1: modes that settle on zeros of the reduced triple only at the optimum (not at M = 0), as the
+        # axles' exp(-Ts c/d) of a half car, are set aside as well and the search repeated
+        found = _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goal, scale)
+        if found is not None:
+            return found
     if best.fun > radius:
         raise DesignError(
             f"no sliding surface found with the movable sliding eigenvalues inside |z| <= {radius}: the best "
             f"found reaches {best.fun:.4f}. Increase controller.surface.radius to at least {best.fun:.3f}, "
-            f"or give S directly"
+            f"use radius = \"auto\" (smallest radius found, with what limits it), or give S directly"
         )
     # least gain along the ray t * M_best that meets the radius (f(0) may exceed it)
     Mb = best.x
@@ -314,6 +321,42 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
                 lo = mid
         t = hi
     return surface_from_M(cf, (t * Mb).reshape(m, q), how="disk", radius=radius)
+
+
+def _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goal, scale):
+    """Disk design (m > 1) setting aside k > k_near eigenvalues closest to the reduced-triple zeros.
+
+    A result counts only if :func:`surface_from_M` classifies at least k sliding eigenvalues as near-fixed
+    and the others lie in the disk; M is then scaled back along its ray to the least gain that keeps both.
+    Returns the :class:`Surface` or None.
+    """
+    r, n1, q, m = cf.sizes
+
+    def rad(vecM, k):
+        lam = np.linalg.eigvals(At - Bt @ vecM.reshape(m, q) @ Ct)
+        d = np.min(np.abs(lam[:, None] - red_zeros[None, :]), axis=1)
+        lam = lam[np.argsort(d, kind="stable")[k:]]
+        return float(np.max(np.abs(lam))) if lam.size else 0.0
+
+    def ok(vecM, k):
+        if rad(vecM, k) > radius:
+            return False
+        return surface_from_M(cf, vecM.reshape(m, q)).near_fixed.size >= k
+
+    opts = {"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 2000 * m * q}
+    for k in range(k_near + 1, red_zeros.size + 1):
+        for x0 in starts:
+            res = so.minimize(rad, x0, args=(k,), method="Nelder-Mead", options=opts)
+            if res.fun <= goal and ok(res.x, k):
+                lo, hi = 0.0, 1.0
+                for _ in range(80):
+                    mid = 0.5 * (lo + hi)
+                    if ok(mid * res.x, k):
+                        hi = mid
+                    else:
+                        lo = mid
+                return surface_from_M(cf, (hi * res.x).reshape(m, q), how="disk", radius=radius)
+    return None
 
 
 def _fmt(z) -> str:
@@ -413,7 +456,7 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
                 lam = lam[np.argsort(d, kind="stable")[k:]]
             return float(np.max(np.abs(lam))) if lam.size else 0.0
 
-        starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0, 100.0)]
+        starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (1.0, 10.0, 100.0)]
         n_starts = len(starts)
         opts = {"xatol": 1e-12 * scale, "fatol": 1e-14, "maxiter": 2000 * m * q, "maxfev": 4000 * m * q}
         candidates = []

@@ -4,12 +4,15 @@ import numpy as np
 import pytest
 from conftest import random_system_with_zeros
 
-from studio.errors import DesignError, StructureError
+from studio.errors import DesignError, DimensionError, StructureError
 from studio.loop import closed_loop_matrix
 from studio.smc import (
     build_controller,
+    controllability_indices,
     design_surface,
     observer_blocks,
+    observer_gain,
+    place,
     sigma_coordinates,
     surface_from_M,
     surface_from_S,
@@ -213,3 +216,186 @@ def test_leaky_estimator_removes_the_unit_circle_mode(quarter_car_plants):
         assert np.max(lam2) < 1.0 - 1e-6
     with pytest.raises(DesignError, match="leak"):
         build_controller("smc_de", cf, surf, Phi, Ts=model.Ts, leak=1.5)
+
+
+# ------------------------------------------------------------------ several drives: half car (m = 2), full car (m = 4)
+
+HALF_MODEL = dict(m_c=1200.0, I_p=1800.0, a_f=1.1, a_r=1.5, c_cf=44000.0, d_cf=3400.0, m_wf=80.0, c_wf=400000.0,
+                  c_cr=36000.0, d_cr=2600.0, m_wr=70.0, c_wr=400000.0)
+HALF_SYSTEM = dict(m_c=1380.0, I_p=2070.0, a_f=1.2, a_r=1.4, c_cf=38720.0, d_cf=2890.0, m_wf=88.0, c_wf=400000.0,
+                   c_cr=31680.0, d_cr=2275.0, m_wr=77.0, c_wr=400000.0)
+
+
+def _full_params(spread):
+    p = dict(m_c=1200.0, I_p=1800.0, I_r=450.0, a_f=1.1, a_r=1.5, t_f=0.75, t_r=0.75)
+    corner = {"f": (22000.0, 1700.0, 40.0, 200000.0), "r": (18000.0, 1300.0, 35.0, 200000.0)}
+    for i, c in enumerate(("fl", "fr", "rl", "rr")):
+        for k, v in zip(("c_c", "d_c", "m_w", "c_w"), corner[c[0]]):
+            p[f"{k}{c}"] = v * (1 + spread * (-1) ** (i + len(k)))
+    if spread:
+        p.update(m_c=1380.0, I_p=2070.0, I_r=500.0, a_f=1.2, a_r=1.4)
+    return p
+
+
+_RIGS = {}
+
+
+def _rig(name):
+    """(model, system, canonical form) of the half or full car at Ts = 5 ms (built once)."""
+    if name not in _RIGS:
+        from studio.discretize import discretize
+        from studio.plant import full_car, half_car
+
+        if name == "half":
+            sp, pm, ps = half_car(), HALF_MODEL, HALF_SYSTEM
+        else:
+            sp, pm, ps = full_car(), _full_params(0.0), _full_params(0.1)
+        model, system = discretize(sp, pm, 0.005), discretize(sp, ps, 0.005)
+        _RIGS[name] = (model, system, canonical_form(model.A, model.B, model.C))
+    return _RIGS[name]
+
+
+_SURF = {}
+
+
+def _auto(name):
+    if name not in _SURF:
+        _SURF[name] = design_surface(_rig(name)[2], radius="auto")
+    return _SURF[name]
+
+
+def test_auto_surface_half_car_near_fixed_are_the_suspension_zeros():
+    """radius="auto" on the half car: the two movable sliding eigenvalues go to 0, the two near-fixed ones sit
+    at exp(-Ts c/d) of each axle (the continuous zeros s = -c/d of heave/pitch outputs), and the result says
+    so; second way: λ of the top-left (n-m) block of Ā in σ coordinates equals the claimed set."""
+    model, _, cf = _rig("half")
+    surf = _auto("half")
+    assert surf.how == "auto" and surf.radius < 1e-5 and np.max(np.abs(surf.movable)) < 1e-5
+    expected = np.sort([np.exp(-0.005 * HALF_MODEL["c_cf"] / HALF_MODEL["d_cf"]),
+                        np.exp(-0.005 * HALF_MODEL["c_cr"] / HALF_MODEL["d_cr"])])
+    assert np.allclose(np.sort(surf.near_fixed.real), expected, atol=2e-3)
+    assert np.allclose(surf.fixed, [1.0, 1.0], atol=1e-8)
+    assert "near-fixed" in surf.limited_by and "exp(-Ts c/d)" in surf.limited_by
+    sc = sigma_coordinates(cf, surf.S)
+    n, m = cf.n, cf.m
+    Asl = sc.Abar[: n - m, : n - m]
+    lam = np.linalg.eigvals(Asl)
+    # fixed and near-fixed: eigenvalues well conditioned; the movable pair is nilpotent (dead-beat sliding)
+    for z in np.concatenate([surf.fixed, surf.near_fixed]):
+        assert np.min(np.abs(lam - z)) < 1e-6
+    char = np.poly(Asl)  # (z-1)^2 (z-z1)(z-z2) z^2: the last two coefficients vanish
+    assert np.max(np.abs(char[-2:])) < 1e-9 * np.max(np.abs(char))
+    # the old disk search stopped at 0.935 (it counted the near-fixed modes as movable); now a disk works
+    disk = design_surface(cf, radius=0.5)
+    assert np.max(np.abs(disk.movable)) <= 0.5 + 1e-9 and disk.near_fixed.size == 2
+
+
+def test_auto_surface_quarter_car_states_the_limit(quarter_car_plants):
+    model, _, cf, _ = _setup(quarter_car_plants, S=PAPER_S)
+    surf = design_surface(cf, radius="auto")
+    assert abs(surf.movable[0]) < 1e-8 and np.allclose(surf.near_fixed, [np.exp(-0.005 * 9000 / 1200)], atol=2e-3)
+    assert "1 invariant zero" in surf.limited_by
+    with pytest.raises(DesignError, match="auto"):
+        design_surface(cf, radius="smallest")
+
+
+def test_auto_surface_full_car():
+    _, _, cf = _rig("full")
+    surf = _auto("full")
+    assert surf.fixed.size == 4 and np.allclose(surf.fixed, 1.0, atol=1e-6)
+    sc = sigma_coordinates(cf, surf.S)
+    lam = np.linalg.eigvals(sc.Abar[: cf.n - cf.m, : cf.n - cf.m])
+    assert np.allclose(np.sort_complex(lam), np.sort_complex(surf.eigenvalues), atol=1e-7)
+    assert np.max(np.abs(surf.movable)) == pytest.approx(surf.radius, abs=1e-12) and surf.radius < 1.0
+    assert "movable" in surf.limited_by
+
+
+def _observability_index(Axx, Asx):
+    k = Axx.shape[0]
+    for nu in range(1, k + 1):
+        O = np.vstack([Asx @ np.linalg.matrix_power(Axx, i) for i in range(nu)])
+        if np.linalg.matrix_rank(O) == k:
+            return nu
+    return None
+
+
+@pytest.mark.parametrize("rig", ["half", "full"])
+def test_observer_poles_placed_exactly_for_several_drives(rig):
+    """m > 1: radius poles are the eigenvalues of A_ξξ + L A_σξ; dead-beat is nilpotent of the observability
+    index (second way: rank of the observability matrix), not of order n - p."""
+    _, _, cf = _rig(rig)
+    surf = _auto(rig)
+    Axx, _, Asx, _, _ = observer_blocks(cf, surf.S)
+    k = Axx.shape[0]
+    L = observer_gain(Axx, Asx, radius=0.6)
+    lam = np.sort(np.linalg.eigvals(Axx + L @ Asx).real)
+    assert np.allclose(lam, np.linspace(0.3, 0.6, k), atol=1e-8)
+    L0 = observer_gain(Axx, Asx, poles="deadbeat")
+    F = Axx + L0 @ Asx
+    nu = _observability_index(Axx, Asx)
+    assert nu < k or cf.m == 1
+    assert np.max(np.abs(np.linalg.matrix_power(F, nu))) < 1e-8 * max(1.0, np.max(np.abs(F)))
+    poles = [0.2, 0.2, 0.5 + 0.1j, 0.5 - 0.1j][:k] if k == 4 else None
+    if poles is not None:
+        L2 = observer_gain(Axx, Asx, poles=poles)
+        F2 = Axx + L2 @ Asx
+        assert np.allclose(np.sort_complex(np.linalg.eigvals(F2)), np.sort_complex(poles), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("m", [2, 3])
+def test_place_repeated_and_complex_poles(seed, m):
+    rng = np.random.default_rng(seed)
+    n = 6
+    A = rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    kappa = controllability_indices(A, B)
+    assert sum(kappa) == n and len(kappa) == m
+    for poles in ([0.0] * n, [0.3] * 3 + [0.5 + 0.2j, 0.5 - 0.2j, -0.1], [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]):
+        K = place(A, B, poles, seed=seed)
+        Acl = A - B @ K
+        target = np.asarray(poles, complex)
+        if np.allclose(target, 0):
+            # nilpotent of index max κ (Rosenbrock): A^κmax = 0 and not before
+            P = np.linalg.matrix_power(Acl, max(kappa))
+            assert np.max(np.abs(P)) < 1e-8 * max(1.0, np.linalg.norm(Acl)) ** max(kappa)
+        else:
+            # repeated poles: the characteristic polynomial, not the (ill-conditioned) eigenvalues
+            assert np.allclose(np.poly(Acl), np.real(np.poly(target)), atol=1e-8)
+    with pytest.raises(StructureError, match="not controllable"):
+        place(A, np.zeros((n, m)), [0.0] * n)
+    with pytest.raises(DimensionError):
+        place(A, B, [0.5 + 0.1j] + [0.0] * (n - 1))
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+@pytest.mark.parametrize("rig", ["half", "full"])
+@pytest.mark.parametrize("on", ["model", "system"])
+def test_lti_object_equals_step_law_several_drives(rig, kind, on):
+    model, system, cf = _rig(rig)
+    plant = model if on == "model" else system
+    surf = _auto(rig)
+    Phi = np.diag(np.linspace(0.3, 0.6, cf.m))
+    ctrl = build_controller(kind, cf, surf, Phi, Ts=0.005, **({"radius": 0.6} if kind == "smc_seo" else {}))
+    rng = np.random.default_rng(3)
+    N = 300
+    w = rng.standard_normal((N, cf.n)) * 1e-4
+    u_lti = _run_lti(ctrl, plant, w, N)
+    u_ref = _run_step_law(kind, plant, cf, surf, Phi, ctrl.L, w, N)
+    assert np.all(np.isfinite(u_ref))
+    assert np.max(np.abs(u_lti - u_ref)) <= 1e-9 * np.max(np.abs(u_ref))
+
+
+@pytest.mark.parametrize("rig", ["half", "full"])
+def test_separation_several_drives(rig):
+    """On the model, λ(loop of (23)-(24)) = sliding ∪ λ(Φ) ∪ observer (methods.md §1.3), by eigenvalues; the
+    surface is a disk design here (distinct, well-conditioned eigenvalues)."""
+    model, _, cf = _rig(rig)
+    surf = design_surface(cf, radius=0.5) if rig == "half" else _auto(rig)
+    Phi = np.diag(np.linspace(0.1, 0.2, cf.m))
+    ctrl = build_controller("smc_seo", cf, surf, Phi, Ts=0.005, radius=0.3)
+    Axx, _, Asx, _, _ = observer_blocks(cf, surf.S)
+    obs = np.linalg.eigvals(Axx + ctrl.L @ Asx)
+    expected = np.concatenate([surf.eigenvalues, np.diag(Phi), obs])
+    got = np.linalg.eigvals(closed_loop_matrix(model.A, model.B, model.C, ctrl))
+    assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
