@@ -129,8 +129,9 @@ def plant_of(problem: Problem) -> SymbolicPlant:
 
 
 def acceleration_outputs(sp: SymbolicPlant) -> list[int]:
-    """Indices of the outputs that are accelerations in m/s^2 (ISO 2631-1 W_k applies to those only)."""
-    return [i for i, nm in enumerate(sp.output_names) if "acceleration" in nm]
+    """Indices of the outputs whose declared quantity is a translational acceleration (m/s^2): ISO 2631-1
+    W_k applies to those only. A plant that declares no quantities has none."""
+    return [i for i, q in enumerate(sp.output_quantities) if q == "acceleration"]
 
 
 def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | None:

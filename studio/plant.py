@@ -640,6 +640,25 @@ def full_car(
 BUILDERS = {"quarter_car": quarter_car, "half_car": half_car, "full_car": full_car}
 
 
+def _signal_units(spec) -> dict:
+    """Quantities and units of a matrix-form plant's signals from its ``[plant]`` section (a unit defaults to
+    the SI unit of the quantity)."""
+    out = {}
+    for side in ("output", "input"):
+        q = getattr(spec, f"{side}_quantities")
+        u = getattr(spec, f"{side}_units")
+        if q is not None:
+            bad = [x for x in q if x not in QUANTITIES]
+            if bad:
+                raise ProblemError(f"[plant].{side}_quantities has {bad}; choose from {list(QUANTITIES)}")
+            out[f"{side}_quantities"] = tuple(q)
+            if u is None:
+                u = tuple(QUANTITY_UNITS[x] for x in q)
+        if u is not None:
+            out[f"{side}_units"] = tuple(u)
+    return out
+
+
 def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
     """The CasADi plant a problem's ``[plant]`` section names: a builder or expression matrices.
 
@@ -660,7 +679,8 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
         sp = plant_from_matrices(
             name=name, param_names=list(parameters.model), A=[list(r) for r in spec.A],
             B=[list(r) for r in spec.B], C=[list(r) for r in spec.C], state_names=spec.states,
-            input_names=spec.inputs, output_names=spec.outputs,
+            input_names=spec.inputs, output_names=spec.outputs, param_units=dict(parameters.units) or None,
+            **_signal_units(spec),
         )
     missing = [k for k in sp.param_names if k not in parameters.model]
     if missing:

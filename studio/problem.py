@@ -236,6 +236,12 @@ class PlantSpec:
     A: tuple | None = _key(None, doc="continuous-time A: rows of numbers or expressions of the parameters")
     B: tuple | None = _key(None, doc="continuous-time B")
     C: tuple | None = _key(None, doc="output matrix C (y = C x)")
+    output_quantities: tuple | None = _key(None, doc="physical quantity of each output (matrix form; a builder "
+                                                 "declares its own): displacement, velocity, acceleration, angle, "
+                                                 "angular_velocity, angular_acceleration, force or other")
+    output_units: tuple | None = _key(None, doc="unit of each output (default: the SI unit of its quantity)")
+    input_quantities: tuple | None = _key(None, doc="physical quantity of each input (matrix form)")
+    input_units: tuple | None = _key(None, doc="unit of each input (default: the SI unit of its quantity)")
     rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)")
     identify: Path | None = _key(None, doc="CSV record (header t, inputs, outputs) the design model is identified "
                                       "from, path relative to the problem file; the builder/matrices then give "
@@ -546,6 +552,20 @@ def _parse_plant(t, base) -> PlantSpec:
     for k in ("states", "inputs"):
         if k in t:
             kw[k] = _names(t[k], f"[plant].{k}")
+    for k in ("output_quantities", "output_units", "input_quantities", "input_units"):
+        if k in t:
+            v = t[k]
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise ProblemError(f"[plant].{k} must be a list of strings, got {v!r:.60}")
+            kw[k] = tuple(v)
+    if "output_quantities" in kw and len(kw["output_quantities"]) != len(outputs):
+        raise ProblemError(f"[plant].output_quantities has {len(kw['output_quantities'])} entries, "
+                           f"[plant].outputs names {len(outputs)}; give one per output")
+    if "builder" in t:
+        given = [k for k in ("output_quantities", "output_units", "input_quantities", "input_units") if k in t]
+        if given:
+            raise ProblemError(f"[plant] {given}: a builder declares the quantities and units of its signals; "
+                               f"remove them (they are for plants given as matrices)")
     if "rank_tol" in t:
         kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol", positive=True)
     if "identify" in t:
