@@ -29,9 +29,9 @@ from .errors import CertificateError, ProblemError, StudioError
 from .io.csv import read_csv
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
-from .plant import SymbolicPlant, symbolic_plant
+from .plant import SymbolicPlant, contact_points, symbolic_plant
 from .problem import Problem, load_problem
-from .signals import MIN_SAMPLES, check_target, iso8608_road
+from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
 from .smc import Design, design_laws
 
@@ -181,15 +181,23 @@ def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> T
         return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
     if spec is None:
         raise ProblemError("the problem has no [target] section; add one or pass --target FILE.csv")
-    road = iso8608_road(road_class=spec.road_class, speed=spec.speed, length=spec.length, ts=problem.ts,
-                        seed=spec.seed, taper=spec.taper, n_min=spec.n_min, n_max=spec.n_max)
-    r, _ = lsim(system.A, system.B, system.C, system.D, road[:, None])
+    m = system.m
+    if spec.positions is not None:
+        positions = spec.positions
+        if len(positions) != m:
+            raise ProblemError(f"[target].positions has {len(positions)} points, the plant has m = {m} drives")
+    else:
+        positions = contact_points(problem.plant.builder, m, problem.params_system, wheelbase=spec.wheelbase,
+                                   track=spec.track)
+    road = iso8608_tracks(road_class=spec.road_class, speed=spec.speed, length=spec.length, ts=problem.ts,
+                          seed=spec.seed, taper=spec.taper, n_min=spec.n_min, n_max=spec.n_max, positions=positions)
+    r, _ = lsim(system.A, system.B, system.C, system.D, road)
     r = check_target(r, names=problem.outputs)
     t = np.arange(r.shape[0]) * problem.ts
     info = {
         "source": "iso8608", "road_class": spec.road_class, "speed": spec.speed, "length": spec.length,
         "seed": spec.seed, "taper": spec.taper, "samples": int(r.shape[0]), "driven_through": "system",
-        "road_rms": float(np.sqrt(np.mean(road**2))),
+        "road_rms": np.sqrt(np.mean(road**2, axis=0)).tolist(), "positions": [list(p) for p in positions],
     }
     return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info), road=readonly(road))
 

@@ -47,6 +47,7 @@ __all__ = [
     "FULL_CAR_PARAMS",
     "FULL_CAR_OUTPUTS",
     "symbolic_plant",
+    "contact_points",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -692,3 +693,30 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
             f"{list(sp.param_names)}"
         )
     return sp
+
+
+def contact_points(builder: str | None, m: int, params: Mapping[str, float], *, wheelbase=None, track=None):
+    """Road contact point of each drive, ``[(x, y), ...]`` in m (x behind the front axle, y to the left), in the
+    order of the builder's inputs: what a multi-track road target needs (:func:`studio.signals.iso8608_tracks`).
+
+    One drive: ``[(0, 0)]``. ``half_car``: front and rear axle, wheelbase ``a_f + a_r``. ``full_car``: fl, fr,
+    rl, rr at half tracks ``t_f``, ``t_r``. ``wheelbase`` / ``track`` (m) override the parameters. Any other
+    multi-drive plant needs the positions given (``[target] positions``).
+    """
+    if m == 1 and wheelbase is None and track is None:
+        return ((0.0, 0.0),)
+    if builder == "half_car":
+        if track is not None:
+            raise ProblemError("[target].track: the half car has one track (two posts in line); remove it")
+        L = float(wheelbase) if wheelbase is not None else float(params["a_f"]) + float(params["a_r"])
+        return ((0.0, 0.0), (L, 0.0))
+    if builder == "full_car":
+        L = float(wheelbase) if wheelbase is not None else float(params["a_f"]) + float(params["a_r"])
+        tf = tr = None if track is None else 0.5 * float(track)
+        tf = float(params["t_f"]) if tf is None else tf
+        tr = float(params["t_r"]) if tr is None else tr
+        return ((0.0, tf), (0.0, -tf), (L, tr), (L, -tr))
+    raise ProblemError(
+        f"the plant has {m} drives but no built-in geometry; give [target] positions = [[x, y], ...] (m: x behind "
+        f"the front axle, y to the left), one pair per drive"
+    )

@@ -276,6 +276,12 @@ class TargetSpec:
     n_min: float = _key(0.011, doc="lowest spatial frequency, cycles/m")
     n_max: float = _key(2.83, doc="highest spatial frequency, cycles/m")
     file: Path | None = _key(None, doc="CSV target, path relative to the problem file (kind = 'file')")
+    wheelbase: float | None = _key(None, doc="distance from the front to the rear axle, m (multi-post rigs; default: "
+                                             "the builder's a_f + a_r)")
+    track: float | None = _key(None, doc="distance between the left and right wheels, m (four-poster; default: "
+                                         "the builder's 2 t_f)")
+    positions: tuple | None = _key(None, doc="road contact point of each drive, [[x, y], ...] in m: x behind the "
+                                             "front axle, y to the left (default: from the builder's geometry)")
 
 
 @dataclass(frozen=True)
@@ -317,7 +323,8 @@ class FeedforwardSpec:
 class SurfaceSpec:
     """``[controller.surface]``: a disk radius for the designed surface, or S given."""
 
-    radius: float | None = _key(None, doc="disk radius for the movable sliding eigenvalues")
+    radius: float | str | None = _key(None, doc="disk radius for the movable sliding eigenvalues, or \"auto\" for the "
+                                                "smallest attainable one")
     S: tuple | None = _key(None, doc="S given directly (m x p)")
 
 
@@ -347,8 +354,8 @@ class ControllerSpec:
     kinds: tuple = _key(CONTROLLER_KINDS, doc="controllers to design: any of 'smc', 'smc_de', 'smc_seo' "
                                               "(default all; [] = feed-forward only)")
     Phi: tuple | None = _key(None, doc="reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)")
-    surface: SurfaceSpec | None = _key(None, doc="{radius = r} to design M, or {S = [[...]]} to give S "
-                                            "(needed unless kinds = [])")
+    surface: SurfaceSpec | None = _key(None, doc="{radius = r} or {radius = \"auto\"} to design M, or {S = [[...]]} "
+                                            "to give S (default: radius = \"auto\")")
     observer: ObserverSpec = _key(ObserverSpec(), doc="{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}")
     estimator_leak: float = _key(1.0, doc="leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... "
                                          "(default 1, the paper's)")
@@ -625,7 +632,20 @@ def _parse_target(t, base) -> TargetSpec:
         n_max = _number(t.get("n_max", 2.83), "[target].n_max", positive=True)
         if not n_min < n_max:
             raise ProblemError(f"[target] needs n_min < n_max (spatial band, cycles/m), got {n_min} and {n_max}")
+        geom: dict = {}
+        for k in ("wheelbase", "track"):
+            if k in t:
+                geom[k] = _number(t[k], f"[target].{k}", positive=True)
+        if "positions" in t:
+            pos = t["positions"]
+            if not isinstance(pos, list) or not pos or not all(isinstance(p, list) and len(p) == 2 for p in pos):
+                raise ProblemError(f"[target].positions must be a list of [x, y] pairs in m, got {pos!r:.80}")
+            geom["positions"] = tuple(tuple(_number(x, f"[target].positions[{i}]") for x in p)
+                                      for i, p in enumerate(pos))
+            if geom.keys() & {"wheelbase", "track"}:
+                raise ProblemError("[target] give either positions or wheelbase/track, not both")
         return TargetSpec(
+            **geom,
             kind="iso8608", road_class=_string(t["road_class"], "[target].road_class", choices=ROAD_CLASSES),
             speed=_number(t["speed"], "[target].speed", positive=True),
             length=_number(t["length"], "[target].length", positive=True),
@@ -696,15 +716,15 @@ def _parse_controller(t) -> ControllerSpec:
         if ("radius" in s) == ("S" in s):
             raise ProblemError("[controller.surface] needs exactly one of radius = r or S = [[...]]")
         if "radius" in s:
-            r = _number(s["radius"], "[controller.surface].radius")
-            if not 0 <= r < 1:
-                raise ProblemError(f"[controller.surface].radius must be in [0, 1), got {r}")
-            kw["surface"] = SurfaceSpec(radius=r)
+            if s["radius"] == "auto":
+                kw["surface"] = SurfaceSpec(radius="auto")
+            else:
+                r = _number(s["radius"], "[controller.surface].radius")
+                if not 0 <= r < 1:
+                    raise ProblemError(f"[controller.surface].radius must be in [0, 1) or \"auto\", got {r}")
+                kw["surface"] = SurfaceSpec(radius=r)
         else:
             kw["surface"] = SurfaceSpec(S=_number_matrix(s["S"], "[controller.surface].S"))
-    elif kinds:
-        raise ProblemError("[controller] needs a [controller.surface] table (radius = r or S = [[...]]) "
-                           "unless kinds = [] (feed-forward only)")
     if "observer" in t:
         o = _table(t["observer"], "[controller.observer]")
         _check_keys(o, section_keys(ObserverSpec), "[controller.observer]")

@@ -931,12 +931,11 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     if not spec.kinds:
         return None
     cf = canonical_form(model.A, model.B, model.C, tol=rank_tol)
-    if spec.surface is None:
-        raise DesignError("no sliding surface is specified; give [controller.surface] radius = r or S = [[...]]")
-    if spec.surface.S is not None:
+    if spec.surface is not None and spec.surface.S is not None:
         surface = surface_from_S(cf, [list(r) for r in spec.surface.S], model.C, model.B)
     else:
-        surface = design_surface(cf, radius=float(spec.surface.radius))
+        radius = "auto" if spec.surface is None or spec.surface.radius is None else spec.surface.radius
+        surface = design_surface(cf, radius=radius if radius == "auto" else float(radius))
     m = model.m
     phi = [float(x) for x in (spec.Phi if spec.Phi is not None else [0.0] * m)]
     if len(phi) != m:
