@@ -172,10 +172,12 @@ def _cmd_check(args) -> int:
 
 
 def _add_check(sub):
-    p = sub.add_parser("check", help="re-verify a certificate without any solver (exit 0 valid, 1 invalid)",
-                       epilog=EPILOG)
+    p = sub.add_parser("check", help="re-verify a certificate without any solver, against the problem file it names "
+                                     "(exit 0 valid, 1 invalid, 2 unreadable)", epilog=EPILOG)
     p.add_argument("certificate", help="certificate.json written by `studio certify`")
-    p.add_argument("--no-rebuild", action="store_true", help="do not re-derive the plant from the problem file")
+    p.add_argument("--no-rebuild", action="store_true",
+                   help="check the stored data only: the plant is NOT re-derived from the problem file (which then "
+                        "need not exist), and the verdict is about the stored data only")
     p.set_defaults(func=_cmd_check)
 
 

@@ -421,53 +421,127 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     return issue(out)
 
 
-def check(certificate, *, rebuild: bool | None = None):
-    """Re-verify a certificate without any solver (:func:`studio.certificate.check`).
+def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):
+    """What :func:`studio.certificate.check` compares a certificate with: the problem's name, file and hash,
+    sampling time, box, plant and the controllers it designs now (no solver: the design is pole placement)."""
+    from .certificate import ProblemData
 
-    ``rebuild`` (default: when the problem file it names exists) also re-derives the plant lift and the
-    closed loop from that problem file, which must not have changed since the certificate was issued.
-    """
-    from .certificate import check as check_certificate
-    from .certificate import load
+    sp = sp if sp is not None else plant_of(problem)
+    ident = identification_of(problem, sp) if problem.plant.identify is not None else None
+    model, _ = plants_of(problem, sp, ident)
+    design = design_of(problem, model)
+    return ProblemData(name=problem.name, file=str(problem.path) if problem.path is not None else None,
+                       file_hash=problem.file_hash, ts=float(problem.ts), box=box_of(problem, sp).to_dict(),
+                       plant=sp, controllers=MappingProxyType(dict(design.controllers) if design is not None else {}))
 
-    cert = load(certificate) if not isinstance(certificate, Mapping) else dict(certificate)
+
+def _named_problem_file(cert: Mapping, certificate) -> tuple[Path | None, str | None]:
+    """The problem file a certificate names (as written, else relative to the certificate's folder), or why not."""
     pf = cert.get("problem_file")
-    if rebuild is None:
-        rebuild = bool(pf) and Path(pf).exists()
-    plant = None
-    if rebuild:
-        problem = load_problem(pf)
-        if cert.get("problem_hash") and problem.file_hash != cert["problem_hash"]:
-            raise CertificateError(
-                f"the problem file {pf} changed since the certificate was issued (hash differs); "
-                f"re-run `studio certify` or check with --no-rebuild"
-            )
-        plant = plant_of(problem)
-    return check_certificate(cert, plant=plant)
+    if not isinstance(pf, str) or not pf:
+        return None, ("the certificate names no problem file, so the plant cannot be re-derived; check the stored "
+                      "data only with --no-rebuild")
+    path = Path(pf)
+    if not path.is_file() and not path.is_absolute() and not isinstance(certificate, Mapping):
+        alt = Path(certificate).parent / path
+        if alt.is_file():
+            path = alt
+    if not path.is_file():
+        return None, (f"the problem file {pf} named by the certificate does not exist (or is not a file), so the "
+                      f"plant cannot be re-derived and the claims cannot be checked against the problem; restore it, "
+                      f"or check the stored data only with --no-rebuild")
+    return path, None
+
+
+def check(certificate, *, rebuild: bool | None = None, problem: Problem | None = None):
+    """Re-verify a certificate without any solver, against the problem it names (:func:`studio.certificate.check`).
+
+    Parameters
+    ----------
+    certificate : path, dict or Certificate
+    rebuild : bool or None
+        None or True (default): the problem file the certificate names must exist and have the hash the
+        certificate states; the plant lift, the closed loop, the box and the controllers are re-derived
+        from it. A missing, unreadable or changed problem file makes the check fail (``valid`` False, with
+        the reason). False (``studio check --no-rebuild``): only the stored data are checked, and the
+        verdict says so.
+    problem : Problem, optional
+        Check against this problem (e.g. the run's) instead of loading the file the certificate names.
+
+    Returns
+    -------
+    studio.certificate.CheckResult
+
+    Raises
+    ------
+    CertificateError
+        The certificate itself is unreadable or malformed (exit 2).
+    """
+    import os
+
+    from .certificate import Certificate, load
+    from .certificate import check as check_certificate
+    from .errors import OptionError
+
+    if isinstance(certificate, Certificate):
+        cert = dict(certificate.data)
+    elif isinstance(certificate, Mapping):
+        cert = dict(certificate)
+    elif isinstance(certificate, str | os.PathLike):
+        cert = load(certificate)
+    else:
+        raise CertificateError(f"check() takes a certificate file, dict or Certificate, not "
+                               f"{type(certificate).__name__}")
+    if rebuild is False:
+        if problem is not None:
+            raise OptionError("check(..., rebuild=False) checks the stored data only; do not also pass problem=")
+        return check_certificate(cert)
+    if problem is None:
+        path, why = _named_problem_file(cert, certificate)
+        if why is not None:
+            return check_certificate(cert, problem_unavailable=why)
+        try:
+            problem = load_problem(path)
+        except StudioError as exc:
+            return check_certificate(cert, problem_unavailable=f"the problem file {path} named by the certificate "
+                                                               f"cannot be used: {exc}")
+    try:
+        data = _problem_data(problem)
+    except StudioError as exc:
+        return check_certificate(cert, problem_unavailable=f"the problem {problem.name!r} cannot be rebuilt for the "
+                                                           f"check: {exc}")
+    return check_certificate(cert, problem=data)
 
 
 def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
-    """What a report shows of a certificate beside a run: checked first, against this problem."""
+    """What a report shows of a certificate beside a run: only one that checks against *this* problem.
+
+    The certificate is re-checked against the run's problem (not the file it names); a forged one (a claim
+    not re-derived), a foreign one (issued for another problem file) or a stale one (the problem file changed
+    since) is refused, with the reason (``valid`` False, ``reason``). Valid: the format, digest, verdict and
+    per controller the headline numbers and the sentence of what is proven (``statement``).
+    """
+    from .certificate import load
+
     path = Path(path)
     out: dict = {"file": str(path)}
     try:
-        res = check(path)
-    except (StudioError, OSError) as exc:  # unreadable, foreign or changed problem: not embedded, with the reason
+        cert = load(path)
+        res = check(cert, problem=problem)
+    except (StudioError, OSError) as exc:  # unreadable or malformed: not embedded, with the reason
         return out | {"valid": False, "reason": str(exc)}
-    from .certificate import load
-
-    cert = load(path)
-    if cert.get("problem_hash") != problem.file_hash:
-        return out | {"valid": False, "reason": "the certificate was issued for another problem file"}
+    out["verdict"] = res.verdict
     out["valid"] = bool(res.valid)
     if not res.valid:
-        out["reason"] = "; ".join(str(f) for f in res.failures[:3])
+        out["reason"] = "; ".join(str(f) for f in res.failures[:3]) + (
+            f" (and {len(res.failures) - 3} more)" if len(res.failures) > 3 else "")
         return out
+    statements = {law.label: law.statement for law in res.laws}
     out["format"] = cert.get("format")
     out["digest"] = cert.get("digest")
     out["controllers"] = {
         k: {key: c.get(key) for key in ("method", "strict", "rate", "complement_rate", "gamma", "unit_circle_mode",
-                                         "why_no_rate")}
+                                         "why_no_rate")} | {"statement": statements.get(k)}
         for k, c in dict(cert.get("controllers", {})).items()
     }
     return out
