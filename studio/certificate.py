@@ -59,6 +59,7 @@ further dependencies.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -1025,12 +1026,13 @@ def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> 
         return _spectral_radius(ref.plant, {**box["fixed"], **dict(zip(box["names"], map(float, theta)))}, doc.ts,
                                 e.controller, drop_unit=drop)
 
-    import itertools
-
     axes = [np.linspace(lo, hi, k) if hi > lo else np.array([lo]) for lo, hi in zip(box["lo"], box["hi"])]
+    at = None if ph["at"] is None else np.array([ph["at"][nm] for nm in box["names"]])
+    inside = at is None or not ((at < box["lo"]).any() or (at > box["hi"]).any())
     try:
         worst = max(radius(th) for th in itertools.product(*axes))
         nominal = radius(box["nominal"])
+        r_at = radius(at) if at is not None and inside else None
     except (StudioError, ValueError) as exc:
         fail(f"the stated physical spectral radii cannot be recomputed on the problem's plant: {exc}")
         return
@@ -1041,15 +1043,11 @@ def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> 
     if abs(nominal - ph["nominal_radius"]) > RADIUS_RTOL * max(1.0, abs(nominal)):
         fail(f"the stated spectral radius at the nominal point, {ph['nominal_radius']:.8g}, is not the one recomputed "
              f"from the problem's plant ({nominal:.8g})")
-    if ph["at"] is not None:
-        th = np.array([ph["at"][nm] for nm in box["names"]])
-        if (th < box["lo"]).any() or (th > box["hi"]).any():
-            fail(f"the stated worst point {_point(ph['at'])} is outside the box")
-        else:
-            r_at = radius(th)  # a point of the box: the plant evaluated there already
-            if abs(r_at - stated) > RADIUS_RTOL * max(1.0, abs(r_at)):
-                fail(f"the spectral radius at the stated worst point {_point(ph['at'])} is {r_at:.8g}, not the stated "
-                     f"{stated:.8g}")
+    if not inside:
+        fail(f"the stated worst point {_point(ph['at'])} is outside the box")
+    elif r_at is not None and abs(r_at - stated) > RADIUS_RTOL * max(1.0, abs(r_at)):
+        fail(f"the spectral radius at the stated worst point {_point(ph['at'])} is {r_at:.8g}, not the stated "
+             f"{stated:.8g}")
     done.append(f"{e.label}: physical spectral radii recomputed from the problem's plant (grid {k}^{d}: "
                 f"max {worst:.6g}; nominal {nominal:.6g})")
 
