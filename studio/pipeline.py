@@ -390,6 +390,9 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     from .lmi.certify import DEFAULT_MAX_NODES, certify_controller, controller_record
 
     t0 = time.perf_counter()
+    if not problem.controller.kinds and design is None:
+        raise ProblemError(f"{problem.name} designs no feedback law ([controller] kinds = []): there is nothing to "
+                           f"certify; `studio run` verifies its feed-forward drive")
     sp = plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, _ = plants_of(problem, sp, ident)
@@ -409,8 +412,6 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
         "versions": solver_versions(),
         "controllers": {},
     }
-    if design is None:
-        out["note"] = "feed-forward only ([controller] kinds = []): no feedback loop to certify"
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma,
                 max_nodes=DEFAULT_MAX_NODES if max_nodes is None else max_nodes)
     for kind in kinds:

@@ -229,10 +229,12 @@ def test_certified_claims_never_below_dense_grid_spectral_radius(path):
     sp = plant_of(pr)
     model, _ = plants_of(pr, sp)
     des = design_of(pr, model)
-    if des is None:  # feed-forward only: no feedback loop, nothing is claimed
+    if des is None:  # feed-forward only: no feedback loop, nothing to certify (bad input, exit 2)
+        from studio.errors import ProblemError
         from studio.pipeline import certify as certify_problem
 
-        assert certify_problem(pr)["controllers"] == {}
+        with pytest.raises(ProblemError, match="nothing to certify"):
+            certify_problem(pr)
         return
     box = box_of(pr, sp)
     n_claims = 0
