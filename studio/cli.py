@@ -36,21 +36,40 @@ def _status(args):
     return say
 
 
+def _same_problem(path: Path, key: str, file_hash: str) -> bool:
+    """Whether a JSON file of an output folder belongs to the problem with this file hash."""
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    for k in key.split("."):
+        data = data.get(k) if isinstance(data, dict) else None
+    return data == file_hash
+
+
 def _cmd_run(args) -> int:
+    from .io.outdir import OutputFolder, check_writable
     from .pipeline import run
     from .problem import load_problem
     from .report import vaf_table, write_results
 
     problem = load_problem(args.problem)
-    out = Path(args.out) if args.out else Path("out") / problem.name
+    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)
     cert = out / "certificate.json"
     report = not args.no_report
     res = run(problem, target_file=args.target, verify=report, baseline=report,
-              certificate=cert if (report and cert.exists()) else None, progress=_status(args))
-    write_results(res, out, report=report)
+              certificate=cert if (report and cert.is_file()) else None, progress=_status(args))
+
+    def keep(entry: Path) -> bool:  # a certificate of this very problem file stays beside the new run
+        return entry.name == "certificate.json" and _same_problem(entry, "problem_hash", problem.file_hash)
+
+    with OutputFolder(out, keep=keep) as tmp:
+        write_results(res, tmp, report=report)
     print(vaf_table(res))
-    print(f"\nwrote {out / 'results.json'} and figures to {out}/"
-          + ("" if args.no_report else f"; report: {out / 'report.html'}"))
+    print(f"\nwrote {out / 'results.json'}, the drive ({out / 'drive.csv'}, {out / 'drive.tim'}) and figures to "
+          f"{out}/" + ("" if args.no_report else f"; report: {out / 'report.html'}"))
     return EXIT_OK
 
 
@@ -79,7 +98,10 @@ def _cmd_identify(args) -> int:
         order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
         blocking_zeros=tuple(args.blocking_zero or ()),
     )
-    info = write_identification(model, val, args.out, record=args.record, plot=plot_validation)
+    from .io.outdir import OutputFolder
+
+    with OutputFolder(args.out) as tmp:
+        info = write_identification(model, val, tmp, record=args.record, plot=plot_validation)
     print(identification_text(info))
     print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
     return EXIT_OK
@@ -121,11 +143,16 @@ def _cmd_certify(args) -> int:
     from .pipeline import certify
     from .problem import load_problem
 
+    from .io.outdir import OutputFolder, check_writable
+
     problem = load_problem(args.problem)
+    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)
     cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
                    synthesize=args.synthesize, progress=_status(args))
-    out = Path(args.out) if args.out else Path("out") / problem.name
-    path = Certificate(cert).to_json(out / "certificate.json")
+    same_run = _same_problem(out / "results.json", "provenance.problem_sha256", problem.file_hash)
+    with OutputFolder(out, keep=lambda entry: same_run and entry.name != "certificate.json") as tmp:
+        Certificate(cert).to_json(tmp / "certificate.json")
+    path = out / "certificate.json"
 
     def fmt(e):
         rate = "-" if e.get("rate") is None else f"{e['rate']:.6f}"
@@ -182,6 +209,34 @@ def _add_check(sub):
     p.set_defaults(func=_cmd_check)
 
 
+def _cmd_export(args) -> int:
+    from .io.outdir import OutputFolder, check_writable
+    from .pipeline import export
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)
+    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name / "export")
+    with OutputFolder(out) as tmp:
+        written = export(problem, tmp, kinds=args.kinds, progress=_status(args))
+    for kind, ex in written.items():
+        folder = out / kind
+        print(f"{kind:8s} {folder}/: controller.json, {', '.join(p.name for p in ex.sources)}; build the replay "
+              f"with: cc -O2 -o replay {folder}/*.c -lm && ./replay < e.txt")
+    return EXIT_OK
+
+
+def _add_export(sub):
+    from .problem import CONTROLLER_KINDS
+
+    p = sub.add_parser("export", help="write each law as a discrete state space (JSON) and C code of one step "
+                                      "(CasADi), with a replay program", epilog=EPILOG)
+    p.add_argument("problem", help="problem file (TOML)")
+    p.add_argument("--out", help="output folder (default out/<problem name>/export); one sub-folder per law")
+    p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="laws (default all of the problem)")
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    p.set_defaults(func=_cmd_export)
+
+
 def _add_sweep(sub):
     from .sweep import add_parser
 
@@ -190,7 +245,7 @@ def _add_sweep(sub):
 
 #: (name, function adding the sub-parser). Further sub-commands register here.
 SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check),
-               ("sweep", _add_sweep)]
+               ("export", _add_export), ("sweep", _add_sweep)]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -56,6 +56,10 @@ def results_dict(res) -> dict:
         "problem": res.problem.name,
         "description": res.problem.description,
         "outputs": list(res.problem.outputs),
+        "inputs": list(res.model.input_names),
+        "units": {"outputs": list(res.symbolic.output_units), "inputs": list(res.symbolic.input_units)},
+        "quantities": {"outputs": list(res.symbolic.output_quantities),
+                       "inputs": list(res.symbolic.input_quantities)},
         "ts": res.problem.ts,
         "target": dict(res.target.info) | {"rms": np.sqrt(np.mean(np.asarray(res.target.r) ** 2, axis=0)).tolist()},
         "controllers": ctrls,
@@ -182,6 +186,16 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         plot_tracking(res, kind, fp)
         figs[kind] = fp.name
     d["figures"] = figs
+    # the drive a rig plays, and what the model and the system are predicted to answer to it alone
+    from .io.drive import write_drive, write_predicted
+
+    units = list(res.symbolic.input_units) or [""] * res.model.m
+    write_drive(out, np.asarray(res.drive.u_ff), names=list(res.model.input_names), units=units, ts=res.problem.ts)
+    write_predicted(out, model=np.asarray(res.drive.y_d), system=np.asarray(res.simulations["ff"].y),
+                    names=list(res.problem.outputs), ts=res.problem.ts)
+    d["drive"] = {"csv": "drive.csv", "rpc3": "drive.tim", "predicted_model": "predicted_model.csv",
+                  "predicted_system": "predicted_system.csv", "note": "the feed-forward drive u_ff (drive units); "
+                  "predicted_*: the response of the design model and of the system to u_ff alone"}
     if res.identification is not None:  # design model identified from a record (studio.io.identification)
         from .figures import plot_validation
         from .io.identification import write_identification
@@ -199,5 +213,8 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         from .html import write_report
 
         d.update(write_report(res, out))
+    from .io.outdir import file_digests
+
+    d["files"] = file_digests(out)  # every file of the run with its SHA-256; results.json is written last
     (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
     return d

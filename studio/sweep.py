@@ -31,7 +31,8 @@ import numpy as np
 from .errors import ProblemError
 from .problem import CONTROLLER_KINDS, SurfaceSpec
 
-__all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "read_table",
+__all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
+           "read_table",
            "plot_summary",
            "add_parser"]
 
@@ -202,6 +203,25 @@ def write_table(rows: Sequence[dict], path) -> Path:
     return path
 
 
+def write_parquet(rows: Sequence[dict], path) -> Path | None:
+    """The same table as Parquet (columnar, typed: what pandas/polars/Arrow users load in one call) when
+    pyarrow is installed (the ``parquet`` extra); None without it."""
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return None
+    keys = list(rows[0]) if rows else []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    table = pa.table({k: [r.get(k) for r in rows] for k in keys})
+    path = Path(path)
+    pq.write_table(table, path)
+    return path
+
+
 def read_table(path) -> list:
     """Rows of a table written by :func:`write_table` (numbers parsed back to int/float)."""
     def conv(v):
@@ -266,16 +286,22 @@ def _cmd_sweep(args) -> int:
                      speeds=tuple(args.speeds or ()), road_classes=tuple(args.road_classes or ()),
                      length=args.length, points=tuple(args.points), samples=args.samples, grid=args.grid,
                      point_seed=args.point_seed, kinds=tuple(args.kinds or ()))
-    out = Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep"
+    from .io.outdir import OutputFolder, check_writable
+
+    out = check_writable(Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep")
     ntasks = len(sweep_tasks(problem, spec))
     where = "serially" if args.scheduler == "serial" else (
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
     print(f"sweep of {problem.name}: {ntasks} tasks (designs x targets) {where}")
     rows = run_sweep(problem, spec, scheduler=args.scheduler, n_workers=args.workers,
                      progress=not args.no_progress)
-    table = write_table(rows, out / "sweep.csv")
-    fig = plot_summary(rows, out / "sweep_summary.png", outputs=list(problem.outputs))
-    print(f"{len(rows)} rows -> {table}; summary figure -> {fig}")
+    with OutputFolder(out) as tmp:
+        write_table(rows, tmp / "sweep.csv")
+        parquet = write_parquet(rows, tmp / "sweep.parquet")
+        plot_summary(rows, tmp / "sweep_summary.png", outputs=list(problem.outputs))
+    tables = f"{out / 'sweep.csv'}" + (f" and {out / 'sweep.parquet'}" if parquet is not None else
+                                       " (install pyarrow, e.g. pip install 'studio[parquet]', for Parquet too)")
+    print(f"{len(rows)} rows -> {tables}; summary figure -> {out / 'sweep_summary.png'}")
     return EXIT_OK
 
 

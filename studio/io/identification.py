@@ -33,7 +33,7 @@ from studio.identify import (
     identify,
     validate,
 )
-from studio.io.csv import read_csv
+from studio.io.signals import read_signals
 
 __all__ = [
     "RECORD_MIN_SAMPLES",
@@ -52,7 +52,8 @@ RECORD_MIN_SAMPLES = 200
 
 def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
     """Read an identification record: CSV with a header, first column ``t`` (s), then named columns
-    (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error).
+    (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error), or an RPC III
+    file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
 
     Parameters
     ----------
@@ -79,7 +80,7 @@ def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
     if not inputs or not outputs:
         raise TargetError(f"name at least one input and one output column of {Path(path).name}; got inputs "
                           f"{inputs}, outputs {outputs}")
-    t, X, ts = read_csv(path, inputs + outputs, ts=ts, rtol=rtol, min_rows=RECORD_MIN_SAMPLES)
+    t, X, ts = read_signals(path, inputs + outputs, ts=ts, rtol=rtol, min_rows=RECORD_MIN_SAMPLES)
     return t, X[:, : len(inputs)], X[:, len(inputs) :], ts
 
 
