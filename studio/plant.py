@@ -28,7 +28,7 @@ from types import MappingProxyType
 import casadi as ca
 import numpy as np
 
-from .errors import DimensionError, ExpressionError, ProblemError
+from .errors import DimensionError, ExpressionError, ProblemError, StructureError
 
 __all__ = [
     "SymbolicPlant",
@@ -48,6 +48,7 @@ __all__ = [
     "FULL_CAR_OUTPUTS",
     "symbolic_plant",
     "contact_points",
+    "plant_from_discrete",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -672,6 +673,11 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
     name : str
         Name of a matrix-form plant (the problem's name).
     """
+    if spec.discrete is not None:
+        d = spec.discrete
+        return plant_from_discrete(name=name, A=d["A"], B=d["B"], C=d["C"], D=d.get("D"), Ts=spec.ts,
+                                   state_names=spec.states, input_names=spec.inputs, output_names=spec.outputs,
+                                   **_signal_units(spec))
     if spec.builder is not None:
         if spec.builder not in BUILDERS:
             raise ProblemError(f"[plant].builder {spec.builder!r} is unknown; available builders: {sorted(BUILDERS)}")
@@ -720,3 +726,66 @@ def contact_points(builder: str | None, m: int, params: Mapping[str, float], *, 
         f"the plant has {m} drives but no built-in geometry; give [target] positions = [[x, y], ...] (m: x behind "
         f"the front axle, y to the left), one pair per drive"
     )
+
+
+def plant_from_discrete(*, name: str, A, B, C, D=None, Ts: float, state_names=None, input_names=None,
+                        output_names, **units) -> SymbolicPlant:
+    """A plant given as discrete-time matrices (``[plant.discrete]``, e.g. what ``studio identify`` writes),
+    as the continuous-time model whose exact zero-order hold it is.
+
+    ``[[A, B], [0, I]] = expm([[A_c, B_c], [0, 0]] Ts)`` is inverted by the principal matrix logarithm
+    (Higham's inverse scaling and squaring, ``scipy.linalg.logm``), so that every stage that samples a
+    continuous model (verification, rig nonlinear terms, the certificate's cover) reproduces the given
+    discrete matrices (checked to 1e-9 relative). The plant has no parameters. Refused with a clear error
+    when D is not zero (the method needs y = C x) or when the model has no real continuous-time equivalent
+    (an eigenvalue of A on the closed negative real axis, as a sampled plant never has).
+    """
+    import scipy.linalg as sla
+
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    C = np.asarray(C, dtype=float)
+    n = A.shape[0] if A.ndim == 2 else -1
+    if A.ndim != 2 or A.shape != (n, n) or B.ndim != 2 or B.shape[0] != n or C.ndim != 2 or C.shape[1] != n:
+        raise DimensionError(f"[plant.discrete]: A {A.shape}, B {B.shape}, C {C.shape} do not fit: need A (n, n), "
+                             f"B (n, m), C (p, n)")
+    m, p = B.shape[1], C.shape[0]
+    if D is not None:
+        D = np.asarray(D, dtype=float)
+        if D.shape != (p, m):
+            raise DimensionError(f"[plant.discrete].D has shape {D.shape}, expected ({p}, {m})")
+        if np.any(D != 0):
+            raise StructureError("[plant.discrete].D is not zero: the method needs y = C x (relative degree one); "
+                                 "identify the model with feedthrough = 'zero' or measure outputs without feed-through")
+    if not (np.isfinite(A).all() and np.isfinite(B).all() and np.isfinite(C).all()):
+        raise ProblemError("[plant.discrete] has NaN or inf entries")
+    Ts = float(Ts)
+    lam = np.linalg.eigvals(A)
+    bad = lam[(np.abs(lam.imag) <= 1e-12 * np.maximum(1.0, np.abs(lam))) & (lam.real <= 0)]
+    if bad.size:
+        raise StructureError(
+            f"[plant.discrete].A has eigenvalue(s) {np.round(bad.real, 6).tolist()} on the closed negative real "
+            f"axis: no real continuous-time model samples to it, so the rig verification and the certificate, "
+            f"which work in continuous time, cannot use it; a ZOH-sampled plant never has such eigenvalues"
+        )
+    E = np.zeros((n + m, n + m))
+    E[:n, :n], E[:n, n:], E[n:, n:] = A, B, np.eye(m)
+    with np.errstate(all="ignore"):
+        Mc = sla.logm(E) / Ts
+    if np.iscomplexobj(Mc):
+        if np.abs(Mc.imag).max() > 1e-9 * max(1.0, np.abs(Mc.real).max()):
+            raise StructureError("[plant.discrete]: the matrix logarithm of the model is not real; no real "
+                                 "continuous-time model samples to it")
+        Mc = Mc.real
+    back = sla.expm(Mc * Ts)
+    if np.abs(back - E).max() > 1e-9 * max(1.0, np.abs(E).max()) or np.abs(Mc[n:]).max() > 1e-8 * max(
+            1.0, np.abs(Mc).max()):
+        raise StructureError("[plant.discrete]: no continuous-time model reproduces these matrices by ZOH to 1e-9; "
+                             "check that they are a sampled model at ts")
+    Ac, Bc = Mc[:n, :n], Mc[:n, n:]
+    state_names = tuple(state_names) if state_names else tuple(f"x{i}" for i in range(n))
+    input_names = tuple(input_names) if input_names else tuple(f"u{i}" for i in range(m))
+    if len(state_names) != n or len(input_names) != m or len(output_names) != p:
+        raise DimensionError(f"[plant]: {len(state_names)} state, {len(input_names)} input and {len(output_names)} "
+                             f"output names for a model with n = {n}, m = {m}, p = {p}")
+    return _make(name, [], ca.SX(ca.DM(Ac)), ca.SX(ca.DM(Bc)), ca.SX(ca.DM(C)), state_names, input_names, tuple(output_names), **units)

@@ -236,6 +236,8 @@ class PlantSpec:
     A: tuple | None = _key(None, doc="continuous-time A: rows of numbers or expressions of the parameters")
     B: tuple | None = _key(None, doc="continuous-time B")
     C: tuple | None = _key(None, doc="output matrix C (y = C x)")
+    discrete: Mapping | None = _key(None, doc="the plant as discrete-time matrices {A, B, C, D} at ts (what `studio "
+                                              "identify` writes), instead of a builder or A, B, C")
     output_quantities: tuple | None = _key(None, doc="physical quantity of each output (matrix form; a builder "
                                                  "declares its own): displacement, velocity, acceleration, angle, "
                                                  "angular_velocity, angular_acceleration, force or other")
@@ -249,7 +251,9 @@ class PlantSpec:
 
     @property
     def source(self) -> str:
-        """``"builder"`` or ``"matrices"``."""
+        """``"builder"``, ``"matrices"`` or ``"discrete"``."""
+        if self.discrete is not None:
+            return "discrete"
         return "builder" if self.builder is not None else "matrices"
 
 
@@ -544,11 +548,12 @@ def _parse_plant(t, base) -> PlantSpec:
     has = [k for k in ("A", "B", "C") if k in t]
     if has and len(has) != 3:
         raise ProblemError("[plant] matrix form needs all of A, B and C")
-    sources = (["builder"] if "builder" in t else []) + (["A"] if has else [])
+    sources = (["builder"] if "builder" in t else []) + (["A"] if has else []) + (["discrete"] if "discrete" in t
+                                                                                    else [])
     if len(sources) != 1:
         raise ProblemError(
-            f"[plant] must give exactly one of ['builder', 'A'] (builder = 'quarter_car', or the matrices "
-            f"A, B, C); found {sources or 'none'}"
+            f"[plant] must give exactly one of ['builder', 'A', 'discrete'] (builder = 'quarter_car', the "
+            f"continuous matrices A, B, C, or [plant.discrete] A, B, C, D); found {sources or 'none'}"
         )
     kw: dict = {"outputs": outputs, "ts": ts}
     if "builder" in t:
@@ -556,6 +561,13 @@ def _parse_plant(t, base) -> PlantSpec:
     for k in ("A", "B", "C"):
         if k in t:
             kw[k] = _matrix(t[k], f"[plant].{k}")
+    if "discrete" in t:
+        d = _table(t["discrete"], "[plant.discrete]")
+        _check_keys(d, {"A": 0, "B": 0, "C": 0, "D": 0}, "[plant.discrete]")
+        miss = [k for k in "ABC" if k not in d]
+        if miss:
+            raise ProblemError(f"[plant.discrete] is missing {miss}; give A, B, C (and D, which must be zero)")
+        kw["discrete"] = FrozenMap({k: _number_matrix(v, f"[plant.discrete].{k}") for k, v in d.items()})
     for k in ("states", "inputs"):
         if k in t:
             kw[k] = _names(t[k], f"[plant].{k}")
@@ -590,8 +602,6 @@ def _parse_parameters(t) -> ParameterSpec:
         return {k: _number(v, f"{where}.{k}") for k, v in tab.items()}
 
     model = values(t["model"], "[parameters.model]")
-    if not model:
-        raise ProblemError("[parameters.model] is empty; give the nominal value of every plant parameter")
     system = values(t.get("system", model), "[parameters.system]")
     if set(system) != set(model):
         raise ProblemError(
@@ -851,9 +861,12 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     """Validate the parsed TOML ``data`` and build a :class:`Problem` (relative paths resolve against
     ``path``'s folder, or the working directory without a path)."""
     _check_keys(data, SECTIONS, "the problem file (top-level sections)")
-    for sec in ("problem", "plant", "parameters"):
+    for sec in ("problem", "plant"):
         if sec not in data:
             raise ProblemError(f"missing section [{sec}] ({SECTIONS[sec]})")
+    discrete = isinstance(data["plant"], dict) and "discrete" in data["plant"]
+    if "parameters" not in data and not discrete:
+        raise ProblemError(f"missing section [parameters] ({SECTIONS['parameters']})")
     for sec in data:
         _table(data[sec], f"[{sec}]")
     base = path.parent if path is not None else Path.cwd()
@@ -870,7 +883,8 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
         path=path,
         file_hash=file_hash,
         plant=_parse_plant(data["plant"], base),
-        parameters=_parse_parameters(data["parameters"]),
+        parameters=(_parse_parameters(data["parameters"]) if "parameters" in data else
+                    ParameterSpec(model=FrozenMap(), system=FrozenMap(), box=FrozenMap(), units=FrozenMap())),
         target=_parse_target(data["target"], base) if "target" in data else None,
         feedforward=_parse_feedforward(data.get("feedforward", {})),
         controller=_parse_controller(data.get("controller", {})),
