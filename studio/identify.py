@@ -248,6 +248,20 @@ def _check_pair(u, y):
     return u, y
 
 
+def _check_excitation(x, names, what, why):
+    """Every channel must vary: a constant (or all-zero) channel identifies nothing (methods.md §6 step 1)."""
+    spread = np.std(x, axis=0)
+    level = np.maximum(np.abs(np.mean(x, axis=0)), np.max(np.abs(x), axis=0))
+    for j, nm in enumerate(names):
+        if not spread[j] > 1e-12 * max(level[j], 1e-300):
+            raise TargetError(f"{what} {nm!r} is constant over the record (std {spread[j]:.3g}); {why}")
+    if what == "input" and x.shape[1] > 1:
+        sv = np.linalg.svd((x - x.mean(axis=0)) / spread, compute_uv=False)
+        if sv[-1] < 1e-8 * sv[0]:
+            raise IdentificationError(f"the inputs {list(names)} are linearly dependent over the record; drive them "
+                                      f"with independent noise")
+
+
 def _check_ts(ts):
     try:
         ts = float(ts)
@@ -555,6 +569,12 @@ def identify(
             f"got {len(input_names)} input names and {len(output_names)} output names for a record with "
             f"m = {m} inputs and p = {p} outputs"
         )
+    both = sorted(set(input_names) & set(output_names))
+    if both:
+        raise IdentificationError(f"{both} named both as input and as output; a channel is either the drive or a "
+                                  f"response")
+    _check_excitation(u, input_names, "input", "a noise run needs a broadband drive on every input")
+    _check_excitation(y, output_names, "output", "the record does not show that output responding to the drive")
 
     # step 1: (optionally) remove means, scale channels to unit RMS
     if remove_means:

@@ -29,7 +29,7 @@ from .errors import CertificateError, ProblemError, StudioError
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
-from .plant import SymbolicPlant, contact_points, symbolic_plant
+from .plant import SymbolicPlant, check_physical, contact_points, symbolic_plant
 from .problem import Problem, load_problem
 from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
@@ -125,8 +125,17 @@ class Results:
 
 
 def plant_of(problem: Problem) -> SymbolicPlant:
-    """The CasADi plant of the problem (builder or expression matrices)."""
-    return symbolic_plant(problem.plant, problem.parameters, name=problem.name)
+    """The CasADi plant of the problem (builder, expression matrices or discrete matrices), its parameter
+    values checked for physical sense (:func:`studio.plant.check_physical`) at the model and system points and
+    at the corners of the box's range of each parameter."""
+    sp = symbolic_plant(problem.plant, problem.parameters, name=problem.name)
+    check_physical(sp, problem.params_model, where="[parameters.model]")
+    check_physical(sp, problem.params_system, where="[parameters.system]")
+    for side, i in (("lo", 0), ("hi", 1)):
+        if problem.box:
+            pt = dict(problem.params_model) | {k: v[i] for k, v in problem.box.items()}
+            check_physical(sp, pt, where=f"[parameters.box] ({side} ends)")
+    return sp
 
 
 def acceleration_outputs(sp: SymbolicPlant) -> list[int]:

@@ -49,6 +49,8 @@ __all__ = [
     "symbolic_plant",
     "contact_points",
     "plant_from_discrete",
+    "check_physical",
+    "POSITIVE_PARAMETERS",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -117,8 +119,13 @@ def parse_expression(text, symbols: Mapping[str, ca.SX], *, where: str = "expres
         raise ExpressionError(
             f"{where}: expected a number or an expression string such as \"-c_c/m_c\", got {type(text).__name__}"
         )
+    if len(text) > 10_000:
+        raise ExpressionError(f"{where}: the expression has {len(text)} characters; at most 10,000 are allowed "
+                              f"(write long sums as separate matrix entries or parameters)")
     try:
         tree = ast.parse(text.strip(), mode="eval")
+    except RecursionError:
+        raise ExpressionError(f"{where}: the expression is nested too deeply to parse; simplify it") from None
     except SyntaxError as exc:
         raise ExpressionError(f"{where}: cannot parse {text!r} ({exc.msg}); write e.g. \"-c_c/m_c\"") from None
 
@@ -155,7 +162,11 @@ def parse_expression(text, symbols: Mapping[str, ca.SX], *, where: str = "expres
             f"+ - * / **, parentheses and {sorted(_FUNCS)} are"
         )
 
-    return build(tree)
+    try:
+        return build(tree)
+    except RecursionError:
+        raise ExpressionError(f"{where}: the expression is nested too deeply ({len(text)} characters); write it "
+                              f"with fewer nested operations (e.g. as a parameter)") from None
 
 
 @dataclass(frozen=True)
@@ -789,3 +800,32 @@ def plant_from_discrete(*, name: str, A, B, C, D=None, Ts: float, state_names=No
         raise DimensionError(f"[plant]: {len(state_names)} state, {len(input_names)} input and {len(output_names)} "
                              f"output names for a model with n = {n}, m = {m}, p = {p}")
     return _make(name, [], ca.SX(ca.DM(Ac)), ca.SX(ca.DM(Bc)), ca.SX(ca.DM(C)), state_names, input_names, tuple(output_names), **units)
+
+
+#: builders whose every parameter is a physical magnitude that must be positive (masses, inertias,
+#: stiffnesses, dampings, lengths)
+POSITIVE_PARAMETERS = {"quarter_car": QUARTER_CAR_PARAMS, "half_car": HALF_CAR_PARAMS, "full_car": FULL_CAR_PARAMS}
+
+
+def check_physical(sp: SymbolicPlant, params: Mapping[str, float], *, where: str) -> None:
+    """Refuse parameter values that make no physical specimen, before any stage uses them.
+
+    A builder's masses, inertias, stiffnesses, dampings and lengths must be positive; every plant's
+    continuous model must have finite entries and no growing mode (a specimen on a rig is a passive
+    structure: an eigenvalue with positive real part means a sign or a value is wrong).
+    """
+    for k in POSITIVE_PARAMETERS.get(sp.name, ()):
+        v = float(params[k])
+        if not v > 0:
+            unit = dict(sp.param_units).get(k, "")
+            raise ProblemError(f"{where}.{k} = {v:g}{(' ' + unit) if unit else ''}: {sp.name} needs it positive "
+                               f"(a mass, inertia, stiffness, damping or length); fix the value")
+    Ac, _, _ = sp.matrices(params)
+    lam = np.linalg.eigvals(Ac)
+    scale = max(1.0, float(np.abs(lam).max()))
+    grow = lam[lam.real > 1e-9 * scale]
+    if grow.size:
+        z = grow[np.argmax(grow.real)]
+        raise ProblemError(f"{where}: the continuous model of plant {sp.name!r} has a growing mode (eigenvalue "
+                           f"{z.real:.4g}{z.imag:+.4g}j); a specimen on a rig is passive: check the signs and values "
+                           f"of the matrix entries and parameters")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -57,6 +58,11 @@ CONTROLLER_KINDS: tuple[str, ...] = get_args(Kind)
 #: ISO 8608 road classes (the geometric-mean PSD of each lives in studio.signals)
 ROAD_CLASSES = ("A", "B", "C", "D", "E", "F", "G", "H")
 BOX_POINT_KINDS = ("vertices", "grid", "random")
+#: largest number of samples of a synthetic record (target, identification run): 10 h at 200 Hz, ~0.6 GB per
+#: channel of the verifier's work arrays; checked before anything is allocated
+MAX_SAMPLES = 7_200_000
+#: largest model order accepted (states of a plant given as matrices)
+MAX_STATES = 200
 
 
 def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None):
@@ -561,6 +567,9 @@ def _parse_plant(t, base) -> PlantSpec:
     for k in ("A", "B", "C"):
         if k in t:
             kw[k] = _matrix(t[k], f"[plant].{k}")
+            if max(len(kw[k]), max(len(r) for r in kw[k])) > MAX_STATES:
+                raise ProblemError(f"[plant].{k} is {len(kw[k])} x {max(len(r) for r in kw[k])}; at most "
+                                   f"{MAX_STATES} states, inputs or outputs are allowed")
     if "discrete" in t:
         d = _table(t["discrete"], "[plant.discrete]")
         _check_keys(d, {"A": 0, "B": 0, "C": 0, "D": 0}, "[plant.discrete]")
@@ -620,6 +629,9 @@ def _parse_parameters(t) -> ParameterSpec:
                 raise ProblemError(f"[parameters.box].{k} = [{lo}, {hi}] has lo > hi")
             if not (lo <= model[k] <= hi):
                 raise ProblemError(f"[parameters.box].{k} = [{lo}, {hi}] must contain the model value {model[k]}")
+            if not (lo <= system[k] <= hi):
+                raise ProblemError(f"[parameters.box].{k} = [{lo}, {hi}] must contain the system value {system[k]}: "
+                                   f"the box is the spread of real specimens, the system among them")
             box[k] = (lo, hi)
     else:
         box = {k: (min(model[k], system[k]), max(model[k], system[k])) for k in model if model[k] != system[k]}
@@ -629,7 +641,7 @@ def _parse_parameters(t) -> ParameterSpec:
                          box=FrozenMap(box), units=FrozenMap(units))
 
 
-def _parse_target(t, base) -> TargetSpec:
+def _parse_target(t, base, ts) -> TargetSpec:
     _check_keys(t, section_keys(TargetSpec), "[target]")
     if "kind" not in t:
         raise ProblemError("[target] is missing the required key 'kind' ('iso8608' or 'file')")
@@ -654,11 +666,16 @@ def _parse_target(t, base) -> TargetSpec:
                                       for i, p in enumerate(pos))
             if geom.keys() & {"wheelbase", "track"}:
                 raise ProblemError("[target] give either positions or wheelbase/track, not both")
+        length = _number(t["length"], "[target].length", positive=True)
+        samples = length / ts
+        if samples > MAX_SAMPLES:
+            raise ProblemError(f"[target] length = {length:g} s at ts = {ts:g} s is {samples:.3g} samples; at most "
+                               f"{MAX_SAMPLES:,} are allowed (10 h at 200 Hz): shorten the record or sample slower")
         return TargetSpec(
             **geom,
             kind="iso8608", road_class=_string(t["road_class"], "[target].road_class", choices=ROAD_CLASSES),
             speed=_number(t["speed"], "[target].speed", positive=True),
-            length=_number(t["length"], "[target].length", positive=True),
+            length=length,
             seed=_integer(t["seed"], "[target].seed", lo=0),
             taper=_number(t.get("taper", 1.0), "[target].taper", nonneg=True), n_min=n_min, n_max=n_max,
         )
@@ -747,6 +764,10 @@ def _parse_controller(t) -> ControllerSpec:
                 ob["poles"] = _string(p, "[controller.observer].poles", choices=("deadbeat",))
             else:
                 ob["poles"] = _numbers(p, "[controller.observer].poles")
+                bad = [x for x in ob["poles"] if not abs(x) < 1]
+                if bad:
+                    raise ProblemError(f"[controller.observer].poles {bad} lie outside the unit disk: the observer "
+                                       f"error would grow; give poles with |z| < 1 (0 = dead-beat)")
         if "radius" in o:
             ob["radius"] = _number(o["radius"], "[controller.observer].radius")
             if not 0 <= ob["radius"] < 1:
@@ -875,22 +896,28 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     if "name" not in prob:
         raise ProblemError("[problem] is missing the required key 'name' (identifier used in reports)")
     name = _string(prob["name"], "[problem].name")
-    if not name.strip():
-        raise ProblemError("[problem].name is empty; give an identifier such as 'quarter_car_paper'")
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}", name) or ".." in name:
+        raise ProblemError(f"[problem].name = {name!r} must be an identifier of letters, digits, '_', '-' and '.' "
+                           f"(it names the output folder out/<name>), e.g. 'quarter_car_paper'")
+    plant = _parse_plant(data["plant"], base)
+    baseline = _parse_baseline(data.get("baseline", {}))
+    if baseline.ident_seconds / plant.ts > MAX_SAMPLES:
+        raise ProblemError(f"[baseline] ident_seconds = {baseline.ident_seconds:g} s at ts = {plant.ts:g} s is "
+                           f"{baseline.ident_seconds / plant.ts:.3g} samples; at most {MAX_SAMPLES:,} are allowed")
     return Problem(
         name=name,
         description=_string(prob.get("description", ""), "[problem].description"),
         path=path,
         file_hash=file_hash,
-        plant=_parse_plant(data["plant"], base),
+        plant=plant,
         parameters=(_parse_parameters(data["parameters"]) if "parameters" in data else
                     ParameterSpec(model=FrozenMap(), system=FrozenMap(), box=FrozenMap(), units=FrozenMap())),
-        target=_parse_target(data["target"], base) if "target" in data else None,
+        target=_parse_target(data["target"], base, plant.ts) if "target" in data else None,
         feedforward=_parse_feedforward(data.get("feedforward", {})),
         controller=_parse_controller(data.get("controller", {})),
         identification=_parse_identification(data.get("identification", {}), base),
         verify=_parse_verify(data.get("verify", {})),
-        baseline=_parse_baseline(data.get("baseline", {})),
+        baseline=baseline,
     )
 
 

@@ -236,4 +236,10 @@ def check_target(r, *, names, where="target") -> np.ndarray:
         )
     if r.shape[0] < MIN_SAMPLES:
         raise TargetError(f"{where} has {r.shape[0]} samples; at least {MIN_SAMPLES} are needed")
+    spread = np.std(r, axis=0)
+    flat = [names[j] for j in range(r.shape[1]) if not spread[j] > 1e-12 * max(np.abs(r[:, j]).max(), 1e-300)]
+    if flat:
+        raise TargetError(f"{where}: channel(s) {flat} do not vary (constant or all zero); there is nothing to track "
+                          f"and VAF is undefined: give a target with content on every output (a synthetic road "
+                          f"with a positive speed and a spatial band the sampling rate resolves)")
     return r

@@ -24,7 +24,7 @@ import scipy.linalg as sla
 import scipy.optimize as so
 
 from .discretize import readonly
-from .errors import DesignError, DimensionError, StructureError, StudioError, check_shape
+from .errors import DesignError, DimensionError, ProblemError, StructureError, StudioError, check_shape
 from .problem import CONTROLLER_KINDS
 from .structure import CanonicalForm, invariant_zeros
 
@@ -933,6 +933,11 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     cf = canonical_form(model.A, model.B, model.C, tol=rank_tol)
     if spec.surface is not None and spec.surface.S is not None:
         surface = surface_from_S(cf, [list(r) for r in spec.surface.S], model.C, model.B)
+        out = [complex(z) for z in np.concatenate([surface.movable, surface.near_fixed]) if abs(z) >= 1]
+        if out:
+            raise ProblemError(f"[controller.surface].S gives sliding eigenvalue(s) "
+                               f"{[round(abs(z), 4) for z in out]} (moduli) on or outside the unit circle: the motion "
+                               f"on the surface would not decay; choose another S or give radius = r to design one")
     else:
         radius = "auto" if spec.surface is None or spec.surface.radius is None else spec.surface.radius
         surface = design_surface(cf, radius=radius if radius == "auto" else float(radius))
@@ -955,4 +960,11 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     for kind in spec.kinds:
         extra = observer if kind == "smc_seo" else ({"leak": spec.estimator_leak} if kind == "smc_de" else {})
         controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
+    if "smc_seo" in controllers and "L" in observer:
+        Axx, _, Asx, _, _ = observer_blocks(cf, surface.S)
+        lam = np.linalg.eigvals(Axx + observer["L"] @ Asx) if Axx.size else np.zeros(0)
+        if lam.size and np.abs(lam).max() >= 1:
+            raise ProblemError(f"[controller.observer].L gives observer error eigenvalue(s) of modulus up to "
+                               f"{np.abs(lam).max():.4g} >= 1: the state-error estimate would grow; choose L with "
+                               f"A_xixi + L A_sigmaxi Schur, or give poles = 'deadbeat' / radius = r")
     return Design(canonical=cf, surface=surface, Phi=readonly(Phi), controllers=MappingProxyType(controllers))
