@@ -188,6 +188,7 @@ def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> T
     if target_file is not None or (spec is not None and spec.kind == "file"):
         path = Path(target_file) if target_file is not None else spec.file
         t, r, _ = read_signals(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
+        r = check_target(r, names=problem.outputs, where=path.name)
         info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
         return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
     if spec is None:

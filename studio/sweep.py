@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ProblemError
+from .errors import OutputError, ProblemError
 from .problem import CONTROLLER_KINDS, SurfaceSpec
 
 __all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
@@ -145,6 +145,10 @@ def _sort_key(row):
     return (row["design_id"], row["target_id"], row["kind"], row["point_id"])
 
 
+#: seconds to wait for an existing dask scheduler to answer
+SCHEDULER_TIMEOUT = 10
+
+
 def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
               progress: bool = True) -> list:
     """Run every task and gather the rows (sorted by design, target, controller, point).
@@ -152,6 +156,9 @@ def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_worke
     ``scheduler``: None -> a new ``LocalCluster(n_workers, threads_per_worker=1)``; ``"serial"`` -> no
     Dask; anything else -> the address of a running ``dask.distributed`` scheduler.
     """
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ProblemError(f"the local cluster needs at least one worker, got {n_workers!r}; use --workers 1 or more "
+                           f"(or --scheduler serial)")
     tasks = sweep_tasks(problem, spec)
     if scheduler == "serial":
         rows = [r for t in tasks for r in run_task(t)]
@@ -170,7 +177,12 @@ def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_worke
                                dashboard_address=None, worker_dashboard_address=None, env=env)
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise OutputError(f"the dask scheduler at {scheduler!r} does not answer within {SCHEDULER_TIMEOUT} s "
+                              f"({type(exc).__name__}: {str(exc)[:120]}); start it (`dask scheduler`), check the "
+                              f"address, or use --scheduler serial") from None
     try:
         futures = client.map(run_task, tasks, pure=False)
         if progress:
@@ -289,6 +301,9 @@ def _cmd_sweep(args) -> int:
     from .io.outdir import OutputFolder, check_writable
 
     out = check_writable(Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep")
+    if args.workers < 1 and args.scheduler is None:
+        raise ProblemError(f"the local cluster needs at least one worker, got --workers {args.workers}; use 1 or more "
+                           f"(or --scheduler serial)")
     ntasks = len(sweep_tasks(problem, spec))
     where = "serially" if args.scheduler == "serial" else (
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")

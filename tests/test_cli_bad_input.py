@@ -1,0 +1,307 @@
+"""Every command on a table of bad inputs: each ends with its documented exit code (2 bad input, 1 a check
+that ran and failed, 3 a design that cannot be met), one message that says what is wrong, no traceback, and
+no output folder. Categories: problem file (syntax, schema, values, physics, structure), target and record
+files, options, output folder, certificates."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tomllib
+
+import numpy as np
+import pytest
+import tomli_w
+from conftest import PROBLEMS
+
+from studio.cli import main
+
+PAPER = PROBLEMS / "quarter_car_paper.toml"
+BASE = tomllib.loads(PAPER.read_text())
+HEAD = "t,body_velocity,body_acceleration\n"
+
+
+def _rows(n=200, ts=0.005):
+    k = np.arange(n)
+    return "".join(f"{t:.6g},{a:.6f},{b:.6f}\n" for t, a, b in zip(k * ts, np.sin(k / 7), np.cos(k / 5)))
+
+
+def _problem(tmp, edit=None, text=None):
+    """A copy of the paper problem, edited by ``edit(data)``, written to tmp/p.toml."""
+    path = tmp / "p.toml"
+    if text is not None:
+        path.write_bytes(text if isinstance(text, bytes) else text.encode())
+        return path
+    data = json.loads(json.dumps(BASE))
+    if edit is not None:
+        edit(data)
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _set(section, key, value):
+    def edit(d):
+        node = d
+        for s in section.split("."):
+            node = node.setdefault(s, {})
+        if value is None:
+            node.pop(key, None)
+        else:
+            node[key] = value
+    return edit
+
+
+def _csv(tmp, text, name="t.csv"):
+    p = tmp / name
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return p
+
+
+def _run(tmp, edit=None, *extra, text=None):
+    return ["run", str(_problem(tmp, edit, text)), "--out", str(tmp / "out"), "--no-report", "--quiet", *extra]
+
+
+def _target(tmp, text):
+    return ["run", str(PAPER), "--target", str(_csv(tmp, text)), "--out", str(tmp / "out"), "--no-report", "--quiet"]
+
+
+def _matrix_plant(d, A=None, B=None, C=None):
+    d["plant"].pop("builder")
+    d["plant"]["states"] = ["x_c", "x_w", "xdot_c", "xdot_w"]
+    d["plant"]["inputs"] = ["x_0"]
+    d["plant"]["A"] = A or [[0, 0, 1, 0], [0, 0, 0, 1], ["-c_c/m_c", "c_c/m_c", "-d_c/m_c", "d_c/m_c"],
+                            ["c_c/m_w", "-(c_c + c_w)/m_w", "d_c/m_w", "-d_c/m_w"]]
+    d["plant"]["B"] = B or [[0], [0], [0], ["c_w/m_w"]]
+    d["plant"]["C"] = C or [[0, 0, 1, 0], ["-c_c/m_c", "c_c/m_c", "-d_c/m_c", "d_c/m_c"]]
+
+
+def _record(tmp, cols, data):
+    text = ",".join(cols) + "\n" + "".join(",".join(f"{v:.8g}" for v in row) + "\n" for row in data)
+    return _csv(tmp, text, "rec.csv")
+
+
+def _noise_record(tmp, n=3000, const_input=False, names=("t", "x_0", "body_velocity")):
+    rng = np.random.default_rng(0)
+    t = np.arange(n) * 0.005
+    u = np.ones(n) if const_input else rng.standard_normal(n)
+    y = np.convolve(u, np.ones(4) / 4, "same") + 0.01 * rng.standard_normal(n)
+    return _record(tmp, names, np.c_[t, u, y])
+
+
+def _cert_file(tmp, name, edit):
+    data = json.loads(VALID_CERT.read_text())
+    edit(data)
+    from studio.certificate import issue
+
+    data = issue({k: v for k, v in data.items() if k not in ("format", "digest")}) if name != "raw" else data
+    p = tmp / "c.json"
+    p.write_text(json.dumps(data))
+    return p
+
+
+@pytest.fixture(scope="module", autouse=True)
+def valid_certificate(tmp_path_factory):
+    global VALID_CERT
+    out = tmp_path_factory.mktemp("cert")
+    assert main(["certify", str(PAPER), "--kinds", "smc", "--no-gamma", "--out", str(out), "--quiet"]) == 0
+    VALID_CERT = out / "certificate.json"
+    return VALID_CERT
+
+
+VALID_CERT = None
+LONG_SUM = "+".join(["m_w"] * 3000)
+SHAKER_WITH_SMC = ((PROBLEMS / "two_mass_shaker_nmp.toml").read_text().replace("kinds = []", 'kinds = ["smc"]')
+                   .replace('file = "two_mass_shaker_target.csv"', f'file = "{PROBLEMS / "two_mass_shaker_target.csv"}"'))
+R = 2  # bad input
+F = 1  # a check that failed
+INFEASIBLE = 3
+
+CASES = [
+    # ------------------------------------------------------------------ problem file: syntax and schema
+    ("missing problem file", lambda t: ["run", str(t / "nope.toml")], R, "does not exist"),
+    ("problem is a folder", lambda t: ["run", str(t)], R, "not a file"),
+    ("problem not UTF-8", lambda t: _run(t, text=b"\xff\xfe[problem]\n"), R, "not valid TOML"),
+    ("TOML syntax error", lambda t: _run(t, text="[problem\nname = 1"), R, "not valid TOML"),
+    ("unknown section", lambda t: _run(t, lambda d: d.update(controler={"x": 1})), R, r"unknown key.*controler"),
+    ("unknown key in plant", lambda t: _run(t, _set("plant", "sample_time", 0.005)), R, r"unknown key.*sample_time"),
+    ("missing plant", lambda t: _run(t, lambda d: d.pop("plant")), R, r"missing section \[plant\]"),
+    ("missing ts", lambda t: _run(t, _set("plant", "ts", None)), R, "required key 'ts'"),
+    ("negative ts", lambda t: _run(t, _set("plant", "ts", -0.005)), R, "must be positive"),
+    ("ts as a string", lambda t: _run(t, _set("plant", "ts", "5 ms")), R, r"\[plant\]\.ts must be a finite number"),
+    ("ts infinite", lambda t: _run(t, _set("plant", "ts", float("inf"))), R, "finite"),
+    ("ts tiny: too many samples", lambda t: _run(t, _set("plant", "ts", 1e-9)), R, "samples; at most"),
+    ("no outputs", lambda t: _run(t, _set("plant", "outputs", [])), R, "non-empty list"),
+    ("repeated outputs", lambda t: _run(t, _set("plant", "outputs", ["body_velocity"] * 2)), R, "repeated"),
+    ("unknown builder", lambda t: _run(t, _set("plant", "builder", "bicycle")), R, "unknown; available builders"),
+    ("unknown output", lambda t: _run(t, _set("plant", "outputs", ["body_speed"])), R, "unknown outputs"),
+    ("feed-through output", lambda t: _run(t, _set("plant", "outputs", ["body_velocity", "wheel_acceleration"])),
+     R, "feed-through"),
+    ("builder and matrices", lambda t: _run(t, _set("plant", "A", [[0]])), R, "exactly one of|needs all of A, B"),
+    ("A without B, C", lambda t: _run(t, lambda d: (d["plant"].pop("builder"), d["plant"].update(A=[[0]]))), R,
+     "needs all of A, B and C"),
+    ("ragged A", lambda t: _run(t, lambda d: _matrix_plant(d, A=[[0, 0, 1, 0], [0, 0, 0]])), R, "rows must be equal"),
+    ("unknown name in A", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], ["c_w/m_x"]])), R,
+     "unknown name 'm_x'"),
+    ("code in an expression", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], ["__import__('os')"]])),
+     R, "not allowed"),
+    ("3000-term expression", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], [LONG_SUM]])),
+     R, "nested too deeply|characters"),
+    ("negative mass", lambda t: _run(t, lambda d: (d["parameters"]["system"].update(m_c=-300.0),
+                                                  d["parameters"].pop("box"))), R, "needs it positive"),
+    ("zero stiffness", lambda t: _run(t, lambda d: (d["parameters"]["model"].update(c_w=0.0),
+                                                   d["parameters"].pop("box"))), R, "needs it positive"),
+    ("unstable expression plant", lambda t: _run(t, lambda d: _matrix_plant(
+        d, A=[[0, 0, 1, 0], [0, 0, 0, 1], ["-c_c/m_c", "c_c/m_c", "d_c/m_c", "d_c/m_c"],
+              ["c_c/m_w", "-(c_c + c_w)/m_w", "d_c/m_w", "-d_c/m_w"]])), R, "growing mode"),
+    ("system names differ", lambda t: _run(t, lambda d: d["parameters"]["system"].pop("d_c")), R,
+     "same parameters"),
+    ("box lo > hi", lambda t: _run(t, lambda d: d["parameters"]["box"].update(m_c=[300.0, 200.0])), R, "lo > hi"),
+    ("box excludes model", lambda t: _run(t, lambda d: d["parameters"]["box"].update(m_c=[250.0, 300.0])), R,
+     "contain the model value"),
+    ("box excludes system", lambda t: _run(t, lambda d: d["parameters"]["box"].update(m_c=[200.0, 250.0])), R,
+     "contain the system value"),
+    ("box of no parameter", lambda t: _run(t, lambda d: d["parameters"]["box"].update(k_x=[1.0, 2.0])), R,
+     "is not a parameter"),
+    ("name escapes out/", lambda t: _run(t, _set("problem", "name", "../../x")), R, "identifier"),
+    # ------------------------------------------------------------------ target section and files
+    ("unknown target kind", lambda t: _run(t, _set("target", "kind", "measured")), R, "'iso8608' or 'file'"),
+    ("road without speed", lambda t: _run(t, _set("target", "speed", None)), R, r"needs \['speed'\]"),
+    ("speed infinite", lambda t: _run(t, _set("target", "speed", float("inf"))), R, "finite"),
+    ("speed zero", lambda t: _run(t, _set("target", "speed", 0.0)), R, "positive"),
+    ("length infinite", lambda t: _run(t, _set("target", "length", float("inf"))), R, "finite"),
+    ("seed negative", lambda t: _run(t, _set("target", "seed", -1)), R, ">= 0"),
+    ("road class Z", lambda t: _run(t, _set("target", "road_class", "Z")), R, "not allowed"),
+    ("taper nan", lambda t: _run(t, _set("target", "taper", float("nan"))), R, "finite"),
+    ("target file missing", lambda t: _target(t, "") and ["run", str(PAPER), "--target", str(t / "none.csv"),
+                                                          "--out", str(t / "out")], R, "does not exist"),
+    ("target all zeros", lambda t: _target(t, HEAD + "".join(f"{k * 0.005:.6g},0,0\n" for k in range(200))), R,
+     "do not vary"),
+    ("target with NaN", lambda t: _target(t, HEAD + _rows(100) + "0.5,nan,1\n"), R, "NaN|nan"),
+    ("ragged target row", lambda t: _target(t, HEAD + _rows(100) + "0.5,1\n"), R, "line"),
+    ("duplicated column", lambda t: _target(t, "t,body_velocity,body_velocity,body_acceleration\n"
+                                            + "".join(f"{k * 0.005:.6g},1,2,{k}\n" for k in range(200))), R,
+     "more than once"),
+    ("target not UTF-8", lambda t: _target(t, b"t,body_velocity,body_acceleration\n\xff\xfe,1,2\n"), R,
+     "UTF-8|utf-8|decode"),
+    ("target at another ts", lambda t: _target(t, HEAD + _rows(200, ts=0.01)), R, "differs from ts"),
+    ("target missing a column", lambda t: _target(t, "t,body_velocity,acc\n" + _rows(200)), R, "missing column"),
+    ("target too short", lambda t: _target(t, HEAD + _rows(10)), R, "at least"),
+    # ------------------------------------------------------------------ controller, feed-forward, verify
+    ("unknown law", lambda t: _run(t, _set("controller", "kinds", ["smc", "pid"])), R, "unknown controller"),
+    ("Phi >= 1", lambda t: _run(t, _set("controller", "Phi", [1.0])), R, "0 <= phi < 1"),
+    ("Phi per drive count", lambda t: _run(t, _set("controller", "Phi", [0.1, 0.2])), R, "one per input"),
+    ("observer poles outside", lambda t: _run(t, _set("controller.observer", "poles", [1.5, 2.0])), R,
+     "outside the unit disk"),
+    ("observer L shape", lambda t: _run(t, lambda d: d["controller"].update(observer={"L": [[1.0, 2.0, 3.0]]})), R,
+     "shape"),
+    ("observer L unstable", lambda t: _run(t, lambda d: d["controller"].update(observer={"L": [[50.0], [900.0]]})),
+     R, ">= 1"),
+    ("surface radius 1.5", lambda t: _run(t, _set("controller.surface", "radius", 1.5)), R, r"\[0, 1\)"),
+    ("surface S unstable", lambda t: _run(t, lambda d: d["controller"].update(surface={"S": [[1.0, -0.2]]})), R,
+     "outside the unit circle|does not respond"),
+    ("leak zero", lambda t: _run(t, _set("controller", "estimator_leak", 0.0)), R, "0 < leak <= 1"),
+    ("unknown feed-forward", lambda t: _run(t, _set("feedforward", "method", "magic")), R, "unknown feed-forward"),
+    ("unknown limit key", lambda t: _run(t, lambda d: d["feedforward"].update(limits={"stroke": 0.1})), R,
+     r"unknown key.*stroke"),
+    ("weights count", lambda t: _run(t, _set("feedforward", "weights", [1.0])), R, "p = 2 outputs"),
+    ("verify points", lambda t: _run(t, _set("verify", "points", ["corners"])), R, "choose from"),
+    ("verify noise negative", lambda t: _run(t, _set("verify", "noise", [-1.0, 0.0])), R, ">= 0"),
+    ("baseline alpha 1.5", lambda t: _run(t, _set("baseline", "alpha", 1.5)), R, "<= 1"),
+    # ------------------------------------------------------------------ structure the method cannot use
+    ("rank(CB) < m", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], [0]])), R, r"rank\(CB\)"),
+    ("surface disk unreachable", lambda t: _run(t, _set("plant", "outputs", ["body_displacement",
+                                                                             "suspension_deflection"])),
+     INFEASIBLE, "no sliding surface found.*Increase"),
+    ("non-minimum phase", lambda t: ["run", str(_problem(t, text=SHAKER_WITH_SMC)), "--out", str(t / "out"),
+                                     "--no-report", "--quiet"], R, "non-minimum phase"),
+    ("stable inversion of a non-square model", lambda t: _run(t, _set("feedforward", "method", "stable_inversion")),
+     INFEASIBLE, "square model"),
+    # ------------------------------------------------------------------ output folder and options
+    ("--out is a file", lambda t: (t / "f").write_text("x") and ["run", str(PAPER), "--out", str(t / "f")], R,
+     "is a file"),
+    ("unknown option", lambda t: ["run", str(PAPER), "--fast"], R, "unrecognized arguments"),
+    ("no command", lambda t: [], R, "required"),
+    # ------------------------------------------------------------------ identify
+    ("record missing", lambda t: ["identify", str(t / "r.csv"), "--inputs", "x_0", "--outputs", "y", "--out",
+                                  str(t / "out")], R, "does not exist"),
+    ("input = output", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs", "x_0",
+                                  "--out", str(t / "out")], R, "both as input and as output"),
+    ("constant input", lambda t: ["identify", str(_noise_record(t, const_input=True)), "--inputs", "x_0",
+                                  "--outputs", "body_velocity", "--out", str(t / "out")], R, "constant"),
+    ("unknown record column", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs",
+                                         "heave", "--out", str(t / "out")], R, "missing column"),
+    ("blocking zero nan", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs",
+                                     "body_velocity", "--out", str(t / "out"), "--blocking-zero", "nan"], R,
+     "not a finite number"),
+    ("order zero", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs", "body_velocity",
+                              "--out", str(t / "out"), "--order", "0"], R, "positive integer"),
+    ("record at another ts", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs",
+                                        "body_velocity", "--out", str(t / "out"), "--ts", "0.01"], R,
+     "differs from ts"),
+    ("horizon too long", lambda t: ["identify", str(_noise_record(t, n=400)), "--inputs", "x_0", "--outputs",
+                                    "body_velocity", "--out", str(t / "out"), "--horizon", "300"], R, "too few"),
+    # ------------------------------------------------------------------ certify, export, sweep
+    ("certify feed-forward only", lambda t: ["certify", str(PROBLEMS / "two_mass_shaker_nmp.toml"), "--out",
+                                             str(t / "out")], R, "nothing to certify"),
+    ("certify unknown law", lambda t: ["certify", str(PAPER), "--kinds", "pid"], R, "invalid choice"),
+    ("export feed-forward only", lambda t: ["export", str(PROBLEMS / "two_mass_shaker_nmp.toml"), "--out",
+                                            str(t / "out")], R, "no controller to export"),
+    ("sweep with 0 workers", lambda t: ["sweep", str(PAPER), "--workers", "0", "--out", str(t / "out")], R,
+     "at least one worker"),
+    ("sweep targets of a file target", lambda t: ["sweep", str(PROBLEMS / "two_mass_shaker_nmp.toml"), "--seeds",
+                                                  "1", "2", "--scheduler", "serial", "--out", str(t / "out")], R,
+     "synthetic target"),
+    # ------------------------------------------------------------------ check
+    ("check a folder", lambda t: ["check", str(t)], R, "folder|directory|not a certificate"),
+    ("check a binary file", lambda t: ["check", str(_csv(t, bytes(range(256)) * 4, "c.json"))], R,
+     "not valid JSON|not a certificate|UTF-8"),
+    ("check a missing file", lambda t: ["check", str(t / "c.json")], R, "does not exist"),
+    ("certificate with NaN", lambda t: ["check", str(_csv(t, VALID_CERT.read_text().replace(
+        '"ts": 0.005', '"ts": NaN'), "c.json"))], R, "NaN|finite|not valid"),
+    ("certificate with a string", lambda t: ["check", str(_cert_file(t, "issue", lambda d: d.update(ts="fast")))],
+     R, "ts"),
+    ("forged rate", lambda t: ["check", str(_cert_file(t, "issue", lambda d: d["controllers"]["smc"].update(
+        rate=0.5)))], F, "rate"),
+    ("emptied certificate", lambda t: ["check", str(_cert_file(t, "issue", lambda d: d.update(controllers={})))], F,
+     "no controller"),
+    ("certificate of a missing problem", lambda t: ["check", str(_cert_file(t, "issue", lambda d: d.update(
+        problem_file=str(t / "gone.toml"))))], F, "does not exist|missing|not found"),
+]
+
+
+@pytest.mark.parametrize("case, argv, code, pattern", CASES, ids=[c[0] for c in CASES])
+def test_bad_input(tmp_path, capsys, case, argv, code, pattern):
+    args = argv(tmp_path)
+    try:
+        rc = main(args)
+    except SystemExit as exc:  # argparse: usage errors exit 2 with a message
+        rc = exc.code
+    captured = capsys.readouterr()
+    text = captured.err + captured.out
+    assert rc == code, f"{case}: exit {rc}, expected {code}\n{text}"
+    assert "Traceback" not in text
+    assert re.search(pattern, text, flags=re.I), f"{case}: message does not match {pattern!r}:\n{text}"
+    leftovers = [p.name for p in tmp_path.iterdir() if p.name.startswith(".out") or p.name == "out"]
+    assert not leftovers, f"{case}: output left behind: {leftovers}"
+
+
+def test_table_covers_every_command(tmp_path):
+    assert len(CASES) >= 60
+    commands = {}
+    for i, (_, argv, code, _) in enumerate(CASES):
+        sub = tmp_path / str(i)
+        sub.mkdir()
+        args = argv(sub)
+        commands.setdefault(args[0] if args else "(none)", set()).add(code)
+    assert {"run", "identify", "certify", "check", "export", "sweep"} <= set(commands)
+    assert {R, F, INFEASIBLE} <= set().union(*commands.values())
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_out_fails_before_the_work(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    rc = main(["run", str(PAPER), "--out", str(ro / "x"), "--quiet"])
+    assert rc == 2 and "not writable" in capsys.readouterr().err
