@@ -111,8 +111,9 @@ def valid_certificate(tmp_path_factory):
 
 VALID_CERT = None
 LONG_SUM = "+".join(["m_w"] * 3000)
+_SHAKER_TARGET = PROBLEMS / "two_mass_shaker_target.csv"
 SHAKER_WITH_SMC = ((PROBLEMS / "two_mass_shaker_nmp.toml").read_text().replace("kinds = []", 'kinds = ["smc"]')
-                   .replace('file = "two_mass_shaker_target.csv"', f'file = "{PROBLEMS / "two_mass_shaker_target.csv"}"'))
+                   .replace('file = "two_mass_shaker_target.csv"', f'file = "{_SHAKER_TARGET}"'))
 R = 2  # bad input
 F = 1  # a check that failed
 INFEASIBLE = 3
