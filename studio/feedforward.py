@@ -13,12 +13,25 @@ Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md; pape
     exact tracking of the model for non-minimum-phase models; zeros on/at the unit circle are moved
     radially inside (methods.md §4.3 (c)) and the residual is measured.
 ``"constrained_qp"``
-    Drive bounds (displacement, velocity, acceleration): a CasADi ``Opti('conic')`` QP (OSQP by default)
-    over overlapping windows whose preview follows the model's decay, with the exact unconstrained
-    cost-to-go as terminal cost; reports what the limits cost.
+    Drive bounds (displacement, velocity, acceleration): the constrained optimum of the same cost over the
+    whole horizon. The stage (model with the drive lags, cost, bound rows) is formulated once as CasADi
+    Functions; their Jacobians and Hessians feed a primal-dual interior point whose Newton systems are
+    block-tridiagonal and solved by one Riccati recursion per iteration, O(N (n + 3m)^3) per iteration,
+    15-25 iterations (``limits['qp_solver'] = "riccati_ipm"``, the default). A result is accepted only if
+    the solver converged and a NumPy re-check on the plain model (KKT residual, duality gap, bounds, cost)
+    agrees. ``qp_solver`` = osqp / proxqp / qrqp selects the windowed CasADi ``Opti('conic')`` QP instead
+    (overlapping windows whose preview follows the model's decay, the exact unconstrained cost-to-go as
+    terminal cost; slightly above the optimum). Reports what the limits cost.
 ``"auto"``
     ``constrained_qp`` with limits, ``stable_inversion`` for square models with zeros off the unit
     circle, ``lq_tracking`` otherwise (non-square, or zeros on the unit circle: the regularised optimum).
+
+Why the interior point is written here (numba) rather than called: a general sparse QP solver on the whole
+horizon does not use the banded structure as well (Clarabel: 2.6 s at 12,000 samples, OSQP 4.9 s and only
+1e-4 agreement after polishing, against ~0.3 s here; benchmarks/feedforward.py keeps the measurement), the
+old windowed OSQP took 35-90 s for 120,000 samples, and CasADi's structure-exploiting conic plugins did
+not solve a 200-stage box-bounded test (hpipm: iteration limit; fatrop: "solved" with a drive off by the
+full bound range). The unconstrained LQ tracking below is the special case with no active bound (tested).
 
 Long targets: every recursion runs through :func:`_lti_run`, which vectorises ``s[k+1] = F s[k] + G w[k]``
 by blocks (one matrix product with the lifted block-Toeplitz map per block, boundary states propagated
@@ -27,7 +40,7 @@ sequentially): plain NumPy, no compiled extension, ~20 ms for 120,000 steps of a
 Conventions (binding for every method)::
 
     x[k+1] = A x[k] + B u[k],   y[k] = C x[k],   x[0] = x0 (zeros by default),   k = 0 .. N-1
-    J = sum_k ||y[k] - r[k]||_W^2 + lam ||u[k]||^2 + mu ||u[k] - u[k-1]||^2,   u[-1] = 0
+    J = sum_k ||y[k] - r[k]||_W^2 + lam ||u[k]||^2 + mu ||u[k] - u[k-1]||^2,   u[-1] = u[-2] = 0 (at rest)
 
 ``reg`` and ``reg_rate`` are dimensionless: ``lam = reg * g**2`` and ``mu = reg_rate * g**2`` with ``g`` the
 peak gain (largest singular value over a frequency grid) of ``W^(1/2) C (zI - A)^-1 B``, so a value of
@@ -36,6 +49,7 @@ peak gain (largest singular value over a frequency grid) of ``W^(1/2) C (zI - A)
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -468,7 +482,9 @@ def _ordered_split(M, tol_unit):
     if n_c and n_s:
         T1, U1, s1 = sla.schur(T[:sdim, :sdim], output="real", sort=lambda re, im: math.hypot(re, im) < 1.0 - tol_unit)
         if s1 != n_s:
-            raise StructureError("could not separate zeros on the unit circle from stable ones; use method='lq_tracking'")
+            raise StructureError(
+                "could not separate zeros on the unit circle from stable ones; use method='lq_tracking'"
+            )
         Z = np.eye(M.shape[0])
         Z[:sdim, :sdim] = U1
         U = U @ Z
@@ -568,12 +584,15 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
 
 
 # --------------------------------------------------------------------------------------------------
-# drive limits: windowed CasADi QP with preview and the unconstrained cost-to-go as terminal cost
+# drive limits: options, bounds, checks
 # --------------------------------------------------------------------------------------------------
 
 LIMIT_KEYS = ("displacement", "velocity", "acceleration")
 LIMIT_OPTIONS = ("qp_solver", "window", "preview")
-QP_SOLVERS = ("osqp", "proxqp", "qrqp")
+#: "riccati_ipm": the whole-horizon interior point (default); the others: the CasADi Opti('conic') plugin
+#: that solves the overlapping windows of the windowed QP
+QP_SOLVERS = ("riccati_ipm", "osqp", "proxqp", "qrqp")
+WINDOWED_QP_SOLVERS = QP_SOLVERS[1:]
 
 
 def normalize_limits(limits, m, Ts):
@@ -581,13 +600,16 @@ def normalize_limits(limits, m, Ts):
 
     Keys: ``displacement`` (|u_k| <= U), ``velocity`` (|u_k - u_{k-1}| / Ts <= V) and ``acceleration``
     (|u_k - 2 u_{k-1} + u_{k-2}| / Ts^2 <= Acc), each a positive number or a list of m (``inf`` = none),
-    in the drive's units (u_{-1} = u_{-2} = 0: the rig starts at rest); options ``qp_solver``
-    (one of QP_SOLVERS, default "osqp"), ``window`` and ``preview`` (samples, default from the model's decay).
+    in the drive's units (u_{-1} = u_{-2} = 0: the rig starts at rest); options ``qp_solver`` (one of
+    QP_SOLVERS, default "riccati_ipm": the whole horizon at once), and, for the windowed solvers only,
+    ``window`` and ``preview`` (samples, default from the model's decay).
     """
     if limits is None:
         return None, {}
     if not isinstance(limits, Mapping):
-        raise ProblemError(f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}")
+        raise ProblemError(
+            f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}"
+        )
     unknown = sorted(set(limits) - set(LIMIT_KEYS) - set(LIMIT_OPTIONS))
     if unknown:
         raise ProblemError(
@@ -609,7 +631,7 @@ def normalize_limits(limits, m, Ts):
         if key != "displacement" and not (Ts and Ts > 0):
             raise ProblemError(f"limits[{key!r}] needs the plant's sampling time Ts > 0")
         bounds[key] = v
-    opts = {"qp_solver": "osqp"}
+    opts = {"qp_solver": QP_SOLVERS[0]}
     if "qp_solver" in limits:
         if limits["qp_solver"] not in QP_SOLVERS:
             raise ProblemError(f"limits['qp_solver'] = {limits['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
@@ -618,7 +640,15 @@ def normalize_limits(limits, m, Ts):
         if key in limits and limits[key] is not None:
             val = limits[key]
             if not (isinstance(val, (int, np.integer)) and val >= (1 if key == "window" else 0)):
-                raise ProblemError(f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}")
+                raise ProblemError(
+                    f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}"
+                )
+            if opts["qp_solver"] not in WINDOWED_QP_SOLVERS:
+                raise ProblemError(
+                    f"limits[{key!r}] applies to the windowed QP only, but qp_solver = {opts['qp_solver']!r} solves "
+                    f"the whole horizon at once; remove {key!r} or set qp_solver to one of "
+                    f"{', '.join(WINDOWED_QP_SOLVERS)}"
+                )
             opts[key] = int(val)
     return (bounds or None), opts
 
@@ -653,7 +683,9 @@ def _window_violation(Uw, up1, up2, U, V, Acc):
         return np.inf
     full = np.hstack([np.reshape(up2, (-1, 1)), np.reshape(up1, (-1, 1)), Uw])
     worst = 0.0
-    for val, b in ((full[:, 2:], U), (full[:, 2:] - full[:, 1:-1], V), (full[:, 2:] - 2 * full[:, 1:-1] + full[:, :-2], Acc)):
+    d1 = full[:, 2:] - full[:, 1:-1]
+    d2 = full[:, 2:] - 2 * full[:, 1:-1] + full[:, :-2]
+    for val, b in ((full[:, 2:], U), (d1, V), (d2, Acc)):
         if b is not None:
             worst = max(worst, float(np.max((np.abs(val) - b[:, None]) / b[:, None])))
     return worst
@@ -682,6 +714,12 @@ def _repair(u, U, V, Acc):
             p2, p1 = p1, c
         u[:, i] = col
     return u
+
+
+# --------------------------------------------------------------------------------------------------
+# drive limits, windowed: CasADi Opti('conic') QP over overlapping windows, unconstrained cost-to-go as
+# terminal cost (qp_solver = "osqp", "proxqp", "qrqp")
+# --------------------------------------------------------------------------------------------------
 
 
 def _tv_policy(Az, Bz, Qz, Sz, R, q, P_end, p_end):
@@ -804,7 +842,7 @@ class _WindowQP:
         return U, X, str(st.get("return_status", "unknown")), bool(st.get("success", False))
 
 
-def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
+def _windowed_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
     """Windowed QP (methods.md §4.2 with bounds). ``unc`` = (u, x, info, extras) of the unconstrained optimum.
 
     Each window of length ``window + preview`` is solved with the drive bounds and, as terminal cost, the
@@ -847,7 +885,9 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         if tv_all is not None:
             Ks, Hs, hs = (a[k0 : k0 + L] for a in tv_all)
         elif last:  # exact finite-horizon policy (cost-to-go zero at N)
-            Ks, Hs, hs = _tv_policy(Az, Bz, extras["Qz"], extras["Sz"], extras["R"], q[k0:], np.zeros((nz, nz)), np.zeros(nz))
+            Ks, Hs, hs = _tv_policy(
+                Az, Bz, extras["Qz"], extras["Sz"], extras["R"], q[k0:], np.zeros((nz, nz)), np.zeros(nz)
+            )
         else:  # stationary policy; the costate p carries the rest of the horizon (exact when unconstrained)
             Ks = np.broadcast_to(extras["K"], (L, m, nz))
             Hs = np.broadcast_to(extras["H"], (L, m, m))
@@ -887,6 +927,535 @@ def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
         "repair_max_change": float(np.abs(u_fixed - u).max()),
     }
     return u_fixed, info
+
+
+# --------------------------------------------------------------------------------------------------
+# drive limits, whole horizon: CasADi stage formulation, primal-dual interior point with one Riccati
+# recursion per iteration (qp_solver = "riccati_ipm")
+# --------------------------------------------------------------------------------------------------
+
+IPM_TOL_STAT = 1e-9  # reduced gradient of the Lagrangian, relative to its larger part (cost or bounds)
+IPM_TOL_GAP = 1e-10  # duality gap sum(lam * t), relative to the objective (cost exact to this fraction)
+IPM_TOL_PRIMAL = 1e-9  # rows D w + t - 1, in units of the bound
+IPM_MAX_ITER = 100  # 15-25 iterations are typical from 300 to 120,000 samples
+# the NumPy re-check of the result (plain model, docstring cost): looser than the solver's own tolerances by
+# the rounding of a second, differently ordered evaluation, far below anything that changes the drive
+CHECK_TOL_STAT = 1e-6
+CHECK_TOL_GAP = 1e-8
+CHECK_TOL_COST = 1e-8
+CHECK_TOL_VIOLATION = 1e-9
+_IPM_STATUS = {0: "converged", 1: "iteration limit", 2: "Newton matrix not positive definite", 3: "non-finite values"}
+
+
+@dataclass(frozen=True)
+class _StageQP:
+    """Stage data of the constrained drive QP, taken from the CasADi stage Functions (:func:`_stage_qp`).
+
+    ``w_k = [z_k; u_k]`` with ``z_k = [x_k; u_{k-1}; u_{k-2}]`` (as many lags as the cost and the bounds use):
+    ``z_{k+1} = AB w_k``, stage cost ``0.5 w' H w + (Hwr r_k)' w + 0.5 r_k' Hrr r_k`` (= J_k / 2) and bound rows
+    ``-1 <= D w_k <= 1`` (each row divided by its bound), row ``i`` being ``rows[i] = (kind, channel)``.
+    """
+
+    functions: tuple
+    AB: np.ndarray
+    H: np.ndarray
+    Hwr: np.ndarray
+    Hrr: np.ndarray
+    D: np.ndarray
+    rows: tuple
+    n_lag: int
+
+
+def _stage_qp(A, B, C, W, lam, mu, bounds, Ts):
+    """The constrained drive QP stage by stage as CasADi Functions, and the matrices the solver needs.
+
+    ``stage_dynamics(z, u) -> z_next``, ``stage_cost(z, u, r) -> l`` (half the summand of J in the module
+    docstring) and ``stage_constraints(z, u) -> g`` (drive, first and second difference over their bounds,
+    methods.md §4.2 with bounds) are defined once; ``AB``, ``H``, ``Hwr``, ``Hrr`` and ``D`` are their
+    Jacobians and Hessians (exact: the Functions are checked to be linear / quadratic).
+    """
+    import casadi as ca
+
+    n, m = B.shape
+    p = C.shape[0]
+    U, V, Acc = _bound_steps(bounds, Ts)
+    n_lag = 2 if Acc is not None else (1 if (V is not None or mu > 0.0) else 0)
+    x = ca.SX.sym("x", n)
+    u = ca.SX.sym("u", m)
+    r = ca.SX.sym("r", p)
+    lags = [ca.SX.sym(f"u_lag{j + 1}", m) for j in range(n_lag)]  # u_{k-1}, u_{k-2}
+    z = ca.vertcat(x, *lags)
+    z_next = ca.vertcat(ca.mtimes(ca.DM(A), x) + ca.mtimes(ca.DM(B), u), *([u] + lags)[:n_lag])
+    e = ca.mtimes(ca.DM(C), x) - r
+    du = u - lags[0] if n_lag else u  # mu > 0 implies a lag
+    cost = 0.5 * (ca.bilin(ca.DM(W), e, e) + lam * ca.sumsqr(u) + mu * ca.sumsqr(du))
+    g, rows = [], []
+    for kind, b in (("displacement", U), ("velocity", V), ("acceleration", Acc)):
+        for i in range(m if b is not None else 0):
+            if not np.isfinite(b[i]):
+                continue
+            if kind == "displacement":
+                expr = u[i]
+            elif kind == "velocity":
+                expr = u[i] - lags[0][i]
+            else:
+                expr = u[i] - 2 * lags[0][i] + lags[1][i]
+            g.append(expr / float(b[i]))
+            rows.append((kind, i))
+    fns = (
+        ca.Function("stage_dynamics", [z, u], [z_next], ["z", "u"], ["z_next"]),
+        ca.Function("stage_cost", [z, u, r], [cost], ["z", "u", "r"], ["l"]),
+        ca.Function("stage_constraints", [z, u], [ca.vertcat(*g)], ["z", "u"], ["g"]),
+    )
+    # the solver's matrices, from the Functions (not from the expressions above)
+    nz = n + n_lag * m
+    zs, us, rs = ca.SX.sym("z", nz), ca.SX.sym("u", m), ca.SX.sym("r", p)
+    w = ca.vertcat(zs, us)
+    zn, lk, gk = fns[0](zs, us), fns[1](zs, us, rs), fns[2](zs, us)
+    for expr, var, linear, name in ((zn, w, True, "stage_dynamics"), (gk, w, True, "stage_constraints"),
+                                    (lk, ca.vertcat(w, rs), False, "stage_cost")):
+        if not (ca.is_linear(expr, var) if linear else ca.is_quadratic(expr, var)):
+            raise DesignError(f"{name} is not {'linear' if linear else 'quadratic'} in its arguments; the "
+                              f"constrained feed-forward QP needs LTI dynamics, a quadratic cost and linear bounds")
+    grad = ca.gradient(lk, w)
+    data = ca.Function("stage_qp_data", [zs, us, rs], [
+        ca.jacobian(zn, w), ca.hessian(lk, w)[0], ca.jacobian(grad, rs), ca.hessian(lk, rs)[0], ca.jacobian(gk, w),
+    ])
+    AB, H, Hwr, Hrr, D = (np.array(ca.DM(v), dtype=float) for v in data(np.zeros(nz), np.zeros(m), np.zeros(p)))
+    return _StageQP(functions=fns, AB=AB, H=0.5 * (H + H.T), Hwr=Hwr, Hrr=0.5 * (Hrr + Hrr.T), D=D,
+                    rows=tuple(rows), n_lag=n_lag)
+
+
+def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_stat, tol_gap, max_iter, hist):
+    """Primal-dual interior point (Mehrotra predictor-corrector) over the whole horizon for
+
+        min  sum_k 0.5 w_k' H w_k + g_k' w_k + c0,   w_k = [z_k; u_k],  z_{k+1} = AB w_k,  -1 <= D w_k <= 1,
+
+    z_0 = w[0, :nz] fixed; one backward Riccati factorisation per iteration, shared by the predictor and the
+    corrector (Rao, Wright & Rawlings 1998; the HPIPM scheme). Compiled with numba (:func:`_ipm_kernel`).
+
+    ``w`` (N, ns): a start consistent with the dynamics, overwritten by the result; ``lam``, ``t``
+    (N, 2 nr): multipliers and slacks of ``[D; -D] w + t = 1`` (start and result, both > 0). ``cp, ci``: the
+    nonzero rows of AB per column (compressed columns), ``dp, di``: the nonzero columns of D per row.
+    ``hist`` (max_iter + 1, 5) receives per iteration: largest reduced gradient of the Lagrangian, its scale
+    (the larger of its cost and bound parts, at least the gradient at the start), primal residual, duality
+    gap, objective. Returns ``(status, iterations)``, status a key of _IPM_STATUS.
+
+    The Newton system of an iteration is the LQ problem with stage Hessian ``H + D' diag(lam/t) D``
+    (summed over both sides of each row) and a modified gradient; eliminating the slacks and multipliers
+    leaves the block-tridiagonal KKT system that the Riccati recursion factorises in O(N (nz + nu)^3). The
+    iterates stay on the dynamics (steps along the linearised dynamics are exact), so no costate is
+    carried; the reduced gradient for the stopping test is one backward costate sweep.
+    """
+    N, ns = w.shape
+    nz = AB.shape[0]
+    nu = ns - nz
+    nr = D.shape[0]
+    nc = 2 * nr * N
+    K = np.empty((N, nu, nz))
+    Hi = np.empty((N, nu, nu))
+    kff = np.empty((N, nu))
+    rho = np.empty((N, ns))
+    rhoJ = np.empty((N, ns))
+    gu = np.empty((N, nu))
+    guJ = np.empty((N, nu))
+    rp = np.empty((N, 2 * nr))
+    rc = np.empty((N, 2 * nr))
+    wrow = np.empty((N, nr))
+    gt = np.empty((N, ns))
+    dw = np.empty((N, ns))
+    dt = np.empty((N, 2 * nr))
+    dl = np.empty((N, 2 * nr))
+    dta = np.empty((N, 2 * nr))
+    dla = np.empty((N, 2 * nr))
+    P = np.zeros((nz, nz))
+    PAB = np.empty((nz, ns))
+    M = np.empty((ns, ns))
+    Lc = np.zeros((nu, nu))
+    y = np.empty(nu)
+    pv = np.empty(nz)
+    pJ = np.empty(nz)
+    pn = np.empty(nz)
+    pnJ = np.empty(nz)
+    gk = np.empty(nu)
+    dz = np.empty(nz)
+    for it in range(max_iter + 1):
+        # residuals: stationarity rho = H w + g + D' (lam_hi - lam_lo) (rhoJ: the cost part), rows, gap
+        f = c0
+        gap = 0.0
+        res_p = 0.0
+        for k in range(N):
+            for i in range(ns):
+                s = g[k, i]
+                for j in range(ns):
+                    s += H[i, j] * w[k, j]
+                rhoJ[k, i] = s
+                rho[k, i] = s
+                f += w[k, i] * (0.5 * (s + g[k, i]))
+            for r in range(nr):
+                s = 0.0
+                for q in range(dp[r], dp[r + 1]):
+                    s += D[r, di[q]] * w[k, di[q]]
+                rp[k, r] = s + t[k, r] - 1.0
+                rp[k, nr + r] = -s + t[k, nr + r] - 1.0
+                res_p = max(res_p, abs(rp[k, r]), abs(rp[k, nr + r]))
+                ln = lam[k, r] - lam[k, nr + r]
+                for q in range(dp[r], dp[r + 1]):
+                    rho[k, di[q]] += D[r, di[q]] * ln
+            for r in range(2 * nr):
+                gap += lam[k, r] * t[k, r]
+        # reduced gradients in the drive (costate sweep through the dynamics, pi_N = 0)
+        pv[:] = 0.0
+        pJ[:] = 0.0
+        res_d = 0.0
+        scale = 0.0
+        for k in range(N - 1, -1, -1):
+            for i in range(nu):
+                s = rho[k, nz + i]
+                sJ = rhoJ[k, nz + i]
+                for q in range(cp[nz + i], cp[nz + i + 1]):
+                    s += AB[ci[q], nz + i] * pv[ci[q]]
+                    sJ += AB[ci[q], nz + i] * pJ[ci[q]]
+                gu[k, i] = s
+                guJ[k, i] = sJ
+                res_d = max(res_d, abs(s))
+                scale = max(scale, abs(sJ), abs(s - sJ))
+            for i in range(nz):
+                s = rho[k, i]
+                sJ = rhoJ[k, i]
+                for q in range(cp[i], cp[i + 1]):
+                    s += AB[ci[q], i] * pv[ci[q]]
+                    sJ += AB[ci[q], i] * pJ[ci[q]]
+                pn[i] = s
+                pnJ[i] = sJ
+            pv[:] = pn
+            pJ[:] = pnJ
+        if it == 0:
+            scale0 = scale  # the gradient at the start: the floor of the scale (inactive bounds: both parts -> 0)
+        scale = max(scale, scale0)
+        hist[it, 0] = res_d
+        hist[it, 1] = scale
+        hist[it, 2] = res_p
+        hist[it, 3] = gap
+        hist[it, 4] = f
+        if not (np.isfinite(res_d) and np.isfinite(scale) and np.isfinite(gap) and np.isfinite(f)):
+            return 3, it
+        if res_d <= tol_stat * scale and res_p <= tol_p and gap <= tol_gap * abs(f):
+            return 0, it
+        if it == max_iter:
+            return 1, it
+        mu = gap / nc
+        # Riccati factorisation of the Newton system (backward, P_N = 0)
+        for k in range(N):
+            for r in range(nr):
+                wrow[k, r] = lam[k, r] / t[k, r] + lam[k, nr + r] / t[k, nr + r]
+        P[:, :] = 0.0
+        for k in range(N - 1, -1, -1):
+            for j in range(ns):  # PAB = P AB
+                for i in range(nz):
+                    PAB[i, j] = 0.0
+                for q in range(cp[j], cp[j + 1]):
+                    a = AB[ci[q], j]
+                    for i in range(nz):
+                        PAB[i, j] += P[i, ci[q]] * a
+            for i in range(ns):  # M = H + AB' P AB + D' diag(wrow) D
+                for j in range(i, ns):
+                    s = H[i, j]
+                    for q in range(cp[i], cp[i + 1]):
+                        s += AB[ci[q], i] * PAB[ci[q], j]
+                    M[i, j] = s
+            for r in range(nr):
+                for qa in range(dp[r], dp[r + 1]):
+                    a = di[qa]
+                    da = D[r, a] * wrow[k, r]
+                    for qb in range(dp[r], dp[r + 1]):
+                        if di[qb] >= a:
+                            M[a, di[qb]] += da * D[r, di[qb]]
+            for i in range(ns):
+                for j in range(i):
+                    M[i, j] = M[j, i]
+            for i in range(nu):  # Cholesky of Huu, then Huu^-1
+                for j in range(i + 1):
+                    s = M[nz + i, nz + j]
+                    for q in range(j):
+                        s -= Lc[i, q] * Lc[j, q]
+                    if i == j:
+                        if not s > 0.0:
+                            return 2, it
+                        Lc[i, i] = np.sqrt(s)
+                    else:
+                        Lc[i, j] = s / Lc[j, j]
+            for c in range(nu):
+                for i in range(nu):
+                    s = 1.0 if i == c else 0.0
+                    for q in range(i):
+                        s -= Lc[i, q] * y[q]
+                    y[i] = s / Lc[i, i]
+                for i in range(nu - 1, -1, -1):
+                    s = y[i]
+                    for q in range(i + 1, nu):
+                        s -= Lc[q, i] * Hi[k, q, c]
+                    Hi[k, i, c] = s / Lc[i, i]
+            for i in range(nu):  # K = -Huu^-1 Huz
+                for j in range(nz):
+                    s = 0.0
+                    for q in range(nu):
+                        s -= Hi[k, i, q] * M[nz + q, j]
+                    K[k, i, j] = s
+            for i in range(nz):  # P = Hzz + Huz' K
+                for j in range(i, nz):
+                    s = M[i, j]
+                    for q in range(nu):
+                        s += M[nz + q, i] * K[k, q, j]
+                    P[i, j] = s
+                    P[j, i] = s
+        # predictor (phase 0: affine scaling) and corrector (phase 1: centring + second-order term)
+        sigma_mu = 0.0
+        alpha = 1.0
+        for phase in range(2):
+            for k in range(N):
+                for r in range(2 * nr):
+                    if phase == 0:
+                        rc[k, r] = lam[k, r] * t[k, r]
+                    else:
+                        rc[k, r] = lam[k, r] * t[k, r] - sigma_mu + dla[k, r] * dta[k, r]
+                for i in range(ns):
+                    gt[k, i] = rho[k, i]
+                for r in range(nr):
+                    v = ((lam[k, r] * rp[k, r] - rc[k, r]) / t[k, r]
+                         - (lam[k, nr + r] * rp[k, nr + r] - rc[k, nr + r]) / t[k, nr + r])
+                    for q in range(dp[r], dp[r + 1]):
+                        gt[k, di[q]] += D[r, di[q]] * v
+            pv[:] = 0.0
+            for k in range(N - 1, -1, -1):  # backward: feed-forward terms of the Newton step
+                for i in range(nu):
+                    s = gt[k, nz + i]
+                    for q in range(cp[nz + i], cp[nz + i + 1]):
+                        s += AB[ci[q], nz + i] * pv[ci[q]]
+                    gk[i] = s
+                for i in range(nu):
+                    s = 0.0
+                    for q in range(nu):
+                        s -= Hi[k, i, q] * gk[q]
+                    kff[k, i] = s
+                for i in range(nz):
+                    s = gt[k, i]
+                    for q in range(cp[i], cp[i + 1]):
+                        s += AB[ci[q], i] * pv[ci[q]]
+                    for q in range(nu):
+                        s += K[k, q, i] * gk[q]
+                    pn[i] = s
+                pv[:] = pn
+            dz[:] = 0.0
+            dtp = dta if phase == 0 else dt
+            dlp = dla if phase == 0 else dl
+            amax = 1.0
+            for k in range(N):  # forward: the step along the linearised dynamics, then slacks and multipliers
+                for i in range(nz):
+                    dw[k, i] = dz[i]
+                for i in range(nu):
+                    s = kff[k, i]
+                    for j in range(nz):
+                        s += K[k, i, j] * dz[j]
+                    dw[k, nz + i] = s
+                for i in range(nz):
+                    dz[i] = 0.0
+                for j in range(ns):
+                    for q in range(cp[j], cp[j + 1]):
+                        dz[ci[q]] += AB[ci[q], j] * dw[k, j]
+                for r in range(nr):
+                    s = 0.0
+                    for q in range(dp[r], dp[r + 1]):
+                        s += D[r, di[q]] * dw[k, di[q]]
+                    dtp[k, r] = -rp[k, r] - s
+                    dtp[k, nr + r] = -rp[k, nr + r] + s
+                for r in range(2 * nr):
+                    dlp[k, r] = (-rc[k, r] - lam[k, r] * dtp[k, r]) / t[k, r]
+                    if dtp[k, r] < 0.0:
+                        amax = min(amax, -t[k, r] / dtp[k, r])
+                    if dlp[k, r] < 0.0:
+                        amax = min(amax, -lam[k, r] / dlp[k, r])
+            if phase == 0:
+                mu_aff = 0.0
+                for k in range(N):
+                    for r in range(2 * nr):
+                        mu_aff += (lam[k, r] + amax * dla[k, r]) * (t[k, r] + amax * dta[k, r])
+                mu_aff /= nc
+                sigma_mu = (mu_aff / mu) ** 3 * mu
+            else:
+                alpha = min(1.0, 0.995 * amax)
+        for k in range(N):
+            for i in range(ns):
+                w[k, i] += alpha * dw[k, i]
+            for r in range(2 * nr):
+                t[k, r] += alpha * dt[k, r]
+                lam[k, r] += alpha * dl[k, r]
+    return 1, max_iter
+
+
+@functools.cache
+def _ipm_kernel():
+    """:func:`_riccati_ipm_loops` compiled with numba on first use (machine code cached on disk), so that
+    numba is imported only when a constrained drive is designed."""
+    try:
+        import numba as nb
+    except ImportError as exc:  # pragma: no cover - numba is a declared dependency
+        raise ImportError(
+            "the constrained feed-forward needs numba (a dependency of studio): pip install numba"
+        ) from exc
+    return nb.njit(cache=True, nogil=True)(_riccati_ipm_loops)
+
+
+def _compressed(M, axis):
+    """Index pointer and indices of the nonzeros of M by column (axis 0) or by row (axis 1)."""
+    outer, inner = np.nonzero(M.T if axis == 0 else M)
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(outer, minlength=M.shape[1 - axis]))])
+    return ptr.astype(np.int64), inner.astype(np.int64)
+
+
+def _qp_check(A, B, C, W, r, x0, lam, mu, bounds, Ts, u, rows, nu_hi, nu_lo):
+    """Re-check a constrained drive in NumPy, independently of the solver and of the stage formulation.
+
+    From the plain model and the docstring cost: the gradient of J/2 in u by the adjoint recursion
+    ``psi_k = C' W e_k + A' psi_{k+1}`` (``dJ/2 / du_k = B' psi_{k+1} + lam u_k + mu (du_k - du_{k+1})``),
+    plus the bound multipliers ``nu_hi, nu_lo >= 0`` (N, rows) mapped through the difference operators,
+    must vanish (stationarity, relative to the larger of the two parts and of the gradient at u = 0); the
+    complementarity
+    ``sum nu_hi (1 - g/b) + nu_lo (1 + g/b)`` with the bound rows g recomputed from u is the duality gap
+    (relative to J/2); and the bounds must hold. Returns the figures and J.
+    """
+    N = r.shape[0]
+    n, m = B.shape
+
+    def gradient(u):
+        e = _lti_run(A, B, u, x0)[:N] @ C.T - r
+        s = _lti_run(A.T, np.eye(n), (e @ W @ C)[::-1], np.zeros(n))  # s[j] = psi_{N-j}
+        du = np.diff(np.vstack([np.zeros((1, m)), u]), axis=0)
+        du_next = np.vstack([du[1:], np.zeros((1, m))])
+        return s[:N][::-1] @ B + lam * u + mu * (du - du_next), e
+
+    grad, e = gradient(u)
+    grad0 = float(np.abs(gradient(np.zeros_like(u))[0]).max())  # scale floor: both parts vanish when inactive
+    U, V, Acc = _bound_steps(bounds, Ts)
+    step = {"displacement": U, "velocity": V, "acceleration": Acc}
+    up = np.vstack([np.zeros((2, m)), u])
+    val = {"displacement": u, "velocity": up[2:] - up[1:-1], "acceleration": up[2:] - 2 * up[1:-1] + up[:-2]}
+    term = np.zeros((N, m))
+    gap = 0.0
+    for j, (kind, i) in enumerate(rows):
+        b = step[kind][i]
+        nu = (nu_hi[:, j] - nu_lo[:, j]) / b
+        if kind == "displacement":
+            term[:, i] += nu
+        elif kind == "velocity":
+            term[:, i] += nu - np.r_[nu[1:], 0.0]
+        else:
+            term[:, i] += nu - 2.0 * np.r_[nu[1:], 0.0] + np.r_[nu[2:], 0.0, 0.0]
+        g = val[kind][:, i] / b
+        gap += float(np.sum(nu_hi[:, j] * (1.0 - g) + nu_lo[:, j] * (1.0 + g)))
+    J, _ = _stats(u, e, r, W, lam, mu)
+    scale = max(float(np.abs(grad).max()), float(np.abs(term).max()), grad0, 1e-300)
+    return {
+        "stationarity_relative": float(np.abs(grad + term).max() / scale),
+        "duality_gap_relative": float(gap / max(0.5 * J, 1e-300)),
+        "multipliers_nonnegative": bool(np.all(nu_hi >= 0.0) and np.all(nu_lo >= 0.0)),
+        "violation": limit_violation(u, bounds, Ts),
+    }, J
+
+
+def _riccati_ipm(A, B, C, W, r, x0, lam, mu, bounds, Ts):
+    """Constrained optimum over the whole horizon (methods.md §4.2 with bounds); returns u (N, m), info.
+
+    The stage is formulated once in CasADi (:func:`_stage_qp`); the interior point runs on the matrices
+    taken from it (:func:`_riccati_ipm_loops`), from ``u = 0`` (feasible: the rig at rest). A result is
+    accepted only if the solver reports convergence AND the NumPy re-check (:func:`_qp_check`) confirms it;
+    otherwise :class:`DesignError`. Round-off violations of the bounds (~1e-16 of a bound) are removed by
+    :func:`_repair` and the change reported.
+    """
+    N = r.shape[0]
+    n, m = B.shape
+    st = _stage_qp(A, B, C, W, lam, mu, bounds, Ts)
+    nz = st.AB.shape[0]
+    ns = nz + m
+    nr = st.D.shape[0]
+    z0 = np.concatenate([x0, np.zeros(st.n_lag * m)])
+    g = np.ascontiguousarray(r @ st.Hwr.T)
+    c0 = 0.5 * float(np.einsum("ki,ij,kj->", r, st.Hrr, r))
+    w = np.zeros((N, ns))
+    w[:, :nz] = _lti_run(st.AB[:, :nz], st.AB[:, nz:], np.zeros((N, m)), z0)[:N]  # free response, u = 0
+    Dw = w @ st.D.T
+    t = np.hstack([1.0 - Dw, 1.0 + Dw])
+    lam0 = float(np.abs(w @ st.H + g).max() / np.abs(st.D).max())
+    info = {
+        "algorithm": "primal-dual interior point (Mehrotra predictor-corrector) over the whole horizon, one "
+        "Riccati recursion per iteration",
+        "qp_solver": "riccati_ipm",
+        "formulation": "CasADi Functions " + ", ".join(f.name() for f in st.functions) + "; matrices by "
+        "jacobian/hessian",
+        "stage": {"states": int(nz), "inputs": int(m), "bound_rows": int(nr), "lags": int(st.n_lag)},
+        "tolerances": {"stationarity": IPM_TOL_STAT, "duality_gap": IPM_TOL_GAP, "primal": IPM_TOL_PRIMAL},
+    }
+    if not lam0 > 0.0:  # zero gradient at u = 0 (zero target from rest): u = 0 is the optimum
+        u = np.zeros((N, m))
+        nu_hi = nu_lo = np.zeros((N, nr))
+        f0 = c0 + float(np.sum(0.5 * np.einsum("ki,ij,kj->k", w, st.H, w) + np.sum(g * w, axis=1)))
+        status, it, hist = 0, 0, np.array([[0.0, 0.0, 0.0, 0.0, f0]])
+    else:
+        lamv = np.full((N, 2 * nr), lam0) / t
+        hist = np.zeros((IPM_MAX_ITER + 1, 5))
+        cp, ci = _compressed(st.AB, 0)
+        dp, di = _compressed(st.D, 1)
+        status, it = _ipm_kernel()(st.AB, cp, ci, st.H, g, st.D, dp, di, c0, w, lamv, t, IPM_TOL_PRIMAL,
+                                   IPM_TOL_STAT, IPM_TOL_GAP, IPM_MAX_ITER, hist)
+        status, it = int(status), int(it)
+        u = np.ascontiguousarray(w[:, nz:])
+        nu_hi, nu_lo = lamv[:, :nr], lamv[:, nr:]
+    last = hist[it]
+    info.update(
+        status=_IPM_STATUS.get(status, f"status {status}"),
+        iterations=it,
+        residuals={
+            "stationarity_relative": float(last[0] / last[1]) if last[1] > 0 else float(last[0]),
+            "primal": float(last[2]),
+            "duality_gap_relative": float(last[3] / last[4]) if last[4] > 0 else float(last[3]),
+        },
+        duality_gap_history=[float(v) for v in hist[: it + 1, 3]],
+    )
+    remedy = ("loosen the limits, raise reg / reg_rate, or try the windowed QP (limits['qp_solver'] = 'osqp')")
+    if status != 0 or not np.all(np.isfinite(u)):
+        raise DesignError(
+            f"the interior-point QP of the constrained drive stopped after {it} iterations with status "
+            f"{info['status']!r} (residuals {info['residuals']}); {remedy}"
+        )
+    check, J = _qp_check(A, B, C, W, r, x0, lam, mu, bounds, Ts, u, st.rows, nu_hi, nu_lo)
+    check["cost_mismatch_relative"] = float(abs(J - 2.0 * last[4]) / max(J, 1e-300))
+    info["check"] = check
+    failed = [
+        name for name, bad in (
+            ("stationarity", not check["stationarity_relative"] <= CHECK_TOL_STAT),
+            ("duality gap", not check["duality_gap_relative"] <= CHECK_TOL_GAP),
+            ("multiplier signs", not check["multipliers_nonnegative"]),
+            ("bounds", not max(check["violation"].values()) <= CHECK_TOL_VIOLATION),
+            ("cost of the CasADi stage formulation", not check["cost_mismatch_relative"] <= CHECK_TOL_COST),
+        ) if bad
+    ]
+    if failed:
+        raise DesignError(
+            f"the interior-point QP reported convergence, but the NumPy re-check of its drive fails on "
+            f"{', '.join(failed)} ({check}); {remedy}"
+        )
+    U, V, Acc = _bound_steps(bounds, Ts)
+    u_fixed = _repair(u, U, V, Acc) if max(check["violation"].values()) > 0.0 else u
+    info["violation_before_repair"] = check["violation"]
+    info["repair_max_change"] = float(np.abs(u_fixed - u).max())
+    return u_fixed, info
+
+
+def _constrained_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
+    """Drive under bounds: the whole-horizon interior point (default) or the windowed CasADi QP."""
+    if opts["qp_solver"] == "riccati_ipm":
+        return _riccati_ipm(A, B, C, W, r, x0, lam, mu, bounds, Ts)
+    return _windowed_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Feed-forward (studio.feedforward): each method against the dense lifted least-squares solution.
+"""Feed-forward (studio.feedforward): each method against the dense lifted least-squares solution, and the
+constrained drive against the dense lifted QP solved by cvxpy + Clarabel.
 
 methods.md §4.2: y = G u + O x0 with G_ij = C A^(i-j-1) B (i > j); the optimum solves the stacked
 least-squares problem [W^(1/2) G; sqrt(lam) I; sqrt(mu) D] u = [W^(1/2) (r - O x0); 0; 0].
@@ -9,6 +10,7 @@ import json
 import numpy as np
 import pytest
 import scipy.linalg as sla
+import scipy.signal as sig
 
 from studio.errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
 from studio.feedforward import Drive, feedforward, peak_gain
@@ -348,7 +350,7 @@ def test_unit_circle_zeros_detected_and_handled():
 
 
 # ---------------------------------------------------------------------------------------------------
-# drive limits: windowed CasADi QP
+# drive limits: whole-horizon interior point (default) and the windowed CasADi QP
 # ---------------------------------------------------------------------------------------------------
 
 
@@ -383,6 +385,23 @@ def dense_qp_clarabel(plant, r, W, lam, mu, U=None, V=None, Acc=None):
     return np.asarray(u.value)
 
 
+def cost(plant, u, r, W, lam, mu):
+    """J of the module docstring, by a plain simulation (the third way)."""
+    e = simulate(plant, u) - r
+    du = np.diff(np.vstack([np.zeros((1, u.shape[1])), u]), axis=0)
+    return float(np.einsum("ki,ij,kj->", e, W, e) + lam * np.sum(u * u) + mu * np.sum(du * du))
+
+
+def assert_ipm_report(rep):
+    s = rep["solver"]
+    assert s["qp_solver"] == "riccati_ipm" and s["status"] == "converged" and 5 <= s["iterations"] < 60
+    assert s["residuals"]["duality_gap_relative"] <= 1e-10 and s["residuals"]["stationarity_relative"] <= 1e-9
+    c = s["check"]
+    assert c["stationarity_relative"] <= 1e-6 and c["duality_gap_relative"] <= 1e-8
+    assert c["multipliers_nonnegative"] and c["cost_mismatch_relative"] <= 1e-8
+    assert "stage_dynamics" in s["formulation"]
+
+
 def test_constrained_qp_two_drives_matches_clarabel():
     rng = np.random.default_rng(21)
     n, m, p = 5, 2, 3
@@ -396,10 +415,15 @@ def test_constrained_qp_two_drives_matches_clarabel():
     drv = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits={"displacement": U.tolist(), "velocity": V.tolist()})
     assert np.all(np.abs(drv.u_ff) <= U)
     rep = drv.report
+    assert_ipm_report(rep)
+    assert rep["solver"]["stage"] == {"states": n + m, "inputs": m, "bound_rows": 2 * m, "lags": 1}
     u_ref = dense_qp_clarabel(plant, r, np.asarray(rep["weights"]["W"]), rep["lam"], rep["mu"], U, V)
-    assert relerr(drv.u_ff, u_ref) < 1e-6
-    # windows with inactive bounds reproduce the exact optimum for m = 2 as well
-    free = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits={"displacement": 100 * U.max(), "window": 40, "preview": 30})
+    assert relerr(drv.u_ff, u_ref) < 1e-7
+    # inactive bounds: the interior point gives the exact unconstrained optimum (Riccati/Stein path), and so
+    # do the windows of the windowed QP for m = 2
+    far = {"displacement": 100 * U.max()}
+    assert relerr(feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits=far).u_ff, unc.u_ff) < 1e-8
+    free = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits=dict(far, qp_solver="osqp", window=40, preview=30))
     assert free.report["solver"]["windows"] >= 3 and relerr(free.u_ff, unc.u_ff) < 1e-6
 
 
@@ -414,11 +438,18 @@ def limited_case(qc_target):
     return model, qc_target, unc, U, V, Acc
 
 
-def test_constrained_qp_matches_clarabel_and_respects_bounds(limited_case):
+@pytest.mark.parametrize("qp_solver,tol", [("riccati_ipm", 1e-7), ("osqp", 1e-6)])
+def test_constrained_qp_matches_clarabel_and_respects_bounds(limited_case, qp_solver, tol):
     model, r, unc, U, V, Acc = limited_case
-    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": U, "velocity": V, "acceleration": Acc})
+    lim = {"displacement": U, "velocity": V, "acceleration": Acc, "qp_solver": qp_solver}
+    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=lim)
     rep = drv.report
-    assert drv.method == "constrained_qp" and rep["solver"]["windows"] == 1
+    assert drv.method == "constrained_qp" and rep["solver"]["qp_solver"] == qp_solver
+    if qp_solver == "riccati_ipm":
+        assert_ipm_report(rep)
+        assert rep["solver"]["stage"] == {"states": 6, "inputs": 1, "bound_rows": 3, "lags": 2}
+    else:
+        assert rep["solver"]["windows"] == 1
     u = drv.u_ff[:, 0]
     up = np.r_[0.0, 0.0, u]
     assert np.abs(u).max() <= U
@@ -428,7 +459,11 @@ def test_constrained_qp_matches_clarabel_and_respects_bounds(limited_case):
     assert sum(sum(a["active_samples"]) for a in rep["limits"]["active"].values()) > 0
     W = np.asarray(rep["weights"]["W"])
     u_ref = dense_qp_clarabel(model, r, W, rep["lam"], rep["mu"], U, V, Acc)
-    assert relerr(drv.u_ff, u_ref) < 1e-6
+    assert relerr(drv.u_ff, u_ref) < tol
+    # the reported cost is the cost of the drive, by a plain simulation, and not above Clarabel's optimum
+    J = cost(model, drv.u_ff, r, W, rep["lam"], rep["mu"])
+    assert rep["cost"] == pytest.approx(J, rel=1e-9)
+    assert J <= cost(model, u_ref, r, W, rep["lam"], rep["mu"]) * (1 + 1e-9)
     # what the limits cost: more residual than the unconstrained optimum, and it is reported
     lim = rep["limits"]
     assert lim["cost_constrained"] > lim["cost_unconstrained"]
@@ -437,17 +472,116 @@ def test_constrained_qp_matches_clarabel_and_respects_bounds(limited_case):
     json.dumps(rep)
 
 
+@pytest.mark.parametrize(
+    "kinds,reg_rate,lags",
+    [
+        (("displacement",), 0.0, 0),
+        (("displacement",), 1e-5, 1),
+        (("velocity",), 0.0, 1),
+        (("acceleration",), 0.0, 2),
+        (("velocity", "acceleration"), 1e-4, 2),
+    ],
+)
+def test_ipm_each_kind_of_bound_matches_clarabel(limited_case, kinds, reg_rate, lags):
+    # the drive lags in the stage state follow the bounds and the rate cost: 0, 1 or 2 of them
+    model, r, _, U, V, Acc = limited_case
+    b = dict(zip(("displacement", "velocity", "acceleration"), (U, V, Acc)))
+    lim = {k: b[k] for k in kinds}
+    drv = feedforward(model, r, reg=1e-6, reg_rate=reg_rate, limits=lim)
+    rep = drv.report
+    assert_ipm_report(rep)
+    assert rep["solver"]["stage"]["lags"] == lags and rep["solver"]["stage"]["states"] == 4 + lags
+    u_ref = dense_qp_clarabel(model, r, np.asarray(rep["weights"]["W"]), rep["lam"], rep["mu"],
+                              *(lim.get(k) for k in ("displacement", "velocity", "acceleration")))
+    assert relerr(drv.u_ff, u_ref) < 1e-7
+    assert all(v == 0.0 for v in rep["limits"]["violation"].values())
+
+
+@pytest.mark.parametrize("reg_rate", [0.0, 1e-5])
+def test_ipm_inactive_limits_equal_lq_tracking_from_nonzero_state(qc_target, reg_rate):
+    # the unconstrained special case: the Newton systems of the interior point are LQ problems, and with
+    # bounds far away the result is the stationary-Riccati + Stein optimum of method "lq_tracking"
+    model = quarter_car()
+    x0 = np.array([1e-3, -2e-3, 0.05, -0.1])
+    unc = feedforward(model, qc_target, reg=1e-6, reg_rate=reg_rate, x0=x0)
+    up = np.vstack([np.zeros((2, 1)), unc.u_ff])
+    acc = np.abs(np.diff(up, 2, axis=0)).max() / model.Ts**2
+    lim = {"displacement": 10 * np.abs(up).max(), "acceleration": 10 * acc}
+    drv = feedforward(model, qc_target, reg=1e-6, reg_rate=reg_rate, x0=x0, limits=lim)
+    assert_ipm_report(drv.report)
+    assert relerr(drv.u_ff, unc.u_ff) < 1e-8
+    assert drv.report["limits"]["cost_increase_relative"] == pytest.approx(0.0, abs=1e-9)
+    assert np.allclose(drv.x_d[0], x0)
+
+
+def test_stage_functions_give_the_solver_matrices():
+    # the CasADi stage Functions and the matrices taken from them agree at random points, and the stage
+    # cost is half the summand of J written out by hand
+    from studio.feedforward import _stage_qp
+
+    rng = np.random.default_rng(3)
+    model = quarter_car()
+    n, m, p = 4, 1, 2
+    W = np.diag([2.0, 0.5])
+    lam, mu = 0.3, 0.7
+    bounds = {"displacement": np.array([0.04]), "velocity": np.array([0.5]), "acceleration": np.array([50.0])}
+    st = _stage_qp(model.A, model.B, model.C, W, lam, mu, bounds, model.Ts)
+    dyn, stage_cost, con = st.functions
+    assert [f.name() for f in st.functions] == ["stage_dynamics", "stage_cost", "stage_constraints"]
+    for _ in range(5):
+        x, u1, u2, u, r = (rng.standard_normal(k) for k in (n, m, m, m, p))
+        z = np.concatenate([x, u1, u2])
+        w = np.concatenate([z, u])
+        assert np.allclose(np.array(dyn(z, u)).ravel(), np.concatenate([model.A @ x + model.B @ u, u, u1]))
+        assert np.allclose(np.array(dyn(z, u)).ravel(), st.AB @ w)
+        e = model.C @ x - r
+        half_J = 0.5 * (e @ W @ e + lam * u @ u + mu * (u - u1) @ (u - u1))
+        assert float(stage_cost(z, u, r)) == pytest.approx(half_J, rel=1e-12)
+        assert 0.5 * w @ st.H @ w + (st.Hwr @ r) @ w + 0.5 * r @ st.Hrr @ r == pytest.approx(half_J, rel=1e-12)
+        g = [u[0] / 0.04, (u - u1)[0] / (0.5 * model.Ts), (u - 2 * u1 + u2)[0] / (50.0 * model.Ts**2)]
+        assert np.allclose(np.array(con(z, u)).ravel(), g) and np.allclose(st.D @ w, g)
+    assert st.rows == (("displacement", 0), ("velocity", 0), ("acceleration", 0))
+
+
+def test_ipm_not_converged_is_a_design_error(limited_case, monkeypatch):
+    import studio.feedforward as ff
+
+    model, r, _, U, V, Acc = limited_case
+    monkeypatch.setattr(ff, "IPM_MAX_ITER", 3)
+    with pytest.raises(DesignError, match="iteration limit.*qp_solver"):
+        feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": U, "acceleration": Acc})
+
+
+def test_ipm_claim_is_rechecked(limited_case, monkeypatch):
+    # a solver that reports convergence with a wrong drive is caught by the NumPy re-check
+    import studio.feedforward as ff
+
+    model, r, _, U, V, Acc = limited_case
+    kernel = ff._ipm_kernel()
+
+    def lying_kernel(*args):
+        status, it = kernel(*args)
+        w = args[9]
+        w[:, -1] *= 0.98  # still within the bounds, no longer optimal
+        return status, it
+
+    monkeypatch.setattr(ff, "_ipm_kernel", lambda: lying_kernel)
+    with pytest.raises(DesignError, match="re-check.*stationarity"):
+        feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": U, "velocity": V})
+
+
 def test_windowed_qp_inactive_limits_reproduce_exact_optimum(limited_case):
     # terminal cost = unconstrained cost-to-go: with inactive bounds the windows give the exact LQ optimum
     model, r, unc, U, V, Acc = limited_case
-    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits={"displacement": 10 * U, "window": 60, "preview": 40})
+    lim = {"displacement": 10 * U, "qp_solver": "osqp", "window": 60, "preview": 40}
+    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=lim)
     assert drv.report["solver"]["windows"] >= 4
     assert relerr(drv.u_ff, unc.u_ff) < 1e-6
 
 
 def test_windowed_qp_close_to_full_horizon():
-    # a preview of ~0.8 of the model's decay (0.9928^800 = 3e-3) already costs < 0.1 % against one QP
-    # over the whole horizon
+    # a preview of ~0.8 of the model's decay (0.9928^800 = 3e-3) already costs < 0.1 % against the optimum
+    # over the whole horizon (the interior point; one window over the whole horizon agrees with it)
     model = quarter_car()
     rng = np.random.default_rng(7)
     system = quarter_car(m_c=300.0, m_w=30.0, c_c=7000.0, c_w=22000.0, d_c=1100.0)
@@ -455,20 +589,51 @@ def test_windowed_qp_close_to_full_horizon():
     unc = feedforward(model, r, reg=1e-6, reg_rate=1e-5)
     U = 0.7 * np.abs(unc.u_ff).max()
     lim = {"displacement": U}
-    full = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, window=1600))
-    win = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, window=300, preview=800))
-    assert full.report["solver"]["windows"] == 1 and win.report["solver"]["windows"] == 3
+    full = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=lim)
+    one = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, qp_solver="osqp", window=1600))
+    win = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=dict(lim, qp_solver="osqp", window=300, preview=800))
+    assert one.report["solver"]["windows"] == 1 and win.report["solver"]["windows"] == 3
+    assert relerr(one.u_ff, full.u_ff) < 1e-6
     assert np.abs(win.u_ff).max() <= U
     assert full.report["cost"] * (1 - 1e-9) <= win.report["cost"] <= full.report["cost"] * 1.001
     assert relerr(win.u_ff, full.u_ff) < 0.02
+
+
+def test_ipm_ten_minute_target_respects_limits():
+    # 120,000 samples (10 min at 200 Hz): the limits hold to rounding, the re-check passes, and the
+    # constrained cost lies between the unconstrained optimum and a feasible drive (the clipped optimum)
+    from studio.feedforward import _repair
+
+    model = quarter_car()
+    system = quarter_car(m_c=300.0, m_w=30.0, c_c=7000.0, c_w=22000.0, d_c=1100.0)
+    rng = np.random.default_rng(11)
+    u_sys = 0.01 * sig.lfilter([1.0], [1.0, -0.95], rng.standard_normal(120_000))
+    r = sig.dlsim((system.A, system.B, system.C, np.zeros((2, 1)), system.Ts), u_sys)[1]
+    unc = feedforward(model, r, reg=1e-6, reg_rate=1e-5)
+    u = unc.u_ff[:, 0]
+    lim = {"displacement": 0.7 * np.abs(u).max(), "velocity": 0.7 * np.abs(np.diff(u)).max() / model.Ts,
+           "acceleration": 0.6 * np.abs(np.diff(u, 2)).max() / model.Ts**2}
+    drv = feedforward(model, r, reg=1e-6, reg_rate=1e-5, limits=lim)
+    rep = drv.report
+    assert_ipm_report(rep)
+    assert rep["N"] == 120_000
+    assert all(v <= 1e-12 for v in rep["solver"]["violation_before_repair"].values())
+    assert all(v == 0.0 for v in rep["limits"]["violation"].values())
+    assert all(a["active_samples"][0] > 0 for a in rep["limits"]["active"].values())
+    steps = [lim["displacement"] * np.ones(1), lim["velocity"] * model.Ts * np.ones(1),
+             lim["acceleration"] * model.Ts**2 * np.ones(1)]
+    clipped = _repair(unc.u_ff, *steps)
+    W = np.asarray(rep["weights"]["W"])
+    assert unc.report["cost"] < rep["cost"] <= cost(model, clipped, r, W, rep["lam"], rep["mu"])
 
 
 LIMIT_BAD = [
     ({"stroke": 1.0}, ProblemError, "allowed"),
     ({"displacement": -1.0}, ProblemError, "> 0"),
     ({"displacement": [1.0, 2.0]}, DimensionError, "one per drive channel"),
-    ({"displacement": 1.0, "qp_solver": "nope"}, ProblemError, "osqp"),
-    ({"displacement": 1.0, "window": 0}, ProblemError, "window"),
+    ({"displacement": 1.0, "qp_solver": "nope"}, ProblemError, "riccati_ipm, osqp"),
+    ({"displacement": 1.0, "qp_solver": "osqp", "window": 0}, ProblemError, "window"),
+    ({"displacement": 1.0, "window": 100}, ProblemError, "windowed QP only"),
 ]
 
 

@@ -66,7 +66,31 @@ def test_limited_rig_respects_limits(limited_run):
     assert ff["drive"]["peak"][0] <= spec["displacement"] * (1 + 1e-12)
     assert lim["cost_constrained"] > lim["cost_unconstrained"] > 0
     assert all(c < 0.1 for c in lim["residual_relative_constrained"])
+    # the whole-horizon interior point, accepted on its own convergence test and on the NumPy re-check
+    s = ff["solver"]
+    assert s["qp_solver"] == "riccati_ipm" and s["status"] == "converged" and s["iterations"] < 60
+    assert s["check"]["stationarity_relative"] <= 1e-6 and s["check"]["duality_gap_relative"] <= 1e-8
+    assert s["check"]["cost_mismatch_relative"] <= 1e-8 and s["check"]["multipliers_nonnegative"]
+    assert all(v <= 1e-12 for v in s["violation_before_repair"].values()) and s["repair_max_change"] <= 1e-12
     assert set(res["controllers"]) == {"ff", "smc", "smc_de", "smc_seo"}
+
+
+def test_limited_rig_optimum_against_windowed_qp(limited_run):
+    # second way on the rig's own target: the windowed CasADi Opti('conic') QP (OSQP) reaches no lower cost
+    # than the whole-horizon optimum in results.json, and at most 1 % more (the windows are not quite optimal)
+    from studio import pipeline
+    from studio.feedforward import feedforward
+
+    _, res = limited_run
+    problem = load_problem(PROBLEMS / "quarter_car_limited.toml")
+    model, system = pipeline.model_plants(problem, pipeline.symbolic_plant(problem))
+    r = pipeline.make_target(problem, system).r
+    spec = problem.section("feedforward")
+    lim = dict(spec["limits"], qp_solver="osqp")
+    win = feedforward(model, r, reg=spec["reg"], reg_rate=spec["reg_rate"], limits=lim)
+    assert win.report["solver"]["windows"] > 1
+    J = res["feedforward"]["cost"]
+    assert J * (1 - 1e-9) <= win.report["cost"] <= J * 1.01
 
 
 def test_unknown_limit_key_rejected_at_load(tmp_path):
