@@ -421,6 +421,11 @@ def test_constrained_qp_two_drives_matches_clarabel():
     assert relerr(drv.u_ff, u_ref) < 1e-7
     # inactive bounds: the interior point gives the exact unconstrained optimum (Riccati/Stein path), and so
     # do the windows of the windowed QP for m = 2
+    # a bound on one channel only (inf on the other): the rows of the free channel are left out
+    one = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits={"displacement": [U[0], np.inf]})
+    assert one.report["solver"]["stage"]["bound_rows"] == 1 and np.abs(one.u_ff[:, 0]).max() <= U[0]
+    u_one = dense_qp_clarabel(plant, r, np.asarray(rep["weights"]["W"]), rep["lam"], rep["mu"], [U[0], 1e6])
+    assert relerr(one.u_ff, u_one) < 1e-7 and np.abs(one.u_ff[:, 1]).max() > U[1]
     far = {"displacement": 100 * U.max()}
     assert relerr(feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits=far).u_ff, unc.u_ff) < 1e-8
     free = feedforward(plant, r, reg=1e-4, reg_rate=1e-4, limits=dict(far, qp_solver="osqp", window=40, preview=30))
