@@ -1046,6 +1046,10 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
     leaves the block-tridiagonal KKT system that the Riccati recursion factorises in O(N (nz + nu)^3). The
     iterates stay on the dynamics (steps along the linearised dynamics are exact), so no costate is
     carried; the reduced gradient for the stopping test is one backward costate sweep.
+
+    Long horizons are memory-bound, so an iteration is five passes over the stages (two of them fused with
+    the previous iteration's update and with the factorisation), and the slack and multiplier steps are
+    recomputed from the primal steps ``dwa`` (predictor) and ``dw`` (corrector) instead of being stored.
     """
     N, ns = w.shape
     nz = AB.shape[0]
@@ -1055,19 +1059,10 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
     K = np.empty((N, nu, nz))
     Hi = np.empty((N, nu, nu))
     kff = np.empty((N, nu))
-    rho = np.empty((N, ns))
-    rhoJ = np.empty((N, ns))
-    gu = np.empty((N, nu))
-    guJ = np.empty((N, nu))
-    rp = np.empty((N, 2 * nr))
-    rc = np.empty((N, 2 * nr))
-    wrow = np.empty((N, nr))
-    gt = np.empty((N, ns))
+    rho = np.empty((N, ns))  # H w + g + D' (lam_hi - lam_lo): gradient of the Lagrangian
+    rp = np.empty((N, 2 * nr))  # [D; -D] w + t - 1
+    dwa = np.empty((N, ns))
     dw = np.empty((N, ns))
-    dt = np.empty((N, 2 * nr))
-    dl = np.empty((N, 2 * nr))
-    dta = np.empty((N, 2 * nr))
-    dla = np.empty((N, 2 * nr))
     P = np.zeros((nz, nz))
     PAB = np.empty((nz, ns))
     M = np.empty((ns, ns))
@@ -1079,17 +1074,51 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
     pnJ = np.empty(nz)
     gk = np.empty(nu)
     dz = np.empty(nz)
+    rhoJ = np.empty(ns)
+    gt = np.empty(ns)
+    da = np.empty(nr)  # D dwa_k
+    dd = np.empty(nr)  # D dw_k
+    rck = np.empty(2 * nr)
+    dtk = np.empty(2 * nr)
+    dlk = np.empty(2 * nr)
+    alpha = 0.0
+    sigma_mu = 0.0
+    scale0 = 0.0
     for it in range(max_iter + 1):
-        # residuals: stationarity rho = H w + g + D' (lam_hi - lam_lo) (rhoJ: the cost part), rows, gap
+        # pass 1 (backward): the previous iteration's step, residuals, reduced gradients (pi_N = 0)
         f = c0
         gap = 0.0
         res_p = 0.0
-        for k in range(N):
+        res_d = 0.0
+        scale = 0.0
+        pv[:] = 0.0
+        pJ[:] = 0.0
+        for k in range(N - 1, -1, -1):
+            if it > 0:
+                for r in range(nr):
+                    sa = 0.0
+                    sc = 0.0
+                    for q in range(dp[r], dp[r + 1]):
+                        sa += D[r, di[q]] * dwa[k, di[q]]
+                        sc += D[r, di[q]] * dw[k, di[q]]
+                    da[r] = sa
+                    dd[r] = sc
+                for r in range(2 * nr):
+                    sgn = 1.0 if r < nr else -1.0
+                    dta = -rp[k, r] - sgn * da[r % nr]
+                    dla = -lam[k, r] - lam[k, r] * dta / t[k, r]
+                    rc = lam[k, r] * t[k, r] - sigma_mu + dla * dta
+                    dtc = -rp[k, r] - sgn * dd[r % nr]
+                    dlc = (-rc - lam[k, r] * dtc) / t[k, r]
+                    t[k, r] += alpha * dtc
+                    lam[k, r] += alpha * dlc
+                for i in range(ns):
+                    w[k, i] += alpha * dw[k, i]
             for i in range(ns):
                 s = g[k, i]
                 for j in range(ns):
                     s += H[i, j] * w[k, j]
-                rhoJ[k, i] = s
+                rhoJ[i] = s
                 rho[k, i] = s
                 f += w[k, i] * (0.5 * (s + g[k, i]))
             for r in range(nr):
@@ -1104,25 +1133,17 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
                     rho[k, di[q]] += D[r, di[q]] * ln
             for r in range(2 * nr):
                 gap += lam[k, r] * t[k, r]
-        # reduced gradients in the drive (costate sweep through the dynamics, pi_N = 0)
-        pv[:] = 0.0
-        pJ[:] = 0.0
-        res_d = 0.0
-        scale = 0.0
-        for k in range(N - 1, -1, -1):
             for i in range(nu):
                 s = rho[k, nz + i]
-                sJ = rhoJ[k, nz + i]
+                sJ = rhoJ[nz + i]
                 for q in range(cp[nz + i], cp[nz + i + 1]):
                     s += AB[ci[q], nz + i] * pv[ci[q]]
                     sJ += AB[ci[q], nz + i] * pJ[ci[q]]
-                gu[k, i] = s
-                guJ[k, i] = sJ
                 res_d = max(res_d, abs(s))
                 scale = max(scale, abs(sJ), abs(s - sJ))
             for i in range(nz):
                 s = rho[k, i]
-                sJ = rhoJ[k, i]
+                sJ = rhoJ[i]
                 for q in range(cp[i], cp[i + 1]):
                     s += AB[ci[q], i] * pv[ci[q]]
                     sJ += AB[ci[q], i] * pJ[ci[q]]
@@ -1145,91 +1166,95 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
         if it == max_iter:
             return 1, it
         mu = gap / nc
-        # Riccati factorisation of the Newton system (backward, P_N = 0)
-        for k in range(N):
-            for r in range(nr):
-                wrow[k, r] = lam[k, r] / t[k, r] + lam[k, nr + r] / t[k, nr + r]
-        P[:, :] = 0.0
-        for k in range(N - 1, -1, -1):
-            for j in range(ns):  # PAB = P AB
-                for i in range(nz):
-                    PAB[i, j] = 0.0
-                for q in range(cp[j], cp[j + 1]):
-                    a = AB[ci[q], j]
-                    for i in range(nz):
-                        PAB[i, j] += P[i, ci[q]] * a
-            for i in range(ns):  # M = H + AB' P AB + D' diag(wrow) D
-                for j in range(i, ns):
-                    s = H[i, j]
-                    for q in range(cp[i], cp[i + 1]):
-                        s += AB[ci[q], i] * PAB[ci[q], j]
-                    M[i, j] = s
-            for r in range(nr):
-                for qa in range(dp[r], dp[r + 1]):
-                    a = di[qa]
-                    da = D[r, a] * wrow[k, r]
-                    for qb in range(dp[r], dp[r + 1]):
-                        if di[qb] >= a:
-                            M[a, di[qb]] += da * D[r, di[qb]]
-            for i in range(ns):
-                for j in range(i):
-                    M[i, j] = M[j, i]
-            for i in range(nu):  # Cholesky of Huu, then Huu^-1
-                for j in range(i + 1):
-                    s = M[nz + i, nz + j]
-                    for q in range(j):
-                        s -= Lc[i, q] * Lc[j, q]
-                    if i == j:
-                        if not s > 0.0:
-                            return 2, it
-                        Lc[i, i] = np.sqrt(s)
-                    else:
-                        Lc[i, j] = s / Lc[j, j]
-            for c in range(nu):
-                for i in range(nu):
-                    s = 1.0 if i == c else 0.0
-                    for q in range(i):
-                        s -= Lc[i, q] * y[q]
-                    y[i] = s / Lc[i, i]
-                for i in range(nu - 1, -1, -1):
-                    s = y[i]
-                    for q in range(i + 1, nu):
-                        s -= Lc[q, i] * Hi[k, q, c]
-                    Hi[k, i, c] = s / Lc[i, i]
-            for i in range(nu):  # K = -Huu^-1 Huz
-                for j in range(nz):
-                    s = 0.0
-                    for q in range(nu):
-                        s -= Hi[k, i, q] * M[nz + q, j]
-                    K[k, i, j] = s
-            for i in range(nz):  # P = Hzz + Huz' K
-                for j in range(i, nz):
-                    s = M[i, j]
-                    for q in range(nu):
-                        s += M[nz + q, i] * K[k, q, j]
-                    P[i, j] = s
-                    P[j, i] = s
-        # predictor (phase 0: affine scaling) and corrector (phase 1: centring + second-order term)
-        sigma_mu = 0.0
-        alpha = 1.0
         for phase in range(2):
-            for k in range(N):
+            # passes 2 and 4 (backward): Riccati factorisation (phase 0 only, P_N = 0) and the feed-forward
+            # terms of the Newton step for the complementarity target rc (phase 0: affine scaling, lam t;
+            # phase 1: centring + second-order term, lam t - sigma mu + dla dta)
+            P[:, :] = 0.0
+            pv[:] = 0.0
+            for k in range(N - 1, -1, -1):
+                if phase == 0:
+                    for j in range(ns):  # PAB = P AB
+                        for i in range(nz):
+                            PAB[i, j] = 0.0
+                        for q in range(cp[j], cp[j + 1]):
+                            a = AB[ci[q], j]
+                            for i in range(nz):
+                                PAB[i, j] += P[i, ci[q]] * a
+                    for i in range(ns):  # M = H + AB' P AB + D' diag(lam/t) D
+                        for j in range(i, ns):
+                            s = H[i, j]
+                            for q in range(cp[i], cp[i + 1]):
+                                s += AB[ci[q], i] * PAB[ci[q], j]
+                            M[i, j] = s
+                    for r in range(nr):
+                        wr = lam[k, r] / t[k, r] + lam[k, nr + r] / t[k, nr + r]
+                        for qa in range(dp[r], dp[r + 1]):
+                            a = di[qa]
+                            dwr = D[r, a] * wr
+                            for qb in range(dp[r], dp[r + 1]):
+                                if di[qb] >= a:
+                                    M[a, di[qb]] += dwr * D[r, di[qb]]
+                    for i in range(ns):
+                        for j in range(i):
+                            M[i, j] = M[j, i]
+                    for i in range(nu):  # Cholesky of Huu, then Huu^-1
+                        for j in range(i + 1):
+                            s = M[nz + i, nz + j]
+                            for q in range(j):
+                                s -= Lc[i, q] * Lc[j, q]
+                            if i == j:
+                                if not s > 0.0:
+                                    return 2, it
+                                Lc[i, i] = np.sqrt(s)
+                            else:
+                                Lc[i, j] = s / Lc[j, j]
+                    for c in range(nu):
+                        for i in range(nu):
+                            s = 1.0 if i == c else 0.0
+                            for q in range(i):
+                                s -= Lc[i, q] * y[q]
+                            y[i] = s / Lc[i, i]
+                        for i in range(nu - 1, -1, -1):
+                            s = y[i]
+                            for q in range(i + 1, nu):
+                                s -= Lc[q, i] * Hi[k, q, c]
+                            Hi[k, i, c] = s / Lc[i, i]
+                    for i in range(nu):  # K = -Huu^-1 Huz
+                        for j in range(nz):
+                            s = 0.0
+                            for q in range(nu):
+                                s -= Hi[k, i, q] * M[nz + q, j]
+                            K[k, i, j] = s
+                    for i in range(nz):  # P = Hzz + Huz' K
+                        for j in range(i, nz):
+                            s = M[i, j]
+                            for q in range(nu):
+                                s += M[nz + q, i] * K[k, q, j]
+                            P[i, j] = s
+                            P[j, i] = s
+                else:
+                    for r in range(nr):
+                        s = 0.0
+                        for q in range(dp[r], dp[r + 1]):
+                            s += D[r, di[q]] * dwa[k, di[q]]
+                        da[r] = s
                 for r in range(2 * nr):
                     if phase == 0:
-                        rc[k, r] = lam[k, r] * t[k, r]
+                        rck[r] = lam[k, r] * t[k, r]
                     else:
-                        rc[k, r] = lam[k, r] * t[k, r] - sigma_mu + dla[k, r] * dta[k, r]
+                        dta = -rp[k, r] - (da[r] if r < nr else -da[r - nr])
+                        dla = -lam[k, r] - lam[k, r] * dta / t[k, r]
+                        rck[r] = lam[k, r] * t[k, r] - sigma_mu + dla * dta
                 for i in range(ns):
-                    gt[k, i] = rho[k, i]
+                    gt[i] = rho[k, i]
                 for r in range(nr):
-                    v = ((lam[k, r] * rp[k, r] - rc[k, r]) / t[k, r]
-                         - (lam[k, nr + r] * rp[k, nr + r] - rc[k, nr + r]) / t[k, nr + r])
+                    v = (lam[k, r] * rp[k, r] - rck[r]) / t[k, r]
+                    v -= (lam[k, nr + r] * rp[k, nr + r] - rck[nr + r]) / t[k, nr + r]
                     for q in range(dp[r], dp[r + 1]):
-                        gt[k, di[q]] += D[r, di[q]] * v
-            pv[:] = 0.0
-            for k in range(N - 1, -1, -1):  # backward: feed-forward terms of the Newton step
+                        gt[di[q]] += D[r, di[q]] * v
                 for i in range(nu):
-                    s = gt[k, nz + i]
+                    s = gt[nz + i]
                     for q in range(cp[nz + i], cp[nz + i + 1]):
                         s += AB[ci[q], nz + i] * pv[ci[q]]
                     gk[i] = s
@@ -1239,57 +1264,64 @@ def _riccati_ipm_loops(AB, cp, ci, H, g, D, dp, di, c0, w, lam, t, tol_p, tol_st
                         s -= Hi[k, i, q] * gk[q]
                     kff[k, i] = s
                 for i in range(nz):
-                    s = gt[k, i]
+                    s = gt[i]
                     for q in range(cp[i], cp[i + 1]):
                         s += AB[ci[q], i] * pv[ci[q]]
                     for q in range(nu):
                         s += K[k, q, i] * gk[q]
                     pn[i] = s
                 pv[:] = pn
+            # passes 3 and 5 (forward): the step along the linearised dynamics from dz_0 = 0, the largest
+            # step keeping t, lam > 0, and (phase 0) the sums giving the complementarity after the step
+            dst = dwa if phase == 0 else dw
             dz[:] = 0.0
-            dtp = dta if phase == 0 else dt
-            dlp = dla if phase == 0 else dl
             amax = 1.0
-            for k in range(N):  # forward: the step along the linearised dynamics, then slacks and multipliers
+            s1 = 0.0
+            s2 = 0.0
+            for k in range(N):
                 for i in range(nz):
-                    dw[k, i] = dz[i]
+                    dst[k, i] = dz[i]
                 for i in range(nu):
                     s = kff[k, i]
                     for j in range(nz):
                         s += K[k, i, j] * dz[j]
-                    dw[k, nz + i] = s
+                    dst[k, nz + i] = s
                 for i in range(nz):
                     dz[i] = 0.0
                 for j in range(ns):
                     for q in range(cp[j], cp[j + 1]):
-                        dz[ci[q]] += AB[ci[q], j] * dw[k, j]
+                        dz[ci[q]] += AB[ci[q], j] * dst[k, j]
                 for r in range(nr):
                     s = 0.0
                     for q in range(dp[r], dp[r + 1]):
-                        s += D[r, di[q]] * dw[k, di[q]]
-                    dtp[k, r] = -rp[k, r] - s
-                    dtp[k, nr + r] = -rp[k, nr + r] + s
+                        s += D[r, di[q]] * dst[k, di[q]]
+                    dtk[r] = -rp[k, r] - s
+                    dtk[nr + r] = -rp[k, nr + r] + s
+                    if phase == 1:
+                        sa = 0.0
+                        for q in range(dp[r], dp[r + 1]):
+                            sa += D[r, di[q]] * dwa[k, di[q]]
+                        da[r] = sa
                 for r in range(2 * nr):
-                    dlp[k, r] = (-rc[k, r] - lam[k, r] * dtp[k, r]) / t[k, r]
-                    if dtp[k, r] < 0.0:
-                        amax = min(amax, -t[k, r] / dtp[k, r])
-                    if dlp[k, r] < 0.0:
-                        amax = min(amax, -lam[k, r] / dlp[k, r])
+                    if phase == 0:
+                        rc = lam[k, r] * t[k, r]
+                    else:
+                        dta = -rp[k, r] - (da[r] if r < nr else -da[r - nr])
+                        dla = -lam[k, r] - lam[k, r] * dta / t[k, r]
+                        rc = lam[k, r] * t[k, r] - sigma_mu + dla * dta
+                    dlk[r] = (-rc - lam[k, r] * dtk[r]) / t[k, r]
+                    if dtk[r] < 0.0:
+                        amax = min(amax, -t[k, r] / dtk[r])
+                    if dlk[r] < 0.0:
+                        amax = min(amax, -lam[k, r] / dlk[r])
+                    if phase == 0:
+                        s1 += lam[k, r] * dtk[r] + t[k, r] * dlk[r]
+                        s2 += dlk[r] * dtk[r]
             if phase == 0:
-                mu_aff = 0.0
-                for k in range(N):
-                    for r in range(2 * nr):
-                        mu_aff += (lam[k, r] + amax * dla[k, r]) * (t[k, r] + amax * dta[k, r])
-                mu_aff /= nc
-                sigma_mu = (mu_aff / mu) ** 3 * mu
+                mu_aff = (gap + amax * s1 + amax * amax * s2) / nc
+                sigma_mu = (max(mu_aff, 0.0) / mu) ** 3 * mu
             else:
                 alpha = min(1.0, 0.995 * amax)
-        for k in range(N):
-            for i in range(ns):
-                w[k, i] += alpha * dw[k, i]
-            for r in range(2 * nr):
-                t[k, r] += alpha * dt[k, r]
-                lam[k, r] += alpha * dl[k, r]
     return 1, max_iter
 
 
@@ -1385,7 +1417,8 @@ def _riccati_ipm(A, B, C, W, r, x0, lam, mu, bounds, Ts):
     w[:, :nz] = _lti_run(st.AB[:, :nz], st.AB[:, nz:], np.zeros((N, m)), z0)[:N]  # free response, u = 0
     Dw = w @ st.D.T
     t = np.hstack([1.0 - Dw, 1.0 + Dw])
-    lam0 = float(np.abs(w @ st.H + g).max() / np.abs(st.D).max())
+    grad0 = float(np.abs(w @ st.H + g).max())
+    lam0 = grad0 / np.abs(st.D).max(axis=1)  # per row: multipliers of the size that balances the gradient
     info = {
         "algorithm": "primal-dual interior point (Mehrotra predictor-corrector) over the whole horizon, one "
         "Riccati recursion per iteration",
@@ -1395,13 +1428,13 @@ def _riccati_ipm(A, B, C, W, r, x0, lam, mu, bounds, Ts):
         "stage": {"states": int(nz), "inputs": int(m), "bound_rows": int(nr), "lags": int(st.n_lag)},
         "tolerances": {"stationarity": IPM_TOL_STAT, "duality_gap": IPM_TOL_GAP, "primal": IPM_TOL_PRIMAL},
     }
-    if not lam0 > 0.0:  # zero gradient at u = 0 (zero target from rest): u = 0 is the optimum
+    if not grad0 > 0.0:  # zero gradient at u = 0 (zero target from rest): u = 0 is the optimum
         u = np.zeros((N, m))
         nu_hi = nu_lo = np.zeros((N, nr))
         f0 = c0 + float(np.sum(0.5 * np.einsum("ki,ij,kj->k", w, st.H, w) + np.sum(g * w, axis=1)))
         status, it, hist = 0, 0, np.array([[0.0, 0.0, 0.0, 0.0, f0]])
     else:
-        lamv = np.full((N, 2 * nr), lam0) / t
+        lamv = np.tile(lam0, 2) / t
         hist = np.zeros((IPM_MAX_ITER + 1, 5))
         cp, ci = _compressed(st.AB, 0)
         dp, di = _compressed(st.D, 1)

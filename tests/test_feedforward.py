@@ -519,6 +519,12 @@ def test_ipm_inactive_limits_equal_lq_tracking_from_nonzero_state(qc_target, reg
     assert np.allclose(drv.x_d[0], x0)
 
 
+def test_ipm_zero_target_from_rest_is_zero_drive():
+    drv = feedforward(quarter_car(), np.zeros((50, 2)), limits={"displacement": 0.01, "acceleration": 10.0})
+    assert np.all(drv.u_ff == 0.0) and drv.report["solver"]["status"] == "converged"
+    assert drv.report["solver"]["iterations"] == 0 and drv.report["cost"] == 0.0
+
+
 def test_stage_functions_give_the_solver_matrices():
     # the CasADi stage Functions and the matrices taken from them agree at random points, and the stage
     # cost is half the summand of J written out by hand
