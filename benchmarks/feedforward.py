@@ -5,6 +5,7 @@ against a dense or independent reference measured in the same run; results to be
     python benchmarks/feedforward.py --quick         # 12,000 samples, small reference lengths (smoke test)
     python benchmarks/feedforward.py --cli 3         # also 3 alternating `studio run` pairs on a 10-minute target
     python benchmarks/feedforward.py --sparse-full   # also Clarabel on the whole sparse QP at full length (~1 min)
+    python benchmarks/feedforward.py --cli 3 --cli-windowed   # the windowed OSQP in the `studio run` rotation too
 
 Rigs: the NMP two-mass shaker (problems/two_mass_shaker_nmp.toml, square -> stable inversion), the paper's
 quarter car (problems/quarter_car_paper.toml, p > m -> LQ tracking with drive and drive-rate regularisation)
@@ -31,6 +32,8 @@ directions (both drives feasible).
 directory) and times `python -m studio.cli run PROBLEM --no-report --target FILE` for
 problems/quarter_car_paper.toml and problems/quarter_car_limited.toml alternately, N times each after one
 warm-up run of each (which also fills the numba cache): min / median / max and the ratio of the medians.
+--cli-windowed adds the same limited problem with limits.qp_solver = "osqp" (the former windowed QP) to the
+rotation.
 """
 
 from __future__ import annotations
@@ -298,7 +301,7 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
                            "windowed_over_ipm_at_moderate_N": tw / t_mod}
 
 
-def cli_runs(runs, ts):
+def cli_runs(runs, ts, windowed):
     problem, _, system = load_model("quarter_car_paper")
     spec = problem.section("target")
     road = iso8608_road(road_class=spec["road_class"], speed=float(spec["speed"]), length=600.0, ts=ts,
@@ -309,11 +312,16 @@ def cli_runs(runs, ts):
     with tempfile.TemporaryDirectory(prefix="studio-bench-") as tmp:
         csv = Path(tmp) / "target_10min.csv"
         write_target_csv(csv, np.arange(r.shape[0]) * ts, r, output_names=problem.outputs)
-        names = ("quarter_car_paper", "quarter_car_limited")
-        times = {n: [] for n in names}
+        files = {n: ROOT / "problems" / f"{n}.toml" for n in ("quarter_car_paper", "quarter_car_limited")}
+        if windowed:
+            text = files["quarter_car_limited"].read_text().replace("[feedforward.limits]", "[feedforward.limits]\n"
+                                                                     "qp_solver = \"osqp\"", 1)
+            files["quarter_car_limited_windowed"] = Path(tmp) / "quarter_car_limited_windowed.toml"
+            files["quarter_car_limited_windowed"].write_text(text)
+        times = {n: [] for n in files}
         for i in range(runs + 1):
-            for name in names:
-                cmd = [sys.executable, "-m", "studio.cli", "run", str(ROOT / "problems" / f"{name}.toml"),
+            for name, file in files.items():
+                cmd = [sys.executable, "-m", "studio.cli", "run", str(file),
                        "--no-report", "--target", str(csv), "--out", str(Path(tmp) / name)]
                 t = time.perf_counter()
                 subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True)
@@ -322,12 +330,15 @@ def cli_runs(runs, ts):
                     out.setdefault("warm_up_s", {})[name] = dt
                 else:
                     times[name].append(dt)
-                print(f"  {'warm-up' if i == 0 else f'run {i}':8s} {name:22s} {dt:7.2f} s", flush=True)
+                print(f"  {'warm-up' if i == 0 else f'run {i}':8s} {name:30s} {dt:7.2f} s", flush=True)
     for name, ts_ in times.items():
         out["times_s"][name] = {"all": ts_, "min": min(ts_), "median": statistics.median(ts_), "max": max(ts_)}
     a, b = out["times_s"]["quarter_car_limited"], out["times_s"]["quarter_car_paper"]
     out["ratio_of_medians"] = a["median"] / b["median"]
     out["ratio_per_pair"] = [x / y for x, y in zip(a["all"], b["all"])]
+    if windowed:
+        c = out["times_s"]["quarter_car_limited_windowed"]
+        out["windowed_ratio_of_medians"] = c["median"] / b["median"]
     return out
 
 
@@ -342,6 +353,7 @@ def main(argv=None):
     ap.add_argument("--qp-moderate", type=int, default=12_000, help="length of the windowed and whole-sparse rows")
     ap.add_argument("--sparse-full", action="store_true", help="also Clarabel on the whole sparse QP at full length")
     ap.add_argument("--cli", type=int, default=0, metavar="RUNS", help="time RUNS alternating `studio run` pairs")
+    ap.add_argument("--cli-windowed", action="store_true", help="also the windowed OSQP in the `studio run` rotation")
     ap.add_argument("--json", default=str(RESULTS), help="where to write the results")
     args = ap.parse_args(argv)
     N = 12_000 if args.quick else args.samples
@@ -361,7 +373,7 @@ def main(argv=None):
     unc = unconstrained_rows(N, budget, args.dense_memory, ts, cases)
     print()
     con, t_first, ratios = constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, args.sparse_full)
-    cli = cli_runs(args.cli, ts) if args.cli else None
+    cli = cli_runs(args.cli, ts, args.cli_windowed) if args.cli else None
 
     print(f"\nfeed-forward on {N:,} samples (Ts = {ts} s, {N * ts / 60:.1f} min), dense lifted reference at its "
           f"largest length")
@@ -395,9 +407,11 @@ def main(argv=None):
         print(f"\n`studio run --no-report --target` on {cli['target_samples']:,} samples, {args.cli} alternating "
               f"runs each after a warm-up (min / median / max):")
         for name, t in cli["times_s"].items():
-            print(f"  {name:22s} {t['min']:7.2f} / {t['median']:7.2f} / {t['max']:7.2f} s")
+            print(f"  {name:30s} {t['min']:7.2f} / {t['median']:7.2f} / {t['max']:7.2f} s")
         pr = cli["ratio_per_pair"]
         print(f"  limited / unlimited: {cli['ratio_of_medians']:.2f}x (medians), per pair {min(pr):.2f}-{max(pr):.2f}x")
+        if "windowed_ratio_of_medians" in cli:
+            print(f"  windowed OSQP limited / unlimited: {cli['windowed_ratio_of_medians']:.2f}x (medians)")
 
     import casadi
     import numba

@@ -26,12 +26,14 @@ Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md; pape
     ``constrained_qp`` with limits, ``stable_inversion`` for square models with zeros off the unit
     circle, ``lq_tracking`` otherwise (non-square, or zeros on the unit circle: the regularised optimum).
 
-Why the interior point is written here (numba) rather than called: a general sparse QP solver on the whole
-horizon does not use the banded structure as well (Clarabel: 2.6 s at 12,000 samples, OSQP 4.9 s and only
-1e-4 agreement after polishing, against ~0.3 s here; benchmarks/feedforward.py keeps the measurement), the
-old windowed OSQP took 35-90 s for 120,000 samples, and CasADi's structure-exploiting conic plugins did
-not solve a 200-stage box-bounded test (hpipm: iteration limit; fatrop: "solved" with a drive off by the
-full bound range). The unconstrained LQ tracking below is the special case with no active bound (tested).
+Why the interior point is written here (numba) rather than called: general sparse QP solvers on the whole
+horizon use the banded structure less well (measured in benchmarks/feedforward.py on the quarter car with
+limits, 2 shared cores: Clarabel 1.5-2 s at 12,000 samples and 27-31 s at 120,000; OSQP 21-23 s at 12,000
+with 5,700 iterations and 1e-6 agreement; here 0.2-0.3 s and 3.4-3.7 s; the windowed OSQP 3.3-4.4 s at
+12,000 and 0.2 % above the optimum), and CasADi's structure-exploiting conic plugins did not solve a
+200-stage box-bounded test (hpipm: iteration limit; fatrop: "solved" with a drive off by the full bound
+range). The kernel is compiled on first use and cached on disk (10-20 s, once per version of this file).
+The unconstrained LQ tracking below is the special case with no active bound (tested).
 
 Long targets: every recursion runs through :func:`_lti_run`, which vectorises ``s[k+1] = F s[k] + G w[k]``
 by blocks (one matrix product with the lifted block-Toeplitz map per block, boundary states propagated
