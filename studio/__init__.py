@@ -11,6 +11,10 @@ The public API::
     cert = studio.certify(problem)                  # certificate dict (write it with Certificate(cert).to_json)
     studio.check("out/quarter_car_paper/certificate.json").valid
     drive = studio.feedforward(res.model, res.target.r)
+
+The functions ``feedforward`` and ``identify`` are attributes of the package under the names of the modules
+``studio.feedforward`` and ``studio.identify``; those modules are imported by name as usual
+(``from studio.feedforward import Drive``, ``importlib.import_module("studio.identify")``).
 """
 
 __version__ = "0.2.0"

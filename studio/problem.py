@@ -311,9 +311,12 @@ class LimitsSpec:
 class QPOptions:
     """The QP options written in ``[feedforward.limits]`` beside the bounds."""
 
-    qp_solver: str = _key("osqp", doc="osqp (default), proxqp or qrqp")
-    window: int | None = _key(None, doc="samples kept per QP window (default from the model's decay)")
-    preview: int | None = _key(None, doc="samples of preview beyond the window (default from the model's decay)")
+    qp_solver: str = _key("riccati_ipm", doc="riccati_ipm (default: interior point over the whole horizon, one "
+                                             "Riccati recursion per iteration), or osqp, proxqp, qrqp (windowed QP)")
+    window: int | None = _key(None, doc="samples kept per QP window, windowed solvers only (default from the model's "
+                                        "decay)")
+    preview: int | None = _key(None, doc="samples of preview beyond the window, windowed solvers only (default from "
+                                         "the model's decay)")
 
 
 @dataclass(frozen=True)
