@@ -140,10 +140,9 @@ def _add_identify(sub):
 
 def _cmd_certify(args) -> int:
     from .certificate import Certificate
+    from .io.outdir import OutputFolder, check_writable
     from .pipeline import certify
     from .problem import load_problem
-
-    from .io.outdir import OutputFolder, check_writable
 
     problem = load_problem(args.problem)
     out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)

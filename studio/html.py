@@ -2,372 +2,335 @@
 
 The page holds, with every figure embedded as base64 PNG (each figure is also written as a PNG file):
 the problem (plant, parameters, box, target), the design (surface, reaching law, observer, invariant
-zeros), the certificate summary when ``DIR/certificate.json`` exists, the VAF table next to the
-paper's, comfort and spectral metrics on the system, the industrial drive-file iteration baseline
-against each controller's single run, and the worst case and distribution over the parameter box.
+zeros), the certificate summary when a checked certificate is beside the run, the VAF table (next to the
+paper's where the run measures the paper's outputs), comfort and spectral metrics on the system, the
+industrial drive-file iteration baseline against each controller's single run, and the worst case and
+distribution over the parameter box.
 
 It renders a finished :class:`studio.pipeline.Results` (with its verification, baseline, comfort metrics
-and checked certificate summary, all computed by :mod:`studio.pipeline`); it computes nothing.
+and checked certificate summary, all computed by :mod:`studio.pipeline`); it computes nothing. The page is
+a jinja2 template with autoescaping: every name, number and message of the problem file is text in the
+page, never markup. The content is built as plain data (paragraphs, tables of cells, images) below.
 """
 
 from __future__ import annotations
 
 import base64
-import html
-import io
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_target
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
 
-__all__ = ["write_report", "render_page"]
+__all__ = ["write_report", "render_page", "Section", "Table", "Para", "Image", "Details"]
 
 _CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1180px;margin:2em auto;
 padding:0 1em;color:#222;line-height:1.4}
 h1{font-size:1.6em;border-bottom:2px solid #444}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid #bbb}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
-th{background:#f0f0f0}td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
-.note{color:#555;font-size:.9em}.bad{color:#b00;font-weight:bold}.good{color:#070}
+table{border-collapse:collapse;margin:.6em 0;font-size:.9em}td,th{border:1px solid #ccc;padding:3px 8px;
+text-align:right}th{background:#f0f0f0}td.l,th.l{text-align:left}img{max-width:100%;border:1px solid #ddd;
+margin:.4em 0}.note{color:#555;font-size:.9em}.bad{color:#b00;font-weight:bold}.good{color:#070}
 code{background:#f4f4f4;padding:0 3px}.scroll{overflow-x:auto}details{margin:.5em 0}
 """
 
-_LABELS = {
-    "ff": "feed-forward only",
-    "smc": "direct linear SMC (19)",
-    "smc_de": "SMC + disturbance estimator (22)",
-    "smc_seo": "SMC + state-error observer (23)-(24)",
-}
+_TEMPLATE = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{{ title }}</title><style>{{ css }}</style></head>
+<body><h1>{{ title }}</h1>
+{%- macro block(b) -%}
+{%- if b.kind == "p" %}<p{% if b.cls %} class="{{ b.cls }}"{% endif %}>{{ b.text }}</p>
+{%- elif b.kind == "table" %}<div class="scroll"><table><tr>
+{%- for h in b.header %}<th{% if loop.index0 < b.left %} class="l"{% endif %}>{{ h }}</th>{% endfor %}</tr>
+{%- for row in b.rows %}<tr>{% for c in row %}<td{% if loop.index0 < b.left %} class="l"{% endif %}>{{ c }}</td>
+{%- endfor %}</tr>{% endfor %}</table></div>
+{%- elif b.kind == "img" %}<img alt="{{ b.alt }}" src="data:image/png;base64,{{ b.data }}">
+{%- elif b.kind == "details" %}<details><summary>{{ b.summary }}</summary>
+{%- for c in b.blocks %}{{ block(c) }}{% endfor %}</details>
+{%- endif -%}
+{%- endmacro -%}
+{% for s in sections %}<h2>{{ s.heading }}</h2>
+{% for b in s.blocks %}{{ block(b) }}
+{% endfor %}{% endfor %}</body></html>
+"""
 
 
-def _fmt(x):
+@dataclass(frozen=True)
+class Para:
+    text: str
+    cls: str = ""
+    kind: str = "p"
+
+
+@dataclass(frozen=True)
+class Table:
+    header: tuple
+    rows: tuple
+    left: int = 1
+    kind: str = "table"
+
+
+@dataclass(frozen=True)
+class Image:
+    data: str
+    alt: str
+    kind: str = "img"
+
+
+@dataclass(frozen=True)
+class Details:
+    summary: str
+    blocks: tuple
+    kind: str = "details"
+
+
+@dataclass(frozen=True)
+class Section:
+    heading: str
+    blocks: tuple = field(default_factory=tuple)
+
+
+def _fmt(x) -> str:
+    """A table cell as text: numbers to 7 significant digits, None/NaN as a dash, -inf as 'diverged'."""
     if x is None:
-        return "&ndash;"
+        return "–"
     if isinstance(x, str):
-        return html.escape(x)
+        return x
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
     x = float(x)
     if np.isnan(x):
-        return "&ndash;"
+        return "–"
     if np.isinf(x):
-        return "diverged" if x < 0 else "&infin;"
+        return "diverged" if x < 0 else "∞"
     if x != 0 and (abs(x) < 1e-3 or abs(x) >= 1e6):
         return f"{x:.3e}"
     return f"{x:.7g}"
 
 
-def _table(header, rows, *, left=1):
-    h = "".join(f"<th class='l'>{html.escape(c)}</th>" if i < left else f"<th>{html.escape(c)}</th>"
-                for i, c in enumerate(header))
-    body = []
-    for row in rows:
-        cells = []
-        for i, c in enumerate(row):
-            raw = isinstance(c, str) and (c.startswith("<") or c.startswith("&"))
-            txt = c if raw else (html.escape(c) if isinstance(c, str) else _fmt(c))
-            cells.append(f"<td class='l'>{txt}</td>" if i < left else f"<td>{txt}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<div class='scroll'><table><tr>{h}</tr>{''.join(body)}</table></div>"
+def _table(header, rows, *, left=1) -> Table:
+    return Table(header=tuple(str(h) for h in header), rows=tuple(tuple(_fmt(c) for c in r) for r in rows), left=left)
 
 
-def _png(fig, path) -> str:
-    """Save ``fig`` to ``path`` and return it base64-encoded."""
-    import matplotlib.pyplot as plt
+def _unit(units, j) -> str:
+    return units[j] if j < len(units) else ""
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    data = buf.getvalue()
-    Path(path).write_bytes(data)
+
+def _with_unit(text, unit) -> str:
+    return f"{text} [{unit}]" if unit else text
+
+
+def _b64(data: bytes) -> str:
     return base64.b64encode(data).decode("ascii")
 
 
-def _img(b64, alt) -> str:
-    return f"<img alt='{html.escape(alt)}' src='data:image/png;base64,{b64}'>"
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-# ------------------------------------------------------------------------------------------------ figures
-def _fig_target(res, out):
-    from .comfort import welch_psd
-
-    plt = _pyplot()
-    t = np.asarray(res.target.t)
-    r = np.asarray(res.target.r)
-    p = r.shape[1]
-    fig, axes = plt.subplots(p, 2, figsize=(12, 2.6 * p), squeeze=False)
-    f, P = welch_psd(r, res.problem.ts)
-    for j, name in enumerate(res.problem.outputs):
-        axes[j, 0].plot(t, r[:, j], "k", lw=0.6)
-        axes[j, 0].set_ylabel(name)
-        axes[j, 1].loglog(f[1:], P[1:, j], "k", lw=0.8)
-        axes[j, 1].set_ylabel(f"PSD {name}")
-    axes[-1, 0].set_xlabel("t [s]")
-    axes[-1, 1].set_xlabel("f [Hz]")
-    fig.suptitle("target r")
-    fig.tight_layout()
-    return _png(fig, out / "report_target.png")
-
-
-def _fig_error_psd(res, out, band):
-    from .comfort import error_psd
-
-    plt = _pyplot()
-    r = np.asarray(res.target.r)
-    p = r.shape[1]
-    fig, axes = plt.subplots(1, p, figsize=(6 * p, 3.6), squeeze=False)
-    for kind, sim in res.simulations.items():
-        spec = error_psd(np.asarray(sim.y), r, res.problem.ts, band=band)
-        for j in range(p):
-            axes[0, j].loglog(spec["freqs"][1:], spec["P_error"][1:, j], lw=0.8, label=_LABELS.get(kind, kind))
-    spec = error_psd(r, r, res.problem.ts, band=band)
-    for j, name in enumerate(res.problem.outputs):
-        axes[0, j].loglog(spec["freqs"][1:], spec["P_target"][1:, j], "k--", lw=0.8, label="target")
-        axes[0, j].axvspan(*spec["band"], color="0.9", zorder=0)
-        axes[0, j].set_title(f"error PSD, {name} (evaluation band shaded)", fontsize=9)
-        axes[0, j].set_xlabel("f [Hz]")
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    return _png(fig, out / "report_error_psd.png")
-
-
-def _fig_baseline(twr, res, out, single):
-    plt = _pyplot()
-    p = twr.vaf.shape[1]
-    fig, axes = plt.subplots(1, p, figsize=(6 * p, 3.6), squeeze=False)
-    its = np.arange(twr.vaf.shape[0])
-    for j, name in enumerate(res.problem.outputs):
-        ax = axes[0, j]
-        loss = np.maximum(100.0 - twr.vaf[:, j], 1e-8)
-        ax.semilogy(its, loss, "ko-", ms=3, label="drive-file iteration")
-        for kind, vaf in single.items():
-            if kind == "ff" or not np.isfinite(vaf[j]):
-                continue
-            ax.axhline(max(100.0 - vaf[j], 1e-8), lw=1, ls="--", color=f"C{list(_LABELS).index(kind) % 10}",
-                       label=f"{_LABELS.get(kind, kind)} (1 run)")
-        ax.set_xlabel("iteration (0 = initial drive H+ r)")
-        ax.set_ylabel(f"100 - VAF [%], {name}")
-        ax.grid(True, which="both", lw=0.3)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"drive-file iteration on the system (alpha = {twr.settings.alpha}, band "
-                 f"{twr.band[0]:.2f}-{twr.band[1]:.1f} Hz, FRF {twr.frf_source}) vs one run of each controller",
-                 fontsize=10)
-    fig.tight_layout()
-    return _png(fig, out / "report_baseline.png")
-
-
-def _fig_box(ver, out):
-    plt = _pyplot()
-    kinds = list(ver.metrics)
-    p = len(ver.output_names)
-    fig, axes = plt.subplots(1, p + 1, figsize=(5 * (p + 1), 3.8), squeeze=False)
-    for j, name in enumerate(ver.output_names):
-        ax = axes[0, j]
-        data = []
-        for k in kinds:
-            v = ver.metrics[k].vaf[:, j]
-            data.append(np.maximum(100.0 - np.where(np.isfinite(v), v, -1e6), 1e-8))
-        ax.boxplot(data, whis=(0, 100))
-        ax.set_yscale("log")
-        ax.set_xticks(range(1, len(kinds) + 1), kinds)
-        ax.set_ylabel(f"100 - VAF [%], {name}")
-        ax.set_title(f"over {len(ver.points)} points of the box", fontsize=9)
-    ax = axes[0, p]
-    ax.boxplot([ver.spectral_radius[k] for k in kinds], whis=(0, 100))
-    ax.axhline(1.0, color="r", lw=0.8)
-    ax.set_xticks(range(1, len(kinds) + 1), kinds)
-    ax.set_ylabel("closed-loop spectral radius")
-    fig.tight_layout()
-    return _png(fig, out / "report_box.png")
-
-
-# ------------------------------------------------------------------------------------------------ page
 def render_page(title, sections) -> str:
-    """A complete HTML document from ``[(heading, html_body), ...]``."""
-    body = "".join(f"<h2>{html.escape(h)}</h2>{b}" for h, b in sections)
-    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>{body}</body></html>")
+    """A complete HTML document from a list of :class:`Section` (autoescaped jinja2 template)."""
+    import jinja2
+
+    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
+    return env.from_string(_TEMPLATE).render(title=title, css=_CSS, sections=sections)
 
 
-def _problem_section(res, fig_target):
+# ------------------------------------------------------------------------------------------------ sections
+
+
+def _problem_section(res, fig_target) -> tuple:
     pr = res.problem
-    units = dict(pr.parameters.units)
+    units = dict(pr.parameters.units) or dict(res.symbolic.param_units)
     rows = []
     for k in pr.params_model:
         box = pr.box.get(k)
-        rows.append([k, pr.params_model[k], pr.params_system[k], "fixed" if box is None else f"[{box[0]:g}, {box[1]:g}]",
-                     units.get(k, "")])
+        rows.append([k, pr.params_model[k], pr.params_system[k],
+                     "fixed" if box is None else f"[{box[0]:g}, {box[1]:g}]", units.get(k, "")])
     ti = res.target.info
     words = (f"ISO 8608 class {ti['road_class']} road at {ti['speed']} m/s, {ti['length']} s, seed {ti['seed']}, "
              f"driven through the system" if ti.get("source") == "iso8608" else f"target file {ti.get('file')}")
-    return (f"<p>{html.escape(pr.description)}</p>"
-            f"<p>Plant <code>{html.escape(res.symbolic.name)}</code>: states {', '.join(res.symbolic.state_names)}; "
-            f"input {', '.join(res.symbolic.input_names)}; outputs {', '.join(pr.outputs)}; Ts = {pr.ts} s "
-            f"(exact zero-order hold). Design on the <b>model</b>, verification on the <b>system</b> and over the box.</p>"
-            + _table(["parameter", "model", "system", "box", "unit"], rows)
-            + f"<p>Target: {html.escape(words)}; {ti.get('samples')} samples.</p>" + _img(fig_target, "target"))
+    ou, iu = list(res.symbolic.output_units), list(res.symbolic.input_units)
+    outs = ", ".join(_with_unit(o, _unit(ou, j)) for j, o in enumerate(pr.outputs))
+    ins = ", ".join(_with_unit(o, _unit(iu, j)) for j, o in enumerate(res.symbolic.input_names))
+    return (Para(pr.description),
+            Para(f"Plant {res.symbolic.name}: states {', '.join(res.symbolic.state_names)}; inputs {ins}; outputs "
+                 f"{outs}; Ts = {pr.ts} s (exact zero-order hold). Design on the model, verification on the system "
+                 f"and over the box."),
+            _table(["parameter", "model", "system", "box", "unit"], rows),
+            Para(f"Target: {words}; {ti.get('samples')} samples."), Image(fig_target, "target"))
 
 
-def _design_section(res):
+def _zeros_text(arr) -> str:
+    out = []
+    for v in np.asarray(arr).ravel():
+        v = complex(v)
+        out.append(f"{v.real:.6g}" + (f"{v.imag:+.3g}j" if abs(v.imag) > 1e-12 else ""))
+    return ", ".join(out) or "none"
+
+
+def _design_section(res) -> tuple:
     d = res.design
     if d is None:
-        return "<p>Feed-forward only (no feedback designed).</p>"
+        return (Para("Feed-forward only (no feedback designed)."),)
     s = d.surface
     L = next((c.L for c in d.controllers.values() if c.L is not None), None)
-    z = lambda arr: ", ".join(f"{complex(v).real:.6g}" + (f"{complex(v).imag:+.3g}j" if abs(complex(v).imag) > 1e-12 else "")
-                              for v in np.asarray(arr).ravel()) or "none"  # noqa: E731
     rows = [["S", np.array2string(np.asarray(s.S), precision=5)], ["M", np.array2string(np.asarray(s.M), precision=5)],
             ["Phi", np.array2string(np.asarray(d.Phi), precision=4)],
             ["L", np.array2string(np.asarray(L), precision=4) if L is not None else "none"],
             ["surface", f"{s.how}" + (f", radius {s.radius}" if s.radius is not None else "")],
-            ["invariant zeros (fixed sliding modes)", z(s.fixed)], ["near-fixed sliding eigenvalues", z(s.near_fixed)],
-            ["movable sliding eigenvalues", z(s.movable)]]
-    ctrl_rows = [[_LABELS.get(k, k), c.Ak.shape[0], res.metrics[k]["spectral_radius"]] for k, c in d.controllers.items()]
-    return (_table(["item", "value"], rows) + "<p>Controllers (each one discrete LTI system e_y &rarr; u_fb):</p>"
-            + _table(["controller", "order", "spectral radius on the system"], ctrl_rows))
+            ["invariant zeros (fixed sliding modes)", _zeros_text(s.fixed)],
+            ["near-fixed sliding eigenvalues", _zeros_text(s.near_fixed)],
+            ["movable sliding eigenvalues", _zeros_text(s.movable)]]
+    if getattr(s, "limited_by", ""):
+        rows.append(["what limits the radius", s.limited_by])
+    ctrl_rows = [[LABELS.get(k, k), c.Ak.shape[0], res.metrics[k]["spectral_radius"]]
+                 for k, c in d.controllers.items()]
+    return (_table(["item", "value"], rows), Para("Controllers (each one discrete LTI system e_y → u_fb):"),
+            _table(["controller", "order", "spectral radius on the system"], ctrl_rows))
 
 
-def _certificate_section(summary):
+def _certificate_section(summary) -> tuple | None:
     """The certificate beside the run, only as :func:`studio.pipeline.certificate_summary` checked it."""
     if summary is None:
         return None
     if not summary.get("valid"):
-        return (f"<p class='bad'>certificate.json is not shown: it does not check against this run's problem "
-                f"({html.escape(str(summary.get('reason', '')))}).</p>")
+        return (Para(f"certificate.json is not shown: it does not check against this run's problem "
+                     f"({summary.get('reason', '')}).", "bad"),)
     rows = []
     for kind, c in dict(summary.get("controllers", {})).items():
-        rows.append([_LABELS.get(kind, kind), str(c.get("method", "")), "yes" if c.get("strict") else "no",
-                     c.get("rate"), c.get("complement_rate"), c.get("gamma"),
-                     "yes" if c.get("unit_circle_mode") else "no", str(c.get("why_no_rate") or "")[:220]])
-    return (f"<p>From <code>certificate.json</code>, re-checked against this problem without any solver (format "
-            f"{html.escape(str(summary.get('format')))}, digest <code>{html.escape(str(summary.get('digest', ''))[:16])}"
-            f"</code>&hellip;; re-check with <code>studio check certificate.json</code>).</p>"
-            + _table(["controller", "method", "strict", "certified rate", "rate off z=1", "parameter margin gamma",
-                      "z = 1 mode", "note"], rows))
+        rows.append([LABELS.get(kind, kind), str(c.get("method", "")), bool(c.get("strict")), c.get("rate"),
+                     c.get("complement_rate"), c.get("gamma"), bool(c.get("unit_circle_mode")),
+                     str(c.get("statement") or c.get("why_no_rate") or "")[:400]])
+    blocks = [Para(f"From certificate.json, re-checked against this problem without any solver (format "
+                   f"{summary.get('format')}, digest {str(summary.get('digest', ''))[:16]}…; re-check with "
+                   f"`studio check certificate.json`).")]
+    if summary.get("verdict"):
+        blocks.append(Para(str(summary["verdict"])))
+    blocks.append(_table(["controller", "method", "strict", "certified rate", "rate off z=1",
+                          "parameter margin gamma", "z = 1 mode", "what is proven"], rows))
+    return tuple(blocks)
 
 
-def _tracking_figures(res, out):
-    """The tracking figures of :func:`studio.report.plot_tracking` (paper Figs 3-6), when written."""
+def _tracking_figures(res, out) -> tuple:
+    """The tracking figures of :func:`studio.figures.plot_tracking` (paper Figs 3-6), when written."""
     parts = []
     for kind in res.simulations:
         fp = Path(out) / f"tracking_{kind}.png"
         if fp.exists():
-            parts.append(_img(base64.b64encode(fp.read_bytes()).decode("ascii"), f"tracking {kind}"))
+            parts.append(Image(_b64(fp.read_bytes()), f"tracking {kind}"))
     if not parts:
-        return ""
-    return ("<details><summary>Target vs response and error, per controller (as the paper's Figs 3-6)</summary>"
-            + "".join(parts) + "</details>")
+        return ()
+    return (Details("Target vs response and error, per controller (as the paper's Figs 3-6)", tuple(parts)),)
 
 
-def _vaf_section(res):
+def _vaf_section(res) -> tuple:
     outs = list(res.problem.outputs)
+    units = list(res.symbolic.output_units)
     paper = is_paper_example(outs, res.model.input_names)
-    head = ["controller"] + [f"VAF {o} [%]" for o in outs] + ([f"paper {o}" for o in outs] if paper else [])
-    head += ["RMS error " + o for o in outs]
+    head = ["controller"] + [f"VAF {o} [%]" for o in outs] + ([f"paper {o} [%]" for o in outs] if paper else [])
+    head += [_with_unit(f"RMS error {o}", _unit(units, j)) for j, o in enumerate(outs)]
     rows = []
     for kind, met in res.metrics.items():
-        row = [_LABELS.get(kind, kind)] + list(met["vaf"])
+        row = [LABELS.get(kind, kind)] + list(met["vaf"])
         if paper:
             row += list(PAPER_VAF.get(kind, (None, None)))
         row += list(met["rms_error"])
         rows.append(row)
-    return (_table(head, rows) + "<p class='note'>Paper: measured road target (not available); here the target of "
-            "the Problem section. VAF = (1 - var(y - r)/var(y)) x 100 (paper's definition).</p>")
+    note = "VAF = (1 - var(y - r)/var(y)) x 100 (the paper's definition)."
+    if paper:
+        note = "Paper: measured road target (not available); here the target of the Problem section. " + note
+    return (_table(head, rows), Para(note, "note"))
 
 
-def _comfort_section(res, comfort, fig_psd):
+def _comfort_section(res, comfort, fig_psd) -> tuple:
     outs = list(res.problem.outputs)
-    head = (["controller"] + [f"rel. RMS err {o}" for o in outs] + [f"peak err {o}" for o in outs]
-            + [f"band RMS err {o}" for o in outs] + [f"PSD err {o} [dB]" for o in outs]
-            + [f"W_k a_w {outs[i]} [m/s&sup2;]" for i in acceleration_outputs(res.symbolic)]
-            + ["drive RMS", "drive peak", "stroke", "drive vel. peak"])
+    units = list(res.symbolic.output_units)
+    du = _unit(list(res.symbolic.input_units), 0)
     wk = acceleration_outputs(res.symbolic)
+    head = (["controller"] + [f"rel. RMS err {o} [-]" for o in outs]
+            + [_with_unit(f"peak err {o}", _unit(units, j)) for j, o in enumerate(outs)]
+            + [_with_unit(f"band RMS err {o}", _unit(units, j)) for j, o in enumerate(outs)]
+            + [f"PSD err {o} [dB]" for o in outs] + [f"W_k a_w {outs[i]} [m/s²]" for i in wk]
+            + [_with_unit("drive RMS", du), _with_unit("drive peak", du), _with_unit("stroke", du),
+               _with_unit("drive vel. peak", f"{du}/s" if du else "")])
     rows = []
     first = next(iter(comfort.values()))
     if wk:
         rows.append(["target"] + [None] * (4 * len(outs)) + [first.wk_rms_target[i] for i in wk] + [None] * 4)
     for kind, mt in comfort.items():
-        rows.append([_LABELS.get(kind, kind)] + list(mt.relative_rms_error) + list(mt.peak_error)
+        rows.append([LABELS.get(kind, kind)] + list(mt.relative_rms_error) + list(mt.peak_error)
                     + list(mt.band_rms_error) + list(mt.psd_error_db) + [mt.wk_rms_response[i] for i in wk]
                     + [mt.drive_rms[0], mt.drive_peak[0], mt.drive_stroke[0], mt.drive_velocity_peak[0]])
     band = first.band
-    return (_table(head, rows).replace("&amp;sup2;", "&sup2;")
-            + f"<p class='note'>Evaluation band {band[0]:g}-{band[1]:g} Hz; W_k: ISO 2631-1 weighting of the "
-              f"acceleration outputs (frequency domain, gains checked against the standard's table to 0.3 %).</p>"
-            + _img(fig_psd, "error PSD"))
+    return (_table(head, rows),
+            Para(f"Evaluation band {band[0]:g}-{band[1]:g} Hz; W_k: ISO 2631-1 weighting of the acceleration outputs "
+                 f"(frequency domain, gains checked against the standard's table to 0.3 %).", "note"),
+            Image(fig_psd, "error PSD"))
 
 
-def _baseline_section(twr, comparison, fig, outs):
+def _baseline_section(twr, comparison, fig, outs) -> tuple:
     s = twr.settings
     rows = []
     for kind, c in comparison.items():
         it = c["iterations"]
-        rows.append([_LABELS.get(kind, kind)] + c["controller_vaf"]
-                    + ["not reached" if it is None else str(it),
-                       "&ndash;" if it is None else str(c["rig_runs"])]
+        rows.append([LABELS.get(kind, kind)] + c["controller_vaf"]
+                    + ["not reached" if it is None else str(it), "–" if it is None else str(c["rig_runs"])]
                     + ["not reached" if i is None else str(i) for i in c["iterations_per_output"]])
-    head = (["controller (1 rig run, system point, same rig effects)"] + [f"VAF {o}" for o in outs]
+    head = (["controller (1 rig run, system point, same rig effects)"] + [f"VAF {o} [%]" for o in outs]
             + ["baseline iterations to match", "baseline rig runs"] + [f"iterations to match {o} alone" for o in outs])
     hist = [[i] + list(twr.vaf[i]) for i in range(twr.vaf.shape[0])]
-    return (f"<p>Industrial drive-file iteration (methods.md &sect;6) on the system: FRF {twr.frf_source} from "
-            f"{'one random-noise run of ' + format(s.ident_seconds, 'g') + ' s' if twr.ident_runs else 'the model'} "
-            f"(H1, Welch, {s.nperseg}-sample segments), regularised pseudo-inverse (beta = {s.beta:g}, coherence gate "
-            f"{s.coherence_min}), band {twr.band[0]:.3g}-{twr.band[1]:.3g} Hz, alpha = {s.alpha}, "
-            f"u<sub>i+1</sub> = u<sub>i</sub> + alpha H<sup>+</sup>(r - y<sub>i</sub>), up to {s.iterations} iterations. "
-            f"Rig runs = {twr.ident_runs} identification run(s) + one per drive played (iteration 0 is the first).</p>"
-            + _table(head, rows) + _img(fig, "baseline")
-            + "<details><summary>VAF after each iteration</summary>"
-            + _table(["iteration"] + [f"VAF {o}" for o in outs], hist) + "</details>")
+    ident = f"one random-noise run of {s.ident_seconds:g} s" if twr.ident_runs else "the model"
+    return (Para(f"Industrial drive-file iteration (methods.md §6) on the system: FRF {twr.frf_source} from {ident} "
+                 f"(H1, Welch, {s.nperseg}-sample segments), regularised pseudo-inverse (beta = {s.beta:g}, coherence "
+                 f"gate {s.coherence_min}), band {twr.band[0]:.3g}-{twr.band[1]:.3g} Hz, alpha = {s.alpha}, "
+                 f"u_(i+1) = u_i + alpha H+ (r - y_i), up to {s.iterations} iterations. Rig runs = {twr.ident_runs} "
+                 f"identification run(s) + one per drive played (iteration 0 is the first)."),
+            _table(head, rows), Image(fig, "baseline"),
+            Details("VAF after each iteration", (_table(["iteration"] + [f"VAF {o} [%]" for o in outs], hist),)))
 
 
-def _box_section(ver, fig):
+def _box_section(ver, fig, units, drive_unit) -> tuple:
     d = ver.as_dict()
     outs = list(ver.output_names)
     rows = []
     for kind, w in d["worst"].items():
-        rows.append([_LABELS.get(kind, kind)] + w["vaf"] + w["relative_rms_error"] + w["drive_peak"] + w["drive_stroke"]
-                    + [w["spectral_radius"], w["points_limited"]])
-    head = (["controller"] + [f"worst VAF {o}" for o in outs] + [f"worst rel. RMS err {o}" for o in outs]
-            + ["max drive peak", "max stroke", "max spectral radius", "points with limits acting"])
+        rows.append([LABELS.get(kind, kind)] + w["vaf"] + w["relative_rms_error"] + w["drive_peak"]
+                    + w["drive_stroke"] + [w["spectral_radius"], w["points_limited"]])
+    head = (["controller"] + [f"worst VAF {o} [%]" for o in outs] + [f"worst rel. RMS err {o} [-]" for o in outs]
+            + [_with_unit("max drive peak", drive_unit), _with_unit("max stroke", drive_unit),
+               "max spectral radius", "points with limits acting"])
     dist_rows = []
     for kind, dd in d["distribution"].items():
         for j, o in enumerate(outs):
-            dist_rows.append([_LABELS.get(kind, kind), o] + dd["vaf"][j])
+            dist_rows.append([LABELS.get(kind, kind), o] + dd["vaf"][j])
     wrows = []
     for kind, w in d["worst"].items():
         pt = w["vaf_point"][-1]
-        wrows.append([_LABELS.get(kind, kind), w["vaf_point_label"][-1]] + [pt[k] for k in sorted(pt)])
+        wrows.append([LABELS.get(kind, kind), w["vaf_point_label"][-1]] + [pt[k] for k in sorted(pt)])
     keys = sorted(ver.points[0])
     st = ver.settings
     effects = []
     if st.noise is not None:
-        effects.append(f"measurement noise std {list(st.noise)}")
+        effects.append("measurement noise std " + ", ".join(_with_unit(f"{v:g}", _unit(units, j))
+                                                             for j, v in enumerate(st.noise)))
     if st.u_min is not None or st.u_max is not None or st.rate_max is not None:
-        effects.append(f"actuator limits u in [{st.u_min}, {st.u_max}], rate {st.rate_max}")
+        effects.append(f"actuator limits u in [{st.u_min}, {st.u_max}] {drive_unit}, rate {st.rate_max}")
     if st.nonlinear is not None:
-        effects.append("nonlinear plant terms " + html.escape(json.dumps({k: dict(v) for k, v in st.nonlinear.items()})))
-    unstable = {k: int(np.sum(ver.spectral_radius[k] > 1.0 + 1e-9)) for k in ver.metrics}
-    warn = "".join(f"<p class='bad'>{_LABELS.get(k, k)}: closed loop unstable at {n} of {len(ver.points)} points "
-                   f"(spectral radius up to {d['worst'][k]['spectral_radius']:.4f}).</p>"
-                   for k, n in unstable.items() if n)
-    return (f"<p>{len(ver.points)} points: {', '.join(f'{n} {lab}' for lab, n in d['labels'].items())}; "
-            f"{ver.steps} steps each; same target and feed-forward drive everywhere; "
-            f"{'; '.join(effects) if effects else 'linear plant, no noise, no actuator limits'}.</p>" + warn
-            + _table(head, rows) + _img(fig, "box")
-            + "<p>Distribution of VAF over the points (percentiles 0, 5, 50, 95, 100):</p>"
-            + _table(["controller", "output", "0 %", "5 %", "50 %", "95 %", "100 %"], dist_rows, left=2)
-            + "<p>Where the worst VAF of the last output occurs:</p>"
-            + _table(["controller", "point"] + keys, wrows, left=2))
+        effects.append("nonlinear plant terms " + json.dumps(st.as_dict()["nonlinear"]))
+    blocks = [Para(f"{len(ver.points)} points: {', '.join(f'{n} {lab}' for lab, n in d['labels'].items())}; "
+                   f"{ver.steps} steps each; same target and feed-forward drive everywhere; "
+                   f"{'; '.join(effects) if effects else 'linear plant, no noise, no actuator limits'}.")]
+    for k in ver.metrics:
+        n = int(np.sum(ver.spectral_radius[k] > 1.0 + 1e-9))
+        if n:
+            blocks.append(Para(f"{LABELS.get(k, k)}: closed loop unstable at {n} of {len(ver.points)} points "
+                               f"(spectral radius up to {d['worst'][k]['spectral_radius']:.4f}).", "bad"))
+    blocks += [_table(head, rows), Image(fig, "box"),
+               Para("Distribution of VAF over the points (percentiles 0, 5, 50, 95, 100):"),
+               _table(["controller", "output", "0 %", "5 %", "50 %", "95 %", "100 %"], dist_rows, left=2),
+               Para("Where the worst VAF of the last output occurs:"),
+               _table(["controller", "point"] + keys, wrows, left=2)]
+    return tuple(blocks)
 
 
 def write_report(res, out_dir) -> dict:
@@ -380,19 +343,33 @@ def write_report(res, out_dir) -> dict:
     twr, comparison, single = res.baseline.result, res.baseline.comparison, res.baseline.single_run_vaf
     comfort = res.comfort
     band = next(iter(comfort.values())).band
-    figs = {"target": _fig_target(res, out), "psd": _fig_error_psd(res, out, band),
-            "baseline": _fig_baseline(twr, res, out, single), "box": _fig_box(ver, out)}
-    sections = [("Problem", _problem_section(res, figs["target"])), ("Design", _design_section(res))]
+    outs = list(res.problem.outputs)
+    units = list(res.symbolic.output_units)
+    r = np.asarray(res.target.r)
+    ts = res.problem.ts
+    figs = {
+        "target": _b64(plot_target(np.asarray(res.target.t), r, ts, names=outs, units=units,
+                                   path=out / "report_target.png")),
+        "psd": _b64(plot_error_psd(r, {k: np.asarray(s.y) for k, s in res.simulations.items()}, ts, names=outs,
+                                   units=units, band=band, path=out / "report_error_psd.png")),
+        "baseline": _b64(plot_baseline(
+            twr.vaf, single, names=outs, path=out / "report_baseline.png",
+            title=f"drive-file iteration on the system (alpha = {twr.settings.alpha}, band {twr.band[0]:.2f}-"
+                  f"{twr.band[1]:.1f} Hz, FRF {twr.frf_source}) vs one run of each controller")),
+        "box": _b64(plot_box(ver, out / "report_box.png")),
+    }
+    paper = is_paper_example(outs, res.model.input_names)
+    sections = [Section("Problem", _problem_section(res, figs["target"])), Section("Design", _design_section(res))]
     cert = _certificate_section(res.certificate)
     if cert is not None:
-        sections.append(("Certificate", cert))
+        sections.append(Section("Certificate", cert))
+    drive_unit = _unit(list(res.symbolic.input_units), 0)
     sections += [
-        ("VAF on the system" + (", next to the paper" if is_paper_example(res.problem.outputs, res.model.input_names)
-                                else ""), _vaf_section(res) + _tracking_figures(res, out)),
-        ("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
-        ("Industrial baseline: drive-file iteration",
-         _baseline_section(twr, comparison, figs["baseline"], list(res.problem.outputs))),
-        ("Worst case over the parameter box", _box_section(ver, figs["box"])),
+        Section("VAF on the system" + (", next to the paper" if paper else ""),
+                _vaf_section(res) + _tracking_figures(res, out)),
+        Section("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
+        Section("Industrial baseline: drive-file iteration", _baseline_section(twr, comparison, figs["baseline"], outs)),
+        Section("Worst case over the parameter box", _box_section(ver, figs["box"], units, drive_unit)),
     ]
     page = render_page(f"{res.problem.name}: time waveform replication report", sections)
     (out / "report.html").write_text(page, encoding="utf-8")

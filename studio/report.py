@@ -12,16 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OutputError
+from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
 
-__all__ = ["results_dict", "write_results", "vaf_table", "plot_tracking", "versions", "LABELS"]
+__all__ = ["results_dict", "write_results", "vaf_table", "versions"]
 
-LABELS = {
-    "ff": "feed-forward only",
-    "smc": "direct linear SMC (19)",
-    "smc_de": "SMC + disturbance estimator (22)",
-    "smc_seo": "SMC + state-error observer (23)-(24)",
-}
 
 
 def versions() -> dict:
@@ -139,37 +134,6 @@ def _target_words(info) -> str:
     return f"target file {info.get('file')}"
 
 
-def plot_tracking(res, kind, path) -> None:
-    """Target vs response and error per output for one controller (paper Figs 3-6)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    sim = res.simulations[kind]
-    t = np.asarray(res.target.t)
-    r = np.asarray(res.target.r)
-    p = r.shape[1]
-    fig, axes = plt.subplots(p, 2, figsize=(12, 2.8 * p), squeeze=False, sharex=True)
-    for j, name in enumerate(res.problem.outputs):
-        ax = axes[j, 0]
-        ax.plot(t, r[:, j], "k", lw=0.8, label="target r")
-        ax.plot(t, sim.y[:, j], "C1", lw=0.6, label="response y")
-        ax.set_ylabel(name)
-        ax.legend(loc="upper right", fontsize=8)
-        ax2 = axes[j, 1]
-        ax2.plot(t, sim.y[:, j] - r[:, j], "C3", lw=0.6)
-        ax2.set_ylabel(f"error {name}")
-        vafj = res.metrics[kind]["vaf"][j]
-        ax2.set_title(f"VAF {vafj:.2f} %", fontsize=9)
-    axes[-1, 0].set_xlabel("t [s]")
-    axes[-1, 1].set_xlabel("t [s]")
-    fig.suptitle(f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def write_results(res, out_dir, *, report: bool = False) -> dict:
     """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict.
 
@@ -181,9 +145,12 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     d = results_dict(res)
     figs = {}
-    for kind in res.simulations:
+    units = list(res.symbolic.output_units)
+    for kind, sim in res.simulations.items():
         fp = out / f"tracking_{kind}.png"
-        plot_tracking(res, kind, fp)
+        plot_tracking(np.asarray(res.target.t), np.asarray(res.target.r), np.asarray(sim.y),
+                      names=list(res.problem.outputs), units=units, vaf=res.metrics[kind]["vaf"], path=fp,
+                      title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")
         figs[kind] = fp.name
     d["figures"] = figs
     # the drive a rig plays, and what the model and the system are predicted to answer to it alone
@@ -197,13 +164,17 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
                   "predicted_system": "predicted_system.csv", "note": "the feed-forward drive u_ff (drive units); "
                   "predicted_*: the response of the design model and of the system to u_ff alone"}
     if res.identification is not None:  # design model identified from a record (studio.io.identification)
+        from functools import partial
+
         from .figures import plot_validation
         from .io.identification import write_identification
 
         ident = res.identification
         sysm = (res.system.A, res.system.B, res.system.C, res.system.D)
         d["identification"] = write_identification(ident.model, ident.validation, out / "identification",
-                                                   record=ident.record.name, true_model=sysm, plot=plot_validation)
+                                                   record=ident.record.name, true_model=sysm,
+                                                   plot=partial(plot_validation, output_units=units,
+                                                                input_units=list(res.symbolic.input_units)))
     if res.timing is not None:
         d["timing"] = dict(res.timing)
     if report:

@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OutputError, ProblemError
+from .figures import plot_sweep
 from .problem import CONTROLLER_KINDS, SurfaceSpec
 
 __all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
            "read_table",
-           "plot_summary",
+
            "add_parser"]
 
 
@@ -250,44 +251,6 @@ def read_table(path) -> list:
         return [{k: conv(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
-def plot_summary(rows: Sequence[dict], path, *, outputs) -> Path:
-    """Worst VAF per output (over targets and points) for every design and controller: bars of
-    ``100 - VAF`` on a log axis; diverged loops are drawn at the top and marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    designs = sorted({(r["design_id"], r["radius"], r["phi"]) for r in rows}, key=lambda t: t[0])
-    kinds = list(dict.fromkeys(r["kind"] for r in rows))
-    fig, axes = plt.subplots(1, len(outputs), figsize=(6 * len(outputs), 3.8), squeeze=False)
-    width = 0.8 / max(1, len(kinds))
-    for j, o in enumerate(outputs):
-        ax = axes[0, j]
-        for k, kind in enumerate(kinds):
-            worst = []
-            for d in designs:
-                vals = [r[f"vaf_{o}"] for r in rows if r["design_id"] == d[0] and r["kind"] == kind]
-                worst.append(min(vals) if vals else np.nan)
-            loss = np.array([1e3 if not np.isfinite(v) else max(100.0 - v, 1e-8) for v in worst])
-            x = np.arange(len(designs)) + k * width
-            ax.bar(x, loss, width=width, label=kind)
-            for xi, v in zip(x, worst):
-                if not np.isfinite(v):
-                    ax.text(xi, 1e3, "x", ha="center", va="bottom", color="r")
-        ax.set_yscale("log")
-        ax.set_xticks(np.arange(len(designs)) + 0.4 - width / 2,
-                      [f"r={d[1]}, phi={d[2]}" for d in designs], fontsize=8, rotation=20)
-        ax.set_ylabel(f"100 - worst VAF [%], {o}")
-        ax.set_title("worst over targets and box points (x: diverged)", fontsize=9)
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
-
-
 # -------------------------------------------------------------------------------------------------- CLI
 def _cmd_sweep(args) -> int:
     from .errors import EXIT_OK
@@ -313,7 +276,7 @@ def _cmd_sweep(args) -> int:
     with OutputFolder(out) as tmp:
         write_table(rows, tmp / "sweep.csv")
         parquet = write_parquet(rows, tmp / "sweep.parquet")
-        plot_summary(rows, tmp / "sweep_summary.png", outputs=list(problem.outputs))
+        plot_sweep(rows, tmp / "sweep_summary.png", outputs=list(problem.outputs))
     tables = f"{out / 'sweep.csv'}" + (f" and {out / 'sweep.parquet'}" if parquet is not None else
                                        " (install pyarrow, e.g. pip install 'studio[parquet]', for Parquet too)")
     print(f"{len(rows)} rows -> {tables}; summary figure -> {out / 'sweep_summary.png'}")

@@ -70,7 +70,7 @@ def test_report_html_is_self_contained(paper_run, certificate_file, tmp_path):
     for heading in ("Problem", "Design", "Certificate", "VAF on the system, next to the paper",
                     "Industrial baseline: drive-file iteration", "Worst case over the parameter box"):
         assert f"<h2>{heading}" in page, heading
-    srcs = re.findall(r"src='([^']*)'", page)
+    srcs = re.findall(r'src="([^"]*)"', page)
     assert len(srcs) >= 4 and all(s.startswith("data:image/png;base64,") for s in srcs)
     assert "http://" not in page and "https://" not in page
     for name in d["report_figures"].values():
@@ -101,6 +101,19 @@ def test_forged_certificate_is_not_embedded(paper_run, certificate_file, tmp_pat
     write_results(dataclasses.replace(paper_run, certificate=summary), tmp_path, report=True)
     page = (tmp_path / "report.html").read_text()
     assert "is not shown" in page and "0.5</td>" not in page
+
+
+def test_names_and_messages_are_escaped_in_the_page(paper_run, tmp_path):
+    """Text from the problem file reaches the page as text, never as markup (autoescaped template)."""
+    import dataclasses
+
+    evil = "<script>alert(1)</script> & <b>bold</b>"
+    problem = dataclasses.replace(paper_run.problem, description=evil)
+    res = dataclasses.replace(paper_run, problem=problem, certificate={"valid": False, "reason": evil})
+    write_results(res, tmp_path, report=True)
+    page = (tmp_path / "report.html").read_text()
+    assert "<script>" not in page and "<b>bold</b>" not in page
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; &amp; &lt;b&gt;bold&lt;/b&gt;" in page
 
 
 def test_rig_effects_from_the_problem_file(tmp_path):
