@@ -177,13 +177,15 @@ def error_psd(y, r, ts, *, band=None, nperseg=None):
     """
     y = _signals("y", y)
     r = _signals("r", r)
-    if r.ndim == 2 and y.ndim == 3:
-        r = np.broadcast_to(r, y.shape)
-    if y.shape != r.shape:
+    shared = r.ndim == 2 and y.ndim == 3  # one target for a batch: its spectrum is computed once
+    if (y.shape[1:] if shared else y.shape) != r.shape:
         raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
     band = default_band(ts) if band is None else tuple(band)
+    nperseg = nperseg or _nperseg(y.shape[y.ndim - 2], ts, band)
     f, Pe = welch_psd(y - r, ts, band=band, nperseg=nperseg)
     _, Pr = welch_psd(r, ts, band=band, nperseg=nperseg)
+    if shared:
+        Pr = np.broadcast_to(Pr, Pe.shape)
     _, Py = welch_psd(y, ts, band=band, nperseg=nperseg)
     mask = _band_mask(f, band)
     tax = Pe.ndim - 2
@@ -242,9 +244,10 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
     wk_channels : indices of outputs that are accelerations in m/s^2 (W_k applies to those only)
     """
     y = _signals("y", y)
-    r = _signals("r", r)
+    r0 = r = _signals("r", r)
     u = _signals("u", u)
-    if r.ndim == 2 and y.ndim == 3:
+    shared = r.ndim == 2 and y.ndim == 3  # one target for the whole batch: its own figures once
+    if shared:
         r = np.broadcast_to(r, y.shape)
     if y.shape != r.shape:
         raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
@@ -255,15 +258,15 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
     e = y - r
     rms = lambda x: np.sqrt(np.mean(x**2, axis=tax))  # noqa: E731
     rms_e = rms(e)
-    rms_r = rms(r)
+    rms_r = np.sqrt(np.mean(r0**2, axis=r0.ndim - 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(rms_r > 0, rms_e / np.where(rms_r > 0, rms_r, 1.0), np.inf)
-    spec = error_psd(y, r, ts, band=band, nperseg=nperseg)
+    spec = error_psd(y, r0, ts, band=band, nperseg=nperseg)
     wk_t = np.full(rms_e.shape, np.nan)
     wk_y = np.full(rms_e.shape, np.nan)
     ch = [int(c) for c in wk_channels]
     if ch:
-        wk_t[..., ch] = wk_rms(np.take(r, ch, axis=-1), ts)
+        wk_t[..., ch] = wk_rms(np.take(r0, ch, axis=-1), ts)
         wk_y[..., ch] = wk_rms(np.take(y, ch, axis=-1), ts)
     du = np.diff(u, axis=tax) / ts
     return TrackingMetrics(
