@@ -59,7 +59,9 @@ def _cmd_run(args) -> int:
     out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)
     cert = out / "certificate.json"
     report = not args.no_report
-    res = run(problem, target_file=args.target, verify=report, baseline=report,
+    # the honest headline needs the verifier wherever the problem has rig effects or a box of specimens
+    verify = report or bool(problem.box) or problem.verify.has_rig_effects
+    res = run(problem, target_file=args.target, verify=verify, baseline=report,
               certificate=cert if (report and cert.is_file()) else None, progress=_status(args))
 
     def keep(entry: Path) -> bool:  # a certificate of this very problem file stays beside the new run
@@ -268,6 +270,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"studio {args.command}: interrupted; nothing new was published", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of the output went away (e.g. `| head`): the work itself is done
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 if __name__ == "__main__":

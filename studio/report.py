@@ -15,7 +15,7 @@ from .errors import OutputError
 from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
 
-__all__ = ["results_dict", "write_results", "vaf_table", "versions"]
+__all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
 
 
 
@@ -58,6 +58,7 @@ def results_dict(res) -> dict:
         "ts": res.problem.ts,
         "target": dict(res.target.info) | {"rms": np.sqrt(np.mean(np.asarray(res.target.r) ** 2, axis=0)).tolist()},
         "controllers": ctrls,
+        "headline": headline(res),
         "design": design,
         "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
@@ -106,24 +107,129 @@ def _jsonable(x):
     return x
 
 
-def vaf_table(res, *, paper: bool = True) -> str:
-    """A text table of VAF per output beside the paper's (only where the run measures the paper's outputs)."""
-    outs = list(res.problem.outputs)
-    show_paper = paper and is_paper_example(outs, res.model.input_names)
-    head = f"{'controller':40s}" + "".join(f"{'VAF ' + o:>24s}" for o in outs)
-    if show_paper:
-        head += f"{'paper ' + outs[0][:10]:>20s}{'paper ' + outs[1][:10]:>20s}"
-    head += f"{'rho(system)':>13s}"
-    lines = [head, "-" * len(head)]
+#: spectral radii within this of 1 are the invariant-zero mode z = 1 (marginal, not growing; README)
+UNIT_TOL = 1e-9
+
+
+def headline(res) -> dict:
+    """Per law the numbers a rig engineer judges it by: VAF per output on the ideal linear system, on the
+    system with the rig effects of ``[verify]`` (noise, actuator limits, nonlinear terms), and the worst over
+    the points of the parameter box with those effects; the largest closed-loop spectral radius over the box
+    and how many points are unstable. Without a verification only the ideal system is known."""
+    ver = res.verification
+    out = {}
     for kind, met in res.metrics.items():
-        row = f"{LABELS.get(kind, kind):40s}" + "".join(f"{v:24.3f}" for v in met["vaf"])
-        if show_paper:
-            pv = PAPER_VAF.get(kind, (float("nan"),) * 2)
-            row += f"{pv[0]:20.1f}{pv[1]:20.1f}"
-        row += f"{met['spectral_radius']:13.6f}"
-        lines.append(row)
-    if show_paper:
-        lines.append("(paper: measured road target; here: " + _target_words(res.target.info) + ")")
+        row = {"ideal": list(met["vaf"]), "ideal_spectral_radius": met["spectral_radius"]}
+        if ver is not None and kind in ver.metrics:
+            i_sys = ver.labels.index("system")
+            w = ver.worst(kind)
+            rho = np.asarray(ver.spectral_radius[kind])
+            row |= {"rig": [float(v) for v in ver.metrics[kind].vaf[i_sys]], "worst": w["vaf"],
+                    "worst_at": w["vaf_point_label"], "worst_spectral_radius": w["spectral_radius"],
+                    "worst_spectral_radius_at": w["spectral_radius_point"],
+                    "unstable_points": int(np.sum(rho > 1.0 + UNIT_TOL)), "points": len(ver.points),
+                    "rig_effects": res.problem.verify.has_rig_effects}
+        out[kind] = row
+    return out
+
+
+def _rho_text(rho, unstable) -> str:
+    if rho is None:
+        return "-"
+    if unstable:
+        return f"{rho:.4f} UNSTABLE"
+    if abs(rho - 1.0) <= UNIT_TOL:
+        return "1 (z = 1 mode)"
+    return f"{rho:.4f}"
+
+
+def _grid(rows, *, right_from=1) -> list[str]:
+    """Rows of cells as text lines, each column as wide as its widest cell (numbers right-aligned)."""
+    widths = [max(len(r[j]) for r in rows) for j in range(len(rows[0]))]
+    return ["  ".join(c.ljust(w) if j < right_from else c.rjust(w) for j, (c, w) in enumerate(zip(r, widths)))
+            .rstrip() for r in rows]
+
+
+def _grouped(groups, rows) -> list[str]:
+    """Like :func:`_grid`, with a first header line of group labels ``[(label, n_columns), ...]`` spanning
+    their columns (a label wider than its columns widens the group's last column)."""
+    ncol = len(rows[0])
+    widths = [max(len(r[j]) for r in rows) for j in range(ncol)]
+    j = 0
+    for label, n in groups:
+        span = sum(widths[j : j + n]) + 2 * (n - 1)
+        if len(label) > span:
+            widths[j + n - 1] += len(label) - span
+        j += n
+    lines = []
+    j, parts = 0, []
+    for label, n in groups:
+        span = sum(widths[j : j + n]) + 2 * (n - 1)
+        parts.append(label.rjust(span) if n == 1 and j > 0 else label.center(span) if n > 1 else label.ljust(span))
+        j += n
+    lines.append("  ".join(parts).rstrip())
+    for r in rows:
+        lines.append("  ".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(r, widths)))
+                     .rstrip())
+    return lines
+
+
+def vaf_table(res, *, paper: bool = True) -> str:
+    """The table ``studio run`` prints: per law the VAF per output (%) on the ideal system, on the rig and
+    the worst over the box, with the largest closed-loop spectral radius over the box; the paper's VAF only
+    where the run measures the paper's outputs. Columns are sized to their content."""
+    outs = list(res.problem.outputs)
+    hl = headline(res)
+    show_paper = paper and is_paper_example(outs, res.model.input_names)
+    verified = res.verification is not None
+    groups = [("ideal system", "ideal")]
+    if verified:
+        groups += [("on the rig" if res.problem.verify.has_rig_effects else "system (verifier)", "rig"),
+                   (f"worst over the box ({res.verification and len(res.verification.points)} points)", "worst")]
+    short = {"ideal": "ideal", "rig": "rig" if res.problem.verify.has_rig_effects else "system", "worst": "worst"}
+    sub = [short[key] for _, key in groups] + (["paper"] if show_paper else [])
+    npts = len(res.verification.points) if verified else 0
+    last = (f"max |z|, {npts} pts" if verified else "|z| system")
+    wide = len(outs) <= 3
+    lines = []
+    if wide:  # one group of columns per output: ideal / rig / worst (/ paper)
+        spans = [("", 1)] + [(f"VAF {o} [%]", len(sub)) for o in outs] + [("spectral radius", 1)]
+        rows = [["law", *(sub * len(outs)), last]]
+        for kind, row in hl.items():
+            cells = [LABELS.get(kind, kind)]
+            pv = PAPER_VAF.get(kind, (float("nan"),) * len(outs))
+            for j in range(len(outs)):
+                cells += [f"{row[key][j]:.3f}" if np.isfinite(row[key][j]) else "diverged" for _, key in groups]
+                if show_paper:
+                    cells.append(f"{pv[j]:.1f}")
+            rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
+            cells.append(_rho_text(rho, row.get("unstable_points", 0)))
+            rows.append(cells)
+        body = _grouped(spans, rows)
+        lines += body[:2] + ["-" * max(len(x) for x in body)] + body[2:]
+    else:  # one row per law and output
+        head = ["law", "output", *[f"{short[key]} VAF [%]" for _, key in groups], f"spectral radius ({last})"]
+        rows = [head]
+        for kind, row in hl.items():
+            rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
+            for j, o in enumerate(outs):
+                cells = [LABELS.get(kind, kind) if j == 0 else "", o]
+                cells += [f"{row[key][j]:.3f}" if np.isfinite(row[key][j]) else "diverged" for _, key in groups]
+                cells.append(_rho_text(rho, row.get("unstable_points", 0)) if j == 0 else "")
+                rows.append(cells)
+        body = _grid(rows, right_from=2)
+        lines += body[:1] + ["-" * max(len(x) for x in body)] + body[1:]
+    for kind, row in hl.items():
+        if row.get("unstable_points"):
+            lines.append(f"! {LABELS.get(kind, kind)}: unstable at {row['unstable_points']} of {row['points']} points "
+                         f"of the box (spectral radius up to {row['worst_spectral_radius']:.4f})")
+    lines.append("target: " + _target_words(res.target.info) + (
+        "; paper: Monsees & Scherpen's table, on their measured road (not available)" if show_paper else ""))
+    lines.append("ideal: the linear system of [parameters.system]" + (
+        "; rig: the same with the [verify] noise, actuator limits and nonlinear terms; worst: lowest VAF over the "
+        "model, system and box points with those effects" if verified else ""))
+    lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
+                 "README.md, 'What the numbers mean'")
     return "\n".join(lines)
 
 
