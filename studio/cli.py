@@ -143,7 +143,7 @@ def _add_identify(sub):
 def _cmd_certify(args) -> int:
     from .certificate import Certificate
     from .io.outdir import OutputFolder, check_writable
-    from .pipeline import certify
+    from .pipeline import certify, check
     from .problem import load_problem
 
     problem = load_problem(args.problem)
@@ -155,24 +155,49 @@ def _cmd_certify(args) -> int:
         Certificate(cert).to_json(tmp / "certificate.json")
     path = out / "certificate.json"
 
-    def fmt(e):
-        rate = "-" if e.get("rate") is None else f"{e['rate']:.6f}"
-        crate = "" if e.get("complement_rate") is None else f" (complement of z=1: {e['complement_rate']:.6f})"
-        capped = ">=" if (e.get("gamma_search") or {}).get("capped") else ""
-        gamma = "-" if e.get("gamma") is None else f"{capped}{e['gamma']:.4g}"
-        return f"strict={str(e.get('strict')):5s} rate={rate}{crate} gamma={gamma}"
-
+    say = _status(args)
+    if say is not None:
+        say("re-checking the certificate without any solver")
+    res = check(cert, problem=problem)
+    for law in res.laws:
+        print(law.statement)
     for kind, e in cert["controllers"].items():
-        print(f"{kind:8s} {fmt(e)}")
-        for name, d in (e.get("designs") or {}).items():
+        designs = e.get("designs") or {}
+        if designs:
+            print(f"\n{kind}: designs compared on the same box (studio certify --synthesize)")
+        for name, d in designs.items():
             if isinstance(d, dict) and "controller" in d:
                 c = d["controller"]
-                L = "" if c.get("L") is None else f" L={[round(x[0], 4) for x in c['L']]}"
-                print(f"    {name:15s} {fmt(d)}  S={[round(x, 5) for x in c['S'][0]]} Phi={c['Phi'][0][0]:g}{L}")
+                L = "" if c.get("L") is None else f", L = {[round(x[0], 4) for x in c['L']]}"
+                print(f"  {name:15s} {_claim_words(d)}; S = {[round(x, 5) for x in c['S'][0]]}, "
+                      f"Phi = {c['Phi'][0][0]:g}{L}")
             elif isinstance(d, dict) and "note" in d:
-                print(f"    {name:15s} {d['note']}")
-    print(f"\nwrote {path} ({cert['timing']['total']:.1f} s)")
-    return EXIT_OK
+                print(f"  {name:15s} {d['note']}")
+    print(f"\n{res.verdict}")
+    print(f"wrote {path} ({cert['timing']['total']:.1f} s); what the words mean: README.md, 'What the numbers mean'")
+    return EXIT_OK if res.valid else EXIT_CHECK_FAILED
+
+
+def _claim_words(e) -> str:
+    """What one compared design proves, in words (rates rounded up, margins down)."""
+    import math
+
+    def up(x):
+        return f"{math.ceil(x * 1e5) / 1e5:.5f}"
+
+    def down(x):
+        return f"{math.floor(x * 1e3) / 1e3:.3f}"
+
+    gamma = e.get("gamma")
+    capped = (e.get("gamma_search") or {}).get("capped")
+    g = "" if gamma is None else f"; margin gamma {'>= ' if capped else ''}{down(gamma)}"
+    if e.get("strict") and e.get("rate") is not None:
+        return f"strictly stable on the whole box, decay <= {up(e['rate'])}{g}"
+    if e.get("complement_rate") is not None:
+        return f"stable on the whole box relative to the z = 1 line, decay <= {up(e['complement_rate'])}{g}"
+    if gamma is not None:
+        return f"not certified on the whole box; certified on the box scaled by {down(gamma)}"
+    return "not certified"
 
 
 def _add_certify(sub):
