@@ -117,3 +117,17 @@ def test_export_replays_the_controllers_of_results_json(paper_run, tmp_path):
             x = A @ x + B @ ek
         want = np.array(want)
         assert np.abs(got - want).max() <= 1e-12 * max(1.0, np.abs(want).max()), kind
+
+
+def test_sample_road_files_are_regenerated_by_their_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_road", PROBLEMS / "make_quarter_car_road.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    t, r = mod.make_road()
+    _, r_csv, ts = read_csv(PROBLEMS / "quarter_car_road.csv", list(mod.OUTPUTS), ts=mod.TS)
+    _, r_rsp, info = read_rpc3(PROBLEMS / "quarter_car_road.rsp", channels=list(mod.OUTPUTS), ts=mod.TS)
+    np.testing.assert_allclose(r_csv, r, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(r_rsp, r, rtol=6e-8, atol=1e-12)
+    assert info.units == mod.UNITS and r.shape == (4000, 2)
