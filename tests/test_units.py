@@ -27,7 +27,7 @@ def _other_units():
         if not isinstance(e, str):
             return e
         out = e
-        for k, v in si.items():
+        for k in si:
             out = out.replace(k, f"@{k}@")
         for k, v in si.items():
             out = out.replace(f"@{k}@", v)
