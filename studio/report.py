@@ -293,5 +293,27 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     from .io.outdir import file_digests
 
     d["files"] = file_digests(out)  # every file of the run with its SHA-256; results.json is written last
+    nonfinite = _nonfinite(d)
+    if nonfinite:
+        d["nonfinite"] = nonfinite
     (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
     return d
+
+
+def _nonfinite(x, path="") -> dict:
+    """``{json path: reason}`` of every number that is not finite (strict JSON writes them as null)."""
+    out = {}
+    if isinstance(x, dict):
+        for k, v in x.items():
+            out |= _nonfinite(v, f"{path}/{k}")
+    elif isinstance(x, (list, tuple, np.ndarray)):
+        for i, v in enumerate(list(x)):
+            out |= _nonfinite(v, f"{path}[{i}]")
+    elif isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        if np.isnan(x):
+            why = "not defined here (e.g. an ISO 2631 W_k figure of an output that is no acceleration)"
+        else:
+            why = (f"{'+' if x > 0 else '-'}inf: the run diverged at this point (an unstable loop)"
+                   + (" or its response has no variance" if "vaf" in path else ""))
+        out[path] = why
+    return out
