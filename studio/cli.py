@@ -95,6 +95,9 @@ def _cmd_identify(args) -> int:
     def split(names):
         return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
 
+    say = _status(args)
+    if say is not None:
+        say(f"identifying a model of {args.record} (subspace method {args.method})")
     model, val = identify(
         args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts, validation=args.validate,
         order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,

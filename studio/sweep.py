@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import itertools
 import os
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -162,7 +163,11 @@ def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_worke
                            f"(or --scheduler serial)")
     tasks = sweep_tasks(problem, spec)
     if scheduler == "serial":
-        rows = [r for t in tasks for r in run_task(t)]
+        rows = []
+        for i, t in enumerate(tasks):
+            if progress:
+                print(f"  ... task {i + 1} of {len(tasks)}", file=sys.stderr, flush=True)
+            rows += run_task(t)
         return sorted(rows, key=_sort_key)
     try:
         from dask.distributed import Client, LocalCluster
@@ -272,7 +277,7 @@ def _cmd_sweep(args) -> int:
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
     print(f"sweep of {problem.name}: {ntasks} tasks (designs x targets) {where}")
     rows = run_sweep(problem, spec, scheduler=args.scheduler, n_workers=args.workers,
-                     progress=not args.no_progress)
+                     progress=not (args.no_progress or args.quiet))
     with OutputFolder(out) as tmp:
         write_table(rows, tmp / "sweep.csv")
         parquet = write_parquet(rows, tmp / "sweep.parquet")
@@ -304,4 +309,5 @@ def add_parser(sub):
     p.add_argument("--grid", type=int, default=3, help="grid values per parameter (default 3)")
     p.add_argument("--point-seed", type=int, default=0, help="seed of the random points")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no status lines")
     p.set_defaults(func=_cmd_sweep)
