@@ -22,6 +22,10 @@ loop's exogenous input:
 * saturation: the applied drive ``u = sat(v)`` of the commanded total ``v`` is obtained by adding
   ``delta = D_uu^{-1} (sat(v) - v)`` to the feed-forward input (``D_uu`` is the closed loop's
   ``u_ff -> u_total`` feed-through, the identity for a strictly proper plant);
+* anti-windup: a controller fed the drive applied (``Baw``, methods.md §9) gets the deficit
+  ``Δ = sat(v) - v`` in its states, ``Baw_cl Δ`` with ``Baw_cl = [0; Baw]`` of
+  :attr:`studio.loop.ClosedLoop.Baw` (:attr:`LoopStack.Baw`); the feed-forward channel does not reach
+  the controller states, so the two corrections add without interfering;
 * measurement noise ``n`` and a nonlinear output term ``g(x)``: the controller sees
   ``e_y = y + g + n - r``, i.e. the loop is driven by ``r_eff = r - g - n``;
 * a nonlinear state term ``f_c(x, u)`` of the continuous plant ``dx/dt = A_c x + B_c u + f_c``: held
@@ -322,7 +326,8 @@ class LoopStack:
     """Closed loops of one controller structure at S parameter points, stacked on axis 0.
 
     Matrices as returned by :func:`studio.loop.closed_loop`: inputs ``w = [u_ff (m); r (p)]``, outputs
-    ``[y (p); u_total (m)]``, states ``[plant (n); controller (nc)]``.
+    ``[y (p); u_total (m)]``, states ``[plant (n); controller (nc)]``; ``Baw`` (S, nx, m) the states'
+    input of the drive deficit (:attr:`studio.loop.ClosedLoop.Baw`), None if no loop has anti-windup.
     """
 
     A: np.ndarray
@@ -334,6 +339,7 @@ class LoopStack:
     p: int
     params: tuple = ()
     Gamma: np.ndarray | None = None
+    Baw: np.ndarray | None = None
 
     def __post_init__(self):
         S, nx, _ = np.shape(self.A)
@@ -351,6 +357,10 @@ class LoopStack:
                     f"LoopStack.Gamma has shape {np.shape(self.Gamma)}, expected {(S, self.n, self.n)}"
                 )
             object.__setattr__(self, "Gamma", readonly(self.Gamma))
+        if self.Baw is not None:
+            if np.shape(self.Baw) != (S, nx, self.m):
+                raise DimensionError(f"LoopStack.Baw has shape {np.shape(self.Baw)}, expected {(S, nx, self.m)}")
+            object.__setattr__(self, "Baw", readonly(self.Baw))
         object.__setattr__(self, "params", tuple(dict(p) for p in self.params))
 
     @property
@@ -366,7 +376,8 @@ def stack_loops(loops: Sequence, *, params=(), Gamma=None):
     """Stack closed loops from :func:`studio.loop.closed_loop` (one per parameter point).
 
     Every loop must have the same sizes ``n, nc, m, p``. Only the outputs ``[y; u]`` (the first
-    ``p + m`` rows of ``C`` and ``D``) are kept; ``e_y = y - r`` is recomputed from them.
+    ``p + m`` rows of ``C`` and ``D``) are kept; ``e_y = y - r`` is recomputed from them. The loops'
+    anti-windup inputs (:attr:`studio.loop.ClosedLoop.Baw`) are stacked, zero for a loop without.
 
     Parameters
     ----------
@@ -389,8 +400,13 @@ def stack_loops(loops: Sequence, *, params=(), Gamma=None):
     B = np.stack([np.asarray(cl.B, dtype=float) for cl in loops])
     C = np.stack([np.asarray(cl.C, dtype=float)[: p + m] for cl in loops])
     D = np.stack([np.asarray(cl.D, dtype=float)[: p + m] for cl in loops])
+    Baw = None
+    if any(getattr(cl, "Baw", None) is not None for cl in loops):
+        nx = A.shape[1]
+        Baw = np.stack([np.zeros((nx, m)) if getattr(cl, "Baw", None) is None else np.asarray(cl.Baw, float)
+                        for cl in loops])
     return LoopStack(A=A, B=B, C=C, D=D, n=n, m=m, p=p, params=tuple(params),
-                     Gamma=None if Gamma is None else np.stack([np.asarray(g, float) for g in Gamma]))
+                     Gamma=None if Gamma is None else np.stack([np.asarray(g, float) for g in Gamma]), Baw=Baw)
 
 
 @dataclass(frozen=True)
@@ -420,8 +436,8 @@ class BatchSimulation:
         return self.y - (self.r if self.r.ndim == 3 else self.r[None])
 
 
-def _rig_kernel_py(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_step, u_init, theta, E,
-                   has_f, has_g, n, m, p, y, u_out, limited, chunk, s_begin,
+def _rig_kernel_py(A, B, C, D, Duu_inv, Baw, has_aw, w, noise, has_noise, umin, umax, rate_step, u_init, theta,
+                   E, has_f, has_g, n, m, p, y, u_out, limited, chunk, s_begin,
                    s_end):  # pragma: no cover - compiled
     """The rig loop for samples ``s_begin .. s_end-1``; see :func:`simulate_loops` for the algebra.
 
@@ -448,6 +464,7 @@ def _rig_kernel_py(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_st
         Ct = _batch_last(C, s0, L)
         Dt = _batch_last(D, s0, L)
         Dui = _batch_last(Duu_inv, s0, L)
+        Awt = _batch_last(Baw, s0, L)
         Et = _batch_last(E, s0, L)
         x = np.zeros((nx, L))
         xn = np.empty((nx, L))
@@ -559,6 +576,10 @@ def _rig_kernel_py(A, B, C, D, Duu_inv, w, noise, has_noise, umin, umax, rate_st
                     for j in range(nf):
                         for l in range(L):
                             acc[l] += Et[i, j, l] * F[j, l]
+                if has_aw:  # the controller states are fed the drive applied (anti-windup)
+                    for j in range(m):
+                        for l in range(L):
+                            acc[l] += Awt[i, j, l] * (uprev[j, l] - ucmd[j, l])
                 for l in range(L):
                     xn[i, l] = acc[l]
             x, xn = xn, x
@@ -683,8 +704,10 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     y = np.empty((S, N, p))
     u = np.empty((S, N, m))
     limited = np.zeros(S, dtype=np.int64)
-    args = tuple(_own(a) for a in (stack.A, stack.B, stack.C, stack.D, Duu_inv, w, nz))
-    args += (noise is not None,)
+    has_aw = stack.Baw is not None
+    Baw = stack.Baw if has_aw else np.zeros((S, 0, 0))
+    args = tuple(_own(a) for a in (stack.A, stack.B, stack.C, stack.D, Duu_inv, Baw))
+    args += (has_aw, _own(w), _own(nz), noise is not None)
     args += tuple(_own(a) for a in (umin, umax, rate_step, u_init, theta_arr, E))
     args += (has_f, has_g, n, m, p, y, u, limited, _chunk_size(S, min(threads(), S)))
     _run_ranges(kernel, S, args)

@@ -9,6 +9,12 @@ Used by the simulator, the stability check and the LMI certificates alike, so th
     u[k]    = u_ff[k] + u_fb[k]
 
 State ``χ = [x; xc]``, exogenous input ``w = [u_ff; r]``, outputs ``[y; u; e_y]``.
+
+When an actuator limit acts, the drive applied differs from the commanded ``u`` by the deficit
+``Δ = u_applied - u``; the plant sees ``B Δ`` (as an extra feed-forward) and a controller with
+anti-windup (``Baw``, methods.md §9) sees ``Baw Δ`` in its states: :attr:`ClosedLoop.Baw` is that
+second input, ``[0; Baw]``. Without a deficit the loop is the linear one above, so the state matrix,
+the certificate and the spectral radius do not depend on ``Baw``.
 """
 
 from __future__ import annotations
@@ -31,6 +37,9 @@ class ClosedLoop:
     ----------
     A : (n+nc, n+nc), B : (n+nc, m+p), C : (2p+m, n+nc), D : (2p+m, m+p) arrays
     n, nc, m, p : int
+    Baw : (n+nc, m) array or None
+        ``[0; Baw]`` of a controller with anti-windup: how the drive deficit ``Δ = u_applied - u``
+        enters the controller states (the plant part of Δ enters like ``u_ff``); None without.
     """
 
     A: np.ndarray
@@ -41,6 +50,7 @@ class ClosedLoop:
     nc: int
     m: int
     p: int
+    Baw: np.ndarray | None = None
 
     def spectral_radius(self) -> float:
         return float(np.max(np.abs(np.linalg.eigvals(self.A)))) if self.A.size else 0.0
@@ -85,7 +95,11 @@ def closed_loop(A, B, C, controller) -> ClosedLoop:
         [np.eye(m), -Dk],
         [np.zeros((p, m)), -np.eye(p)],
     ])
-    return ClosedLoop(A=readonly(Acl), B=readonly(Bcl), C=readonly(Ccl), D=readonly(Dcl), n=n, nc=nc, m=m, p=p)
+    Baw = getattr(controller, "Baw", None)
+    if Baw is not None:
+        Baw = np.vstack([np.zeros((n, m)), np.asarray(Baw, dtype=float).reshape(nc, m)])
+    return ClosedLoop(A=readonly(Acl), B=readonly(Bcl), C=readonly(Ccl), D=readonly(Dcl), n=n, nc=nc, m=m, p=p,
+                      Baw=None if Baw is None else readonly(Baw))
 
 
 def marginal_modes(Acl, *, tol: float = 1e-8) -> np.ndarray:

@@ -42,6 +42,7 @@ __all__ = [
     "estimator_controller",
     "observer_controller",
     "build_controller",
+    "with_anti_windup",
     "check_minimum_phase",
     "CONTROLLER_KINDS",
     "Design",
@@ -97,6 +98,12 @@ class Surface:
 class Controller:
     """A discrete LTI controller ``e_y -> u_fb`` and the design data it was made from.
 
+    ``xc[k+1] = Ak xc[k] + Bk e_y[k] + Baw Δ[k]``, ``u_fb[k] = Ck xc[k] + Dk e_y[k]``, where
+    ``Δ[k] = u_applied[k] - u_cmd[k]`` is the drive deficit of the actuator (the total drive
+    ``u_ff + u_fb``, zero inside the stroke and velocity limits; methods.md §9). ``(Ak, Bk, Ck, Dk)``
+    is the loop the certificate is about (Δ = 0); ``Baw`` only keeps the states consistent with the
+    drive actually applied when a limit acts (back-calculation / observer-based anti-windup).
+
     Attributes
     ----------
     kind : {"smc", "smc_de", "smc_seo"}
@@ -105,6 +112,10 @@ class Controller:
     S : (m, p) array, Phi : (m, m) array, L : (n-p, m) array or None
     T_z : (n, n) array
         ``z = T_z e_x`` of the nominal model (M–S coordinates), for the certificate and tests.
+    notes : tuple of str
+    Baw : (nc, m) array or None
+        Anti-windup input of the deficit Δ (drive units); None: the law ignores the limits (the paper's).
+        The direct law (19) has no state, so its ``Baw`` is empty (0, m).
     """
 
     kind: str
@@ -118,6 +129,7 @@ class Controller:
     L: np.ndarray | None = None
     T_z: np.ndarray | None = None
     notes: tuple = field(default_factory=tuple)
+    Baw: np.ndarray | None = None
 
     def __post_init__(self):
         Ak, Bk, Ck, Dk = (readonly(getattr(self, k)) for k in ("Ak", "Bk", "Ck", "Dk"))
@@ -128,6 +140,16 @@ class Controller:
         check_shape("Ck", Ck, (m, nc))
         for k, v in (("Ak", Ak), ("Bk", Bk), ("Ck", Ck), ("Dk", Dk)):
             object.__setattr__(self, k, v)
+        if self.Baw is not None:
+            Baw = np.asarray(self.Baw, dtype=float)
+            Baw = readonly(np.zeros((0, m)) if nc == 0 and Baw.size == 0 else Baw)
+            check_shape("Baw", Baw, (nc, m))
+            object.__setattr__(self, "Baw", Baw)
+
+    @property
+    def anti_windup(self) -> bool:
+        """Whether the law is fed the applied drive (``Baw`` given)."""
+        return self.Baw is not None
 
     @property
     def nc(self) -> int:
@@ -152,18 +174,18 @@ class Controller:
                 f"m = {m} drives"
             )
         B, D, inputs = self.Bk, self.Dk, [f"e_{o}" for o in outs]
-        Baw = getattr(self, "Baw", None)
-        if Baw is not None:
-            Baw = np.asarray(Baw, dtype=float)
-            check_shape("Baw", Baw, (self.nc, m))
-            B, D = np.hstack([B, Baw]), np.hstack([D, np.zeros((m, m))])
+        if self.Baw is not None:
+            B, D = np.hstack([B, self.Baw]), np.hstack([D, np.zeros((m, m))])
             inputs += [f"du_{u}" for u in ins]
         return control.ss(self.Ak, B, self.Ck, D, self.Ts, inputs=inputs, outputs=[f"u_fb_{u}" for u in ins],
                           states=[f"xc{i}" for i in range(self.nc)], name=self.kind)
 
     def as_dict(self) -> dict:
-        """``{"A", "B", "C", "D"}`` as nested lists (results.json "lti")."""
-        return {k: np.asarray(v).tolist() for k, v in zip("ABCD", (self.Ak, self.Bk, self.Ck, self.Dk))}
+        """``{"A", "B", "C", "D"}`` as nested lists (results.json "lti"), and ``"Baw"`` when given."""
+        out = {k: np.asarray(v).tolist() for k, v in zip("ABCD", (self.Ak, self.Bk, self.Ck, self.Dk))}
+        if self.Baw is not None:
+            out["Baw"] = np.asarray(self.Baw).tolist()
+        return out
 
 
 # ----------------------------------------------------------------------------------------------- surface
@@ -596,17 +618,23 @@ def _direct_gain(sc: SigmaCoordinates, S, Phi, T):
     return (Phi - sc.block(4, 4)) @ S - sc.block(4, 3) @ E1T
 
 
-def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts) -> Controller:
-    """Law (19): ``u_fb = (Φ - Ā44) σ - Ā43 e_y1`` as a static LTI controller ``u_fb = F e_y``."""
+def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, anti_windup: bool = False) -> Controller:
+    """Law (19): ``u_fb = (Φ - Ā44) σ - Ā43 e_y1`` as a static LTI controller ``u_fb = F e_y``.
+
+    The law has no state, so a saturated drive leaves nothing inconsistent: with ``anti_windup`` its
+    ``Baw`` is empty (0, m), otherwise None (see :func:`with_anti_windup`).
+    """
     Phi = _phi(Phi, cf.m)
     sc = sigma_coordinates(cf, surface.S)
     F = _direct_gain(sc, surface.S, Phi, cf.T)
     p, m = cf.p, cf.m
     return Controller(kind="smc", Ak=np.zeros((0, 0)), Bk=np.zeros((0, p)), Ck=np.zeros((m, 0)), Dk=F, Ts=Ts,
-                      S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z)
+                      S=surface.S, Phi=readonly(Phi), L=None, T_z=sc.T_z,
+                      Baw=np.zeros((0, m)) if anti_windup else None)
 
 
-def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: float = 1.0) -> Controller:
+def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: float = 1.0,
+                         anti_windup: bool = False) -> Controller:
     """Laws (21)-(22): ``d[k] = d[k-1] + σ[k] - Φσ[k-1]``, ``u_fb = (Φ - Ā44)σ - Ā43 e_y1 - d[k]``.
 
     Controller state ``[d[k-1]; σ[k-1]]``: ``Ak = [[λI, -Φ], [0, 0]]``, ``Bk = [S; S]``, ``Ck = [-λI, Φ]``,
@@ -616,7 +644,15 @@ def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: 
     ``d[k] = λ d[k-1] + σ[k] - Φσ[k-1]``: where an invariant zero at z = 1 meets the estimator's integrator
     (velocity/acceleration outputs cannot see a constant drive offset), the closed loop has an eigenvalue
     exactly at 1 and sensor noise makes the drive wander along that unseen direction; a leak moves that mode
-    to λ, at the price of a small steady error under constant disturbances.
+    to λ, at the price of a small steady error under constant disturbances (:func:`design_estimator_leak`
+    chooses λ from the noise and the band).
+
+    Anti-windup (methods.md §9, back-calculation): in σ coordinates the input matrix is ``I_m`` (S C B = I),
+    so a drive deficit ``Δ[k-1] = u_applied[k-1] - u_cmd[k-1]`` appears in ``σ[k] - Φσ[k-1]`` beside the
+    disturbance, and the paper's ``d`` would integrate it. With ``anti_windup`` the estimator is fed the
+    drive applied, ``d[k] = λ d[k-1] + σ[k] - Φσ[k-1] - Δ[k-1]``; the first state stores the corrected
+    value ``d[k-1] - Δ[k-1]/λ``, so the output needs no algebraic loop and ``Baw = [-I/λ; 0]``. Without a
+    deficit (Δ = 0) the law is the paper's exactly.
     """
     if not (0.0 < float(leak) <= 1.0):
         raise DesignError(f"estimator leak must lie in (0, 1], got {leak}")
@@ -628,9 +664,10 @@ def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: 
     lam = float(leak)
     S = np.asarray(surface.S)
     notes = () if lam == 1.0 else (f"leaky disturbance estimator, leak = {lam}",)
+    Baw = np.vstack([-I / lam, Z]) if anti_windup else None
     return Controller(kind="smc_de", Ak=np.block([[lam * I, -Phi], [Z, Z]]), Bk=np.vstack([S, S]),
                       Ck=np.hstack([-lam * I, Phi]), Dk=F - S, Ts=Ts, S=surface.S, Phi=readonly(Phi), L=None,
-                      T_z=sc.T_z, notes=notes)
+                      T_z=sc.T_z, notes=notes, Baw=Baw)
 
 
 def observer_blocks(cf: CanonicalForm, S):
@@ -863,12 +900,20 @@ def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
     return -K.T
 
 
-def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None, poles=None, radius=None) -> Controller:
+def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None, poles=None, radius=None,
+                        anti_windup: bool = False) -> Controller:
     """Laws (23)-(24) with the reduced-order state-error observer, as an LTI controller of order n - p.
 
     ``ξ̂[k+1] = A_ξξ ξ̂ + A_ξm y_m - L(σ[k+1] - Φσ[k])`` is made causal with ``w = ξ̂ + Lσ``::
 
         w[k+1] = A_ξξ w + (A_ξm C_m - A_ξξ L S + L Φ S) e_y,   u_fb = -A_σξ w + (F + A_σξ L S) e_y
+
+    Anti-windup (methods.md §9, observer-based: Kothare et al. 1994): under law (23) the innovation is
+    ``σ[k+1] - Φσ[k] = A_σξ ε[k] + Δ[k]`` with the drive deficit ``Δ[k] = u_applied[k] - u_cmd[k]``
+    (input matrix ``I_m`` in σ coordinates). With ``anti_windup`` the observer is fed the drive applied,
+    ``ξ̂[k+1] = A_ξξ ξ̂ + A_ξm y_m - L(σ[k+1] - Φσ[k] - Δ[k])``, so ``w[k+1]`` gains ``L Δ[k]``:
+    ``Baw = L``, and the error keeps obeying ``ε[k+1] = (A_ξξ + L A_σξ) ε[k]`` on the model whatever the
+    actuator does.
     """
     Phi = _phi(Phi, cf.m)
     Axx, Axm, Asx, Cm, sc = observer_blocks(cf, surface.S)
@@ -882,14 +927,49 @@ def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None,
     Ck = -Asx
     Dk = F + Asx @ L @ S
     return Controller(kind="smc_seo", Ak=Ak, Bk=Bk, Ck=Ck, Dk=Dk, Ts=Ts, S=surface.S, Phi=readonly(Phi),
-                      L=readonly(L), T_z=sc.T_z)
+                      L=readonly(L), T_z=sc.T_z, Baw=L.copy() if anti_windup else None)
+
+
+def with_anti_windup(controller: Controller) -> Controller:
+    """The same law fed the drive actually applied: ``controller`` with its anti-windup ``Baw`` (methods.md §9).
+
+    ``(Ak, Bk, Ck, Dk)`` are unchanged. ``Baw`` follows from the law's own data: empty (0, m) for (19),
+    ``[-I/λ; 0]`` for (21)-(22) with the leak λ read from ``Ak = [[λI, -Φ], [0, 0]]``, ``L`` for (23)-(24).
+    The builders give the same with ``anti_windup=True``; this serves controllers built elsewhere (the LMI
+    proposals of :mod:`studio.lmi.synthesis`, a controller read back from a file).
+
+    Without ``anti_windup`` (the builders' default) a law is the paper's and its interface is ``e_y -> u_fb``
+    (:meth:`Controller.to_control`, the export); with it, the rig's real-time code must pass the deficit
+    ``u_applied - u_cmd`` back every sample (:mod:`studio.export` writes that call).
+    """
+    import dataclasses
+
+    m = controller.Dk.shape[0]
+    if controller.kind == "smc":
+        Baw = np.zeros((0, m))
+    elif controller.kind == "smc_de":
+        lam_block = np.asarray(controller.Ak)[:m, :m]
+        lam = float(lam_block[0, 0])
+        if controller.nc != 2 * m or not np.allclose(lam_block, lam * np.eye(m), rtol=0, atol=1e-14) or not lam > 0:
+            raise DesignError(
+                f"{controller.kind}: Ak does not have the estimator's form [[λI, -Φ], [0, 0]] (order 2m = {2 * m}, "
+                f"found {controller.nc}); build it with studio.smc.estimator_controller(..., anti_windup=True)"
+            )
+        Baw = np.vstack([-np.eye(m) / lam, np.zeros((m, m))])
+    elif controller.kind == "smc_seo":
+        if controller.L is None:
+            raise DesignError("smc_seo without its observer gain L: the anti-windup input Baw = L is unknown")
+        Baw = np.asarray(controller.L, dtype=float).copy()
+    else:
+        raise DesignError(f"no anti-windup for controller kind {controller.kind!r}; known: {list(CONTROLLER_KINDS)}")
+    return dataclasses.replace(controller, Baw=Baw)
 
 
 def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **options) -> Controller:
     """Dispatch on ``kind`` in :data:`CONTROLLER_KINDS`; ``options`` go to the builder of that kind
-    (``leak`` for ``"smc_de"``; ``L``, ``poles`` or ``radius`` for ``"smc_seo"``)."""
+    (``anti_windup`` for all; ``leak`` for ``"smc_de"``; ``L``, ``poles`` or ``radius`` for ``"smc_seo"``)."""
     if kind == "smc":
-        return direct_controller(cf, surface, Phi, Ts=Ts)
+        return direct_controller(cf, surface, Phi, Ts=Ts, **options)
     if kind == "smc_de":
         return estimator_controller(cf, surface, Phi, Ts=Ts, **options)
     if kind == "smc_seo":
@@ -956,3 +1036,4 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
         extra = observer if kind == "smc_seo" else ({"leak": spec.estimator_leak} if kind == "smc_de" else {})
         controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
     return Design(canonical=cf, surface=surface, Phi=readonly(Phi), controllers=MappingProxyType(controllers))
+

@@ -1,7 +1,7 @@
 """Stage *verify* over the box: every controller simulated on the rig at many points of the parameter box.
 
-Takes the verifier's settings (:class:`studio.problem.VerifySpec`, the problem's ``[verify]`` section); owns the points it
-simulates (the model point, the system point, and vertices / a grid / random samples of the box,
+Takes the verifier's settings (:class:`studio.problem.VerifySpec`, the problem's ``[verify]`` section); owns the
+points it simulates (the model point, the system point, and vertices / a grid / random samples of the box,
 :func:`studio.box.box_points`), the closed loops at those points (:func:`loops_at_points`: exact ZOH and
 :func:`studio.loop.closed_loop`, the same loop the certificate is about, methods.md §3.3) and the
 result, :class:`BoxVerification`: tracking, comfort and drive metrics and the closed-loop spectral
@@ -10,6 +10,10 @@ radius at every point, with the worst case and the distribution over the box.
 The rig effects (actuator limits, noise, nonlinear terms) are one :class:`studio.rig.Rig`; the
 simulation is :func:`studio.kernels.simulate_loops`. A run that diverges (an unstable loop at some point)
 counts as the worst case there, not as an error.
+
+:func:`pick_design` chooses among candidate controllers (LMI proposals, bandwidth designs of
+:mod:`studio.noise`) the one with the best worst-case tracking over the box among the certified ones,
+with :func:`worst_case_evaluator` as the way to evaluate them.
 """
 
 from __future__ import annotations
@@ -33,6 +37,9 @@ __all__ = [
     "plants_at_points",
     "loops_at_points",
     "verify_over_box",
+    "worst_case_evaluator",
+    "DesignChoice",
+    "pick_design",
 ]
 
 @dataclass(frozen=True)
@@ -199,3 +206,109 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
     return BoxVerification(points=tuple(points), labels=tuple(labels), metrics=metrics, spectral_radius=rho,
                            limited=limited, output_names=tuple(symbolic_plant.output_names), settings=settings,
                            steps=int(r.shape[0]))
+
+
+# ------------------------------------------------------------------------------------------ design choice
+
+
+def worst_case_evaluator(symbolic_plant, u_ff, r, *, ts, box, model_params, system_params,
+                         settings: VerifySpec | None = None, rig: Rig | None = None, wk_channels=()):
+    """A function ``controllers -> {name: worst case}`` running :func:`verify_over_box` with these settings.
+
+    The worst case of each controller is :meth:`BoxVerification.worst` (per output the lowest VAF over the
+    box, the largest spectral radius, the drive). For :func:`pick_design`.
+    """
+    def evaluate(controllers: Mapping) -> dict:
+        ver = verify_over_box(symbolic_plant, controllers, u_ff, r, ts=ts, box=box, model_params=model_params,
+                              system_params=system_params, settings=settings, rig=rig, wk_channels=wk_channels)
+        return {k: ver.worst(k) for k in controllers}
+
+    return evaluate
+
+
+@dataclass(frozen=True)
+class DesignChoice:
+    """Which candidate controller tracks best in the worst case over the box among the certified ones.
+
+    Attributes
+    ----------
+    name : the chosen candidate's name, None if no candidate qualified
+    controller : the chosen Controller or None
+    table : tuple of dicts, one per candidate in rank order: ``name``, ``worst_vaf`` (per output),
+        ``score`` (lowest of them), ``spectral_radius`` (largest over the box), ``growing`` (a mode
+        outside the unit circle somewhere), ``nominal_vaf`` and ``nominal_ok`` (if a nominal check was
+        given), ``certified`` (True / False, or None where it was not needed), ``meets_goal``
+    rule : str, how the choice was made
+    """
+
+    name: str | None
+    controller: object
+    table: tuple
+    rule: str
+
+
+def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None, nominal_floor=None,
+                goal: float = 99.5, radius_tol: float = 1e-9) -> DesignChoice:
+    """Pick the candidate with the best worst-case tracking over the box among the certified ones.
+
+    Parameters
+    ----------
+    candidates : mapping name -> Controller
+    worst_case : callable ``{name: Controller} -> {name: worst case}`` (e.g. :func:`worst_case_evaluator`),
+        each worst case a mapping with ``"vaf"`` (per output, percent) and ``"spectral_radius"``
+    certified : callable ``(name, Controller) -> bool``, a mapping name -> bool, or None (no certificate
+        required). A callable is called lazily, best-ranked first, until one candidate is certified (a
+        certificate over the box takes tens of seconds; only the winner and those ranked above it need one).
+    nominal : callable ``Controller -> VAF per output`` or mapping name -> VAF (e.g. the ideal-system run),
+        with ``nominal_floor`` (per output): candidates below it rank after those above
+    goal : VAF (percent) every output should reach in the worst case; reported per candidate
+    radius_tol : a spectral radius above ``1 + radius_tol`` at a box point is a growing mode (the z = 1
+        mode of the dynamic laws is exact to rounding)
+
+    Ranking: no growing mode anywhere in the box, then the nominal floor met, then the lowest worst-case
+    VAF over the outputs, larger first. The first certified candidate in this order is chosen.
+    """
+    candidates = dict(candidates)
+    if not candidates:
+        raise DimensionError("pick_design needs at least one candidate controller")
+    worst = worst_case(candidates)
+    rows = []
+    for name, K in candidates.items():
+        w = worst[name]
+        vaf = np.asarray(w["vaf"], dtype=float)
+        rho = float(w["spectral_radius"])
+        row = {"name": name, "worst_vaf": vaf.tolist(), "score": float(np.min(vaf)) if vaf.size else -np.inf,
+               "spectral_radius": rho, "growing": bool(not rho <= 1.0 + radius_tol),
+               "meets_goal": bool(vaf.size and np.all(vaf >= goal) and rho <= 1.0 + radius_tol),
+               "certified": None}
+        if nominal is not None:
+            nv = np.asarray(nominal(K) if callable(nominal) else nominal[name], dtype=float)
+            row["nominal_vaf"] = nv.tolist()
+            row["nominal_ok"] = bool(nominal_floor is None or np.all(nv >= np.asarray(nominal_floor, dtype=float)))
+        rows.append(row)
+    rows.sort(key=lambda r: (r["growing"], not r.get("nominal_ok", True), -r["score"]))
+    chosen = None
+    for row in rows:
+        if row["growing"]:
+            break
+        if certified is None:
+            ok = True
+        elif callable(certified):
+            ok = bool(certified(row["name"], candidates[row["name"]]))
+            row["certified"] = ok
+        else:
+            ok = bool(certified.get(row["name"], False))
+            row["certified"] = ok
+        if ok:
+            chosen = row["name"]
+            break
+    n_ok = sum(1 for r in rows if r["meets_goal"])
+    rule = (f"{len(rows)} candidates ranked by: no growing mode over the box, "
+            + ("the nominal floor, " if nominal is not None and nominal_floor is not None else "")
+            + "then the lowest worst-case VAF over the outputs; "
+            + ("no certificate required" if certified is None else "the first certified is chosen")
+            + f"; {n_ok} reach {goal:g} % on every output")
+    if chosen is None:
+        rule += "; none qualified"
+    return DesignChoice(name=chosen, controller=candidates.get(chosen) if chosen is not None else None,
+                        table=tuple(rows), rule=rule)

@@ -99,7 +99,7 @@ def _reference_rig(plant, ctrl, u_ff, r, *, lo, hi, rate_step, noise=None, f=Non
     for k in range(N):
         y = C @ x + (g(x) if g is not None else 0.0)
         e = y + (noise[k] if noise is not None else 0.0) - r[k]
-        v = u_ff[k] + ctrl.Ck @ xc + ctrl.Dk @ e
+        v = u_cmd = u_ff[k] + ctrl.Ck @ xc + ctrl.Dk @ e
         if rate_step is not None:
             v = np.clip(v, u_prev - rate_step, u_prev + rate_step)
         u = np.clip(v, lo, hi)
@@ -107,7 +107,10 @@ def _reference_rig(plant, ctrl, u_ff, r, *, lo, hi, rate_step, noise=None, f=Non
         x_next = A @ x + B @ u
         if f is not None:
             x_next = x_next + Gamma @ f(x, u)
-        x, xc, u_prev = x_next, ctrl.Ak @ xc + ctrl.Bk @ e, u
+        xc_next = ctrl.Ak @ xc + ctrl.Bk @ e
+        if getattr(ctrl, "Baw", None) is not None:
+            xc_next = xc_next + ctrl.Baw @ (u - u_cmd)  # anti-windup: the controller is fed the drive applied
+        x, xc, u_prev = x_next, xc_next, u
     return Y, U
 
 
@@ -137,6 +140,86 @@ def test_rig_loop_with_saturation_rate_limit_and_noise_equals_reference():
         assert np.max(np.abs(rig.y[s] - lin.y[s])) <= RTOL * np.max(np.abs(lin.y[s]))
     # a sample's noise does not depend on the other samples
     np.testing.assert_array_equal(noise.draw(2, N, first_sample=4)[1], nz[5])
+
+
+def test_rig_loop_with_anti_windup_equals_reference():
+    """Controllers with an anti-windup input Baw (methods.md §9): the kernel feeds the drive deficit
+    Δ = u_applied - u_cmd into the controller states through ClosedLoop.Baw = [0; Baw], exactly as the
+    plant and controller stepped separately; loops with and without Baw stacked together."""
+    import dataclasses
+
+    rng = np.random.default_rng(21)
+    S, N, ts = 6, 600, 0.01
+    plants, ctrls = _random_loops(rng, S)
+    ctrls = [dataclasses.replace(c, Baw=rng.standard_normal((c.nc, 1))) if s % 3 else c
+             for s, c in enumerate(ctrls)]
+    loops = [closed_loop(*pl, c) for pl, c in zip(plants, ctrls)]
+    assert loops[0].Baw is None and np.array_equal(loops[1].Baw[4:], ctrls[1].Baw) and not loops[1].Baw[:4].any()
+    stack = stack_loops(loops)
+    assert stack.Baw.shape == (S, 6, 1) and not stack.Baw[0].any()
+    u_ff = 3.0 * rng.standard_normal((S, N, 1))
+    r = rng.standard_normal((N, 2))
+    limits = ActuatorLimits(u_min=[-2.0], u_max=[2.0], rate_max=[300.0])
+    noise = MeasurementNoise(std=[0.05, 0.1], seed=3)
+    sim = simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise)
+    nz = noise.draw(S, N)
+    assert np.all(sim.limited > 50)
+    for s in range(S):
+        Y, U = _reference_rig(plants[s], ctrls[s], u_ff[s], r, lo=-2.0, hi=2.0, rate_step=3.0, noise=nz[s])
+        assert np.max(np.abs(sim.y[s] - Y)) <= RTOL * np.max(np.abs(Y))
+        assert np.max(np.abs(sim.u[s] - U)) <= RTOL * np.max(np.abs(U))
+    # the anti-windup input changes the limited runs (the test would pass if Baw were ignored otherwise)
+    plain = simulate_loops(stack_loops([closed_loop(*pl, dataclasses.replace(c, Baw=None))
+                                        for pl, c in zip(plants, ctrls)]), u_ff, r, ts=ts, limits=limits, noise=noise)
+    assert np.max(np.abs(plain.u[1] - sim.u[1])) > 1e-3
+    np.testing.assert_array_equal(plain.u[0], sim.u[0])
+    with pytest.raises(DimensionError, match="Baw"):
+        dataclasses.replace(stack, Baw=np.zeros((S, 6, 2)))
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+def test_rig_problem_laws_with_anti_windup_equal_reference(kind):
+    """The three laws with anti-windup on the full rig of the rig problem (noise, stroke and velocity limits,
+    progressive spring), its target and drive scaled by 2.5 so that both limits act, at the system and a box
+    corner, against the plant and controller stepped by hand, to 1e-12. Designs with a damped loop (surface
+    radius 0.85, Φ = 0.5, observer radius 0.6): the file's dead-beat laws sit close to instability at the
+    corners, and under saturation they amplify rounding differences (up to 1e-4 at the system for (23)-(24)),
+    which would measure their conditioning rather than the kernel."""
+    from studio.discretize import discretize
+    from studio.pipeline import design_of, drive_of, plant_of, plants_of, target_of
+    from studio.problem import load_problem
+    from studio.smc import build_controller, design_surface
+
+    problem = load_problem(PROBLEMS / "quarter_car_rig.toml")
+    sp = plant_of(problem)
+    model, system = plants_of(problem, sp)
+    cf = design_of(problem, model).canonical
+    ctrl = build_controller(kind, cf, design_surface(cf, radius=0.85), np.array([[0.5]]), Ts=problem.ts,
+                            anti_windup=True, **({"radius": 0.6} if kind == "smc_seo" else {}))
+    assert ctrl.Baw is not None and (kind == "smc" or ctrl.Baw.any())
+    rig = rig_from_settings(problem.verify, sp)
+    pts = [problem.params_system, box_points(problem.box, problem.params_model, kind="vertices")[5]]
+    N = 1500
+    target = target_of(problem, system)
+    r = 2.5 * np.asarray(target.r)[:N]
+    u_ff = 2.5 * np.asarray(drive_of(problem, model, target.r).u_ff)[:N]
+    stack = loops_at_points(sp, pts, ctrl, ts=problem.ts, with_gamma=True)
+    sim = simulate_loops(stack, u_ff, r, ts=problem.ts, limits=rig.limits, noise=rig.noise,
+                         nonlinear=rig.nonlinear, theta=rig.theta(pts))
+    nz = rig.noise.draw(len(pts), N)
+    f_ca, g_ca = rig.nonlinear.state, rig.nonlinear.output
+    st = problem.verify
+    for s, pt in enumerate(pts):
+        d = discretize(sp, pt, problem.ts)
+        th = rig.theta([pt])[0]
+        Y, U = _reference_rig((d.A, d.B, d.C), ctrl, u_ff, r, lo=st.u_min[0], hi=st.u_max[0],
+                              rate_step=st.rate_max[0] * problem.ts, noise=nz[s],
+                              f=lambda x, u, th=th: np.array(f_ca(x, u, th)).ravel(),
+                              g=lambda x, th=th: np.array(g_ca(x, th)).ravel(),
+                              Gamma=zoh_gamma(sp.matrices(pt)[0], problem.ts))
+        assert sim.limited[s] > 50
+        assert np.max(np.abs(sim.y[s] - Y)) <= RTOL * np.max(np.abs(Y))
+        assert np.max(np.abs(sim.u[s] - U)) <= RTOL * np.max(np.abs(U))
 
 
 def test_casadi_terms_compile_to_numba_exactly():

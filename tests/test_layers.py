@@ -20,7 +20,7 @@ LAYERS = [
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
-    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr"],
+    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr", "noise"],
     ["io", "export"],
     ["pipeline"],
     ["report", "html", "figures", "sweep"],

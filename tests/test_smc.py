@@ -16,6 +16,7 @@ from studio.smc import (
     sigma_coordinates,
     surface_from_M,
     surface_from_S,
+    with_anti_windup,
 )
 from studio.structure import canonical_form
 
@@ -399,3 +400,224 @@ def test_separation_several_drives(rig):
     expected = np.concatenate([surf.eigenvalues, np.diag(Phi), obs])
     got = np.linalg.eigvals(closed_loop_matrix(model.A, model.B, model.C, ctrl))
     assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
+
+
+# ------------------------------------------------------------------ anti-windup (methods.md §9)
+
+
+def _actuator(lo, hi, rate_step):
+    """The actuator the tests saturate with: rate limit, then stroke (as studio.kernels applies them)."""
+    state = {"prev": 0.0}
+
+    def apply(v):
+        if rate_step is not None:
+            v = np.clip(v, state["prev"] - rate_step, state["prev"] + rate_step)
+        v = np.clip(v, lo, hi)
+        state["prev"] = v
+        return v
+
+    return apply
+
+
+def _run_step_law_saturated(kind, plant, cf, surf, Phi, L, w, u_ff, N, act, *, r=None, leak=1.0, anti_windup=True):
+    """The paper's laws written step by step, fed the drive actually applied (methods.md §9):
+    (22) ``d[k] = λ d[k-1] + σ[k] - Φσ[k-1] - Δ[k-1]``, (24) with the innovation ``σ[k+1] - Φσ[k] - Δ[k]``.
+    The plant sees the saturated total drive ``sat(u_ff + u_fb)``; e_y = y - r (r = 0 by default)."""
+    sc = sigma_coordinates(cf, surf.S)
+    r_, n1, q, m = cf.sizes
+    n, p = cf.n, cf.p
+    A43, A44 = sc.block(4, 3), sc.block(4, 4)
+    E1T = cf.T.T[:q, :]
+    S = np.asarray(surf.S)
+    Axx, Axm, Asx, Cm, _ = observer_blocks(cf, S)
+    x = np.zeros(n)
+    d_prev, s_prev, dlt_prev = np.zeros(m), np.zeros(m), np.zeros(m)
+    xi_hat = np.zeros(n - p)
+    us, ds, dls = [], [], []
+    r = np.zeros((N + 1, p)) if r is None else r
+    for k in range(N):
+        e_y = plant.C @ x - r[k]
+        sigma = S @ e_y
+        e_y1 = E1T @ e_y
+        u = (Phi - A44) @ sigma - A43 @ e_y1  # (19)
+        if kind == "smc_de":
+            d = leak * d_prev + sigma - Phi @ s_prev - (dlt_prev if anti_windup else 0.0)  # (21) fed Δ
+            u = u - d  # (22)
+            d_prev, s_prev = d, sigma
+            ds.append(d)
+        if kind == "smc_seo":
+            if k == 0:
+                xi_hat = -L @ sigma
+            u = u - Asx @ xi_hat  # (23)
+        u_cmd = u_ff[k] + u
+        u_app = act(u_cmd)
+        dlt = u_app - u_cmd
+        dlt_prev = dlt
+        us.append(u_app)
+        dls.append(dlt)
+        x = plant.A @ x + plant.B @ u_app + w[k]
+        if kind == "smc_seo":
+            sigma_next = S @ (plant.C @ x - r[k + 1])
+            y_m = np.concatenate([e_y1, sigma])
+            innov = sigma_next - Phi @ sigma - (dlt if anti_windup else 0.0)
+            xi_hat = Axx @ xi_hat + Axm @ y_m - L @ innov  # (24) fed Δ
+    return np.array(us), np.array(dls), np.array(ds) if ds else None
+
+
+def _run_lti_saturated(ctrl, plant, w, u_ff, N, act, *, r=None):
+    """The controller object with its anti-windup input: ``xc+ = Ak xc + Bk e + Baw (u_applied - u_cmd)``."""
+    x = np.zeros(plant.n)
+    xc = np.zeros(ctrl.nc)
+    us = []
+    r = np.zeros((N + 1, plant.p)) if r is None else r
+    for k in range(N):
+        e_y = plant.C @ x - r[k]
+        u_cmd = u_ff[k] + ctrl.Ck @ xc + ctrl.Dk @ e_y
+        u_app = act(u_cmd)
+        Baw = ctrl.Baw if ctrl.Baw is not None else np.zeros((ctrl.nc, u_cmd.size))
+        xc = ctrl.Ak @ xc + ctrl.Bk @ e_y + Baw @ (u_app - u_cmd)
+        us.append(u_app)
+        x = plant.A @ x + plant.B @ u_app + w[k]
+    return np.array(us)
+
+
+def test_anti_windup_matrices_and_unchanged_lti_form(quarter_car_plants):
+    """Baw = [-I/λ; 0] (estimator), L (observer), empty (direct law); (Ak, Bk, Ck, Dk) and the closed loop are
+    those of the paper's laws, so the certificate does not change."""
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.3]])
+    for kind, extra in (("smc", {}), ("smc_de", {"leak": 0.98}), ("smc_seo", {"poles": "deadbeat"})):
+        paper = build_controller(kind, cf, surf, Phi, Ts=model.Ts, anti_windup=False, **extra)
+        aw = build_controller(kind, cf, surf, Phi, Ts=model.Ts, anti_windup=True, **extra)
+        assert paper.Baw is None and aw.anti_windup
+        assert build_controller(kind, cf, surf, Phi, Ts=model.Ts, **extra).Baw is None  # default: the paper's law
+        assert np.array_equal(with_anti_windup(paper).Baw, aw.Baw)  # second way: from the law's own data
+        for k in ("Ak", "Bk", "Ck", "Dk"):
+            assert np.array_equal(getattr(paper, k), getattr(aw, k))
+        assert np.array_equal(closed_loop_matrix(system.A, system.B, system.C, paper),
+                              closed_loop_matrix(system.A, system.B, system.C, aw))
+        assert aw.Baw.shape == (aw.nc, 1)
+    de = build_controller("smc_de", cf, surf, Phi, Ts=model.Ts, leak=0.98, anti_windup=True)
+    assert np.allclose(de.Baw, [[-1 / 0.98], [0.0]])
+    seo = build_controller("smc_seo", cf, surf, Phi, Ts=model.Ts, anti_windup=True)
+    assert np.array_equal(seo.Baw, seo.L)
+    assert set(de.as_dict()) == {"A", "B", "C", "D", "Baw"}
+    with pytest.raises(DimensionError, match="Baw"):
+        type(de)(**{**de.__dict__, "Baw": np.zeros((3, 1))})
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+@pytest.mark.parametrize("leak", [1.0, 0.97])
+def test_anti_windup_law_without_limits_is_the_papers(quarter_car_plants, kind, leak):
+    """Inside the limits (Δ = 0) the anti-windup law equals the paper's step by step."""
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.4]])
+    extra = {"leak": leak} if kind == "smc_de" else {}
+    ctrl = build_controller(kind, cf, surf, Phi, Ts=model.Ts, anti_windup=True, **extra)
+    rng = np.random.default_rng(11)
+    N = 400
+    w = rng.standard_normal((N, 4)) * 1e-3
+    none = _actuator(-np.inf, np.inf, None)
+    u_lti = _run_lti_saturated(ctrl, system, w, np.zeros((N, 1)), N, none)
+    if kind == "smc_de" and leak != 1.0:
+        ref = _run_step_law_saturated(kind, system, cf, surf, Phi, ctrl.L, w, np.zeros((N, 1)), N,
+                                      _actuator(-np.inf, np.inf, None), leak=leak)[0]
+    else:
+        ref = _run_step_law(kind, system, cf, surf, Phi, ctrl.L, w, N)
+    assert np.max(np.abs(u_lti - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+@pytest.mark.parametrize("anti_windup", [True, False])
+@pytest.mark.parametrize("leak", [1.0, 0.95])
+def test_anti_windup_law_with_saturation_equals_step_law(quarter_car_plants, kind, anti_windup, leak):
+    """With the stroke and rate limits acting, the LTI object with Baw reproduces the step-by-step law fed
+    the applied drive (and without Baw the paper's law fed the commanded one)."""
+    if kind != "smc_de" and leak != 1.0:
+        pytest.skip("the leak belongs to the estimator")
+    model, system, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.3]])
+    extra = {"leak": leak} if kind == "smc_de" else {}
+    ctrl = build_controller(kind, cf, surf, Phi, Ts=model.Ts, anti_windup=anti_windup, **extra)
+    N = 600
+    w = np.zeros((N, 4))
+    t = np.arange(N + 1)
+    # target: the model's response to a drive whose sine peaks exceed the stroke and whose square-wave jumps
+    # exceed the rate limit; the loop runs on the system, so the feedback works against model error too
+    u_ff = (0.04 * np.sin(t * 0.03) + 0.02 * np.sign(np.sin(t * 0.011)))[:, None]
+    xm = np.zeros(4)
+    r = np.empty((N + 1, 2))
+    for k in range(N + 1):
+        r[k] = model.C @ xm
+        xm = model.A @ xm + model.B @ u_ff[k]
+    lo, hi, rate = -0.045, 0.045, 0.01  # 2 m/s at Ts = 5 ms
+    u_lti = _run_lti_saturated(ctrl, system, w, u_ff, N, _actuator(lo, hi, rate), r=r)
+    u_ref, dlt, _ = _run_step_law_saturated(kind, system, cf, surf, Phi, ctrl.L, w, u_ff, N, _actuator(lo, hi, rate),
+                                            r=r, leak=leak, anti_windup=anti_windup)
+    assert np.count_nonzero(dlt) > 50  # the limits act
+    assert np.max(np.abs(u_lti - u_ref)) <= 1e-9 * np.max(np.abs(u_ref))
+
+
+def test_saturated_estimator_still_estimates_the_disturbance(quarter_car_plants):
+    """Second way (methods.md §1.3, §9): on the model, d[k] = ω[k-1] holds with the limits acting when the
+    estimator is fed the applied drive; the paper's d integrates the deficit, d[k] = ω[k-1] + Δ[k-1]."""
+    model, _, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.3]])
+    sc = sigma_coordinates(cf, surf.S)
+    rng = np.random.default_rng(13)
+    N = 500
+    w = rng.standard_normal((N, 4)) * 2e-4
+    t = np.arange(N + 1)
+    u_ff = (0.04 * np.sin(t * 0.03) + 0.02 * np.sign(np.sin(t * 0.011)))[:, None]
+    x_ref = np.zeros((N + 1, 4))
+    for k in range(N):
+        x_ref[k + 1] = model.A @ x_ref[k] + model.B @ u_ff[k]
+    r = x_ref @ model.C.T
+    for aw in (True, False):
+        us, dlt, d = _run_step_law_saturated("smc_de", model, cf, surf, Phi, None, w, u_ff, N,
+                                             _actuator(-0.045, 0.045, 0.01), r=r, anti_windup=aw)
+        # ω[k] = A41 e_x0 + A42 e_x1 + (T_z w)_σ of the error state e_x = x - x_ref of that run
+        x = np.zeros(4)
+        om = []
+        for k in range(N):
+            z = sc.T_z @ (x - x_ref[k])
+            om.append(sc.Abar[3, :2] @ z[:2] + (sc.T_z @ w[k])[3])
+            x = model.A @ x + model.B @ us[k] + w[k]
+        om = np.array(om)
+        resid = d[1:, 0] - om[:-1] - (0.0 if aw else dlt[:-1, 0])
+        assert np.count_nonzero(dlt) > 20  # the limits act
+        assert np.max(np.abs(resid)) < 1e-9 * np.max(np.abs(d))
+        if aw:
+            assert np.max(np.abs(d)) < 0.1 * np.max(np.abs(dlt))  # d holds the disturbance, not the deficit
+
+
+def test_saturated_observer_error_stays_dead_beat(quarter_car_plants):
+    """Second way for (23)-(24): on the model the observer error ε = ξ - ξ̂ obeys ε+ = (A_ξξ + L A_σξ) ε
+    whatever the actuator does when the observer is fed the applied drive (dead-beat: ε = 0 after two steps);
+    fed the commanded drive, the deficit corrupts it."""
+    model, _, cf, surf = _setup(quarter_car_plants, S=PAPER_S)
+    Phi = np.array([[0.3]])
+    sc = sigma_coordinates(cf, surf.S)
+    N = 300
+    errs = {}
+    for aw in (True, False):
+        ctrl = build_controller("smc_seo", cf, surf, Phi, Ts=model.Ts, anti_windup=aw)
+        act = _actuator(-0.04, 0.04, 0.004)
+        x = np.zeros(4)
+        x[0] = 0.01  # an initial state the observer does not know; its feedback exceeds the limits
+        xc = np.zeros(ctrl.nc)
+        S = np.asarray(surf.S)
+        eps = []
+        for _ in range(N):
+            e_y = model.C @ x
+            xi = (sc.T_z @ x)[:2]
+            xi_hat = xc - ctrl.L @ (S @ e_y)  # w = ξ̂ + Lσ
+            eps.append(np.linalg.norm(xi - xi_hat))
+            u_cmd = ctrl.Ck @ xc + ctrl.Dk @ e_y  # target 0, no feed-forward: the limits clip the feedback
+            u_app = act(u_cmd)
+            xc = ctrl.Ak @ xc + ctrl.Bk @ e_y + (ctrl.Baw @ (u_app - u_cmd) if aw else 0.0)
+            x = model.A @ x + model.B @ u_app
+        errs[aw] = np.array(eps)
+    scale = max(errs[True][0], 1e-12)
+    assert np.max(errs[True][2:]) < 1e-9 * scale
+    assert np.max(errs[False][2:]) > 1e-3 * scale
