@@ -83,7 +83,8 @@ def closed_loop_matrix(A, B, C, controller) -> np.ndarray:
 
 
 def closed_loop(A, B, C, controller) -> ClosedLoop:
-    """The full augmented system with inputs ``[u_ff; r]`` and outputs ``[y; u; e_y]``."""
+    """The full augmented system with inputs ``[u_ff; r]`` and outputs ``[y; u; e_y]``, and the controller
+    states' input of the drive deficit (:attr:`ClosedLoop.Baw`) when the controller has anti-windup."""
     A, B, C, Ak, Bk, Ck, Dk = _parts(A, B, C, controller)
     n, m, p, nc = A.shape[0], B.shape[1], C.shape[0], Ak.shape[0]
     Acl = closed_loop_matrix(A, B, C, controller)

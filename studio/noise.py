@@ -304,8 +304,9 @@ def _plant_arrays(plants):
     return out
 
 
-def _band_noise_std(cl, sn, band, Ts, n_freq=4096):
-    """Std of the measured error's noise part inside ``band``: ``(1/π) ∫_band |H(e^{jθ})|² dθ`` on a grid."""
+def _band_noise_std(cl, sn, band, Ts, n_freq=1024):
+    """Std of the measured error's noise part inside ``band``: ``(1/π) ∫_band |H(e^{jθ})|² dθ``, trapezoids on
+    ``n_freq`` frequencies (at 50 Hz of band, 0.05 Hz apart: finer than the resonances of a damped suspension)."""
     Acl, Bn, Cn, Dn = _noise_system(cl)
     p, m = cl.p, cl.m
     ie = slice(p + m, 2 * p + m)
@@ -393,6 +394,7 @@ class BandwidthDesign:
         ``peak_factor`` noise stds) inside the stroke and velocity limits everywhere
     excess : (C,) largest ratio of predicted drive to limit (<= 1 inside; inf where unstable)
     rule : str, the trade-off as applied
+    ranking : tuple of candidate indices in the rule's order (the chosen first)
     """
 
     controller: object
@@ -404,6 +406,22 @@ class BandwidthDesign:
     within_limits: np.ndarray
     excess: np.ndarray
     rule: str
+    ranking: tuple = ()
+
+    def shortlist(self, n: int = 3) -> tuple:
+        """Indices of the ``n`` best by the rule and the ``n`` best predicted worst VAF ignoring the limits.
+
+        For the verifier to decide (:func:`studio.verify.pick_design`): the linear prediction does not know
+        what a limit does to a law once it acts, and a law with anti-windup may track well with the
+        velocity limit active now and then.
+        """
+        score = np.where(np.isfinite(self.worst_vaf), self.worst_vaf, -np.inf).min(axis=1)
+        by_vaf = [int(i) for i in np.argsort(-score, kind="stable") if np.isfinite(self.excess[i])][:n]
+        out = []
+        for i in list(self.ranking[:n]) + by_vaf:
+            if i not in out:
+                out.append(int(i))
+        return tuple(out)
 
     def table(self) -> list:
         """One row per candidate: its label, predicted worst VAF, in-band error, noise floor and drive noise."""
@@ -429,32 +447,42 @@ def bandwidth_candidates(kind: str, cf, surface, *, Ts, phis=BANDWIDTH_PHIS, lea
     """Controllers of one kind over the bandwidth settings, for :func:`design_bandwidth`.
 
     ``"smc"``: Φ; ``"smc_de"``: Φ x leak λ; ``"smc_seo"``: Φ x observer radius (or Φ alone with a given
-    gain ``L``, e.g. an LMI one). Φ = φ I for every input. With ``anti_windup`` (default: the candidates are
-    for a rig with limits) every law is fed the applied drive. Returns ``(controllers, labels)``; a setting
-    whose law cannot be built (e.g. an observer placement that fails) is skipped.
+    gain ``L``, e.g. an LMI one). Φ = φ I for every input. ``surface`` is one
+    :class:`studio.smc.Surface` or a sequence of them (e.g. :func:`studio.smc.design_surface` at several
+    radii: the sliding motion's speed is a bandwidth too); labels then carry ``surface`` (the index) and
+    ``surface_radius`` (largest movable sliding eigenvalue). With ``anti_windup`` (default: the candidates
+    are for a rig with limits) every law is fed the applied drive. Returns ``(controllers, labels)``; a
+    setting whose law cannot be built (e.g. an observer placement that fails) is skipped.
     """
     from .errors import StructureError
 
     if kind not in CONTROLLER_KINDS:
         raise DesignError(f"unknown controller kind {kind!r}; choose from {list(CONTROLLER_KINDS)}")
+    several = isinstance(surface, Sequence)
+    surfaces = tuple(surface) if several else (surface,)
     ctrls, labels = [], []
-    for phi in phis:
-        Phi = float(phi) * np.eye(cf.m)
-        if kind == "smc":
-            opts = [({}, {})]
-        elif kind == "smc_de":
-            opts = [({"leak": float(lam)}, {"leak": float(lam)}) for lam in leaks]
-        elif L is not None:
-            opts = [({"L": np.asarray(L, dtype=float)}, {"observer": "given L"})]
-        else:
-            opts = [({"radius": float(o)}, {"observer_radius": float(o)}) for o in observer_radii]
-        for kw, lab in opts:
-            try:
-                K = build_controller(kind, cf, surface, Phi, Ts=Ts, anti_windup=anti_windup, **kw)
-            except (DesignError, StructureError):
-                continue
-            ctrls.append(K)
-            labels.append({"kind": kind, "Phi": float(phi)} | lab)
+    for j, surf in enumerate(surfaces):
+        tag = {}
+        if several:
+            mov = np.abs(np.asarray(surf.movable))
+            tag = {"surface": j, "surface_radius": float(mov.max()) if mov.size else 0.0}
+        for phi in phis:
+            Phi = float(phi) * np.eye(cf.m)
+            if kind == "smc":
+                opts = [({}, {})]
+            elif kind == "smc_de":
+                opts = [({"leak": float(lam)}, {"leak": float(lam)}) for lam in leaks]
+            elif L is not None:
+                opts = [({"L": np.asarray(L, dtype=float)}, {"observer": "given L"})]
+            else:
+                opts = [({"radius": float(o)}, {"observer_radius": float(o)}) for o in observer_radii]
+            for kw, lab in opts:
+                try:
+                    K = build_controller(kind, cf, surf, Phi, Ts=Ts, anti_windup=anti_windup, **kw)
+                except (DesignError, StructureError):
+                    continue
+                ctrls.append(K)
+                labels.append({"kind": kind} | tag | {"Phi": float(phi)} | lab)
     return tuple(ctrls), tuple(labels)
 
 
@@ -519,9 +547,16 @@ def design_bandwidth(candidates: Sequence, plants, u_ff, r, *, noise_std, band=N
             + ("" if inside.any() else " (none: the smallest excess is taken)")
             + f"; best predicted worst VAF {best:.3f} %; of the {len(near)} within {tolerance:g} points the "
               f"quietest drive ({min(quiet):.3g} per s velocity noise std): {labels[idx]}")
+    quiet_all = np.array([float(np.max(pr.drive_velocity_noise_std)) for pr in preds])
+
+    def order(i):  # the same rule for the others: inside the limits first (else by excess), then the VAF
+        lead = (not inside[i],) if inside.any() else (excess[i],)
+        return lead + (-score[i] if np.isfinite(score[i]) else np.inf, quiet_all[i])
+
+    rest = sorted((i for i in range(len(candidates)) if i != idx), key=order)
     return BandwidthDesign(controller=candidates[idx], index=idx, candidates=candidates, labels=labels,
                            predictions=preds, worst_vaf=readonly(worst), within_limits=readonly(inside),
-                           excess=readonly(excess), rule=rule)
+                           excess=readonly(excess), rule=rule, ranking=(idx, *rest))
 
 
 def design_estimator_bandwidth(cf, surface, plants, u_ff, r, *, Ts, noise_std, band=None, phis=BANDWIDTH_PHIS,

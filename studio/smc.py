@@ -11,6 +11,12 @@ Every controller of the paper is linear (methods.md §1.3) and is returned as ON
 
 All are built from the nominal design model in the M–S coordinates ``z = T_z e_x = [e_x0; e_x1; e_y1; σ]``
 (methods.md §1.2), where the input matrix is ``[0; 0; 0; I_m]``.
+
+On a rig whose actuator saturates (stroke, velocity) the dynamic laws can be fed the drive actually
+applied (``anti_windup=True``, methods.md §9): the object gains ``Baw`` and
+``xc[k+1] = Ak xc + Bk e_y + Baw (u_applied - u_cmd)``; without a deficit it is the paper's law. The
+bandwidth of a law against sensor noise (Φ, leak, observer radius) is designed in :mod:`studio.noise`,
+which needs the closed loop of :mod:`studio.loop` (a layer above this one).
 """
 
 from __future__ import annotations
@@ -115,7 +121,7 @@ class Controller:
     notes : tuple of str
     Baw : (nc, m) array or None
         Anti-windup input of the deficit Δ (drive units); None: the law ignores the limits (the paper's).
-        The direct law (19) has no state, so its ``Baw`` is empty (0, m).
+        The direct law (19) has no state, so with anti-windup its ``Baw`` is empty (0, m).
     """
 
     kind: str

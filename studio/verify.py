@@ -237,7 +237,8 @@ class DesignChoice:
     table : tuple of dicts, one per candidate in rank order: ``name``, ``worst_vaf`` (per output),
         ``score`` (lowest of them), ``spectral_radius`` (largest over the box), ``growing`` (a mode
         outside the unit circle somewhere), ``nominal_vaf`` and ``nominal_ok`` (if a nominal check was
-        given), ``certified`` (True / False, or None where it was not needed), ``meets_goal``
+        given), ``certified`` (True / False, or None where it was not needed), ``meets_goal``, ``worst``
+        (the worst case as ``worst_case`` returned it)
     rule : str, how the choice was made
     """
 
@@ -265,8 +266,10 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
     radius_tol : a spectral radius above ``1 + radius_tol`` at a box point is a growing mode (the z = 1
         mode of the dynamic laws is exact to rounding)
 
-    Ranking: no growing mode anywhere in the box, then the nominal floor met, then the lowest worst-case
-    VAF over the outputs, larger first. The first certified candidate in this order is chosen.
+    Ranking: no growing mode anywhere in the box; then those reaching ``goal`` on every output and keeping
+    the nominal floor, then those reaching the goal only, then the rest; inside each group the lowest
+    worst-case VAF over the outputs, larger first (a law that collapses somewhere in the box never wins by
+    its nominal figure). The first certified candidate in this order is chosen.
     """
     candidates = dict(candidates)
     if not candidates:
@@ -280,13 +283,15 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
         row = {"name": name, "worst_vaf": vaf.tolist(), "score": float(np.min(vaf)) if vaf.size else -np.inf,
                "spectral_radius": rho, "growing": bool(not rho <= 1.0 + radius_tol),
                "meets_goal": bool(vaf.size and np.all(vaf >= goal) and rho <= 1.0 + radius_tol),
-               "certified": None}
+               "certified": None, "worst": dict(w)}
         if nominal is not None:
             nv = np.asarray(nominal(K) if callable(nominal) else nominal[name], dtype=float)
             row["nominal_vaf"] = nv.tolist()
             row["nominal_ok"] = bool(nominal_floor is None or np.all(nv >= np.asarray(nominal_floor, dtype=float)))
         rows.append(row)
-    rows.sort(key=lambda r: (r["growing"], not r.get("nominal_ok", True), -r["score"]))
+    # tiers: the goal and the nominal floor met, the goal only, neither; inside a tier the best worst case
+    rows.sort(key=lambda r: (r["growing"], (not r["meets_goal"], not r.get("nominal_ok", True))
+                             if r["meets_goal"] else (True, True), -r["score"]))
     chosen = None
     for row in rows:
         if row["growing"]:
@@ -303,8 +308,9 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
             chosen = row["name"]
             break
     n_ok = sum(1 for r in rows if r["meets_goal"])
-    rule = (f"{len(rows)} candidates ranked by: no growing mode over the box, "
-            + ("the nominal floor, " if nominal is not None and nominal_floor is not None else "")
+    rule = (f"{len(rows)} candidates ranked by: no growing mode over the box, the goal {goal:g} % "
+            + ("with the nominal floor, the goal alone, " if nominal is not None and nominal_floor is not None
+               else "")
             + "then the lowest worst-case VAF over the outputs; "
             + ("no certificate required" if certified is None else "the first certified is chosen")
             + f"; {n_ok} reach {goal:g} % on every output")

@@ -142,7 +142,8 @@ def rig_problem():
 
 def test_predicted_run_equals_the_sensitivity_filtered_feedforward_error(rig_problem, laws):
     """The noise-free run of predict_tracking (the kernels' linear path on studio.loop) against
-    e = S_o e_ff computed by FFT from the frequency responses of plant and controller alone (second way)."""
+    e = S_o e_ff computed by FFT from the frequency responses of plant and controller alone (second way);
+    the in-band noise over the whole band [0, Nyquist] equals the total noise."""
     rp = rig_problem
     r, u_ff = rp["r"], rp["u_ff"]
     N = r.shape[0]
@@ -164,6 +165,8 @@ def test_predicted_run_equals_the_sensitivity_filtered_feedforward_error(rig_pro
             vaf = 100 * (1 - e.var(axis=0) / (r + e).var(axis=0))
             assert np.allclose(pred.vaf_noise_free[i], vaf, rtol=0, atol=1e-9)
             assert np.all(pred.band_error_rms[i] <= pred.error_rms[i] * (1 + 1e-12))
+        full = predict_tracking(K, plants, u_ff, r, noise_std=NOISE, band=(0.0, 0.5 / K.Ts))
+        assert np.allclose(full.band_noise_error_std, full.noise_error_std, rtol=2e-3), key
 
 
 def test_predicted_vaf_with_noise_against_the_verifier(rig_problem, laws):
@@ -232,6 +235,15 @@ def test_bandwidth_candidates_and_bad_input(rig_problem):
     L = ctrls[0].L
     given, lab = bandwidth_candidates("smc_seo", cf, surf, Ts=0.005, phis=(0.2,), L=L)
     assert len(given) == 1 and np.array_equal(given[0].L, L) and np.array_equal(given[0].Baw, L)
+    two = (surf, design_surface(cf, radius=0.7))
+    many, labs = bandwidth_candidates("smc", cf, two, Ts=0.005, phis=(0.0, 0.5))
+    assert len(many) == 4 and [lab["surface"] for lab in labs] == [0, 0, 1, 1]
+    assert np.allclose([lab["surface_radius"] for lab in labs], [0.3, 0.3, 0.7, 0.7], atol=1e-6)
+    bd = design_bandwidth(many, rp["plants"][:6], rp["u_ff"], rp["r"], noise_std=NOISE, rate_max=[2.0], labels=labs)
+    assert bd.ranking[0] == bd.index and sorted(bd.ranking) == list(range(4))
+    short = bd.shortlist(1)
+    score = bd.worst_vaf.min(axis=1)
+    assert short[0] == bd.index and int(np.argmax(score)) in short and len(short) <= 2
     with pytest.raises(DesignError, match="kind"):
         bandwidth_candidates("pid", cf, surf, Ts=0.005)
     with pytest.raises(DesignError, match="candidate"):
@@ -262,13 +274,15 @@ def test_pick_design_ranks_and_certifies_lazily():
 
     choice = pick_design(cands, worst_case, certified=certified)
     assert choice.name == "c" and choice.controller is cands["c"] and calls == ["b", "c"]  # "a" grows: never tried
+    assert choice.table[1]["worst"]["spectral_radius"] == 0.99 and choice.table[1]["certified"] is True
     names = [r["name"] for r in choice.table]
     assert names == ["b", "c", "d", "e", "a"] and choice.table[-1]["growing"]
     assert [r["meets_goal"] for r in choice.table] == [True, True, True, False, False]
-    # a nominal floor ranks the candidates that keep the nominal tracking first
-    nominal = {"a": [99.9, 99.9], "b": [99.9, 99.9], "c": [99.0, 99.0], "d": [99.9, 99.9], "e": [99.9, 99.9]}
+    # among those reaching the goal, the ones keeping the nominal tracking first; a candidate that misses the
+    # goal somewhere in the box ("e") never wins by its nominal figure
+    nominal = {"a": [99.9, 99.9], "b": [99.9, 99.9], "c": [99.0, 99.0], "d": [99.9, 99.9], "e": [99.99, 99.99]}
     ch2 = pick_design(cands, worst_case, certified={"c": True, "d": True}, nominal=nominal, nominal_floor=[99.5, 99.5])
-    assert ch2.name == "d" and [r["name"] for r in ch2.table][:3] == ["b", "d", "e"]
+    assert ch2.name == "d" and [r["name"] for r in ch2.table] == ["b", "d", "c", "e", "a"]
     assert pick_design(cands, worst_case).name == "b"  # no certificate required
     none = pick_design(cands, worst_case, certified=lambda n, K: False)
     assert none.name is None and "none qualified" in none.rule
