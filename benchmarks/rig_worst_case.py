@@ -3,7 +3,7 @@ anti-windup and the noise (bandwidth) design.
 
     .venv/bin/python benchmarks/rig_worst_case.py [--rig file|noise3|tight] [--no-certify] [--problem PATH]
 
-(about 2 minutes per rig on two cores, a third of it certificates).
+(about 1.5 minutes per rig on two cores; certificates are computed once and cached across rigs).
 
 Rigs: the problem file's ``[verify]`` (problems/quarter_car_rig.toml: 0.1 % sensor noise, +-7.5 cm stroke,
 2 m/s actuator velocity, progressive spring), the same with 0.3 % noise, and a tight actuator (+-6 cm,
