@@ -219,6 +219,125 @@ def design_of(problem: Problem, model: DiscretePlant) -> Design | None:
     return design_laws(model, problem.controller, rank_tol=problem.plant.rank_tol)
 
 
+#: surface radii the certified design scans (the speed of the sliding motion is a bandwidth too), reaching-law
+#: poles and observer radii: a coarse grid of studio.noise's (the rig problems' choices fall on it)
+CERTIFIED_SURFACE_RADII = (0.5, 0.7, 0.85)
+CERTIFIED_PHIS = (0.0, 0.3, 0.6, 0.85)
+CERTIFIED_OBSERVER_RADII = (0.8, 0.95)
+#: LMI proposals per law taken to the verifier (best screened first)
+CERTIFIED_LMI_PROPOSALS = 4
+#: VAF every output should reach in the worst case over the box (the rig goal)
+WORST_CASE_GOAL = 99.5
+#: how much nominal tracking (points of VAF) the certified design may give up against the design as given
+NOMINAL_SLACK = 0.05
+
+
+def uses_certified_design(problem: Problem) -> bool:
+    """Whether the laws are the certified design (``[controller] design``; 'auto': a box and nothing set)."""
+    spec = problem.controller
+    if not spec.kinds or spec.design == "given":
+        return False
+    if spec.design == "certified":
+        return True
+    return bool(problem.box) and not spec.explicit
+
+
+def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, system: DiscretePlant, target,
+                     drive, *, progress: Progress = None) -> Design:
+    """Per law the certified design with the best worst-case tracking over the box (issue: robust on a rig).
+
+    Candidates per law: the designed bandwidth (:func:`studio.noise.design_bandwidth`: Φ, the leak, the
+    observer radius chosen from the ``[verify]`` noise, the limits and the target, on surfaces of radii
+    :data:`CERTIFIED_SURFACE_RADII`) with its shortlist, and the best-screened LMI proposals of
+    :func:`studio.lmi.synthesis.candidate_designs`; every one fed the applied drive (anti-windup) as the
+    problem asks. Each candidate's worst case over the box is simulated with the rig effects
+    (:func:`studio.verify.worst_case_evaluator`) and :func:`studio.verify.pick_design` takes the best that is
+    certified over the box (:func:`studio.lmi.certify.certify_controller`: a decay rate < 1 for the full loop,
+    or relative to the proven z = 1 line) and keeps the nominal tracking of the design as given within
+    :data:`NOMINAL_SLACK` points. A law for which no candidate is certified still runs: the best uncertified
+    candidate, marked so.
+    """
+    import dataclasses
+
+    from .lmi.certify import certify_controller
+    from .lmi.synthesis import candidate_designs
+    from .noise import bandwidth_candidates, design_bandwidth
+    from .smc import design_surface, with_anti_windup
+    from .verify import pick_design, worst_case_evaluator
+
+    spec = problem.controller
+    given = design_laws(model, dataclasses.replace(spec, design="given"), rank_tol=problem.plant.rank_tol)
+    cf = given.canonical
+    box = box_of(problem, sp)
+    ts = problem.ts
+    u_ff, r = np.asarray(drive.u_ff), np.asarray(target.r)
+    from .box import box_points
+
+    pts = [problem.params_model, problem.params_system] + box_points(problem.box, problem.params_model,
+                                                                      kind="vertices")
+    plants = [discretize(sp, pt, ts) for pt in pts]
+    ver = problem.verify
+    # candidates are compared at the model, the system and the corners of the box (the run's verification then
+    # covers all the points of [verify])
+    evaluate = worst_case_evaluator(sp, u_ff, r, ts=ts, box=problem.box, model_params=problem.params_model,
+                                    system_params=problem.params_system,
+                                    settings=dataclasses.replace(ver, points=("vertices",)),
+                                    wk_channels=acceleration_outputs(sp))
+    surfaces = []
+    for rad in CERTIFIED_SURFACE_RADII:
+        try:
+            surfaces.append(design_surface(cf, radius=rad))
+        except StudioError:
+            continue
+    if not surfaces:
+        surfaces = [given.surface]
+
+    def nominal(K):
+        return metrics.vaf(simulate(system, K, u_ff, r).y, r)
+
+    cache: dict = {}
+
+    def certified(name, K):
+        key = (K.kind, K.Ak.tobytes(), K.Bk.tobytes(), K.Ck.tobytes(), K.Dk.tobytes())
+        if key not in cache:
+            _say(progress, f"certifying the candidate {name}")
+            e = certify_controller(sp, ts, box, K, find_gamma=False)
+            cache[key] = e.get("rate") is not None or e.get("complement_rate") is not None
+        return cache[key]
+
+    controllers, choices = {}, {}
+    for kind in spec.kinds:
+        _say(progress, f"certified design of {kind}: candidates")
+        aw = (with_anti_windup if spec.anti_windup else (lambda K: K))
+        ctrls, labels = bandwidth_candidates(kind, cf, surfaces, Ts=ts, phis=CERTIFIED_PHIS, leaks=(1.0,),
+                                             observer_radii=CERTIFIED_OBSERVER_RADII, anti_windup=spec.anti_windup)
+        bd = design_bandwidth(ctrls, plants, u_ff, r, noise_std=ver.noise, band=ver.band, u_min=ver.u_min,
+                              u_max=ver.u_max, rate_max=ver.rate_max, labels=labels)
+        cands = {"as given": given.controllers[kind], "bandwidth design": bd.controller}
+        for i in bd.shortlist(3):
+            cands.setdefault(f"bandwidth #{i}", bd.candidates[i])
+        try:
+            props = candidate_designs(sp, ts, box, kind, nominal=model)["candidates"][:CERTIFIED_LMI_PROPOSALS]
+        except StudioError:
+            props = []
+        for i, c in enumerate(props):
+            cands[f"LMI proposal #{i}"] = aw(c["controller"])
+        _say(progress, f"certified design of {kind}: worst case of {len(cands)} candidates over the box")
+        worst = evaluate(cands)
+        floor = nominal(given.controllers[kind]) - NOMINAL_SLACK
+        choice = pick_design(cands, lambda names, worst=worst: {n: worst[n] for n in names}, certified=certified,
+                             nominal=nominal, nominal_floor=floor, goal=WORST_CASE_GOAL)
+        if choice.controller is None:  # nothing certified: the best worst case, uncertified
+            best = choice.table[0]["name"] if choice.table else "as given"
+            controllers[kind] = cands[best]
+            choices[kind] = {"name": best, "certified": False, "rule": choice.rule + "; no candidate is certified "
+                             "over the box: the best worst case runs, uncertified", "table": choice.table}
+        else:
+            controllers[kind] = choice.controller
+            choices[kind] = {"name": choice.name, "certified": True, "rule": choice.rule, "table": choice.table}
+    return dataclasses.replace(given, controllers=MappingProxyType(controllers), choices=MappingProxyType(choices))
+
+
 def drive_of(problem: Problem, model: DiscretePlant, r):
     """The feed-forward drive for the target ``r`` on the design model (``[feedforward]``)."""
     from .feedforward import feedforward
@@ -348,11 +467,19 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         _say(progress, "identifying the design model from the record")
         ident = identification_of(problem, sp)
     model, system = plants_of(problem, sp, ident)
-    _say(progress, "designing the sliding-mode laws")
-    design = design_of(problem, model)
+    if problem.controller.kinds:  # what the method needs of the plant, before the target and the drive
+        from .smc import check_minimum_phase
+        from .structure import canonical_form
+
+        check_minimum_phase(canonical_form(model.A, model.B, model.C, tol=problem.plant.rank_tol))
     target = target_of(problem, system, target_file=target_file)
     _say(progress, "feed-forward drive")
     drive = drive_of(problem, model, target.r)
+    if uses_certified_design(problem):
+        design = certified_design(problem, sp, model, system, target, drive, progress=progress)
+    else:
+        _say(progress, "designing the sliding-mode laws")
+        design = design_of(problem, model)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     controllers = design.controllers if design is not None else {}
     for kind, ctrl in controllers.items():

@@ -372,6 +372,19 @@ class ControllerSpec:
     observer: ObserverSpec = _key(ObserverSpec(), doc="{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}")
     estimator_leak: float = _key(1.0, doc="leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... "
                                          "(default 1, the paper's)")
+    anti_windup: bool = _key(True, doc="feed the dynamic laws (22), (23)-(24) the drive actually applied when the "
+                                       "actuator saturates (methods.md §9); without active limits the laws are the "
+                                       "paper's exactly")
+    design: str = _key("auto", doc="'auto' (default: with a parameter box and no surface, Phi, observer or leak "
+                                   "given, the certified design of best worst case over the box; else as given), "
+                                   "'certified' (always; the settings given are its reference), 'given' (these "
+                                   "settings only)")
+
+    @property
+    def explicit(self) -> bool:
+        """Whether the section sets the surface, Φ, the observer or the leak (the paper's hand-picked way)."""
+        return (self.surface is not None or self.Phi is not None or self.observer != ObserverSpec()
+                or self.estimator_leak != 1.0)
 
 
 @dataclass(frozen=True)
@@ -778,6 +791,10 @@ def _parse_controller(t) -> ControllerSpec:
         if "L" in o:
             ob["L"] = _number_matrix(o["L"], "[controller.observer].L")
         kw["observer"] = ObserverSpec(**ob)
+    if "anti_windup" in t:
+        kw["anti_windup"] = _bool(t["anti_windup"], "[controller].anti_windup")
+    if "design" in t:
+        kw["design"] = _string(t["design"], "[controller].design", choices=("auto", "certified", "given"))
     if "estimator_leak" in t:
         lk = _number(t["estimator_leak"], "[controller].estimator_leak")
         if not 0 < lk <= 1:

@@ -86,7 +86,23 @@ def _design_dict(d) -> dict:
         "canonical_sizes": {"x0": d.canonical.sizes[0], "x1": d.canonical.sizes[1],
                             "y1": d.canonical.sizes[2], "y2": d.canonical.sizes[3]},
         "rank_tol": d.canonical.tol,
+        "how": "certified" if d.choices is not None else "as given",
+        "laws": {kind: _law_dict(c, (d.choices or {}).get(kind)) for kind, c in d.controllers.items()},
     }
+
+
+def _law_dict(c, choice) -> dict:
+    """One law's own design data (each law may have its own surface, Φ and gain in the certified design)."""
+    out = {"S": np.asarray(c.S).tolist(), "Phi": np.asarray(c.Phi).tolist(),
+           "L": None if c.L is None else np.asarray(c.L).tolist(), "anti_windup": c.Baw is not None}
+    if choice is not None:
+        out["chosen"] = choice["name"]
+        out["certified"] = choice["certified"]
+        out["rule"] = choice["rule"]
+        out["candidates"] = [{k: row.get(k) for k in ("name", "worst_vaf", "spectral_radius", "growing", "certified",
+                                                      "meets_goal", "nominal_vaf", "nominal_ok")}
+                             for row in choice["table"]]
+    return out
 
 
 def _jsonable(x):
@@ -111,6 +127,18 @@ def _jsonable(x):
 UNIT_TOL = 1e-9
 
 
+def _certified(res, kind):
+    """True/False where the run knows (the certified design, or a checked certificate beside it), else None."""
+    d = res.design
+    if d is not None and d.choices is not None and kind in d.choices:
+        return bool(d.choices[kind]["certified"])
+    cert = res.certificate
+    if cert and cert.get("valid") and kind in (cert.get("controllers") or {}):
+        c = cert["controllers"][kind]
+        return c.get("rate") is not None or c.get("complement_rate") is not None
+    return None
+
+
 def headline(res) -> dict:
     """Per law the numbers a rig engineer judges it by: VAF per output on the ideal linear system, on the
     system with the rig effects of ``[verify]`` (noise, actuator limits, nonlinear terms), and the worst over
@@ -119,7 +147,8 @@ def headline(res) -> dict:
     ver = res.verification
     out = {}
     for kind, met in res.metrics.items():
-        row = {"ideal": list(met["vaf"]), "ideal_spectral_radius": met["spectral_radius"]}
+        row = {"ideal": list(met["vaf"]), "ideal_spectral_radius": met["spectral_radius"],
+               "certified": None if kind == "ff" else _certified(res, kind)}
         if ver is not None and kind in ver.metrics:
             i_sys = ver.labels.index("system")
             w = ver.worst(kind)
@@ -141,6 +170,12 @@ def _rho_text(rho, unstable) -> str:
     if abs(rho - 1.0) <= UNIT_TOL:
         return "1 (z = 1 mode)"
     return f"{rho:.4f}"
+
+
+def _cert_text(certified, kind) -> str:
+    if kind == "ff":
+        return ""
+    return {True: "yes", False: "NO"}.get(certified, "not checked")
 
 
 def _grid(rows, *, right_from=1) -> list[str]:
@@ -183,18 +218,18 @@ def vaf_table(res, *, paper: bool = True) -> str:
     show_paper = paper and is_paper_example(outs, res.model.input_names)
     verified = res.verification is not None
     groups = [("ideal system", "ideal")]
-    if verified:
-        groups += [("on the rig" if res.problem.verify.has_rig_effects else "system (verifier)", "rig"),
-                   (f"worst over the box ({res.verification and len(res.verification.points)} points)", "worst")]
-    short = {"ideal": "ideal", "rig": "rig" if res.problem.verify.has_rig_effects else "system", "worst": "worst"}
+    if verified:  # without rig effects the rig column would repeat the ideal one
+        groups += [("on the rig", "rig")] if res.problem.verify.has_rig_effects else []
+        groups += [(f"worst over the box ({len(res.verification.points)} points)", "worst")]
+    short = {"ideal": "ideal", "rig": "rig", "worst": "worst"}
     sub = [short[key] for _, key in groups] + (["paper"] if show_paper else [])
     npts = len(res.verification.points) if verified else 0
     last = (f"max |z|, {npts} pts" if verified else "|z| system")
     wide = len(outs) <= 3
     lines = []
     if wide:  # one group of columns per output: ideal / rig / worst (/ paper)
-        spans = [("", 1)] + [(f"VAF {o} [%]", len(sub)) for o in outs] + [("spectral radius", 1)]
-        rows = [["law", *(sub * len(outs)), last]]
+        spans = [("", 1)] + [(f"VAF {o} [%]", len(sub)) for o in outs] + [("spectral radius", 1), ("", 1)]
+        rows = [["law", *(sub * len(outs)), last, "certified"]]
         for kind, row in hl.items():
             cells = [LABELS.get(kind, kind)]
             pv = PAPER_VAF.get(kind, (float("nan"),) * len(outs))
@@ -204,11 +239,13 @@ def vaf_table(res, *, paper: bool = True) -> str:
                     cells.append(f"{pv[j]:.1f}")
             rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
             cells.append(_rho_text(rho, row.get("unstable_points", 0)))
+            cells.append(_cert_text(row.get("certified"), kind))
             rows.append(cells)
         body = _grouped(spans, rows)
         lines += body[:2] + ["-" * max(len(x) for x in body)] + body[2:]
     else:  # one row per law and output
-        head = ["law", "output", *[f"{short[key]} VAF [%]" for _, key in groups], f"spectral radius ({last})"]
+        head = ["law", "output", *[f"{short[key]} VAF [%]" for _, key in groups], f"spectral radius ({last})",
+                "certified"]
         rows = [head]
         for kind, row in hl.items():
             rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
@@ -216,6 +253,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
                 cells = [LABELS.get(kind, kind) if j == 0 else "", o]
                 cells += [f"{row[key][j]:.3f}" if np.isfinite(row[key][j]) else "diverged" for _, key in groups]
                 cells.append(_rho_text(rho, row.get("unstable_points", 0)) if j == 0 else "")
+                cells.append(_cert_text(row.get("certified"), kind) if j == 0 else "")
                 rows.append(cells)
         body = _grid(rows, right_from=2)
         lines += body[:1] + ["-" * max(len(x) for x in body)] + body[1:]
@@ -228,6 +266,13 @@ def vaf_table(res, *, paper: bool = True) -> str:
     lines.append("ideal: the linear system of [parameters.system]" + (
         "; rig: the same with the [verify] noise, actuator limits and nonlinear terms; worst: lowest VAF over the "
         "model, system and box points with those effects" if verified else ""))
+    d = res.design
+    if d is not None and d.choices is not None:
+        for kind, ch in d.choices.items():
+            lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
+                         + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
+    lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
+                 "certify (report.html then shows the checked certificate)")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
                  "README.md, 'What the numbers mean'")
     return "\n".join(lines)

@@ -994,6 +994,9 @@ class Design:
     surface: Surface
     Phi: np.ndarray
     controllers: Mapping[str, Controller]
+    choices: Mapping | None = None
+    """Per law how it was chosen when the design is the certified one (``studio.pipeline.certified_design``):
+    the candidates' worst cases over the box, certification and the rule; None for the settings as given."""
 
 
 def design_laws(model, spec, *, rank_tol=None) -> Design | None:
@@ -1045,7 +1048,8 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     controllers = {}
     for kind in spec.kinds:
         extra = observer if kind == "smc_seo" else ({"leak": spec.estimator_leak} if kind == "smc_de" else {})
-        controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, **extra)
+        controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, anti_windup=spec.anti_windup,
+                                             **extra)
     if "smc_seo" in controllers and "L" in observer:
         Axx, _, Asx, _, _ = observer_blocks(cf, surface.S)
         lam = np.linalg.eigvals(Axx + observer["L"] @ Asx) if Axx.size else np.zeros(0)

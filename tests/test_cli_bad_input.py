@@ -210,7 +210,8 @@ CASES = [
     ("verify noise negative", lambda t: _run(t, _set("verify", "noise", [-1.0, 0.0])), R, ">= 0"),
     ("baseline alpha 1.5", lambda t: _run(t, _set("baseline", "alpha", 1.5)), R, "<= 1"),
     # ------------------------------------------------------------------ structure the method cannot use
-    ("rank(CB) < m", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], [0]])), R, r"rank\(CB\)"),
+    ("rank(CB) < m", lambda t: _run(t, lambda d: _matrix_plant(d, B=[[0], [0], [0], [0]]), "--target",
+                                    str(PROBLEMS / "quarter_car_road.csv")), R, r"rank\(CB\)"),
     ("surface disk unreachable", lambda t: _run(t, _set("plant", "outputs", ["body_displacement",
                                                                              "suspension_deflection"])),
      INFEASIBLE, "no sliding surface found.*Increase"),

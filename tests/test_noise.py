@@ -127,7 +127,11 @@ def rig_problem():
     from studio.pipeline import design_of, drive_of, plant_of, plants_of, target_of
     from studio.problem import load_problem
 
+    import dataclasses
+
     problem = load_problem(PROBLEMS / "quarter_car_rig.toml")
+    # the file's settings as the paper's laws: the commanded drive fed back (no anti-windup)
+    problem = dataclasses.replace(problem, controller=dataclasses.replace(problem.controller, anti_windup=False))
     sp = plant_of(problem)
     model, system = plants_of(problem, sp)
     design = design_of(problem, model)
