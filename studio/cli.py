@@ -79,8 +79,11 @@ def _cmd_certify(args) -> int:
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
-                           synthesize=args.synthesize)
+    cert = certify_problem(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma)
+    if args.synthesize:
+        from .lmi.synthesis import add_designs
+
+        cert = add_designs(cert, problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma)
     out = Path(args.out) if args.out else Path("out") / problem.name
     path = Certificate(cert).to_json(out / "certificate.json")
 

@@ -56,7 +56,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..discretize import readonly
-from ..errors import DimensionError, InfeasibleError
+from ..errors import DimensionError, InfeasibleError, ProblemError
 from ._solve import SolveRecord, solve
 
 __all__ = [
@@ -66,6 +66,7 @@ __all__ = [
     "MarginResult",
     "lmi_blocks",
     "structured_blocks",
+    "structured_blocks_batch",
     "node_entry_bounds",
     "recheck",
     "lyapunov_lmi",
@@ -75,6 +76,15 @@ __all__ = [
 ]
 
 METHODS = ("qs", "pdlf")
+
+
+def _method_error(method) -> ProblemError:
+    return ProblemError(
+        f"unknown LMI method {method!r}; expected one of {METHODS} ('qs': one Lyapunov matrix for the whole set, "
+        f"'pdlf': one per node with a common slack, less conservative); set `method` (CLI: --method) accordingly"
+    )
+
+
 DEFAULT_MARGIN = 1e-7
 """Margin ``t >= margin`` asked of the solver (LMIs are normalised, so entries are O(1))."""
 CHECK_TOL = 1e-9
@@ -282,7 +292,7 @@ def lmi_blocks(method: str, matrices, rate: float, P: Sequence[np.ndarray], G=No
             Pi = P[i]
             M = np.block([[rate * Pi, A @ G], [G.T @ A.T, rate * (G + G.T - Pi)]])
         else:
-            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+            raise _method_error(method)
         out.append(0.5 * (M + M.T))
     return out
 
@@ -308,25 +318,81 @@ def structured_blocks(method: str, A, rate: float, P, G, U, V, D, ell, lam):
         big = np.block([[M - (Vb.T * lam[None, :]) @ Vb, Ub], [Ub.T, np.diag(ell)]])
         side = np.diag(lam) - (D.T * ell[None, :]) @ D
     else:
-        raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+        raise _method_error(method)
     return 0.5 * (big + big.T), 0.5 * (side + side.T)
 
 
+def structured_blocks_batch(method: str, mats, rate: float, P, G, U, V, D, ell, lam):
+    """:func:`structured_blocks` of every node at once: ``(big, side)`` of shapes (N, k, k) and (N, s, s).
+
+    ``P`` holds the node matrices (PDLF) or the one common matrix (QS); ``D`` is (N, nu, nv), ``ell``
+    (N, nu), ``lam`` (N, nv). The same formulas as :func:`structured_blocks`, batched in NumPy (the re-check
+    runs after every solve and inside the solver-free rate descent, so it is on the hot path).
+    """
+    A = np.asarray(mats, dtype=float)
+    N, n, _ = A.shape
+    D = np.asarray(D, dtype=float)
+    nu, nv = D.shape[1:]
+    ell = np.asarray(ell, dtype=float).reshape(N, nu)
+    lam = np.asarray(lam, dtype=float).reshape(N, nv)
+    U = np.asarray(U, dtype=float)
+    V = np.asarray(V, dtype=float)
+    if method == "pdlf":
+        Pn = np.asarray(P, dtype=float).reshape(N, n, n)
+        G = np.asarray(G, dtype=float)
+        k = 2 * n + nv
+        big = np.zeros((N, k, k))
+        AG = A @ G
+        VG = V @ G
+        big[:, :n, :n] = rate * Pn - np.einsum("ia,na,ja->nij", U, ell, U)
+        big[:, :n, n : 2 * n] = AG
+        big[:, n : 2 * n, :n] = AG.transpose(0, 2, 1)
+        big[:, n : 2 * n, n : 2 * n] = rate * ((G + G.T)[None] - Pn)
+        big[:, n : 2 * n, 2 * n :] = VG.T[None]
+        big[:, 2 * n :, n : 2 * n] = VG[None]
+        big[:, 2 * n :, 2 * n :] = lam[:, :, None] * np.eye(nv)[None]
+        side = ell[:, :, None] * np.eye(nu)[None] - np.einsum("nab,nb,ncb->nac", D, lam, D)
+    elif method == "qs":
+        Pc = np.asarray(P[0], dtype=float)
+        k = 2 * n + nu
+        big = np.zeros((N, k, k))
+        PA = Pc[None] @ A
+        PU = Pc @ U
+        big[:, :n, :n] = rate * Pc[None] - np.einsum("bi,nb,bj->nij", V, lam, V)
+        big[:, :n, n : 2 * n] = PA.transpose(0, 2, 1)
+        big[:, n : 2 * n, :n] = PA
+        big[:, n : 2 * n, n : 2 * n] = rate * Pc[None]
+        big[:, n : 2 * n, 2 * n :] = PU[None]
+        big[:, 2 * n :, n : 2 * n] = PU.T[None]
+        big[:, 2 * n :, 2 * n :] = ell[:, :, None] * np.eye(nu)[None]
+        side = lam[:, :, None] * np.eye(nv)[None] - np.einsum("nab,na,nac->nbc", D, ell, D)
+    else:
+        raise _method_error(method)
+    return 0.5 * (big + big.transpose(0, 2, 1)), 0.5 * (side + side.transpose(0, 2, 1))
+
+
+def _lowest(stack: np.ndarray) -> np.ndarray:
+    """Smallest eigenvalue of each symmetric matrix of a (N, k, k) stack (0 for k = 0)."""
+    if stack.shape[-1] == 0:
+        return np.zeros(stack.shape[0])
+    return np.linalg.eigvalsh(stack)[:, 0]
+
+
 def recheck(method: str, mset: MatrixSet, rate: float, P, G=None, ell=None, lam=None) -> np.ndarray:
-    """NumPy re-check per node; a proof needs all values ``>= CHECK_TOL`` (see :class:`LMIResult`.slack)."""
+    """NumPy re-check per node; a proof needs all values ``>= CHECK_TOL`` (see :class:`LMIResult`.slack).
+
+    Batched over the nodes; ``tests/test_lmi.py`` compares it with the node-by-node
+    :func:`structured_blocks`, and :mod:`studio.certificate` re-checks every proof independently.
+    """
+    if method not in METHODS:
+        raise _method_error(method)
     if mset.structured:
-        D = mset.node_entries
-        out = np.empty(mset.size)
-        for i, A in enumerate(mset.matrices):
-            Pi = P[0] if method == "qs" else P[i]
-            big, side = structured_blocks(method, A, rate, Pi, G, mset.U, mset.V, D[i], ell[i], lam[i])
-            lo = float(np.linalg.eigvalsh(big)[0])
-            out[i] = lo if float(np.linalg.eigvalsh(side)[0]) >= 0.0 else -np.inf
-        return out
+        big, side = structured_blocks_batch(method, mset.matrices, rate, P, G, mset.U, mset.V, mset.node_entries,
+                                            ell, lam)
+        return np.where(_lowest(side) >= 0.0, _lowest(big), -np.inf)
     norm = float(np.linalg.norm(P[0] if method == "qs" else G, 2))
-    blocks = lmi_blocks(method, mset.matrices, rate, P, G)
-    lam_ = np.array([np.linalg.eigvalsh(M)[0] for M in blocks])
-    return lam_ - mset.node_delta * norm
+    blocks = np.array(lmi_blocks(method, mset.matrices, rate, P, G))
+    return _lowest(blocks) - mset.node_delta * norm
 
 
 class _Compiled:
@@ -361,7 +427,7 @@ class _Compiled:
                 M = cp.bmat([[self.rate * P, A @ G], [G.T @ A.T, self.rate * (G + G.T - P)]])
                 cons.append(0.5 * (M + M.T) >> (d + self.t) * I2)
         else:
-            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+            raise _method_error(method)
         self.problem = cp.Problem(cp.Maximize(self.t), cons)
 
     def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
@@ -373,30 +439,38 @@ class _Compiled:
         return solve(self.problem)
 
 
+def _outer_columns(X: np.ndarray) -> np.ndarray:
+    """``[vec(x_1 x_1ᵀ), ..., vec(x_k x_kᵀ)]`` for the columns x_j of X, (rows², k)."""
+    X = np.asarray(X, dtype=float)
+    return np.einsum("ia,ja->ija", X, X).reshape(X.shape[0] ** 2, X.shape[1])
+
+
 class _CompiledStructured:
     """The structured-remainder LMIs for N nodes (DPP: matrices, maps and bounds are parameters).
 
-    ``D diag(λ) Dᵀ = Σ_b λ_b d_b d_bᵀ`` and ``Ū diag(ℓ) Ūᵀ = Σ_a ℓ_a u_a u_aᵀ`` (QS transposed), so every
-    product is a parameter times a variable.
+    ``Ū diag(ℓ) Ūᵀ = Σ_a ℓ_a u_a u_aᵀ = mat(O ℓ)`` with the parameter ``O = [vec(u_a u_aᵀ)]_a`` and the side
+    condition ``D diag(λ) Dᵀ = mat(Q_i λ)``, ``Q_i = [vec(d_b d_bᵀ)]_b`` (QS transposed), so every product is
+    one parameter times one variable and each node costs a handful of cvxpy atoms: this halves the first
+    canonicalisation and makes a re-solve's parameter substitution ~20x cheaper than one parameter per
+    outer product (measured, ``benchmarks/certify.py``), with the same conic problem.
     """
 
     def __init__(self, method: str, N: int, n: int, nu: int, nv: int):
         if method not in METHODS:
-            raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
+            raise _method_error(method)
         self.method = method
         self.structured = True
         self.rate = cp.Parameter(nonneg=True, name="rate")
         self.A = [cp.Parameter((n, n), name=f"A{i}") for i in range(N)]
-        # the side condition as Σ_b λ_b d_b d_bᵀ (PDLF) / Σ_a ℓ_a e_a e_aᵀ (QS), e_a the rows of D
-        kside = nv if method == "pdlf" else nu
-        self.Q = [[cp.Parameter((nu if method == "pdlf" else nv,) * 2, PSD=True, name=f"Q{i}_{b}")
-                   for b in range(kside)] for i in range(N)]
+        # PDLF: Q_i = [vec(d_b d_bᵀ)]_b over the columns d_b of D_i; QS: over the rows e_a of D_i
+        ks, kq = (nu, nv) if method == "pdlf" else (nv, nu)
+        self.Q = [cp.Parameter((ks * ks, kq), name=f"Q{i}") for i in range(N)]
         self.t = cp.Variable(name="t")
         self.ell = cp.Variable((N, nu), nonneg=True, name="ell")
         self.lam = cp.Variable((N, nv), nonneg=True, name="lam")
         cons = [self.t <= 1.0]
         if method == "pdlf":
-            self.O = [cp.Parameter((n, n), PSD=True, name=f"Ou{a}") for a in range(nu)]  # u_a u_aᵀ
+            self.O = cp.Parameter((n * n, nu), name="Ou")  # [vec(u_a u_aᵀ)]_a
             self.V = cp.Parameter((nv, n), name="V")
             self.P = [cp.Variable((n, n), symmetric=True, name=f"P{i}") for i in range(N)]
             self.G = G = cp.Variable((n, n), name="G")
@@ -405,20 +479,21 @@ class _CompiledStructured:
             cons.append(0.5 * (Gn + Gn.T) >> 0)
             VG = self.V @ G
             Ibig = np.eye(2 * n + nv)
-            Znn, Znv = np.zeros((n, n)), np.zeros((n, nv))
+            Znv = np.zeros((n, nv))
             for i in range(N):
                 A, P = self.A[i], self.P[i]
-                UU = sum(self.ell[i, a] * self.O[a] for a in range(nu)) if nu else Znn
+                UU = cp.reshape(self.O @ self.ell[i], (n, n), order="F")
+                AG = A @ G
                 big = cp.bmat([
-                    [self.rate * P - UU, A @ G, Znv],
-                    [G.T @ A.T, self.rate * (G + G.T - P), VG.T],
+                    [self.rate * P - UU, AG, Znv],
+                    [AG.T, self.rate * (G + G.T - P), VG.T],
                     [Znv.T, VG, cp.diag(self.lam[i])],
                 ])
                 cons.append(big >> self.t * Ibig)  # symmetric by construction (cvxpy uses the symmetric part)
-                side = cp.diag(self.ell[i]) - sum(self.lam[i, b] * self.Q[i][b] for b in range(nv))
+                side = cp.diag(self.ell[i]) - cp.reshape(self.Q[i] @ self.lam[i], (nu, nu), order="F")
                 cons.append(side >> 0)
         else:
-            self.O = [cp.Parameter((n, n), PSD=True, name=f"Ov{b}") for b in range(nv)]  # v_bᵀ v_b
+            self.O = cp.Parameter((n * n, nv), name="Ov")  # [vec(v_bᵀ v_b)]_b
             self.U = cp.Parameter((n, nu), name="U")
             self.P = [cp.Variable((n, n), symmetric=True, name="P")]
             self.G = None
@@ -426,17 +501,18 @@ class _CompiledStructured:
             cons.append(P << np.eye(n))
             PU = P @ self.U
             Ibig = np.eye(2 * n + nu)
-            Znn, Znu = np.zeros((n, n)), np.zeros((n, nu))
+            Znu = np.zeros((n, nu))
             for i in range(N):
                 A = self.A[i]
-                VV = sum(self.lam[i, b] * self.O[b] for b in range(nv)) if nv else Znn
+                VV = cp.reshape(self.O @ self.lam[i], (n, n), order="F")
+                PA = P @ A
                 big = cp.bmat([
-                    [self.rate * P - VV, A.T @ P, Znu],
-                    [P @ A, self.rate * P, PU],
+                    [self.rate * P - VV, PA.T, Znu],
+                    [PA, self.rate * P, PU],
                     [Znu.T, PU.T, cp.diag(self.ell[i])],
                 ])
                 cons.append(big >> self.t * Ibig)  # symmetric by construction
-                side = cp.diag(self.lam[i]) - sum(self.ell[i, a] * self.Q[i][a] for a in range(nu))
+                side = cp.diag(self.lam[i]) - cp.reshape(self.Q[i] @ self.ell[i], (nv, nv), order="F")
                 cons.append(side >> 0)
         self.problem = cp.Problem(cp.Maximize(self.t), cons)
 
@@ -444,18 +520,14 @@ class _CompiledStructured:
         self.rate.value = float(rate)
         for par, A in zip(self.A, mset.matrices):
             par.value = np.array(A)
-        for pars, D in zip(self.Q, mset.node_entries):
-            cols = D.T if self.method == "pdlf" else D  # PDLF: columns d_b of D; QS: rows e_a of D
-            for par, d in zip(pars, cols):
-                par.value = np.outer(d, d)
+        for par, D in zip(self.Q, mset.node_entries):
+            par.value = _outer_columns(D if self.method == "pdlf" else D.T)
         U, V = np.asarray(mset.U), np.asarray(mset.V)
         if self.method == "pdlf":
-            for a, par in enumerate(self.O):
-                par.value = np.outer(U[:, a], U[:, a])
+            self.O.value = _outer_columns(U)
             self.V.value = V
         else:
-            for b, par in enumerate(self.O):
-                par.value = np.outer(V[b], V[b])
+            self.O.value = _outer_columns(V.T)
             self.U.value = U
         return solve(self.problem)
 
@@ -464,6 +536,7 @@ _CACHE: dict = {}
 
 
 def _compiled(method: str, mset: MatrixSet):
+    """The compiled problem for the shape of ``mset`` (one per process; forked workers inherit it)."""
     if mset.structured:
         key = ("structured", method, mset.size, mset.n, mset.U.shape[1], mset.V.shape[0])
     else:
@@ -488,21 +561,26 @@ def _repair_side(method, mset, ell, lam):
     """
     D = mset.node_entries
     ell, lam = np.maximum(ell, 0.0), np.maximum(lam, 0.0)
-    for i in range(mset.size):
-        for _ in range(3):
-            if method == "pdlf":
-                side = np.diag(ell[i]) - (D[i] * lam[i][None, :]) @ D[i].T
-            else:
-                side = np.diag(lam[i]) - (D[i].T * ell[i][None, :]) @ D[i]
-            lo = float(np.linalg.eigvalsh(0.5 * (side + side.T))[0])
-            floor = 1e-12 * max(1.0, float(np.abs(side).max()))  # well above rounding: checkers agree
-            if lo >= floor:
-                break
-            bump = floor - lo * (1 + 1e-6) + floor
-            if method == "pdlf":
-                ell[i] = ell[i] + bump
-            else:
-                lam[i] = lam[i] + bump
+    todo = np.arange(mset.size)
+    for _ in range(3):
+        if method == "pdlf":
+            side = ell[todo, :, None] * np.eye(ell.shape[1])[None] - np.einsum("nab,nb,ncb->nac", D[todo],
+                                                                                 lam[todo], D[todo])
+        else:
+            side = lam[todo, :, None] * np.eye(lam.shape[1])[None] - np.einsum("nab,na,nac->nbc", D[todo],
+                                                                                 ell[todo], D[todo])
+        lo = _lowest(0.5 * (side + side.transpose(0, 2, 1)))
+        floor = 1e-12 * np.maximum(1.0, np.abs(side).max(axis=(1, 2), initial=0.0))  # above rounding: checkers agree
+        bad = lo < floor
+        if not bad.any():
+            break
+        bump = (floor - lo * (1 + 1e-6) + floor)[bad]
+        idx = todo[bad]
+        if method == "pdlf":
+            ell[idx] = ell[idx] + bump[:, None]
+        else:
+            lam[idx] = lam[idx] + bump[:, None]
+        todo = idx
     return ell, lam
 
 
@@ -526,9 +604,12 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
     """
     mset = _as_set(mset)
     if method not in METHODS:
-        raise ValueError(f"unknown LMI method {method!r}; use one of {METHODS}")
-    if not rate > 0:
-        raise ValueError(f"rate must be positive, got {rate!r}")
+        raise _method_error(method)
+    if not (isinstance(rate, (int, float, np.floating, np.integer)) and np.isfinite(rate) and rate > 0):
+        raise ProblemError(
+            f"lyapunov_lmi: the rate must be a finite number > 0 (every eigenvalue is proven to have modulus "
+            f"< rate), got {rate!r}; use e.g. rate = 1.0 for plain stability"
+        )
     comp = _compiled(method, mset)
     rec = comp.run(mset, rate)
     if not rec.accepted or comp.t.value is None:

@@ -3,40 +3,76 @@
 For each controller: the sound cover of :mod:`studio.lmi.cover` (affine lift, grid, entrywise remainder
 bounds, exact deflation of a proven unit-circle mode), refined per parameter where the remainder is what
 stands in the way (:func:`refine_counts`), the PDLF (or QS) multiplier LMIs of :mod:`studio.lmi.analysis`,
-the best certified rate ρ* (bisection with secant steps and a solver-free descent,
-:func:`best_certified_rate`) and the parameter margin γ* (largest scaling of the box about the nominal point whose whole continuum is
-certified stable). Everything needed to re-check the result without a solver goes into the certificate
-(:mod:`studio.certificate`). Where nothing can be proven the entry says why, with the numbers.
+the best certified rate ρ* (:func:`best_certified_rate`) and the parameter margin γ* (largest scaling of the
+box about the nominal point whose whole continuum is certified stable). Everything needed to re-check the
+result without a solver goes into the certificate (:mod:`studio.certificate`). Where nothing can be proven
+the entry says why, with the numbers.
+
+**Where the time goes and what is done about it** (``benchmarks/certify.py``). Each SDP of a 32-node
+quarter-car cover costs 0.2-0.5 s of Clarabel and, the first time a shape is seen, about as much cvxpy
+canonicalisation; everything else is milliseconds. So the searches spend solves sparingly:
+
+* one compiled DPP problem per shape (:mod:`studio.lmi.analysis`); the LMI at rate 1 that the refinement
+  solved is the first point of the rate search (no second solve of the same problem);
+* the rate search steers by the solver margin ``t(ρ)`` (secant, bisection where the secant has nothing to
+  offer) and pushes every solution down without a solver (:func:`_descend`: the LMIs are affine in ρ);
+* the γ search brackets γ by the node spectral radii first (no solver), then solves from the top of that
+  bracket downwards, and carries every solution *up* in γ without a solver (:func:`_transfer`: the
+  solution at γ, moved into the coordinates of the cover at a larger γ by the exact congruence between the
+  two covers' coordinates, re-checked in NumPy), which usually closes the bracket with two or three solves;
+* lifts are cached per box, covers per γ within a search;
+* independent controllers are certified in parallel processes (:func:`certify_controllers`; forked, so
+  the plant, the controllers and any compiled problem are inherited, not pickled). Threads do not help:
+  Clarabel holds the GIL while it solves (measured: two threads took longer than the two solves in a row).
+
+Every figure is still a proof: only status ``'optimal'`` is accepted, every solver solution and every
+solution moved in ρ or γ is re-checked in NumPy against the LMIs of the cover it is claimed for.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import itertools
+import multiprocessing
+import os
+import queue as queue_mod
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 
-from ..errors import StudioError
+from ..errors import ProblemError, StudioError
 from ..loop import closed_loop_matrix
-from ._solve import solver_versions
-from .analysis import CHECK_TOL, DEFAULT_MARGIN, LMIResult, lyapunov_lmi, recheck
+from ._solve import solver_versions, summarize
+from .analysis import CHECK_TOL, DEFAULT_MARGIN, METHODS, LMIResult, _repair_side, lyapunov_lmi, recheck
 from .cover import ARGUMENT, Box, IntervalUnsupported, affine_lift, cover_box
 
 __all__ = [
     "box_of_problem",
     "certify_controller",
+    "certify_controllers",
     "certify_problem",
     "proof_record",
     "refine_counts",
     "best_certified_rate",
     "physical_radius",
     "controller_record",
+    "DEFAULT_MAX_NODES",
 ]
 
 DEFAULT_MAX_NODES = 64
 """Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
+PUSH_TOL = 10 * CHECK_TOL
+"""Slack a solution moved in ρ or γ without a solver must keep (10 x the checker's, so that an independent
+re-check agrees)."""
+
+Progress = Callable[[str], None] | None
+
+
+def _say(progress: Progress, msg: str) -> None:
+    if progress is not None:
+        progress(msg)
 
 
 def box_of_problem(problem, plant) -> Box:
@@ -52,8 +88,12 @@ def box_of_problem(problem, plant) -> Box:
     )
 
 
-def proof_record(cover, res: LMIResult, *, gamma: float, claim: str) -> dict:
-    """One checkable proof: the set, the matrices, the Lyapunov data and multipliers, the solver evidence."""
+def proof_record(cover, res: LMIResult, *, gamma: float, claim: str, solved_gamma: float | None = None) -> dict:
+    """One checkable proof: the set, the matrices, the Lyapunov data and multipliers, the solver evidence.
+
+    ``solved_gamma``: the γ whose cover the solver saw, if the solution was carried to ``gamma`` by
+    :func:`_transfer` (re-checked in NumPy on the cover of ``gamma``).
+    """
     lift = cover.lift
     return {
         "claim": claim,
@@ -90,9 +130,38 @@ def proof_record(cover, res: LMIResult, *, gamma: float, claim: str) -> dict:
         "G": None if res.G is None else res.G.tolist(),
         "multipliers": {"ell": np.asarray(res.ell).tolist(), "lam": np.asarray(res.lam).tolist()},
         "solver": {**res.record.to_dict(), "t": res.t, "min_slack": float(np.min(res.slack)),
-                   "solved_rate": float(res.solved_rate if res.solved_rate is not None else res.rate)},
+                   "solved_rate": float(res.solved_rate if res.solved_rate is not None else res.rate),
+                   "solved_gamma": float(gamma if solved_gamma is None else solved_gamma)},
         "argument": ARGUMENT,
     }
+
+
+# ------------------------------------------------------------------------------------------------ caches
+
+_LIFTS: dict = {}
+
+
+def _box_key(box: Box) -> tuple:
+    return (box.names, tuple(box.lo), tuple(box.hi), tuple(box.nominal), tuple(sorted(box.fixed.items())))
+
+
+def _lift(plant, box: Box, Ts: float):
+    """:func:`~studio.lmi.cover.affine_lift`, cached per (plant, box, Ts): the γ search and the screening of
+    the synthesis ask for the same boxes again and again (each lift re-proves the exact identity)."""
+    key = (id(plant), _box_key(box), float(Ts))
+    hit = _LIFTS.get(key)
+    if hit is not None and hit[0] is plant:
+        return hit[1]
+    lift = affine_lift(plant, box, Ts)
+    if len(_LIFTS) > 256:
+        _LIFTS.clear()
+    _LIFTS[key] = (plant, lift)
+    return lift
+
+
+def _cover(plant, Ts, box, controller, *, counts=None, lift=None):
+    lift = lift if lift is not None else _lift(plant, box, Ts)
+    return cover_box(plant, Ts, box, controller, closed_loop=closed_loop_matrix, counts=counts, lift=lift)
 
 
 # ------------------------------------------------------------------------------------------ rate search
@@ -104,8 +173,8 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
     The LMIs depend on ρ only through ``ρ·diag(P, G+Gᵀ-P)`` (QS: ``ρ·diag(P, P)``), so a solution at ρ with
     margin t stays valid a little below ρ; this finds how far by bisection on the re-check (no solver).
     """
-    def ok(r):  # 10 x the checker's tolerance, so an independent re-check agrees
-        return r > 0 and recheck(res.method, mset, r, res.P, res.G, res.ell, res.lam).min() >= 10 * CHECK_TOL
+    def ok(r):
+        return r > 0 and recheck(res.method, mset, r, res.P, res.G, res.ell, res.lam).min() >= PUSH_TOL
 
     hi, a = res.rate, max(lo, 1e-9)
     if ok(a):
@@ -127,67 +196,100 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
 
 
 def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
-              margin: float = DEFAULT_MARGIN) -> dict:
+                        margin: float = DEFAULT_MARGIN, start: LMIResult | None = None, max_solves: int = 14,
+                        progress: Progress = None) -> dict:
     """Smallest certified rate ρ* (methods.md §2.1 "decay-rate margin"), few solves.
 
-    Starts at ``rate_max``; after each proven rate the same variables are pushed down as far as the
-    NumPy re-check allows (:func:`_descend`); the next rate tried is the secant estimate of where the
-    solver margin t reaches zero (two proven rates), else the bisection point, kept inside the bracket
-    ``[max_i ρ(A_i), proven]``. Returns ``{"rate", "result", "lower", "n_solves", "statuses", times}``.
+    Parameters
+    ----------
+    mset : MatrixSet
+    method, margin : as :func:`~studio.lmi.analysis.lyapunov_lmi`
+    tol : float
+        Stop when the bracket ``[lower, rate]`` is narrower.
+    rate_max : float
+        First rate tested (1: stability).
+    start : LMIResult, optional
+        A feasible solution on ``mset`` at ``rate_max`` (e.g. the refinement's), used instead of a first solve.
+    max_solves : int
+    progress : callable, optional
+        Receives a short status string after each solve.
+
+    Returns
+    -------
+    dict
+        ``{"rate", "result", "lower", "n_solves", "statuses", compile/solve/total times, "reason"}``.
+
+    Notes
+    -----
+    After each proven rate the same variables are pushed down as far as the NumPy re-check allows
+    (:func:`_descend`). The next rate tried aims just above the estimated LMI boundary: the secant root of
+    the solver margin ``t(ρ)`` through the two lowest solved rates, else (none, or below the bracket
+    ``[max_i ρ(A_i) or the largest rate without proof, smallest proven rate]``) ``ρ_s - 2 (ρ_s - ρ_d)``
+    (solved at ρ_s, descended to ρ_d: near the boundary the optimal margin falls about half as fast as that
+    of a fixed solution), else the bisection point. Where the secant root lies above the proven rate the
+    search stops (``reason``).
     """
     lo = float(mset.spectral_radii().max())
-    recs, pts = [], []
+    recs, pts = [], []  # pts: (solved rate, t, descended rate) of the proofs
 
     def test(r):
         res = lyapunov_lmi(mset, r, method=method, margin=margin)
         recs.append(res.record)
-        if res.feasible:
-            pts.append((r, res.t))
         return res
 
-    best = test(rate_max)
-    if not best.feasible:
-        return _rate_out(None, None, max(lo, rate_max), recs, best.reason)
-    best = _descend(mset, best, lo)
+    if (start is not None and start.feasible and start.method == method and start.rate == rate_max
+            and start.t is not None):
+        first = start
+    else:
+        first = test(rate_max)
+    if not first.feasible:
+        return _rate_out(None, None, max(lo, rate_max), recs, first.reason)
+    best = _descend(mset, first, lo)
+    pts.append((first.rate, first.t, best.rate))
     hi = best.rate
-    while hi - lo > tol and len(recs) < 14:
-        cand = 0.5 * (lo + hi)
-        (r1, t1), rest = sorted(pts)[0], sorted(pts)[1:]
-        if rest and rest[0][1] > t1 > 0:
-            r2, t2 = rest[0]
+    reason = ""
+    while hi - lo > tol and len(recs) < max_solves:
+        w = hi - lo
+        est = None
+        low = sorted(pts)[:2]
+        if len(low) == 2 and low[1][1] > low[0][1] > 0:
+            (r1, t1, _), (r2, t2, _) = low
             est = r1 - t1 * (r2 - r1) / (t2 - t1)  # secant root of the margin t(ρ)
-            cand = est + 0.25 * (hi - est) if est < hi else cand
-        elif len(recs) == 1 and t1 > 0:
-            cand = r1 - 1.5 * t1  # first step: the margin falls about 1:1 with ρ in these coordinates
-        cand = min(max(cand, lo + 0.05 * (hi - lo)), hi - 0.05 * (hi - lo))
+            if est >= hi:
+                reason = (f"stopped at {hi:.6f}: the solver margin extrapolates to zero above it (at {est:.6f}), "
+                          f"so no smaller rate is expected to be provable")
+                break
+        rs, _, rd = low[0]
+        if (est is None or est <= lo) and rd < rs:
+            # the solution at ρ_s, held fixed, keeps its margin down to ρ_d; near the boundary the optimal
+            # margin falls about half as fast (measured on the quarter car): boundary near ρ_s - 2 (ρ_s - ρ_d)
+            est = rs - 2.0 * (rs - rd)
+        if est is None or est <= lo:
+            cand = lo + 0.5 * w
+        else:
+            cand = est + 0.2 * (hi - est)  # just above the estimated boundary: likely proven, then descended
+        cand = min(max(cand, lo + 0.05 * w), hi - 0.05 * w)
         res = test(cand)
         if res.feasible:
-            best = _descend(mset, res, lo)
-            hi = best.rate
+            desc = _descend(mset, res, lo)
+            pts.append((cand, res.t, desc.rate))
+            if desc.rate < hi:
+                best, hi = desc, desc.rate
         else:
             lo = cand
-    return _rate_out(hi, best, lo, recs, "")
+        _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+    return _rate_out(hi, best, lo, recs, reason)
 
 
 def _rate_out(rate, res, lower, recs, reason) -> dict:
-    return {
-        "rate": rate,
-        "result": res,
-        "lower": float(lower),
-        "n_solves": len(recs),
-        "statuses": sorted({r.status for r in recs}),
-        "compile_time": float(sum(r.compile_time for r in recs)),
-        "solve_time": float(sum(r.solve_time for r in recs)),
-        "total_time": float(sum(r.total_time for r in recs)),
-        "reason": reason,
-    }
+    return {"rate": rate, "result": res, "lower": float(lower), **summarize(recs), "reason": reason}
 
 
 # ---------------------------------------------------------------------------------------- refinement
 
 
 def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method="pdlf", rate=1.0,
-                  max_nodes: int = DEFAULT_MAX_NODES, max_steps: int = 4):
+                  max_nodes: int = DEFAULT_MAX_NODES, max_steps: int = 4, progress: Progress = None):
     """Adaptive subdivision: add grid nodes along the φ whose curvature dominates the remainder.
 
     Tries the LMI at ``rate`` on the current cover; if it fails while every node is strictly inside the
@@ -196,11 +298,11 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
     long as the grid stays within ``max_nodes``. Returns ``(cover, result, history)``; ``result`` is the
     LMI at ``rate`` on the final cover (feasible or not).
     """
-    lift = lift if lift is not None else affine_lift(plant, box, Ts)
+    lift = lift if lift is not None else _lift(plant, box, Ts)
     counts = list(counts) if counts is not None else [2] * lift.box.d
     history = []
     while True:
-        cover = cover_box(plant, Ts, box, controller, closed_loop=closed_loop_matrix, counts=counts, lift=lift)
+        cover = _cover(plant, Ts, box, controller, counts=counts, lift=lift)
         ms = cover.matrix_set()
         radius = float(ms.spectral_radii().max())
         if radius >= rate:
@@ -211,6 +313,8 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
         history.append({"counts": list(counts), "nodes": ms.size, "max_node_radius": radius,
                         "feasible": bool(res.feasible), "t": res.t, "status": res.record.status,
                         "entry_max": cover.components["entry_max"], "time": res.record.total_time})
+        _say(progress, f"refinement: {ms.size} nodes, LMI at rate {rate:g} "
+                       f"{'proven' if res.feasible else 'not proven'}")
         if res.feasible or len(history) > max_steps:
             return cover, res, history
         scores = np.array(cover.components["dim_scores"], dtype=float)
@@ -269,32 +373,88 @@ def _mode_text(cover) -> str:
 # ------------------------------------------------------------------------------------------ γ search
 
 
-def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, deflated, solves):
+def _coordinate_map(cover_from, cover_to) -> np.ndarray:
+    """``S`` with ``x_from = S x_to`` between the certificate coordinates of two covers of one loop.
+
+    Both covers use ``x' = R V⊥ᵀ T x`` (cover.py, step 5) with their own scaling T, deflation basis V⊥ and
+    Lyapunov coordinates R. Without deflation ``S = R_f T_f T_t⁻¹ R_t⁻¹``. With a deflated z = 1 direction v
+    (the same in original coordinates for both, it is proven invariant for the loop) both maps have kernel
+    span(v), so ``V⊥_fᵀ T_f = S0 V⊥_tᵀ T_t`` with ``S0 = V⊥_fᵀ T_f T_t⁻¹ V⊥_t`` and ``S = R_f S0 R_t⁻¹``;
+    the certificate matrices then satisfy ``Ã_from = S Ã_to S⁻¹`` for the same closed loop.
+    """
+    Tf, Tt = np.asarray(cover_from.scaling), np.asarray(cover_to.scaling)
+    S0 = cover_from.basis.T @ ((Tf / Tt)[:, None] * cover_to.basis)
+    return cover_from.lyapunov_transform @ S0 @ np.linalg.inv(cover_to.lyapunov_transform)
+
+
+def _transfer(res: LMIResult, cover_from, cover_to, mset_to) -> LMIResult | None:
+    """The solution ``res`` on ``cover_from`` moved to ``cover_to`` (a larger γ) and re-checked in NumPy.
+
+    PDLF: ``P_i' = S⁻¹ P_i S⁻ᵀ``, ``G' = S⁻¹ G S⁻ᵀ``; QS: ``P' = Sᵀ P S`` (``S`` of :func:`_coordinate_map`),
+    a congruence of every LMI block when both covers share the scaling T (then the remainder maps match
+    too: ``S U_to = U_from``, ``Vr_to = Vr_from S``); the multipliers are kept and raised where the larger
+    entry bounds of ``cover_to`` need it (side condition). Only the node matrices and bounds of the new
+    cover differ, so a solution with margin carries over a little further in γ. Returns the re-checked
+    result (slack >= :data:`PUSH_TOL` at every node), else None. No solver: the proof is the re-check.
+    """
+    if res.ell is None or cover_to.matrices.shape != cover_from.matrices.shape:
+        return None
+    S = _coordinate_map(cover_from, cover_to)
+    Si = np.linalg.inv(S)
+    if res.method == "pdlf":
+        P = tuple(0.5 * (Si @ p @ Si.T + (Si @ p @ Si.T).T) for p in res.P)
+        G = Si @ res.G @ Si.T
+    else:
+        P = tuple(0.5 * (S.T @ p @ S + (S.T @ p @ S).T) for p in res.P)
+        G = None
+    ell, lam = _repair_side(res.method, mset_to, np.array(res.ell), np.array(res.lam))
+    slack = recheck(res.method, mset_to, res.rate, P, G, ell, lam)
+    if not np.all(np.isfinite(slack)) or slack.min() < PUSH_TOL:
+        return None
+    from ..discretize import readonly
+
+    return dataclasses.replace(res, P=tuple(readonly(p) for p in P), G=None if G is None else readonly(G),
+                               ell=readonly(ell), lam=readonly(lam), slack=readonly(slack))
+
+
+def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, deflated, solves, start=None,
+                  max_solves: int = 12, progress: Progress = None):
     """Largest γ in ``(lo, hi]`` whose scaled box is certified stable (rate 1); ``lo`` is known certified.
 
-    First brackets γ by the node spectral radii alone (no solver: a γ whose cover has a node with radius
-    >= 1 cannot be certified), then bisects with the LMI. Returns ``(gamma, cover, result, info)``;
-    ``gamma`` None if no γ > lo was certified.
+    1. Bracket γ by the node spectral radii (no solver: a γ whose cover has a node with radius >= 1 cannot
+       be certified), to a quarter of ``tol``.
+    2. LMI at the top: ``hi`` itself if its nodes allow it, else just below the node-radius limit, then
+       backing off geometrically (``(1 - tol/4 · 3^k)``) until a solve proves a γ; from two proven γ the
+       next point aims below the secant root of the solver margin ``t(γ)``, else it bisects.
+    3. After each proof (and from ``start``, a feasible rate-1 solution at ``lo``), the solution is carried
+       up in γ without a solver (:func:`_transfer`, bisection on the NumPy re-check).
+
+    Stops when ``upper - gamma <= tol · gamma``. Returns ``(gamma, cover, result, info)``; ``gamma`` None if
+    no γ > lo was certified. ``start`` is ``(cover, result)`` at ``lo``.
     """
+    covers: dict = {}
+
     def cover_at(g):
-        try:
-            lg = affine_lift(plant, box.scaled(g), Ts)
-            cg = cover_box(plant, Ts, box.scaled(g), controller, closed_loop=closed_loop_matrix, counts=counts,
-                           lift=lg)
-        except (IntervalUnsupported, StudioError):
-            return None
-        if cg.deflated.shape[1] != deflated:
-            return None
-        return cg
+        g = float(g)
+        if g not in covers:
+            try:
+                cg = _cover(plant, Ts, box.scaled(g), controller, counts=counts)
+            except (IntervalUnsupported, StudioError):
+                cg = None
+            if cg is not None and cg.deflated.shape[1] != deflated:
+                cg = None
+            covers[g] = (cg, None if cg is None else cg.matrix_set())
+        return covers[g]
 
     def radius_ok(g):
-        cg = cover_at(g)
-        return cg is not None and float(cg.matrix_set().spectral_radii().max()) < 1.0
+        cg, ms = cover_at(g)
+        return cg is not None and float(ms.spectral_radii().max()) < 1.0
 
     # 1. bracket by the node radii (cheap)
     a, b = lo, hi
-    if not radius_ok(b):
-        for _ in range(12):
+    top_ok = radius_ok(b)
+    if not top_ok:
+        for _ in range(24):
             mid = 0.5 * (a + b)
             if radius_ok(mid):
                 a = mid
@@ -306,32 +466,102 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
     else:
         eig_limit = b
     info = {"node_radius_limit": eig_limit, "capped": False}  # the cover nodes leave the unit disk beyond it
-    # 2. LMI bisection in (lo, eig_limit]
-    best = None
-    g_lo, g_hi = lo, eig_limit
-    if g_hi <= lo:
+    if eig_limit <= lo:
         return None, None, None, info
-    g = g_hi
-    while True:
-        cg = cover_at(g)
+    # 2./3. LMI from the top, solutions carried up in γ
+    best = None  # (γ, cover, result, solved γ)
+    g_lo, g_hi = lo, (hi if top_ok else b)
+    solved: list = []  # (γ, t) of proven solves
+
+    def carry(g0, c0, r0):
+        """Push a proof at g0 up towards g_hi by bisection on the re-check; returns the best (γ, cover, res)."""
+        out = (g0, c0, r0)
+        a_, b_ = g0, g_hi
+        first = top_ok and g_hi == hi  # try the cap itself first (nothing above it is asked for)
+        for _ in range(10):
+            if b_ - a_ <= 0.125 * tol * max(a_, 1e-3):
+                break
+            mid = b_ if first else 0.5 * (a_ + b_)
+            first = False
+            cg, ms = cover_at(mid)
+            moved = None if cg is None else _transfer(r0, c0, cg, ms)
+            if moved is not None:
+                out, a_ = (mid, cg, moved), mid
+                if mid >= g_hi:
+                    break
+            else:
+                b_ = mid
+        return out
+
+    if start is not None and lo > 0:
+        c0, r0 = start
+        g, cg, rg = carry(lo, c0, r0)
+        if g > lo:
+            best, g_lo = (g, cg, rg, lo), g
+
+    def solve_at(g):
+        cg, ms = cover_at(g)
         res = None
         if cg is not None:
-            res = lyapunov_lmi(cg.matrix_set(), 1.0, method=method)
+            res = lyapunov_lmi(ms, 1.0, method=method)
             solves.append(res.record)
-        if res is not None and res.feasible:
-            best = (g, cg, res)
-            g_lo = g
+        return cg, (res if res is not None and res.feasible else None)
+
+    if top_ok and g_lo < hi:  # the cap first: nothing above it is asked for
+        cg, res = solve_at(hi)
+        if res is not None:
+            solved.append((hi, res.t))
+            best, g_lo = (hi, cg, res, hi), hi
         else:
-            g_hi = g
-        if g_hi - g_lo <= tol * max(g_lo, 1e-3) or len(solves) > 40:
-            break
-        g = 0.5 * (g_lo + g_hi) if (g_lo > 0 or best is not None) else g_hi / 2
+            g_hi = hi
+    top, k = eig_limit, 0
+    after = 0  # solves since the first proof by the solver
+
+    def width_ok():
+        # the bracket is narrow enough; up to two more solves after the first proof are tried unless it is
+        # already very narrow, since the first proof sits a backing-off step below the boundary
+        need = tol if (after >= 2 or not solved) else 0.125 * tol
+        return g_hi - g_lo <= need * max(g_lo, 1e-3)
+
+    while not width_ok() and len(solves) < max_solves:
+        w = g_hi - g_lo
+        g = None
+        if not solved:  # from the top of the node-radius bracket downwards
+            g = top * (1 - 0.25 * tol * 3 ** k)
+            k += 1
+        elif len(solved) >= 2:
+            (g1, t1), (g2, t2) = sorted(solved)[-2:]
+            if t1 > t2 > 0:
+                est = g2 + t2 * (g2 - g1) / (t1 - t2)  # secant root of the margin t(γ)
+                if g_lo < est < g_hi:
+                    g = g_lo + 0.75 * (est - g_lo)  # t falls faster near the end: aim below the root
+        elif best is not None and best[3] < best[0]:
+            # one proof, carried from γ_s to γ_c: the fixed solution loses its margin about twice as fast as
+            # the optimal one (measured on the quarter car), so the boundary lies near γ_s + 2 (γ_c - γ_s);
+            # aim below it
+            g = best[3] + 1.5 * (best[0] - best[3])
+        if g is None or not g_lo < g < g_hi:
+            g = g_lo + 0.5 * w
+        g = min(max(g, g_lo + 0.02 * w), g_hi - 0.02 * w)
         if g < 1e-3:
             break
+        if solved:
+            after += 1
+        cg, res = solve_at(g)
+        if res is not None:
+            solved.append((g, res.t))
+            gc, cc, rc = carry(g, cg, res)
+            if best is None or gc > best[0]:
+                best = (gc, cc, rc, g)
+            g_lo = max(g_lo, gc)
+        else:
+            g_hi = min(g_hi, g)
+        _say(progress, f"gamma >= {g_lo:.4g}, < {g_hi:.4g} ({len(solves)} solves)")
     if best is None:
         return None, None, None, info
     info["capped"] = bool(best[0] >= hi)
     info["upper"] = float(g_hi) if g_hi > best[0] else None
+    info["solved_gamma"] = float(best[3])
     return best[0], best[1], best[2], info
 
 
@@ -351,6 +581,7 @@ def certify_controller(
     rate_tol: float = 1e-4,
     find_gamma: bool = True,
     max_nodes: int = DEFAULT_MAX_NODES,
+    progress: Progress = None,
 ) -> dict:
     """Certify one controller; returns the certificate entry (JSON-able dict) of :mod:`studio.certificate`.
 
@@ -359,19 +590,29 @@ def certify_controller(
     mode was removed), ``gamma`` (γ*, or None), ``argument``, ``unit_circle_mode``, ``proofs`` (checkable
     records), ``scope`` (full state, or the motion relative to a proven z = 1 mode), ``nodes`` (the cover
     used), ``physical`` (radius on the physical corners and at the nominal point), ``refinement``,
-    ``rate_search``, ``gamma_search``, ``why_no_rate``, ``timing``.
+    ``rate_search``, ``gamma_search``, ``why_no_rate``, ``timing`` (seconds per phase and the SDP totals:
+    solves, fresh compiles, cvxpy compile and Clarabel solve time).
+
+    ``progress`` (optional) receives short status strings (refinement, rate, γ) as the searches go.
     """
+    if method not in METHODS:
+        raise ProblemError(f"unknown LMI method {method!r}; expected one of {METHODS}")
     t0 = time.perf_counter()
     out: dict = {"kind": controller.kind, "method": method, "argument": ARGUMENT}
+    recs: list = []
+    timing: dict = {}
     try:
-        lift = affine_lift(plant, box, Ts)
+        lift = _lift(plant, box, Ts)
         cover, res1, history = refine_counts(plant, Ts, box, controller, lift=lift, counts=counts, method=method,
-                                             max_nodes=max_nodes)
+                                             max_nodes=max_nodes, progress=progress)
     except IntervalUnsupported as exc:
         out.update(strict=False, rate=None, complement_rate=None, gamma=None, proofs=[],
                    argument=f"no sound cover of the box could be built: {exc}",
                    why_no_rate=f"no sound cover of the box could be built: {exc}")
         return out
+    if res1 is not None:
+        recs.append(res1.record)
+    timing["refinement"] = time.perf_counter() - t0
     deflated = cover.deflated.shape[1] > 0
     ms = cover.matrix_set()
     radii = ms.spectral_radii()
@@ -392,30 +633,40 @@ def certify_controller(
     rate = None
     scope = "the motion relative to the invariant z = 1 line" if deflated else "the full closed-loop state"
     out["scope"] = scope
+    t1 = time.perf_counter()
     if res1 is not None and res1.feasible:
-        rr = best_certified_rate(ms, method=method, tol=rate_tol, rate_max=1.0)
+        rr = best_certified_rate(ms, method=method, tol=rate_tol, rate_max=1.0, start=res1, progress=progress)
         out["rate_search"] = {k: v for k, v in rr.items() if k != "result"}
+        out["rate_search"]["reused_refinement_solve"] = True
         rate = rr["rate"]
         if rate is not None:
             proofs.append(proof_record(cover, rr["result"], gamma=1.0,
-                                       claim=f"every eigenvalue of {scope} has modulus < rate, for every point of the box"))
+                                       claim=f"every eigenvalue of {scope} has modulus < rate, for every point "
+                                             f"of the box"))
+    timing["rate"] = time.perf_counter() - t1
     gamma = None
+    t2 = time.perf_counter()
     if find_gamma:
         solves: list = []
         if rate is not None:
             g, cg, rg, info = _gamma_search(plant, Ts, box, controller, lo=1.0, hi=gamma_max, counts=cover.counts,
                                             method=method, tol=gamma_tol, deflated=cover.deflated.shape[1],
-                                            solves=solves)
+                                            solves=solves, start=(cover, res1), progress=progress)
             gamma = g if g is not None else 1.0
         else:
             g, cg, rg, info = _gamma_search(plant, Ts, box, controller, lo=0.0, hi=1.0, counts=None, method=method,
-                                            tol=gamma_tol, deflated=cover.deflated.shape[1], solves=solves)
+                                            tol=gamma_tol, deflated=cover.deflated.shape[1], solves=solves,
+                                            progress=progress)
             gamma = g
         if g is not None:
-            proofs.append(proof_record(cg, rg, gamma=g, claim=f"every eigenvalue of {scope} has modulus < rate = 1, "
-                                                              f"for every point of the box scaled by gamma"))
-        out["gamma_search"] = {**info, "n_solves": len(solves), "statuses": sorted({r.status for r in solves}),
-                               "total_time": float(sum(r.total_time for r in solves))}
+            proofs.append(proof_record(cg, rg, gamma=g, solved_gamma=info.get("solved_gamma"),
+                                       claim=f"every eigenvalue of {scope} has modulus < rate = 1, "
+                                             f"for every point of the box scaled by gamma"))
+        recs.extend(solves)
+        s = summarize(solves)
+        out["gamma_search"] = {**info, "n_solves": s["n_solves"], "statuses": s["statuses"],
+                               "total_time": s["total_time"]}
+    timing["gamma"] = time.perf_counter() - t2
     out["strict"] = bool(rate is not None and not deflated)
     out["rate"] = float(rate) if (rate is not None and not deflated) else None
     out["complement_rate"] = float(rate) if (rate is not None and deflated) else None
@@ -426,7 +677,13 @@ def certify_controller(
         if gamma is None and out["physical"]["nominal_radius"] >= 1.0:
             out["why_no_rate"] += (f"; the loop is not even stable at the nominal point (spectral radius "
                                    f"{out['physical']['nominal_radius']:.6f}), so no box of any size is certified")
-    out["timing"] = {"total": time.perf_counter() - t0}
+    s = summarize(recs)
+    keys = ("n_solves", "n_compiles", "compile_time", "solve_time", "iterations")
+    sdp = {k: s[k] + (out.get("rate_search") or {}).get(k, 0) for k in keys}
+    out["timing"] = {"total": time.perf_counter() - t0, **timing, "sdp": sdp}
+    shown = "-" if rate is None else f"{rate:.6f}"
+    _say(progress, f"done: rate {shown}, gamma {gamma if gamma is None else f'{gamma:.4g}'} "
+                   f"({sdp['n_solves']} SDPs, {out['timing']['total']:.1f} s)")
     return out
 
 
@@ -448,7 +705,8 @@ def _why_no_rate(cover, res, history, phys, deflated) -> str:
     last = history[-1] if history else {}
     return (f"no certificate with rate < 1 on the whole box within the node budget: every node is inside the unit "
             f"disk (largest radius {radii.max():.6f}, margin {1 - radii.max():.2e}) but the LMI with the remainder "
-            f"(entry bounds up to {cover.components['entry_max']:.3g}) is not feasible on the grid {list(cover.counts)} "
+            f"(entry bounds up to {cover.components['entry_max']:.3g}) is not feasible on the grid "
+            f"{list(cover.counts)} "
             f"({ms.size} nodes; solver status {last.get('status')!r}, margin t = {last.get('t')}); refining further "
             f"exceeds the node budget")
 
@@ -463,15 +721,122 @@ def controller_record(K) -> dict:
     }
 
 
+
+# ---------------------------------------------------------------------------------- several controllers
+
+_JOBS: dict = {}
+"""Jobs of the running :func:`certify_controllers` call, set before the workers fork (they inherit it)."""
+_WORKER: dict = {"queue": None, "active": False}
+
+
+def available_workers() -> int:
+    """Cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _worker_init(q):
+    _WORKER["queue"] = q
+    _WORKER["active"] = True
+
+
+def _worker_run(name):
+    plant, Ts, box, controller, opts = _JOBS[name]
+    q = _WORKER["queue"]
+    prog = None if q is None else (lambda msg: q.put((name, msg)))
+    return name, certify_controller(plant, Ts, box, controller, progress=prog, **opts)
+
+
+def _resolve_workers(workers, n_jobs: int) -> int:
+    if workers is None:
+        workers = available_workers()
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ProblemError(f"workers must be a positive integer (processes) or None (one per core), got {workers!r}")
+    if _WORKER["active"] or "fork" not in multiprocessing.get_all_start_methods():
+        return 1  # no nested pools; without fork the plant would have to be pickled and imports redone
+    return max(1, min(workers, n_jobs))
+
+
+def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, workers: int | None = None,
+                        progress: Progress = None, **opts) -> dict:
+    """Certify several controllers of one plant and box, in parallel processes (one per core by default).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant; Ts : float; box : Box
+    controllers : mapping name -> Controller
+    workers : int or None
+        Processes (None: the cores available, at most one per controller; 1: in this process). Forked, so
+        the plant, the controllers and the compiled LMI problems are inherited rather than pickled; only
+        the entries (plain dicts) travel back.
+    progress : callable, optional
+        Receives ``"<name>: <status>"`` strings (from the workers too).
+    **opts
+        Keyword options of :func:`certify_controller`.
+
+    Returns
+    -------
+    dict
+        name -> certificate entry of :func:`certify_controller`, in the order of ``controllers``.
+    """
+    names = list(controllers)
+    n = _resolve_workers(workers, len(names))
+    if n <= 1:
+        out = {}
+        for name in names:
+            prog = None if progress is None else (lambda msg, name=name: progress(f"{name}: {msg}"))
+            out[name] = certify_controller(plant, Ts, box, controllers[name], progress=prog, **opts)
+        return out
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue() if progress is not None else None
+    _JOBS.clear()
+    _JOBS.update({name: (plant, Ts, box, controllers[name], opts) for name in names})
+    results: dict = {}
+
+    def drain():
+        while q is not None:
+            try:
+                name, msg = q.get_nowait()
+            except queue_mod.Empty:
+                return
+            progress(f"{name}: {msg}")
+
+    try:
+        with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)) as pool:
+            pending = {pool.submit(_worker_run, name) for name in names}
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                drain()
+                for fut in done:
+                    name, entry = fut.result()
+                    results[name] = entry
+        if q is not None:
+            time.sleep(0.05)  # let the workers' queue feeders flush the last messages
+            drain()
+    finally:
+        _JOBS.clear()
+    return {name: results[name] for name in names}
+
+
 def certify_problem(problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
                     find_gamma: bool = True, design=None, synthesize: bool = False,
-                    max_nodes: int = DEFAULT_MAX_NODES) -> dict:
+                    max_nodes: int = DEFAULT_MAX_NODES, workers: int | None = None,
+                    progress: Progress = None) -> dict:
     """The certificate (dict) of every controller of a problem; see :mod:`studio.certificate`.
 
-    With ``synthesize``, each controller entry also carries ``designs``: the paper's hand-picked design,
-    the problem file's pole-placement design and the LMI-synthesised one (:mod:`studio.lmi.synthesis`),
-    each certified over the same box (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L).
+    The controllers are certified in parallel (:func:`certify_controllers`, ``workers``). ``synthesize``
+    is not handled here any more (the design comparison uses this module, so this module cannot call it):
+    pass the result to :func:`studio.lmi.synthesis.add_designs`, which adds ``designs`` to every controller
+    entry and re-issues the certificate.
     """
+    if synthesize:
+        raise ProblemError(
+            "certify_problem(synthesize=True) is no longer supported: certify first, then call "
+            "studio.lmi.synthesis.add_designs(certificate, problem) to add the hand-picked, pole-placement and "
+            "synthesised designs (the CLI does this for `studio certify --synthesize`)"
+        )
     from ..pipeline import make_design, model_plants, symbolic_plant
 
     t0 = time.perf_counter()
@@ -493,18 +858,13 @@ def certify_problem(problem, *, kinds=None, method: str = "pdlf", counts=None, g
     if design is None:
         out["note"] = "feed-forward only ([controller] kinds = []): no feedback loop to certify"
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
+    entries = certify_controllers(sp, problem.ts, box, {kind: controllers[kind] for kind in kinds},
+                                  workers=workers, progress=progress, **opts)
     for kind in kinds:
-        K = controllers[kind]
-        entry = certify_controller(sp, problem.ts, box, K, **opts)
-        entry["controller"] = controller_record(K)
+        entry = entries[kind]
+        entry["controller"] = controller_record(controllers[kind])
         entry["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
         out["controllers"][kind] = entry
-    if synthesize and design is not None:
-        from .synthesis import compare_designs
-
-        for kind in kinds:
-            out["controllers"][kind]["designs"] = compare_designs(
-                problem, sp, model, design, box, kind, baseline=out["controllers"][kind], **opts)
     out["timing"] = {"total": time.perf_counter() - t0}
     from ..certificate import issue
 

@@ -34,12 +34,13 @@ from collections.abc import Sequence
 import cvxpy as cp
 import numpy as np
 
-from ..errors import DesignError, DimensionError, StructureError, StudioError
+from ..errors import DesignError, DimensionError, InfeasibleError, StructureError, StudioError
 from ..loop import closed_loop_matrix
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .cover import affine_lift, cover_box, grid_cells
+from .certify import _lift, box_of_problem, certify_controllers, controller_record
+from .cover import grid_cells
 
 __all__ = [
     "sof_structured_slack",
@@ -47,8 +48,11 @@ __all__ = [
     "vertex_plants",
     "reduced_triples",
     "observer_pairs",
+    "node_radius",
     "candidate_designs",
+    "synthesize_design",
     "compare_designs",
+    "add_designs",
     "HAND_PICKED",
 ]
 
@@ -219,7 +223,7 @@ def reduced_triples(cf, plants) -> tuple[list, list]:
     r, n1, q, m = cf.sizes
     s = slice(r, r + n1 + q)
     At, Bt = [], []
-    for A, B, _ in plants:
+    for A, _B, _ in plants:
         Ac = cf.T_can @ A @ cf.T_can_inv
         At.append(Ac[s, s])
         Bt.append(Ac[s, r + n1 + q :])
@@ -242,15 +246,27 @@ def observer_pairs(cf, S, plants) -> tuple[list, list]:
 # ------------------------------------------------------------------------------------------- candidates
 
 
-def _node_radius(plant, Ts, box, K, lift) -> float:
-    """Largest spectral radius of the certificate matrices at the cover nodes (no solver)."""
-    cov = cover_box(plant, Ts, box, K, closed_loop=closed_loop_matrix, lift=lift)
-    return float(cov.matrix_set().spectral_radii().max())
+def node_radius(plants, K, *, unit_tol: float = 1e-9) -> float:
+    """Largest spectral radius of the loops at the cover nodes, without a common z = 1 mode (no solver).
+
+    ``plants``: the ``(A_d, B_d, C)`` at the nodes of the default cover (the φ-box corners,
+    :func:`vertex_plants`). If every node loop has an eigenvalue within ``unit_tol`` of 1 (the invariant
+    zero z = 1 met by an integrator, which the cover deflates when it proves it invariant), one such
+    eigenvalue per node is left out: the spectrum of the quotient the certificate sees. Equals the largest
+    node radius of the certificate matrices of :func:`studio.lmi.cover.cover_box` (a similarity and the
+    quotient by an invariant line do not move the other eigenvalues) at a fraction of the cost: no
+    remainder bounds, no lift (``tests/test_lmi.py`` checks the two against each other).
+    """
+    lams = [np.linalg.eigvals(closed_loop_matrix(A, B, C, K)) for A, B, C in plants]
+    near = [int(np.argmin(np.abs(lam - 1.0))) if lam.size else -1 for lam in lams]
+    if lams and all(lam.size and abs(lam[j] - 1.0) < unit_tol for lam, j in zip(lams, near)):
+        lams = [np.delete(lam, j) for lam, j in zip(lams, near)]
+    return float(max((np.abs(lam).max() if lam.size else 0.0) for lam in lams))
 
 
 def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
                       surface_disks: Sequence = SURFACE_DISKS, phis: Sequence = PHIS,
-                      observer_disks: Sequence = OBSERVER_DISKS) -> dict:
+                      observer_disks: Sequence = OBSERVER_DISKS, progress=None) -> dict:
     """LMI proposals for one controller kind, screened at the cover nodes (module docstring).
 
     Parameters
@@ -259,6 +275,8 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
     kind : ``"smc"``, ``"smc_de"`` or ``"smc_seo"``
     nominal : DiscretePlant
         The nominal physical model the canonical form (and the controllers) are built on.
+    progress : callable, optional
+        Receives a short status string when the proposals are screened.
 
     Returns
     -------
@@ -267,9 +285,9 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
         the Controller under ``"controller"``), ``lmi`` (statuses of every synthesis LMI), ``time``.
     """
     t0 = time.perf_counter()
-    lift = lift if lift is not None else affine_lift(plant, box, Ts)
+    lift = lift if lift is not None else _lift(plant, box, Ts)
     cf = canonical_form(nominal.A, nominal.B, nominal.C)
-    plants = vertex_plants(lift, Ts)
+    plants = vertex_plants(lift, Ts)  # = the nodes of the default cover (2 per φ)
     At, Bt = reduced_triples(cf, plants)
     r, n1, q, m = cf.sizes
     lmi_log, cands = [], []
@@ -303,7 +321,7 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
             try:
                 extra = {"L": L} if kind == "smc_seo" else {}
                 K = build_controller(kind, cf, surf, Phi, Ts=Ts, **extra)
-                rad = _node_radius(plant, Ts, box, K, lift)
+                rad = node_radius(plants, K)
             except (DesignError, StructureError, StudioError, np.linalg.LinAlgError):
                 continue
             cands.append({"surface_disk": list(disk), "Phi": float(phi), "observer_disk": None if odisk is None
@@ -311,6 +329,8 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
                           "S": np.asarray(surf.S).tolist(), "M": np.asarray(surf.M).tolist(),
                           "L": None if K.L is None else np.asarray(K.L).tolist()})
     cands.sort(key=lambda d: d["node_radius"])
+    if progress is not None:
+        progress(f"{len(cands)} LMI proposals screened ({len(lmi_log)} synthesis LMIs)")
     return {"candidates": cands, "lmi": lmi_log, "time": time.perf_counter() - t0}
 
 
@@ -329,60 +349,198 @@ def _summary(e: dict) -> dict:
             "gamma": e.get("gamma"), "S": c.get("S"), "Phi": c.get("Phi"), "L": c.get("L")}
 
 
+def _infeasible_text(kind: str, cand: dict) -> str:
+    """What was tried and what would make a synthesis feasible (for :class:`~studio.errors.InfeasibleError`)."""
+    surf = [e for e in cand["lmi"] if e["what"].startswith("surface")]
+    obs = [e for e in cand["lmi"] if e["what"].startswith("observer")]
+    n_s = sum(1 for e in surf if e["feasible"])
+    txt = (f"no LMI design for {kind!r}: the surface LMI (methods.md §2.4, robust over the {2}^d corners of the "
+           f"phi-box) was feasible for {n_s} of {len(surf)} sliding-eigenvalue disks")
+    if kind == "smc_seo":
+        txt += f", the observer LMI (methods.md §3.2) for {sum(1 for e in obs if e['feasible'])} of {len(obs)} disks"
+    return txt + (
+        "; to make it feasible: shrink the parameter box ([parameters.box]; the certificate's gamma of the "
+        "problem file's design tells how far it is robust), allow larger disks (search={'surface_disks': ..., "
+        "'observer_disks': ...} with radii closer to 1), or measure an output that makes the reduced plant "
+        "better conditioned"
+    )
+
+
+def _design_entry(c: dict, e: dict) -> dict:
+    e["controller"] = controller_record(c["controller"])
+    e["design"] = {"name": "synthesised", "source": "LMI proposals (methods §2.4 surface, §3.2 observer) + Phi "
+                   "search, screened at the cover nodes, certified over the box",
+                   "surface_disk": c["surface_disk"], "Phi": c["Phi"], "observer_disk": c["observer_disk"],
+                   "M": c["M"], "node_radius": c["node_radius"]}
+    return e
+
+
+def _pick(cand: dict, entries: Sequence[dict]) -> tuple[dict | None, list]:
+    """The best certified of the certified candidates (``_margin_key``; ties: the better screened)."""
+    tried, best = [], None
+    for c, e in zip(cand["candidates"], entries):
+        e = _design_entry(c, e)
+        tried.append(_summary(e) | {"surface_disk": c["surface_disk"], "Phi": c["Phi"],
+                                    "observer_disk": c["observer_disk"]})
+        if best is None or _margin_key(e) > _margin_key(best):
+            best = e
+    if best is not None:
+        best["design"]["synthesis"] = {"lmi": cand["lmi"], "screened": len(cand["candidates"]),
+                                       "certified": tried, "time": cand["time"]}
+    return best, tried
+
+
+def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n_certify: int = 2, search=None,
+                      workers: int | None = None, progress=None, **opts) -> dict:
+    """Synthesise, screen and certify one controller kind: the design :func:`compare_designs` calls
+    ``synthesised`` (methods.md §2.4, §3.2, §7).
+
+    Parameters
+    ----------
+    plant : SymbolicPlant; Ts : float; box : Box (physical); kind : controller kind
+    nominal : DiscretePlant
+        The nominal physical model (canonical form, controllers).
+    n_certify : int
+        How many of the best-screened proposals are certified over the box (in parallel, ``workers``).
+    search : dict, optional
+        Narrows ``surface_disks``, ``phis``, ``observer_disks`` of :func:`candidate_designs`.
+    progress : callable, optional
+        Short status strings.
+    **opts
+        Options of :func:`studio.lmi.certify.certify_controller` (``method``, ``find_gamma``, ...).
+
+    Returns
+    -------
+    dict
+        ``controller`` (the chosen :class:`~studio.smc.Controller`), ``entry`` (its certificate entry, with
+        ``design``), ``certified`` (summaries of the certified proposals), ``time``.
+
+    Raises
+    ------
+    InfeasibleError
+        If no LMI proposal exists (every surface or observer LMI infeasible); the message says what was
+        tried and what would make it feasible.
+    """
+    t0 = time.perf_counter()
+    cand = candidate_designs(plant, Ts, box, kind, nominal=nominal, lift=lift, progress=progress, **(search or {}))
+    if not cand["candidates"]:
+        raise InfeasibleError(_infeasible_text(kind, cand))
+    top = cand["candidates"][:n_certify]
+    entries = certify_controllers(plant, Ts, box, {f"{kind}/synthesised/{i}": c["controller"]
+                                                   for i, c in enumerate(top)},
+                                  workers=workers, progress=progress, **opts)
+    best, tried = _pick({**cand, "candidates": top}, list(entries.values()))
+    best["design"]["synthesis"]["screened"] = len(cand["candidates"])
+    chosen = top[[e is best for e in entries.values()].index(True)]["controller"]
+    return {"controller": chosen, "entry": best, "certified": tried, "time": time.perf_counter() - t0}
+
+
+def _design_jobs(problem, plant, model, design, box, kind, *, n_certify, search, progress):
+    """The controllers to certify for :func:`compare_designs` of one kind, and what they came from."""
+    from ..discretize import discretize
+
+    Ts = problem.ts
+    jobs, meta = {}, {"kind": kind, "hand_picked": None, "cand": None, "note": None}
+    cf_model = design.canonical
+    if cf_model.m == 1 and cf_model.p == 2:
+        surf = surface_from_S(cf_model, HAND_PICKED["S"], model.C, model.B)
+        extra = {"poles": "deadbeat"} if kind == "smc_seo" else {}
+        jobs[f"{kind}/hand_picked"] = build_controller(kind, cf_model, surf, np.diag(HAND_PICKED["Phi"]), Ts=Ts,
+                                                       **extra)
+        meta["hand_picked"] = f"{kind}/hand_picked"
+    else:
+        meta["note"] = (f"the paper's S is for p = 2, m = 1; this plant has p = {cf_model.p}, "
+                        f"m = {cf_model.m}")
+    nominal = discretize(plant, dict(problem.params_model), Ts)
+    cand = candidate_designs(plant, Ts, box, kind, nominal=nominal, progress=progress, **(search or {}))
+    cand = {**cand, "candidates_all": len(cand["candidates"]), "candidates": cand["candidates"][:n_certify]}
+    for i, c in enumerate(cand["candidates"]):
+        jobs[f"{kind}/synthesised/{i}"] = c["controller"]
+    meta["cand"] = cand
+    return jobs, meta
+
+
+def _assemble(meta, baseline, design, entries, jobs) -> dict:
+    """The ``designs`` of one kind (see :func:`compare_designs`) from the certified jobs."""
+    kind = meta["kind"]
+    pp = {k: v for k, v in baseline.items() if k != "designs"}
+    if "controller" not in pp and kind in design.controllers:
+        pp["controller"] = controller_record(design.controllers[kind])
+        pp["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
+    out: dict = {"pole_placement": pp}
+    if meta["hand_picked"] is not None:
+        name = meta["hand_picked"]
+        e = entries[name]
+        e["controller"] = controller_record(jobs[name])
+        e["design"] = {"name": "hand_picked", "source": "paper.md: S = [0.123, 0.00058], Phi = 0, dead-beat L"}
+        out["hand_picked"] = e
+    else:
+        out["hand_picked"] = {"note": meta["note"]}
+    cand = meta["cand"]
+    best, _ = _pick(cand, [entries[f"{kind}/synthesised/{i}"] for i in range(len(cand["candidates"]))])
+    if best is None:
+        out["synthesised"] = {"note": _infeasible_text(kind, cand), "lmi": cand["lmi"]}
+    else:
+        best["design"]["synthesis"]["screened"] = cand["candidates_all"]
+        out["synthesised"] = best
+    out["summary"] = {name: _summary(e) for name, e in out.items() if isinstance(e, dict) and "controller" in e}
+    return out
+
+
 def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: dict, method="pdlf", counts=None,
                     gamma_max=2.0, find_gamma=True, max_nodes=64, n_certify: int = 2, search=None,
-                    rate_tol: float = 1e-4) -> dict:
+                    rate_tol: float = 1e-4, workers: int | None = None, progress=None) -> dict:
     """The three designs of one controller kind side by side, each certified over the same box.
 
     ``hand_picked``: the paper's S, Φ = 0, dead-beat L (on the problem's design model; only for p = 2,
     m = 1 plants); ``pole_placement``: the problem file's design (``baseline``, already certified);
     ``synthesised``: the best certified of the ``n_certify`` best-screened LMI proposals of
     :func:`candidate_designs` (on the nominal physical model; ``search`` may narrow its ``surface_disks``,
-    ``phis``, ``observer_disks``). Returns ``{name: entry, ..., "summary"}``.
+    ``phis``, ``observer_disks``). The hand-picked design and the proposals are certified in parallel
+    (``workers``, :func:`studio.lmi.certify.certify_controllers`). Returns ``{name: entry, ..., "summary"}``.
     """
-    from ..discretize import discretize
-    from .certify import certify_controller, controller_record
-
-    Ts = problem.ts
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes,
                 rate_tol=rate_tol)
-    pp = {k: v for k, v in baseline.items() if k != "designs"}
-    if "controller" not in pp and kind in design.controllers:
-        pp["controller"] = controller_record(design.controllers[kind])
-        pp["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
-    out: dict = {"pole_placement": pp}
-    cf_model = design.canonical
-    if cf_model.m == 1 and cf_model.p == 2:
-        surf = surface_from_S(cf_model, HAND_PICKED["S"], model.C, model.B)
-        extra = {"poles": "deadbeat"} if kind == "smc_seo" else {}
-        K = build_controller(kind, cf_model, surf, np.diag(HAND_PICKED["Phi"]), Ts=Ts, **extra)
-        e = certify_controller(plant, Ts, box, K, **opts)
-        e["controller"] = controller_record(K)
-        e["design"] = {"name": "hand_picked", "source": "paper.md: S = [0.123, 0.00058], Phi = 0, dead-beat L"}
-        out["hand_picked"] = e
-    else:
-        out["hand_picked"] = {"note": f"the paper's S is for p = 2, m = 1; this plant has p = {cf_model.p}, "
-                                      f"m = {cf_model.m}"}
-    nominal = discretize(plant, dict(problem.params_model), Ts)
-    cand = candidate_designs(plant, Ts, box, kind, nominal=nominal, **(search or {}))
-    tried = []
-    best = None
-    for c in cand["candidates"][:n_certify]:
-        e = certify_controller(plant, Ts, box, c["controller"], **opts)
-        e["controller"] = controller_record(c["controller"])
-        e["design"] = {"name": "synthesised", "source": "LMI proposals (methods §2.4 surface, §3.2 observer) + Phi "
-                       "search, screened at the cover nodes, certified over the box",
-                       "surface_disk": c["surface_disk"], "Phi": c["Phi"], "observer_disk": c["observer_disk"],
-                       "M": c["M"], "node_radius": c["node_radius"]}
-        tried.append({k: v for k, v in _summary(e).items()} | {"surface_disk": c["surface_disk"], "Phi": c["Phi"],
-                                                              "observer_disk": c["observer_disk"]})
-        if best is None or _margin_key(e) > _margin_key(best):
-            best = e
-    if best is None:
-        out["synthesised"] = {"note": "no LMI proposal passed the screening", "lmi": cand["lmi"]}
-    else:
-        best["design"]["synthesis"] = {"lmi": cand["lmi"], "screened": len(cand["candidates"]),
-                                       "certified": tried, "time": cand["time"]}
-        out["synthesised"] = best
-    out["summary"] = {name: _summary(e) for name, e in out.items() if isinstance(e, dict) and "controller" in e}
-    return out
+    jobs, meta = _design_jobs(problem, plant, model, design, box, kind, n_certify=n_certify, search=search,
+                              progress=progress)
+    entries = certify_controllers(plant, problem.ts, box, jobs, workers=workers, progress=progress, **opts)
+    return _assemble(meta, baseline, design, entries, jobs)
+
+
+def add_designs(cert: dict, problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
+                find_gamma: bool = True, max_nodes: int = 64, n_certify: int = 2, search=None,
+                workers: int | None = None, progress=None) -> dict:
+    """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
+    certificate made by :func:`studio.lmi.certify.certify_problem`, and re-issue it (new digest).
+
+    The hand-picked designs and the synthesised proposals of all kinds are certified in one pool of
+    ``workers`` processes. ``cert`` is not modified; the new certificate is returned.
+    """
+    from ..certificate import issue
+    from ..pipeline import make_design, model_plants, symbolic_plant
+
+    t0 = time.perf_counter()
+    sp = symbolic_plant(problem)
+    model, _ = model_plants(problem, sp)
+    design = make_design(problem, model)
+    out = {k: v for k, v in cert.items() if k != "digest"}
+    out["controllers"] = {k: dict(v) for k, v in cert.get("controllers", {}).items()}
+    if design is None:
+        return issue(out)
+    box = box_of_problem(problem, sp)
+    kinds = list(kinds) if kinds else list(out["controllers"])
+    jobs, metas = {}, {}
+    for kind in kinds:
+        j, metas[kind] = _design_jobs(problem, sp, model, design, box, kind, n_certify=n_certify, search=search,
+                                      progress=None if progress is None else
+                                      (lambda msg, kind=kind: progress(f"{kind}: {msg}")))
+        jobs.update(j)
+    opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
+    entries = certify_controllers(sp, problem.ts, box, jobs, workers=workers, progress=progress, **opts)
+    for kind in kinds:
+        out["controllers"][kind]["designs"] = _assemble(metas[kind], out["controllers"][kind], design, entries, jobs)
+    timing = dict(out.get("timing") or {})
+    timing["designs"] = time.perf_counter() - t0
+    timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
+    out["timing"] = timing
+    return issue(out)
