@@ -73,6 +73,7 @@ __all__ = [
     "best_rate",
     "parameter_margin",
     "METHODS",
+    "SCALINGS",
 ]
 
 METHODS = ("qs", "pdlf")
@@ -549,6 +550,22 @@ def _compiled(method: str, mset: MatrixSet):
     return _CACHE[key]
 
 
+SCALINGS = ("none", "unit")
+
+
+def _scaled_maps(mset: MatrixSet):
+    """Powers of two ``a``, ``b`` normalising the columns of U and the rows of Vr, and the set with
+    ``U diag(a)``, ``diag(b) Vr``, ``D / (a bᵀ)``: the same remainder set ``{U Θ Vr : |Θ| <= D}``, so an
+    equivalent LMI whose multipliers are ``ℓ = a² ℓ'``, ``λ = λ' / b²`` (PDLF; QS: ``ℓ = ℓ' / a²``,
+    ``λ = b² λ'``), each block a congruence of the other (module docstring, structured remainder)."""
+    a = 2.0 ** -np.round(np.log2(np.maximum(np.linalg.norm(mset.U, axis=0), 1e-300)))
+    b = 2.0 ** -np.round(np.log2(np.maximum(np.linalg.norm(mset.V, axis=1), 1e-300)))
+    scaled = MatrixSet(mset.matrices, mset.cells, mset.delta, mset.description,
+                       entries=np.asarray(mset.entries) / a[None, :, None] / b[None, None, :],
+                       U=np.asarray(mset.U) * a[None], V=np.asarray(mset.V) * b[:, None])
+    return a, b, scaled
+
+
 def _as_set(mset) -> MatrixSet:
     return mset if isinstance(mset, MatrixSet) else MatrixSet(matrices=np.asarray(mset, dtype=float))
 
@@ -584,7 +601,8 @@ def _repair_side(method, mset, ell, lam):
     return ell, lam
 
 
-def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEFAULT_MARGIN) -> LMIResult:
+def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEFAULT_MARGIN,
+                 scaling: str = "none") -> LMIResult:
     """Test the QS or PDLF LMI of the module docstring at one rate ρ.
 
     Parameters
@@ -596,6 +614,14 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
     method : ``'qs'`` or ``'pdlf'``
     margin : float
         Required solver margin ``t``.
+    scaling : ``'none'`` or ``'unit'``
+        How the solver sees a structured remainder: with the maps ``U``, ``Vr`` of ``mset`` as they are, or
+        with the columns of U and the rows of Vr scaled to unit norm by powers of two (:func:`_scaled_maps`:
+        an equivalent LMI, the multipliers are mapped back exactly). The two are one problem in different
+        units; Clarabel's accuracy is not: with 'none' the column multipliers of the quarter-car covers
+        reach 1e4 next to O(1) entries and the margin stalls at ~1e-7 near the boundary, 'unit' keeps them
+        O(1) (larger proven γ), while 'none' gives the solutions that descend furthest in ρ. The NumPy
+        re-check is always on ``mset`` itself.
 
     Returns
     -------
@@ -610,8 +636,15 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
             f"lyapunov_lmi: the rate must be a finite number > 0 (every eigenvalue is proven to have modulus "
             f"< rate), got {rate!r}; use e.g. rate = 1.0 for plain stability"
         )
+    if scaling not in SCALINGS:
+        raise ProblemError(f"unknown multiplier scaling {scaling!r}; expected one of {SCALINGS}")
     comp = _compiled(method, mset)
-    rec = comp.run(mset, rate)
+    a = b = None
+    if mset.structured and scaling == "unit":
+        a, b, solved_set = _scaled_maps(mset)
+    else:
+        solved_set = mset
+    rec = comp.run(solved_set, rate)
     if not rec.accepted or comp.t.value is None:
         return LMIResult(method, float(rate), False, rec, reason=f"solver status {rec.status!r} is not a proof")
     t = float(comp.t.value)
@@ -619,7 +652,13 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
     G = None if comp.G is None else readonly(comp.G.value)
     ell = lam = None
     if comp.structured:
-        ell, lam = _repair_side(method, mset, np.array(comp.ell.value), np.array(comp.lam.value))
+        ell, lam = np.array(comp.ell.value), np.array(comp.lam.value)
+        if a is not None:  # back to the multipliers of the maps U, Vr of mset (exact: powers of two)
+            if method == "pdlf":
+                ell, lam = ell * (a**2)[None], lam / (b**2)[None]
+            else:
+                ell, lam = ell / (a**2)[None], lam * (b**2)[None]
+        ell, lam = _repair_side(method, mset, ell, lam)
         ell, lam = readonly(ell), readonly(lam)
     slack = readonly(recheck(method, mset, rate, P, G, ell, lam))
     if t < margin:
