@@ -1,77 +1,326 @@
-"""Benchmark of the certificate LMIs: cvxpy compile time, Clarabel solve time, total.
+"""Benchmark of the certificate stage: wall time, cvxpy compile vs Clarabel solve time per SDP, old vs new.
 
-    .venv/bin/python benchmarks/certify.py            # LMI timings (about 1 min)
-    .venv/bin/python benchmarks/certify.py --full     # also `studio certify` with and without --synthesize
+    .venv/bin/python benchmarks/certify.py               # 3 runs of every job, old and new side by side
+    .venv/bin/python benchmarks/certify.py --runs 1      # quicker
+    .venv/bin/python benchmarks/certify.py --baseline REV   # compare with another revision (default below)
 
-Quarter car (paper problem), each controller of the problem file on the largest box it is certified on
-(the whole box for the direct law; the estimator and observer designs with Φ = 0 / dead-beat L only on a
-scaled box), and the LMI-synthesised estimator design on the whole box (48 refined nodes): the cover
-(lift, nodes, entrywise remainder), the first multiplier LMI at rate 1 with a fresh compile, then the rate
-search re-using the compiled problem. Larger problem: the same direct law on a 3^5 = 243-node grid.
-Target: under 5 s for one controller's quarter-car analysis including compile.
+Jobs (quarter car, ``problems/quarter_car_paper.toml``):
+
+* ``certify``: ``studio certify`` of the three laws (rate and gamma of each), as ``certify_problem`` does it;
+* ``synthesize``: ``studio certify --synthesize`` (plus the hand-picked and the LMI-synthesised designs);
+* ``one controller``: ``certify_controller`` of one design (the synthesised estimator law) on a cover of
+  32 and of 48 nodes;
+* ``parallel``: the three laws in 1 and in 2 worker processes, and two independent SDPs in two threads
+  against the same two in a row (does Clarabel release the GIL?).
+
+Each job runs in a fresh interpreter (so compile caches start empty, as in the CLI), alternating old and new
+to share the machine's load. "Old" is the package at ``--baseline`` (exported with ``git archive`` into a
+temporary folder), "new" the working tree. Every SDP is recorded by wrapping ``studio.lmi._solve.solve``:
+cvxpy's compile time (first canonicalisation or parameter substitution) and Clarabel's own solve time.
+Reported: median wall time and the spread (min-max) over the runs, solves, fresh compiles, compile and
+solve seconds, and the certified figures of both (which may only improve). Written to
+``benchmarks/results/certify.json``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import statistics
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-from studio.lmi import analysis
-from studio.lmi.certify import best_certified_rate, box_of_problem, certify_problem
-from studio.lmi.cover import cover_box
-from studio.loop import closed_loop_matrix
-from studio.pipeline import make_design, model_plants, symbolic_plant
-from studio.problem import load_problem
-from studio.smc import build_controller, surface_from_S
-
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "certify.json"
+BASELINE = "a4a601e"
+"""The revision before the speed-up of the certificate searches (parent of the change)."""
+PROBLEM = ROOT / "problems" / "quarter_car_paper.toml"
+SYN_S = [[1.2344362207653194, 0.05691803999532307]]  # the synthesised estimator design (smc_de, Phi = 0.85)
 
 
-def one(label, ms, method="pdlf"):
-    analysis._CACHE.clear()
+# ----------------------------------------------------------------------------------------------- worker
+
+
+def _record_solves(path: Path):
+    """Wrap the ``solve`` of studio.lmi so that each SDP is appended to ``path`` as a JSON line (also from
+    forked worker processes, which inherit the wrapper)."""
+    import studio.lmi._solve as S
+    import studio.lmi.analysis as A
+    import studio.lmi.synthesis as Y
+
+    real = S.solve
+
+    def solve(problem):
+        cache = getattr(problem, "_cache", None)
+        fresh = getattr(cache, "param_prog", None) is None
+        rec = real(problem)
+        stats = getattr(problem, "_solver_stats", None)
+        line = {"compile": rec.compile_time, "solve": rec.solve_time, "total": rec.total_time,
+                "fresh": bool(fresh), "iters": getattr(stats, "num_iters", None), "status": rec.status,
+                "pid": os.getpid()}
+        with open(path, "a") as fh:
+            fh.write(json.dumps(line) + "\n")
+        return rec
+
+    A.solve = Y.solve = S.solve = solve
+
+
+def _read_log(path: Path) -> list:
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+
+
+def _entry_figures(e):
+    return {"strict": e.get("strict"), "rate": e.get("rate"), "complement_rate": e.get("complement_rate"),
+            "gamma": e.get("gamma")}
+
+
+def _figures(cert):
+    out = {}
+    for kind, e in cert["controllers"].items():
+        out[kind] = _entry_figures(e)
+        for name, d in (e.get("designs") or {}).items():
+            if isinstance(d, dict) and "controller" in d:
+                out[f"{kind}/{name}"] = _entry_figures(d)
+    return out
+
+
+def _sdp_summary(log):
+    n = len(log)
+    return {
+        "n_solves": n,
+        "n_fresh_compiles": sum(1 for r in log if r["fresh"]),
+        "compile_s": sum(r["compile"] for r in log),
+        "fresh_compile_s": sum(r["compile"] for r in log if r["fresh"]),
+        "solve_s": sum(r["solve"] for r in log),
+        "sdp_wall_s": sum(r["total"] for r in log),
+        "mean_solve_s": (sum(r["solve"] for r in log) / n) if n else 0.0,
+        "mean_iterations": (sum(r["iters"] or 0 for r in log) / n) if n else 0.0,
+    }
+
+
+def worker(job: str) -> dict:
+    """Run one job in this interpreter and return its measurements (works on the old and the new code)."""
+    t_import = time.perf_counter()
+    import numpy as np
+
+    import studio.lmi.certify as C
+    import studio.lmi.synthesis as Y
+    from studio.problem import load_problem
+
+    log_path = Path(tempfile.mkdtemp(prefix="studio-sdp-")) / "sdp.jsonl"
+    _record_solves(log_path)
     t0 = time.perf_counter()
-    res = analysis.lyapunov_lmi(ms, 1.0, method=method)
-    first = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    rr = best_certified_rate(ms, method=method, tol=1e-4, rate_max=1.0)
-    bis = time.perf_counter() - t1
-    rate = "-" if rr["rate"] is None else f"{rr['rate']:.6f}"
-    print(f"{label:40s} nodes={ms.size:4d} n={ms.n:2d} {method:4s} compile={res.record.compile_time:6.3f}s "
-          f"solve={res.record.solve_time:6.3f}s total={first:6.3f}s status={res.record.status:18s} "
-          f"| rate search: {rr['n_solves']:2d} solves, solve={rr['solve_time']:5.2f}s total={bis:5.2f}s "
-          f"rate={rate}")
-    return first
+    out = {"import_s": t0 - t_import}
+    new = hasattr(Y, "add_designs")
+    pr = load_problem(PROBLEM)
+    if job == "certify":
+        cert = C.certify_problem(pr)
+        out["figures"] = _figures(cert)
+    elif job == "synthesize":
+        if new:
+            cert = Y.add_designs(C.certify_problem(pr), pr)
+        else:
+            cert = C.certify_problem(pr, synthesize=True)
+        out["figures"] = _figures(cert)
+    elif job.startswith("one"):
+        from studio.pipeline import make_design, model_plants, symbolic_plant
+        from studio.smc import build_controller, surface_from_S
+
+        sp = symbolic_plant(pr)
+        model, _ = model_plants(pr, sp)
+        des = make_design(pr, model)
+        box = C.box_of_problem(pr, sp)
+        surf = surface_from_S(des.canonical, SYN_S, model.C, model.B)
+        K = build_controller("smc_de", des.canonical, surf, np.diag([0.85]), Ts=pr.ts)
+        counts = [2, 2, 2, 2, 2] if job == "one32" else [2, 2, 2, 3, 2]
+        nodes = int(np.prod(counts))
+        t0 = time.perf_counter()
+        e = C.certify_controller(sp, pr.ts, box, K, counts=counts, max_nodes=nodes)  # no refinement beyond
+        out["figures"] = {f"smc_de synthesised, {nodes} nodes": _entry_figures(e)}
+    elif job.startswith("workers"):
+        cert = C.certify_problem(pr, workers=int(job[len("workers"):]))
+        out["figures"] = _figures(cert)
+    elif job == "threads":
+        out.update(_gil_probe(pr))
+    else:
+        raise SystemExit(f"unknown job {job!r}")
+    out["wall_s"] = time.perf_counter() - t0
+    log = _read_log(log_path)
+    out["sdp"] = _sdp_summary(log)
+    out["sdp"]["processes"] = len({r["pid"] for r in log})
+    out["sdps"] = log
+    return out
 
 
-def main():
-    pr = load_problem(ROOT / "problems" / "quarter_car_paper.toml")
+def _gil_probe(pr) -> dict:
+    """Two independent compiled SDPs (the 32-node estimator cover at gamma = 0.6), in a row and in two threads."""
+    import threading
+
+    from studio.lmi import analysis
+    from studio.lmi.certify import box_of_problem
+    from studio.lmi.cover import cover_box
+    from studio.loop import closed_loop_matrix
+    from studio.pipeline import make_design, model_plants, symbolic_plant
+
     sp = symbolic_plant(pr)
     model, _ = model_plants(pr, sp)
     des = make_design(pr, model)
     box = box_of_problem(pr, sp)
-    worst = 0.0
-    cases = [(f"problem {k} gamma={g}", des.controllers[k], g, None)
-             for k, g in (("smc", 1.0), ("smc_de", 0.6), ("smc_seo", 0.28))]
-    syn = surface_from_S(des.canonical, [[1.2344362207653194, 0.05691803999532307]], model.C, model.B)
-    cases.append(("synthesised smc_de gamma=1", build_controller("smc_de", des.canonical, syn, np.diag([0.85]),
-                                                                  Ts=pr.ts), 1.0, [2, 2, 2, 3, 2]))
-    for label, K, gamma, counts in cases:
-        t0 = time.perf_counter()
-        cov = cover_box(sp, pr.ts, box.scaled(gamma), K, closed_loop=closed_loop_matrix, counts=counts)
-        tc = time.perf_counter() - t0
-        print(f"quarter car, {label}: cover (lift, {cov.nodes.shape[0]} nodes, remainder) {tc:.3f}s")
-        worst = max(worst, one(f"  {label}", cov.matrix_set()) + tc)
-    cov = cover_box(sp, pr.ts, box, des.controllers["smc"], closed_loop=closed_loop_matrix, counts=[3] * 5)
-    one("  larger: smc on a 3^5 grid", cov.matrix_set())
-    print(f"\nquarter car, one controller, cover + first LMI incl. compile: worst {worst:.2f}s (target < 5 s)")
-    if "--full" in sys.argv:
-        for synth in (False, True):
-            t0 = time.perf_counter()
-            certify_problem(pr, synthesize=synth)
-            print(f"studio certify{' --synthesize' if synth else ''}: {time.perf_counter() - t0:.1f}s")
+    ms = cover_box(sp, pr.ts, box.scaled(0.6), des.controllers["smc_de"], closed_loop=closed_loop_matrix).matrix_set()
+    probs = [analysis._CompiledStructured("pdlf", ms.size, ms.n, ms.U.shape[1], ms.V.shape[0]) for _ in range(2)]
+    for p in probs:
+        p.run(ms, 1.0)  # compile
+    t0 = time.perf_counter()
+    for p in probs:
+        p.run(ms, 1.0)
+    serial = time.perf_counter() - t0
+    threads = [threading.Thread(target=p.run, args=(ms, 1.0)) for p in probs]
+    t0 = time.perf_counter()
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return {"two_solves_in_a_row_s": serial, "two_solves_in_two_threads_s": time.perf_counter() - t0}
+
+
+# ----------------------------------------------------------------------------------------------- driver
+
+
+def _export(rev: str) -> Path | None:
+    """The package at ``rev`` in a temporary folder (None if git cannot provide it)."""
+    tmp = Path(tempfile.mkdtemp(prefix="studio-baseline-"))
+    try:
+        data = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "studio"], check=True,
+                              capture_output=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    archive = tmp / "src.tar"
+    archive.write_bytes(data)
+    with tarfile.open(archive) as tf:
+        tf.extractall(tmp, filter="data")
+    return tmp
+
+
+def _run(job: str, src: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(src), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", job], cwd=str(ROOT), env=env,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise SystemExit(f"job {job} failed ({src}):\n{proc.stderr[-3000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["process_s"] = time.perf_counter() - t0
+    return out
+
+
+def _stats(runs, key):
+    vals = [r[key] for r in runs]
+    return {"median": statistics.median(vals), "min": min(vals), "max": max(vals), "runs": vals}
+
+
+def _row(label, runs):
+    if not runs:
+        return f"  {label:5s} (not run)"
+    w = _stats(runs, "wall_s")
+    p = _stats(runs, "process_s")
+    s = runs[-1]["sdp"]
+    return (f"  {label:5s} wall {w['median']:6.2f} s [{w['min']:.2f}-{w['max']:.2f}]  process {p['median']:6.2f} s  "
+            f"SDPs {s['n_solves']:3d} (fresh compiles {s['n_fresh_compiles']}, compile {s['compile_s']:5.2f} s, "
+            f"Clarabel {s['solve_s']:6.2f} s = {s['mean_solve_s']:.3f} s/SDP, {s['mean_iterations']:.0f} it/SDP)")
+
+
+def _fig(v):
+    if v is None:
+        return "-"
+    return f"{v:.6f}" if isinstance(v, float) else str(v)
+
+
+def _compare(old, new):
+    """Per law: rate (smaller is better), complement rate, gamma (larger is better); 'better/equal/WORSE'."""
+    lines = []
+    if not old or not new:
+        return lines
+    fo, fn = old[-1].get("figures", {}), new[-1].get("figures", {})
+    for law in fn:
+        o, n = fo.get(law, {}), fn[law]
+        verdict = []
+        for key, sign in (("rate", -1), ("complement_rate", -1), ("gamma", 1)):
+            a, b = o.get(key), n.get(key)
+            if a is None and b is None:
+                continue
+            if a is None:
+                verdict.append(f"{key}: new proof")
+            elif b is None:
+                verdict.append(f"{key}: WORSE (lost)")
+            else:
+                d = (b - a) * sign
+                verdict.append(f"{key}: {'better' if d > 1e-12 else 'equal' if d > -1e-12 else 'WORSE'}")
+        lines.append(f"    {law:28s} rate {_fig(o.get('rate')):>9s} -> {_fig(n.get('rate')):>9s}  "
+                     f"compl. {_fig(o.get('complement_rate')):>9s} -> {_fig(n.get('complement_rate')):>9s}  "
+                     f"gamma {_fig(o.get('gamma')):>9s} -> {_fig(n.get('gamma')):>9s}  ({', '.join(verdict)})")
+    return lines
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--baseline", default=BASELINE)
+    ap.add_argument("--jobs", nargs="+", default=["certify", "synthesize", "one32", "one48", "parallel"])
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(args.worker)))
+        return
+    old_src = _export(args.baseline)
+    new_src = ROOT
+    report = {"baseline": args.baseline, "runs": args.runs, "machine": {"cpus": os.cpu_count()}, "jobs": {}}
+    titles = {"certify": "studio certify (three laws)", "synthesize": "studio certify --synthesize",
+              "one32": "one controller, 32 nodes", "one48": "one controller, 48 nodes"}
+    for job in args.jobs:
+        if job == "parallel":
+            continue
+        runs = {"old": [], "new": []}
+        for _ in range(args.runs):
+            for label, src in (("old", old_src), ("new", new_src)):
+                if src is not None:
+                    runs[label].append(_run(job, src))
+        o, n = runs["old"], runs["new"]
+        print(f"\n{titles.get(job, job)}")
+        print(_row("old", o))
+        print(_row("new", n))
+        if o and n:
+            print(f"  speed-up (median wall) {_stats(o, 'wall_s')['median'] / _stats(n, 'wall_s')['median']:.2f}x")
+        for line in _compare(o, n):
+            print(line)
+        report["jobs"][job] = {
+            "title": titles.get(job, job),
+            **{label: {"wall_s": _stats(r, "wall_s"), "process_s": _stats(r, "process_s"), "sdp": r[-1]["sdp"],
+                       "figures": r[-1].get("figures"), "sdps": r[-1]["sdps"]} for label, r in runs.items() if r},
+        }
+    if "parallel" in args.jobs:
+        runs = {"workers1": [], "workers2": [], "threads": []}
+        for _ in range(args.runs):
+            for job in runs:
+                runs[job].append(_run(job, new_src))
+        w1, w2 = _stats(runs["workers1"], "wall_s"), _stats(runs["workers2"], "wall_s")
+        ser = _stats(runs["threads"], "two_solves_in_a_row_s")
+        thr = _stats(runs["threads"], "two_solves_in_two_threads_s")
+        print("\nparallel (new): three laws in worker processes; two SDPs in threads")
+        print(f"  1 process   {w1['median']:6.2f} s [{w1['min']:.2f}-{w1['max']:.2f}]")
+        print(f"  2 processes {w2['median']:6.2f} s [{w2['min']:.2f}-{w2['max']:.2f}]  "
+              f"speed-up {w1['median'] / w2['median']:.2f}x")
+        print(f"  two SDPs in a row {ser['median']:.3f} s, in two threads {thr['median']:.3f} s "
+              f"(ratio {ser['median'] / thr['median']:.2f}x)")
+        report["jobs"]["parallel"] = {"workers1_wall_s": w1, "workers2_wall_s": w2, "sdps_in_a_row_s": ser,
+                                      "sdps_in_threads_s": thr}
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(report, indent=1))
+    print(f"\nwrote {RESULTS.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

@@ -332,3 +332,184 @@ def test_synthesised_margin_at_least_hand_picked(quarter_car, kind):
         assert syn["strict"] and hand["strict"] and syn["rate"] < hand["rate"] < 1.0
     else:
         assert syn["complement_rate"] is not None and syn["unit_circle_mode"]
+
+
+# ----------------------------------------------------------------------------- fast paths of the searches
+
+
+def _random_structured(rng, N=5, n=3, nu=2, nv=3):
+    mats = 0.6 * rng.standard_normal((N, n, n)) / np.sqrt(n)
+    return MatrixSet(mats, entries=rng.uniform(0, 0.05, (1, nu, nv)), U=rng.standard_normal((n, nu)),
+                     V=rng.standard_normal((nv, n)))
+
+
+@pytest.mark.parametrize("method", ["pdlf", "qs"])
+def test_batched_recheck_equals_node_by_node_and_the_checker(method):
+    """The batched re-check against (1) the node-by-node structured_blocks and (2) the certificate checker's
+    own, independent implementation of the same LMIs."""
+    from studio.certificate import _structured_slack
+
+    rng = np.random.default_rng(7)
+    ms = _random_structured(rng)
+    N, n = ms.size, ms.n
+    nu, nv = ms.U.shape[1], ms.V.shape[0]
+    P = [0.5 * (X + X.T) + 3 * np.eye(n) for X in rng.standard_normal((N if method == "pdlf" else 1, n, n))]
+    G = rng.standard_normal((n, n)) + 2 * np.eye(n) if method == "pdlf" else None
+    ell, lam = rng.uniform(0.1, 2, (N, nu)), rng.uniform(0.1, 2, (N, nv))
+    batch = analysis.recheck(method, ms, 0.9, P, G, ell, lam)
+    D = ms.node_entries
+    for i in range(N):
+        Pi = P[0] if method == "qs" else P[i]
+        big, side = analysis.structured_blocks(method, ms.matrices[i], 0.9, Pi, G, ms.U, ms.V, D[i], ell[i], lam[i])
+        one = np.linalg.eigvalsh(big)[0] if np.linalg.eigvalsh(side)[0] >= 0 else -np.inf
+        lo, side_lo = _structured_slack(method, ms.matrices[i], 0.9, Pi, G, ms.U, ms.V, D[i], ell[i], lam[i])
+        assert batch[i] == pytest.approx(one, rel=1e-10, abs=1e-12)
+        assert batch[i] == (-np.inf if side_lo < 0 else pytest.approx(lo, rel=1e-10, abs=1e-12))
+
+
+@pytest.mark.parametrize("method", ["pdlf", "qs"])
+def test_unit_scaled_multipliers_solve_the_same_lmi(method):
+    """scaling='unit' only changes the units of the multipliers: both scalings prove the structured pair,
+    their solutions pass the re-check on the unscaled set, and both rates dominate sampled eigenvalues."""
+    d = 0.0004  # |U Θ V| up to 8 d 3 ~ 0.01, as in _structured_pair, with badly scaled maps
+    ms = MatrixSet(_structured_pair(0.01).matrices, entries=[[[d, d]]], U=np.array([[8.0], [0.0]]),
+                   V=np.diag([0.125, 3.0]))
+    rates = {}
+    for scaling in ("none", "unit"):
+        res = lyapunov_lmi(ms, 1.0, method=method, scaling=scaling)
+        assert res.feasible, (scaling, res.reason)
+        assert analysis.recheck(method, ms, 1.0, res.P, res.G, res.ell, res.lam).min() >= analysis.CHECK_TOL
+        from studio.lmi.certify import best_certified_rate
+
+        rates[scaling] = best_certified_rate(ms, method=method, tol=1e-4)["rate"]
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for _ in range(300):
+        a = rng.random()
+        theta = rng.uniform(-d, d, size=(1, 2))
+        A = (1 - a) * ms.matrices[0] + a * ms.matrices[1] + ms.U @ theta @ ms.V
+        worst = max(worst, max(abs(np.linalg.eigvals(A))))
+    assert worst < min(rates.values())
+    with pytest.raises(analysis.ProblemError, match="scaling"):
+        lyapunov_lmi(ms, 1.0, scaling="bad")
+
+
+def test_bad_method_and_rate_are_studio_errors(quarter_car):
+    from studio.errors import ProblemError
+    from studio.lmi.certify import certify_controller, certify_controllers, certify_problem
+
+    with pytest.raises(ProblemError, match="unknown LMI method 'lmi'.*pdlf"):
+        lyapunov_lmi([A1, A2], 1.0, method="lmi")
+    with pytest.raises(ProblemError, match="rate must be a finite number > 0"):
+        lyapunov_lmi([A1, A2], 0.0)
+    with pytest.raises(ProblemError, match="unknown LMI method"):
+        analysis.lmi_blocks("xx", [A1], 1.0, [np.eye(2)])
+    with pytest.raises(ProblemError, match="unknown LMI method"):
+        analysis.recheck("xx", MatrixSet([A1]), 1.0, [np.eye(2)])
+    pr, sp, _, des, box = quarter_car
+    with pytest.raises(ProblemError, match="unknown LMI method"):
+        certify_controller(sp, pr.ts, box, des.controllers["smc"], method="sos")
+    with pytest.raises(ProblemError, match="workers must be a positive integer"):
+        certify_controllers(sp, pr.ts, box, des.controllers, workers=0)
+    with pytest.raises(ProblemError, match="add_designs"):
+        certify_problem(pr, synthesize=True)
+
+
+def test_certify_does_not_import_synthesis():
+    """synthesis may use certify, never the reverse (no import at module or function level)."""
+    import ast
+
+    tree = ast.parse((ROOT / "studio" / "lmi" / "certify.py").read_text())
+    names = [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    names += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    assert not [m for m in names if "synthesis" in m]
+
+
+def test_coordinate_map_and_transfer_between_covers(quarter_car):
+    """Two covers of the same box in different certificate coordinates (with and without the Lyapunov
+    coordinates R): the map S of _coordinate_map takes one set of node matrices exactly into the other, and a
+    proof moved by _transfer passes the re-check of the other cover (second way: the certificate checker's
+    own slack function at every node)."""
+    from studio.certificate import _structured_slack
+    from studio.lmi.certify import PUSH_TOL, _coordinate_map, _transfer
+
+    pr, sp, _, des, box = quarter_car
+    K = des.controllers["smc_de"]
+    c1 = cover_box(sp, pr.ts, box.scaled(0.5), K, closed_loop=closed_loop_matrix)
+    c2 = cover_box(sp, pr.ts, box.scaled(0.5), K, closed_loop=closed_loop_matrix, conditioning=False)
+    assert c1.deflated.shape[1] == 1 and not np.allclose(c1.lyapunov_transform, c2.lyapunov_transform)
+    S = _coordinate_map(c1, c2)
+    for A1_, A2_ in zip(c1.matrices, c2.matrices):
+        assert np.allclose(A1_, S @ A2_ @ np.linalg.inv(S), atol=1e-9 * max(1, np.abs(A1_).max()))
+    ms1, ms2 = c1.matrix_set(), c2.matrix_set()
+    res = lyapunov_lmi(ms1, 1.0)
+    assert res.feasible
+    moved = _transfer(res, c1, c2, ms2)
+    assert moved is not None and moved.slack.min() >= PUSH_TOL
+    D = ms2.node_entries
+    for i in range(ms2.size):
+        lo, side = _structured_slack("pdlf", ms2.matrices[i], 1.0, moved.P[i], moved.G, ms2.U, ms2.V, D[i],
+                                     moved.ell[i], moved.lam[i])
+        assert lo >= analysis.CHECK_TOL and side >= 0
+
+
+def test_screening_radius_equals_the_cover(quarter_car):
+    """node_radius (closed loops at the phi-box corners, z = 1 left out) against the certificate matrices of
+    the cover (deflated, scaled, Lyapunov coordinates): the same spectral radius, computed two ways."""
+    from studio.lmi.synthesis import node_radius, vertex_plants
+
+    pr, sp, _, des, box = quarter_car
+    lift = affine_lift(sp, box, pr.ts)
+    plants = vertex_plants(lift, pr.ts)
+    for kind, K in des.controllers.items():
+        cov = cover_box(sp, pr.ts, box, K, closed_loop=closed_loop_matrix, lift=lift)
+        assert node_radius(plants, K) == pytest.approx(float(cov.matrix_set().spectral_radii().max()), abs=1e-9), kind
+
+
+def test_parallel_certification_equals_serial(quarter_car):
+    """certify_controllers in two worker processes returns exactly the entries of the serial run (the
+    solver is deterministic), in the order given, and reports progress from the workers."""
+    from studio.lmi.certify import certify_controllers
+
+    pr, sp, _, des, box = quarter_car
+    ctrls = {"smc_de": des.controllers["smc_de"], "smc": des.controllers["smc"]}
+    msgs = []
+    par = certify_controllers(sp, pr.ts, box, ctrls, workers=2, progress=msgs.append, find_gamma=False)
+    ser = certify_controllers(sp, pr.ts, box, ctrls, workers=1, find_gamma=False)
+    assert list(par) == list(ctrls)
+    for name in ctrls:
+        assert par[name]["rate"] == ser[name]["rate"] and par[name]["strict"] == ser[name]["strict"]
+        assert [p["P"] for p in par[name]["proofs"]] == [p["P"] for p in ser[name]["proofs"]]
+    assert par["smc"]["strict"] and par["smc"]["rate"] < 1
+    assert any(m.startswith("smc: ") for m in msgs) and any(m.startswith("smc_de: ") for m in msgs)
+
+
+def test_synthesis_without_a_feasible_lmi_raises_infeasible(quarter_car):
+    """A surface disk far too small for the box: no LMI design, an InfeasibleError that says what to change."""
+    from studio.discretize import discretize
+    from studio.errors import InfeasibleError
+    from studio.lmi.synthesis import synthesize_design
+
+    pr, sp, _, _, box = quarter_car
+    nominal = discretize(sp, dict(pr.params_model), pr.ts)
+    with pytest.raises(InfeasibleError, match="feasible for 0 of 1 .*to make it feasible"):
+        synthesize_design(sp, pr.ts, box, "smc", nominal=nominal, search={"surface_disks": ((0.0, 0.01),)})
+
+
+def test_gamma_proof_carried_without_solver_passes_the_checker(quarter_car):
+    """The gamma search moves solver solutions up in gamma in NumPy (_transfer): such a proof records the
+    gamma the solver saw, and the solver-free checker of studio.certificate accepts it on its own cover;
+    second way: the spectral radius on a dense grid of the gamma-scaled box stays below 1."""
+    from studio.certificate import check, issue
+    from studio.lmi.certify import certify_controller, controller_record
+
+    pr, sp, _, des, box = quarter_car
+    K = des.controllers["smc_de"]
+    e = certify_controller(sp, pr.ts, box, K)
+    (proof,) = e["proofs"]
+    assert proof["gamma"] == e["gamma"] and proof["solver"]["solved_gamma"] <= proof["gamma"]
+    assert e["gamma_search"]["upper"] is None or e["gamma"] < e["gamma_search"]["upper"]
+    e["controller"] = controller_record(K)
+    res = check(issue({"problem": pr.name, "controllers": {"smc_de": e}}), rebuild=False)
+    assert res.valid, res.summary()
+    assert _dense_worst(sp, pr.ts, box.scaled(e["gamma"]), K, deflated=True, k=3) < 1.0

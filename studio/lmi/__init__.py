@@ -36,13 +36,16 @@ _EXPORTS = {
     # closed loops over the box, certification and synthesis (cvxpy)
     "certify_problem": "certify",
     "certify_controller": "certify",
+    "certify_controllers": "certify",
     "best_certified_rate": "certify",
     "refine_counts": "certify",
     # synthesis (cvxpy)
     "sof_structured_slack": "synthesis",
     "robust_observer_gain": "synthesis",
     "candidate_designs": "synthesis",
+    "synthesize_design": "synthesis",
     "compare_designs": "synthesis",
+    "add_designs": "synthesis",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -427,9 +427,11 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
 
     1. Bracket γ by the node spectral radii (no solver: a γ whose cover has a node with radius >= 1 cannot
        be certified), to a quarter of ``tol``.
-    2. LMI at the top: ``hi`` itself if its nodes allow it, else just below the node-radius limit, then
-       backing off geometrically (``(1 - tol/4 · 3^k)``) until a solve proves a γ; from two proven γ the
-       next point aims below the secant root of the solver margin ``t(γ)``, else it bisects.
+    2. LMI at the top: ``hi`` itself if its nodes allow it, else below the node-radius limit, backing off
+       geometrically (``(1 - 3/4 tol · 3^k)``) until a solve proves a γ; then up to two more solves aim at
+       the boundary (after one proof: where the carried solution says, after two: below the secant root of
+       the solver margin ``t(γ)``), else it bisects. (The LMI boundary lay 2-5 % below the node-radius
+       limit on the quarter car, hence the first step.)
     3. After each proof (and from ``start``, a feasible rate-1 solution at ``lo``), the solution is carried
        up in γ without a solver (:func:`_transfer`, bisection on the NumPy re-check).
 
@@ -531,7 +533,7 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
         w = g_hi - g_lo
         g = None
         if not solved:  # from the top of the node-radius bracket downwards
-            g = top * (1 - 0.25 * tol * 3 ** k)
+            g = top * (1 - 0.75 * tol * 3 ** k)
             k += 1
         elif len(solved) >= 2:
             (g1, t1), (g2, t2) = sorted(solved)[-2:]
@@ -746,11 +748,25 @@ def _worker_init(q):
     _WORKER["active"] = True
 
 
-def _worker_run(name):
-    plant, Ts, box, controller, opts = _JOBS[name]
+def _worker_run(names):
+    out = []
     q = _WORKER["queue"]
-    prog = None if q is None else (lambda msg: q.put((name, msg)))
-    return name, certify_controller(plant, Ts, box, controller, progress=prog, **opts)
+    for name in names:
+        plant, Ts, box, controller, opts = _JOBS[name]
+        prog = None if q is None else (lambda msg, name=name: q.put((name, msg)))
+        out.append((name, certify_controller(plant, Ts, box, controller, progress=prog, **opts)))
+    return out
+
+
+def _tasks(controllers: Mapping, names: list) -> list:
+    """One controller per worker task, the dearest first (the pool hands out the rest as workers free up).
+
+    The cost of a certificate grows with the closed-loop order ``n + nc`` (the LMI blocks are
+    ``3 (n + nc)`` wide, a Clarabel iteration costs about the cube of their size: 0.2 s per SDP for the
+    direct law against 0.6 s for the estimator and observer laws of the quarter car), so those go first.
+    """
+    order = sorted(names, key=lambda name: -np.shape(controllers[name].Ak)[0])
+    return [[name] for name in order]
 
 
 def _resolve_workers(workers, n_jobs: int) -> int:
@@ -809,13 +825,12 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
 
     try:
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)) as pool:
-            pending = {pool.submit(_worker_run, name) for name in names}
+            pending = {pool.submit(_worker_run, task) for task in _tasks(controllers, names)}
             while pending:
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 drain()
                 for fut in done:
-                    name, entry = fut.result()
-                    results[name] = entry
+                    results.update(fut.result())
         if q is not None:
             time.sleep(0.05)  # let the workers' queue feeders flush the last messages
             drain()
