@@ -10,6 +10,8 @@ Jobs (quarter car, ``problems/quarter_car_paper.toml``):
 * ``synthesize``: ``studio certify --synthesize`` (plus the hand-picked and the LMI-synthesised designs);
 * ``one controller``: ``certify_controller`` of one design (the synthesised estimator law) on a cover of
   32 and of 48 nodes;
+* ``law_<kind>``: the synthesis of one law as ``studio run`` would use it (``synthesize_design``: LMI
+  proposals, screening, the best two certified; old: the same steps in a row);
 * ``parallel``: the three laws in 1 and in 2 worker processes, and two independent SDPs in two threads
   against the same two in a row (does Clarabel release the GIL?).
 
@@ -142,6 +144,23 @@ def worker(job: str) -> dict:
         t0 = time.perf_counter()
         e = C.certify_controller(sp, pr.ts, box, K, counts=counts, max_nodes=nodes)  # no refinement beyond
         out["figures"] = {f"smc_de synthesised, {nodes} nodes": _entry_figures(e)}
+    elif job.startswith("law_"):
+        # one law designed by synthesis: proposals, screening, the best two certified (old: in a row)
+        from studio.discretize import discretize
+        from studio.pipeline import symbolic_plant
+
+        kind = job[len("law_"):]
+        sp = symbolic_plant(pr)
+        box = C.box_of_problem(pr, sp)
+        nominal = discretize(sp, dict(pr.params_model), pr.ts)
+        t0 = time.perf_counter()
+        if new:
+            e = Y.synthesize_design(sp, pr.ts, box, kind, nominal=nominal)["entry"]
+        else:
+            cand = Y.candidate_designs(sp, pr.ts, box, kind, nominal=nominal)
+            es = [C.certify_controller(sp, pr.ts, box, c["controller"]) for c in cand["candidates"][:2]]
+            e = max(es, key=Y._margin_key)
+        out["figures"] = {f"{kind} synthesised": _entry_figures(e)}
     elif job.startswith("workers"):
         cert = C.certify_problem(pr, workers=int(job[len("workers"):]))
         out["figures"] = _figures(cert)
@@ -270,7 +289,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--baseline", default=BASELINE)
-    ap.add_argument("--jobs", nargs="+", default=["certify", "synthesize", "one32", "one48", "parallel"])
+    ap.add_argument("--jobs", nargs="+", default=["certify", "synthesize", "one32", "one48", "law_smc", "law_smc_de",
+                                                  "law_smc_seo", "parallel"])
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
@@ -280,7 +300,9 @@ def main(argv=None):
     new_src = ROOT
     report = {"baseline": args.baseline, "runs": args.runs, "machine": {"cpus": os.cpu_count()}, "jobs": {}}
     titles = {"certify": "studio certify (three laws)", "synthesize": "studio certify --synthesize",
-              "one32": "one controller, 32 nodes", "one48": "one controller, 48 nodes"}
+              "one32": "one controller, 32 nodes", "one48": "one controller, 48 nodes",
+              **{f"law_{k}": f"synthesis of one law ({k}): proposals, screening, best of two certified"
+                 for k in ("smc", "smc_de", "smc_seo")}}
     for job in args.jobs:
         if job == "parallel":
             continue

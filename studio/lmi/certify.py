@@ -42,6 +42,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 import numpy as np
 
+from ..discretize import readonly
 from ..errors import ProblemError, StudioError
 from ..loop import closed_loop_matrix
 from ._solve import solver_versions, summarize
@@ -415,8 +416,6 @@ def _transfer(res: LMIResult, cover_from, cover_to, mset_to) -> LMIResult | None
     slack = recheck(res.method, mset_to, res.rate, P, G, ell, lam)
     if not np.all(np.isfinite(slack)) or slack.min() < PUSH_TOL:
         return None
-    from ..discretize import readonly
-
     return dataclasses.replace(res, P=tuple(readonly(p) for p in P), G=None if G is None else readonly(G),
                                ell=readonly(ell), lam=readonly(lam), slack=readonly(slack))
 

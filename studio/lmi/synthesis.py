@@ -23,6 +23,15 @@ The LMIs only *propose*; the certificate (:mod:`studio.lmi.certify`, sound cover
 
 Vertex set: the corners of the φ-box of the certificate's lift (a superset of the physical box), so the
 designs are robust exactly where the certificate needs them.
+
+Speed (this is meant to be the default design step of ``studio run``): the synthesis LMIs are small
+compiled DPP problems (a few ms each); the screening needs only the spectral radii at the cover nodes, which
+:func:`node_radius` gets from the closed loops at the φ-box corners without building covers (no remainder
+bounds, no lift per candidate); the best proposals are certified in parallel processes
+(:func:`studio.lmi.certify.certify_controllers`). :func:`synthesize_design` is the one-law entry point and
+raises :class:`~studio.errors.InfeasibleError` when no LMI design exists; :func:`compare_designs` and
+:func:`add_designs` (``studio certify --synthesize``) set the three designs side by side. This module uses
+:mod:`studio.lmi.certify`, never the reverse.
 """
 
 from __future__ import annotations
