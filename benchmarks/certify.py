@@ -70,6 +70,21 @@ def _record_solves(path: Path):
         return rec
 
     A.solve = Y.solve = S.solve = solve
+    real_pre = getattr(A, "precompile", None)
+    if real_pre is not None:  # new code: shapes compiled ahead of the workers count as SDP compiles too
+        import studio.lmi.certify as C
+
+        def precompile(mset, **kw):
+            t0 = time.perf_counter()
+            done = real_pre(mset, **kw)
+            if done:
+                dt = time.perf_counter() - t0
+                with open(path, "a") as fh:
+                    fh.write(json.dumps({"compile": dt, "solve": 0.0, "total": dt, "fresh": True, "iters": None,
+                                         "status": "precompile", "pid": os.getpid()}) + "\n")
+            return done
+
+        A.precompile = C.precompile = precompile
 
 
 def _read_log(path: Path) -> list:
@@ -92,14 +107,17 @@ def _figures(cert):
 
 
 def _sdp_summary(log):
+    pre = [r for r in log if r["status"] == "precompile"]
+    log = [r for r in log if r["status"] != "precompile"]
     n = len(log)
     return {
         "n_solves": n,
-        "n_fresh_compiles": sum(1 for r in log if r["fresh"]),
-        "compile_s": sum(r["compile"] for r in log),
-        "fresh_compile_s": sum(r["compile"] for r in log if r["fresh"]),
+        "n_fresh_compiles": sum(1 for r in log if r["fresh"]) + len(pre),
+        "compile_s": sum(r["compile"] for r in log) + sum(r["compile"] for r in pre),
+        "fresh_compile_s": sum(r["compile"] for r in log if r["fresh"]) + sum(r["compile"] for r in pre),
         "solve_s": sum(r["solve"] for r in log),
         "sdp_wall_s": sum(r["total"] for r in log),
+        "n_small": sum(1 for r in log if (r["iters"] or 0) and r["solve"] < 0.05),
         "mean_solve_s": (sum(r["solve"] for r in log) / n) if n else 0.0,
         "mean_iterations": (sum(r["iters"] or 0 for r in log) / n) if n else 0.0,
     }
@@ -291,12 +309,13 @@ def main(argv=None):
     ap.add_argument("--baseline", default=BASELINE)
     ap.add_argument("--jobs", nargs="+", default=["certify", "synthesize", "one32", "one48", "law_smc", "law_smc_de",
                                                   "law_smc_seo", "parallel"])
+    ap.add_argument("--new-only", action="store_true", help="skip the baseline (quick checks)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args.worker)))
         return
-    old_src = _export(args.baseline)
+    old_src = None if args.new_only else _export(args.baseline)
     new_src = ROOT
     report = {"baseline": args.baseline, "runs": args.runs, "machine": {"cpus": os.cpu_count()}, "jobs": {}}
     titles = {"certify": "studio certify (three laws)", "synthesize": "studio certify --synthesize",

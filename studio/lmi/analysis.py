@@ -70,6 +70,7 @@ __all__ = [
     "node_entry_bounds",
     "recheck",
     "lyapunov_lmi",
+    "precompile",
     "best_rate",
     "parameter_margin",
     "METHODS",
@@ -431,12 +432,15 @@ class _Compiled:
             raise _method_error(method)
         self.problem = cp.Problem(cp.Maximize(self.t), cons)
 
-    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+    def set(self, mset: MatrixSet, rate: float) -> None:
         self.rate.value = float(rate)
         for par, A in zip(self.A, mset.matrices):
             par.value = np.array(A)
         for par, d in zip(self.delta, mset.node_delta):
             par.value = float(d)
+
+    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+        self.set(mset, rate)
         return solve(self.problem)
 
 
@@ -517,7 +521,7 @@ class _CompiledStructured:
                 cons.append(side >> 0)
         self.problem = cp.Problem(cp.Maximize(self.t), cons)
 
-    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+    def set(self, mset: MatrixSet, rate: float) -> None:
         self.rate.value = float(rate)
         for par, A in zip(self.A, mset.matrices):
             par.value = np.array(A)
@@ -530,6 +534,9 @@ class _CompiledStructured:
         else:
             self.O.value = _outer_columns(V.T)
             self.U.value = U
+
+    def run(self, mset: MatrixSet, rate: float) -> SolveRecord:
+        self.set(mset, rate)
         return solve(self.problem)
 
 
@@ -564,6 +571,23 @@ def _scaled_maps(mset: MatrixSet):
                        entries=np.asarray(mset.entries) / a[None, :, None] / b[None, None, :],
                        U=np.asarray(mset.U) * a[None], V=np.asarray(mset.V) * b[:, None])
     return a, b, scaled
+
+
+def precompile(mset, *, method: str = "pdlf") -> bool:
+    """Canonicalise (cvxpy) the LMI problem of the shape of ``mset`` now, without solving it.
+
+    Processes forked afterwards inherit the compiled problem (:func:`studio.lmi.certify.certify_controllers`
+    compiles each shape once in the parent instead of once per worker). Returns True if it compiled.
+    """
+    mset = _as_set(mset)
+    if method not in METHODS:
+        raise _method_error(method)
+    comp = _compiled(method, mset)
+    if getattr(getattr(comp.problem, "_cache", None), "param_prog", None) is not None:
+        return False  # already compiled (cvxpy keeps the parametrised program of a DPP problem)
+    comp.set(mset, 1.0)
+    comp.problem.get_problem_data(cp.CLARABEL)
+    return True
 
 
 def _as_set(mset) -> MatrixSet:

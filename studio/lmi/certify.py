@@ -22,7 +22,8 @@ canonicalisation; everything else is milliseconds. So the searches spend solves 
   two covers' coordinates, re-checked in NumPy), which usually closes the bracket with two or three solves;
 * lifts are cached per box, covers per γ within a search;
 * independent controllers are certified in parallel processes (:func:`certify_controllers`; forked, so
-  the plant, the controllers and any compiled problem are inherited, not pickled). Threads do not help:
+  the plant, the controllers and the problems compiled beforehand in the parent, one per shape, are
+  inherited, not pickled). Threads do not help:
   Clarabel holds the GIL while it solves (measured: two threads took longer than the two solves in a row).
 
 Every figure is still a proof: only status ``'optimal'`` is accepted, every solver solution and every
@@ -46,7 +47,16 @@ from ..discretize import readonly
 from ..errors import ProblemError, StudioError
 from ..loop import closed_loop_matrix
 from ._solve import solver_versions, summarize
-from .analysis import CHECK_TOL, DEFAULT_MARGIN, METHODS, LMIResult, _repair_side, lyapunov_lmi, recheck
+from .analysis import (
+    CHECK_TOL,
+    DEFAULT_MARGIN,
+    METHODS,
+    LMIResult,
+    _repair_side,
+    lyapunov_lmi,
+    precompile,
+    recheck,
+)
 from .cover import ARGUMENT, Box, IntervalUnsupported, affine_lift, cover_box
 
 __all__ = [
@@ -198,7 +208,7 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
 
 def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
                         margin: float = DEFAULT_MARGIN, start: LMIResult | None = None, max_solves: int = 14,
-                        progress: Progress = None) -> dict:
+                        target: float | None = None, progress: Progress = None) -> dict:
     """Smallest certified rate ρ* (methods.md §2.1 "decay-rate margin"), few solves.
 
     Parameters
@@ -212,6 +222,9 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
     start : LMIResult, optional
         A feasible solution on ``mset`` at ``rate_max`` (e.g. the refinement's), used instead of a first solve.
     max_solves : int
+    target : float, optional
+        A rate to beat (another design's): if the proven rate is above it, the first solve is at ``target``
+        and, without a proof there, the search stops (``reason`` says so): this design cannot win.
     progress : callable, optional
         Receives a short status string after each solve.
 
@@ -229,9 +242,12 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
     ``[max_i ρ(A_i) or the largest rate without proof, smallest proven rate]``) ``ρ_s - 2 (ρ_s - ρ_d)``
     (solved at ρ_s, descended to ρ_d: near the boundary the optimal margin falls about half as fast as that
     of a fixed solution), else the bisection point. Each rate is solved with unit-scaled multipliers and,
-    if that gives no proof, unscaled (``scaling`` of :func:`~studio.lmi.analysis.lyapunov_lmi`): close to
-    the boundary Clarabel proves some rates in one scaling only. These rules were tuned on the eight rate
-    searches of ``studio certify --synthesize`` (quarter car): 43 solves instead of 51, no rate worse.
+    if Clarabel stalls with a margin just above zero, again unscaled (``scaling`` of
+    :func:`~studio.lmi.analysis.lyapunov_lmi`): close to the boundary it proves some rates in one scaling
+    only. When a failure closes the bracket, one last rate just below the proven one is tried. These rules
+    were tuned on the eight rate searches of ``studio certify --synthesize`` (quarter car) and a 48-node
+    cover: no rate worse than the previous bisection, 47 solves instead of 51 (and the later proposals of
+    the synthesis race the first one, ``target``, instead of a full search).
     """
     lo = float(mset.spectral_radii().max())
     recs, pts = [], []  # pts: (solved rate, t, descended rate) of the proofs
@@ -239,9 +255,9 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
     def test(r):
         res = lyapunov_lmi(mset, r, method=method, margin=margin, scaling="unit")
         recs.append(res.record)
-        if not res.feasible and mset.structured:
-            # the same LMI with the multipliers unscaled: near the boundary Clarabel resolves one or the other
-            # (measured: each alone misses proofs that the other finds, both together never did worse)
+        if mset.structured and res.record.accepted and res.t is not None and 0 < res.t < margin:
+            # 'optimal' with a margin stalled just above zero: the same LMI with the multipliers unscaled
+            # sometimes resolves it (measured; an 'optimal_inaccurate' one never was)
             res2 = lyapunov_lmi(mset, r, method=method, margin=margin, scaling="none")
             recs.append(res2.record)
             res = res2 if res2.feasible else res
@@ -257,8 +273,30 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
     best = _descend(mset, first, lo)
     pts.append((first.rate, first.t, best.rate))
     hi = best.rate
-    while hi - lo > tol and len(recs) < max_solves:
+    if target is not None and lo < target < hi:
+        res = test(target)
+        if not res.feasible:
+            return _rate_out(hi, best, target, recs, f"not searched below {hi:.6f}: no proof at the rate to beat, "
+                                                     f"{target:.6f}")
+        desc = _descend(mset, res, lo)
+        pts.append((target, res.t, desc.rate))
+        best, hi = desc, min(hi, desc.rate)
+    polished = False
+    while len(recs) < max_solves:
         w = hi - lo
+        if w <= tol:
+            # one last try just below the proven rate (a proof there descends further) when the bracket was
+            # closed by a failure: near the boundary Clarabel's answers are not monotone in ρ
+            if polished or lo <= float(mset.spectral_radii().max()):
+                break
+            polished = True
+            res = test(hi - 0.3 * w)
+            if res.feasible:
+                desc = _descend(mset, res, lo)
+                if desc.rate < hi:
+                    best, hi = desc, desc.rate
+            _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+            break
         est = None
         low = sorted(pts)[:2]
         if len(low) == 2 and low[1][1] > low[0][1] > 0:
@@ -586,6 +624,8 @@ def certify_controller(
     rate_tol: float = 1e-4,
     find_gamma: bool = True,
     max_nodes: int = DEFAULT_MAX_NODES,
+    rate_target: float | None = None,
+    target_strict: bool = True,
     progress: Progress = None,
 ) -> dict:
     """Certify one controller; returns the certificate entry (JSON-able dict) of :mod:`studio.certificate`.
@@ -599,6 +639,10 @@ def certify_controller(
     solves, fresh compiles, cvxpy compile and Clarabel solve time).
 
     ``progress`` (optional) receives short status strings (refinement, rate, γ) as the searches go.
+    ``rate_target`` (optional): the rate of a competing design (``target_strict``: a full-state rate, else
+    a rate off a deflated z = 1 mode); if this one cannot be proven below it in the same scope
+    (:func:`best_certified_rate`, ``target``), the searches stop early and the γ search is skipped
+    (``gamma_search.skipped``): this design cannot be chosen (a full-state rate always beats a deflated one).
     """
     if method not in METHODS:
         raise ProblemError(f"unknown LMI method {method!r}; expected one of {METHODS}")
@@ -639,8 +683,11 @@ def certify_controller(
     scope = "the motion relative to the invariant z = 1 line" if deflated else "the full closed-loop state"
     out["scope"] = scope
     t1 = time.perf_counter()
+    if rate_target is not None and not deflated and not target_strict:
+        rate_target = None  # a full-state rate beats any rate off z = 1: nothing to race
     if res1 is not None and res1.feasible:
-        rr = best_certified_rate(ms, method=method, tol=rate_tol, rate_max=1.0, start=res1, progress=progress)
+        rr = best_certified_rate(ms, method=method, tol=rate_tol, rate_max=1.0, start=res1, target=rate_target,
+                                 progress=progress)
         out["rate_search"] = {k: v for k, v in rr.items() if k != "result"}
         out["rate_search"]["reused_refinement_solve"] = True
         rate = rr["rate"]
@@ -651,7 +698,11 @@ def certify_controller(
     timing["rate"] = time.perf_counter() - t1
     gamma = None
     t2 = time.perf_counter()
-    if find_gamma:
+    loses = rate_target is not None and (rate is None or rate > rate_target)
+    if find_gamma and loses:
+        out["gamma_search"] = {"skipped": f"not searched: the rate {rate} does not beat the rate to beat "
+                                          f"{rate_target:.6f}"}
+    elif find_gamma:
         solves: list = []
         if rate is not None:
             g, cg, rg, info = _gamma_search(plant, Ts, box, controller, lo=1.0, hi=gamma_max, counts=cover.counts,
@@ -768,6 +819,21 @@ def _tasks(controllers: Mapping, names: list) -> list:
     return [[name] for name in order]
 
 
+def _precompile_shapes(plant, Ts, box, controllers: Mapping, method: str) -> None:
+    """Compile the LMI problem of each controller size once, here, before the workers fork (they inherit
+    it): one canonicalisation per shape for the whole run instead of one per shape and worker."""
+    seen = set()
+    for K in controllers.values():
+        key = (np.shape(K.Ak), np.shape(K.Dk))
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            precompile(_cover(plant, Ts, box, K).matrix_set(), method=method)
+        except (IntervalUnsupported, StudioError):
+            continue  # the worker will say why
+
+
 def _resolve_workers(workers, n_jobs: int) -> int:
     if workers is None:
         workers = available_workers()
@@ -779,7 +845,7 @@ def _resolve_workers(workers, n_jobs: int) -> int:
 
 
 def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, workers: int | None = None,
-                        progress: Progress = None, **opts) -> dict:
+                        progress: Progress = None, job_opts: Mapping | None = None, **opts) -> dict:
     """Certify several controllers of one plant and box, in parallel processes (one per core by default).
 
     Parameters
@@ -792,6 +858,8 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
         the entries (plain dicts) travel back.
     progress : callable, optional
         Receives ``"<name>: <status>"`` strings (from the workers too).
+    job_opts : mapping name -> dict, optional
+        Options of single controllers (e.g. ``rate_target``), on top of ``opts``.
     **opts
         Keyword options of :func:`certify_controller`.
 
@@ -806,12 +874,15 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
         out = {}
         for name in names:
             prog = None if progress is None else (lambda msg, name=name: progress(f"{name}: {msg}"))
-            out[name] = certify_controller(plant, Ts, box, controllers[name], progress=prog, **opts)
+            out[name] = certify_controller(plant, Ts, box, controllers[name], progress=prog,
+                                           **{**opts, **dict((job_opts or {}).get(name, {}))})
         return out
+    _precompile_shapes(plant, Ts, box, controllers, opts.get("method", "pdlf"))
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue() if progress is not None else None
     _JOBS.clear()
-    _JOBS.update({name: (plant, Ts, box, controllers[name], opts) for name in names})
+    _JOBS.update({name: (plant, Ts, box, controllers[name], {**opts, **dict((job_opts or {}).get(name, {}))})
+                  for name in names})
     results: dict = {}
 
     def drain():

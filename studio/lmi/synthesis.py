@@ -399,6 +399,29 @@ def _pick(cand: dict, entries: Sequence[dict]) -> tuple[dict | None, list]:
     return best, tried
 
 
+def _certify_in_two_rounds(plant, Ts, box, jobs: dict, *, workers, progress, opts) -> dict:
+    """Certify ``jobs`` (name -> Controller; proposals named ``<kind>/synthesised/<i>``, best screened first):
+    the first proposal of each kind with everything else, then the others racing it.
+
+    A later proposal only matters if it beats the first one's rate, so it is certified with that rate as
+    ``rate_target`` (:func:`studio.lmi.certify.certify_controller`): one solve at the rate to beat, and the
+    searches stop there if it gives no proof. The choice is the one that certifying all in full would make.
+    """
+    later = {name: K for name, K in jobs.items() if "/synthesised/" in name and not name.endswith("/synthesised/0")}
+    first = {name: K for name, K in jobs.items() if name not in later}
+    entries = certify_controllers(plant, Ts, box, first, workers=workers, progress=progress, **opts)
+    if later:
+        job_opts = {}
+        for name in later:
+            e0 = entries[name.rsplit("/", 1)[0] + "/0"]
+            target = e0.get("rate") if e0.get("strict") else e0.get("complement_rate")
+            if target is not None:
+                job_opts[name] = {"rate_target": float(target), "target_strict": bool(e0.get("strict"))}
+        entries.update(certify_controllers(plant, Ts, box, later, workers=workers, progress=progress,
+                                           job_opts=job_opts, **opts))
+    return {name: entries[name] for name in jobs}
+
+
 def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n_certify: int = 2, search=None,
                       workers: int | None = None, progress=None, **opts) -> dict:
     """Synthesise, screen and certify one controller kind: the design :func:`compare_designs` calls
@@ -410,7 +433,8 @@ def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n
     nominal : DiscretePlant
         The nominal physical model (canonical form, controllers).
     n_certify : int
-        How many of the best-screened proposals are certified over the box (in parallel, ``workers``).
+        How many of the best-screened proposals are certified over the box: the first in full, the others
+        racing its rate (:func:`_certify_in_two_rounds`; in parallel across ``workers`` where possible).
     search : dict, optional
         Narrows ``surface_disks``, ``phis``, ``observer_disks`` of :func:`candidate_designs`.
     progress : callable, optional
@@ -435,9 +459,9 @@ def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n
     if not cand["candidates"]:
         raise InfeasibleError(_infeasible_text(kind, cand))
     top = cand["candidates"][:n_certify]
-    entries = certify_controllers(plant, Ts, box, {f"{kind}/synthesised/{i}": c["controller"]
-                                                   for i, c in enumerate(top)},
-                                  workers=workers, progress=progress, **opts)
+    entries = _certify_in_two_rounds(plant, Ts, box, {f"{kind}/synthesised/{i}": c["controller"]
+                                                      for i, c in enumerate(top)},
+                                     workers=workers, progress=progress, opts=opts)
     best, tried = _pick({**cand, "candidates": top}, list(entries.values()))
     best["design"]["synthesis"]["screened"] = len(cand["candidates"])
     chosen = top[[e is best for e in entries.values()].index(True)]["controller"]
@@ -505,14 +529,15 @@ def compare_designs(problem, plant, model, design, box, kind: str, *, baseline: 
     m = 1 plants); ``pole_placement``: the problem file's design (``baseline``, already certified);
     ``synthesised``: the best certified of the ``n_certify`` best-screened LMI proposals of
     :func:`candidate_designs` (on the nominal physical model; ``search`` may narrow its ``surface_disks``,
-    ``phis``, ``observer_disks``). The hand-picked design and the proposals are certified in parallel
-    (``workers``, :func:`studio.lmi.certify.certify_controllers`). Returns ``{name: entry, ..., "summary"}``.
+    ``phis``, ``observer_disks``). The hand-picked design and the first proposal are certified in parallel
+    (``workers``, :func:`studio.lmi.certify.certify_controllers`), the other proposals then race the first
+    (:func:`_certify_in_two_rounds`). Returns ``{name: entry, ..., "summary"}``.
     """
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes,
                 rate_tol=rate_tol)
     jobs, meta = _design_jobs(problem, plant, model, design, box, kind, n_certify=n_certify, search=search,
                               progress=progress)
-    entries = certify_controllers(plant, problem.ts, box, jobs, workers=workers, progress=progress, **opts)
+    entries = _certify_in_two_rounds(plant, problem.ts, box, jobs, workers=workers, progress=progress, opts=opts)
     return _assemble(meta, baseline, design, entries, jobs)
 
 
@@ -522,8 +547,9 @@ def add_designs(cert: dict, problem, *, kinds=None, method: str = "pdlf", counts
     """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
     certificate made by :func:`studio.lmi.certify.certify_problem`, and re-issue it (new digest).
 
-    The hand-picked designs and the synthesised proposals of all kinds are certified in one pool of
-    ``workers`` processes. ``cert`` is not modified; the new certificate is returned.
+    The hand-picked designs and the first proposals of all kinds are certified in one pool of ``workers``
+    processes, then the other proposals racing the first ones. ``cert`` is not modified; the new certificate
+    is returned.
     """
     from ..certificate import issue
     from ..pipeline import make_design, model_plants, symbolic_plant
@@ -545,7 +571,7 @@ def add_designs(cert: dict, problem, *, kinds=None, method: str = "pdlf", counts
                                       (lambda msg, kind=kind: progress(f"{kind}: {msg}")))
         jobs.update(j)
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
-    entries = certify_controllers(sp, problem.ts, box, jobs, workers=workers, progress=progress, **opts)
+    entries = _certify_in_two_rounds(sp, problem.ts, box, jobs, workers=workers, progress=progress, opts=opts)
     for kind in kinds:
         out["controllers"][kind]["designs"] = _assemble(metas[kind], out["controllers"][kind], design, entries, jobs)
     timing = dict(out.get("timing") or {})
