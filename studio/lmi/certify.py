@@ -21,9 +21,9 @@ canonicalisation; everything else is milliseconds. So the searches spend solves 
   solution at γ, moved into the coordinates of the cover at a larger γ by the exact congruence between the
   two covers' coordinates, re-checked in NumPy), which usually closes the bracket with two or three solves;
 * lifts are cached per box, covers per γ within a search;
-* independent controllers are certified in parallel processes (:func:`certify_controllers`; forked, so
-  the plant, the controllers and the problems compiled beforehand in the parent, one per shape, are
-  inherited, not pickled). Threads do not help:
+* independent controllers are certified in parallel processes on idle cores (:func:`certify_controllers`;
+  forked, so the plant, the controllers and the problems compiled beforehand in the parent, one per shape,
+  are inherited, not pickled). Threads do not help:
   Clarabel holds the GIL while it solves (measured: two threads took longer than the two solves in a row).
 
 Every figure is still a proof: only status ``'optimal'`` is accepted, every solver solution and every
@@ -786,11 +786,22 @@ _WORKER: dict = {"queue": None, "active": False}
 
 
 def available_workers() -> int:
-    """Cores this process may run on."""
+    """Cores this process may use that are idle: the cores of its affinity mask less the machine's 1-minute
+    load average (rounded), at least 1.
+
+    Two workers only pay off on idle cores: on the shared 2-core machine at a load average of about 3, two
+    worker processes took 10.4 s for the three quarter-car laws against 9.7 s for one (benchmarks/certify.py,
+    job ``parallel``): they only compete with each other and with the other jobs.
+    """
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+        cores = os.cpu_count() or 1
+    try:
+        busy = os.getloadavg()[0]
+    except (AttributeError, OSError):
+        busy = 0.0
+    return max(1, min(cores, int(cores - busy + 0.5)))
 
 
 def _worker_init(q):
@@ -853,9 +864,9 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
     plant : SymbolicPlant; Ts : float; box : Box
     controllers : mapping name -> Controller
     workers : int or None
-        Processes (None: the cores available, at most one per controller; 1: in this process). Forked, so
-        the plant, the controllers and the compiled LMI problems are inherited rather than pickled; only
-        the entries (plain dicts) travel back.
+        Processes (None: the idle cores, :func:`available_workers`, at most one per controller; 1: in this
+        process). Forked, so the plant, the controllers and the compiled LMI problems are inherited rather
+        than pickled; only the entries (plain dicts) travel back.
     progress : callable, optional
         Receives ``"<name>: <status>"`` strings (from the workers too).
     job_opts : mapping name -> dict, optional
