@@ -469,8 +469,9 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
        the boundary (after one proof: where the carried solution says, after two: below the secant root of
        the solver margin ``t(γ)``), else it bisects. (The LMI boundary lay 2-5 % below the node-radius
        limit on the quarter car, hence the first step.)
-    3. After each proof (and from ``start``, a feasible rate-1 solution at ``lo``), the solution is carried
-       up in γ without a solver (:func:`_transfer`, bisection on the NumPy re-check).
+    3. After each proof (and from ``start``, a feasible rate-1 solution at ``lo``, unless the cap was
+       proven at once), the solution is carried up in γ without a solver (:func:`_transfer`, bisection on
+       the NumPy re-check).
 
     Stops when ``upper - gamma <= tol · gamma``. Returns ``(gamma, cover, result, info)``; ``gamma`` None if
     no γ > lo was certified. ``start`` is ``(cover, result)`` at ``lo``.
@@ -520,7 +521,7 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
         """Push a proof at g0 up towards g_hi by bisection on the re-check; returns the best (γ, cover, res)."""
         out = (g0, c0, r0)
         a_, b_ = g0, g_hi
-        first = top_ok and g_hi == hi  # try the cap itself first (nothing above it is asked for)
+        first = top_ok and g_hi == hi and not solves  # the cap itself first, unless it was solved already
         for _ in range(10):
             if b_ - a_ <= 0.125 * tol * max(a_, 1e-3):
                 break
@@ -536,12 +537,6 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
                 b_ = mid
         return out
 
-    if start is not None and lo > 0:
-        c0, r0 = start
-        g, cg, rg = carry(lo, c0, r0)
-        if g > lo:
-            best, g_lo = (g, cg, rg, lo), g
-
     def solve_at(g):
         cg, ms = cover_at(g)
         res = None
@@ -550,13 +545,18 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
             solves.append(res.record)
         return cg, (res if res is not None and res.feasible else None)
 
-    if top_ok and g_lo < hi:  # the cap first: nothing above it is asked for
+    if top_ok:  # the cap first: nothing above it is asked for, and one solve there settles it
         cg, res = solve_at(hi)
         if res is not None:
             solved.append((hi, res.t))
             best, g_lo = (hi, cg, res, hi), hi
         else:
             g_hi = hi
+    if start is not None and 0 < lo < g_hi and best is None:
+        c0, r0 = start
+        g, cg, rg = carry(lo, c0, r0)
+        if g > lo:
+            best, g_lo = (g, cg, rg, lo), g
     top, k = eig_limit, 0
     after = 0  # solves since the first proof by the solver
 
