@@ -25,10 +25,10 @@ __all__ = ["SolveRecord", "solve", "summarize", "solver_versions", "ACCEPTED_STA
 ACCEPTED_STATUS = "optimal"
 CLARABEL_SETTINGS = MappingProxyType({})
 """Clarabel options passed on every solve: none, i.e. its defaults (gap and feasibility tolerances 1e-8).
-Looser gap tolerances (1e-7, 1e-6) were measured to save 10-40 % of the iterations on the certificate LMIs
-but to return a maximised margin ``t`` 5-25 % smaller, which the solver-free rate descent
-(:func:`studio.lmi.certify.best_certified_rate`) turns into worse certified rates; a looser feasibility
-tolerance even returned ``t`` orders of magnitude too small. So the defaults stay."""
+Looser gap tolerances (1e-7, 1e-6) were measured to save 8-40 % of the iterations on the quarter-car
+certificate LMIs but to return a maximised margin ``t`` up to 25 % smaller, and the solver-free rate
+descent (:func:`studio.lmi.certify.best_certified_rate`) goes only as far as that margin allows; a looser
+feasibility tolerance returned ``t`` orders of magnitude too small. So the defaults stay."""
 
 
 @dataclass(frozen=True)
