@@ -517,16 +517,19 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
 
 def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
             find_gamma: bool = True, design: Design | None = None, synthesize: bool = False,
-            max_nodes: int | None = None, progress: Progress = None) -> dict:
+            max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> dict:
     """The certificate (dict) of every controller of a problem over its box; see :mod:`studio.certificate`.
 
-    With ``synthesize``, each controller entry also carries ``designs``: the paper's hand-picked design,
-    the problem file's pole-placement design and the LMI-synthesised one (:mod:`studio.lmi.synthesis`),
-    each certified over the same box (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L).
+    The laws are certified in parallel processes where cores are idle (``workers``,
+    :func:`studio.lmi.certify.certify_controllers`). With ``synthesize``, each controller entry also carries
+    ``designs``: the paper's hand-picked design, the problem file's pole-placement design and the
+    LMI-synthesised one (:func:`studio.lmi.synthesis.add_designs`), each certified over the same box
+    (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L). The laws certified are those of the problem's design as
+    ``studio run`` makes it (the certified design where the problem asks for it).
     """
     from .certificate import issue
     from .lmi._solve import solver_versions
-    from .lmi.certify import DEFAULT_MAX_NODES, certify_controller, controller_record
+    from .lmi.certify import DEFAULT_MAX_NODES, certify_controllers, controller_record
 
     t0 = time.perf_counter()
     if not problem.controller.kinds and design is None:
@@ -534,10 +537,16 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
                            f"certify; `studio run` verifies its feed-forward drive")
     sp = plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
-    model, _ = plants_of(problem, sp, ident)
-    design = design if design is not None else design_of(problem, model)
+    model, system = plants_of(problem, sp, ident)
+    if design is None:
+        if uses_certified_design(problem):
+            target = target_of(problem, system)
+            design = certified_design(problem, sp, model, system, target, drive_of(problem, model, target.r),
+                                      progress=progress)
+        else:
+            design = design_of(problem, model)
     box = box_of(problem, sp)
-    controllers: Mapping = design.controllers if design is not None else {}
+    controllers: Mapping = design.controllers
     kinds = list(kinds) if kinds else list(controllers)
     unknown = [k for k in kinds if k not in controllers]
     if unknown:
@@ -553,23 +562,25 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     }
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma,
                 max_nodes=DEFAULT_MAX_NODES if max_nodes is None else max_nodes)
+    entries = certify_controllers(sp, problem.ts, box, {kind: controllers[kind] for kind in kinds}, workers=workers,
+                                  progress=progress, **opts)
     for kind in kinds:
-        _say(progress, f"certifying {kind}")
-        K = controllers[kind]
-        entry = certify_controller(sp, problem.ts, box, K, **opts)
-        entry["controller"] = controller_record(K)
-        entry["design"] = {"name": "pole_placement", "source": "the problem file's [controller] section"}
+        entry = entries[kind]
+        entry["controller"] = controller_record(controllers[kind])
+        how = "the certified design of studio run" if design.choices is not None else \
+            "the problem file's [controller] section"
+        entry["design"] = {"name": "pole_placement" if design.choices is None else "certified", "source": how}
         out["controllers"][kind] = entry
-    if synthesize and design is not None:
-        from .lmi.synthesis import compare_designs
-
-        for kind in kinds:
-            _say(progress, f"synthesising and comparing designs of {kind}")
-            out["controllers"][kind]["designs"] = compare_designs(
-                sp, problem.ts, problem.params_model, model, design, box, kind,
-                baseline=out["controllers"][kind], **opts)
     out["timing"] = {"total": time.perf_counter() - t0}
-    return issue(out)
+    cert = issue(out)
+    if synthesize:
+        from .lmi.synthesis import add_designs
+
+        _say(progress, "synthesising and comparing designs")
+        cert = add_designs(cert, plant=sp, Ts=problem.ts, nominal_params=problem.params_model, model=model,
+                           design=design, box=box, kinds=kinds, method=method, counts=counts, gamma_max=gamma_max,
+                           find_gamma=find_gamma, max_nodes=opts["max_nodes"], workers=workers, progress=progress)
+    return cert
 
 
 def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):

@@ -122,12 +122,12 @@ def test_wander_of_the_unit_circle_mode(quarter_car_plants, laws):
 
 @pytest.fixture(scope="module")
 def rig_problem():
+    import dataclasses
+
     from studio.box import box_points
     from studio.discretize import discretize
     from studio.pipeline import design_of, drive_of, plant_of, plants_of, target_of
     from studio.problem import load_problem
-
-    import dataclasses
 
     problem = load_problem(PROBLEMS / "quarter_car_rig.toml")
     # the file's settings as the paper's laws: the commanded drive fed back (no anti-windup)
