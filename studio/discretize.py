@@ -75,7 +75,8 @@ class DiscretePlant:
         object.__setattr__(self, "D", D)
         object.__setattr__(self, "Ts", float(self.Ts))
         object.__setattr__(self, "params", dict(self.params))
-        for nm, size, prefix in (("state_names", n, "x"), ("input_names", B.shape[1], "u"), ("output_names", C.shape[0], "y")):
+        sizes = (("state_names", n, "x"), ("input_names", B.shape[1], "u"), ("output_names", C.shape[0], "y"))
+        for nm, size, prefix in sizes:
             names = tuple(getattr(self, nm)) or tuple(f"{prefix}{i}" for i in range(size))
             if len(names) != size:
                 raise DimensionError(f"{nm} has {len(names)} names, expected {size}")

@@ -368,7 +368,8 @@ def write_report(res, out_dir) -> dict:
         Section("VAF on the system" + (", next to the paper" if paper else ""),
                 _vaf_section(res) + _tracking_figures(res, out)),
         Section("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
-        Section("Industrial baseline: drive-file iteration", _baseline_section(twr, comparison, figs["baseline"], outs)),
+        Section("Industrial baseline: drive-file iteration",
+                _baseline_section(twr, comparison, figs["baseline"], outs)),
         Section("Worst case over the parameter box", _box_section(ver, figs["box"], units, drive_unit)),
     ]
     page = render_page(f"{res.problem.name}: time waveform replication report", sections)

@@ -799,7 +799,8 @@ def plant_from_discrete(*, name: str, A, B, C, D=None, Ts: float, state_names=No
     if len(state_names) != n or len(input_names) != m or len(output_names) != p:
         raise DimensionError(f"[plant]: {len(state_names)} state, {len(input_names)} input and {len(output_names)} "
                              f"output names for a model with n = {n}, m = {m}, p = {p}")
-    return _make(name, [], ca.SX(ca.DM(Ac)), ca.SX(ca.DM(Bc)), ca.SX(ca.DM(C)), state_names, input_names, tuple(output_names), **units)
+    return _make(name, [], ca.SX(ca.DM(Ac)), ca.SX(ca.DM(Bc)), ca.SX(ca.DM(C)), state_names, input_names,
+                 tuple(output_names), **units)
 
 
 #: builders whose every parameter is a physical magnitude that must be positive (masses, inertias,

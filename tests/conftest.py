@@ -1,6 +1,11 @@
 """Shared fixtures: the paper's quarter car (model and system), sampled at Ts = 5 ms."""
 
+import os
+import tempfile
 from pathlib import Path
+
+# property-based tests keep their example database in a temporary folder, not in the checkout
+os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", tempfile.mkdtemp(prefix="studio-hypothesis-"))
 
 import numpy as np
 import pytest

@@ -72,7 +72,8 @@ def test_frf_of_model_matches_direct_formula_and_python_control():
 
 def test_h1_matches_exact_frf_noise_free(record):
     """Noise-free white-noise record, 2^15 samples, 512-sample Hann segments, 50 % overlap:
-    stated tolerance max |H1 - H| <= 1 % of max |H| (leakage), median <= 0.1 %; coherence >= 0.95 everywhere (leakage where |H| is small), median >= 0.999."""
+    stated tolerance max |H1 - H| <= 1 % of max |H| (leakage), median <= 0.1 %; coherence >= 0.95 everywhere
+    (leakage where |H| is small), median >= 0.999."""
     A, B, C, D, u, y, _ = record
     est = estimate_frf(u, y, ts=TS, nperseg=NPERSEG)
     assert isinstance(est, FRF)

@@ -326,7 +326,8 @@ def test_synthesised_margin_at_least_hand_picked(quarter_car, kind):
     from studio.lmi.synthesis import _margin_key, compare_designs
 
     pr, sp, model, des, box = quarter_car
-    out = compare_designs(sp, pr.ts, pr.params_model, model, des, box, kind, baseline={"strict": False}, find_gamma=False,
+    out = compare_designs(sp, pr.ts, pr.params_model, model, des, box, kind, baseline={"strict": False},
+                          find_gamma=False,
                           n_certify=1)
     hand, syn = out["hand_picked"], out["synthesised"]
     assert "controller" in syn and syn["proofs"], syn
