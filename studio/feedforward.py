@@ -1488,6 +1488,30 @@ def _rms(x, axis=0):
 # --------------------------------------------------------------------------------------------------
 
 
+#: ``auto`` plays the exact stable inversion only while its drive stays within these factors of the regularised
+#: LQ drive for the same target (RMS, peak): beyond them the exactness of the inverse is paid in drive
+INFLATION_RMS = 1.25
+INFLATION_PEAK = 1.5
+
+
+def _drive_report(u, Ts) -> dict:
+    """RMS, peak, stroke per drive, and the fraction of its power above the evaluation band (content a rig's
+    actuator must produce but the tracking is not judged on; studio.comfort.default_band)."""
+    out = {"rms": _rms(u).tolist(), "peak": np.abs(u).max(axis=0).tolist(),
+           "stroke": (u.max(axis=0) - u.min(axis=0)).tolist()}
+    if Ts and u.shape[0] >= 64:
+        import scipy.signal
+
+        from .comfort import default_band
+
+        lo, hi = default_band(Ts)
+        f, P = scipy.signal.welch(u, fs=1.0 / Ts, nperseg=min(1024, u.shape[0]), axis=0)
+        total = np.maximum(P.sum(axis=0), 1e-300)
+        out["band"] = [lo, hi]
+        out["power_above_band"] = (P[f > hi].sum(axis=0) / total).tolist()
+    return out
+
+
 def _choose_method(method, A, B, C, bounds, reg):
     n, m = B.shape
     p = C.shape[0]
@@ -1608,7 +1632,34 @@ def feedforward(
         )
 
     extra = {}
-    if chosen == "stable_inversion":
+    if chosen == "stable_inversion" and method == "auto":
+        # measure, do not guess: the exact inverse of a non-minimum-phase model (sampling zeros outside the unit
+        # circle, a high relative degree) can ask for a drive far larger than the regularised optimum that
+        # tracks as well; a rig engineer would not play that drive
+        u_inv, x_ref, info = _stable_inversion(A, B, C, r, x0, math.sqrt(reg))
+        u_lq, _, info_lq, _ = unc_lq = _lq_tracking(A, B, C, W, r, x0, lam, mu)
+        inflation = {"rms": float(_rms(u_inv).max() / max(_rms(u_lq).max(), 1e-300)),
+                     "peak": float(np.abs(u_inv).max() / max(np.abs(u_lq).max(), 1e-300))}
+        extra["inflation"] = inflation
+        if inflation["rms"] > INFLATION_RMS or inflation["peak"] > INFLATION_PEAK:
+            chosen = "lq_tracking"
+            unstable = [z for z in _invariant_zeros(A, B, C) if abs(z) > 1.0]
+            sampling = [z for z in unstable if z.real < 0 and abs(z.imag) <= 0.1 * abs(z)]
+            why = (f"square model with zeros outside the unit circle ({', '.join(f'{z.real:.3g}' for z in unstable)}"
+                   + (", sampling zeros: on the negative real axis" if sampling else "")
+                   + f"): the exact stable inversion would ask for {inflation['rms']:.2f}x the RMS and "
+                   f"{inflation['peak']:.2f}x the peak of the drive of regularised LQ tracking (limits "
+                   f"{INFLATION_RMS}x, {INFLATION_PEAK}x), so the regularised optimum is played "
+                   f"(methods.md §4.3 (b))")
+            u, info = u_lq, info_lq
+            lam_used, mu_used = lam, mu
+        else:
+            u = u_inv
+            lam_used = mu_used = 0.0
+            why += (f"; its drive is {inflation['rms']:.2f}x the RMS and {inflation['peak']:.2f}x the peak of "
+                    f"regularised LQ tracking (below the limits {INFLATION_RMS}x, {INFLATION_PEAK}x)")
+        del unc_lq
+    elif chosen == "stable_inversion":
         u, x_ref, info = _stable_inversion(A, B, C, r, x0, math.sqrt(reg))
         lam_used = mu_used = 0.0
     else:
@@ -1644,14 +1695,12 @@ def feedforward(
             "relative": rel,
             "max_abs": np.abs(e).max(axis=0).tolist(),
         },
-        "drive": {
-            "rms": _rms(u).tolist(),
-            "peak": np.abs(u).max(axis=0).tolist(),
-            "stroke": (u.max(axis=0) - u.min(axis=0)).tolist(),
-        },
+        "drive": _drive_report(u, Ts),
         "zeros": _zeros_report(A, B, C),
         "solver": info,
     }
+    if "inflation" in extra:
+        report["stable_inversion_drive_over_lq"] = extra["inflation"]
     if bounds:
         U, V, Acc = _bound_steps(bounds, Ts)
         up = np.vstack([np.zeros((2, m)), u])

@@ -263,7 +263,7 @@ def test_stable_inversion_nmp_shaker_tracks_while_naive_inverse_diverges():
     plant = two_mass_shaker()
     rng = np.random.default_rng(3)
     r = burst(rng, 1500, 1)
-    drv = feedforward(plant, r)
+    drv = feedforward(plant, r, method="stable_inversion")
     rep = drv.report
     assert drv.method == "stable_inversion"
     classes = [z["class"] for z in rep["zeros"]]

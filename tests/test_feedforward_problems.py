@@ -99,3 +99,38 @@ def test_unknown_limit_key_rejected_at_load(tmp_path):
     p.write_text(text)
     with pytest.raises(ProblemError, match="feedforward.limits"):
         load_problem(p)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_auto_drive_of_the_nmp_shaker_is_playable(noise):
+    """The shaker system driven by a known broadband force (1-95 Hz, 50 N RMS) makes the target (with 1 %
+    sensor noise in the second case): the drive `auto` chooses stays within a small factor of that force, and
+    where the exact inverse would inflate the drive it plays regularised LQ tracking and says why."""
+    from studio.feedforward import INFLATION_PEAK, INFLATION_RMS, feedforward
+    from studio.lti import lsim
+    from studio.pipeline import plant_of, plants_of
+
+    problem = load_problem(PROBLEMS / "two_mass_shaker_nmp.toml")
+    model, system = plants_of(problem, plant_of(problem))
+    rng = np.random.default_rng(1)
+    N, ts = 4000, problem.ts
+    F = np.fft.rfft(rng.standard_normal(N))
+    f = np.fft.rfftfreq(N, ts)
+    F[(f < 1.0) | (f > 95.0)] = 0.0
+    force = np.fft.irfft(F, N)
+    force *= 50.0 / np.sqrt(np.mean(force**2))
+    w = 0.5 - 0.5 * np.cos(np.linspace(0.0, np.pi, 200))
+    force[:200] *= w
+    force[-200:] *= w[::-1]
+    r, _ = lsim(system.A, system.B, system.C, system.D, force[:, None])
+    r = r + noise * np.std(r) * rng.standard_normal(r.shape)
+    drive = feedforward(model, r)
+    u = np.asarray(drive.u_ff)[:, 0]
+    assert np.sqrt(np.mean(u**2)) <= 2.0 * 50.0 and np.abs(u).max() <= 2.0 * np.abs(force).max()
+    infl = drive.report["stable_inversion_drive_over_lq"]
+    if drive.method == "lq_tracking":
+        assert infl["rms"] > INFLATION_RMS or infl["peak"] > INFLATION_PEAK
+        assert "would ask for" in drive.report["method_reason"]
+    else:
+        assert infl["rms"] <= INFLATION_RMS and infl["peak"] <= INFLATION_PEAK
+    assert 0.0 <= drive.report["drive"]["power_above_band"][0] <= 1.0
