@@ -49,12 +49,16 @@ def _psd_unit(unit: str) -> str:
     return f"({unit})²/Hz" if unit else "1/Hz"
 
 
-def _figure(w, h):
+def _figure(w, h, *, left=0.85, right=0.25, bottom=0.55, top=0.5, wspace=0.28, hspace=0.32):
+    """A figure of ``w`` x ``h`` inches with fixed margins (inches around the axes grid; ``wspace``/``hspace``
+    as fractions of an axes): the layout engines measure every tick label and take longer than the drawing."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(w, h), layout="tight")  # "tight" places the labels 2-3x faster than "constrained"
+    fig = Figure(figsize=(w, h))
     FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h, wspace=wspace,
+                        hspace=hspace)
     return fig
 
 
