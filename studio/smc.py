@@ -15,6 +15,7 @@ All are built from the nominal design model in the M–S coordinates ``z = T_z e
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -26,7 +27,7 @@ import scipy.optimize as so
 from .discretize import readonly
 from .errors import DesignError, DimensionError, StructureError, StudioError, check_shape
 from .problem import CONTROLLER_KINDS
-from .structure import CanonicalForm, invariant_zeros
+from .structure import NEAR_ZERO_RTOL, CanonicalForm, NearZeros, near_zeros
 
 __all__ = [
     "Surface",
@@ -63,8 +64,8 @@ class Surface:
     fixed : complex array
         ``λ(A11)``: the invariant zeros, which no surface can move.
     near_fixed : complex array
-        Eigenvalues of ``Ã - B̃ M C̃`` that M can barely move (they sit on a zero of the reduced triple,
-        e.g. ``exp(-Ts c_c/d_c)`` of the quarter car).
+        Eigenvalues of ``Ã - B̃ M C̃`` that M can barely move (they sit on an exact or near zero of the reduced
+        triple, e.g. ``exp(-Ts c_c/d_c)`` of the quarter car, ``exp(-Ts c/d)`` of the suspensions of a car).
     movable : complex array
         The remaining sliding eigenvalues, the ones a choice of M places.
     how : str
@@ -75,6 +76,9 @@ class Surface:
     limited_by : str
         For ``"auto"``: what bounds the sliding eigenvalues from below (fixed and near-fixed modes, the
         count of movable eigenvalues against the m(p-m) gains, modes of the reduced triple no M moves).
+    reduced_zeros : complex array
+        Exact and near zeros of the reduced triple ``(Ã, B̃, C̃)`` (:func:`studio.structure.near_zeros`),
+        the points the near-fixed eigenvalues sit on.
     """
 
     S: np.ndarray
@@ -86,6 +90,7 @@ class Surface:
     how: str
     radius: float | None = None
     limited_by: str = ""
+    reduced_zeros: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
 
     @property
     def sliding_radius(self) -> float:
@@ -175,6 +180,19 @@ def _sliding_parts(cf: CanonicalForm, M):
     return As, At, Bt, Ct
 
 
+def _reduced_zeros(cf: CanonicalForm) -> NearZeros:
+    """Exact and near zeros of the reduced triple ``(Ã, B̃, C̃)`` (:func:`studio.structure.near_zeros`).
+
+    None when ``C̃ = I`` (n1 = 0: the triple is a state-feedback pair, which has no zeros) or p = m (no M).
+    """
+    r, n1, q, m = cf.sizes
+    if n1 == 0 or q == 0:
+        e = np.zeros(0)
+        return NearZeros(values=readonly(e, complex), distance=readonly(e), level=0.0, exact=readonly(e, bool),
+                         rtol=NEAR_ZERO_RTOL)
+    return near_zeros(*cf.reduced_triple())
+
+
 def _classify(cf: CanonicalForm, M, red_zeros):
     """Split λ(Ã - B̃MC̃) into near-fixed (on a reduced-triple zero, insensitive to M) and movable."""
     As, At, Bt, Ct = _sliding_parts(cf, M)
@@ -214,15 +232,13 @@ def check_minimum_phase(cf: CanonicalForm, *, tol: float = 1e-9) -> None:
         )
 
 
-def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, limited_by: str = "") -> Surface:
-    """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
+def _surface(cf: CanonicalForm, M, red: NearZeros, *, how: str, radius=None, limited_by: str = "") -> Surface:
+    """:func:`surface_from_M` with the reduced-triple zeros already computed (the searches call it often)."""
     r, n1, q, m = cf.sizes
-    check_minimum_phase(cf)
     M = np.asarray(M, dtype=float).reshape(m, q)
     S = np.linalg.solve(cf.B2, np.hstack([M, np.eye(m)])) @ cf.T.T
-    As, At, Bt, Ct = _sliding_parts(cf, M)
-    red_zeros = invariant_zeros(At, Bt, Ct) if As.size and q else np.zeros(0, complex)
-    near, movable = _classify(cf, M, red_zeros)
+    As = _sliding_parts(cf, M)[0]
+    near, movable = _classify(cf, M, red.values)
     sl = np.linalg.eigvals(As) if As.size else np.zeros(0, complex)
     return Surface(
         S=readonly(S),
@@ -234,7 +250,14 @@ def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, lim
         how=how,
         radius=radius,
         limited_by=limited_by,
+        reduced_zeros=readonly(red.values, complex),
     )
+
+
+def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, limited_by: str = "") -> Surface:
+    """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
+    check_minimum_phase(cf)
+    return _surface(cf, M, _reduced_zeros(cf), how=how, radius=radius, limited_by=limited_by)
 
 
 def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
@@ -261,18 +284,99 @@ def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
     return surf
 
 
+def _decoupled_placement(cf: CanonicalForm, poles, *, iters: int = 50):
+    """M placing q sliding eigenvalues exactly at ``poles`` and leaving the n1 modes of the x1 block apart.
+
+    In the reduced triple ``Ã - B̃MC̃ = [[A22, Ā23], [A32, Ā33]]`` (``Ā23 = A23 - A24 M``,
+    ``Ā33 = A33 - A34 M``) the x1 block holds the modes that sit near the reduced-triple zeros (the
+    suspensions' ``exp(-Ts c/d)``: the y1 outputs barely see them, ``A32`` is small). With ``w = y1 - X x1``
+    the matrix becomes block triangular when X solves the Riccati equation
+    ``A32 + Ā33 X - X A22 - X Ā23 X = 0``; its eigenvalues are then ``λ(A22 + Ā23 X)`` and
+    ``λ(Ā33 - X Ā23) = λ((A33 - X A23) - (A34 - X A24) M)``, the latter placed exactly by :func:`place` on
+    the pair ``(A33 - X A23, A34 - X A24)`` (m inputs, dead-beat with the smallest Jordan blocks).
+    Iteration: M from the pair at the current X, then X from the Sylvester equation
+    ``Ā33 X - X (A22 + Ā23 X_old) = -A32``, from X = 0 (the y1 block as if it were uncoupled); on the
+    vehicles it converges in two steps (the Riccati residual falls to 1e-19).
+
+    Returns M, or None if the pair is not controllable, the Sylvester equation is singular or the iteration
+    does not converge within ``iters`` steps.
+    """
+    A22, A23, A24 = cf.block(2, 2), cf.block(2, 3), cf.block(2, 4)
+    A32, A33, A34 = cf.block(3, 2), cf.block(3, 3), cf.block(3, 4)
+    q, n1 = A33.shape[0], A22.shape[0]
+    X = np.zeros((q, n1))
+    scale = max(1.0, float(np.linalg.norm(A32)), float(np.linalg.norm(A22)))
+    try:
+        for _ in range(iters):
+            M = place(A33 - X @ A23, A34 - X @ A24, poles)
+            if n1 == 0:
+                return M
+            Ab23, Ab33 = A23 - A24 @ M, A33 - A34 @ M
+            Xn = sla.solve_sylvester(Ab33, -(A22 + Ab23 @ X), -A32)
+            if not np.all(np.isfinite(Xn)):
+                return None
+            step, X = float(np.linalg.norm(Xn - X)), Xn
+            if step <= 1e-13 * max(1.0, float(np.linalg.norm(X))):
+                M = place(A33 - X @ A23, A34 - X @ A24, poles)
+                Ab23, Ab33 = A23 - A24 @ M, A33 - A34 @ M
+                res = np.linalg.norm(A32 + Ab33 @ X - X @ A22 - X @ Ab23 @ X)
+                return M if res <= 1e-10 * scale * max(1.0, float(np.linalg.norm(X))) else None
+    except (StudioError, np.linalg.LinAlgError, sla.LinAlgError):
+        return None
+    return None
+
+
+def _charpoly_tail(As, nz):
+    """``[e_{n-nz+1}, .., e_n]`` of ``det(zI - As) = Σ (-1)^j e_j z^(n-j)``: vanish iff nz eigenvalues are 0.
+
+    ``e_j`` is the sum of the principal minors of order j (determinants by LU, backward stable), so the
+    residual of a dead-beat search stays at rounding level; the eigenvalues of a nilpotent block, and a
+    polynomial rebuilt from them, are only accurate to ``eps^(1/nz)``. Above order 10 (2^10 minors) the
+    coefficients come from the eigenvalues.
+    """
+    n = As.shape[0]
+    if n > 10:
+        c = np.real(np.poly(np.linalg.eigvals(As)))
+        return c[n - nz + 1:]
+    out = []
+    for j in range(n - nz + 1, n + 1):
+        out.append(sum(np.linalg.det(As[np.ix_(s, s)]) for s in itertools.combinations(range(n), j)))
+    return np.array(out)
+
+
+def _deadbeat_ls(cf, At, Bt, Ct, red, k, starts):
+    """Least squares on the characteristic polynomial: ``n1 + q - k`` sliding eigenvalues at 0, the k others
+    classified near-fixed. Returns ``(‖M‖, M, Surface)`` of the smallest-norm success over ``starts``, or None."""
+    r, n1, q, m = cf.sizes
+    nz = n1 + q - k
+
+    def tail(v):
+        return _charpoly_tail(At - Bt @ v.reshape(m, q) @ Ct, nz)
+
+    found = None
+    for x0 in starts:
+        res = so.least_squares(tail, x0, method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200 * m * q)
+        if np.max(np.abs(res.fun)) < 1e-11 * max(1.0, float(np.max(np.abs(tail(np.zeros(m * q)))))):
+            surf = _surface(cf, res.x.reshape(m, q), red, how="auto")
+            if surf.near_fixed.size >= k and (found is None or np.linalg.norm(res.x) < found[0]):
+                found = (float(np.linalg.norm(res.x)), res.x.reshape(m, q), surf)
+    return found
+
+
 def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> Surface:
     """Choose M so that the sliding eigenvalues M can move lie in the disk ``|z| <= radius``.
 
     ``radius="auto"``: the smallest radius the search attains, see :func:`_design_surface_auto`; the
     result has ``how="auto"``, the radius reached and :attr:`Surface.limited_by`.
 
-    The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on a zero of the
-    reduced triple, with an eigenvalue sensitivity ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are
-    reported separately and excluded. Choosing M is a static-output-feedback problem (methods.md §1.2):
-    the largest movable modulus is decreased by Nelder–Mead from several starts (non-smooth spectral
-    radius search, methods.md §2.6) until it is inside the disk, then M is scaled back along the ray from
-    0 to the smallest gain that still meets the radius (least feedback on the surface).
+    The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on an exact or near
+    zero of the reduced triple, :func:`studio.structure.near_zeros`, with an eigenvalue sensitivity
+    ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are reported separately and excluded. Choosing M is a
+    static-output-feedback problem (methods.md §1.2): the largest movable modulus is decreased by
+    Nelder–Mead (non-smooth spectral radius search, methods.md §2.6) from the decoupled placement of
+    :func:`_decoupled_placement` (poles spread over ``[0.4 r, 0.8 r]``; usually already inside, so no
+    search runs), ``M = 0`` and seeded random starts, until it is inside the disk; then M is scaled back
+    along the ray from 0 to the smallest gain that still meets the radius (least feedback on the surface).
 
     Raises
     ------
@@ -287,11 +391,22 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
     check_minimum_phase(cf)
     if not (0.0 <= radius < 1.0):
         raise DesignError(f"controller.surface.radius must lie in [0, 1), got {radius}")
+    red = _reduced_zeros(cf)
     if n1 + q == 0:
-        return surface_from_M(cf, np.zeros((m, 0)), how="disk", radius=radius)
+        return _surface(cf, np.zeros((m, 0)), red, how="disk", radius=radius)
+    if q == 0:
+        surf = _surface(cf, np.zeros((m, 0)), red, how="disk", radius=radius)
+        if surf.movable.size and np.max(np.abs(surf.movable)) > radius:
+            raise DesignError("p = m: the surface has no freedom and its eigenvalues are outside the disk")
+        return surf
     At, Bt, Ct = cf.reduced_triple()
-    red_zeros = invariant_zeros(At, Bt, Ct) if q else np.zeros(0, complex)
+    red_zeros = red.values
+    M0 = _decoupled_placement(cf, np.linspace(0.4 * radius, 0.8 * radius, q))
+    # the modes set aside: those near-fixed at M = 0 or, if more, at the decoupled placement
     near0, _ = _classify(cf, np.zeros((m, q)), red_zeros)
+    if M0 is not None:
+        near_dec, _ = _classify(cf, M0, red_zeros)
+        near0 = near_dec if near_dec.size > near0.size else near0
     k_near = len(near0)
 
     def movable_radius(vecM):
@@ -303,16 +418,11 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
             lam = lam[np.argsort(d)[k_near:]]
         return float(np.max(np.abs(lam))) if lam.size else 0.0
 
-    if q == 0:
-        M = np.zeros((m, 0))
-        surf = surface_from_M(cf, M, how="disk", radius=radius)
-        if surf.movable.size and np.max(np.abs(surf.movable)) > radius:
-            raise DesignError("p = m: the surface has no freedom and its eigenvalues are outside the disk")
-        return surf
     # scale of M: gains that move eigenvalues by O(1) in one step
     scale = 1.0 / max(np.linalg.norm(Bt, 2) * np.linalg.norm(Ct, 2), 1e-12)
     rng = np.random.default_rng(seed)
-    starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0)]
+    starts = ([] if M0 is None else [M0.ravel()]) + [np.zeros(m * q)] + [
+        rng.standard_normal(m * q) * scale * s for s in (0.1, 1.0, 1.0, 10.0)]
     best = None
     goal = radius * (1.0 - 1e-3)
 
@@ -321,6 +431,9 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
             raise StopIteration
 
     for x0 in starts:
+        if movable_radius(x0) <= goal:
+            best = so.OptimizeResult(x=x0, fun=movable_radius(x0))
+            break
         res = so.minimize(movable_radius, x0, method="Nelder-Mead", callback=stop_when_inside,
                           options={"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 2000 * m * q})
         if best is None or res.fun < best.fun:
@@ -330,7 +443,7 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
     if best.fun > radius and m > 1 and red_zeros.size > k_near:
         # m > 1: modes that settle on zeros of the reduced triple only at the optimum (not at M = 0), as the
         # axles' exp(-Ts c/d) of a half car, are set aside as well and the search repeated
-        found = _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goal, scale)
+        found = _disk_with_near_fixed(cf, At, Bt, Ct, red, k_near, radius, starts, goal, scale)
         if found is not None:
             return found
     if best.fun > radius:
@@ -352,17 +465,18 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
             else:
                 lo = mid
         t = hi
-    return surface_from_M(cf, (t * Mb).reshape(m, q), how="disk", radius=radius)
+    return _surface(cf, (t * Mb).reshape(m, q), red, how="disk", radius=radius)
 
 
-def _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goal, scale):
+def _disk_with_near_fixed(cf, At, Bt, Ct, red, k_near, radius, starts, goal, scale):
     """Disk design (m > 1) setting aside k > k_near eigenvalues closest to the reduced-triple zeros.
 
-    A result counts only if :func:`surface_from_M` classifies at least k sliding eigenvalues as near-fixed
-    and the others lie in the disk; M is then scaled back along its ray to the least gain that keeps both.
+    A result counts only if :func:`_classify` finds at least k sliding eigenvalues near-fixed and the others
+    lie in the disk; M is then scaled back along its ray to the least gain that keeps both.
     Returns the :class:`Surface` or None.
     """
     r, n1, q, m = cf.sizes
+    red_zeros = red.values
 
     def rad(vecM, k):
         lam = np.linalg.eigvals(At - Bt @ vecM.reshape(m, q) @ Ct)
@@ -373,7 +487,7 @@ def _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goa
     def ok(vecM, k):
         if rad(vecM, k) > radius:
             return False
-        return surface_from_M(cf, vecM.reshape(m, q)).near_fixed.size >= k
+        return _classify(cf, vecM.reshape(m, q), red_zeros)[0].size >= k
 
     opts = {"xatol": 1e-10 * scale, "fatol": 1e-12, "maxiter": 2000 * m * q}
     for k in range(k_near + 1, red_zeros.size + 1):
@@ -387,7 +501,7 @@ def _disk_with_near_fixed(cf, At, Bt, Ct, red_zeros, k_near, radius, starts, goa
                         hi = mid
                     else:
                         lo = mid
-                return surface_from_M(cf, (hi * res.x).reshape(m, q), how="disk", radius=radius)
+                return _surface(cf, (hi * res.x).reshape(m, q), red, how="disk", radius=radius)
     return None
 
 
@@ -414,19 +528,24 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
     """Smallest attainable radius of the movable sliding eigenvalues, by search, and what limits it.
 
     The sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃MC̃)`` (methods.md §1.2). Eigenvalues of the second set
-    that settle on a zero of the reduced triple ``(Ã, B̃, C̃)`` with a sensitivity to M below 1 % of the
-    largest are near-fixed (see :func:`design_surface`): on the half car the zeros ``exp(-Ts c/d)`` of each
-    axle, images of the continuous zeros ``s = -c/d`` of the heave/pitch outputs that sampling turns into
-    near-zeros of the plant. At ``M = 0`` they need not sit there, so the search sets aside k of them.
+    that settle on an exact or near zero of the reduced triple ``(Ã, B̃, C̃)``
+    (:func:`studio.structure.near_zeros`) with a sensitivity to M below 1 % of the largest are near-fixed
+    (see :func:`design_surface`): on the half and full car the zeros ``exp(-Ts c/d)`` of the suspensions,
+    images of the continuous zeros ``s = -c/d`` that the sampled plant keeps only approximately. They are
+    set aside; the others are placed.
 
     1. ``n1 = 0`` (``C̃ = I``): choosing M is state feedback; :func:`place` puts every eigenvalue at 0 with
        the smallest Jordan blocks the controllability indices of ``(Ã, B̃)`` allow.
-    2. Otherwise, for ``k = 0, 1, ..`` up to the number of reduced zeros: least squares (scipy ``trf``,
-       from several seeded starts) drives the ``n1 + q - k`` lowest coefficients of the characteristic
-       polynomial of ``Ã - B̃MC̃`` to zero (that many eigenvalues at 0, a smooth problem, unlike the
-       spectral radius); accepted if they vanish and :func:`surface_from_M` classifies the k others as
-       near-fixed.
-    3. If no k gives dead-beat: the largest modulus of the eigenvalues left after setting aside the k
+    2. Otherwise, the decoupled placement of :func:`_decoupled_placement`: the q eigenvalues of the y1
+       block exactly at 0, the n1 of the x1 block left where the zeros hold them; accepted if all n1 are
+       classified near-fixed. Milliseconds on the full car (12 gains), where the searches of steps 3-4 take
+       tens of seconds; it also sets aside a near (not exact) zero that a search could move with a gain
+       an order of magnitude larger (on the full car: 4 at 0 instead of 3 with ‖M‖ 4900 instead of 390).
+    3. Failing that, for ``k = 0, 1, ..`` up to the number of reduced zeros: least squares (scipy ``trf``)
+       from several seeded starts drives the ``n1 + q - k`` lowest coefficients of the characteristic
+       polynomial of ``Ã - B̃MC̃`` to zero (:func:`_charpoly_tail`; that many eigenvalues at 0, a smooth
+       problem, unlike the spectral radius); accepted if they vanish and k others are near-fixed.
+    4. If no k gives dead-beat: the largest modulus of the eigenvalues left after setting aside the k
        closest to the reduced zeros is minimised by Nelder–Mead from several starts (non-smooth search,
        methods.md §2.6), a candidate counting only if the k set aside are classified near-fixed; the
        smallest movable radius wins (ties: fewer set aside, smaller ‖M‖).
@@ -439,13 +558,14 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
     if cf.zeros.size:
         pre.append(f"{cf.zeros.size} invariant zero(s) {_fmt(cf.zeros)} are fixed sliding modes (no surface moves "
                    f"them)")
+    red = _reduced_zeros(cf)
     if n1 + q == 0 or q == 0:
-        surf = surface_from_M(cf, np.zeros((m, q)), how="auto")
+        surf = _surface(cf, np.zeros((m, q)), red, how="auto")
         rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
         why = "p = m: the surface has no freedom (M is empty)" if q == 0 else "no sliding eigenvalue besides the zeros"
-        return surface_from_M(cf, np.zeros((m, q)), how="auto", radius=rho, limited_by="; ".join(pre + [why]))
+        return _surface(cf, np.zeros((m, q)), red, how="auto", radius=rho, limited_by="; ".join(pre + [why]))
     At, Bt, Ct = cf.reduced_triple()
-    red_zeros = invariant_zeros(At, Bt, Ct) if n1 else np.zeros(0, complex)
+    red_zeros = red.values
     n_red = n1 + q
     scale = 1.0 / max(np.linalg.norm(Bt, 2) * np.linalg.norm(Ct, 2), 1e-12)
     rng = np.random.default_rng(seed)
@@ -454,30 +574,24 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
     if n1 == 0:
         try:
             M = place(At, Bt, np.zeros(n_red), seed=seed)
-            chosen = (M, surface_from_M(cf, M, how="auto"))
+            chosen = (M, _surface(cf, M, red, how="auto"))
             how_found = "state feedback (C̃ = I): exact placement at 0"
         except StudioError:
             chosen = None
+    M0 = _decoupled_placement(cf, np.zeros(q)) if n1 and chosen is None else None
+    if M0 is not None:
+        surf0 = _surface(cf, M0, red, how="auto")
+        if surf0.near_fixed.size == n1:
+            chosen = (M0, surf0)
+            how_found = (f"the y1 block decoupled from the x1 block (Riccati iteration) and its {q} eigenvalue(s) "
+                         f"placed at 0 exactly")
     if chosen is None and n1:
         for k in range(red_zeros.size + 1):
-            nz = n_red - k
-
-            def coeffs(v, nz=nz):
-                c = np.real(np.poly(np.linalg.eigvals(At - Bt @ v.reshape(m, q) @ Ct)))
-                return c[n_red - nz + 1:]  # coefficients of z^(nz-1) .. z^0
-
-            found = None
-            for s in (0.0, 1.0, 1.0, 10.0, 10.0, 100.0):
-                x0 = rng.standard_normal(m * q) * scale * s
-                res = so.least_squares(coeffs, x0, method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                                       max_nfev=200 * m * q)
-                if np.max(np.abs(res.fun)) < 1e-12:
-                    surf = surface_from_M(cf, res.x.reshape(m, q), how="auto")
-                    if surf.near_fixed.size >= k and (found is None or np.linalg.norm(res.x) < found[0]):
-                        found = (float(np.linalg.norm(res.x)), res.x.reshape(m, q), surf)
+            starts = [rng.standard_normal(m * q) * scale * s for s in (0.0, 1.0, 1.0, 10.0, 10.0, 100.0)]
+            found = _deadbeat_ls(cf, At, Bt, Ct, red, k, starts)
             if found is not None:
                 chosen = found[1:]
-                how_found = f"least squares on the characteristic polynomial: {nz} eigenvalue(s) at 0"
+                how_found = f"least squares on the characteristic polynomial: {n_red - k} eigenvalue(s) at 0"
                 break
     n_starts = 0
     if chosen is None:
@@ -488,7 +602,8 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
                 lam = lam[np.argsort(d, kind="stable")[k:]]
             return float(np.max(np.abs(lam))) if lam.size else 0.0
 
-        starts = [np.zeros(m * q)] + [rng.standard_normal(m * q) * scale * s for s in (1.0, 10.0, 100.0)]
+        starts = ([] if M0 is None else [M0.ravel()]) + [np.zeros(m * q)] + [
+            rng.standard_normal(m * q) * scale * s for s in (1.0, 10.0, 100.0)]
         n_starts = len(starts)
         opts = {"xatol": 1e-12 * scale, "fatol": 1e-14, "maxiter": 2000 * m * q, "maxfev": 4000 * m * q}
         candidates = []
@@ -502,7 +617,7 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
                 if best is None or res.fun < best.fun:
                     best = res
             M = best.x.reshape(m, q)
-            surf = surface_from_M(cf, M, how="auto")
+            surf = _surface(cf, M, red, how="auto")
             if surf.near_fixed.size < k:
                 continue  # the modes set aside did not settle on the zeros
             rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
@@ -516,10 +631,20 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
     sof_fixed = _sof_fixed_modes(At, Bt, Ct, cf.tol)
     parts = list(pre)
     if surf.near_fixed.size:
+        n_exact = int(np.sum(red.exact))
+        kinds = []
+        if n_exact:
+            kinds.append(f"{n_exact} exact")
+        if red.size - n_exact:
+            near_d = np.asarray(red.distance)[~np.asarray(red.exact)]
+            kinds.append(f"{red.size - n_exact} near: the balanced Rosenbrock matrix dips to "
+                         f"{np.min(near_d) / red.level:.1e}..{np.max(near_d) / red.level:.1e} of its level on the "
+                         f"unit circle")
         parts.append(
             f"{surf.near_fixed.size} near-fixed mode(s) {_fmt(surf.near_fixed)} sit on zeros of the reduced triple "
-            f"(Ã, B̃, C̃) {_fmt(red_zeros)}, images of plant zeros that sampling made inexact (e.g. exp(-Ts c/d) "
-            f"of a suspension); M moves them only with a gain that grows without bound"
+            f"(Ã, B̃, C̃) {_fmt(red_zeros)} ({', '.join(kinds)}), sampled images of continuous-time plant zeros "
+            f"(e.g. s = -c/d of a suspension, at exp(-Ts c/d)) that the sampled plant keeps only approximately; "
+            f"M moves them only with large gains (without bound at an exact zero)"
         )
     if sof_fixed.size:
         parts.append(f"{sof_fixed.size} mode(s) {_fmt(sof_fixed)} of Ã are uncontrollable from B̃ or unobservable "
@@ -535,7 +660,7 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
             f"the {n_mov} movable eigenvalue(s) reach {rho:.4g} at best with m(p-m) = {m * q} gains ({kimura} "
             f"Kimura's count m + (p-m) > {n_mov} for generic arbitrary placement; {how_found})"
         )
-    return surface_from_M(cf, M, how="auto", radius=rho, limited_by="; ".join(parts))
+    return _surface(cf, M, red, how="auto", radius=rho, limited_by="; ".join(parts))
 
 
 # ------------------------------------------------------------------------------------------ coordinates

@@ -11,6 +11,16 @@ with blocks ``(x0, x1, y1, y2)`` of sizes ``(r, n-p-r, p-m, m)``::
 ``λ(A11)`` are the invariant zeros of ``(A, B, C)`` (they are fixed modes of every sliding motion).
 Rank decisions (rank C, rank CB, the observability staircase that finds r) use one stated tolerance,
 recorded in the result.
+
+Zeros of non-square systems (:func:`invariant_zeros`, :func:`near_zeros`) are computed here by squaring
+the system down with seeded orthonormal projections (``K C`` for p > m, ``B K`` for p < m) and keeping the
+zeros of the square system at which the non-square Rosenbrock matrix itself loses rank (or nearly so).
+A projection keeps every zero of the original system (the null vector of the Rosenbrock matrix survives
+the projection: the column one for p > m, the row one for p < m) and adds spurious ones that move with the
+projection and at which the original matrix keeps its rank. SLICOT AB08ND (slycot) is not used for this:
+on the reduced triple of the full car (6 states, 4 inputs, 3 outputs) it reports no zero where the
+Rosenbrock matrix has a singular value of 1e-14 (two exact zeros near ``exp(-Ts c/d)``); it remains the
+tests' second way on random systems.
 """
 
 from __future__ import annotations
@@ -28,9 +38,18 @@ __all__ = [
     "canonical_form",
     "invariant_zeros",
     "rosenbrock_singular_values",
+    "NearZeros",
+    "near_zeros",
+    "NEAR_ZERO_RTOL",
     "observability_staircase",
     "default_tol",
 ]
+
+#: Depth of a dip of the balanced Rosenbrock matrix, relative to its level on the unit circle, below which
+#: a point counts as a near-zero (:func:`near_zeros`). Measured on the vehicles at Ts = 5 ms: exact zeros
+#: sit at 1e-14..1e-12, the sampled images of continuous zeros (``exp(-Ts c/d)``) at 2e-4..5e-4, spurious
+#: zeros of a squared-down system at 5e-2 and above; 5e-3 is a decade from either side.
+NEAR_ZERO_RTOL = 5e-3
 
 
 def default_tol(*mats) -> float:
@@ -63,43 +82,150 @@ def rosenbrock_singular_values(A, B, C, D=None, z=0.0) -> np.ndarray:
     return np.linalg.svd(R, compute_uv=False)
 
 
+def _square_zeros(A, B, C, D) -> np.ndarray:
+    """Finite generalized eigenvalues of the Rosenbrock pencil of a square system (p = m)."""
+    n, m = B.shape
+    LHS = np.block([[A, B], [C, D]])
+    RHS = np.zeros((n + m, n + m))
+    RHS[:n, :n] = np.eye(n)
+    w = sla.eig(LHS, RHS, right=False, homogeneous_eigvals=True)
+    alpha, beta = w[0], w[1]
+    finite = np.abs(beta) > 1e-12 * np.maximum(1.0, np.abs(alpha))
+    return alpha[finite] / beta[finite]
+
+
+def _squared_down(A, B, C, D, seed) -> list[np.ndarray]:
+    """Zeros of the system (p = m) or of two seeded orthonormal square-downs of it (p ≠ m)."""
+    m, p = B.shape[1], C.shape[0]
+    if p == m:
+        return [_square_zeros(A, B, C, D)]
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(2):
+        if p > m:
+            K = np.linalg.qr(rng.standard_normal((p, m)))[0].T  # (m, p), orthonormal rows
+            out.append(_square_zeros(A, B, K @ C, K @ D))
+        else:
+            K = np.linalg.qr(rng.standard_normal((m, p)))[0]  # (m, p), orthonormal columns
+            out.append(_square_zeros(A, B @ K, C, D @ K))
+    return out
+
+
+def _smallest_rosenbrock(A, B, C, D, z) -> float:
+    n = A.shape[0]
+    R = np.block([[A - z * np.eye(n), B], [C, D]])
+    return float(np.linalg.svd(R, compute_uv=False)[-1])
+
+
 def invariant_zeros(A, B, C, D=None, *, tol=None) -> np.ndarray:
     """Invariant zeros of ``(A, B, C, D)``, square or not (finite values only), sorted by modulus.
 
     Square systems: finite generalized eigenvalues of the Rosenbrock pencil
-    ``[[A, B], [C, D]] - z [[I, 0], [0, 0]]``. Non-square systems (p ≠ m): SLICOT AB08ND (via slycot),
-    which first reduces the pencil to a regular one; a zero is kept only if the Rosenbrock matrix really
-    loses rank there (smallest singular value below ``tol``).
+    ``[[A, B], [C, D]] - z [[I, 0], [0, 0]]``. Non-square systems (p ≠ m): the zeros of two seeded orthonormal
+    square-downs (module docstring) at which the Rosenbrock matrix of the system itself loses rank (smallest
+    singular value below ``tol``, default ``10 ·`` :func:`default_tol` of ``[A B; C D]``, which keeps exact
+    zeros, seen at ~1e-14, and leaves out the near-zeros of :func:`near_zeros`, seen at ~1e-5); of the two
+    projections the one with fewer such zeros is kept (a spurious zero lying by chance on a true one counts
+    only once).
+    """
+    A, B, C = _check_abc(A, B, C)
+    m, p = B.shape[1], C.shape[0]
+    D = np.zeros((p, m)) if D is None else np.asarray(D, dtype=float)
+    check_shape("D", D, (p, m))
+    if p == m:
+        z = _square_zeros(A, B, C, D)
+    else:
+        tol_ = default_tol(np.block([[A, B], [C, D]])) * 10 if tol is None else tol
+        kept = [np.array([zz for zz in zs if _smallest_rosenbrock(A, B, C, D, zz) < tol_], dtype=complex)
+                for zs in _squared_down(A, B, C, D, 0)]
+        z = min(kept, key=len)
+    z = np.asarray(z, dtype=complex)
+    return z[np.argsort(np.abs(z), kind="stable")]
+
+
+@dataclass(frozen=True)
+class NearZeros:
+    """Exact and near invariant zeros of a system (:func:`near_zeros`).
+
+    Attributes
+    ----------
+    values : complex array
+        The zeros, sorted by modulus (a cluster of k zeros is listed k times).
+    distance : float array
+        Smallest singular value of the balanced Rosenbrock matrix at each value: the 2-norm distance, relative
+        to the balanced system, to the nearest system that has the value as an exact zero.
+    level : float
+        Median of the same singular value on the unit circle (the depth a dip is measured against).
+    exact : bool array
+        ``distance`` at rounding level (below ``1e-9 · level``).
+    rtol : float
+        The relative depth used.
+    """
+
+    values: np.ndarray
+    distance: np.ndarray
+    level: float
+    exact: np.ndarray
+    rtol: float
+
+    @property
+    def size(self) -> int:
+        return int(self.values.size)
+
+
+def near_zeros(A, B, C, D=None, *, rtol: float = NEAR_ZERO_RTOL, seed: int = 0) -> NearZeros:
+    """Points where the Rosenbrock matrix of ``(A, B, C, D)`` loses rank or nearly so (methods.md §1.2, §4.3).
+
+    A sampled plant whose continuous model has zeros but more outputs than inputs (or fewer) keeps only the
+    zeros that are structural (e.g. ``z = 1`` of velocity outputs); the others, such as ``s = -c/d`` of a
+    suspension, become near-zeros close to ``exp(-Ts c/d)``: points where no exact zero is, but where the
+    smallest singular value of ``[[A - zI, B̂], [Ĉ, D̂]]`` dips far below its level elsewhere. Any static
+    output feedback moves the closed-loop eigenvalues that sit there only with a gain that grows as the dip
+    deepens; :func:`studio.smc.design_surface` sets them aside as near-fixed sliding modes.
+
+    Balanced matrix: ``B̂ = B/‖B‖``, ``Ĉ = C/‖C‖``, ``D̂ = D/(‖B‖‖C‖)`` (input and output scalings leave the
+    zeros unchanged). Candidates: the zeros of the square-downs of :func:`invariant_zeros`; a candidate is
+    kept where the smallest singular value is below ``rtol`` times its median on the unit circle
+    (:data:`NEAR_ZERO_RTOL`); of the two projections the one with fewer kept candidates wins.
+
+    Parameters
+    ----------
+    A (n, n), B (n, m), C (p, n), D (p, m) : arrays (discrete or continuous time alike)
+    rtol : float
+        Relative depth of a near-zero.
+    seed : int
+        Seed of the projections (deterministic).
+
+    Returns
+    -------
+    NearZeros
     """
     A, B, C = _check_abc(A, B, C)
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     D = np.zeros((p, m)) if D is None else np.asarray(D, dtype=float)
     check_shape("D", D, (p, m))
-    if p == m:
-        LHS = np.block([[A, B], [C, D]])
-        RHS = np.zeros((n + m, n + m))
-        RHS[:n, :n] = np.eye(n)
-        w = sla.eig(LHS, RHS, right=False, homogeneous_eigvals=True)
-        alpha, beta = w[0], w[1]
-        finite = np.abs(beta) > 1e-12 * np.maximum(1.0, np.abs(alpha))
-        z = alpha[finite] / beta[finite]
-    else:
-        import slycot  # SLICOT AB08ND: zeros of a non-square system (ecosystem.md)
-
-        out = slycot.ab08nd(n, m, p, A.copy(), B.copy(), C.copy(), D.copy(), equil="S")
-        nu = int(out[0])
-        Af, Bf = out[-2], out[-1]
-        if nu == 0:
-            z = np.zeros(0, complex)
-        else:
-            z = sla.eig(Af[:nu, :nu], Bf[:nu, :nu], right=False)
-            z = z[np.isfinite(z)]
-        if z.size:
-            tol_ = default_tol(np.block([[A, B], [C, D]])) * 1e3 if tol is None else tol
-            keep = [zz for zz in z if rosenbrock_singular_values(A, B, C, D, zz)[-1] < tol_]
-            z = np.array(keep, dtype=complex)
-    z = np.asarray(z, dtype=complex)
-    return z[np.argsort(np.abs(z), kind="stable")]
+    if not (0.0 < rtol < 1.0):
+        raise StructureError(f"near_zeros: rtol must lie in (0, 1), got {rtol}")
+    empty = np.zeros(0)
+    if n == 0 or m == 0 or p == 0:
+        return NearZeros(readonly(empty, complex), readonly(empty), 0.0, readonly(empty, bool), rtol)
+    b = max(float(np.linalg.norm(B, 2)), 1e-300)
+    c = max(float(np.linalg.norm(C, 2)), 1e-300)
+    Bh, Ch, Dh = B / b, C / c, D / (b * c)
+    ring = np.exp(2j * np.pi * (np.arange(24) + 0.5) / 24)
+    level = float(np.median([_smallest_rosenbrock(A, Bh, Ch, Dh, z) for z in ring]))
+    best = None
+    for zs in _squared_down(A, Bh, Ch, Dh, seed):
+        zs = zs[np.abs(zs) < 1e6]
+        d = np.array([_smallest_rosenbrock(A, Bh, Ch, Dh, z) for z in zs])
+        keep = d <= rtol * level
+        if best is None or np.sum(keep) < best[0].size:
+            best = (zs[keep], d[keep])
+    z, d = best
+    o = np.argsort(np.abs(z), kind="stable")
+    z, d = z[o], d[o]
+    return NearZeros(values=readonly(z, complex), distance=readonly(d), level=level,
+                     exact=readonly(d <= 1e-9 * level, bool), rtol=rtol)
 
 
 def observability_staircase(A, C, *, tol) -> tuple[np.ndarray, int]:

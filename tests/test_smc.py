@@ -300,14 +300,74 @@ def test_auto_surface_quarter_car_states_the_limit(quarter_car_plants):
 
 
 def test_auto_surface_full_car():
+    """radius="auto" on the full car (reduced triple 6 states, 4 drives, 3 outputs): the three movable sliding
+    eigenvalues dead-beat, the three near-fixed ones at exp(-Ts c/d) of the suspensions (fr, rl, rr: the
+    continuous zeros s = -c/d of the body-and-one-wheel outputs), the four z = 1 zeros fixed; the text says
+    so. Second way: the characteristic polynomial of the top-left (n-m) block of Ā in σ coordinates."""
     _, _, cf = _rig("full")
     surf = _auto("full")
     assert surf.fixed.size == 4 and np.allclose(surf.fixed, 1.0, atol=1e-6)
     sc = sigma_coordinates(cf, surf.S)
-    lam = np.linalg.eigvals(sc.Abar[: cf.n - cf.m, : cf.n - cf.m])
+    Asl = sc.Abar[: cf.n - cf.m, : cf.n - cf.m]
+    lam = np.linalg.eigvals(Asl)
     assert np.allclose(np.sort_complex(lam), np.sort_complex(surf.eigenvalues), atol=1e-7)
-    assert np.max(np.abs(surf.movable)) == pytest.approx(surf.radius, abs=1e-12) and surf.radius < 1.0
-    assert "movable" in surf.limited_by
+    expected = np.sort([np.exp(-0.005 * 22000 / 1700)] + 2 * [np.exp(-0.005 * 18000 / 1300)])
+    assert surf.near_fixed.size == 3 and np.allclose(np.sort(surf.near_fixed.real), expected, atol=2e-3)
+    assert surf.movable.size == 3 and surf.radius < 1e-9
+    # (z - 1)^4 (z - z1)(z - z2)(z - z3) z^3: the three lowest coefficients vanish
+    char = np.poly(Asl)
+    assert np.max(np.abs(char[-3:])) < 1e-10 * np.max(np.abs(char))
+    assert surf.reduced_zeros.size == 3
+    for words in ("4 invariant zero(s)", "3 near-fixed mode(s)", "2 exact, 1 near", "exp(-Ts c/d)",
+                  "3 movable eigenvalue(s) are placed at 0", "decoupled"):
+        assert words in surf.limited_by, words
+
+
+def test_auto_surface_is_fast_and_disk_sets_the_near_fixed_aside():
+    """The decoupled placement replaces the Nelder–Mead search over 12 gains (15-30 s before): a fresh auto
+    design takes well under a few seconds; a disk design puts the movable three inside the disk, on its
+    boundary (least gain), and sets the same three modes aside."""
+    import time
+
+    _, _, cf = _rig("full")
+    t0 = time.perf_counter()
+    design_surface(cf, radius="auto")
+    assert time.perf_counter() - t0 < 3.0
+    disk = design_surface(cf, radius=0.6)
+    assert disk.near_fixed.size == 3 and disk.movable.size == 3
+    assert np.max(np.abs(disk.movable)) <= 0.6 + 1e-9 and np.max(np.abs(disk.movable)) > 0.6 - 1e-6
+    # the least-gain surface has a smaller M than the dead-beat one
+    assert np.linalg.norm(disk.M) < np.linalg.norm(_auto("full").M)
+
+
+@pytest.mark.parametrize("rig", ["half", "full"])
+def test_decoupled_placement_block_triangularises_the_sliding_matrix(rig):
+    """_decoupled_placement: with the X of its Riccati iteration, w = y1 - X x1 makes Ã - B̃MC̃ block
+    triangular; the placed block has exactly the requested poles and the x1 block keeps the near-fixed ones
+    (second way: eigenvalues of the whole sliding matrix, computed without X)."""
+    import scipy.linalg as sla
+
+    from studio.smc import _decoupled_placement
+
+    _, _, cf = _rig(rig)
+    r, n1, q, m = cf.sizes
+    poles = np.linspace(0.2, 0.5, q)
+    M = _decoupled_placement(cf, poles)
+    At, Bt, Ct = cf.reduced_triple()
+    As = At - Bt @ M @ Ct
+    lam = np.linalg.eigvals(As)
+    for z in poles:
+        assert np.min(np.abs(lam - z)) < 1e-8
+    others = np.array([l for l in lam if np.min(np.abs(poles - l)) > 1e-6])
+    assert others.size == n1 and np.all(np.abs(others - 0.935) < 5e-3)
+    # X from the x1 block: the invariant subspace of the n1 slow eigenvalues is the graph of a map x1 -> y1
+    w, V = sla.eig(As)
+    Vs = V[:, [i for i in range(len(w)) if np.min(np.abs(poles - w[i])) > 1e-6]]
+    X = np.real(Vs[n1:] @ np.linalg.inv(Vs[:n1]))
+    A22, A23, A24 = cf.block(2, 2), cf.block(2, 3), cf.block(2, 4)
+    A32, A33, A34 = cf.block(3, 2), cf.block(3, 3), cf.block(3, 4)
+    Ab23, Ab33 = A23 - A24 @ M, A33 - A34 @ M
+    assert np.linalg.norm(A32 + Ab33 @ X - X @ A22 - X @ Ab23 @ X) < 1e-10 * max(1.0, np.linalg.norm(A32))
 
 
 def _observability_index(Axx, Asx):
