@@ -1,27 +1,46 @@
 """Measurement: half car on a two-post rig and full car on a four-poster, designed on a model, run on a system.
 
-Per output: VAF of feed-forward only and of the three sliding-mode laws (paper.md "VAF"), the closed-loop
-spectral radius on the system and whether a unit-circle mode is defective (a growing mode) or not.
-The target is the multi-track ISO 8608 road (:func:`studio.signals.iso8608_tracks`) driven through the
-*system*; the feed-forward drive is designed on the *model* (:func:`studio.feedforward.feedforward`).
-
-Parameters (typical compact passenger car, whole car lumped per axle for the half car):
-sprung mass 1200 kg, pitch inertia 1800 kg m² (radius of gyration 1.22 m), roll inertia 450 kg m²
-(0.61 m), CoM 1.1 m behind the front axle and 1.5 m ahead of the rear (wheelbase 2.6 m, 58 % of the
-weight on the front), half tracks 0.75 m, per corner suspension 22 / 18 kN/m (front/rear; body modes
-about 1.2-1.3 Hz), dampers 1700 / 1300 N s/m (about 30 % of critical), wheels 40 / 35 kg, tyres
-200 kN/m (wheel hop about 12 Hz). The system differs by 8-20 % (heavier and longer body, CoM 0.1 m
-further back, softer springs, worn dampers, heavier wheels, tyre pressures differing left/right).
+Starts from ``problems/half_car_two_post.toml`` and ``problems/full_car_four_poster.toml`` and varies what the
+comments of those files justify: sampling time, outputs, surface radius, Φ, observer radius, estimator leak.
+Each variant is one :func:`studio.pipeline.run` (target driven through the *system*, feed-forward and laws
+designed on the *model*). Printed per law: VAF per output (paper.md "VAF"), whether (19) beats the feed-forward
+on every output, the closed-loop spectral radius on the system and whether a unit-circle mode is defective
+(a growing mode). Parameter values: see the problem files (compact car, 1200 kg sprung mass; the specimen is
+loaded, with softer springs, worn dampers, heavier wheels and tyre pressures differing left/right).
 
 Usage::
 
-    .venv/bin/python benchmarks/multi_actuator.py [--rig half|full|both] [--surface auto|0.3,...]
-                                                  [--phi 0.0] [--observer deadbeat|0.3] [--length 20]
+    .venv/bin/python benchmarks/multi_actuator.py                       # both problem files as they are
+    .venv/bin/python benchmarks/multi_actuator.py --rig full --ts 0.005 --surface auto,0.5,0.9,0.95
+    .venv/bin/python benchmarks/multi_actuator.py --rig full --phi 0,0.3 --observer 0.2,0.5 --leak 1,0.95
+    .venv/bin/python benchmarks/multi_actuator.py --rig full --outputs heave_velocity,heave_acceleration,...
+    .venv/bin/python benchmarks/multi_actuator.py --study               # the variants behind the comments
+
+Figures measured with ``--study`` (ISO 8608 class C, 20 m/s, 20 s, seed 1; worst output, estimator (21)-(22) /
+observer (23)-(24); "(19) > ff": the direct law beats the feed-forward on every output):
+
+- full car as the file (Ts = 2.5 ms, radius 0.95, Φ = 0.3, leak 0.95, observer 0.5): 99.938 / 99.900 %,
+  (19) > ff; spectral radius on the system 0.99977 (estimator), 1 (observer: the four z = 1 zeros, not defective).
+- the same at Ts = 5 ms: 99.56 / 99.04 %; the best found at 5 ms (radius 0.95, Φ = 0, observer 0.2):
+  99.65 / 99.35 %, limited by the roll and pitch accelerations (the sigma loop rings at 31-39 Hz on the system).
+  With the surface of the parent commit's ``auto`` (Nelder–Mead over 12 gains, stopped at movable radius 0.93,
+  the suspensions' exp(-Ts c/d) not set aside; Φ = 0.85, observer 0.7, leak 1): 64.8 / 31.6 % on the wheel
+  velocity and (19) unstable (spectral radius 1.026).
+- full car at 2.5 ms, surface radius: dead-beat 99.69 / 99.38 %, 0.5: 99.74 / 99.49 %, 0.9: 99.90 / 99.86 %,
+  0.95: 99.94 / 99.90 %; (19) beats the feed-forward on the wheel velocity only at 0.95 (88.0, 88.7, 94.5, 96.4 %).
+- Φ = 0 instead of 0.3: 99.97 / 99.94 %; leak 1 instead of 0.95: 99.95 / 99.90 % (spectral radius 1).
+- all four wheel velocities with the body outputs: spectral radius 2.4-6.9 on the system; a suspension
+  deflection instead of the wheel velocity: 9.9-11.3.
+- half car as the file (Ts = 5 ms, dead-beat surface, Φ = 0.85, leak 0.95, observer 0.7): 99.72 / 99.56 %,
+  (19) > ff; with Φ = 0: 99.29 / 99.15 %.
+
+The study takes about 4 minutes.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
@@ -34,48 +53,14 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from studio.discretize import discretize  # noqa: E402
-from studio.feedforward import feedforward  # noqa: E402
+from studio import pipeline  # noqa: E402
+from studio.errors import StudioError  # noqa: E402
 from studio.loop import closed_loop_matrix  # noqa: E402
-from studio.metrics import vaf  # noqa: E402
-from studio.plant import full_car, half_car  # noqa: E402
-from studio.signals import iso8608_tracks  # noqa: E402
-from studio.simulate import lsim, simulate  # noqa: E402
-from studio.smc import build_controller, design_surface  # noqa: E402
-from studio.structure import canonical_form  # noqa: E402
+from studio.problem import SurfaceSpec, load_problem  # noqa: E402
 
-TS = 0.005
-_CORNER = {"f": dict(c_c=22000.0, d_c=1700.0, m_w=40.0, c_w=200000.0),
-           "r": dict(c_c=18000.0, d_c=1300.0, m_w=35.0, c_w=200000.0)}
-
-
-def full_params():
-    """(model, system) of the full car."""
-    model = dict(m_c=1200.0, I_p=1800.0, I_r=450.0, a_f=1.1, a_r=1.5, t_f=0.75, t_r=0.75)
-    for c in ("fl", "fr", "rl", "rr"):
-        for k, v in _CORNER[c[0]].items():
-            model[f"{k}{c}"] = v
-    system = dict(model, m_c=1380.0, I_p=2070.0, I_r=500.0, a_f=1.2, a_r=1.4)
-    for c, damper in (("fl", 0.8), ("fr", 0.9), ("rl", 0.85), ("rr", 0.9)):
-        system[f"c_c{c}"] = model[f"c_c{c}"] * 0.88
-        system[f"d_c{c}"] = model[f"d_c{c}"] * damper
-        system[f"m_w{c}"] = model[f"m_w{c}"] * 1.1
-        system[f"c_w{c}"] = model[f"c_w{c}"] * (1.1 if c[1] == "l" else 0.9)
-    return model, system
-
-
-def half_params():
-    """(model, system) of the half car: the full car's axles lumped (two corners per axle)."""
-    fm, fs = full_params()
-
-    def lump(p):
-        out = {k: p[k] for k in ("m_c", "I_p", "a_f", "a_r")}
-        for ax in ("f", "r"):
-            for k in ("c_c", "d_c", "m_w", "c_w"):
-                out[f"{k}{ax}"] = p[f"{k}{ax}l"] + p[f"{k}{ax}r"]
-        return out
-
-    return lump(fm), lump(fs)
+FILES = {"half": ROOT / "problems" / "half_car_two_post.toml", "full": ROOT / "problems" / "full_car_four_poster.toml"}
+BODY = ("heave_velocity", "heave_acceleration", "pitch_rate", "pitch_acceleration", "roll_rate", "roll_acceleration")
+CORNERS = ("fl", "fr", "rl", "rr")
 
 
 def defective_unit_modes(Acl, tol=1e-7):
@@ -90,51 +75,123 @@ def defective_unit_modes(Acl, tol=1e-7):
     return out
 
 
-def measure(rig, *, surface="auto", phi=0.0, observer="deadbeat", length=20.0, seed=1, road_class="C",
-            speed=20.0, leak=1.0):
-    if rig == "half":
-        sp, (pm, ps) = half_car(), half_params()
-        pos = [(0.0, 0.0), (pm["a_f"] + pm["a_r"], 0.0)]
-    else:
-        sp, (pm, ps) = full_car(), full_params()
-        L = pm["a_f"] + pm["a_r"]
-        pos = [(0.0, pm["t_f"]), (0.0, -pm["t_f"]), (L, pm["t_r"]), (L, -pm["t_r"])]
-    model, system = discretize(sp, pm, TS), discretize(sp, ps, TS)
-    road = iso8608_tracks(road_class=road_class, speed=speed, length=length, ts=TS, seed=seed, positions=pos)
-    r, _ = lsim(system.A, system.B, system.C, system.D, road)
-    drive = feedforward(model, r)
-    cf = canonical_form(model.A, model.B, model.C)
-    surf = design_surface(cf, radius=surface if surface == "auto" else float(surface))
-    Phi = phi * np.eye(model.m)
-    obs = {"poles": "deadbeat"} if observer == "deadbeat" else {"radius": float(observer)}
-    rows = {"ff": (vaf(simulate(system, None, drive.u_ff, r).y, r), np.nan, [])}
-    for kind in ("smc", "smc_de", "smc_seo"):
-        extra = obs if kind == "smc_seo" else ({"leak": leak} if kind == "smc_de" else {})
-        ctrl = build_controller(kind, cf, surf, Phi, Ts=TS, **extra)
-        sim = simulate(system, ctrl, drive.u_ff, r)
-        Acl = closed_loop_matrix(system.A, system.B, system.C, ctrl)
-        rows[kind] = (vaf(sim.y, r), sim.spectral_radius, defective_unit_modes(Acl))
-    return sp, surf, rows
+def variant(problem, *, ts=None, outputs=None, surface=None, phi=None, observer=None, leak=None):
+    """The problem with some of its settings replaced (dataclasses.replace on the typed sections)."""
+    plant, ctrl = problem.plant, problem.controller
+    if ts is not None or outputs is not None:
+        plant = dataclasses.replace(plant, ts=plant.ts if ts is None else float(ts),
+                                    outputs=plant.outputs if outputs is None else tuple(outputs))
+    kw = {}
+    if surface is not None:
+        kw["surface"] = SurfaceSpec(radius="auto" if surface == "auto" else float(surface))
+    if phi is not None:
+        kw["Phi"] = tuple(float(x) for x in np.broadcast_to(np.asarray(phi, float), (len(plant_inputs(problem)),)))
+    if observer is not None:
+        kw["observer"] = dataclasses.replace(ctrl.observer, radius=float(observer), poles=None, L=None)
+    if leak is not None:
+        kw["estimator_leak"] = float(leak)
+    return dataclasses.replace(problem, plant=plant, controller=dataclasses.replace(ctrl, **kw))
+
+
+def plant_inputs(problem):
+    return pipeline.plant_of(problem).input_names
+
+
+def measure(problem):
+    """``(output names, rows)``: per law the VAF vector, 'beats ff', spectral radius, defective unit modes."""
+    res = pipeline.run(problem)
+    ff = np.asarray(res.metrics["ff"]["vaf"])
+    rows = {}
+    for kind, met in res.metrics.items():
+        v = np.asarray(met["vaf"])
+        ctrl = res.design.controllers.get(kind) if res.design is not None else None
+        Acl = closed_loop_matrix(res.system.A, res.system.B, res.system.C, ctrl)
+        rows[kind] = (v, bool(np.all(v > ff)) if kind == "smc" else None, met["spectral_radius"],
+                      defective_unit_modes(Acl))
+    return res, rows
+
+
+def show(title, res, rows):
+    names = res.symbolic.output_names
+    surf = res.design.surface if res.design is not None else None
+    rad = np.max(np.abs(surf.movable), initial=0.0) if surf is not None else 0.0
+    extra = "" if surf is None else (
+        f" (surface {surf.how}, movable radius {rad:.3g}, near-fixed {surf.near_fixed.size})")
+    print(f"\n{title}{extra}")
+    print("        " + " ".join(f"{o[:14]:>14}" for o in names) + "      min   rho(Acl)  defective")
+    for kind, (v, beats, rho, bad) in rows.items():
+        tag = "" if beats is None else (" >ff" if beats else " <ff")
+        print(f"{kind:>7} " + " ".join(f"{x:14.3f}" for x in v) + f" {np.min(v):8.3f}{tag:4} {rho:9.6f}  {bad}")
+
+
+def _split(text, conv=str):
+    return [conv(x) for x in text.split(",") if x]
+
+
+STUDY = [
+    # (rig, label, overrides)
+    ("full", "full car as the file (Ts = 2.5 ms)", {}),
+    ("full", "full car at Ts = 5 ms", {"ts": 0.005}),
+    ("full", "full car at Ts = 5 ms, dead-beat surface", {"ts": 0.005, "surface": "auto"}),
+    ("full", "full car at Ts = 5 ms, best found: radius 0.95, Phi 0, observer 0.2", {"ts": 0.005, "phi": 0.0,
+                                                                                   "observer": 0.2}),
+    ("full", "full car, dead-beat surface", {"surface": "auto"}),
+    ("full", "full car, radius 0.5", {"surface": 0.5}),
+    ("full", "full car, radius 0.9", {"surface": 0.9}),
+    ("full", "full car, Phi 0 (dead-beat reaching)", {"phi": 0.0}),
+    ("full", "full car, leak 1 (the paper's estimator)", {"leak": 1.0}),
+    ("full", "full car, all four wheel velocities", {"outputs": BODY + tuple(f"wheel_velocity_{c}" for c in CORNERS)}),
+    ("full", "full car, suspension deflection instead of the wheel velocity",
+     {"outputs": BODY + ("suspension_deflection_fl",), "surface": "auto"}),
+    ("half", "half car as the file (Ts = 5 ms)", {}),
+    ("half", "half car, Phi 0", {"phi": 0.0}),
+]
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rig", default="both", choices=["half", "full", "both"])
-    ap.add_argument("--surface", default="auto")
-    ap.add_argument("--phi", type=float, default=0.0)
-    ap.add_argument("--observer", default="deadbeat")
-    ap.add_argument("--length", type=float, default=20.0)
-    ap.add_argument("--leak", type=float, default=1.0)
+    ap.add_argument("--ts", help="sampling times, e.g. 0.005,0.0025 (default: the file's)")
+    ap.add_argument("--surface", help="surface radii or auto, e.g. auto,0.5,0.95")
+    ap.add_argument("--phi", help="Phi (one value for every post), e.g. 0,0.3")
+    ap.add_argument("--observer", help="observer radii, e.g. 0.2,0.5")
+    ap.add_argument("--leak", help="estimator leaks, e.g. 1,0.95")
+    ap.add_argument("--outputs", help="comma-separated output names (default: the file's)")
+    ap.add_argument("--study", action="store_true", help="the variants behind the problem files' comments")
     a = ap.parse_args(argv)
+    if a.study:
+        for rig, label, over in STUDY:
+            try:
+                res, rows = measure(variant(load_problem(FILES[rig]), **over))
+            except StudioError as exc:
+                print(f"\n{label}: {exc}")
+                continue
+            show(label, res, rows)
+        return
+    grid = {
+        "ts": _split(a.ts, float) if a.ts else [None],
+        "surface": _split(a.surface) if a.surface else [None],
+        "phi": _split(a.phi, float) if a.phi else [None],
+        "observer": _split(a.observer, float) if a.observer else [None],
+        "leak": _split(a.leak, float) if a.leak else [None],
+    }
+    outputs = _split(a.outputs) if a.outputs else None
     for rig in (["half", "full"] if a.rig == "both" else [a.rig]):
-        for surface in a.surface.split(","):
-            sp, surf, rows = measure(rig, surface=surface, phi=a.phi, observer=a.observer, length=a.length,
-                                     leak=a.leak)
-            print(f"\n{rig} car, surface {surface} (movable radius {surf.radius if surf.radius is not None else 0:.3g},"
-                  f" sliding radius {surf.sliding_radius:.4f}), Phi = {a.phi}, observer {a.observer}")
-            print("  " + " ".join(f"{o[:14]:>14}" for o in sp.output_names) + "   rho(Acl)  defective")
-            for kind, (v, rho, bad) in rows.items():
-                print(f"{kind:>7} " + " ".join(f"{x:14.3f}" for x in v) + f"   {rho:8.5f}  {bad}")
+        base = load_problem(FILES[rig])
+        for ts in grid["ts"]:
+            for surface in grid["surface"]:
+                for phi in grid["phi"]:
+                    for obs in grid["observer"]:
+                        for leak in grid["leak"]:
+                            over = dict(ts=ts, outputs=outputs, surface=surface, phi=phi, observer=obs, leak=leak)
+                            label = f"{rig} car " + ", ".join(f"{k} {v}" for k, v in over.items()
+                                                               if v is not None and k != "outputs")
+                            try:
+                                res, rows = measure(variant(base, **over))
+                            except StudioError as exc:
+                                print(f"\n{label}: {exc}")
+                                continue
+                            show(label, res, rows)
 
 
 if __name__ == "__main__":

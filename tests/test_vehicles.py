@@ -1,4 +1,7 @@
-"""Half and full car builders against hand-derived equations of motion, statics, modes and symmetry."""
+"""Half and full car builders against hand-derived equations of motion, statics, modes and symmetry; the two-post
+and four-poster problem files against the tracking goal, growing modes and their certificate."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -307,3 +310,141 @@ def test_full_car_parameter_jacobian_matches_finite_differences():
         fd[:, i] = (np.array(sp.A_fun(th + e)).ravel(order="F") - np.array(sp.A_fun(th - e)).ravel(order="F")) / (
             2 * h * th[i])
     assert np.allclose(dA, fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(dA)))
+
+
+# ------------------------------------------------------------------ the problem files: two-post and four-poster rigs
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
+RIG_FILES = ("half_car_two_post", "full_car_four_poster")
+GOAL = 99.5  # % VAF on every output for (21)-(22) and (23)-(24), in one run on the system
+
+
+@pytest.fixture(scope="module")
+def rig_runs():
+    from studio.pipeline import run
+    from studio.problem import load_problem
+
+    return {name: run(load_problem(PROBLEMS / f"{name}.toml")) for name in RIG_FILES}
+
+
+def _step_by_step(plant, ctrl, u_ff, r):
+    """The closed loop written out sample by sample (second way to studio.simulate, which uses studio.lti)."""
+    x = np.zeros(plant.n)
+    xc = np.zeros(ctrl.nc)
+    y = np.zeros_like(r)
+    for k in range(r.shape[0]):
+        y[k] = plant.C @ x
+        e = y[k] - r[k]
+        u = u_ff[k] + ctrl.Ck @ xc + ctrl.Dk @ e
+        x, xc = plant.A @ x + plant.B @ u, ctrl.Ak @ xc + ctrl.Bk @ e
+    return y
+
+
+@pytest.mark.parametrize("name", RIG_FILES)
+def test_rig_problem_meets_the_tracking_goal_on_every_output(rig_runs, name):
+    """(21)-(22) and (23)-(24) reach 99.5 % VAF on every output, (19) beats the feed-forward on every output,
+    on the system. Second way: the responses re-simulated sample by sample and the VAF from the paper's
+    definition 100 (1 - var(y - r) / var(y))."""
+    res = rig_runs[name]
+    r = np.asarray(res.target.r)
+    u_ff = np.asarray(res.drive.u_ff)
+
+    def vaf(y):
+        return 100.0 * (1.0 - np.var(y - r, axis=0) / np.var(y, axis=0))
+
+    ff = vaf(np.asarray(res.simulations["ff"].y))
+    np.testing.assert_allclose(res.metrics["ff"]["vaf"], ff, rtol=1e-10)
+    got = {}
+    for kind in ("smc", "smc_de", "smc_seo"):
+        ctrl = res.design.controllers[kind]
+        y = _step_by_step(res.system, ctrl, u_ff, r)
+        np.testing.assert_allclose(y, res.simulations[kind].y, rtol=1e-7, atol=1e-9 * np.abs(r).max())
+        got[kind] = vaf(y)
+        np.testing.assert_allclose(res.metrics[kind]["vaf"], got[kind], rtol=1e-8)
+    names = res.symbolic.output_names
+    for kind in ("smc_de", "smc_seo"):
+        low = {o: round(v, 3) for o, v in zip(names, got[kind]) if v < GOAL}
+        assert not low, f"{name}: {kind} below {GOAL} % on {low}"
+    worse = {o: (round(v, 3), round(f, 3)) for o, v, f in zip(names, got["smc"], ff) if v <= f}
+    assert not worse, f"{name}: the direct law (19) does not beat the feed-forward on {worse}"
+
+
+@pytest.mark.parametrize("name", RIG_FILES)
+def test_rig_problem_has_no_growing_mode(rig_runs, name):
+    """Every closed loop on the system: spectral radius <= 1, and each unit-circle eigenvalue semisimple
+    (geometric multiplicity from the rank of A - zI, independently of studio.loop.marginal_modes); the leaky
+    estimator's loop is strictly stable; the observer's keeps one z = 1 eigenvalue per drive (the zeros)."""
+    from studio.loop import closed_loop_matrix
+
+    res = rig_runs[name]
+    m = res.system.m
+    for kind, ctrl in res.design.controllers.items():
+        Acl = closed_loop_matrix(res.system.A, res.system.B, res.system.C, ctrl)
+        lam = np.linalg.eigvals(Acl)
+        assert np.max(np.abs(lam)) <= 1 + 1e-9, kind
+        on = lam[np.abs(np.abs(lam) - 1) < 1e-7]
+        for z in np.unique(np.round(on, 6)):
+            alg = int(np.sum(np.abs(lam - z) < 1e-5))
+            geo = Acl.shape[0] - np.linalg.matrix_rank(Acl - z * np.eye(Acl.shape[0]), tol=1e-8)
+            assert alg == geo, f"{kind}: eigenvalue {z} has a Jordan block ({alg} > {geo}): a growing mode"
+        if kind == "smc_de":
+            assert np.max(np.abs(lam)) < 1 - 1e-5
+        if kind == "smc_seo":
+            assert on.size == m and np.allclose(on, 1.0, atol=1e-7)
+        assert len(res.metrics[kind]["unit_circle_modes"]) == on.size
+
+
+@pytest.mark.parametrize("name", RIG_FILES)
+def test_rig_problem_surface_sets_the_suspension_modes_aside(rig_runs, name):
+    """The sliding eigenvalues the surface does not place are the suspensions' exp(-Ts c/d) of the *model*
+    (continuous zeros s = -c/d of the body outputs); the fixed ones are z = 1, one per drive."""
+    res = rig_runs[name]
+    surf, p, Ts = res.design.surface, res.problem.params_model, res.problem.ts
+    if name == "half_car_two_post":
+        expected = [np.exp(-Ts * p["c_cf"] / p["d_cf"]), np.exp(-Ts * p["c_cr"] / p["d_cr"])]
+    else:
+        expected = [np.exp(-Ts * p[f"c_c{c}"] / p[f"d_c{c}"]) for c in ("fr", "rl", "rr")]
+    assert np.allclose(np.sort(surf.near_fixed.real), np.sort(expected), atol=2e-3)
+    assert np.allclose(surf.fixed, 1.0, atol=1e-7) and surf.fixed.size == res.system.m
+    radius = res.problem.controller.surface.radius
+    bound = 1e-9 if radius == "auto" else float(radius) + 1e-9
+    assert np.max(np.abs(surf.movable)) <= bound
+
+
+@pytest.mark.xfail(strict=True, reason="results.json does not name the drives yet: studio/report.py must write "
+                                       "\"inputs\" (the plant's input names) beside \"outputs\"")
+def test_results_json_names_the_drives(tmp_path):
+    import json
+
+    from studio.cli import main
+
+    out = tmp_path / "half"
+    assert main(["run", str(PROBLEMS / "half_car_two_post.toml"), "--out", str(out), "--no-report", "--quiet"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["outputs"] == list(half_car().output_names)
+    assert data["inputs"] == ["x_0f", "x_0r"]
+
+
+def test_half_car_estimator_certificate_is_checked_and_bounds_the_box():
+    """The leaky estimator law of the two-post problem is certified strictly over its box and `studio check`
+    accepts the certificate; second way: the spectral radius on a dense grid of the box stays below the
+    certified rate."""
+    from studio.box import box_points
+    from studio.discretize import discretize as disc
+    from studio.loop import closed_loop_matrix
+    from studio.pipeline import certify, check, design_of, plant_of, plants_of
+    from studio.problem import load_problem
+
+    problem = load_problem(PROBLEMS / "half_car_two_post.toml")
+    cert = certify(problem, kinds=["smc_de"], find_gamma=False)
+    res = check(cert)
+    assert res.valid, res.verdict
+    entry = cert["controllers"]["smc_de"]
+    assert entry["strict"] and 0.99 < entry["rate"] < 1.0
+    sp = plant_of(problem)
+    model, _ = plants_of(problem, sp)
+    ctrl = design_of(problem, model).controllers["smc_de"]
+    for pt in box_points(problem.box, problem.params_model, kind="grid", n=7):
+        d = disc(sp, pt, problem.ts)
+        lam = np.linalg.eigvals(closed_loop_matrix(d.A, d.B, d.C, ctrl))
+        assert np.max(np.abs(lam)) < entry["rate"]
