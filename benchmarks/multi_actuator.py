@@ -22,7 +22,7 @@ observer (23)-(24); "(19) > ff": the direct law beats the feed-forward on every 
 - full car as the file (Ts = 2.5 ms, radius 0.95, Φ = 0.3, leak 0.95, observer 0.5): 99.938 / 99.900 %,
   (19) > ff; spectral radius on the system 0.99977 (estimator), 1 (observer: the four z = 1 zeros, not defective).
 - the same at Ts = 5 ms: 99.56 / 99.04 %; the best found at 5 ms (radius 0.95, Φ = 0, observer 0.2):
-  99.65 / 99.35 %, limited by the roll and pitch accelerations (the sigma loop rings at 31-39 Hz on the system).
+  99.65 / 99.35 %, limited by the roll and pitch accelerations (the sigma loop rings at 26-39 Hz on the system).
   With the surface of the parent commit's ``auto`` (Nelder–Mead over 12 gains, stopped at movable radius 0.93,
   the suspensions' exp(-Ts c/d) not set aside; Φ = 0.85, observer 0.7, leak 1): 64.8 / 31.6 % on the wheel
   velocity and (19) unstable (spectral radius 1.026).
