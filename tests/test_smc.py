@@ -459,3 +459,21 @@ def test_separation_several_drives(rig):
     expected = np.concatenate([surf.eigenvalues, np.diag(Phi), obs])
     got = np.linalg.eigvals(closed_loop_matrix(model.A, model.B, model.C, ctrl))
     assert np.allclose(np.sort_complex(got), np.sort_complex(expected), atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_auto_surface_without_near_zeros_places_every_sliding_eigenvalue(seed):
+    """A random m = 2, p = 4 system with one zero: the zero of its (square) reduced triple holds no sliding
+    eigenvalue (it is sensitive to M), so the decoupled placement, which leaves the x1 block apart, is not
+    accepted and the search places all n1 + q eigenvalues at 0; second way: a power of the sliding matrix
+    vanishes (nilpotent)."""
+    rng = np.random.default_rng(seed)
+    A, B, C = random_system_with_zeros(rng, n=6, m=2, p=4, zeros=[0.4], scale=0.3)
+    cf = canonical_form(A, B, C)
+    surf = design_surface(cf, radius="auto")
+    assert surf.near_fixed.size == 0 and surf.movable.size == 3
+    assert np.allclose(surf.fixed, [0.4])
+    At, Bt, Ct = cf.reduced_triple()
+    As = At - Bt @ surf.M @ Ct
+    assert np.max(np.abs(np.linalg.matrix_power(As, As.shape[0]))) < 1e-6 * max(1.0, np.linalg.norm(As)) ** 3
+    assert "least squares" in surf.limited_by or "Nelder" in surf.limited_by
