@@ -187,7 +187,9 @@ def test_entry_bounds_dominate_the_true_interpolation_error(quarter_car, kind, c
 def _problems_with_box():
     from studio.problem import load_problem
 
-    return [path for path in PROBLEMS if load_problem(path).box]
+    # the four-poster's certificate takes minutes (a 26-state loop over its box): a slow test
+    return [pytest.param(path, marks=pytest.mark.slow) if path.stem == "full_car_four_poster" else path
+            for path in PROBLEMS if load_problem(path).box]
 
 
 _CERTIFIED: dict = {}
@@ -216,7 +218,7 @@ def _dense_worst(sp, Ts, box, K, deflated, k=4):
     return worst
 
 
-@pytest.mark.parametrize("path", _problems_with_box(), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", _problems_with_box(), ids=lambda p: getattr(p, "stem", None))
 def test_certified_claims_never_below_dense_grid_spectral_radius(path):
     """Every proven (rate, γ) claim dominates the spectral radius on a dense grid (4^5 points) of the box
     scaled by γ. Non-vacuous: each problem has at least one claim, and where the full box gives no rate the
