@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.fft
 import scipy.signal
 
 from .errors import DimensionError, ProblemError
@@ -93,6 +94,12 @@ def _signals(name, x, *, batch_ok=True):
     return x
 
 
+def _time_contiguous(x):
+    """``x`` (..., N, c) with its time axis innermost in memory (a copy unless it is already): reductions and
+    transforms over time then run on contiguous data; the logical shape and every value are unchanged."""
+    return np.moveaxis(np.ascontiguousarray(np.moveaxis(x, -2, -1)), -1, -2)
+
+
 def apply_wk(x, ts) -> np.ndarray:
     """The W_k-weighted acceleration of ``x`` (m/s^2), same shape as ``x``.
 
@@ -130,16 +137,70 @@ def _nperseg(N, ts, band):
     return int(max(16, min(want, 2 ** int(math.floor(math.log2(max(N // 4, 16)))))))
 
 
+def _as_batch(x):
+    """``(N, c)`` -> ``(1, N, c)``; a batch ``(S, N, c)`` unchanged."""
+    return x[None] if x.ndim == 2 else x
+
+
+_CHUNK = 1 << 22  # segment samples per FFT call (32 MB of float64): bounds the memory of a large batch
+
+
+def _welch_parts(nper, ts):
+    """Hann window (periodic, as scipy.signal.welch), the one-sided density scale per bin, the step."""
+    win = scipy.signal.get_window("hann", nper)
+    scale = np.full(nper // 2 + 1, 2.0 / ((1.0 / ts) * np.sum(win**2)))
+    scale[0] /= 2.0
+    if nper % 2 == 0:
+        scale[-1] /= 2.0  # the Nyquist bin is not folded
+    return win, scale, nper - nper // 2
+
+
+def _segment_fft(x, win, step, bins):
+    """rFFT of the mean-removed, windowed Welch segments of ``x`` ``(B, N, c)``: ``(B, c, nseg, len(bins))``
+    (every bin if ``bins`` is None). Linear in ``x``: the segments of ``y = e + r`` transform to the sum."""
+    nper = win.size
+    seg = np.lib.stride_tricks.sliding_window_view(np.moveaxis(x, -2, -1), nper, axis=-1)[..., ::step, :]
+    seg = (seg - seg.mean(axis=-1, keepdims=True)) * win
+    F = scipy.fft.rfft(seg, axis=-1)
+    return F if bins is None else F[..., bins]
+
+
+def _check_nperseg(N, nper):
+    if not (2 <= nper <= N):
+        raise ProblemError(f"Welch segments of {nper} samples do not fit a record of {N} samples; give "
+                           f"2 <= nperseg <= {N}")
+
+
+def _psd_batch(x, ts, nper, bins=None):
+    """Welch PSD of ``x`` ``(B, N, c)`` -> ``(B, F, c)``, computed in chunks of runs (bounded memory)."""
+    win, scale, step = _welch_parts(nper, ts)
+    sc = scale if bins is None else scale[bins]
+    B, N, c = x.shape
+    nseg = (N - nper) // step + 1
+    out = np.empty((B, sc.size, c))
+    rows = max(1, _CHUNK // max(1, c * nseg * nper))
+    for i in range(0, B, rows):
+        F = _segment_fft(x[i : i + rows], win, step, bins)
+        out[i : i + rows] = np.moveaxis(np.mean(F.real**2 + F.imag**2, axis=-2) * sc, -1, -2)
+    return out
+
+
 def welch_psd(x, ts, *, band=None, nperseg=None):
-    """One-sided Welch PSD (Hann window, 50 % overlap, mean removed): ``(freqs (F,), P)`` with ``P``
-    shaped like ``x`` with the time axis replaced by F (units^2 / Hz)."""
+    """One-sided Welch PSD (Hann window, 50 % overlap, mean removed per segment, density scaling: the
+    estimate of ``scipy.signal.welch`` with those settings, batched over runs): ``(freqs (F,), P)`` with
+    ``P`` shaped like ``x`` with the time axis replaced by F (units^2 / Hz).
+
+    Written on ``scipy.fft`` rather than calling ``scipy.signal.welch`` so that a batch of runs is
+    transformed in bounded chunks, and so that :func:`error_psd` can form the response's spectrum from the
+    error's and the target's segment transforms (the estimate is linear before the squaring) instead of a
+    third pass over the batch; tests/test_comfort.py checks it against ``scipy.signal.welch``."""
     x = _signals("x", x)
-    tax = x.ndim - 2
     band = default_band(ts) if band is None else band
-    nper = nperseg or _nperseg(x.shape[tax], ts, band)
-    f, P = scipy.signal.welch(x, fs=1.0 / ts, window="hann", nperseg=nper, noverlap=nper // 2,
-                              detrend="constant", axis=tax)
-    return f, P
+    N = x.shape[x.ndim - 2]
+    nper = int(nperseg or _nperseg(N, ts, band))
+    _check_nperseg(N, nper)
+    P = _psd_batch(_as_batch(x), ts, nper)
+    return np.fft.rfftfreq(nper, ts), (P[0] if x.ndim == 2 else P)
 
 
 def _band_mask(f, band):
@@ -165,6 +226,52 @@ def band_rms(x, ts, *, band=None, nperseg=None) -> np.ndarray:
     return np.sqrt(np.sum(np.compress(mask, P, axis=tax), axis=tax) * df)
 
 
+def _spectra(y, r, ts, nper, bins):
+    """Welch PSDs of the error ``y - r``, the target and the response, each ``(B, F, c)``: one segment
+    transform of the error per run and one of the target (once when it is shared by the batch); the
+    response's transform is their sum (the Welch segments are linear in the signal)."""
+    win, scale, step = _welch_parts(nper, ts)
+    sc = scale if bins is None else scale[bins]
+    B, N, c = y.shape
+    nseg = (N - nper) // step + 1
+    shared = r.shape[0] == 1 and B > 1
+    Fr_shared = _segment_fft(r, win, step, bins) if shared else None
+    Pe, Pr, Py = (np.empty((B, sc.size, c)) for _ in range(3))
+    rows = max(1, _CHUNK // max(1, c * nseg * nper))
+
+    def psd(F):
+        return np.moveaxis(np.mean(F.real**2 + F.imag**2, axis=-2) * sc, -1, -2)
+
+    for i in range(0, B, rows):
+        rr = r if shared else r[i : i + rows]
+        Fe = _segment_fft(y[i : i + rows] - rr, win, step, bins)
+        Fr = Fr_shared if shared else _segment_fft(rr, win, step, bins)
+        Pe[i : i + rows] = psd(Fe)
+        Pr[i : i + rows] = psd(Fr)
+        Py[i : i + rows] = psd(Fe + Fr)
+    return Pe, Pr, Py
+
+
+def _band_figures(Pe, Pr, Py, df):
+    """Band RMS of the error and the target, and the mean |dB| of response against target, over the band
+    bins the PSDs ``(B, F_band, c)`` hold."""
+    e_b = np.sqrt(np.sum(Pe, axis=1) * df)
+    r_b = np.sqrt(np.sum(Pr, axis=1) * df)
+    tiny = np.finfo(float).tiny
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(r_b > 0, e_b / np.where(r_b > 0, r_b, 1.0), np.inf)
+        db = np.mean(np.abs(10.0 * np.log10((Py + tiny) / (Pr + tiny))), axis=1)
+    return e_b, rel, db
+
+
+def _pair_batch(y, r):
+    """``y`` and ``r`` as batches ``(B, N, c)`` (``r`` with B = 1 when one target is shared by a batch)."""
+    shared = r.ndim == 2 and y.ndim == 3  # one target for a batch: its spectrum is computed once
+    if (y.shape[1:] if shared else y.shape) != r.shape:
+        raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
+    return _as_batch(y), _as_batch(r)
+
+
 def error_psd(y, r, ts, *, band=None, nperseg=None):
     """Error spectra on the evaluation band (methods.md §6, step 5).
 
@@ -177,28 +284,18 @@ def error_psd(y, r, ts, *, band=None, nperseg=None):
     """
     y = _signals("y", y)
     r = _signals("r", r)
-    shared = r.ndim == 2 and y.ndim == 3  # one target for a batch: its spectrum is computed once
-    if (y.shape[1:] if shared else y.shape) != r.shape:
-        raise DimensionError(f"y has shape {y.shape} but r has shape {r.shape}; they must match")
+    yb, rb = _pair_batch(y, r)
     band = default_band(ts) if band is None else tuple(band)
-    nperseg = nperseg or _nperseg(y.shape[y.ndim - 2], ts, band)
-    f, Pe = welch_psd(y - r, ts, band=band, nperseg=nperseg)
-    _, Pr = welch_psd(r, ts, band=band, nperseg=nperseg)
-    if shared:
-        Pr = np.broadcast_to(Pr, Pe.shape)
-    _, Py = welch_psd(y, ts, band=band, nperseg=nperseg)
+    N = y.shape[y.ndim - 2]
+    nper = int(nperseg or _nperseg(N, ts, band))
+    _check_nperseg(N, nper)
+    f = np.fft.rfftfreq(nper, ts)
     mask = _band_mask(f, band)
-    tax = Pe.ndim - 2
-    df = f[1] - f[0]
-    sel = lambda P: np.compress(mask, P, axis=tax)  # noqa: E731
-    e_b = np.sqrt(np.sum(sel(Pe), axis=tax) * df)
-    r_b = np.sqrt(np.sum(sel(Pr), axis=tax) * df)
-    tiny = np.finfo(float).tiny
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rel = np.where(r_b > 0, e_b / np.where(r_b > 0, r_b, 1.0), np.inf)
-        db = np.mean(np.abs(10.0 * np.log10((sel(Py) + tiny) / (sel(Pr) + tiny))), axis=tax)
-    return {"freqs": f, "P_error": Pe, "P_target": Pr, "P_response": Py, "band": band,
-            "band_rms_error": e_b, "relative_band_error": rel, "psd_error_db": db}
+    Pe, Pr, Py = _spectra(yb, rb, ts, nper, None)
+    e_b, rel, db = _band_figures(Pe[:, mask], Pr[:, mask], Py[:, mask], f[1] - f[0])
+    one = (lambda a: a[0]) if y.ndim == 2 else (lambda a: a)  # noqa: E731
+    return {"freqs": f, "P_error": one(Pe), "P_target": one(Pr), "P_response": one(Py), "band": band,
+            "band_rms_error": one(e_b), "relative_band_error": one(rel), "psd_error_db": one(db)}
 
 
 @dataclass(frozen=True)
@@ -243,9 +340,10 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
     band : (lo, hi) evaluation band in Hz (default :func:`default_band`)
     wk_channels : indices of outputs that are accelerations in m/s^2 (W_k applies to those only)
     """
-    y = _signals("y", y)
-    r0 = r = _signals("r", r)
-    u = _signals("u", u)
+    # time-contiguous memory (the logical shape stays (..., N, channels)): every figure below reduces over time
+    y = _time_contiguous(_signals("y", y))
+    r0 = r = _time_contiguous(_signals("r", r))
+    u = _time_contiguous(_signals("u", u))
     shared = r.ndim == 2 and y.ndim == 3  # one target for the whole batch: its own figures once
     if shared:
         r = np.broadcast_to(r, y.shape)
@@ -256,12 +354,20 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
     band = default_band(ts) if band is None else tuple(float(b) for b in band)
     tax = y.ndim - 2
     e = y - r
-    rms = lambda x: np.sqrt(np.mean(x**2, axis=tax))  # noqa: E731
+    rms = lambda x: np.sqrt(np.einsum("...nc,...nc->...c", x, x) / x.shape[tax])  # noqa: E731
     rms_e = rms(e)
     rms_r = np.sqrt(np.mean(r0**2, axis=r0.ndim - 2))
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(rms_r > 0, rms_e / np.where(rms_r > 0, rms_r, 1.0), np.inf)
-    spec = error_psd(y, r0, ts, band=band, nperseg=nperseg)
+    N = y.shape[tax]
+    nper = int(nperseg or _nperseg(N, ts, band))
+    _check_nperseg(N, nper)
+    f = np.fft.rfftfreq(nper, ts)
+    bins = np.flatnonzero(_band_mask(f, band))  # only the band's bins are transformed into figures
+    yb, rb = _pair_batch(y, r0)
+    e_b, rel_b, db = _band_figures(*_spectra(yb, rb, ts, nper, bins), f[1] - f[0])
+    one = (lambda a: a[0]) if y.ndim == 2 else (lambda a: a)  # noqa: E731
+    spec = {"band_rms_error": one(e_b), "relative_band_error": one(rel_b), "psd_error_db": one(db)}
     wk_t = np.full(rms_e.shape, np.nan)
     wk_y = np.full(rms_e.shape, np.nan)
     ch = [int(c) for c in wk_channels]

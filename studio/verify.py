@@ -135,7 +135,12 @@ def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], contr
 def _metrics_where_finite(y, r, u, ts, *, band, wk_channels):
     """Metrics of the samples whose run stayed finite; a diverged run (an unstable loop at that point)
     gets VAF -inf and error/drive metrics +inf, so it is the worst case wherever it occurs."""
-    ok = np.isfinite(y).all(axis=(1, 2)) & np.isfinite(u).all(axis=(1, 2)) & (np.abs(y).max(axis=(1, 2)) < 1e100)
+    # max and min propagate NaN: one pass each over y and u decides finiteness and the 1e100 divergence bound
+    y_hi, y_lo = y.max(axis=(1, 2)), y.min(axis=(1, 2))
+    u_hi, u_lo = u.max(axis=(1, 2)), u.min(axis=(1, 2))
+    with np.errstate(invalid="ignore"):
+        ok = (np.isfinite(u_hi) & np.isfinite(u_lo) & np.isfinite(y_hi) & np.isfinite(y_lo)
+              & (np.maximum(y_hi, -y_lo) < 1e100))
     if ok.all():
         return tracking_metrics(y, r, u, ts, band=band, wk_channels=wk_channels)
     S = y.shape[0]

@@ -13,6 +13,7 @@ from studio.comfort import (
     band_rms,
     error_psd,
     tracking_metrics,
+    welch_psd,
     wk_response,
     wk_rms,
 )
@@ -110,3 +111,31 @@ def test_tracking_metrics_single_and_batch():
     assert mb.as_dict()["band"] == list(mb.band)
     with pytest.raises(DimensionError, match="u has shape"):
         tracking_metrics(Y, r, U[:, :10], ts)
+
+
+@pytest.mark.parametrize("nperseg", [None, 256, 301])
+def test_welch_equals_scipy_and_response_spectrum_from_linearity(nperseg):
+    """The batched Welch estimate equals scipy.signal.welch (Hann, 50 % overlap, constant detrend, density) for
+    one run and for each run of a batch, with even and odd segment lengths; the response's PSD formed from the
+    error's and the target's segment transforms equals the Welch PSD of the response itself."""
+    ts = 0.005
+    rng = np.random.default_rng(3)
+    N = 3000
+    r = scipy.signal.lfilter([1.0], [1.0, -0.9], rng.standard_normal((N, 3)), axis=0) + 2.0
+    Y = r[None] * (1 + 0.1 * rng.standard_normal((5, 1, 3))) + 0.05 * rng.standard_normal((5, N, 3))
+    f, P = welch_psd(Y, ts, nperseg=nperseg)
+    nper = nperseg or 2 * (P.shape[1] - 1)  # the default segment length is a power of two
+    assert P.shape == (5, nper // 2 + 1, 3)
+    for s in range(Y.shape[0]):
+        fs, Ps = scipy.signal.welch(Y[s], fs=1 / ts, window="hann", nperseg=nper, noverlap=nper // 2,
+                                    detrend="constant", axis=0)
+        np.testing.assert_allclose(f, fs, rtol=1e-12)
+        np.testing.assert_allclose(P[s], Ps, rtol=1e-10, atol=1e-14 * Ps.max())
+    spec = error_psd(Y, r, ts, band=(2.0, 40.0), nperseg=nperseg)
+    np.testing.assert_allclose(spec["P_response"], P, rtol=1e-9, atol=1e-12 * P.max())
+    np.testing.assert_allclose(spec["P_error"], welch_psd(Y - r, ts, nperseg=nperseg)[1], rtol=1e-10)
+    single = error_psd(Y[2], r, ts, band=(2.0, 40.0), nperseg=nperseg)
+    for key in ("band_rms_error", "relative_band_error", "psd_error_db"):
+        np.testing.assert_allclose(spec[key][2], single[key], rtol=1e-10)
+    with pytest.raises(ProblemError, match="nperseg"):
+        welch_psd(Y, ts, nperseg=N + 1)

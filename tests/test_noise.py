@@ -294,7 +294,6 @@ def test_pick_design_ranks_and_certifies_lazily():
         pick_design({}, worst_case)
 
 
-@pytest.mark.slow
 def test_anti_windup_and_bandwidth_on_the_rig_problem(rig_problem):
     """The issue on problems/quarter_car_rig.toml: without anti-windup the estimator winds up under noise and
     the velocity limit and the drive reaches the stroke; fed the applied drive it stays inside, and with the
