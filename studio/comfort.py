@@ -108,21 +108,27 @@ def apply_wk(x, ts) -> np.ndarray:
     does not wrap around; the weighting starts from rest like the analogue filter.
     """
     x = _signals("x", x)
-    tax = x.ndim - 2
-    N = x.shape[tax]
+    return np.moveaxis(_wk_time_last(np.moveaxis(x, -2, -1), ts), -1, -2)
+
+
+def _wk_time_last(xt, ts) -> np.ndarray:
+    """:func:`apply_wk` on signals with time on the LAST axis ``(..., N)`` (contiguous transforms)."""
+    N = xt.shape[-1]
     nfft = 1 << max(4, int(math.ceil(math.log2(2 * N))))
-    X = np.fft.rfft(x, n=nfft, axis=tax)
-    W = wk_response(np.fft.rfftfreq(nfft, ts))
-    shape = [1] * x.ndim
-    shape[tax] = W.size
-    y = np.fft.irfft(X * W.reshape(shape), n=nfft, axis=tax)
-    return np.take(y, np.arange(N), axis=tax)
+    X = scipy.fft.rfft(xt, n=nfft, axis=-1, workers=-1)
+    X *= wk_response(np.fft.rfftfreq(nfft, ts))
+    return scipy.fft.irfft(X, n=nfft, axis=-1, workers=-1)[..., :N]
 
 
 def wk_rms(x, ts) -> np.ndarray:
     """ISO 2631-1 weighted RMS acceleration ``a_w`` per channel (shape ``x.shape`` without time)."""
-    a = apply_wk(x, ts)
-    return np.sqrt(np.mean(a**2, axis=a.ndim - 2))
+    x = _signals("x", x)
+    return _wk_rms_time_last(np.ascontiguousarray(np.moveaxis(x, -2, -1)), ts)
+
+
+def _wk_rms_time_last(xt, ts) -> np.ndarray:
+    a = _wk_time_last(xt, ts)
+    return np.sqrt(np.einsum("...n,...n->...", a, a) / a.shape[-1])
 
 
 def default_band(ts, *, lo=0.5, hi=50.0):
@@ -372,8 +378,9 @@ def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) ->
     wk_y = np.full(rms_e.shape, np.nan)
     ch = [int(c) for c in wk_channels]
     if ch:
-        wk_t[..., ch] = wk_rms(np.take(r0, ch, axis=-1), ts)
-        wk_y[..., ch] = wk_rms(np.take(y, ch, axis=-1), ts)
+        # time-last views of the time-contiguous signals: the channels' rows are contiguous, no transposes
+        wk_t[..., ch] = _wk_rms_time_last(np.moveaxis(r0, -2, -1)[..., ch, :], ts)
+        wk_y[..., ch] = _wk_rms_time_last(np.moveaxis(y, -2, -1)[..., ch, :], ts)
     du = np.diff(u, axis=tax) / ts
     return TrackingMetrics(
         vaf=vaf(y, r), rms_error=rms_e, peak_error=np.max(np.abs(e), axis=tax),
