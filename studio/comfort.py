@@ -104,26 +104,41 @@ def apply_wk(x, ts) -> np.ndarray:
     """The W_k-weighted acceleration of ``x`` (m/s^2), same shape as ``x``.
 
     ``x`` is ``(N, channels)`` or ``(S, N, channels)``; time is the axis before the channels. The
-    record is zero-padded to at least twice its length before the FFT so that the filter's response
-    does not wrap around; the weighting starts from rest like the analogue filter.
+    record is zero-padded by the settling time of the weighting (:func:`_wk_padding`) before the FFT so
+    that the filter's response does not wrap around; the weighting starts from rest like the analogue filter.
     """
     x = _signals("x", x)
     return np.moveaxis(_wk_time_last(np.moveaxis(x, -2, -1), ts), -1, -2)
 
 
+def _wk_padding(N, ts) -> int:
+    """FFT length for the W_k weighting of N samples: the record plus the time in which the weighting's
+    slowest analogue pole (the 0.4 Hz Butterworth high pass, decay rate 2 pi f1 / sqrt2 = 1.78 1/s) decays
+    by 1e-16, rounded up to a fast FFT size. The circular transform then holds the filter's response
+    within the record: changing the padding moves a weighted RMS by ~1e-10 relative (2N and 4N give the
+    same figures), while a power of two >= 2N would double the work on long records."""
+    w = {k: 2 * math.pi * v for k, v in _WK.items() if k.startswith("f")}
+    slowest = min(w["f1"] / math.sqrt(2.0), w["f2"] / math.sqrt(2.0), w["f4"] / (2.0 * _WK["Q4"]),
+                  w["f6"] / (2.0 * _WK["Q6"]))
+    tail = int(math.ceil(math.log(1e16) / slowest / ts))
+    return scipy.fft.next_fast_len(max(16, N + tail), real=True)
+
+
 def _wk_time_last(xt, ts) -> np.ndarray:
     """:func:`apply_wk` on signals with time on the LAST axis ``(..., N)`` (contiguous transforms)."""
     N = xt.shape[-1]
-    nfft = 1 << max(4, int(math.ceil(math.log2(2 * N))))
-    X = scipy.fft.rfft(xt, n=nfft, axis=-1, workers=-1)
+    nfft = _wk_padding(N, ts)
+    buf = np.zeros(xt.shape[:-1] + (nfft,))
+    buf[..., :N] = xt  # the one copy: zero padding in place
+    X = scipy.fft.rfft(buf, axis=-1, workers=-1, overwrite_x=True)
     X *= wk_response(np.fft.rfftfreq(nfft, ts))
-    return scipy.fft.irfft(X, n=nfft, axis=-1, workers=-1)[..., :N]
+    return scipy.fft.irfft(X, n=nfft, axis=-1, workers=-1, overwrite_x=True)[..., :N]
 
 
 def wk_rms(x, ts) -> np.ndarray:
     """ISO 2631-1 weighted RMS acceleration ``a_w`` per channel (shape ``x.shape`` without time)."""
     x = _signals("x", x)
-    return _wk_rms_time_last(np.ascontiguousarray(np.moveaxis(x, -2, -1)), ts)
+    return _wk_rms_time_last(np.moveaxis(x, -2, -1), ts)
 
 
 def _wk_rms_time_last(xt, ts) -> np.ndarray:

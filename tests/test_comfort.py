@@ -139,3 +139,20 @@ def test_welch_equals_scipy_and_response_spectrum_from_linearity(nperseg):
         np.testing.assert_allclose(spec[key][2], single[key], rtol=1e-10)
     with pytest.raises(ProblemError, match="nperseg"):
         welch_psd(Y, ts, nperseg=N + 1)
+
+
+def test_wk_padding_does_not_move_the_weighted_rms():
+    """The weighted RMS with the settling-time padding equals the one with four times the record's length of
+    zeros (a second, much longer circular transform), for a record shorter and one longer than the settling
+    time of the 0.4 Hz high pass."""
+    from studio.comfort import wk_response
+
+    ts = 0.005
+    rng = np.random.default_rng(5)
+    for N in (1000, 30000):
+        x = np.cumsum(rng.standard_normal((N, 2)), axis=0) * 0.01 + rng.standard_normal((N, 2))
+        n4 = 1 << int(np.ceil(np.log2(4 * N)))
+        X = np.fft.rfft(x, n=n4, axis=0) * wk_response(np.fft.rfftfreq(n4, ts))[:, None]
+        ref = np.sqrt(np.mean(np.fft.irfft(X, n=n4, axis=0)[:N] ** 2, axis=0))
+        np.testing.assert_allclose(wk_rms(x, ts), ref, rtol=1e-8)
+        np.testing.assert_allclose(np.sqrt(np.mean(apply_wk(x, ts) ** 2, axis=0)), ref, rtol=1e-8)
