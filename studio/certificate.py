@@ -20,8 +20,11 @@ problem file uses CasADi through :mod:`studio.plant`, still no solver) and:
    through ``studio.loop.closed_loop_matrix``; the stored lift must be the one re-derived from the
    problem's plant over the proof's box (same basis, matrices and exact coefficients) and its φ-box
    must contain the re-derived one;
-3. recomputes the grid, the certificate matrices, the deflation (exact invariance argument) and the
-   entrywise remainder bound of every cell, which may not exceed the stored one;
+3. recomputes the grid, the certificate matrices, the deflation and the entrywise remainder bound of every
+   cell, which may not exceed the stored one; for each of the k deflated z = 1 directions (one per drive on a
+   multi-post rig) it re-derives the exact invariance argument (cover.py, step 4): on the whole φ-box through
+   the exact lift, or on the physical box as a rational identity of the problem's plant (without the problem
+   file only its floating-point part, and the check says so);
 4. re-checks every LMI at the stated rate with the stored Lyapunov matrices and multipliers: the
    multiplier LMI ``λ_min >= tol`` and the side condition ``λ_min >= 0`` of :mod:`studio.lmi.analysis`
    (methods.md §2.1, §2.2, structured remainder) at every node;
@@ -31,7 +34,8 @@ problem file uses CasADi through :mod:`studio.plant`, still no solver) and:
      exactly its γ about the nominal point (the scaled box is recomputed here and compared);
    - ``rate`` needs a proof on the whole box (γ = 1) of the full state (nothing deflated) at that rate,
      and ``strict`` is true exactly when there is one with rate < 1; ``complement_rate`` the same with
-     the z = 1 mode deflated; ``unit_circle_mode`` and ``scope`` must say which of the two it is;
+     the z = 1 directions deflated (every proof the same number k); ``unit_circle_mode`` and ``scope`` must
+     say which of the two it is (and, for k > 1, the subspace of k directions);
    - ``gamma`` is the largest γ of the proofs (None only when the margin was not searched);
    - "no certificate" must be consistent: no rate or γ stated without a proof, ``why_no_rate`` present
      exactly when nothing holds on the whole box, and (against the problem) the stated physical spectral
@@ -109,6 +113,10 @@ BOX_RTOL = 1e-12
 PHYSICAL_GRID_MAX = 4096
 SCOPE_FULL = "the full closed-loop state"
 SCOPE_RELATIVE = "the motion relative to the invariant z = 1 line"
+"""The scope of a claim with one deflated z = 1 direction (k > 1: :func:`studio.cover.relative_scope`)."""
+UNIT_TOL = 1e-9
+"""A stated spectral radius within this of 1 is an eigenvalue on the unit circle ("not strictly stable"), above
+it the loop is "unstable"."""
 
 
 def _canonical(obj) -> bytes:
@@ -600,9 +608,11 @@ def _physical(x, path, names) -> dict | None:
         at = {str(k): _number(v, f"{path}.at.{k}") for k, v in _mapping(at, f"{path}.at").items()}
         if set(at) != set(names):
             raise CertificateError(f"malformed certificate: {path}.at names {sorted(at)}, the box has {list(names)}")
+    dropped = d.get("dropped_unit")
     return {"grid": _int(_field(d, "grid", path), f"{path}.grid", minimum=1),
             "max_spectral_radius": _number(_field(d, "max_spectral_radius", path), f"{path}.max_spectral_radius"),
-            "at": at, "nominal_radius": _number(_field(d, "nominal_radius", path), f"{path}.nominal_radius")}
+            "at": at, "nominal_radius": _number(_field(d, "nominal_radius", path), f"{path}.nominal_radius"),
+            "dropped_unit": None if dropped is None else _int(dropped, f"{path}.dropped_unit")}
 
 
 def _entry(x, label, kind, path, box_names) -> _Entry:
@@ -864,6 +874,9 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
             V0.size and not _close(V.T @ V0, np.zeros((V.shape[1], V0.shape[1])))):
         fail("the deflation basis is not orthonormal and orthogonal to the removed direction")
         return False
+    if V0.shape[1] and not _close(V0.T @ V0, np.eye(V0.shape[1])):
+        fail(f"the {V0.shape[1]} removed directions are not orthonormal (a direction repeated or not independent)")
+        return False
     if V.shape[1] + V0.shape[1] != n + nc:
         fail(f"the deflation basis ({V.shape[1]} columns) and the removed directions ({V0.shape[1]}) do not span "
              f"the closed-loop state ({n + nc})")
@@ -873,18 +886,10 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
         return False
     scaled = T[None, :, None] * fulls / T[None, None, :]
     if V0.shape[1]:
-        if V0.shape[1] != 1:
-            fail("more than one deflated direction (the exact argument covers one)")
+        why = _check_deflation(label, pr, ctrl, lift, scaled, ref, done, cv)
+        if why is not None:
+            fail(why)
             return False
-        res = max(float(np.linalg.norm(M @ V0 - V0)) for M in scaled)
-        if res > 1e-9 * max(1.0, float(np.abs(scaled).max())):
-            fail(f"the deflated direction is not an eigenvector for z = 1 at the nodes (residual {res:.2e})")
-            return False
-        ok, why = cv._prove_invariance(lift, V0[:, 0] / T, Ak, Ckc, Dk)
-        if not ok:
-            fail("the invariance of the deflated direction over the box is not proven: " + why)
-            return False
-        done.append(f"{label}/{i}: z = 1 direction invariant on the whole box (exact lift argument re-run)")
     mats = R[None] @ np.einsum("ji,njk,kl->nil", V, scaled, V) @ np.linalg.inv(R)[None]
     if not _close(mats, pr.matrices):
         fail("the certificate matrices are not R V⊥ᵀ T A_cl T⁻¹ V⊥ R⁻¹ of the rebuilt closed loop")
@@ -958,8 +963,8 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
     return len(fails) == nfail
 
 
-def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
-    """Interval enclosure of the lift's ratios φ (its basis, parsed as expressions) over the proof's box.
+def _phi_function(pr: _Proof):
+    """The lift's ratios φ (its basis, parsed as expressions) as a CasADi function of the proof's box parameters.
 
     None when a ratio is not an expression :func:`studio.plant.parse_expression` reads, or holds a number
     that is not an integer (CasADi prints constants to 6 digits, so such a name is not the exact ratio).
@@ -973,8 +978,6 @@ def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
     from .errors import ExpressionError
     from .plant import parse_expression
 
-    if not pr.basis:
-        return np.zeros(0), np.zeros(0)
     syms = {nm: ca.SX.sym(nm) for nm in pr.box["names"]}
     known = {**{k: ca.SX(v) for k, v in pr.box["fixed"].items()}, **syms}
     try:
@@ -987,11 +990,116 @@ def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
                     return None
         exprs = [parse_expression(b, known, where="lift basis") for b in pr.basis]
         th = ca.vertcat(*syms.values()) if syms else ca.SX(0, 1)
-        fun = ca.Function("phi", [th], [ca.densify(ca.vertcat(*exprs))])
-        lo, hi = interval_eval(fun, pr.box["lo"][None], pr.box["hi"][None])
+        return ca.Function("phi", [th], [ca.densify(ca.vertcat(*exprs)) if exprs else ca.SX(0, 1)])
     except (ExpressionError, StudioError, SyntaxError, ValueError, RecursionError, RuntimeError):
         return None
+
+
+def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
+    """Interval enclosure of the lift's ratios φ (:func:`_phi_function`) over the proof's box, or None."""
+    if not pr.basis:
+        return np.zeros(0), np.zeros(0)
+    fun = _phi_function(pr)
+    if fun is None:
+        return None
+    try:
+        lo, hi = interval_eval(fun, pr.box["lo"][None], pr.box["hi"][None])
+    except (StudioError, ValueError, RecursionError, RuntimeError):
+        return None
     return lo[0], hi[0]
+
+
+def _deflated_directions(pr: _Proof, ctrl: _Controller, cv) -> tuple[list | None, str, bool]:
+    """The rational basis of the plant parts of the proof's deflated directions (:func:`studio.cover._directions`,
+    re-derived from ``V0`` and the scaling), why there is none, and whether they are one per drive."""
+    P = pr.V0 / pr.T[:, None]
+    n = pr.n
+    if np.linalg.svd(P[:n], compute_uv=False).min(initial=np.inf) < 1e-9 * np.linalg.norm(P):
+        return None, "a deflated direction has no plant part", False
+    parts = np.vstack([P[:n], ctrl.Ck @ P[n:] + ctrl.Dk @ (pr.C0 @ P[:n])])
+    return cv._rational_basis(parts, pr.m)
+
+
+def _physical_loops(pr: _Proof, ctrl: _Controller, lift, ref, cv) -> tuple[np.ndarray | None, str]:
+    """Closed loops (scaled by T) at the physical points of the proof's box (:func:`studio.cover._physical_points`):
+    from the problem's plant when it is given, else from the stored lift at the ratios of the parsed basis."""
+    box = Box.from_dict(_box_dict(pr.box))
+    pts = cv._physical_points(box)
+    fun = None
+    if ref is None:
+        fun = _phi_function(pr)
+        if fun is None:
+            return None, ("the deflated directions are proven on the physical box, whose points the stored lift "
+                          "reaches only through its ratios, and these are not parseable expressions; check the "
+                          "certificate against its problem file")
+    mats = []
+    for th in pts:
+        if ref is None:
+            Ac, Bc, C = lift.matrices(np.asarray(fun(th), dtype=float).reshape(-1))
+        else:
+            Ac, Bc, C = ref.plant.matrices(box.params(th))
+        Ad, Bd = _zoh(Ac, Bc, pr.Ts)
+        mats.append(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
+    T = pr.T
+    return T[None, :, None] * np.array(mats) / T[None, None, :], ""
+
+
+def _check_deflation(label, pr: _Proof, ctrl: _Controller, lift, scaled, ref, done, cv) -> str | None:
+    """Re-derive the exact argument for each of the k deflated directions (cover.py, step 4); None if it holds.
+
+    Either each direction is an eigenvector for 1 at every node and each vector of the rational basis of their
+    plant parts is annihilated by every term of the exact lift (invariant on the whole φ-box), or each is an
+    eigenvector at the physical points of the box and each basis vector satisfies the rational identity over
+    the physical box (re-derived from the problem's plant; without it only the floating-point part is checked
+    and the check says so).
+    """
+    V0, T = pr.V0, pr.T
+    k = V0.shape[1]
+    what = "direction" if k == 1 else f"{k} directions"
+    tol = 1e-9 * max(1.0, float(np.abs(scaled).max()))
+    res = [max(float(np.linalg.norm(M @ V0[:, j] - V0[:, j])) for M in scaled) for j in range(k)]
+    bad_lift = None
+    if max(res) <= tol:
+        ok, bad_lift = cv._prove_invariance(lift, V0[:, 0] / T if k == 1 else V0 / T[:, None], ctrl.Ak, ctrl.Ck,
+                                            ctrl.Dk)
+        if ok:
+            done.append(f"{label}/{pr.index}: {'z = 1 direction' if k == 1 else f'{k} z = 1 directions'} "
+                        f"invariant on the whole box (exact lift argument re-run"
+                        f"{'' if k == 1 else ' for each'})")
+            return None
+    else:
+        j = int(np.argmax(res))
+        bad_lift = (f"deflated direction {j} is not an eigenvector for z = 1 at the nodes (residual {res[j]:.2e})"
+                    if k > 1 else f"the deflated direction is not an eigenvector for z = 1 at the nodes (residual "
+                                  f"{res[j]:.2e})")
+    # the physical box
+    phys, why = _physical_loops(pr, ctrl, lift, ref, cv)
+    if phys is None:
+        return f"the invariance of the deflated {what} is not proven on the phi-box ({bad_lift}); {why}"
+    tol = 1e-9 * max(1.0, float(np.abs(phys).max()))
+    res = [max(float(np.linalg.norm(M @ V0[:, j] - V0[:, j])) for M in phys) for j in range(k)]
+    if max(res) > tol:
+        j = int(np.argmax(res))
+        return (f"the deflated {'direction' if k == 1 else f'direction {j}'} is not an eigenvector for z = 1, "
+                f"neither at the nodes ({bad_lift}) nor at the physical points of the box (residual {res[j]:.2e})")
+    if ref is None:
+        verb = "is a z = 1 eigenvector" if k == 1 else "are z = 1 eigenvectors"
+        done.append(f"{label}/{pr.index}: the deflated {what} {verb} at the {len(phys)} physical points of the box "
+                    f"(floating point); the exact argument over the box needs the problem's plant and was not re-run "
+                    f"(--no-rebuild)")
+        return None
+    box = Box.from_dict(_box_dict(pr.box))
+    W, results, why, _ = cv._prove_invariance_on_box(ref.plant, box, lift, V0[:, 0] / T if k == 1 else
+                                                     V0 / T[:, None], ctrl.Ak, ctrl.Ck, ctrl.Dk)
+    if W is None:
+        return f"the invariance of the deflated {what} over the box is not proven: {why}"
+    for j, (ok, detail) in enumerate(results):
+        if not ok:
+            return (f"the invariance of the deflated {'direction' if k == 1 else f'direction {j}'} over the box is "
+                    f"not proven: not on the phi-box ({bad_lift}), and not on the physical box: {detail}")
+    done.append(f"{label}/{pr.index}: {'z = 1 direction' if k == 1 else f'{k} z = 1 directions'} invariant on the "
+                f"physical box (rational identity re-run on the problem's plant{'' if k == 1 else ' for each'})")
+    return None
 
 
 def _rebuild_context(doc: _Document, kind, ctrl: _Controller):
@@ -1005,22 +1113,35 @@ def _rebuild_context(doc: _Document, kind, ctrl: _Controller):
 # ----------------------------------------------------------------------------------------- headline
 
 
-def _spectral_radius(plant, params, ts, ctrl: _Controller, *, drop_unit: bool) -> float:
+def _spectral_radius(plant, params, ts, ctrl: _Controller, *, drop_unit: int) -> float:
+    """Spectral radius of the closed loop at one parameter point, without its ``drop_unit`` eigenvalues nearest
+    to 1 (each only if within 1e-9 of 1: one per deflated z = 1 direction)."""
     Ac, Bc, C = plant.matrices(params)
     Ad, Bd = _zoh(Ac, Bc, ts)
     lam = np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
-    if drop_unit and lam.size:
+    for _ in range(int(drop_unit)):
+        if not lam.size:
+            break
         j = int(np.argmin(abs(lam - 1.0)))
-        if abs(lam[j] - 1.0) < 1e-9:
-            lam = np.delete(lam, j)
+        if abs(lam[j] - 1.0) >= 1e-9:
+            break
+        lam = np.delete(lam, j)
     return float(abs(lam).max()) if lam.size else 0.0
+
+
+def _dropped_unit(e: _Entry) -> int:
+    """How many unit eigenvalues the entry's physical radii leave out (older certificates: one per stated mode)."""
+    ph = e.physical
+    if ph is not None and ph.get("dropped_unit") is not None:
+        return ph["dropped_unit"]
+    return 1 if e.unit_circle_mode is not None else 0
 
 
 def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> None:
     """Recompute the stated physical spectral radii (box corners, nominal point) from the problem's plant."""
     ph = e.physical
     box = doc.box
-    drop = e.unit_circle_mode is not None
+    drop = _dropped_unit(e)
     k, d = ph["grid"], len(box["names"])
     if k**d > PHYSICAL_GRID_MAX:
         done.append(f"{e.label}: physical radii not recomputed ({k}^{d} points exceed {PHYSICAL_GRID_MAX})")
@@ -1056,16 +1177,28 @@ def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> 
                 f"max {worst:.6g}; nominal {nominal:.6g})")
 
 
+def _radius_words(rho: float) -> tuple[str, str]:
+    """``(word, radius)``: "unstable" above 1, "not strictly stable" for a radius 1 (an eigenvalue on the unit
+    circle, within :data:`UNIT_TOL`)."""
+    if rho > 1.0 + UNIT_TOL:
+        return "unstable", f"spectral radius {_down(rho, 5)}"
+    return "not strictly stable", "spectral radius 1 (eigenvalue on the unit circle)"
+
+
 def _why_not_whole(e: _Entry) -> str:
     """Why the entry holds nothing on the whole box, from the numbers it states."""
     ph = e.physical
-    rel = " (motion relative to the z = 1 line)" if e.unit_circle_mode is not None else ""
+    k = _dropped_unit(e)
+    rel = ("" if e.unit_circle_mode is None else " (motion relative to the z = 1 line)" if k <= 1 else
+           f" (motion relative to the invariant z = 1 subspace, {k} directions)")
     if ph is None:
         return e.why_no_rate or "no sound cover of the box"
     if ph["nominal_radius"] >= 1.0:
-        return f"unstable already at the nominal point: spectral radius {_down(ph['nominal_radius'], 5)}{rel}"
+        word, radius = _radius_words(ph["nominal_radius"])
+        return f"{word} already at the nominal point: {radius}{rel}"
     if ph["max_spectral_radius"] >= 1.0 and ph["at"] is not None:
-        return f"unstable at {_point(ph['at'])}: spectral radius {_down(ph['max_spectral_radius'], 5)}{rel}"
+        word, radius = _radius_words(ph["max_spectral_radius"])
+        return f"{word} at {_point(ph['at'])}: {radius}{rel}"
     if e.node_radius is not None and e.node_radius >= 1.0:
         return (f"a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral "
                 f"radius {_down(e.node_radius, 5)}{rel} but is no physical plant: the box corners reach only "
@@ -1085,27 +1218,36 @@ _TAIL_RELATIVE = ("for the motion relative to the invariant z = 1 line (no stric
                   "by every plant of the box)")
 
 
-def _statement(e: _Entry, status: str, scaled_deflated: bool) -> str:
+def _tail_relative(scope: str | None) -> str:
+    """The statement's words for a claim relative to the deflated z = 1 directions (``scope`` of the proofs)."""
+    if scope is None or scope == SCOPE_RELATIVE:
+        return _TAIL_RELATIVE
+    return f"for {scope} (no strict margin: the z = 1 modes are shared by every plant of the box)"
+
+
+def _statement(e: _Entry, status: str, scaled_deflated: bool, scope: str | None = None) -> str:
     if status == "strict":
         return (f"{e.label}: certified strictly stable on the whole box with decay <= {_up(e.rate)} per step; "
                 f"{_gamma_text(e)}")
     if status == "relative":
-        return (f"{e.label}: certified on the whole box {_TAIL_RELATIVE}, decay <= {_up(e.complement_rate)} per step; "
-                f"{_gamma_text(e)}")
+        return (f"{e.label}: certified on the whole box {_tail_relative(scope)}, decay <= {_up(e.complement_rate)} "
+                f"per step; {_gamma_text(e)}")
     if status == "stable":
-        tail = f" {_TAIL_RELATIVE}" if scaled_deflated else ""
+        tail = f" {_tail_relative(scope)}" if scaled_deflated else ""
         return (f"{e.label}: certified stable on the whole box{tail}, without a decay margin below 1 "
                 f"({_why_not_whole(e)}); {_gamma_text(e)}")
     if status == "scaled":
-        tail = " for the motion relative to the invariant z = 1 line" if scaled_deflated else ""
+        tail = f" for {scope or SCOPE_RELATIVE}" if scaled_deflated else ""
         return (f"{e.label}: not certified on the box ({_why_not_whole(e)}); certified on the box scaled by "
                 f"{_down(e.gamma)} about the nominal point{tail}")
     search = "no scaled box certified either" if "gamma_search" in e.raw else "parameter margin not searched"
     return f"{e.label}: not certified on the box ({_why_not_whole(e)}); {search}"
 
 
-def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool]:
-    """Re-derive the entry's claims from the proofs that hold; ``(status, deflated)``."""
+def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool, str | None]:
+    """Re-derive the entry's claims from the proofs that hold; ``(status, deflated, relative scope or None)``."""
+    from . import cover as cv
+
     n0 = len(fails)
 
     def fail(what):
@@ -1118,6 +1260,22 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
     if len(deflated) > 1:
         fail("some proofs deflate the z = 1 mode and others do not: the claims have no single scope")
     is_rel = deflated == {True}
+    counts = {p.V0.shape[1] for p in e.proofs}
+    if len(counts) > 1:
+        fail(f"the proofs deflate different numbers of z = 1 directions ({sorted(counts)}): the claims have no "
+             f"single scope")
+    k = max(counts, default=0)
+    scope_rel = None
+    if is_rel:
+        drives = {_deflated_directions(p, e.controller, cv)[2] for p in e.proofs}
+        scope_rel = cv.relative_scope(k, per_drive=drives == {True})
+    dropped = _dropped_unit(e)
+    if (dropped > 0) != (e.unit_circle_mode is not None):
+        fail(f"the physical spectral radii leave out {dropped} unit eigenvalue(s), which does not agree with the "
+             f"stated unit_circle_mode ({'none' if e.unit_circle_mode is None else 'stated'})")
+    elif e.proofs and is_rel and dropped != k:
+        fail(f"the physical spectral radii leave out {dropped} unit eigenvalue(s), the proofs deflate {k} z = 1 "
+             f"direction(s)")
     # strict and rate
     if e.strict and not full:
         fail("'strict' is true but no proof of the full state on the whole box (gamma = 1, nothing deflated) "
@@ -1152,15 +1310,18 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
             fail(f"the stated gamma {e.gamma:.10g} understates the proofs (gamma = {max(gammas):.10g} holds)")
     # scope and the unit-circle mode
     if e.proofs:
-        want = SCOPE_RELATIVE if is_rel else SCOPE_FULL
+        want = scope_rel if is_rel else SCOPE_FULL
         if e.scope is not None and e.scope != want:
             fail(f"the stated scope {e.scope!r} is not the proofs' ({want!r})")
         if is_rel and not e.unit_circle_mode:
             fail("the proofs deflate a z = 1 mode but the entry states no unit_circle_mode")
         if not is_rel and e.unit_circle_mode:
             fail("the entry states a unit_circle_mode but no proof deflates one")
-    elif e.scope is not None and (e.scope == SCOPE_RELATIVE) != (e.unit_circle_mode is not None):
-        fail(f"the stated scope {e.scope!r} does not agree with the stated unit_circle_mode")
+    elif e.scope is not None:
+        allowed = ({SCOPE_FULL} if e.unit_circle_mode is None else
+                   {cv.relative_scope(max(dropped, 1), per_drive=pd) for pd in (False, True)})
+        if e.scope not in allowed:
+            fail(f"the stated scope {e.scope!r} does not agree with the stated unit_circle_mode")
     # 'no certificate' must be consistent
     if not whole and not e.why_no_rate:
         fail("nothing is proven on the whole box but the entry gives no why_no_rate")
@@ -1173,17 +1334,17 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
     if e.method is not None and any(p.method != e.method for p in e.proofs):
         fail(f"the stated method {e.method!r} is not the method of every proof")
     if len(fails) > n0 or any(f.controller == e.label for f in fails):
-        return "failed", is_rel
+        return "failed", is_rel, scope_rel
     done.append(f"{e.label}: strict, rate, complement_rate, gamma and scope re-derived from {len(good)} proof(s)")
     if full:
-        return "strict", False
+        return "strict", False, None
     if rel:
-        return "relative", True
+        return "relative", True, scope_rel
     if whole:
-        return "stable", is_rel
+        return "stable", is_rel, scope_rel
     if good:
-        return "scaled", is_rel
-    return "none", is_rel
+        return "scaled", is_rel, scope_rel
+    return "none", is_rel, scope_rel
 
 
 def _same_controller(c: _Controller, K) -> str | None:
@@ -1237,8 +1398,8 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
                         f"problem file")
     if ref is not None and e.physical is not None:
         _check_physical(e, doc, ref, fail, done)
-    status, defl = _headline(e, good, fails, done)
-    statement = _statement(e, status, defl) if status != "failed" else (
+    status, defl, scope = _headline(e, good, fails, done)
+    statement = _statement(e, status, defl, scope) if status != "failed" else (
         f"{e.label}: NOT VERIFIED: " + "; ".join(f.what for f in fails if f.controller == e.label)[:400])
     laws.append(LawResult(e.label, status, statement, e.rate, e.complement_rate, e.gamma))
     # compared designs (studio certify --synthesize)

@@ -67,12 +67,16 @@ __all__ = [
     "refine_counts",
     "best_certified_rate",
     "physical_radius",
+    "drop_unit_eigenvalues",
     "controller_record",
     "DEFAULT_MAX_NODES",
 ]
 
 DEFAULT_MAX_NODES = 64
 """Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
+UNIT_TOL = 1e-9
+"""A spectral radius within this of 1 is an eigenvalue on the unit circle (not strictly stable), above it the
+loop is unstable."""
 PUSH_TOL = 10 * CHECK_TOL
 """Slack a solution moved in ρ or γ without a solver must keep (10 x the checker's, so that an independent
 re-check agrees)."""
@@ -361,23 +365,34 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
 # -------------------------------------------------------------------------------------- honesty helpers
 
 
-def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: bool = False) -> dict:
+def drop_unit_eigenvalues(lam: np.ndarray, count: int, *, tol: float = 1e-9) -> np.ndarray:
+    """``lam`` without its ``count`` eigenvalues nearest to 1, each removed only if within ``tol`` of 1 (the
+    proven invariant z = 1 directions: the spectrum is {1 (count times)} ∪ λ(Ã))."""
+    lam = np.asarray(lam)
+    for _ in range(int(count)):
+        if not lam.size:
+            break
+        j = int(np.argmin(abs(lam - 1.0)))
+        if abs(lam[j] - 1.0) >= tol:
+            break
+        lam = np.delete(lam, j)
+    return lam
+
+
+def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: int = 0) -> dict:
     """Largest closed-loop spectral radius over a ``k``-point tensor grid of the *physical* box.
 
-    ``drop_unit``: ignore one eigenvalue within 1e-9 of z = 1 (the proven invariant mode). A necessary
-    condition only (it proves nothing between the points); it tells an unstable physical corner from an
-    unstable point of the φ-hull that no physical plant reaches.
+    ``drop_unit``: ignore that many eigenvalues within 1e-9 of z = 1 (the proven invariant directions, one
+    per deflated direction; ``True`` counts as one). A necessary condition only (it proves nothing between
+    the points); it tells an unstable physical corner from an unstable point of the φ-hull that no physical
+    plant reaches.
     """
     from ..discretize import zoh
 
     def radius(th):
         Ac, Bc, C = plant.matrices(box.params(th))
         Ad, Bd = zoh(Ac, Bc, Ts)
-        lam = np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, controller))
-        if drop_unit and lam.size:
-            j = int(np.argmin(abs(lam - 1.0)))
-            if abs(lam[j] - 1.0) < 1e-9:
-                lam = np.delete(lam, j)
+        lam = drop_unit_eigenvalues(np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, controller)), drop_unit)
         return float(abs(lam).max()) if lam.size else 0.0
 
     axes = [np.linspace(lo, hi, k) if hi > lo else np.array([lo]) for lo, hi in zip(box.lo, box.hi)]
@@ -386,13 +401,22 @@ def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: b
         r = radius(th)
         if r > worst:
             worst, at = r, dict(zip(box.names, map(float, th)))
-    return {"grid": k, "max_spectral_radius": worst, "at": at, "nominal_radius": radius(box.nominal)}
+    return {"grid": k, "max_spectral_radius": worst, "at": at, "nominal_radius": radius(box.nominal),
+            "dropped_unit": int(drop_unit)}
 
 
 def _mode_text(cover) -> str:
+    k = cover.deflated.shape[1]
+    if k == 1:
+        head = "closed-loop eigenvalue z = 1 on the whole box: "
+        where = "the offset line span(v)"
+    else:
+        head = f"closed-loop eigenvalue z = 1 ({k} times, semisimple) on the whole box: "
+        tail = ", one per drive" if cover.deflated_per_drive else ""
+        where = f"the invariant z = 1 subspace span(V0) ({k} offsets{tail})"
     return (
-        "closed-loop eigenvalue z = 1 on the whole box: " + cover.deflation_proof + ". No strict margin exists "
-        "for the full state; the certified rate applies to the motion relative to the offset line span(v) "
+        head + cover.deflation_proof + ". No strict margin exists "
+        f"for the full state; the certified rate applies to the motion relative to {where} "
         "(exact quotient by the invariant subspace: Ã = V⊥ᵀ A_cl V⊥). Remedy: measure a displacement "
         "(e.g. suspension deflection or body displacement) so that z = 1 is no longer an invariant zero, or "
         "drop the integrating disturbance estimator / leak it (d[k] = λ d[k-1] + ..., λ < 1)"
@@ -406,9 +430,9 @@ def _coordinate_map(cover_from, cover_to) -> np.ndarray:
     """``S`` with ``x_from = S x_to`` between the certificate coordinates of two covers of one loop.
 
     Both covers use ``x' = R V⊥ᵀ T x`` (cover.py, step 5) with their own scaling T, deflation basis V⊥ and
-    Lyapunov coordinates R. Without deflation ``S = R_f T_f T_t⁻¹ R_t⁻¹``. With a deflated z = 1 direction v
-    (the same in original coordinates for both, it is proven invariant for the loop) both maps have kernel
-    span(v), so ``V⊥_fᵀ T_f = S0 V⊥_tᵀ T_t`` with ``S0 = V⊥_fᵀ T_f T_t⁻¹ V⊥_t`` and ``S = R_f S0 R_t⁻¹``;
+    Lyapunov coordinates R. Without deflation ``S = R_f T_f T_t⁻¹ R_t⁻¹``. With deflated z = 1 directions
+    (the same subspace in original coordinates for both, it is proven invariant for the loop) both maps have
+    that kernel, span(V0), so ``V⊥_fᵀ T_f = S0 V⊥_tᵀ T_t`` with ``S0 = V⊥_fᵀ T_f T_t⁻¹ V⊥_t`` and ``S = R_f S0 R_t⁻¹``;
     the certificate matrices then satisfy ``Ã_from = S Ã_to S⁻¹`` for the same closed loop.
     """
     Tf, Tt = np.asarray(cover_from.scaling), np.asarray(cover_to.scaling)
@@ -648,7 +672,8 @@ def certify_controller(
     if res1 is not None:
         recs.append(res1.record)
     timing["refinement"] = time.perf_counter() - t0
-    deflated = cover.deflated.shape[1] > 0
+    n_deflated = cover.deflated.shape[1]
+    deflated = n_deflated > 0
     ms = cover.matrix_set()
     radii = ms.spectral_radii()
     worst = int(np.argmax(radii))
@@ -661,12 +686,12 @@ def certify_controller(
         "entry_max": cover.components["entry_max"],
         "delta_norm_max": cover.components["delta_norm_max"],
     }
-    out["physical"] = physical_radius(plant, Ts, box, controller, drop_unit=deflated)
+    out["physical"] = physical_radius(plant, Ts, box, controller, drop_unit=n_deflated)
     out["refinement"] = history
     out["unit_circle_mode"] = _mode_text(cover) if deflated else None
     proofs = []
     rate = None
-    scope = "the motion relative to the invariant z = 1 line" if deflated else "the full closed-loop state"
+    scope = cover.scope
     out["scope"] = scope
     t1 = time.perf_counter()
     if rate_target is not None and not deflated and not target_strict:
@@ -685,9 +710,15 @@ def certify_controller(
     gamma = None
     t2 = time.perf_counter()
     loses = rate_target is not None and (rate is None or rate > rate_target)
+    nominal = out["physical"]["nominal_radius"]
     if find_gamma and loses:
         out["gamma_search"] = {"skipped": f"not searched: the rate {rate} does not beat the rate to beat "
                                           f"{rate_target:.6f}"}
+    elif find_gamma and rate is None and nominal >= 1.0 - UNIT_TOL:
+        # every scaled box contains the nominal point, whose loop has no decay margin: no γ > 0 is certifiable
+        out["gamma_search"] = {"skipped": f"not searched: the loop {'of ' + scope + ' ' if deflated else ''}has "
+                                          f"spectral radius {nominal:.12f} at the nominal point, which every scaled "
+                                          f"box contains (within {UNIT_TOL:g} of 1 or above: no decay margin)"}
     elif find_gamma:
         solves: list = []
         if rate is not None:
@@ -715,7 +746,7 @@ def certify_controller(
     out["gamma"] = gamma
     out["proofs"] = proofs
     if rate is None:
-        out["why_no_rate"] = _why_no_rate(cover, res1, history, out["physical"], deflated)
+        out["why_no_rate"] = _why_no_rate(cover, res1, history, out["physical"])
         if gamma is None and out["physical"]["nominal_radius"] >= 1.0:
             out["why_no_rate"] += (f"; the loop is not even stable at the nominal point (spectral radius "
                                    f"{out['physical']['nominal_radius']:.6f}), so no box of any size is certified")
@@ -729,16 +760,20 @@ def certify_controller(
     return out
 
 
-def _why_no_rate(cover, res, history, phys, deflated) -> str:
+def _why_no_rate(cover, res, history, phys) -> str:
     ms = cover.matrix_set()
     radii = ms.spectral_radii()
-    scope = "of the motion relative to the z = 1 line " if deflated else ""
+    k = cover.deflated.shape[1]
+    scope = "" if not k else "of the motion relative to the z = 1 line " if k == 1 else f"of {cover.scope} "
     if radii.max() >= 1.0:
         i = int(np.argmax(radii))
         ph = dict(zip(cover.lift.basis, np.round(cover.nodes[i], 4).tolist()))
-        if phys["max_spectral_radius"] >= 1.0:
-            return (f"no certificate with rate < 1 on the whole box is possible: the loop {scope}is unstable at a "
-                    f"physical point of the box, spectral radius {phys['max_spectral_radius']:.6f} at "
+        rho = phys["max_spectral_radius"]
+        if rho >= 1.0:
+            what = (f"is unstable at a physical point of the box, spectral radius {rho:.6f}" if rho > 1.0 + UNIT_TOL
+                    else "is not strictly stable at a physical point of the box: spectral radius 1 (eigenvalue on "
+                         "the unit circle)")
+            return (f"no certificate with rate < 1 on the whole box is possible: the loop {scope}{what} at "
                     f"{phys['at']} (the cover node phi = {ph} has {radii.max():.6f})")
         return (f"no certificate with rate < 1 on the whole box from this cover: the node phi = {ph} of the phi-box "
                 f"(the interval hull of the physical box in the lifted ratios) has spectral radius {radii.max():.6f} "

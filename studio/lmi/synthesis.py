@@ -50,7 +50,7 @@ from ..paper import HAND_PICKED
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .certify import _lift, certify_controllers, controller_record
+from .certify import _lift, certify_controllers, controller_record, drop_unit_eigenvalues
 
 __all__ = [
     "sof_structured_slack",
@@ -254,20 +254,23 @@ def observer_pairs(cf, S, plants) -> tuple[list, list]:
 
 
 def node_radius(plants, K, *, unit_tol: float = 1e-9) -> float:
-    """Largest spectral radius of the loops at the cover nodes, without a common z = 1 mode (no solver).
+    """Largest spectral radius of the loops at the cover nodes, without the common z = 1 modes (no solver).
 
     ``plants``: the ``(A_d, B_d, C)`` at the nodes of the default cover (the φ-box corners,
-    :func:`vertex_plants`). If every node loop has an eigenvalue within ``unit_tol`` of 1 (the invariant
-    zero z = 1 met by an integrator, which the cover deflates when it proves it invariant), one such
-    eigenvalue per node is left out: the spectrum of the quotient the certificate sees. Equals the largest
-    node radius of the certificate matrices of :func:`studio.cover.cover_box` (a similarity and the
-    quotient by an invariant line do not move the other eigenvalues) at a fraction of the cost: no
-    remainder bounds, no lift (``tests/test_lmi.py`` checks the two against each other).
+    :func:`vertex_plants`). If every node loop has k >= 1 eigenvalues within ``unit_tol`` of 1 (the invariant
+    zero z = 1 met by an integrator, once per drive on a multi-post rig, which the cover deflates when it
+    proves the directions invariant), the k nearest to 1 are left out at every node: the spectrum of the
+    quotient the certificate sees. Where the directions are invariant at the nodes this equals the largest
+    node radius of the certificate matrices of :func:`studio.cover.cover_box` (a similarity and the quotient by
+    an invariant subspace do not move the other eigenvalues) at a fraction of the cost: no remainder bounds, no
+    lift (``tests/test_lmi.py`` checks the two against each other). Where they are proven on the physical box
+    only (a node of the φ-box that no physical plant reaches), the cover's quotient at that node is a
+    compression, not a quotient, and its radius may differ slightly.
     """
     lams = [np.linalg.eigvals(closed_loop_matrix(A, B, C, K)) for A, B, C in plants]
-    near = [int(np.argmin(np.abs(lam - 1.0))) if lam.size else -1 for lam in lams]
-    if lams and all(lam.size and abs(lam[j] - 1.0) < unit_tol for lam, j in zip(lams, near)):
-        lams = [np.delete(lam, j) for lam, j in zip(lams, near)]
+    k = min((int(np.sum(np.abs(lam - 1.0) < unit_tol)) for lam in lams), default=0)
+    if k:
+        lams = [drop_unit_eigenvalues(lam, k, tol=unit_tol) for lam in lams]
     return float(max((np.abs(lam).max() if lam.size else 0.0) for lam in lams))
 
 
