@@ -14,6 +14,7 @@ from studio.cover import affine_lift, cover_box, rational_identity
 from studio.discretize import zoh
 from studio.lmi import analysis
 from studio.lmi.analysis import MatrixSet, best_rate, lyapunov_lmi, parameter_margin
+from studio.lmi.certify import drop_unit_eigenvalues
 from studio.loop import closed_loop_matrix
 from studio.symbolic import interval_eval
 
@@ -212,8 +213,8 @@ def _dense_worst(sp, Ts, box, K, deflated, k=4):
         Ac, Bc, C = sp.matrices(box.params(th))
         Ad, Bd = zoh(Ac, Bc, Ts)
         lam = np.linalg.eigvals(closed_loop_matrix(Ad, Bd, C, K))
-        if deflated:  # the claim is about the complement of the proven z = 1 mode
-            lam = np.delete(lam, np.argmin(abs(lam - 1.0)))
+        # the claim is about the complement of the proven z = 1 directions (one per deflated column)
+        lam = drop_unit_eigenvalues(lam, deflated)
         worst = max(worst, float(abs(lam).max()))
     return worst
 
@@ -251,7 +252,7 @@ def test_certified_claims_never_below_dense_grid_spectral_radius(path):
         for proof in entry["proofs"]:
             n_claims += 1
             g, rate = proof["gamma"], proof["rate"]
-            deflated = len(proof["transform"]["deflated"]) and len(proof["transform"]["deflated"][0])
+            deflated = len(proof["transform"]["deflated"]) and len(proof["transform"]["deflated"][0])  # columns
             worst = _dense_worst(sp, pr.ts, box.scaled(g), K, deflated)
             assert worst < rate, (kind, g, worst, rate)
         if entry["rate"] is None and entry["complement_rate"] is None:
