@@ -489,6 +489,56 @@ def test_parallel_certification_equals_serial(quarter_car):
     assert any(m.startswith("smc: ") for m in msgs) and any(m.startswith("smc_de: ") for m in msgs)
 
 
+def test_follower_races_its_leader_in_parallel_and_serially(quarter_car):
+    """A controller waiting for another (``after``) gets the options its leader's entry gives: here the
+    leader's certified rate as the rate to beat, which a copy of the leader cannot beat strictly, so its
+    search stops at that one solve; two workers and one give the same entries."""
+    from studio.lmi.certify import certify_controllers
+
+    pr, sp, _, des, box = quarter_car
+    K = des.controllers["smc"]
+    ctrls = {"copy": K, "lead": K, "other": des.controllers["smc_de"]}
+    seen = []
+
+    def race(e):
+        seen.append(e["rate"])
+        return {"rate_target": float(e["rate"]) * (1 - 1e-6), "target_strict": True}
+
+    after = {"copy": ("lead", race)}
+    par = certify_controllers(sp, pr.ts, box, ctrls, workers=2, after=after, find_gamma=False)
+    ser = certify_controllers(sp, pr.ts, box, ctrls, workers=1, after=after, find_gamma=False)
+    assert list(par) == list(ser) == list(ctrls)
+    assert seen and seen[0] == par["lead"]["rate"] < 1
+    for res in (par, ser):
+        target = res["lead"]["rate"] * (1 - 1e-6)
+        # the copy cannot beat its own rate: the search answers "loses" after one solve at the target
+        assert res["lead"]["strict"] and (res["copy"]["rate"] is None or res["copy"]["rate"] > target)
+        assert res["copy"]["rate_search"]["n_solves"] < res["lead"]["rate_search"]["n_solves"]
+    for name in ctrls:
+        assert par[name]["rate"] == ser[name]["rate"] and par[name].get("why_no_rate") == ser[name].get("why_no_rate")
+    with pytest.raises(ValueError, match="not a leading controller"):
+        certify_controllers(sp, pr.ts, box, ctrls, workers=1, after={"copy": ("nobody", race)})
+
+
+def test_available_workers_counts_idle_cores(monkeypatch):
+    """The idle share of CPU time decides (not the lagging load average): all idle gives every core, one
+    core's worth busy gives one fewer, fully busy gives 1; without /proc/stat the load average is used."""
+    import os
+
+    from studio.lmi import certify as lc
+
+    cores = len(os.sched_getaffinity(0))
+    for idle, want in ((1.0, cores), (1 - 1 / cores, max(1, cores - 1)), (0.0, 1)):
+        monkeypatch.setattr(lc, "_idle_fraction", lambda idle=idle: idle)
+        assert lc.available_workers() == want
+    monkeypatch.setattr(lc, "_idle_fraction", lambda: None)
+    monkeypatch.setattr(os, "getloadavg", lambda: (cores + 5.0, 0.0, 0.0))
+    assert lc.available_workers() == 1
+    monkeypatch.undo()
+    frac = lc._idle_fraction(0.05)
+    assert frac is None or 0.0 <= frac <= 1.0
+
+
 def test_synthesis_without_a_feasible_lmi_raises_infeasible(quarter_car):
     """A surface disk far too small for the box: no LMI design, an InfeasibleError that says what to change."""
     from studio.discretize import discretize

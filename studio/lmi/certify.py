@@ -807,17 +807,23 @@ _WORKER: dict = {"queue": None, "active": False}
 
 
 def available_workers() -> int:
-    """Cores this process may use that are idle: the cores of its affinity mask less the machine's 1-minute
-    load average (rounded), at least 1.
+    """Cores this process may use that are idle now: the cores of its affinity mask times the idle fraction
+    of the machine's CPU time over the last 0.1 s (``/proc/stat``), rounded, at least 1; without
+    ``/proc/stat`` the cores less the 1-minute load average.
 
     Two workers only pay off on idle cores: on the shared 2-core machine at a load average of about 3, two
     worker processes took 10.4 s for the three quarter-car laws against 9.7 s for one (benchmarks/certify.py,
-    job ``parallel``): they only compete with each other and with the other jobs.
+    job ``parallel``): they only compete with each other and with the other jobs. The load average is not
+    used first because it lags by a minute: a second ``studio certify`` right after the first would see the
+    first one's load and run on one core.
     """
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         cores = os.cpu_count() or 1
+    idle = _idle_fraction()
+    if idle is not None:
+        return max(1, min(cores, int(cores * idle + 0.5)))
     try:
         busy = os.getloadavg()[0]
     except (AttributeError, OSError):
@@ -825,18 +831,44 @@ def available_workers() -> int:
     return max(1, min(cores, int(cores - busy + 0.5)))
 
 
+def _cpu_times() -> tuple[float, float] | None:
+    """``(idle, total)`` jiffies of all CPUs from ``/proc/stat`` (idle includes iowait); None elsewhere."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu" or len(fields) < 5:
+        return None
+    vals = [float(v) for v in fields[1:]]
+    return vals[3] + (vals[4] if len(vals) > 4 else 0.0), sum(vals[:8])
+
+
+def _idle_fraction(interval: float = 0.1) -> float | None:
+    """Idle share of the machine's CPU time over ``interval`` seconds (0..1); None without ``/proc/stat``."""
+    a = _cpu_times()
+    if a is None:
+        return None
+    time.sleep(interval)
+    b = _cpu_times()
+    if b is None or b[1] <= a[1]:
+        return None
+    return min(1.0, max(0.0, (b[0] - a[0]) / (b[1] - a[1])))
+
+
 def _worker_init(q):
     _WORKER["queue"] = q
     _WORKER["active"] = True
 
 
-def _worker_run(names):
+def _worker_run(names, extra=None):
     out = []
     q = _WORKER["queue"]
     for name in names:
         plant, Ts, box, controller, opts = _JOBS[name]
         prog = None if q is None else (lambda msg, name=name: q.put((name, msg)))
-        out.append((name, certify_controller(plant, Ts, box, controller, progress=prog, **opts)))
+        more = (extra or {}).get(name, {})
+        out.append((name, certify_controller(plant, Ts, box, controller, progress=prog, **{**opts, **more})))
     return out
 
 
@@ -877,7 +909,8 @@ def _resolve_workers(workers, n_jobs: int) -> int:
 
 
 def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, workers: int | None = None,
-                        progress: Progress = None, job_opts: Mapping | None = None, **opts) -> dict:
+                        progress: Progress = None, job_opts: Mapping | None = None, after: Mapping | None = None,
+                        **opts) -> dict:
     """Certify several controllers of one plant and box, in parallel processes (one per core by default).
 
     Parameters
@@ -892,6 +925,10 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
         Receives ``"<name>: <status>"`` strings (from the workers too).
     job_opts : mapping name -> dict, optional
         Options of single controllers (e.g. ``rate_target``), on top of ``opts``.
+    after : mapping name -> (leader name, callable), optional
+        Controllers that wait for another one's entry: ``callable(leader_entry)`` returns their extra options
+        (e.g. the leader's rate as ``rate_target``). Each starts as soon as its leader is done, while the
+        other controllers keep the remaining workers busy.
     **opts
         Keyword options of :func:`certify_controller`.
 
@@ -901,20 +938,31 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
         name -> certificate entry of :func:`certify_controller`, in the order of ``controllers``.
     """
     names = list(controllers)
+    after = dict(after or {})
+    for name, (leader, _) in after.items():
+        if name not in controllers or leader not in controllers or leader in after:
+            raise ValueError(f"certify_controllers: {name!r} waits for {leader!r}, which is not a leading controller")
+
+    def extra(name, entries):
+        base = dict((job_opts or {}).get(name, {}))
+        if name in after:
+            leader, fn = after[name]
+            base.update(fn(entries[leader]))
+        return base
+
     n = _resolve_workers(workers, len(names))
     if n <= 1:
         out = {}
-        for name in names:
+        for name in [nm for nm in names if nm not in after] + [nm for nm in names if nm in after]:
             prog = None if progress is None else (lambda msg, name=name: progress(f"{name}: {msg}"))
             out[name] = certify_controller(plant, Ts, box, controllers[name], progress=prog,
-                                           **{**opts, **dict((job_opts or {}).get(name, {}))})
-        return out
+                                           **{**opts, **extra(name, out)})
+        return {name: out[name] for name in names}
     _precompile_shapes(plant, Ts, box, controllers, opts.get("method", "pdlf"))
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue() if progress is not None else None
     _JOBS.clear()
-    _JOBS.update({name: (plant, Ts, box, controllers[name], {**opts, **dict((job_opts or {}).get(name, {}))})
-                  for name in names})
+    _JOBS.update({name: (plant, Ts, box, controllers[name], opts) for name in names})
     results: dict = {}
 
     def drain():
@@ -927,12 +975,22 @@ def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, wor
 
     try:
         with ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)) as pool:
-            pending = {pool.submit(_worker_run, task) for task in _tasks(controllers, names)}
-            while pending:
+            # at most one task per worker in flight, so that a follower whose leader is done goes next
+            # instead of queueing behind every leader; leaders with followers first (they start a chain)
+            leads = {after[nm][0] for nm in after}
+            ready = _tasks(controllers, [nm for nm in names if nm not in after])
+            ready.sort(key=lambda task: task[0] not in leads)  # stable: dearest first within each group
+            pending: set = set()
+            while ready or pending:
+                while ready and len(pending) < n:
+                    task = ready.pop(0)
+                    pending.add(pool.submit(_worker_run, task, {nm: extra(nm, results) for nm in task}))
                 done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
                 drain()
                 for fut in done:
-                    results.update(fut.result())
+                    finished = dict(fut.result())
+                    results.update(finished)
+                    ready[:0] = _tasks(controllers, [nm for nm in names if nm in after and after[nm][0] in finished])
         if q is not None:
             time.sleep(0.05)  # let the workers' queue feeders flush the last messages
             drain()

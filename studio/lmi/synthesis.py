@@ -400,27 +400,26 @@ def _pick(cand: dict, entries: Sequence[dict]) -> tuple[dict | None, list]:
     return best, tried
 
 
-def _certify_in_two_rounds(plant, Ts, box, jobs: dict, *, workers, progress, opts) -> dict:
+def _certify_racing(plant, Ts, box, jobs: dict, *, workers, progress, opts) -> dict:
     """Certify ``jobs`` (name -> Controller; proposals named ``<kind>/synthesised/<i>``, best screened first):
-    the first proposal of each kind with everything else, then the others racing it.
+    the first proposal of each kind with everything else, each other one racing it as soon as it is done.
 
     A later proposal only matters if it beats the first one's rate, so it is certified with that rate as
     ``rate_target`` (:func:`studio.lmi.certify.certify_controller`): one solve at the rate to beat, and the
     searches stop there if it gives no proof. The choice is the one that certifying all in full would make.
     """
-    later = {name: K for name, K in jobs.items() if "/synthesised/" in name and not name.endswith("/synthesised/0")}
-    first = {name: K for name, K in jobs.items() if name not in later}
-    entries = certify_controllers(plant, Ts, box, first, workers=workers, progress=progress, **opts)
-    if later:
-        job_opts = {}
-        for name in later:
-            e0 = entries[name.rsplit("/", 1)[0] + "/0"]
-            target = e0.get("rate") if e0.get("strict") else e0.get("complement_rate")
-            if target is not None:
-                job_opts[name] = {"rate_target": float(target), "target_strict": bool(e0.get("strict"))}
-        entries.update(certify_controllers(plant, Ts, box, later, workers=workers, progress=progress,
-                                           job_opts=job_opts, **opts))
+    later = [name for name in jobs if "/synthesised/" in name and not name.endswith("/synthesised/0")]
+    after = {name: (name.rsplit("/", 1)[0] + "/0", _race) for name in later}
+    entries = certify_controllers(plant, Ts, box, jobs, workers=workers, progress=progress, after=after, **opts)
     return {name: entries[name] for name in jobs}
+
+
+def _race(e0: dict) -> dict:
+    """Options of a later proposal racing the first one's certified rate (none if it has no rate)."""
+    target = e0.get("rate") if e0.get("strict") else e0.get("complement_rate")
+    if target is None:
+        return {}
+    return {"rate_target": float(target), "target_strict": bool(e0.get("strict"))}
 
 
 def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n_certify: int = 2, search=None,
@@ -435,7 +434,7 @@ def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n
         The nominal physical model (canonical form, controllers).
     n_certify : int
         How many of the best-screened proposals are certified over the box: the first in full, the others
-        racing its rate (:func:`_certify_in_two_rounds`; in parallel across ``workers`` where possible).
+        racing its rate (:func:`_certify_racing`; in parallel across ``workers`` where possible).
     search : dict, optional
         Narrows ``surface_disks``, ``phis``, ``observer_disks`` of :func:`candidate_designs`.
     progress : callable, optional
@@ -460,7 +459,7 @@ def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n
     if not cand["candidates"]:
         raise InfeasibleError(_infeasible_text(kind, cand))
     top = cand["candidates"][:n_certify]
-    entries = _certify_in_two_rounds(plant, Ts, box, {f"{kind}/synthesised/{i}": c["controller"]
+    entries = _certify_racing(plant, Ts, box, {f"{kind}/synthesised/{i}": c["controller"]
                                                       for i, c in enumerate(top)},
                                      workers=workers, progress=progress, opts=opts)
     best, tried = _pick({**cand, "candidates": top}, list(entries.values()))
@@ -534,13 +533,13 @@ def compare_designs(plant, Ts: float, nominal_params, model, design, box, kind: 
     :func:`candidate_designs` (on the nominal physical model; ``search`` may narrow its ``surface_disks``,
     ``phis``, ``observer_disks``). The hand-picked design and the first proposal are certified in parallel
     (``workers``, :func:`studio.lmi.certify.certify_controllers`), the other proposals then race the first
-    (:func:`_certify_in_two_rounds`). Returns ``{name: entry, ..., "summary"}``.
+    (:func:`_certify_racing`). Returns ``{name: entry, ..., "summary"}``.
     """
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes,
                 rate_tol=rate_tol)
     jobs, meta = _design_jobs(plant, Ts, nominal_params, model, design, box, kind, n_certify=n_certify,
                               search=search, progress=progress)
-    entries = _certify_in_two_rounds(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
+    entries = _certify_racing(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
     return _assemble(meta, baseline, design, entries, jobs)
 
 
@@ -570,7 +569,7 @@ def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, 
                                       (lambda msg, kind=kind: progress(f"{kind}: {msg}")))
         jobs.update(j)
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
-    entries = _certify_in_two_rounds(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
+    entries = _certify_racing(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
     for kind in kinds:
         out["controllers"][kind]["designs"] = _assemble(metas[kind], out["controllers"][kind], design, entries, jobs)
     timing = dict(out.get("timing") or {})
