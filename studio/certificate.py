@@ -266,6 +266,12 @@ class ProblemData:
         The CasADi plant of the problem.
     controllers : Mapping
         kind -> the :class:`~studio.smc.Controller` the problem file designs now.
+    rebuild : callable or None
+        Where the problem's laws are the certified design of ``studio run`` (chosen by LMI synthesis and
+        simulation over the box, which needs a solver): ``rebuild(kind, S, Phi, L, Ak)`` builds the law of that
+        kind on the problem's model from a certificate's design data (surface S, Φ, observer gain L, and for
+        the estimator law its leak, read from ``Ak``), without a solver; the certified controller must equal it.
+        None: the certified controller must be ``controllers[kind]``.
     """
 
     name: str
@@ -275,6 +281,7 @@ class ProblemData:
     box: Mapping
     plant: Any
     controllers: Mapping
+    rebuild: Any = None
 
 
 @dataclass(frozen=True)
@@ -1388,7 +1395,21 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
                                    f"({type(exc).__name__}: {exc}); re-issue it with `studio certify`") from None
         if ok:
             good.append(pr)
-    if design_of_problem is not None:
+    if ref is not None and ref.rebuild is not None:
+        c = e.controller
+        try:
+            K = ref.rebuild(e.kind, c.S, c.Phi, c.L, c.Ak)
+        except (StudioError, ValueError, IndexError, np.linalg.LinAlgError) as exc:
+            K, why = None, f"{type(exc).__name__}: {exc}" if not isinstance(exc, StudioError) else str(exc)
+        diff = _same_controller(c, K) if K is not None else f"it cannot be built from the stored S, Phi, L ({why})"
+        if diff is not None:
+            fail(f"the certified controller is not the problem's law {e.kind} with the certificate's surface S, "
+                 f"Phi and L ({diff}): the certificate is about another controller")
+        else:
+            done.append(f"{e.label}: the certified controller is the problem's law {e.kind} built from the problem's "
+                        f"model and the certificate's S, Phi, L (the certified design of studio run; its choice over "
+                        f"the box by synthesis and simulation is not re-run here)")
+    elif design_of_problem is not None:
         diff = _same_controller(e.controller, design_of_problem)
         if diff is not None:
             fail(f"the certified controller is not the problem's design of {e.kind} ({diff}): the certificate is "

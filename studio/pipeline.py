@@ -592,9 +592,27 @@ def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, _ = plants_of(problem, sp, ident)
     design = design_of(problem, model)
+    rebuild = None
+    if design is not None and uses_certified_design(problem):
+        from .smc import build_controller, surface_from_S
+
+        cf = design.canonical
+
+        def rebuild(kind, S, Phi, L, Ak):
+            """The law ``kind`` on the problem's model from stored design data (no solver)."""
+            opts = {}
+            if kind == "smc_de":
+                opts["leak"] = float(np.asarray(Ak)[0, 0])  # Ak = [[λI, -Φ], [0, 0]] (smc.estimator_controller)
+            elif kind == "smc_seo":
+                if L is None:
+                    raise ProblemError("the observer law's certificate stores no observer gain L")
+                opts["L"] = np.asarray(L)
+            surface = surface_from_S(cf, np.asarray(S), model.C, model.B)
+            return build_controller(kind, cf, surface, np.asarray(Phi), Ts=problem.ts, **opts)
     return ProblemData(name=problem.name, file=str(problem.path) if problem.path is not None else None,
                        file_hash=problem.file_hash, ts=float(problem.ts), box=box_of(problem, sp).to_dict(),
-                       plant=sp, controllers=MappingProxyType(dict(design.controllers) if design is not None else {}))
+                       plant=sp, controllers=MappingProxyType(dict(design.controllers) if design is not None else {}),
+                       rebuild=rebuild)
 
 
 def _named_problem_file(cert: Mapping, certificate) -> tuple[Path | None, str | None]:

@@ -717,3 +717,50 @@ def test_certificates_of_other_problems_check(tmp_path, name):
         if e["strict"]:
             assert e["rate"] <= _number_after(law.statement, "decay <=") <= e["rate"] + 1e-5
     assert "the problem also designs smc_seo, which this certificate does not cover" in res.verdict
+
+
+@pytest.fixture(scope="module")
+def rig_design_cert():
+    """A certificate of a rig problem whose laws are the certified design of `studio run` (not the problem
+    file's pole placement): laws on another surface (radius 0.5) and with Φ = 0.3, built the way the problem's
+    laws are built, certified without the γ search (the design's choice over the box is not what is tested)."""
+    import dataclasses
+    from types import MappingProxyType
+
+    from studio import pipeline
+    from studio.problem import load_problem
+    from studio.smc import build_controller, design_surface
+
+    problem = load_problem(ROOT / "problems" / "quarter_car_rig.toml")
+    assert pipeline.uses_certified_design(problem)
+    sp = pipeline.plant_of(problem)
+    model, _ = pipeline.plants_of(problem, sp)
+    given = pipeline.design_of(problem, model)
+    surface = design_surface(given.canonical, radius=0.5)
+    laws = {kind: build_controller(kind, given.canonical, surface, np.array([[0.3]]), Ts=problem.ts,
+                                   **({"leak": 0.999} if kind == "smc_de" else {}))
+            for kind in ("smc", "smc_de")}
+    design = dataclasses.replace(given, surface=surface, controllers=MappingProxyType(laws),
+                                 choices=MappingProxyType({k: {"name": "test"} for k in laws}))
+    cert = pipeline.certify(problem, design=design, find_gamma=False, workers=1)
+    return problem, given, cert
+
+
+def test_certified_design_of_a_rig_problem_checks_against_the_problem(rig_design_cert):
+    """`studio check` of a rig problem's certificate rebuilds each law from the problem's model and the stored
+    S, Φ, L (and the estimator's leak): valid, though the laws are not the file's pole placement; a law whose
+    stored S does not make its matrices (or a forged Φ) is refused."""
+    problem, given, cert = rig_design_cert
+    e = cert["controllers"]["smc"]
+    assert e["design"]["name"] == "certified"
+    assert not np.allclose(e["controller"]["Dk"], given.controllers["smc"].Dk)  # not the file's design
+    res = check(cert, problem=problem)
+    assert res.valid, res.summary()
+    assert sum("built from the problem's model and the certificate's S, Phi, L" in c for c in res.checked) == 2
+    for field, value in (("S", [[8.0, 0.04]]), ("Phi", [[0.2]])):
+        forged = copy.deepcopy(dict(cert))
+        forged["controllers"]["smc_de"]["controller"][field] = value
+        res = check(issue(forged), problem=problem)
+        assert not res.valid
+        assert any(f.controller == "smc_de" and "is not the problem's law smc_de with the certificate's" in f.what
+                   for f in res.failures), res.summary()
