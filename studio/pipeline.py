@@ -562,8 +562,17 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     }
     opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma,
                 max_nodes=DEFAULT_MAX_NODES if max_nodes is None else max_nodes)
-    entries = certify_controllers(sp, problem.ts, box, {kind: controllers[kind] for kind in kinds}, workers=workers,
-                                  progress=progress, **opts)
+    jobs: dict = {}
+    after: dict = {}
+    if synthesize:  # the compared designs are certified in the same pool as the laws (one balanced run)
+        from .lmi.synthesis import design_jobs, racing
+
+        _say(progress, "synthesising the designs to compare")
+        jobs, metas = design_jobs(plant=sp, Ts=problem.ts, nominal_params=problem.params_model, model=model,
+                                  design=design, box=box, kinds=kinds, progress=progress)
+        after = racing(jobs)
+    entries = certify_controllers(sp, problem.ts, box, {**{kind: controllers[kind] for kind in kinds}, **jobs},
+                                  workers=workers, progress=progress, after=after, **opts)
     for kind in kinds:
         entry = entries[kind]
         entry["controller"] = controller_record(controllers[kind])
@@ -576,10 +585,10 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     if synthesize:
         from .lmi.synthesis import add_designs
 
-        _say(progress, "synthesising and comparing designs")
         cert = add_designs(cert, plant=sp, Ts=problem.ts, nominal_params=problem.params_model, model=model,
                            design=design, box=box, kinds=kinds, method=method, counts=counts, gamma_max=gamma_max,
-                           find_gamma=find_gamma, max_nodes=opts["max_nodes"], workers=workers, progress=progress)
+                           find_gamma=find_gamma, max_nodes=opts["max_nodes"], workers=workers, progress=progress,
+                           prepared=(jobs, metas, {name: entries[name] for name in jobs}))
     return cert
 
 

@@ -63,6 +63,8 @@ __all__ = [
     "synthesize_design",
     "compare_designs",
     "add_designs",
+    "design_jobs",
+    "racing",
 ]
 
 
@@ -408,10 +410,16 @@ def _certify_racing(plant, Ts, box, jobs: dict, *, workers, progress, opts) -> d
     ``rate_target`` (:func:`studio.lmi.certify.certify_controller`): one solve at the rate to beat, and the
     searches stop there if it gives no proof. The choice is the one that certifying all in full would make.
     """
-    later = [name for name in jobs if "/synthesised/" in name and not name.endswith("/synthesised/0")]
-    after = {name: (name.rsplit("/", 1)[0] + "/0", _race) for name in later}
-    entries = certify_controllers(plant, Ts, box, jobs, workers=workers, progress=progress, after=after, **opts)
+    entries = certify_controllers(plant, Ts, box, jobs, workers=workers, progress=progress, after=racing(jobs),
+                                  **opts)
     return {name: entries[name] for name in jobs}
+
+
+def racing(jobs) -> dict:
+    """The ``after`` argument of :func:`studio.lmi.certify.certify_controllers` for proposals named
+    ``<kind>/synthesised/<i>``: each later proposal waits for (and races) the first one of its kind."""
+    later = [name for name in jobs if "/synthesised/" in name and not name.endswith("/synthesised/0")]
+    return {name: (name.rsplit("/", 1)[0] + "/0", _race) for name in later}
 
 
 def _race(e0: dict) -> dict:
@@ -543,16 +551,31 @@ def compare_designs(plant, Ts: float, nominal_params, model, design, box, kind: 
     return _assemble(meta, baseline, design, entries, jobs)
 
 
+def design_jobs(*, plant, Ts: float, nominal_params, model, design, box, kinds, n_certify: int = 2, search=None,
+                progress=None) -> tuple[dict, dict]:
+    """The controllers ``studio certify --synthesize`` certifies besides the problem's laws: per kind the
+    hand-picked design and the ``n_certify`` best-screened LMI proposals (:func:`candidate_designs`), as
+    ``(jobs, metas)``: name -> Controller, and kind -> what :func:`add_designs` assembles them from."""
+    jobs, metas = {}, {}
+    for kind in kinds:
+        j, metas[kind] = _design_jobs(plant, Ts, nominal_params, model, design, box, kind, n_certify=n_certify,
+                                      search=search, progress=None if progress is None else
+                                      (lambda msg, kind=kind: progress(f"{kind}: {msg}")))
+        jobs.update(j)
+    return jobs, metas
+
+
 def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, box, kinds=None,
                 method: str = "pdlf", counts=None, gamma_max: float = 2.0, find_gamma: bool = True,
                 max_nodes: int = 64, n_certify: int = 2, search=None, workers: int | None = None,
-                progress=None) -> dict:
+                progress=None, prepared: tuple | None = None) -> dict:
     """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
     certificate (:func:`studio.pipeline.certify`), and re-issue it (new digest).
 
     The hand-picked designs and the first proposals of all kinds are certified in one pool of ``workers``
-    processes, then the other proposals racing the first ones. ``cert`` is not modified; the new certificate
-    is returned.
+    processes, each other proposal racing its first one (:func:`racing`). ``prepared``: ``(jobs, metas,
+    entries)`` of :func:`design_jobs` already certified (the caller certified them in the same pool as the
+    problem's laws). ``cert`` is not modified; the new certificate is returned.
     """
     from ..certificate import issue
 
@@ -561,6 +584,21 @@ def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, 
     out["controllers"] = {k: dict(v) for k, v in cert.get("controllers", {}).items()}
     if design is None:
         return issue(out)
+    kinds = list(kinds) if kinds else list(out["controllers"])
+    if prepared is None:
+        jobs, metas = design_jobs(plant=plant, Ts=Ts, nominal_params=nominal_params, model=model, design=design,
+                                  box=box, kinds=kinds, n_certify=n_certify, search=search, progress=progress)
+        opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
+        entries = _certify_racing(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
+    else:
+        jobs, metas, entries = prepared
+    for kind in kinds:
+        out["controllers"][kind]["designs"] = _assemble(metas[kind], out["controllers"][kind], design, entries, jobs)
+    timing = dict(out.get("timing") or {})
+    timing["designs"] = time.perf_counter() - t0
+    timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
+    out["timing"] = timing
+    return issue(out)
     kinds = list(kinds) if kinds else list(out["controllers"])
     jobs, metas = {}, {}
     for kind in kinds:
