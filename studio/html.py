@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -333,31 +334,46 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
     return tuple(blocks)
 
 
-def write_report(res, out_dir) -> dict:
-    """Write ``report.html`` (self-contained) and its figures as PNG into ``out_dir`` for one finished
-    run (verification and baseline included); return the summary to merge into ``results.json``
-    (``verification``, ``baseline``, ``comfort``, ``report``)."""
+def figure_jobs(res, out_dir) -> dict:
+    """The report's figures as jobs ``name -> (plot function, keyword arguments)`` (each writes its PNG into
+    ``out_dir`` and returns its bytes), for :func:`write_report` to draw, alone or with the run's other figures
+    (:func:`studio.cores.parallel_calls`)."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     ver = res.verification
-    twr, comparison, single = res.baseline.result, res.baseline.comparison, res.baseline.single_run_vaf
-    comfort = res.comfort
-    band = next(iter(comfort.values())).band
+    twr, single = res.baseline.result, res.baseline.single_run_vaf
+    band = next(iter(res.comfort.values())).band
     outs = list(res.problem.outputs)
     units = list(res.symbolic.output_units)
     r = np.asarray(res.target.r)
     ts = res.problem.ts
-    figs = {
-        "target": _b64(plot_target(np.asarray(res.target.t), r, ts, names=outs, units=units,
-                                   path=out / "report_target.png")),
-        "psd": _b64(plot_error_psd(r, {k: np.asarray(s.y) for k, s in res.simulations.items()}, ts, names=outs,
-                                   units=units, band=band, path=out / "report_error_psd.png")),
-        "baseline": _b64(plot_baseline(
-            twr.vaf, single, names=outs, path=out / "report_baseline.png",
+    return {
+        "target": (plot_target, dict(t=np.asarray(res.target.t), r=r, ts=ts, names=outs, units=units,
+                                     path=out / "report_target.png")),
+        "psd": (plot_error_psd, dict(r=r, ys={k: np.asarray(s.y) for k, s in res.simulations.items()}, ts=ts,
+                                     names=outs, units=units, band=band, path=out / "report_error_psd.png")),
+        "baseline": (plot_baseline, dict(
+            vaf_history=twr.vaf, single=single, names=outs, path=out / "report_baseline.png",
             title=f"drive-file iteration on the system (alpha = {twr.settings.alpha}, band {twr.band[0]:.2f}-"
                   f"{twr.band[1]:.1f} Hz, FRF {twr.frf_source}) vs one run of each controller")),
-        "box": _b64(plot_box(ver, out / "report_box.png")),
+        "box": (plot_box, dict(ver=ver, path=out / "report_box.png")),
     }
+
+
+def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
+    """Write ``report.html`` (self-contained) and its figures as PNG into ``out_dir`` for one finished
+    run (verification and baseline included); return the summary to merge into ``results.json``
+    (``verification``, ``baseline``, ``comfort``, ``report``). ``figures``: the PNG bytes of
+    :func:`figure_jobs` already drawn (and written); None: drawn here."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ver = res.verification
+    twr, comparison = res.baseline.result, res.baseline.comparison
+    comfort = res.comfort
+    outs = list(res.problem.outputs)
+    units = list(res.symbolic.output_units)
+    if figures is None:
+        figures = {name: fn(**kw) for name, (fn, kw) in figure_jobs(res, out).items()}
+    figs = {name: _b64(figures[name]) for name in ("target", "psd", "baseline", "box")}
     paper = is_paper_example(outs, res.model.input_names)
     sections = [Section("Problem", _problem_section(res, figs["target"])), Section("Design", _design_section(res))]
     cert = _certificate_section(res.certificate)

@@ -297,12 +297,26 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     d = results_dict(res)
     figs = {}
     units = list(res.symbolic.output_units)
+    jobs = []
     for kind, sim in res.simulations.items():
         fp = out / f"tracking_{kind}.png"
-        plot_tracking(np.asarray(res.target.t), np.asarray(res.target.r), np.asarray(sim.y),
-                      names=list(res.problem.outputs), units=units, vaf=res.metrics[kind]["vaf"], path=fp,
-                      title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")
+        jobs.append((plot_tracking, dict(t=np.asarray(res.target.t), r=np.asarray(res.target.r), y=np.asarray(sim.y),
+                                         names=list(res.problem.outputs), units=units, vaf=res.metrics[kind]["vaf"],
+                                         path=fp, title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")))
         figs[kind] = fp.name
+    report_jobs = {}
+    if report:
+        if res.verification is None or res.baseline is None:
+            raise OutputError("report.html needs the box verification and the baseline: run the pipeline with "
+                              "verify=True, baseline=True")
+        from .html import figure_jobs
+
+        report_jobs = figure_jobs(res, out)
+    # every figure of the run drawn at once, on the idle cores (the drawing is most of a report run's time)
+    from .cores import parallel_calls
+
+    drawn = parallel_calls(jobs + list(report_jobs.values()))
+    report_figures = dict(zip(report_jobs, drawn[len(jobs):]))
     d["figures"] = figs
     # the drive a rig plays, and what the model and the system are predicted to answer to it alone
     from .io.drive import write_drive, write_predicted
@@ -329,12 +343,9 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     if res.timing is not None:
         d["timing"] = dict(res.timing)
     if report:
-        if res.verification is None or res.baseline is None:
-            raise OutputError("report.html needs the box verification and the baseline: run the pipeline with "
-                              "verify=True, baseline=True")
         from .html import write_report
 
-        d.update(write_report(res, out))
+        d.update(write_report(res, out, figures=report_figures))
     from .io.outdir import file_digests
 
     d["files"] = file_digests(out)  # every file of the run with its SHA-256; results.json is written last

@@ -520,25 +520,6 @@ def test_follower_races_its_leader_in_parallel_and_serially(quarter_car):
         certify_controllers(sp, pr.ts, box, ctrls, workers=1, after={"copy": ("nobody", race)})
 
 
-def test_available_workers_counts_idle_cores(monkeypatch):
-    """The idle share of CPU time decides (not the lagging load average): all idle gives every core, one
-    core's worth busy gives one fewer, fully busy gives 1; without /proc/stat the load average is used."""
-    import os
-
-    from studio.lmi import certify as lc
-
-    cores = len(os.sched_getaffinity(0))
-    for idle, want in ((1.0, cores), (1 - 1 / cores, max(1, cores - 1)), (0.0, 1)):
-        monkeypatch.setattr(lc, "_idle_fraction", lambda idle=idle: idle)
-        assert lc.available_workers() == want
-    monkeypatch.setattr(lc, "_idle_fraction", lambda: None)
-    monkeypatch.setattr(os, "getloadavg", lambda: (cores + 5.0, 0.0, 0.0))
-    assert lc.available_workers() == 1
-    monkeypatch.undo()
-    frac = lc._idle_fraction(0.05)
-    assert frac is None or 0.0 <= frac <= 1.0
-
-
 def test_synthesis_without_a_feasible_lmi_raises_infeasible(quarter_car):
     """A surface disk far too small for the box: no LMI design, an InfeasibleError that says what to change."""
     from studio.discretize import discretize

@@ -35,7 +35,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import multiprocessing
-import os
 import queue as queue_mod
 import time
 from collections.abc import Callable, Mapping
@@ -45,6 +44,7 @@ import numpy as np
 
 from ..box import Box
 from ..certificate import CHECK_TOL
+from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
 from ..discretize import readonly
 from ..errors import IntervalUnsupported, ProblemError, StudioError
@@ -804,56 +804,6 @@ def controller_record(K) -> dict:
 _JOBS: dict = {}
 """Jobs of the running :func:`certify_controllers` call, set before the workers fork (they inherit it)."""
 _WORKER: dict = {"queue": None, "active": False}
-
-
-def available_workers() -> int:
-    """Cores this process may use that are idle now: the cores of its affinity mask times the idle fraction
-    of the machine's CPU time over the last 0.1 s (``/proc/stat``), rounded, at least 1; without
-    ``/proc/stat`` the cores less the 1-minute load average.
-
-    Two workers only pay off on idle cores: on the shared 2-core machine at a load average of about 3, two
-    worker processes took 10.4 s for the three quarter-car laws against 9.7 s for one (benchmarks/certify.py,
-    job ``parallel``): they only compete with each other and with the other jobs. The load average is not
-    used first because it lags by a minute: a second ``studio certify`` right after the first would see the
-    first one's load and run on one core.
-    """
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    idle = _idle_fraction()
-    if idle is not None:
-        return max(1, min(cores, int(cores * idle + 0.5)))
-    try:
-        busy = os.getloadavg()[0]
-    except (AttributeError, OSError):
-        busy = 0.0
-    return max(1, min(cores, int(cores - busy + 0.5)))
-
-
-def _cpu_times() -> tuple[float, float] | None:
-    """``(idle, total)`` jiffies of all CPUs from ``/proc/stat`` (idle includes iowait); None elsewhere."""
-    try:
-        with open("/proc/stat") as f:
-            fields = f.readline().split()
-    except OSError:
-        return None
-    if not fields or fields[0] != "cpu" or len(fields) < 5:
-        return None
-    vals = [float(v) for v in fields[1:]]
-    return vals[3] + (vals[4] if len(vals) > 4 else 0.0), sum(vals[:8])
-
-
-def _idle_fraction(interval: float = 0.1) -> float | None:
-    """Idle share of the machine's CPU time over ``interval`` seconds (0..1); None without ``/proc/stat``."""
-    a = _cpu_times()
-    if a is None:
-        return None
-    time.sleep(interval)
-    b = _cpu_times()
-    if b is None or b[1] <= a[1]:
-        return None
-    return min(1.0, max(0.0, (b[0] - a[0]) / (b[1] - a[1])))
 
 
 def _worker_init(q):
