@@ -26,11 +26,12 @@ sys.path.insert(0, str(HERE.parent))
 
 from studio.discretize import discretize  # noqa: E402
 from studio.lti import lsim  # noqa: E402
+from studio.paper import PAPER_OUTPUTS, TABLE1_SYSTEM  # noqa: E402
 from studio.plant import quarter_car  # noqa: E402
 
-SYSTEM = {"m_c": 300.0, "m_w": 30.0, "c_c": 7000.0, "c_w": 22000.0, "d_c": 1100.0}  # paper.md Table 1
+SYSTEM = dict(TABLE1_SYSTEM)  # paper.md Table 1
 TS = 0.005
-OUTPUTS = ("body_velocity", "body_acceleration")
+OUTPUTS = PAPER_OUTPUTS
 DRIVE_RMS = 0.002  # m
 NOISE = 0.02  # fraction of each output's RMS
 RECORDS = {"quarter_car_record.csv": (60.0, 61), "quarter_car_validation.csv": (30.0, 62)}

@@ -7,8 +7,8 @@ an ISO 8608 class C road at 20 m/s (seed 7, 20 s at Ts = 5 ms, 1 s fades) under 
 (``.rsp``, float32 samples, channels named as the outputs) hold the same record; use either as
 ``studio run problems/quarter_car_paper.toml --target problems/quarter_car_road.csv``.
 
-Run ``python problems/make_quarter_car_road.py`` from the repository root; the files are rewritten
-identically (fixed seeds, fixed number format).
+Run ``python problems/make_quarter_car_road.py`` from the repository root; the files are rewritten with
+the same samples (fixed seeds, fixed number format; the .rsp header's DATE is the time of writing).
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ sys.path.insert(0, str(HERE.parent))
 from studio.discretize import discretize  # noqa: E402
 from studio.io.rpc3 import write_rpc3  # noqa: E402
 from studio.lti import lsim  # noqa: E402
+from studio.paper import PAPER_OUTPUTS, TABLE1_SYSTEM  # noqa: E402
 from studio.plant import quarter_car  # noqa: E402
 from studio.signals import iso8608_road  # noqa: E402
 
-SYSTEM = {"m_c": 300.0, "m_w": 30.0, "c_c": 7000.0, "c_w": 22000.0, "d_c": 1100.0}  # paper.md Table 1
+SYSTEM = dict(TABLE1_SYSTEM)  # paper.md Table 1
 TS = 0.005
-OUTPUTS = ("body_velocity", "body_acceleration")
+OUTPUTS = PAPER_OUTPUTS
 UNITS = ("m/s", "m/s^2")
 NOISE = 0.002  # fraction of each channel's RMS
 

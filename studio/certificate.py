@@ -93,6 +93,8 @@ __all__ = [
     "validate",
     "check",
     "CHECK_TOL",
+    "UNIT_TOL",
+    "drop_unit_eigenvalues",
 ]
 
 FORMAT = "studio-certificate/2"
@@ -1125,15 +1127,22 @@ def _spectral_radius(plant, params, ts, ctrl: _Controller, *, drop_unit: int) ->
     to 1 (each only if within 1e-9 of 1: one per deflated z = 1 direction)."""
     Ac, Bc, C = plant.matrices(params)
     Ad, Bd = _zoh(Ac, Bc, ts)
-    lam = np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
-    for _ in range(int(drop_unit)):
+    lam = drop_unit_eigenvalues(np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk)), drop_unit)
+    return float(abs(lam).max()) if lam.size else 0.0
+
+
+def drop_unit_eigenvalues(lam: np.ndarray, count: int, *, tol: float = UNIT_TOL) -> np.ndarray:
+    """``lam`` without its ``count`` eigenvalues nearest to 1, each removed only if within ``tol`` of 1 (the
+    proven invariant z = 1 directions: the spectrum is {1 (count times)} ∪ λ(Ã))."""
+    lam = np.asarray(lam)
+    for _ in range(int(count)):
         if not lam.size:
             break
         j = int(np.argmin(abs(lam - 1.0)))
-        if abs(lam[j] - 1.0) >= 1e-9:
+        if abs(lam[j] - 1.0) >= tol:
             break
         lam = np.delete(lam, j)
-    return float(abs(lam).max()) if lam.size else 0.0
+    return lam
 
 
 def _dropped_unit(e: _Entry) -> int:

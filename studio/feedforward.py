@@ -61,6 +61,7 @@ import numpy as np
 
 from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
+from .lti import finite_gramian
 from .lti import run_recursion as _lti_run
 
 __all__ = [
@@ -253,24 +254,6 @@ def _lq_augment(A, B, C, W, x0, lam, mu):
     return Az, Bz, Qz, Sz, R, z0
 
 
-def _stein_sum(F, G, N):
-    """sum_{j=0}^{N-1} F^j G F'^j by doubling (O(log N) products)."""
-    nz = F.shape[0]
-    total = np.zeros((nz, nz))
-    Fp = np.eye(nz)  # F^(terms already summed)
-    blockS, blockF = G.copy(), F.copy()  # sum of 2^i terms, and F^(2^i)
-    k = N
-    while k:
-        if k & 1:
-            total = total + Fp @ blockS @ Fp.T
-            Fp = Fp @ blockF
-        k >>= 1
-        if k:
-            blockS = blockS + blockF @ blockS @ blockF.T
-            blockF = blockF @ blockF
-    return 0.5 * (total + total.T)
-
-
 def _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0):
     """Reference implementation: time-varying Riccati gains over the whole horizon (O(N) Python loop)."""
     N, nz = q.shape
@@ -355,7 +338,7 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
             return z, v, pz
 
         z, v, _ = sweep(np.zeros(nz))
-        Gamma = -_stein_sum(Fc, G, N)
+        Gamma = -finite_gramian(Fc, G, N)  # sum_{j<N} Fc^j G Fc'^j
         pN = np.linalg.solve(np.eye(nz) + P @ Gamma, -P @ z[N])
         z, v, pz = sweep(pN)
         u = -(z[:N] @ K.T) - v

@@ -2,7 +2,9 @@
 
     x[k+1] = A x[k] + B u[k],   y[k] = C x[k] + D u[k],   x[0] = x0,   k = 0 .. N-1
 
-(paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). Two functions:
+(paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). Two simulators,
+and the finite-horizon Gramian :func:`finite_gramian` (the end-of-horizon correction of
+:mod:`studio.feedforward`, the noise variances of :mod:`studio.noise`):
 
 * :func:`run_recursion` -- the state recursion ``s[k+1] = F s[k] + G w[k]`` alone, returning the N + 1
   states; the feed-forward designs (:mod:`studio.feedforward`) run their forward and time-reversed
@@ -34,7 +36,7 @@ import numpy as np
 
 from .errors import DimensionError, TargetError, check_shape
 
-__all__ = ["lsim", "run_recursion"]
+__all__ = ["lsim", "run_recursion", "finite_gramian"]
 
 
 def run_recursion(F, G, w, s0, *, block=128):
@@ -146,3 +148,31 @@ def lsim(A, B, C, D, u, *, x0=None) -> tuple[np.ndarray, np.ndarray]:
         return u @ D.T, np.zeros((N, 0))
     x = run_recursion(A, B, u, x0)[:N]
     return x @ C.T + u @ D.T, x
+
+
+def finite_gramian(A, Q, steps: int) -> np.ndarray:
+    """``W_N = sum_{k=0}^{N-1} A^k Q A^kᵀ``: the state covariance after N steps of ``x+ = A x + w``, cov(w) = Q.
+
+    By doubling (``W_2a = W_a + A^a W_a A^aᵀ``, binary digits of N): ``log2 N`` products, exact up to
+    rounding whatever the spectral radius (for a mode on the unit circle ``W_N`` grows linearly in N).
+    """
+    A = np.asarray(A, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    n = A.shape[0]
+    check_shape("A", A, (n, n))
+    check_shape("Q", Q, (n, n))
+    if int(steps) < 0:
+        raise DimensionError(f"steps must be >= 0, got {steps}")
+    W = np.zeros((n, n))
+    P = np.eye(n)  # A^(steps already summed)
+    Wa, Aa = Q.copy(), A.copy()  # W_a and A^a for a = 2^j
+    N = int(steps)
+    while N:
+        if N & 1:
+            W = W + P @ Wa @ P.T
+            P = P @ Aa
+        N >>= 1
+        if N:
+            Wa = Wa + Aa @ Wa @ Aa.T
+            Aa = Aa @ Aa
+    return 0.5 * (W + W.T)

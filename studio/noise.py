@@ -14,9 +14,9 @@ clips. This module owns
 
 * :func:`noise_gains` -- the closed-loop transfer from the sensor noise to the measured error, the true
   output, the drive and the drive velocity of a run of N samples from rest: exact variances from the
-  finite-horizon Gramian (by doubling), the stationary ones where they exist, and the random walk of a
-  mode on the unit circle (a z = 1 invariant zero meeting the estimator's integrator, or the observer's
-  copy of the zeros block): the drive's *wander*;
+  finite-horizon Gramian (:func:`studio.lti.finite_gramian`, by doubling), the stationary ones where they
+  exist, and the random walk of a mode on the unit circle (a z = 1 invariant zero meeting the estimator's
+  integrator, or the observer's copy of the zeros block): the drive's *wander*;
 * :func:`predict_tracking` -- the verifier's figures predicted without simulating noise: the noise-free
   run (the kernels' linear path) plus the expected noise variance of :func:`noise_gains`, with the
   in-band parts from the closed-loop frequency response;
@@ -42,10 +42,11 @@ import scipy.linalg as sla
 
 from .comfort import default_band
 from .discretize import readonly
-from .errors import DesignError, DimensionError, check_shape
+from .errors import DesignError, DimensionError
 from .frf import frf_of_model
 from .kernels import simulate_loops, stack_loops
 from .loop import closed_loop
+from .lti import finite_gramian
 from .smc import CONTROLLER_KINDS, build_controller
 
 __all__ = [
@@ -75,34 +76,6 @@ UNIT_CIRCLE_TOL = 1e-9
 
 
 # ------------------------------------------------------------------------------------------ noise gains
-
-
-def finite_gramian(A, Q, steps: int) -> np.ndarray:
-    """``W_N = sum_{k=0}^{N-1} A^k Q A^kᵀ``: the state covariance after N steps of ``x+ = A x + w``, cov(w) = Q.
-
-    By doubling (``W_2a = W_a + A^a W_a A^aᵀ``, binary digits of N): ``log2 N`` products, exact up to
-    rounding whatever the spectral radius (for a mode on the unit circle ``W_N`` grows linearly in N).
-    """
-    A = np.asarray(A, dtype=float)
-    Q = np.asarray(Q, dtype=float)
-    n = A.shape[0]
-    check_shape("A", A, (n, n))
-    check_shape("Q", Q, (n, n))
-    if int(steps) < 0:
-        raise DimensionError(f"steps must be >= 0, got {steps}")
-    W = np.zeros((n, n))
-    P = np.eye(n)  # A^(steps already summed)
-    Wa, Aa = Q.copy(), A.copy()  # W_a and A^a for a = 2^j
-    N = int(steps)
-    while N:
-        if N & 1:
-            W = W + P @ Wa @ P.T
-            P = P @ Aa
-        N >>= 1
-        if N:
-            Wa = Wa + Aa @ Wa @ Aa.T
-            Aa = Aa @ Aa
-    return 0.5 * (W + W.T)
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 import numpy as np
 
 from ..box import Box
-from ..certificate import CHECK_TOL
+from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues
 from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
 from ..discretize import readonly
@@ -74,9 +74,6 @@ __all__ = [
 
 DEFAULT_MAX_NODES = 64
 """Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
-UNIT_TOL = 1e-9
-"""A spectral radius within this of 1 is an eigenvalue on the unit circle (not strictly stable), above it the
-loop is unstable."""
 PUSH_TOL = 10 * CHECK_TOL
 """Slack a solution moved in ρ or γ without a solver must keep (10 x the checker's, so that an independent
 re-check agrees)."""
@@ -363,20 +360,6 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
 
 
 # -------------------------------------------------------------------------------------- honesty helpers
-
-
-def drop_unit_eigenvalues(lam: np.ndarray, count: int, *, tol: float = 1e-9) -> np.ndarray:
-    """``lam`` without its ``count`` eigenvalues nearest to 1, each removed only if within ``tol`` of 1 (the
-    proven invariant z = 1 directions: the spectrum is {1 (count times)} ∪ λ(Ã))."""
-    lam = np.asarray(lam)
-    for _ in range(int(count)):
-        if not lam.size:
-            break
-        j = int(np.argmin(abs(lam - 1.0)))
-        if abs(lam[j] - 1.0) >= tol:
-            break
-        lam = np.delete(lam, j)
-    return lam
 
 
 def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: int = 0) -> dict:

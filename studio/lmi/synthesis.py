@@ -599,19 +599,3 @@ def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, 
     timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
     out["timing"] = timing
     return issue(out)
-    kinds = list(kinds) if kinds else list(out["controllers"])
-    jobs, metas = {}, {}
-    for kind in kinds:
-        j, metas[kind] = _design_jobs(plant, Ts, nominal_params, model, design, box, kind, n_certify=n_certify,
-                                      search=search, progress=None if progress is None else
-                                      (lambda msg, kind=kind: progress(f"{kind}: {msg}")))
-        jobs.update(j)
-    opts = dict(method=method, counts=counts, gamma_max=gamma_max, find_gamma=find_gamma, max_nodes=max_nodes)
-    entries = _certify_racing(plant, Ts, box, jobs, workers=workers, progress=progress, opts=opts)
-    for kind in kinds:
-        out["controllers"][kind]["designs"] = _assemble(metas[kind], out["controllers"][kind], design, entries, jobs)
-    timing = dict(out.get("timing") or {})
-    timing["designs"] = time.perf_counter() - t0
-    timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
-    out["timing"] = timing
-    return issue(out)
