@@ -50,24 +50,25 @@ def _same_problem(path: Path, key: str, file_hash: str) -> bool:
 
 
 def _cmd_run(args) -> int:
-    from .io.outdir import OutputFolder, check_writable
+    from .io.outdir import OutputFolder
     from .pipeline import run
     from .problem import load_problem
     from .report import vaf_table, write_results
 
     problem = load_problem(args.problem)
-    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)
+    out = Path(args.out) if args.out else Path("out") / problem.name
     cert = out / "certificate.json"
     report = not args.no_report
     # the honest headline needs the verifier wherever the problem has rig effects or a box of specimens
     verify = report or bool(problem.box) or problem.verify.has_rig_effects
-    res = run(problem, target_file=args.target, verify=verify, baseline=report,
-              certificate=cert if (report and cert.is_file()) else None, progress=_status(args))
 
     def keep(entry: Path) -> bool:  # a certificate of this very problem file stays beside the new run
         return entry.name == "certificate.json" and _same_problem(entry, "problem_hash", problem.file_hash)
 
-    with OutputFolder(out, keep=keep) as tmp:
+    inputs = (*problem.input_files, ("the target file", args.target))
+    with OutputFolder(out, keep=keep, inputs=inputs, force=args.force, command="run") as tmp:  # locked from here
+        res = run(problem, target_file=args.target, verify=verify, baseline=report,
+                  certificate=cert if (report and cert.is_file()) else None, progress=_status(args))
         write_results(res, tmp, report=report)
     print(vaf_table(res))
     print(f"\nwrote {out / 'results.json'}, the drive ({out / 'drive.csv'}, {out / 'drive.tim'}) and figures to "
@@ -83,6 +84,7 @@ def _add_run(sub):
     p.add_argument("--target", help="measured target CSV (header t,<outputs...>) replacing the problem's target")
     p.add_argument("--no-report", action="store_true",
                    help="skip report.html (box verification, drive-file iteration baseline, comfort metrics)")
+    _add_force(p)
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_run)
 
@@ -95,17 +97,19 @@ def _cmd_identify(args) -> int:
     def split(names):
         return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
 
-    say = _status(args)
-    if say is not None:
-        say(f"identifying a model of {args.record} (subspace method {args.method})")
-    model, val = identify(
-        args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts, validation=args.validate,
-        order=args.order, horizon=args.horizon, method=args.method, feedthrough=args.feedthrough,
-        blocking_zeros=tuple(args.blocking_zero or ()),
-    )
     from .io.outdir import OutputFolder
 
-    with OutputFolder(args.out) as tmp:
+    folder = OutputFolder(args.out, inputs=(("the record", args.record), ("the validation record", args.validate)),
+                          force=args.force, command="identify")
+    say = _status(args)
+    with folder as tmp:  # locked from here
+        if say is not None:
+            say(f"identifying a model of {args.record} (subspace method {args.method})")
+        model, val = identify(
+            args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts,
+            validation=args.validate, order=args.order, horizon=args.horizon, method=args.method,
+            feedthrough=args.feedthrough, blocking_zeros=tuple(args.blocking_zero or ()),
+        )
         info = write_identification(model, val, tmp, record=args.record, plot=plot_validation)
     print(identification_text(info))
     print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
@@ -139,22 +143,24 @@ def _add_identify(sub):
     p.add_argument("--feedthrough", default="auto", choices=["auto", "estimate", "zero"])
     p.add_argument("--blocking-zero", type=_finite, action="append",
                    help="impose H(z) = 0 at this z (repeatable), e.g. 1 for velocity/acceleration outputs")
+    _add_force(p)
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_identify)
 
 
 def _cmd_certify(args) -> int:
     from .certificate import Certificate
-    from .io.outdir import OutputFolder, check_writable
+    from .io.outdir import OutputFolder
     from .pipeline import certify, check
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name)
-    cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
-                   synthesize=args.synthesize, progress=_status(args))
+    out = Path(args.out) if args.out else Path("out") / problem.name
     same_run = _same_problem(out / "results.json", "provenance.problem_sha256", problem.file_hash)
-    with OutputFolder(out, keep=lambda entry: same_run and entry.name != "certificate.json") as tmp:
+    with OutputFolder(out, keep=lambda entry: same_run and entry.name != "certificate.json",
+                      inputs=problem.input_files, force=args.force, command="certify") as tmp:  # locked from here
+        cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
+                       synthesize=args.synthesize, progress=_status(args))
         Certificate(cert).to_json(tmp / "certificate.json")
     path = out / "certificate.json"
 
@@ -216,6 +222,7 @@ def _add_certify(sub):
     p.add_argument("--synthesize", action="store_true",
                    help="also synthesise S, Phi, L by LMIs and certify the hand-picked, pole-placement and "
                         "synthesised designs side by side (slower)")
+    _add_force(p)
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_certify)
 
@@ -239,13 +246,13 @@ def _add_check(sub):
 
 
 def _cmd_export(args) -> int:
-    from .io.outdir import OutputFolder, check_writable
+    from .io.outdir import OutputFolder
     from .pipeline import export
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    out = check_writable(Path(args.out) if args.out else Path("out") / problem.name / "export")
-    with OutputFolder(out) as tmp:
+    out = Path(args.out) if args.out else Path("out") / problem.name / "export"
+    with OutputFolder(out, inputs=problem.input_files, force=args.force, command="export") as tmp:
         written = export(problem, tmp, kinds=args.kinds, progress=_status(args))
     for kind, ex in written.items():
         folder = out / kind
@@ -262,8 +269,15 @@ def _add_export(sub):
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>/export); one sub-folder per law")
     p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="laws (default all of the problem)")
+    _add_force(p)
     p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
     p.set_defaults(func=_cmd_export)
+
+
+def _add_force(p):
+    """``--force`` of every command that writes a folder (see :mod:`studio.io.outdir`)."""
+    p.add_argument("--force", action="store_true",
+                   help="replace --out even if it holds files studio did not write (they are deleted with it)")
 
 
 def _add_sweep(sub):

@@ -546,6 +546,16 @@ class Problem:
     def box(self) -> Mapping[str, tuple]:
         return self.parameters.box
 
+    @property
+    def input_files(self) -> tuple:
+        """``(what, path)`` of every file this problem reads: the problem file, a measured target, the record a
+        model is identified from, its validation record (an output folder may never hold one of them)."""
+        files = [("the problem file", self.path),
+                 ("the target file", self.target.file if self.target is not None else None),
+                 ("the identification record", self.plant.identify),
+                 ("the validation record", self.identification.validate)]
+        return tuple((what, path) for what, path in files if path is not None)
+
     def resolve(self, relpath) -> Path:
         """A path in the problem file, relative to the file's folder."""
         base = self.path.parent if self.path is not None else Path.cwd()

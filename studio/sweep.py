@@ -266,19 +266,20 @@ def _cmd_sweep(args) -> int:
                      speeds=tuple(args.speeds or ()), road_classes=tuple(args.road_classes or ()),
                      length=args.length, points=tuple(args.points), samples=args.samples, grid=args.grid,
                      point_seed=args.point_seed, kinds=tuple(args.kinds or ()))
-    from .io.outdir import OutputFolder, check_writable
+    from .io.outdir import OutputFolder
 
-    out = check_writable(Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep")
     if args.workers < 1 and args.scheduler is None:
         raise ProblemError(f"the local cluster needs at least one worker, got --workers {args.workers}; use 1 or more "
                            f"(or --scheduler serial)")
+    out = Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep"
+    folder = OutputFolder(out, inputs=problem.input_files, force=args.force, command="sweep")
     ntasks = len(sweep_tasks(problem, spec))
     where = "serially" if args.scheduler == "serial" else (
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
     print(f"sweep of {problem.name}: {ntasks} tasks (designs x targets) {where}")
-    rows = run_sweep(problem, spec, scheduler=args.scheduler, n_workers=args.workers,
-                     progress=not (args.no_progress or args.quiet))
-    with OutputFolder(out) as tmp:
+    with folder as tmp:  # locked from here
+        rows = run_sweep(problem, spec, scheduler=args.scheduler, n_workers=args.workers,
+                         progress=not (args.no_progress or args.quiet))
         write_table(rows, tmp / "sweep.csv")
         parquet = write_parquet(rows, tmp / "sweep.parquet")
         plot_sweep(rows, tmp / "sweep_summary.png", outputs=list(problem.outputs))
@@ -309,5 +310,7 @@ def add_parser(sub):
     p.add_argument("--grid", type=int, default=3, help="grid values per parameter (default 3)")
     p.add_argument("--point-seed", type=int, default=0, help="seed of the random points")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out even if it holds files studio did not write (they are deleted with it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no status lines")
     p.set_defaults(func=_cmd_sweep)
