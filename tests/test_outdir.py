@@ -130,10 +130,12 @@ CASES = [
                                                          str(t / "proj" / "data"), "--force"],
      r"holds the target file '.*road\.csv'"),
     ("--out holds the record", lambda t: ["identify", str(_put(t / "o" / "r.csv", RECORD)), "--inputs", "x_0",
-                                          "--outputs", "body_velocity", "--out", str(t / "o"), "--force"], r"holds the record '.*r\.csv', " + INPUT),
+                                          "--outputs", "body_velocity", "--out", str(t / "o"), "--force"],
+     r"holds the record '.*r\.csv', " + INPUT),
     ("--out holds the validation record", lambda t: ["identify", str(RECORD), "--validate",
                                                      str(_put(t / "o" / "v.csv", RECORD)), "--inputs", "x_0",
-                                                     "--outputs", "body_velocity", "--out", str(t / "o"), "--force"], r"holds the validation record"),
+                                                     "--outputs", "body_velocity", "--out", str(t / "o"), "--force"],
+     r"holds the validation record"),
     ("--out is the problem file", lambda t: ["export", str(_with_problem(t)), "--out", str(t / "work" / "p.toml")],
      r"is a file, not a folder"),
     ("--out below a file", lambda t: (t / "f").write_text("x") and ["run", str(PAPER), "--out", str(t / "f" / "o")],
@@ -193,18 +195,41 @@ def test_out_is_the_current_folder_or_holds_it(tmp_path, capsys, monkeypatch, ca
     assert _tree(tmp_path) == before
 
 
+def _deny(monkeypatch, folder):
+    """What a user other than root meets in a folder of mode 000 (so that the test runs as root too): no access
+    to it, and no stat of anything below it."""
+    access, stat, lstat = os.access, os.stat, os.lstat
+
+    def below(p):
+        return os.path.abspath(os.fspath(p)).startswith(str(folder) + os.sep)
+
+    def denied(real):
+        def call(p, *a, **kw):
+            if below(p):
+                raise PermissionError(errno.EACCES, "Permission denied", os.fspath(p))
+            return real(p, *a, **kw)
+        return call
+
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if os.fspath(p) == str(folder) or below(p)
+                        else access(p, mode))
+    monkeypatch.setattr(os, "stat", denied(stat))
+    monkeypatch.setattr(os, "lstat", denied(lstat))
+
+
 def test_unreadable_parent_is_one_line(tmp_path, capsys, monkeypatch):
-    """`--out` inside a folder that cannot be read or entered (simulated with os.access, so it runs as root)."""
+    """`--out` inside a folder that cannot be read or entered."""
     locked = tmp_path / "locked"
     locked.mkdir()
-    real = os.access
-    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if os.fspath(p) == str(locked) else real(p, mode))
+    _deny(monkeypatch, locked)
     before = _tree(tmp_path)
     for out in (locked / "o", locked / "a" / "b"):
         rc, text = _call(["run", str(PAPER), "--out", str(out), "--quiet"], capsys)
         assert rc == 2 and "Traceback" not in text and len(text.strip().splitlines()) == 1, text
         assert re.search(r"cannot use --out '.*': '.*locked' cannot be read \(permission denied\); choose another "
                          r"--out", text), text
+    rc, text = _call(["run", str(PAPER), "--out", str(locked), "--quiet"], capsys)
+    assert rc == 2 and text.strip() == (f"studio run: error: the output folder {str(locked)!r} is read-only or "
+                                        f"unreadable; choose another --out")
     assert _tree(tmp_path) == before
 
 
@@ -244,6 +269,25 @@ def test_accepted_folders(tmp_path):
     assert (mine / "notes.txt").read_text() == "my notes\n"  # checking changes nothing
     link = _symlink(tmp_path, "link", run_folder)
     assert check_writable(link) == run_folder.resolve()
+
+
+def test_folders_written_before_the_marker(tmp_path):
+    """A run folder of an earlier version: results.json lists every file with its SHA-256; the folder holding
+    only `studio export`'s default sub-folder is studio's too."""
+    import hashlib
+
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "drive.csv").write_text("t,x_0\n")
+    (old / "results.json").write_text(json.dumps({"files": {"drive.csv": hashlib.sha256(b"t,x_0\n").hexdigest()}}))
+    (old / "certificate.json").write_text(json.dumps({"format": "studio-certificate/2"}))
+    assert check_writable(old) == old.resolve()
+    (old / "drive.csv").write_text("edited by hand\n")  # the manifest no longer matches: not provably studio's
+    with pytest.raises(OutputError, match="did not write: certificate.json, drive.csv, results.json; pick"):
+        check_writable(old)
+    parent = tmp_path / "qc"
+    _studio_folder(parent / "export", {"controller.json": "{}"}, command="export")
+    assert check_writable(parent) == parent.resolve()
 
 
 def test_force_replaces_a_user_folder_only_when_asked(tmp_path):

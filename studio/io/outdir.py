@@ -49,8 +49,32 @@ def _accessible(path: Path, mode: int) -> bool:
     return os.access(path, mode)
 
 
+def _legacy_entries(folder: Path) -> set:
+    """The entries of a run folder written before the marker existed: ``results.json`` lists every file of the
+    run with its SHA-256 (all must match), and ``certificate.json`` beside it is a studio certificate."""
+    try:
+        data = json.loads((folder / "results.json").read_text())
+        files = data.get("files") if isinstance(data, dict) else None
+        if not isinstance(files, dict) or not files:
+            return set()
+        for rel, digest in files.items():
+            if hashlib.sha256((folder / rel).read_bytes()).hexdigest() != digest:
+                return set()
+    except (OSError, ValueError, TypeError):
+        return set()
+    entries = {str(rel).split("/")[0] for rel in files} | {"results.json"}
+    try:
+        cert = json.loads((folder / "certificate.json").read_text())
+        if isinstance(cert, dict) and str(cert.get("format", "")).startswith("studio"):
+            entries.add("certificate.json")
+    except (OSError, ValueError):
+        pass
+    return entries
+
+
 def _foreign(folder: Path) -> list:
-    """Names of the entries of an existing ``folder`` that studio did not write (sorted; folders end in ``/``)."""
+    """Names of the entries of an existing ``folder`` that studio did not write (sorted; folders end in ``/``):
+    all but those its marker lists, studio's nested output folders and the leftovers of studio's writers."""
     try:
         entries = sorted(folder.iterdir())
     except OSError as exc:
@@ -59,13 +83,14 @@ def _foreign(folder: Path) -> list:
     if not entries:
         return []
     written: set = set()
-    try:
-        data = json.loads((folder / MARKER).read_text())
-        written = {str(e) for e in data.get("entries", ())} if isinstance(data, dict) else set()
-    except (OSError, ValueError, TypeError):
-        written = set()
-    if not written and not (folder / MARKER).is_file():
-        return [e.name + ("/" if e.is_dir() else "") for e in entries]
+    if (folder / MARKER).is_file():
+        try:
+            data = json.loads((folder / MARKER).read_text())
+            written = {str(e) for e in data.get("entries", ())} if isinstance(data, dict) else set()
+        except (OSError, ValueError, TypeError, AttributeError):
+            written = set()
+    elif (folder / "results.json").is_file():
+        written = _legacy_entries(folder)
     foreign = []
     for e in entries:
         if e.name == MARKER or e.name in written or _LEFTOVER.match(e.name):
@@ -86,9 +111,6 @@ def check_writable(out, *, inputs: Iterable = (), force: bool = False, shown: st
     """
     shown = str(out) if shown is None else shown
     out = Path(out)
-    if out.is_symlink() and not out.exists():
-        raise OutputError(f"--out {shown!r} is a symbolic link to {os.readlink(out)!r}, which does not exist; "
-                          f"give a folder path or remove the link")
     absolute = Path(os.path.abspath(out))
     probe = absolute.anchor  # the last existing ancestor (or out itself)
     for anc in reversed([absolute, *absolute.parents]):
@@ -107,6 +129,9 @@ def check_writable(out, *, inputs: Iterable = (), force: bool = False, shown: st
             raise OutputError(f"cannot use --out {shown!r}: {str(anc)!r} cannot be read (permission denied); "
                               f"choose another --out")
         probe = anc
+    if probe != absolute and os.path.islink(absolute):
+        raise OutputError(f"--out {shown!r} is a symbolic link to {os.readlink(absolute)!r}, which does not exist; "
+                          f"give a folder path or remove the link")
     target = out.resolve()
     cwd = Path.cwd().resolve()
     if target == cwd or target in cwd.parents:
