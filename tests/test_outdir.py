@@ -330,7 +330,7 @@ def test_busy_folder_is_refused_at_once(tmp_path, capsys):
         other.wait()
     assert rc == 2 and "Traceback" not in text
     assert re.search(rf"is busy: another studio command \(PID {other.pid}\) is writing it; wait for it or choose "
-                     r"another --out", text), text
+                     r"another --out \(or remove '.*\.o\.lock' if no studio command is running\)", text), text
 
 
 def test_leftovers_of_killed_runs_are_cleaned(tmp_path):

@@ -233,7 +233,8 @@ class OutputFolder:
                     pid = 0
                 if pid and _alive(pid) and pid != os.getpid():
                     raise OutputError(f"the output folder {self.shown!r} is busy: another studio command (PID "
-                                      f"{pid}) is writing it; wait for it or choose another --out") from None
+                                      f"{pid}) is writing it; wait for it or choose another --out (or remove "
+                                      f"{str(lock)!r} if no studio command is running)") from None
                 lock.unlink(missing_ok=True)  # stale: its writer is gone
                 continue
             except OSError as exc:
