@@ -45,6 +45,7 @@ import numpy as np
 
 from .discretize import readonly
 from .errors import DimensionError, ProblemError, check_shape
+from .smc import signal_names
 
 __all__ = [
     "ControllerLike",
@@ -127,15 +128,6 @@ class ExportedController:
     @property
     def nc(self) -> int:
         return self.Ak.shape[0]
-
-
-def signal_names(*, output_names: Sequence[str], input_names: Sequence[str], nc: int) -> tuple:
-    """``(inputs, outputs, states)`` of a controller: ``e_<output>``, ``u_fb_<input>``, ``xc0..``.
-
-    One naming rule for the export and :meth:`studio.smc.Controller.to_control`.
-    """
-    return (tuple(f"e_{o}" for o in output_names), tuple(f"u_fb_{u}" for u in input_names),
-            tuple(f"xc{i}" for i in range(nc)))
 
 
 def _check_names(names, count: int, what: str) -> tuple:

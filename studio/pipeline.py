@@ -335,6 +335,7 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
         else:
             controllers[kind] = choice.controller
             choices[kind] = {"name": choice.name, "certified": True, "rule": choice.rule, "table": choice.table}
+    controllers = {k: K.named(model.output_names, model.input_names) for k, K in controllers.items()}
     return dataclasses.replace(given, controllers=MappingProxyType(controllers), choices=MappingProxyType(choices))
 
 

@@ -21,6 +21,7 @@ which needs the closed loop of :mod:`studio.loop` (a layer above this one).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -38,6 +39,7 @@ from .structure import NEAR_ZERO_RTOL, CanonicalForm, NearZeros, near_zeros
 __all__ = [
     "Surface",
     "Controller",
+    "signal_names",
     "sigma_coordinates",
     "surface_from_M",
     "surface_from_S",
@@ -105,6 +107,15 @@ class Surface:
         return float(np.max(np.abs(self.eigenvalues))) if np.size(self.eigenvalues) else 0.0
 
 
+def signal_names(*, output_names, input_names, nc: int) -> tuple:
+    """``(inputs, outputs, states)`` of a controller: ``e_<output>``, ``u_fb_<input>``, ``xc0..``.
+
+    One naming rule for :meth:`Controller.to_control` and the export (:mod:`studio.export`).
+    """
+    return (tuple(f"e_{o}" for o in output_names), tuple(f"u_fb_{u}" for u in input_names),
+            tuple(f"xc{i}" for i in range(nc)))
+
+
 @dataclass(frozen=True)
 class Controller:
     """A discrete LTI controller ``e_y -> u_fb`` and the design data it was made from.
@@ -127,6 +138,10 @@ class Controller:
     Baw : (nc, m) array or None
         Anti-windup input of the deficit Δ (drive units); None: the law ignores the limits (the paper's).
         The direct law (19) has no state, so with anti-windup its ``Baw`` is empty (0, m).
+    plant_outputs, plant_inputs : tuple of str
+        Names of the plant's p outputs and m inputs the law was designed for (set by :func:`design_laws`
+        from the model; empty: ``y0, ...`` and ``u0, ...``). They name the signals of :meth:`to_control`
+        and take no part in comparisons.
     """
 
     kind: str
@@ -141,6 +156,8 @@ class Controller:
     T_z: np.ndarray | None = None
     notes: tuple = field(default_factory=tuple)
     Baw: np.ndarray | None = None
+    plant_outputs: tuple = field(default=(), compare=False)
+    plant_inputs: tuple = field(default=(), compare=False)
 
     def __post_init__(self):
         Ak, Bk, Ck, Dk = (readonly(getattr(self, k)) for k in ("Ak", "Bk", "Ck", "Dk"))
@@ -166,30 +183,59 @@ class Controller:
     def nc(self) -> int:
         return self.Ak.shape[0]
 
-    def to_control(self, *, output_names=None, input_names=None):
-        """This controller as a python-control ``StateSpace`` from ``e_y`` to ``u_fb`` with ``dt = Ts``.
-
-        Inputs are named ``e_<output>``, outputs ``u_fb_<input>``, states ``xc0, xc1, ...``; the plant's
-        ``output_names`` (p) and ``input_names`` (m) default to ``y0, ...`` and ``u0, ...``. If the controller
-        has an anti-windup matrix ``Baw`` (nc, m), its inputs ``du_<input>`` (``u_applied - u_cmd``) follow the
-        errors: ``B = [Bk Baw]``, ``D = [Dk 0]``. python-control is imported here (about a second to import).
-        """
-        import control
-
+    def named(self, output_names, input_names) -> Controller:
+        """This law with the plant's output (p) and input (m) names, the ones :meth:`to_control` uses."""
         m, p = self.Dk.shape
-        outs = tuple(f"y{i}" for i in range(p)) if output_names is None else tuple(output_names)
-        ins = tuple(f"u{i}" for i in range(m)) if input_names is None else tuple(input_names)
+        outs, ins = tuple(str(o) for o in output_names), tuple(str(u) for u in input_names)
         if len(outs) != p or len(ins) != m:
             raise DimensionError(
                 f"{len(outs)} output and {len(ins)} input names given; the controller maps p = {p} errors to "
                 f"m = {m} drives"
             )
-        B, D, inputs = self.Bk, self.Dk, [f"e_{o}" for o in outs]
-        if self.Baw is not None:
+        return dataclasses.replace(self, plant_outputs=outs, plant_inputs=ins)
+
+    def to_control(self, *, output_names=None, input_names=None, anti_windup: bool = False):
+        """This controller as a python-control ``StateSpace`` from ``e_y = y - r`` to ``u_fb``, ``dt = Ts``.
+
+        Inputs are named ``e_<output>``, outputs ``u_fb_<input>`` (:func:`studio.export.signal_names`), states
+        ``xc0, xc1, ...``. The names are the plant's (:attr:`plant_outputs`, :attr:`plant_inputs`, set by the
+        design; ``output_names`` / ``input_names`` override them; without either ``y0, ...`` / ``u0, ...``), so
+        the object plugs into the plant of :meth:`studio.discretize.DiscretePlant.to_control`. The law is
+        ``u_fb = K(y - r)``: it already carries the minus sign of the error, so the loop closes with positive
+        feedback (python-control's ``feedback`` subtracts by default)::
+
+            G = res.model.to_control()
+            K = res.design.controllers["smc_de"].to_control()
+            loop = control.feedback(G, K, sign=+1)      # u_ff -> y, the loop of studio.loop.closed_loop
+
+        ``anti_windup=True`` adds the anti-windup inputs ``du_<input>`` (``u_applied - u_cmd``, methods.md §9)
+        after the errors: ``B = [Bk Baw]``, ``D = [Dk 0]``; only for a law designed with anti-windup. Without
+        a drive deficit they are zero and the loop is the one above. python-control is imported here (about
+        a second to import).
+        """
+        import control
+
+        m, p = self.Dk.shape
+        outs = output_names if output_names is not None else (self.plant_outputs or [f"y{i}" for i in range(p)])
+        ins = input_names if input_names is not None else (self.plant_inputs or [f"u{i}" for i in range(m)])
+        outs, ins = tuple(outs), tuple(ins)
+        if len(outs) != p or len(ins) != m:
+            raise DimensionError(
+                f"{len(outs)} output and {len(ins)} input names given; the controller maps p = {p} errors to "
+                f"m = {m} drives"
+            )
+        inputs, outputs, states = signal_names(output_names=outs, input_names=ins, nc=self.nc)
+        B, D = self.Bk, self.Dk
+        if anti_windup:
+            if self.Baw is None:
+                raise DesignError(
+                    f"{self.kind}: this law has no anti-windup input (it was designed without anti-windup); call "
+                    f"to_control() without anti_windup=True, or design with [controller] anti_windup = true"
+                )
             B, D = np.hstack([B, self.Baw]), np.hstack([D, np.zeros((m, m))])
-            inputs += [f"du_{u}" for u in ins]
-        return control.ss(self.Ak, B, self.Ck, D, self.Ts, inputs=inputs, outputs=[f"u_fb_{u}" for u in ins],
-                          states=[f"xc{i}" for i in range(self.nc)], name=self.kind)
+            inputs += tuple(f"du_{u}" for u in ins)
+        return control.ss(self.Ak, B, self.Ck, D, self.Ts, inputs=list(inputs), outputs=list(outputs),
+                          states=list(states), name=self.kind)
 
     def as_dict(self) -> dict:
         """``{"A", "B", "C", "D"}`` as nested lists (results.json "lti"), and ``"Baw"`` when given."""
@@ -1174,7 +1220,7 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     for kind in spec.kinds:
         extra = observer if kind == "smc_seo" else ({"leak": spec.estimator_leak} if kind == "smc_de" else {})
         controllers[kind] = build_controller(kind, cf, surface, Phi, Ts=model.Ts, anti_windup=spec.anti_windup,
-                                             **extra)
+                                             **extra).named(model.output_names, model.input_names)
     if "smc_seo" in controllers and "L" in observer:
         Axx, _, Asx, _, _ = observer_blocks(cf, surface.S)
         lam = np.linalg.eigvals(Axx + observer["L"] @ Asx) if Axx.size else np.zeros(0)

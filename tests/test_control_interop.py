@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from studio.discretize import DiscretePlant
-from studio.errors import DimensionError, ProblemError
+from studio.errors import DesignError, DimensionError, ProblemError
+from studio.loop import closed_loop
+from studio.problem import ControllerSpec, SurfaceSpec
 from studio.simulate import lsim
-from studio.smc import Controller, build_controller, surface_from_S
+from studio.smc import Controller, build_controller, design_laws, surface_from_S
 from studio.structure import canonical_form
 
 
@@ -151,6 +153,10 @@ def test_controller_default_names_and_checks(quarter_car_plants):
     assert tuple(sys.input_labels) == ("e_y0", "e_y1") and tuple(sys.output_labels) == ("u_fb_u0",)
     with pytest.raises(DimensionError, match="p = 2 errors"):
         c.to_control(output_names=["only_one"])
+    with pytest.raises(DimensionError, match="p = 2 errors"):
+        c.named(["only_one"], ["x_0"])
+    with pytest.raises(DesignError, match="no anti-windup input"):
+        c.to_control(anti_windup=True)
 
 
 @dataclass(frozen=True)
@@ -166,7 +172,9 @@ def test_controller_with_antiwindup_input():
     c = WithAntiWindup(kind="aw", Ak=A, Bk=rng.standard_normal((nc, p)), Ck=rng.standard_normal((m, nc)),
                        Dk=rng.standard_normal((m, p)), Ts=0.01, S=np.eye(m, p), Phi=np.zeros((m, m)),
                        Baw=rng.standard_normal((nc, m)))
-    sys = c.to_control(output_names=["a", "b"], input_names=["F", "G"])
+    plain = c.to_control(output_names=["a", "b"], input_names=["F", "G"])
+    assert tuple(plain.input_labels) == ("e_a", "e_b") and np.array_equal(plain.B, c.Bk)
+    sys = c.to_control(output_names=["a", "b"], input_names=["F", "G"], anti_windup=True)
     assert tuple(sys.input_labels) == ("e_a", "e_b", "du_F", "du_G")
     N = 300
     e, du = rng.standard_normal((N, p)), rng.standard_normal((N, m))
@@ -178,3 +186,86 @@ def test_controller_with_antiwindup_input():
         x = c.Ak @ x + c.Bk @ e[k] + c.Baw @ du[k]
     u_ref = np.array(u_ref)
     assert np.max(np.abs(u_ctrl - u_ref)) <= 1e-12 * np.max(np.abs(u_ref))
+
+
+# ------------------------------------------------------------------------------------- the loop in python-control
+
+
+def _design(model, anti_windup):
+    spec = ControllerSpec(Phi=(0.4,), surface=SurfaceSpec(S=((0.123, 0.00058),)), anti_windup=anti_windup,
+                          design="given")
+    return design_laws(model, spec)
+
+
+def test_design_names_the_laws(quarter_car_plants):
+    """The laws of a design carry the model's names: to_control() has the plant's signals, and the
+    anti-windup inputs only when asked."""
+    model, _ = quarter_car_plants
+    ctrls = _design(model, anti_windup=True).controllers
+    for c in ctrls.values():
+        K = c.to_control()
+        assert tuple(K.input_labels) == tuple(f"e_{o}" for o in model.output_names) == (
+            "e_body_velocity", "e_body_acceleration")
+        assert tuple(K.output_labels) == tuple(f"u_fb_{u}" for u in model.input_names) == ("u_fb_x_0",)
+        assert K.ninputs == model.p and K.noutputs == model.m
+        K_aw = c.to_control(anti_windup=True)
+        assert tuple(K_aw.input_labels) == tuple(K.input_labels) + ("du_x_0",)
+        if c.nc:
+            assert np.array_equal(K_aw.B[:, model.p:], c.Baw)
+    assert np.any(ctrls["smc_de"].Baw != 0)
+    with pytest.raises(DesignError, match="no anti-windup input"):
+        _design(model, anti_windup=False).controllers["smc_de"].to_control(anti_windup=True)
+
+
+def _step(A, B, C, N):
+    """Step response of x[k+1] = A x + B w, y = C x (w = 1 from k = 0, x[0] = 0), the plain recursion."""
+    x, out = np.zeros(A.shape[0]), []
+    for _ in range(N):
+        out.append(C @ x)
+        x = A @ x + B
+    return np.array(out)
+
+
+def _eig_distance(a, b):
+    """Largest distance from an eigenvalue of a to the nearest of b (both ways)."""
+    a, b = np.sort_complex(np.asarray(a)), np.sort_complex(np.asarray(b))
+    d = np.abs(a[:, None] - b[None, :])
+    return max(d.min(axis=1).max(), d.min(axis=0).max())
+
+
+@pytest.mark.parametrize("kind", ["smc", "smc_de", "smc_seo"])
+def test_feedback_one_liner_is_studios_loop(quarter_car_plants, kind):
+    """control.feedback(G, K, sign=+1) is studio.loop.closed_loop from u_ff to y (r = 0): the same
+    eigenvalues and step response; the loop with the reference, built by names with interconnect, is its
+    r -> y part."""
+    model, _ = quarter_car_plants
+    c = _design(model, anti_windup=True).controllers[kind]
+    G, K = model.to_control(), c.to_control()
+    loop = control.feedback(G, K, sign=+1)
+    cl = closed_loop(model.A, model.B, model.C, c)
+    n, m, p = model.n, model.m, model.p
+    lam_ctrl, lam_pkg = np.linalg.eigvals(loop.A), np.linalg.eigvals(cl.A)
+    assert lam_ctrl.size == lam_pkg.size == n + c.nc
+    # the dead-beat observer's eigenvalue 0 is a Jordan block: rounding moves it by ~ sqrt(eps)
+    assert _eig_distance(lam_ctrl, lam_pkg) <= 1e-6
+    assert np.max(np.abs(loop.A - cl.A)) <= 1e-12 * np.max(np.abs(cl.A))  # same states [x; xc]
+    N = 400
+    T = np.arange(N) * model.Ts
+    y_ctrl = np.asarray(control.step_response(loop, T, squeeze=False).outputs)[:, 0, :].T
+    y_pkg = _step(cl.A, cl.B[:, 0], cl.C[:p], N)
+    scale = np.max(np.abs(y_pkg), axis=0)
+    assert np.all(scale > 0)
+    assert np.max(np.abs(y_ctrl - y_pkg) / scale) <= 1e-9
+    # the reference: e_y = y - r by name, u = u_ff + u_fb
+    err = [control.summing_junction(inputs=[o, f"-r_{o}"], output=f"e_{o}") for o in model.output_names]
+    drv = [control.summing_junction(inputs=[f"u_ff_{u}", f"u_fb_{u}"], output=u) for u in model.input_names]
+    w_names = [f"u_ff_{u}" for u in model.input_names] + [f"r_{o}" for o in model.output_names]
+    full = control.interconnect([G, K, *err, *drv], dt=model.Ts,
+                                inplist=w_names,
+                                outlist=list(model.output_names))
+    assert _eig_distance(np.linalg.eigvals(full.A), lam_pkg) <= 1e-6
+    assert np.max(np.abs(full.A - cl.A)) <= 1e-12 * np.max(np.abs(cl.A))
+    for j in range(m + p):  # w = [u_ff; r], the inputs of closed_loop
+        y_w = np.asarray(control.step_response(full, T, input=j, squeeze=False).outputs)[:, 0, :].T
+        y_w_pkg = _step(cl.A, cl.B[:, j], cl.C[:p], N)
+        assert np.max(np.abs(y_w - y_w_pkg) / np.max(np.abs(y_w_pkg), axis=0)) <= 1e-9
