@@ -1,6 +1,6 @@
 """The parameter box and its points: the box value used by the cover and the certificates, the tensor
 grid of nodes and cells the cover interpolates on, and the vertices, grids and random samples the
-verifier simulates (methods.md §2.8 step 2, §3.3).
+verifier simulates (docs/methods.md §2.8 step 2, §3.3).
 
 Two views of one box, on purpose: :class:`Box` (arrays ``lo <= θ <= hi`` in plant parameter order, fixed
 parameters apart) is what the cover proves things over and what a certificate stores;

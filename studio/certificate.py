@@ -27,7 +27,7 @@ problem file uses CasADi through :mod:`studio.plant`, still no solver) and:
    file only its floating-point part, and the check says so);
 4. re-checks every LMI at the stated rate with the stored Lyapunov matrices and multipliers: the
    multiplier LMI ``λ_min >= tol`` and the side condition ``λ_min >= 0`` of :mod:`studio.lmi.analysis`
-   (methods.md §2.1, §2.2, structured remainder) at every node;
+   (docs/methods.md §2.1, §2.2, structured remainder) at every node;
 5. re-derives every headline claim from the proofs that passed (for every compared design too):
 
    - a proof is *of the box scaled by γ* only if its parameter box is the problem's box scaled by
@@ -723,7 +723,7 @@ def _loop(A, B, C, Ak, Bk, Ck, Dk):
 
 
 def _structured_slack(method, A, rate, P, G, U, V, D, ell, lam):
-    """``(λ_min(big), λ_min(side))`` of one node's multiplier LMIs (structured remainder, methods.md §2.1-2.2).
+    """``(λ_min(big), λ_min(side))`` of one node's multiplier LMIs (structured remainder, docs/methods.md §2.1-2.2).
 
     PDLF: ``[[M - Ū diag(ℓ) Ūᵀ, V̄ᵀ], [V̄, diag(λ)]]`` with ``M = [[ρP, AG], [GᵀAᵀ, ρ(G+Gᵀ-P)]]``,
     ``Ū = [U; 0]``, ``V̄ = [0, V G]`` and ``diag(ℓ) - D diag(λ) Dᵀ``; QS: ``[[M - V̄ᵀ diag(λ) V̄, Ū], [Ūᵀ,

@@ -10,8 +10,8 @@
   0.3 % (the table has three significant digits), see tests/test_comfort.py.
 * Error spectra: Welch PSD of the tracking error on an evaluation band, its band RMS, and the PSD
   error of response against target in dB, the quantities drive-file iteration is judged by
-  (methods.md §6, step 5).
-* Per-output tracking metrics (VAF as paper.md defines it, :func:`studio.metrics.vaf`; RMS and peak
+  (docs/methods.md §6, step 5).
+* Per-output tracking metrics (VAF as docs/paper.md defines it, :func:`studio.metrics.vaf`; RMS and peak
   error, relative RMS error) and drive metrics (RMS, peak, stroke = max - min, velocity), for one run
   ``(N, channels)`` or a batch ``(S, N, channels)``.
 """
@@ -294,7 +294,7 @@ def _pair_batch(y, r):
 
 
 def error_psd(y, r, ts, *, band=None, nperseg=None):
-    """Error spectra on the evaluation band (methods.md §6, step 5).
+    """Error spectra on the evaluation band (docs/methods.md §6, step 5).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""A sound polytopic cover of the sampled closed loop over a whole parameter box (methods.md §2.8).
+"""A sound polytopic cover of the sampled closed loop over a whole parameter box (docs/methods.md §2.8).
 
 No cvxpy here (NumPy, SciPy and CasADi only), so :mod:`studio.certificate` can re-run it. The box and
 its grid are :mod:`studio.box`; the interval, exact-rational and degree evaluations of CasADi graphs are

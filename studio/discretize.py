@@ -1,7 +1,7 @@
 """Stage *discretize*: exact zero-order-hold sampling of a symbolic plant (NumPy from here on).
 
 ``A_d = e^{A_c Ts}``, ``B_d = ∫_0^Ts e^{A_c τ} dτ B_c``, both read off ``expm([[A_c, B_c], [0, 0]] Ts)``
-(methods.md §4.4, ecosystem.md: ``scipy.linalg.expm`` of the augmented matrix is the reference; the CasADi
+(docs/methods.md §4.4, ecosystem.md: ``scipy.linalg.expm`` of the augmented matrix is the reference; the CasADi
 wheel has no working ``expm``). ``C_d = C``, ``D = 0``.
 """
 
@@ -155,7 +155,7 @@ class DiscretePlant:
 
 
 def zoh(Ac, Bc, Ts) -> tuple[np.ndarray, np.ndarray]:
-    """Exact ZOH: ``(A_d, B_d)`` from ``expm([[Ac, Bc], [0, 0]] Ts)`` (methods.md §4.4)."""
+    """Exact ZOH: ``(A_d, B_d)`` from ``expm([[Ac, Bc], [0, 0]] Ts)`` (docs/methods.md §4.4)."""
     Ac = np.asarray(Ac, dtype=float)
     Bc = np.asarray(Bc, dtype=float)
     n = Ac.shape[0]

@@ -1,7 +1,7 @@
 """Stage *export*: a designed controller as files a rig's real-time target can compile and run.
 
 Every controller of the package is one discrete LTI system from ``e_y = y - r`` (p) to ``u_fb`` (m)
-(:class:`studio.smc.Controller`, methods.md §1.3), optionally with an anti-windup input ``Baw`` (nc, m)::
+(:class:`studio.smc.Controller`, docs/methods.md §1.3), optionally with an anti-windup input ``Baw`` (nc, m)::
 
     u_fb[k]  = Ck xc[k] + Dk e_y[k]
     xc[k+1]  = Ak xc[k] + Bk e_y[k] + Baw du[k],      du[k] = u_applied[k] - u_cmd[k]

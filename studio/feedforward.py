@@ -1,17 +1,17 @@
 """Feed-forward drive design: the drive ``u_ff`` that makes the *model* track a target.
 
-Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md; paper.md step 2). Methods:
+Stage ``--feedforward(target)--> Drive`` of the data flow (architecture.md; docs/paper.md step 2). Methods:
 
 ``"lq_tracking"``
     Exact finite-horizon weighted optimal tracking with regularisation on drive and drive rate
-    (methods.md §4.2) for any p >= m: the stationary Riccati solution decouples the KKT system, a finite
+    (docs/methods.md §4.2) for any p >= m: the stationary Riccati solution decouples the KKT system, a finite
     Stein sum supplies the exact terminal correction, and four passes of stable linear recursions give the
     optimum. Equal to the dense lifted least-squares solution; time and memory linear in N.
 ``"stable_inversion"``
-    Square models (p = m): the bounded non-causal inverse of methods.md §4.1 (output shifting for relative
+    Square models (p = m): the bounded non-causal inverse of docs/methods.md §4.1 (output shifting for relative
     degree > 1, ordered Schur split, Sylvester decoupling, stable part forward, unstable part backward),
     exact tracking of the model for non-minimum-phase models; zeros on/at the unit circle are moved
-    radially inside (methods.md §4.3 (c)) and the residual is measured.
+    radially inside (docs/methods.md §4.3 (c)) and the residual is measured.
 ``"constrained_qp"``
     Drive bounds (displacement, velocity, acceleration): the constrained optimum of the same cost over the
     whole horizon. The stage (model with the drive lags, cost, bound rows) is formulated once as CasADi
@@ -229,7 +229,7 @@ def peak_gain(A, B, C, *, n_grid=1024):
 
 
 # --------------------------------------------------------------------------------------------------
-# LQ tracking (methods.md §4.2): backward Riccati + costate sweep, forward pass
+# LQ tracking (docs/methods.md §4.2): backward Riccati + costate sweep, forward pass
 # --------------------------------------------------------------------------------------------------
 
 
@@ -279,7 +279,7 @@ def _lq_tracking_loop(Az, Bz, Qz, Sz, R, q, z0):
 
 
 def _lq_tracking(A, B, C, W, r, x0, lam, mu):
-    """Exact minimiser of J over u[0..N-1] (methods.md §4.2); returns u (N, m), x (N+1, n), info.
+    """Exact minimiser of J over u[0..N-1] (docs/methods.md §4.2); returns u (N, m), x (N+1, n), info.
 
     The finite-horizon optimum is computed without time-varying gains: with P the stabilising solution
     of the stationary Riccati equation (scipy ``solve_discrete_are`` with cross term), the KKT conditions
@@ -353,7 +353,7 @@ def _lq_tracking(A, B, C, W, r, x0, lam, mu):
 
 
 # --------------------------------------------------------------------------------------------------
-# square stable inversion (methods.md §4.1)
+# square stable inversion (docs/methods.md §4.1)
 # --------------------------------------------------------------------------------------------------
 
 TOL_UNIT = 1e-6  # |z| within this of 1: "on the unit circle" (a double zero at z = 1 splits by ~sqrt(eps))
@@ -361,7 +361,7 @@ DECAY_TOL = 1e-10  # padding / preview: samples until a mode has decayed to this
 
 
 def vector_relative_degree(A, B, C, *, tol=1e-10):
-    """Relative degree per output and the decoupling matrix (output shifting, methods.md §4.1).
+    """Relative degree per output and the decoupling matrix (output shifting, docs/methods.md §4.1).
 
     Returns ``(d, C_shift, D_star)`` with ``d[i]`` the smallest ``d >= 1`` such that
     ``c_i A^(d-1) B != 0`` (relative to ``tol |c_i| |A|^(d-1) |B|``), ``C_shift`` rows ``c_i A^(d_i - 1)``
@@ -426,14 +426,14 @@ def _ordered_split(M, tol_unit):
 
 
 def _stable_inversion(A, B, C, r, x0, eps_radial):
-    """Bounded (non-causal) inverse of a square model (methods.md §4.1). Returns u, x_ref (N+1, n), info.
+    """Bounded (non-causal) inverse of a square model (docs/methods.md §4.1). Returns u, x_ref (N+1, n), info.
 
     1. output shifting: rows ``c_i A^(d_i - 1)`` make the relative degree one (``D* = C_s B`` invertible);
     2. inverse system ``x+ = (I - B D*^-1 C_s) A x + B D*^-1 ys+``, ordered real Schur split
        [stable | unit circle | unstable], Sylvester decoupling of the forward and backward parts;
     3. zeros on or within ``eps_radial`` of the unit circle (no usable dichotomy: a zero at 1.00004 needs
        ~10^5 samples of pre-actuation) are moved radially inside, to modulus ``<= 1 - eps_radial``
-       (methods.md §4.3 (c)); the inverse is then approximate and the residual is measured, not assumed;
+       (docs/methods.md §4.3 (c)); the inverse is then approximate and the residual is measured, not assumed;
     4. forward part from ``x0``, backward part from the bounded end value of a target held at its last
        sample (exact for that extension), ``u_k = D*^-1 (ys_{k+1} - C_s A x_k)``.
     """
@@ -462,7 +462,7 @@ def _stable_inversion(A, B, C, r, x0, eps_radial):
         if eps_radial <= 0.0:
             raise StructureError(
                 f"the model has {n_c} zero(s) on the unit circle and reg = 0: no bounded inverse exists "
-                f"(methods.md §4.3); set reg > 0 (zeros move radially by sqrt(reg)) or use method='lq_tracking'"
+                f"(docs/methods.md §4.3); set reg > 0 (zeros move radially by sqrt(reg)) or use method='lq_tracking'"
             )
         blk = Tf[n_s:, n_s:]
         top = float(max(abs(np.linalg.eigvals(blk))))
@@ -776,7 +776,7 @@ class _WindowQP:
 
 
 def _windowed_qp(A, B, C, W, r, x0, lam, mu, bounds, opts, Ts, unc):
-    """Windowed QP (methods.md §4.2 with bounds). ``unc`` = (u, x, info, extras) of the unconstrained optimum.
+    """Windowed QP (docs/methods.md §4.2 with bounds). ``unc`` = (u, x, info, extras) of the unconstrained optimum.
 
     Each window of length ``window + preview`` is solved with the drive bounds and, as terminal cost, the
     unconstrained cost-to-go ``z'P z + 2 p_k' z`` (stationary Riccati matrix and the exact costate), so a
@@ -904,7 +904,7 @@ def _stage_qp(A, B, C, W, lam, mu, bounds, Ts):
 
     ``stage_dynamics(z, u) -> z_next``, ``stage_cost(z, u, r) -> l`` (half the summand of J in the module
     docstring) and ``stage_constraints(z, u) -> g`` (drive, first and second difference over their bounds,
-    methods.md §4.2 with bounds) are defined once; ``AB``, ``H``, ``Hwr``, ``Hrr`` and ``D`` are their
+    docs/methods.md §4.2 with bounds) are defined once; ``AB``, ``H``, ``Hwr``, ``Hrr`` and ``D`` are their
     Jacobians and Hessians (exact: the Functions are checked to be linear / quadratic).
     """
     import casadi as ca
@@ -1329,7 +1329,7 @@ def _qp_check(A, B, C, W, r, x0, lam, mu, bounds, Ts, u, rows, nu_hi, nu_lo):
 
 
 def _riccati_ipm(A, B, C, W, r, x0, lam, mu, bounds, Ts):
-    """Constrained optimum over the whole horizon (methods.md §4.2 with bounds); returns u (N, m), info.
+    """Constrained optimum over the whole horizon (docs/methods.md §4.2 with bounds); returns u (N, m), info.
 
     The stage is formulated once in CasADi (:func:`_stage_qp`); the interior point runs on the matrices
     taken from it (:func:`_riccati_ipm_loops`), from ``u = 0`` (feasible: the rig at rest). A result is
@@ -1516,7 +1516,7 @@ def _choose_method(method, A, B, C, bounds, reg):
     if np.any(np.abs(a - 1.0) <= band):
         return "lq_tracking", (
             f"square model with zeros on or within {band:.3g} of the unit circle (no usable dichotomy): "
-            f"regularised optimum (methods.md §4.3 (b))"
+            f"regularised optimum (docs/methods.md §4.3 (b))"
         )
     return "stable_inversion", "square model, zeros off the unit circle"
 
@@ -1541,7 +1541,7 @@ def feedforward(
     x0=None,
     limits: Mapping[str, Any] | None = None,
 ) -> Drive:
-    """Design the feed-forward drive that makes the model track ``r`` (paper.md step 2; methods.md §4).
+    """Design the feed-forward drive that makes the model track ``r`` (docs/paper.md step 2; docs/methods.md §4).
 
     Parameters
     ----------
@@ -1552,13 +1552,13 @@ def feedforward(
     method : {"auto", "lq_tracking", "stable_inversion", "constrained_qp"}
         ``"auto"``: ``"constrained_qp"`` if limits are given; else ``"stable_inversion"`` for a square
         model whose zeros are off the unit circle; else ``"lq_tracking"`` (non-square models, or zeros on
-        the unit circle, where the regularised optimum is the remedy of methods.md §4.3 (b)).
+        the unit circle, where the regularised optimum is the remedy of docs/methods.md §4.3 (b)).
     weights : None, (p,) or (p, p)
         Output weight W; default ``diag(1 / var(r_i))`` (a zero-variance channel gets a large weight).
     reg, reg_rate : float
         Dimensionless regularisation of drive and drive rate; ``lam = reg * g**2``, ``mu = reg_rate * g**2``
         with ``g = peak_gain(A, B, W^(1/2) C)``. "stable_inversion" uses no regularisation, except that
-        zeros on the unit circle are moved radially by ``eps = sqrt(reg)`` (methods.md §4.3 (c)).
+        zeros on the unit circle are moved radially by ``eps = sqrt(reg)`` (docs/methods.md §4.3 (c)).
     x0 : None or (n,)
         Initial model state (zeros by default).
     limits : None or mapping
@@ -1633,7 +1633,7 @@ def feedforward(
                    + f"): the exact stable inversion would ask for {inflation['rms']:.2f}x the RMS and "
                    f"{inflation['peak']:.2f}x the peak of the drive of regularised LQ tracking (limits "
                    f"{INFLATION_RMS}x, {INFLATION_PEAK}x), so the regularised optimum is played "
-                   f"(methods.md §4.3 (b))")
+                   f"(docs/methods.md §4.3 (b))")
             u, info = u_lq, info_lq
             lam_used, mu_used = lam, mu
         else:

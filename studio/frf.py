@@ -1,4 +1,4 @@
-"""Frequency-response estimation from records: the H1 estimator with Welch averaging (methods.md §6, step 1).
+"""Frequency-response estimation from records: the H1 estimator with Welch averaging (docs/methods.md §6, step 1).
 
 The rig is driven with broadband noise ``u`` (m channels) and the responses ``y`` (p channels) are recorded,
 both sampled every ``ts`` seconds. Splitting the record into overlapping windowed segments and averaging
@@ -103,7 +103,7 @@ def _default_nperseg(N):
 
 
 def estimate_frf(u, y, *, ts, nperseg=None, window="hann", overlap=0.5, detrend=True) -> FRF:
-    """H1 frequency-response estimate with Welch averaging and multiple coherence (methods.md §6, step 1).
+    """H1 frequency-response estimate with Welch averaging and multiple coherence (docs/methods.md §6, step 1).
 
     Parameters
     ----------
@@ -225,7 +225,7 @@ def frf_of_model(A, B, C, D, *, ts, freqs) -> np.ndarray:
     """Exact frequency response of a discrete-time state-space model.
 
     ``H(f) = C (z I - A)^{-1} B + D`` with ``z = exp(j 2 pi f ts)`` for the model
-    ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` (paper.md (1) has ``D = 0``).
+    ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` (docs/paper.md (1) has ``D = 0``).
 
     Parameters
     ----------

@@ -281,9 +281,10 @@ def _baseline_section(twr, comparison, fig, outs) -> tuple:
             + ["baseline iterations to match", "baseline rig runs"] + [f"iterations to match {o} alone" for o in outs])
     hist = [[i] + list(twr.vaf[i]) for i in range(twr.vaf.shape[0])]
     ident = f"one random-noise run of {s.ident_seconds:g} s" if twr.ident_runs else "the model"
-    return (Para(f"Industrial drive-file iteration (methods.md §6) on the system: FRF {twr.frf_source} from {ident} "
-                 f"(H1, Welch, {s.nperseg}-sample segments), regularised pseudo-inverse (beta = {s.beta:g}, coherence "
-                 f"gate {s.coherence_min}), band {twr.band[0]:.3g}-{twr.band[1]:.3g} Hz, alpha = {s.alpha}, "
+    return (Para(f"Industrial drive-file iteration (docs/methods.md §6) on the system: FRF {twr.frf_source} "
+                 f"from {ident} (H1, Welch, {s.nperseg}-sample segments), regularised pseudo-inverse "
+                 f"(beta = {s.beta:g}, coherence gate {s.coherence_min}), band {twr.band[0]:.3g}-{twr.band[1]:.3g} Hz, "
+                 f"alpha = {s.alpha}, "
                  f"u_(i+1) = u_i + alpha H+ (r - y_i), up to {s.iterations} iterations. Rig runs = {twr.ident_runs} "
                  f"identification run(s) + one per drive played (iteration 0 is the first)."),
             _table(head, rows), Image(fig, "baseline"),

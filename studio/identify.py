@@ -1,9 +1,9 @@
-"""Stage *identify* (paper.md step 1): a discrete-time state-space model of rig + specimen from a noise run.
+"""Stage *identify* (docs/paper.md step 1): a discrete-time state-space model of rig + specimen from a noise run.
 
 The rig is driven with broadband noise ``u`` (N, m) and the responses ``y`` (N, p) are recorded every ``ts``
 seconds. :func:`identify` returns ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]`` with the order
 read from the singular values of the subspace step, and a decision about ``D``: the method of the paper
-needs ``y = C x`` (paper.md (1), relative degree one), so a negligible ``D`` is set to zero and the model
+needs ``y = C x`` (docs/paper.md (1), relative degree one), so a negligible ``D`` is set to zero and the model
 refitted, and a significant one is kept and flagged (:attr:`IdentifiedModel.feedthrough`).
 
 Algorithm (written here, not taken from a library)
@@ -249,7 +249,7 @@ def _check_pair(u, y):
 
 
 def _check_excitation(x, names, what, why):
-    """Every channel must vary: a constant (or all-zero) channel identifies nothing (methods.md §6 step 1)."""
+    """Every channel must vary: a constant (or all-zero) channel identifies nothing (docs/methods.md §6 step 1)."""
     spread = np.std(x, axis=0)
     level = np.maximum(np.abs(np.mean(x, axis=0)), np.max(np.abs(x), axis=0))
     for j, nm in enumerate(names):
@@ -333,7 +333,7 @@ def select_order(singular_values, *, max_order=None, gap=3.0) -> int:
     Singular values below ``1e-12 sigma_1`` count as ``1e-12 sigma_1`` (rounding level), so noise-free
     data give the exact order and rounding-level values make no gap. Between noise-level singular
     values the ratios stay near 1; taking the *last* significant gap rather than the largest one keeps
-    weakly excited modes above the noise floor: on problems/quarter_car_record.csv (paper.md Table 1
+    weakly excited modes above the noise floor: on problems/quarter_car_record.csv (docs/paper.md Table 1
     system, 2 % sensor noise) with 10 block rows the values are 335, 200, 61, 2.5, 0.165, 0.161, ...; the
     largest ratio is at k = 3 (25), the last one above 3 at k = 4, the true order (with 30 block rows:
     435, 230, 178, 30, 0.31, 0.31, ...).
@@ -509,7 +509,7 @@ def identify(
         Points z where the whole transfer matrix is known to vanish, imposed exactly on B and D
         (``C (z I - A)^{-1} B + D = 0``, linear in B and D; PO-MOESP only). Physics often fixes one: a
         rig that measures velocities or accelerations cannot see a constant base displacement, so
-        ``H(1) = 0`` (paper.md: z = 1 is an exact invariant zero of the quarter car). Without it the
+        ``H(1) = 0`` (docs/paper.md: z = 1 is an exact invariant zero of the quarter car). Without it the
         estimate puts that zero at ``1 + O(noise)``, the two outputs no longer share it, and the sliding
         surface design sees a movable mode stuck near z = 1. Complex zeros need their conjugates.
     input_names, output_names : sequence of str, optional
@@ -734,7 +734,7 @@ def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
     """The identified model as a :class:`studio.discretize.DiscretePlant` (``method="identified"``).
 
     Raises :class:`studio.errors.StructureError` if ``D`` is nonzero and ``require_zero_D``: the
-    sliding-mode design of the paper assumes ``y = C x`` (paper.md (1)).
+    sliding-mode design of the paper assumes ``y = C x`` (docs/paper.md (1)).
     """
     from studio.discretize import DiscretePlant
     from studio.errors import StructureError

@@ -22,7 +22,7 @@ loop's exogenous input:
 * saturation: the applied drive ``u = sat(v)`` of the commanded total ``v`` is obtained by adding
   ``delta = D_uu^{-1} (sat(v) - v)`` to the feed-forward input (``D_uu`` is the closed loop's
   ``u_ff -> u_total`` feed-through, the identity for a strictly proper plant);
-* anti-windup: a controller fed the drive applied (``Baw``, methods.md §9) gets the deficit
+* anti-windup: a controller fed the drive applied (``Baw``, docs/methods.md §9) gets the deficit
   ``Δ = sat(v) - v`` in its states, ``Baw_cl Δ`` with ``Baw_cl = [0; Baw]`` of
   :attr:`studio.loop.ClosedLoop.Baw` (:attr:`LoopStack.Baw`); the feed-forward channel does not reach
   the controller states, so the two corrections add without interfering;
@@ -36,7 +36,7 @@ loop's exogenous input:
 Why by hand: ``scipy.signal.dlsim`` and ``control.forced_response`` loop in Python, one system at a time
 (ecosystem.md: ~1300 s for 1000 samples x 120k steps, against ~3 s here on two cores).
 
-See methods.md §3.3 (the verifier simulates the same augmented matrices the certificate uses) and §6.
+See docs/methods.md §3.3 (the verifier simulates the same augmented matrices the certificate uses) and §6.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ State ``χ = [x; xc]``, exogenous input ``w = [u_ff; r]``, outputs ``[y; u; e_y]
 
 When an actuator limit acts, the drive applied differs from the commanded ``u`` by the deficit
 ``Δ = u_applied - u``; the plant sees ``B Δ`` (as an extra feed-forward) and a controller with
-anti-windup (``Baw``, methods.md §9) sees ``Baw Δ`` in its states: :attr:`ClosedLoop.Baw` is that
+anti-windup (``Baw``, docs/methods.md §9) sees ``Baw Δ`` in its states: :attr:`ClosedLoop.Baw` is that
 second input, ``[0; Baw]``. Without a deficit the loop is the linear one above, so the state matrix,
 the certificate and the spectral radius do not depend on ``Baw``.
 """

@@ -2,7 +2,7 @@
 
     x[k+1] = A x[k] + B u[k],   y[k] = C x[k] + D u[k],   x[0] = x0,   k = 0 .. N-1
 
-(paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). Two simulators,
+(docs/paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). Two simulators,
 and the finite-horizon Gramian :func:`finite_gramian` (the end-of-horizon correction of
 :mod:`studio.feedforward`, the noise variances of :mod:`studio.noise`):
 

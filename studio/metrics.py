@@ -28,7 +28,7 @@ def _pair(y, r):
 
 
 def vaf(y, r) -> np.ndarray:
-    """Variance accounted for per channel, in percent: the paper's definition (paper.md, under Table "VAF")
+    """Variance accounted for per channel, in percent: the paper's definition (docs/paper.md, under Table "VAF")
 
         ``VAF(y, r) = (1 - var(y - r) / var(y)) * 100``
 

@@ -1,4 +1,4 @@
-"""What sensor noise does to a closed loop, and the bandwidth of a law designed against it (methods.md §9).
+"""What sensor noise does to a closed loop, and the bandwidth of a law designed against it (docs/methods.md §9).
 
 A rig's sensors add noise ``n`` to the outputs the controller sees. For the loop of
 :func:`studio.loop.closed_loop` (inputs ``[u_ff; r]``) the noise enters exactly like ``-r``: the

@@ -1,4 +1,4 @@
-"""The constants of Monsees & Scherpen (2001), in one place (paper.md).
+"""The constants of Monsees & Scherpen (2001), in one place (docs/paper.md).
 
 Its Table 1 (the quarter car's "model" and "system" values), its hand-picked design (S, Φ, dead-beat
 observer) and its VAF table. They are comparison values: the paper's measured road target is not

@@ -1,7 +1,7 @@
 """Stage *plant*: continuous-time models of rig and specimen as CasADi functions of named parameters.
 
 This is the only module that builds models with CasADi. A plant is given either by a builder name
-(:func:`quarter_car`, paper.md "The example"; :func:`half_car` and :func:`full_car` for two-post and
+(:func:`quarter_car`, docs/paper.md "The example"; :func:`half_car` and :func:`full_car` for two-post and
 four-post rigs with several drives) or by matrices whose entries are arithmetic expressions of
 named parameters (e.g. ``"-c_c/m_c"``), parsed with Python's :mod:`ast` into CasADi SX (never ``eval``).
 
@@ -424,7 +424,7 @@ def _choose_outputs(builder, rows, allowed, outputs, feedthrough):
 
 
 def quarter_car(*, outputs: Sequence[str] = ("body_velocity", "body_acceleration")) -> SymbolicPlant:
-    """Quarter car on a test platform (paper.md, "The example").
+    """Quarter car on a test platform (docs/paper.md, "The example").
 
     State ``x = [x_c, x_w, ẋ_c, ẋ_w]``, input ``u = x_0`` (base displacement under the tyre), parameters
     ``m_c, m_w, c_c, c_w, d_c`` (kg, kg, N/m, N/m, N s/m). Outputs are chosen by name from

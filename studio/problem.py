@@ -373,8 +373,8 @@ class ControllerSpec:
     estimator_leak: float = _key(1.0, doc="leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... "
                                          "(default 1, the paper's)")
     anti_windup: bool = _key(True, doc="feed the dynamic laws (22), (23)-(24) the drive actually applied when the "
-                                       "actuator saturates (methods.md §9); without active limits the laws are the "
-                                       "paper's exactly")
+                                       "actuator saturates (docs/methods.md §9); without active limits the laws are "
+                                       "the paper's exactly")
     design: str = _key("auto", doc="'auto' (default: with a parameter box and no surface, Phi, observer or leak "
                                    "given, the certified design of best worst case over the box; else as given), "
                                    "'certified' (always; the settings given are its reference), 'given' (these "

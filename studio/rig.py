@@ -1,6 +1,6 @@
 """The simulated rig: what a real test rig adds to the linear plant, as ONE value, :class:`Rig`.
 
-A rig has (each optional, methods.md §6):
+A rig has (each optional, docs/methods.md §6):
 
 * :class:`ActuatorLimits` -- stroke limits and a velocity (rate) limit on the total drive ``u_ff + u_fb``;
 * :class:`MeasurementNoise` -- seeded white noise on the outputs the controller sees;

@@ -1,6 +1,6 @@
 """Stage *design*: sliding surface, reaching law and the three output-based sliding-mode controllers.
 
-Every controller of the paper is linear (methods.md §1.3) and is returned as ONE discrete LTI object
+Every controller of the paper is linear (docs/methods.md §1.3) and is returned as ONE discrete LTI object
 :class:`Controller` from ``e_y = y - r`` (p channels) to ``u_fb`` (m channels)::
 
     xc[k+1] = Ak xc[k] + Bk e_y[k],      u_fb[k] = Ck xc[k] + Dk e_y[k]
@@ -10,10 +10,10 @@ Every controller of the paper is linear (methods.md §1.3) and is returned as ON
 - ``"smc_seo"``: with reduced-order state-error observer (23)-(24), state ``w = ξ̂ + Lσ`` (n - p).
 
 All are built from the nominal design model in the M–S coordinates ``z = T_z e_x = [e_x0; e_x1; e_y1; σ]``
-(methods.md §1.2), where the input matrix is ``[0; 0; 0; I_m]``.
+(docs/methods.md §1.2), where the input matrix is ``[0; 0; 0; I_m]``.
 
 On a rig whose actuator saturates (stroke, velocity) the dynamic laws can be fed the drive actually
-applied (``anti_windup=True``, methods.md §9): the object gains ``Baw`` and
+applied (``anti_windup=True``, docs/methods.md §9): the object gains ``Baw`` and
 ``xc[k+1] = Ak xc + Bk e_y + Baw (u_applied - u_cmd)``; without a deficit it is the paper's law. The
 bandwidth of a law against sensor noise (Φ, leak, observer radius) is designed in :mod:`studio.noise`,
 which needs the closed loop of :mod:`studio.loop` (a layer above this one).
@@ -62,7 +62,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Surface:
-    """Sliding surface ``σ = S e_y`` with ``S C B = I_m`` (paper (6), (12); methods.md §1.2).
+    """Sliding surface ``σ = S e_y`` with ``S C B = I_m`` (paper (6), (12); docs/methods.md §1.2).
 
     Attributes
     ----------
@@ -122,7 +122,7 @@ class Controller:
 
     ``xc[k+1] = Ak xc[k] + Bk e_y[k] + Baw Δ[k]``, ``u_fb[k] = Ck xc[k] + Dk e_y[k]``, where
     ``Δ[k] = u_applied[k] - u_cmd[k]`` is the drive deficit of the actuator (the total drive
-    ``u_ff + u_fb``, zero inside the stroke and velocity limits; methods.md §9). ``(Ak, Bk, Ck, Dk)``
+    ``u_ff + u_fb``, zero inside the stroke and velocity limits; docs/methods.md §9). ``(Ak, Bk, Ck, Dk)``
     is the loop the certificate is about (Δ = 0); ``Baw`` only keeps the states consistent with the
     drive actually applied when a limit acts (back-calculation / observer-based anti-windup).
 
@@ -208,7 +208,7 @@ class Controller:
             K = res.design.controllers["smc_de"].to_control()
             loop = control.feedback(G, K, sign=+1)      # u_ff -> y, the loop of studio.loop.closed_loop
 
-        ``anti_windup=True`` adds the anti-windup inputs ``du_<input>`` (``u_applied - u_cmd``, methods.md §9)
+        ``anti_windup=True`` adds the anti-windup inputs ``du_<input>`` (``u_applied - u_cmd``, docs/methods.md §9)
         after the errors: ``B = [Bk Baw]``, ``D = [Dk 0]``; only for a law designed with anti-windup. Without
         a drive deficit they are zero and the loop is the one above. python-control is imported here (about
         a second to import).
@@ -329,7 +329,7 @@ def _surface(cf: CanonicalForm, M, red: NearZeros, *, how: str, radius=None, lim
 
 
 def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, limited_by: str = "") -> Surface:
-    """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), methods.md §1.2) and its sliding eigenvalues."""
+    """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), docs/methods.md §1.2) and its sliding eigenvalues."""
     check_minimum_phase(cf)
     return _surface(cf, M, _reduced_zeros(cf), how=how, radius=radius, limited_by=limited_by)
 
@@ -338,7 +338,7 @@ def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
     """Surface from a user-given S (e.g. the paper's ``[0.123, 0.00058]``), normalised to ``S C B = I``.
 
     The normalisation ``S ← (S C B)⁻¹ S`` leaves the surface ``σ = 0`` and the sliding dynamics unchanged
-    and puts the M–S coordinates in the form where the input matrix is ``I_m`` (paper.md, note on (22)).
+    and puts the M–S coordinates in the form where the input matrix is ``I_m`` (docs/paper.md, note on (22)).
     """
     m, p = cf.m, cf.p
     S = np.atleast_2d(np.asarray(S, dtype=float))
@@ -446,8 +446,8 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
     The fixed sliding eigenvalues (invariant zeros, ``λ(A11)``) and the near-fixed ones (on an exact or near
     zero of the reduced triple, :func:`studio.structure.near_zeros`, with an eigenvalue sensitivity
     ``‖wᴴB̃‖‖C̃v‖/|wᴴv|`` below 1 % of the largest) are reported separately and excluded. Choosing M is a
-    static-output-feedback problem (methods.md §1.2): the largest movable modulus is decreased by
-    Nelder–Mead (non-smooth spectral radius search, methods.md §2.6) from the decoupled placement of
+    static-output-feedback problem (docs/methods.md §1.2): the largest movable modulus is decreased by
+    Nelder–Mead (non-smooth spectral radius search, docs/methods.md §2.6) from the decoupled placement of
     :func:`_decoupled_placement` (poles spread over ``[0.4 r, 0.8 r]``; usually already inside, so no
     search runs), ``M = 0`` and seeded random starts, until it is inside the disk; then M is scaled back
     along the ray from 0 to the smallest gain that still meets the radius (least feedback on the surface).
@@ -601,7 +601,7 @@ def _sof_fixed_modes(At, Bt, Ct, tol):
 def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
     """Smallest attainable radius of the movable sliding eigenvalues, by search, and what limits it.
 
-    The sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃MC̃)`` (methods.md §1.2). Eigenvalues of the second set
+    The sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃MC̃)`` (docs/methods.md §1.2). Eigenvalues of the second set
     that settle on an exact or near zero of the reduced triple ``(Ã, B̃, C̃)``
     (:func:`studio.structure.near_zeros`) with a sensitivity to M below 1 % of the largest are near-fixed
     (see :func:`design_surface`): on the half and full car the zeros ``exp(-Ts c/d)`` of the suspensions,
@@ -621,7 +621,7 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
        problem, unlike the spectral radius); accepted if they vanish and k others are near-fixed.
     4. If no k gives dead-beat: the largest modulus of the eigenvalues left after setting aside the k
        closest to the reduced zeros is minimised by Nelder–Mead from several starts (non-smooth search,
-       methods.md §2.6), a candidate counting only if the k set aside are classified near-fixed; the
+       docs/methods.md §2.6), a candidate counting only if the k set aside are classified near-fixed; the
        smallest movable radius wins (ties: fewer set aside, smaller ‖M‖).
 
     Deterministic for a given ``seed``.
@@ -742,7 +742,7 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
 
 @dataclass(frozen=True)
 class SigmaCoordinates:
-    """Nominal model in M–S coordinates ``z = T_z x = [x0; x1; y1; σ]`` (methods.md §1.2)."""
+    """Nominal model in M–S coordinates ``z = T_z x = [x0; x1; y1; σ]`` (docs/methods.md §1.2)."""
 
     T_z: np.ndarray
     Abar: np.ndarray
@@ -758,7 +758,7 @@ class SigmaCoordinates:
 def sigma_coordinates(cf: CanonicalForm, S) -> SigmaCoordinates:
     """``T_z = T_σ T_can`` with ``T_σ = [[I, 0, 0], [0, I, 0], [0, S1, S2]]``, ``[S1 S2] = S T``.
 
-    With ``S C B = I`` the input matrix becomes ``[0; 0; 0; I_m]`` (methods.md §1.2).
+    With ``S C B = I`` the input matrix becomes ``[0; 0; 0; I_m]`` (docs/methods.md §1.2).
     """
     n, m, p = cf.n, cf.m, cf.p
     ST = np.asarray(S) @ cf.T
@@ -789,7 +789,7 @@ def _phi(Phi, m):
 
 
 def _direct_gain(sc: SigmaCoordinates, S, Phi, T):
-    """``F = (Φ - Ā44) S - Ā43 E1 Tᵀ`` of law (19) (methods.md §1.3)."""
+    """``F = (Φ - Ā44) S - Ā43 E1 Tᵀ`` of law (19) (docs/methods.md §1.3)."""
     r, n1, q, m = sc.sizes
     E1T = T.T[:q, :]
     return (Phi - sc.block(4, 4)) @ S - sc.block(4, 3) @ E1T
@@ -824,7 +824,7 @@ def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: 
     to λ, at the price of a small steady error under constant disturbances (:func:`design_estimator_leak`
     chooses λ from the noise and the band).
 
-    Anti-windup (methods.md §9, back-calculation): in σ coordinates the input matrix is ``I_m`` (S C B = I),
+    Anti-windup (docs/methods.md §9, back-calculation): in σ coordinates the input matrix is ``I_m`` (S C B = I),
     so a drive deficit ``Δ[k-1] = u_applied[k-1] - u_cmd[k-1]`` appears in ``σ[k] - Φσ[k-1]`` beside the
     disturbance, and the paper's ``d`` would integrate it. With ``anti_windup`` the estimator is fed the
     drive applied, ``d[k] = λ d[k-1] + σ[k] - Φσ[k-1] - Δ[k-1]``; the first state stores the corrected
@@ -848,7 +848,7 @@ def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: 
 
 
 def observer_blocks(cf: CanonicalForm, S):
-    """``(A_ξξ, A_ξm, A_σξ, C_m)`` of the reduced-order observer (methods.md §3.1; paper (23)-(24)).
+    """``(A_ξξ, A_ξm, A_σξ, C_m)`` of the reduced-order observer (docs/methods.md §3.1; paper (23)-(24)).
 
     ``ξ = [e_x0; e_x1]`` (n-p), measured ``y_m = [e_y1; σ] = C_m e_y``; ``A_ξξ = [[Ā11, Ā12], [0, Ā22]]``,
     ``A_ξm = [[Ā13, Ā14], [Ā23, Ā24]]``, ``A_σξ = [Ā41 Ā42]``.
@@ -957,7 +957,7 @@ def place(A, B, poles, *, seed: int = 0, tries: int = 40) -> np.ndarray:
     the best conditioned ``X`` among ``tries`` draws of a generator seeded with ``seed`` (deterministic);
     if λ(A) meets λ(Λ), a seeded pre-feedback ``K0`` separates them first. Written by hand because
     ``scipy.signal.place_poles`` refuses poles of multiplicity above rank B and warns when its iteration
-    does not converge, and ``control.place_varga`` leaves dead-beat poles at ~1e-5 (methods.md §3.2).
+    does not converge, and ``control.place_varga`` leaves dead-beat poles at ~1e-5 (docs/methods.md §3.2).
 
     Parameters
     ----------
@@ -1036,7 +1036,7 @@ def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
 
     ``poles="deadbeat"`` (all at 0, the paper's choice) or an explicit list; or ``radius`` r: distinct
     real poles spread over ``[0.5 r, r]`` (a disk-placed observer, less noise gain than dead-beat,
-    methods.md §3.2).
+    docs/methods.md §3.2).
 
     m = 1: Ackermann's formula on the dual pair. m > 1: :func:`place` on the dual pair
     ``(A_ξξᵀ, A_σξᵀ)``, exact also for repeated poles (dead-beat with m inputs becomes nilpotent of the
@@ -1085,7 +1085,7 @@ def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None,
 
         w[k+1] = A_ξξ w + (A_ξm C_m - A_ξξ L S + L Φ S) e_y,   u_fb = -A_σξ w + (F + A_σξ L S) e_y
 
-    Anti-windup (methods.md §9, observer-based: Kothare et al. 1994): under law (23) the innovation is
+    Anti-windup (docs/methods.md §9, observer-based: Kothare et al. 1994): under law (23) the innovation is
     ``σ[k+1] - Φσ[k] = A_σξ ε[k] + Δ[k]`` with the drive deficit ``Δ[k] = u_applied[k] - u_cmd[k]``
     (input matrix ``I_m`` in σ coordinates). With ``anti_windup`` the observer is fed the drive applied,
     ``ξ̂[k+1] = A_ξξ ξ̂ + A_ξm y_m - L(σ[k+1] - Φσ[k] - Δ[k])``, so ``w[k+1]`` gains ``L Δ[k]``:
@@ -1108,7 +1108,7 @@ def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None,
 
 
 def with_anti_windup(controller: Controller) -> Controller:
-    """The same law fed the drive actually applied: ``controller`` with its anti-windup ``Baw`` (methods.md §9).
+    """The same law fed the drive actually applied: ``controller`` with its anti-windup ``Baw`` (docs/methods.md §9).
 
     ``(Ak, Bk, Ck, Dk)`` are unchanged. ``Baw`` follows from the law's own data: empty (0, m) for (19),
     ``[-I/λ; 0]`` for (21)-(22) with the leak λ read from ``Ak = [[λI, -Φ], [0, 0]]``, ``L`` for (23)-(24).

@@ -1,6 +1,6 @@
 """Stage *structure*: invariant zeros and the Edwards–Spurgeon output-feedback canonical form.
 
-The canonical form (methods.md §1.1; paper.md (7)-(8)) is reached by one similarity ``x_can = T_can x``
+The canonical form (docs/methods.md §1.1; docs/paper.md (7)-(8)) is reached by one similarity ``x_can = T_can x``
 with blocks ``(x0, x1, y1, y2)`` of sizes ``(r, n-p-r, p-m, m)``::
 
     A = [[A11 A12 A13 A14],      B = [0; 0; 0; B2],      C = [0  T],  T orthogonal (p x p)
@@ -174,7 +174,7 @@ class NearZeros:
 
 
 def near_zeros(A, B, C, D=None, *, rtol: float = NEAR_ZERO_RTOL, seed: int = 0) -> NearZeros:
-    """Points where the Rosenbrock matrix of ``(A, B, C, D)`` loses rank or nearly so (methods.md §1.2, §4.3).
+    """Points where the Rosenbrock matrix of ``(A, B, C, D)`` loses rank or nearly so (docs/methods.md §1.2, §4.3).
 
     A sampled plant whose continuous model has zeros but more outputs than inputs (or fewer) keeps only the
     zeros that are structural (e.g. ``z = 1`` of velocity outputs); the others, such as ``s = -c/d`` of a
@@ -232,7 +232,7 @@ def observability_staircase(A, C, *, tol) -> tuple[np.ndarray, int]:
     """Orthogonal ``T_o`` putting ``(A, C)`` in observability staircase form, unobservable part first.
 
     Returns ``(T_o, r)`` with ``T_o A T_oᵀ = [[Ao11, Ao12], [0, Ao22]]``, ``C T_oᵀ = [0, Co2]``,
-    ``Ao11`` (r x r) unobservable and ``(Ao22, Co2)`` observable (methods.md §1.1 step 4). Computed as the
+    ``Ao11`` (r x r) unobservable and ``(Ao22, Co2)`` observable (docs/methods.md §1.1 step 4). Computed as the
     controllability staircase of the dual pair ``(Aᵀ, Cᵀ)`` by successive SVDs (rank decisions with
     ``tol``).
     """
@@ -270,7 +270,7 @@ def observability_staircase(A, C, *, tol) -> tuple[np.ndarray, int]:
 
 @dataclass(frozen=True)
 class CanonicalForm:
-    """Edwards–Spurgeon output-feedback canonical form (methods.md §1.1).
+    """Edwards–Spurgeon output-feedback canonical form (docs/methods.md §1.1).
 
     Attributes
     ----------
@@ -328,7 +328,7 @@ class CanonicalForm:
         return self.A[s[i - 1], s[j - 1]]
 
     def reduced_triple(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(Ã, B̃, C̃)`` of the sliding-surface static-output-feedback problem (methods.md §1.2).
+        """``(Ã, B̃, C̃)`` of the sliding-surface static-output-feedback problem (docs/methods.md §1.2).
 
         Sliding eigenvalues are ``λ(A11) ∪ λ(Ã - B̃ M C̃)``, ``Ã = [[A22, A23], [A32, A33]]``,
         ``B̃ = [A24; A34]``, ``C̃ = [0 I_{p-m}]``.
@@ -341,7 +341,7 @@ class CanonicalForm:
 
 
 def canonical_form(A, B, C, *, tol=None) -> CanonicalForm:
-    """Bring ``(A, B, C)`` to the Edwards–Spurgeon canonical form (methods.md §1.1, steps 1-4).
+    """Bring ``(A, B, C)`` to the Edwards–Spurgeon canonical form (docs/methods.md §1.1, steps 1-4).
 
     Parameters
     ----------

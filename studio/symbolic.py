@@ -7,13 +7,13 @@ instructions, each with an operation code (``instruction_id``), the work slots i
 pluggable :class:`Semantics`, which says what a constant, an input entry and each operation mean:
 
 * :func:`interval_eval` -- outward-rounded interval bounds over boxes, vectorised over the boxes (the
-  φ-box of the sound cover, methods.md §2.8 step 1);
+  φ-box of the sound cover, docs/methods.md §2.8 step 1);
 * :func:`rational_eval` -- exact evaluation in :class:`fractions.Fraction` (the identity proofs of
   :func:`studio.cover.rational_identity`);
 * :func:`degree_bounds` -- per-variable degree bounds of the numerator and denominator of a rational
   expression (how many exact evaluations an identity proof needs);
 * :func:`numba_source` -- Python source of a function that numba compiles
-  (:func:`studio.kernels.compile_casadi`, the simulator's nonlinear plant terms, methods.md §6).
+  (:func:`studio.kernels.compile_casadi`, the simulator's nonlinear plant terms, docs/methods.md §6).
 
 :data:`OPS` is the one table of the operations known here (name and arity per CasADi code); a semantics
 gives a rule for the operations it supports, and any other operation raises the semantics' own error:

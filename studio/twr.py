@@ -1,4 +1,4 @@
-"""The industrial baseline: time waveform replication by drive-file iteration (methods.md §6).
+"""The industrial baseline: time waveform replication by drive-file iteration (docs/methods.md §6).
 
 What a rig engineer does today with an iterative tool (MTS RPC-style), here on the simulated system:
 
@@ -192,7 +192,7 @@ def exact_frf(plant, *, nperseg=4096) -> FRF:
 
 
 def regularised_inverse(frf: FRF, *, band, beta=1e-3, coherence_min=0.9, weights=None) -> InverseFRF:
-    """``H+ = (H^H W H + beta_abs I)^-1 H^H W`` per frequency (methods.md §6 step 2).
+    """``H+ = (H^H W H + beta_abs I)^-1 H^H W`` per frequency (docs/methods.md §6 step 2).
 
     ``beta_abs = beta * max_band ||W^(1/2) H||^2``. At each frequency an output whose coherence is
     below ``coherence_min`` gets weight 0 (its measurement says nothing reliable there); where no

@@ -3,7 +3,7 @@
 Takes the verifier's settings (:class:`studio.problem.VerifySpec`, the problem's ``[verify]`` section); owns the
 points it simulates (the model point, the system point, and vertices / a grid / random samples of the box,
 :func:`studio.box.box_points`), the closed loops at those points (:func:`loops_at_points`: exact ZOH and
-:func:`studio.loop.closed_loop`, the same loop the certificate is about, methods.md §3.3) and the
+:func:`studio.loop.closed_loop`, the same loop the certificate is about, docs/methods.md §3.3) and the
 result, :class:`BoxVerification`: tracking, comfort and drive metrics and the closed-loop spectral
 radius at every point, with the worst case and the distribution over the box.
 

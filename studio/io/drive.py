@@ -146,7 +146,7 @@ def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts:
     folder : str or Path
         Existing output folder.
     u_ff : (N, m) array
-        Drive of the feed-forward stage (methods.md §2), one column per plant input, in ``units``.
+        Drive of the feed-forward stage (docs/methods.md §2), one column per plant input, in ``units``.
     names : sequence of m str
         The plant's input names: CSV columns and RPC III channel names.
     units : sequence of m str

@@ -1,4 +1,4 @@
-"""Stage *certify* (solver side): LMI analysis and synthesis over parameter boxes (methods.md §2).
+"""Stage *certify* (solver side): LMI analysis and synthesis over parameter boxes (docs/methods.md §2).
 
 This sub-package is the only user of cvxpy in :mod:`studio` (solver: Clarabel, always passed explicitly;
 only the status ``'optimal'`` is accepted and every solution is re-checked in NumPy).

@@ -2,7 +2,7 @@
 
 Only the status ``'optimal'`` counts as a solution (``'optimal_inaccurate'`` is recorded and rejected,
 ecosystem.md); a ``SolverError`` near the feasibility boundary is recorded as ``'solver_error'`` and
-treated as "no proof" (methods.md §2.8). The caller re-checks every accepted solution in NumPy.
+treated as "no proof" (docs/methods.md §2.8). The caller re-checks every accepted solution in NumPy.
 
 Every problem of :mod:`studio.lmi` is built once per shape with cvxpy Parameters (DPP), so a re-solve with
 new data only substitutes the parameters into the cached conic form; :class:`SolveRecord` separates that
@@ -86,7 +86,7 @@ def solve(problem: cp.Problem) -> SolveRecord:
             problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
         status = str(problem.status)
         message = "; ".join(str(w.message)[:120] for w in caught)
-    except cp.error.SolverError as exc:  # near the feasibility boundary (methods.md §2.8)
+    except cp.error.SolverError as exc:  # near the feasibility boundary (docs/methods.md §2.8)
         status, message = "solver_error", str(exc)[:200]
     total = time.perf_counter() - t0
     compile_time = float(getattr(problem, "compilation_time", None) or 0.0)

@@ -1,11 +1,11 @@
-"""Robust stability analysis of a set of matrices by LMIs (methods.md §2.1, §2.2, §2.8).
+"""Robust stability analysis of a set of matrices by LMIs (docs/methods.md §2.1, §2.2, §2.8).
 
 The set is a :class:`MatrixSet`: matrices ``A_i`` (nodes) grouped into *cells*; every matrix the set
 stands for lies, for some cell ``c``, in ``conv{A_i : i in c} + {Δ : ‖Δ‖₂ <= δ_c}`` (unstructured
 remainder) or in ``conv{A_i : i in c} + {U Θ Vr : |Θ| <= D_c entrywise}`` (structured remainder, below).
 A plain polytope is one cell with ``δ = 0``; :func:`studio.cover.cover_box` builds cells with a
 structured remainder that cover a whole parameter box (the sampled matrices are not affine in the
-physical parameters, methods.md §2.8).
+physical parameters, docs/methods.md §2.8).
 
 Two certificates, both in Schur / slack form (affine in the data, DPP in the rate):
 
@@ -139,7 +139,7 @@ class LMIResult:
 
 @dataclass(frozen=True)
 class RateResult:
-    """Best certified rate ρ* by bisection (methods.md §2.1 "decay-rate margin").
+    """Best certified rate ρ* by bisection (docs/methods.md §2.1 "decay-rate margin").
 
     ``rate`` is None if nothing up to ``rate_max`` was certified. ``lower`` is the largest rate tested
     without a proof (or the largest node spectral radius, a necessary bound). ``result`` is the LMI
@@ -598,7 +598,7 @@ def best_rate(
     rate_max: float = 2.0,
     margin: float = DEFAULT_MARGIN,
 ) -> RateResult:
-    """Smallest certified rate ρ* by bisection (generalised eigenvalue problem, methods.md §2.1).
+    """Smallest certified rate ρ* by bisection (generalised eigenvalue problem, docs/methods.md §2.1).
 
     The bisection starts from the necessary bound ``max_i ρ(A_i)`` and stops when the bracket is below
     ``tol``; the returned rate is the smallest one *proven* (status optimal and NumPy re-check).

@@ -196,7 +196,7 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
 def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
                         margin: float = DEFAULT_MARGIN, start: LMIResult | None = None, max_solves: int = 14,
                         target: float | None = None, progress: Progress = None) -> dict:
-    """Smallest certified rate ρ* (methods.md §2.1 "decay-rate margin"), few solves.
+    """Smallest certified rate ρ* (docs/methods.md §2.1 "decay-rate margin"), few solves.
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
-"""Synthesis of the surface M, the reaching law Φ and the observer gain L (methods.md §2.4, §3.2, §7).
+"""Synthesis of the surface M, the reaching law Φ and the observer gain L (docs/methods.md §2.4, §3.2, §7).
 
 The LMIs only *propose*; the certificate (:mod:`studio.lmi.certify`, sound cover of the whole box) decides.
 
-* **Surface** (methods.md §1.2, §2.4, §7 step 4): choosing M is a static-output-feedback problem for the
+* **Surface** (docs/methods.md §1.2, §2.4, §7 step 4): choosing M is a static-output-feedback problem for the
   reduced triples ``(Ã_i, B̃_i, C̃ = [0 I])`` of the vertex plants, taken in the *nominal* canonical
   coordinates. The structured-slack LMI (Dong & Yang 2007 idea) with ``G = [[G11, G12], [0, G22]]``
   (so ``C̃ G = G22 C̃``) and ``W = K G22``::
@@ -11,12 +11,12 @@ The LMIs only *propose*; the certificate (:mod:`studio.lmi.certify`, sound cover
 
   with ``A_i = Ã_i``, ``B_i = -B̃_i``, ``K = M`` places every sliding eigenvalue of every vertex in the
   disk ``D(c, r)`` (sufficient, by the PDLF argument of §2.2).
-* **Observer** (methods.md §3.2): the error dynamics of (23)-(24) are ``A_ξξ + L A_σξ`` in our sign
+* **Observer** (docs/methods.md §3.2): the error dynamics of (23)-(24) are ``A_ξξ + L A_σξ`` in our sign
   convention (:func:`studio.smc.observer_gain`), so the primal extended LMI with ``Y = G L`` reads::
 
       [[P_i, ((G A_ξξ,i + Y A_σξ,i - cG) / r)ᵀ], [(G A_ξξ,i + Y A_σξ,i - cG) / r, G + Gᵀ - P_i]] ≻ 0
 
-  over the vertex pairs, ``L = G⁻¹ Y`` (methods.md writes ``-Y A_mξ`` for the paper's ``- L`` form).
+  over the vertex pairs, ``L = G⁻¹ Y`` (docs/methods.md writes ``-Y A_mξ`` for the paper's ``- L`` form).
 * **Φ** and the disks are chosen by a small search; every candidate loop is built by :mod:`studio.smc`
   and :func:`studio.loop.closed_loop_matrix`, screened by the spectral radii at the nodes of the same
   cover the certificate uses (a necessary condition), and the best few are certified over the whole box.
@@ -111,7 +111,7 @@ def _sof_problem(N: int, nx: int, m: int, q: int):
 
 def sof_structured_slack(A_list, B_list, q: int, *, center: float = 0.0, radius: float = 1.0,
                          margin: float = 1e-7) -> dict:
-    """Robust static output feedback ``A_i + B_i K [0 I_q]`` in the disk ``D(center, radius)`` (methods.md §2.4).
+    """Robust static output feedback ``A_i + B_i K [0 I_q]`` in the disk ``D(center, radius)`` (docs/methods.md §2.4).
 
     Parameters
     ----------
@@ -181,7 +181,7 @@ def _observer_problem(N: int, k: int, m: int):
 
 def robust_observer_gain(Axx_list, Asx_list, *, center: float = 0.0, radius: float = 0.5,
                          margin: float = 1e-7) -> dict:
-    """Observer gain L with ``A_ξξ,i + L A_σξ,i`` in ``D(center, radius)`` at every vertex (methods.md §3.2).
+    """Observer gain L with ``A_ξξ,i + L A_σξ,i`` in ``D(center, radius)`` at every vertex (docs/methods.md §3.2).
 
     Returns ``{"L", "feasible", "status", "t", "vertex_radii"}`` (``feasible``: status 'optimal', margin
     and the NumPy check of every vertex).
@@ -228,7 +228,10 @@ def vertex_plants(lift, Ts: float) -> list:
 
 
 def reduced_triples(cf, plants) -> tuple[list, list]:
-    """``(Ã_i, B̃_i)`` of each vertex plant in the nominal canonical coordinates ``T_can`` (methods.md §7.4)."""
+    """``(Ã_i, B̃_i)`` of each vertex plant in the nominal canonical coordinates ``T_can``.
+
+    docs/methods.md §7, step 4.
+    """
     r, n1, q, m = cf.sizes
     s = slice(r, r + n1 + q)
     At, Bt = [], []
@@ -366,10 +369,11 @@ def _infeasible_text(kind: str, cand: dict) -> str:
     surf = [e for e in cand["lmi"] if e["what"].startswith("surface")]
     obs = [e for e in cand["lmi"] if e["what"].startswith("observer")]
     n_s = sum(1 for e in surf if e["feasible"])
-    txt = (f"no LMI design for {kind!r}: the surface LMI (methods.md §2.4, robust over the {2}^d corners of the "
+    txt = (f"no LMI design for {kind!r}: the surface LMI (docs/methods.md §2.4, robust over the {2}^d corners of the "
            f"phi-box) was feasible for {n_s} of {len(surf)} sliding-eigenvalue disks")
     if kind == "smc_seo":
-        txt += f", the observer LMI (methods.md §3.2) for {sum(1 for e in obs if e['feasible'])} of {len(obs)} disks"
+        feasible = sum(1 for e in obs if e["feasible"])
+        txt += f", the observer LMI (docs/methods.md §3.2) for {feasible} of {len(obs)} disks"
     return txt + (
         "; to make it feasible: shrink the parameter box ([parameters.box]; the certificate's gamma of the "
         "problem file's design tells how far it is robust), allow larger disks (search={'surface_disks': ..., "
@@ -433,7 +437,7 @@ def _race(e0: dict) -> dict:
 def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n_certify: int = 2, search=None,
                       workers: int | None = None, progress=None, **opts) -> dict:
     """Synthesise, screen and certify one controller kind: the design :func:`compare_designs` calls
-    ``synthesised`` (methods.md §2.4, §3.2, §7).
+    ``synthesised`` (docs/methods.md §2.4, §3.2, §7).
 
     Parameters
     ----------
@@ -512,7 +516,7 @@ def _assemble(meta, baseline, design, entries, jobs) -> dict:
         name = meta["hand_picked"]
         e = entries[name]
         e["controller"] = controller_record(jobs[name])
-        e["design"] = {"name": "hand_picked", "source": "paper.md: S = [0.123, 0.00058], Phi = 0, dead-beat L"}
+        e["design"] = {"name": "hand_picked", "source": "docs/paper.md: S = [0.123, 0.00058], Phi = 0, dead-beat L"}
         out["hand_picked"] = e
     else:
         out["hand_picked"] = {"note": meta["note"]}
