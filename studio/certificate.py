@@ -95,6 +95,7 @@ __all__ = [
     "CHECK_TOL",
     "UNIT_TOL",
     "drop_unit_eigenvalues",
+    "reaches_unit_circle",
 ]
 
 FORMAT = "studio-certificate/2"
@@ -118,7 +119,19 @@ SCOPE_RELATIVE = "the motion relative to the invariant z = 1 line"
 """The scope of a claim with one deflated z = 1 direction (k > 1: :func:`studio.cover.relative_scope`)."""
 UNIT_TOL = 1e-9
 """A stated spectral radius within this of 1 is an eigenvalue on the unit circle ("not strictly stable"), above
-it the loop is "unstable"."""
+it the loop is "unstable", below it strictly stable. What it separates: a loop eigenvalue that is exactly 1
+(a z = 1 mode every plant of the box shares, e.g. the half car's two post offsets) comes out of ``eigvals`` as
+1 ± a few 1e-16 (half_car_two_post without deflation: 1 + 4.4e-16 and 1 - 1.6e-15 at the nominal point; other
+OpenBLAS kernels give 1 + 2e-16 to 1 + 2.7e-15 at the corners, 2-ulp perturbations of the loop matrix 1 - 1.7e-15
+to 1 + 4.7e-15), so the side of 1 such a radius falls on is rounding noise; genuine departures from 1 are orders
+larger (the quarter car's observer law 1.00095 at +30 % masses, the next eigenvalue of the half car 0.937).
+Every decision between these words is :func:`reaches_unit_circle`, never a bare ``>= 1``."""
+
+
+def reaches_unit_circle(rho: float) -> bool:
+    """A spectral radius of 1 or above, within :data:`UNIT_TOL` (an eigenvalue on the unit circle counts however
+    its last bits were rounded): no decay margin."""
+    return rho >= 1.0 - UNIT_TOL
 
 
 def _canonical(obj) -> bytes:
@@ -1209,13 +1222,13 @@ def _why_not_whole(e: _Entry) -> str:
            f" (motion relative to the invariant z = 1 subspace, {k} directions)")
     if ph is None:
         return e.why_no_rate or "no sound cover of the box"
-    if ph["nominal_radius"] >= 1.0:
+    if reaches_unit_circle(ph["nominal_radius"]):
         word, radius = _radius_words(ph["nominal_radius"])
         return f"{word} already at the nominal point: {radius}{rel}"
-    if ph["max_spectral_radius"] >= 1.0 and ph["at"] is not None:
+    if reaches_unit_circle(ph["max_spectral_radius"]) and ph["at"] is not None:
         word, radius = _radius_words(ph["max_spectral_radius"])
         return f"{word} at {_point(ph['at'])}: {radius}{rel}"
-    if e.node_radius is not None and e.node_radius >= 1.0:
+    if e.node_radius is not None and reaches_unit_circle(e.node_radius):
         return (f"a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral "
                 f"radius {_down(e.node_radius, 5)}{rel} but is no physical plant: the box corners reach only "
                 f"{_up(ph['max_spectral_radius'])}")

@@ -289,9 +289,14 @@ def test_half_car_tampered_direction_fails_against_the_problem(half):
 
 
 def test_spectral_radius_one_is_not_called_unstable(monkeypatch):
-    """Without the deflation the observer law's loop has spectral radius 1 at every point (the two offsets):
-    the entry and the checker's sentence say "not strictly stable ... eigenvalue on the unit circle", never
-    "unstable" (which the quarter car's observer law, radius > 1, keeps: tests/test_certificate.py)."""
+    """Without the deflation the observer law's loop has spectral radius 1 at every point (the two offsets),
+    the nominal point included: the entry and the checker's sentence say "not strictly stable already at the
+    nominal point ... eigenvalue on the unit circle", never "unstable" (which the quarter car's observer law,
+    radius > 1, keeps: tests/test_certificate.py).
+
+    The two unit eigenvalues come out of ``eigvals`` as 1 ± a few 1e-16, on either side of 1 depending on the
+    BLAS kernel; the sentence is the same whichever side the stated radii fall on (UNIT_TOL). That the pair is
+    exactly 1 (semisimple) and the rest well inside: test_half_car_complement_rate_dominates_dense_grid."""
     from studio import pipeline
     from studio.cover import cover_box
     from studio.lmi import certify as lc
@@ -301,11 +306,26 @@ def test_spectral_radius_one_is_not_called_unstable(monkeypatch):
     problem = load_problem(HALF)
     cert = pipeline.certify(problem, kinds=["smc_seo"], find_gamma=False, workers=1)
     e = cert["controllers"]["smc_seo"]
-    assert e["unit_circle_mode"] is None and e["physical"]["max_spectral_radius"] == pytest.approx(1.0, abs=1e-12)
+    ph = e["physical"]
+    assert e["unit_circle_mode"] is None
+    assert ph["max_spectral_radius"] == pytest.approx(1.0, abs=1e-12)
+    assert ph["nominal_radius"] == pytest.approx(1.0, abs=1e-12)
     assert "not strictly stable at a physical point of the box: spectral radius 1 (eigenvalue on the unit circle)" \
         in e["why_no_rate"] and "unstable" not in e["why_no_rate"]
+    assert "not strictly stable already at the nominal point (spectral radius 1, eigenvalue on the unit circle)" \
+        in e["why_no_rate"]
+
+    want = "not strictly stable already at the nominal point: spectral radius 1 (eigenvalue on the unit circle)"
     res = check_against_problem(cert, problem=problem)
     assert res.valid, res.summary()
-    (law,) = res.laws
-    assert "not strictly stable at c_wf = " in law.statement and "unstable" not in law.statement
-    assert "spectral radius 1 (eigenvalue on the unit circle)" in law.statement
+    (law_res,) = res.laws
+    assert want in law_res.statement and "unstable" not in law_res.statement, law_res.statement
+    # the same sentence whichever side of 1 the last bits fall (what another BLAS kernel gives), never the
+    # corner's sentence that a nominal radius of 1 - 1e-15 chose before
+    for nominal, worst in ((1.0 - 2e-15, 1.0 - 1e-15), (1.0 - 2e-15, 1.0 + 3e-15), (1.0 + 2e-15, 1.0 + 3e-15)):
+        forged = copy.deepcopy(cert)
+        forged["controllers"]["smc_seo"]["physical"].update(nominal_radius=nominal, max_spectral_radius=worst)
+        res = check_against_problem(issue(forged), problem=problem)
+        assert res.valid, res.summary()
+        (law_res,) = res.laws
+        assert want in law_res.statement and "unstable" not in law_res.statement, (nominal, worst, law_res.statement)

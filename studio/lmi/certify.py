@@ -43,7 +43,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 import numpy as np
 
 from ..box import Box
-from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues
+from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues, reaches_unit_circle
 from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
 from ..discretize import readonly
@@ -697,7 +697,7 @@ def certify_controller(
     if find_gamma and loses:
         out["gamma_search"] = {"skipped": f"not searched: the rate {rate} does not beat the rate to beat "
                                           f"{rate_target:.6f}"}
-    elif find_gamma and rate is None and nominal >= 1.0 - UNIT_TOL:
+    elif find_gamma and rate is None and reaches_unit_circle(nominal):
         # every scaled box contains the nominal point, whose loop has no decay margin: no γ > 0 is certifiable
         out["gamma_search"] = {"skipped": f"not searched: the loop {'of ' + scope + ' ' if deflated else ''}has "
                                           f"spectral radius {nominal:.12f} at the nominal point, which every scaled "
@@ -730,9 +730,12 @@ def certify_controller(
     out["proofs"] = proofs
     if rate is None:
         out["why_no_rate"] = _why_no_rate(cover, res1, history, out["physical"])
-        if gamma is None and out["physical"]["nominal_radius"] >= 1.0:
-            out["why_no_rate"] += (f"; the loop is not even stable at the nominal point (spectral radius "
-                                   f"{out['physical']['nominal_radius']:.6f}), so no box of any size is certified")
+        if gamma is None and reaches_unit_circle(nominal):
+            what = (f"unstable already at the nominal point (spectral radius {nominal:.6f})"
+                    if nominal > 1.0 + UNIT_TOL else
+                    "not strictly stable already at the nominal point (spectral radius 1, eigenvalue on the unit "
+                    "circle)")
+            out["why_no_rate"] += f"; the loop is {what}, so no box of any size is certified"
     s = summarize(recs)
     keys = ("n_solves", "n_compiles", "compile_time", "solve_time", "iterations")
     sdp = {k: s[k] + (out.get("rate_search") or {}).get(k, 0) for k in keys}
@@ -748,11 +751,11 @@ def _why_no_rate(cover, res, history, phys) -> str:
     radii = ms.spectral_radii()
     k = cover.deflated.shape[1]
     scope = "" if not k else "of the motion relative to the z = 1 line " if k == 1 else f"of {cover.scope} "
-    if radii.max() >= 1.0:
+    if reaches_unit_circle(radii.max()):
         i = int(np.argmax(radii))
         ph = dict(zip(cover.lift.basis, np.round(cover.nodes[i], 4).tolist()))
         rho = phys["max_spectral_radius"]
-        if rho >= 1.0:
+        if reaches_unit_circle(rho):
             what = (f"is unstable at a physical point of the box, spectral radius {rho:.6f}" if rho > 1.0 + UNIT_TOL
                     else "is not strictly stable at a physical point of the box: spectral radius 1 (eigenvalue on "
                          "the unit circle)")
