@@ -20,6 +20,7 @@ The functions ``feedforward`` and ``identify`` are attributes of the package und
 __version__ = "0.2.0"
 
 from .certificate import Certificate, CheckResult  # noqa: E402
+from .cores import limit_blas_threads as _limit_blas_threads  # noqa: E402
 from .discretize import DiscretePlant, discretize  # noqa: E402
 from .errors import (  # noqa: E402
     CertificateError,
@@ -37,6 +38,8 @@ from .plant import SymbolicPlant  # noqa: E402
 from .problem import Problem, load_problem  # noqa: E402
 from .simulate import Simulation, simulate  # noqa: E402
 from .smc import Controller, Design, Surface  # noqa: E402
+
+_limit_blas_threads()  # one BLAS thread for every entry point (console script, python -m, import, forked workers)
 
 __all__ = [
     "__version__",

@@ -1,5 +1,6 @@
-"""Leaf module: how many cores this process may use now, and a parallel map over them for independent work
-(the certificates of several laws, the figures of a run).
+"""Leaf module: how many cores this process may use now, a parallel map over them for independent work
+(the certificates of several laws, the figures of a run), and the one BLAS thread per process that all of it
+assumes (:func:`limit_blas_threads`, applied by ``import studio``).
 
 Written on the standard library (``os``, ``/proc/stat``, :mod:`concurrent.futures` with forked processes): the
 work items are module-level functions of values this process already holds, so forked workers inherit the
@@ -14,7 +15,34 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
-__all__ = ["available_workers", "can_fork", "parallel_calls"]
+__all__ = ["BLAS_THREAD_VARIABLES", "available_workers", "can_fork", "limit_blas_threads", "parallel_calls"]
+
+
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""The environment variables by which a user chooses the BLAS thread count; any of them set (to anything) is that
+user's choice, and :func:`limit_blas_threads` leaves the BLAS as it is."""
+
+
+def limit_blas_threads() -> int | None:
+    """One thread for every BLAS/LAPACK library loaded in this process (NumPy's and SciPy's OpenBLAS), unless one
+    of :data:`BLAS_THREAD_VARIABLES` is set; returns the limit applied (None: the user's choice kept).
+
+    The package's matrices are small and dense (12 x 12 loops, cover nodes, ZOH of 10 states), where a threaded
+    BLAS only wakes idle threads and competes with the forked workers of :func:`parallel_calls` and with other
+    jobs for the cores: ``studio certify problems/quarter_car_paper.toml`` took 22 s with the default thread
+    count against 12.8 s with one (issue 18, paired runs). Applied at run time with threadpoolctl, so it holds
+    whether or not NumPy was imported before ``studio``; forked workers inherit the limit with the library's
+    memory. Set OPENBLAS_NUM_THREADS (or OMP_NUM_THREADS) to choose another count, or call
+    ``threadpoolctl.threadpool_limits(n)`` after ``import studio``.
+    """
+    if any(v in os.environ for v in BLAS_THREAD_VARIABLES):
+        return None
+    import numpy  # noqa: F401  (loads NumPy's OpenBLAS)
+    import scipy.linalg  # noqa: F401  (loads SciPy's own copy)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+    return 1
 
 
 def available_workers() -> int:
