@@ -4,23 +4,34 @@ Design pipeline after Monsees & Scherpen (2001): a CasADi model of rig and speci
 from optimal tracking / stable inversion, and a discrete-time output-based sliding-mode feedback whose
 stability over a parameter box is certified and re-checked without a solver.
 
-The public API::
+The public API (``studio.__all__``)::
 
     problem = studio.load_problem("problems/quarter_car_paper.toml")
-    res = studio.run(problem)                       # Results: design, drive, single runs, metrics
-    cert = studio.certify(problem)                  # certificate dict (write it with Certificate(cert).to_json)
+    res = studio.run(problem, verify=True, baseline=True)   # Results: design, drive, single runs, metrics
+    res.baseline                                     # Baseline: the drive-file iteration on the system
+    cert = studio.certify(problem)                   # certificate dict (write it with Certificate(cert).to_json)
     studio.check("out/quarter_car_paper/certificate.json").valid
-    drive = studio.feedforward(res.model, res.target.r)
+    studio.export_laws(problem, "out/export")        # {kind: ControllerExport}: controller.json and C sources
+    model, validation = studio.identify_record("problems/quarter_car_record.csv", inputs=["x_0"],
+                                               outputs=["body_velocity", "body_acceleration"])
+    plant = studio.discretize_plant(res.symbolic, problem.params_system, problem.ts)   # DiscretePlant
+    drive = studio.feedforward_drive(res.model, res.target.r)                           # Drive
+    sim = studio.simulate_loop(plant, res.design.controllers["smc_de"], drive.u_ff, res.target.r)
 
-The functions ``feedforward`` and ``identify`` are attributes of the package under the names of the modules
-``studio.feedforward`` and ``studio.identify``; those modules are imported by name as usual
-(``from studio.feedforward import Drive``, ``importlib.import_module("studio.identify")``).
+Every name of the package is either a submodule or a public name, never both: ``studio.simulate``,
+``studio.discretize``, ``studio.feedforward``, ``studio.identify`` and ``studio.export`` are the modules
+(``import studio.simulate as s`` gives the module), and their functions are exported under names of their
+own, each the very object of its module: ``discretize_plant is studio.discretize.discretize``,
+``feedforward_drive is studio.feedforward.feedforward``, ``simulate_loop is studio.simulate.simulate``,
+``identify_record is studio.io.identification.identify_record``, ``export_laws is studio.pipeline.export``,
+``baseline_of is studio.pipeline.baseline_of``.
 """
 
 __version__ = "0.2.0"
 
 from .certificate import Certificate, CheckResult  # noqa: E402
-from .discretize import DiscretePlant, discretize  # noqa: E402
+from .discretize import DiscretePlant  # noqa: E402
+from .discretize import discretize as discretize_plant  # noqa: E402
 from .errors import (  # noqa: E402
     CertificateError,
     DesignError,
@@ -31,11 +42,17 @@ from .errors import (  # noqa: E402
     StudioError,
     TargetError,
 )
-from .feedforward import Drive, feedforward  # noqa: E402
-from .pipeline import Results, Target, certify, check, identify, run  # noqa: E402
+from .export import ControllerExport  # noqa: E402
+from .feedforward import Drive  # noqa: E402
+from .feedforward import feedforward as feedforward_drive  # noqa: E402
+from .identify import IdentifiedModel, Validation  # noqa: E402
+from .io.identification import identify_record  # noqa: E402
+from .pipeline import Baseline, Results, Target, baseline_of, certify, check, run  # noqa: E402
+from .pipeline import export as export_laws  # noqa: E402
 from .plant import SymbolicPlant  # noqa: E402
 from .problem import Problem, load_problem  # noqa: E402
-from .simulate import Simulation, simulate  # noqa: E402
+from .simulate import Simulation  # noqa: E402
+from .simulate import simulate as simulate_loop  # noqa: E402
 from .smc import Controller, Design, Surface  # noqa: E402
 
 __all__ = [
@@ -44,13 +61,16 @@ __all__ = [
     "run",
     "certify",
     "check",
-    "identify",
-    "feedforward",
-    "simulate",
-    "discretize",
+    "export_laws",
+    "baseline_of",
+    "identify_record",
+    "discretize_plant",
+    "feedforward_drive",
+    "simulate_loop",
     "Problem",
     "Results",
     "Target",
+    "Baseline",
     "SymbolicPlant",
     "DiscretePlant",
     "Drive",
@@ -58,6 +78,9 @@ __all__ = [
     "Surface",
     "Controller",
     "Simulation",
+    "ControllerExport",
+    "IdentifiedModel",
+    "Validation",
     "Certificate",
     "CheckResult",
     "StudioError",
