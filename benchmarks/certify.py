@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/certify.py               # 3 runs of every job, old and new side by side
     .venv/bin/python benchmarks/certify.py --runs 1      # quicker
     .venv/bin/python benchmarks/certify.py --baseline REV   # compare with another revision (default below)
+    .venv/bin/python benchmarks/certify.py --quick       # smoke test: the ``quick`` job once, new code only, no file
 
 Jobs (quarter car, ``problems/quarter_car_paper.toml``):
 
@@ -168,6 +169,15 @@ def worker(job: str) -> dict:
         t0 = time.perf_counter()
         e = C.certify_controller(sp, pr.ts, box, K, counts=counts, max_nodes=nodes)  # no refinement beyond
         out["figures"] = {f"smc_de synthesised, {nodes} nodes": _entry_figures(e)}
+    elif job == "quick":
+        # smoke test: the direct law of the file's design on the 32-node cover, rate to 1e-2, no gamma
+        sp = plant_of(pr)
+        model, _ = plants_of(pr, sp)
+        counts = [2] * len(box_of(pr, sp).names)
+        t0 = time.perf_counter()
+        e = C.certify_controller(sp, pr.ts, box_of(pr, sp), design_of(pr, model).controllers["smc"], counts=counts,
+                                 max_nodes=int(np.prod(counts)), rate_tol=1e-2, find_gamma=False)
+        out["figures"] = {"smc": _entry_figures(e)}
     elif job.startswith("law_"):
         # one law designed by synthesis: proposals, screening, the best two certified (old: in a row)
         from studio.discretize import discretize
@@ -313,8 +323,13 @@ def main(argv=None):
     ap.add_argument("--jobs", nargs="+", default=["certify", "synthesize", "one32", "one48", "law_smc", "law_smc_de",
                                                   "law_smc_seo", "parallel"])
     ap.add_argument("--new-only", action="store_true", help="skip the baseline (quick checks)")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: the quick job (the direct law on 32 nodes, rate to 1e-2, no gamma) once on "
+                         "the working tree; writes no file")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.runs, args.jobs, args.new_only = 1, ["quick"], True
     if args.worker:
         print(json.dumps(worker(args.worker)))
         return
@@ -341,6 +356,10 @@ def main(argv=None):
             print(f"  speed-up (median wall) {_stats(o, 'wall_s')['median'] / _stats(n, 'wall_s')['median']:.2f}x")
         for line in _compare(o, n):
             print(line)
+        if n and not o:
+            for law, f in n[-1].get("figures", {}).items():
+                print(f"    {law:28s} rate {_fig(f.get('rate')):>9s}  compl. {_fig(f.get('complement_rate')):>9s}  "
+                      f"gamma {_fig(f.get('gamma')):>9s}")
         report["jobs"][job] = {
             "title": titles.get(job, job),
             **{label: {"wall_s": _stats(r, "wall_s"), "process_s": _stats(r, "process_s"), "sdp": r[-1]["sdp"],
@@ -362,6 +381,8 @@ def main(argv=None):
               f"(ratio {ser['median'] / thr['median']:.2f}x)")
         report["jobs"]["parallel"] = {"workers1_wall_s": w1, "workers2_wall_s": w2, "sdps_in_a_row_s": ser,
                                       "sdps_in_threads_s": thr}
+    if args.quick:
+        return
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(report, indent=1))
     print(f"\nwrote {RESULTS.relative_to(ROOT)}")

@@ -16,6 +16,7 @@ side in the same session.
 Usage::
 
     .venv/bin/python benchmarks/commands.py [--runs 3] [--jobs run,certify,...]
+    .venv/bin/python benchmarks/commands.py --quick    # smoke test: one `run --no-report`, no warm-up, no file
 """
 
 from __future__ import annotations
@@ -74,14 +75,20 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--jobs", default="run,run10,certify,synthesize")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: `studio run --no-report` of the paper problem once, no warm-up, no file")
     args = ap.parse_args(argv)
-    jobs = set(args.jobs.split(","))
+    jobs = {"quick"} if args.quick else set(args.jobs.split(","))
+    if args.quick:
+        args.runs = 1
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     with tempfile.TemporaryDirectory(prefix="studio-bench-") as tmp:
         tmp = Path(tmp)
         cases = {}
         if "run" in jobs:
             cases["run (report.html, 20 s target)"] = (_studio("run", PAPER, "--out", tmp / "a"), 5.0)
+            cases["run --no-report (20 s target)"] = (_studio("run", PAPER, "--out", tmp / "b", "--no-report"), None)
+        if "quick" in jobs:
             cases["run --no-report (20 s target)"] = (_studio("run", PAPER, "--out", tmp / "b", "--no-report"), None)
         if "run10" in jobs:
             target = _ten_minute_target(tmp)
@@ -93,7 +100,7 @@ def main(argv=None) -> int:
             cases["certify (three laws)"] = (_studio("certify", PAPER, "--out", tmp / "e"), 6.0)
         if "synthesize" in jobs:
             cases["certify --synthesize"] = (_studio("certify", PAPER, "--out", tmp / "f", "--synthesize"), 20.0)
-        for cmd, _ in cases.values():  # warm-up: numba's cache, file system
+        for cmd, _ in cases.values() if not args.quick else ():  # warm-up: numba's cache, file system
             _time(cmd, env)
         times = {name: [] for name in cases}
         for _ in range(args.runs):
@@ -118,6 +125,8 @@ def main(argv=None) -> int:
     if ratio is not None:
         print(f"limited / unlimited on the 10 min target: {ratio['median_ratio']:.2f}x on the medians (pairs "
               f"{min(ratio['pairwise']):.2f}-{max(ratio['pairwise']):.2f}x), goal <= 2.5x")
+    if args.quick:
+        return 0
     out = ROOT / "benchmarks" / "results" / "commands.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"jobs": rows, "limited_over_unlimited": ratio, "cpus": os.cpu_count(),

@@ -2,7 +2,7 @@
 against a dense or independent reference measured in the same run; results to benchmarks/results/feedforward.json.
 
     python benchmarks/feedforward.py                 # full run (several minutes on 2 cores)
-    python benchmarks/feedforward.py --quick         # 12,000 samples, small reference lengths (smoke test)
+    python benchmarks/feedforward.py --quick         # 2,000 samples, tiny references, no file (smoke test)
     python benchmarks/feedforward.py --cli 3         # also 3 alternating `studio run` pairs on a 10-minute target
     python benchmarks/feedforward.py --sparse-full   # also Clarabel on the whole sparse QP at full length (~1 min)
     python benchmarks/feedforward.py --cli 3 --cli-windowed   # the windowed OSQP in the `studio run` rotation too
@@ -56,7 +56,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from studio import pipeline  # noqa: E402
-from studio.feedforward import _lti_run, _stage_qp, _stats, feedforward, limit_violation  # noqa: E402
+from studio.feedforward import (  # noqa: E402
+    _lti_run,
+    _stage_qp,
+    _stats,
+    feedforward,
+    limit_violation,
+    normalize_limits,
+)
 from studio.io.csv import write_csv  # noqa: E402
 from studio.lti import lsim  # noqa: E402
 from studio.problem import load_problem  # noqa: E402
@@ -120,8 +127,9 @@ def dense_ls(plant, r, W, lam, mu):
     return np.linalg.lstsq(M, rhs, rcond=None)[0].reshape(N, m)
 
 
-def dense_qp(plant, r, W, lam, mu, limits):
-    """The dense lifted QP (single drive) by cvxpy + Clarabel at tight tolerances."""
+def dense_qp(plant, r, W, lam, mu, bounds):
+    """The dense lifted QP (single drive; ``bounds``: kind -> (1,) array) by cvxpy + Clarabel at tight
+    tolerances."""
     import cvxpy as cp
 
     N, p = r.shape
@@ -130,8 +138,8 @@ def dense_qp(plant, r, W, lam, mu, limits):
     du = cp.hstack([u[0:1], u[1:] - u[:-1]])
     dd = cp.hstack([u[0:1], u[1:2] - 2 * u[0:1], u[2:] - 2 * u[1:-1] + u[:-2]])
     Ts = plant.Ts
-    cons = [cp.abs(u) <= limits["displacement"], cp.abs(du) <= limits["velocity"] * Ts,
-            cp.abs(dd) <= limits["acceleration"] * Ts**2]
+    cons = [cp.abs(u) <= bounds["displacement"][0], cp.abs(du) <= bounds["velocity"][0] * Ts,
+            cp.abs(dd) <= bounds["acceleration"][0] * Ts**2]
     obj = cp.sum_squares((Wb @ lifted(plant, N)) @ u - Wb @ r.reshape(-1)) + lam * cp.sum_squares(u)
     prob = cp.Problem(cp.Minimize(obj + mu * cp.sum_squares(du)), cons)
     prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
@@ -205,13 +213,13 @@ def cost_of(plant, u, r, W, lam, mu):
     return _stats(u, x @ C.T - r, r, W, lam, mu)[0]
 
 
-def unconstrained_rows(N, budget, memory, ts, cases):
+def unconstrained_rows(N, budget, memory, ts, cases, *, n_first=250, repeat=3):
     rows = []
     for method, rig, plant, target, kw in cases:
         r = target(N)
-        t_big, drv = timed(lambda: feedforward(plant, r, method=method, **kw), 3)  # noqa: B023
+        t_big, drv = timed(lambda: feedforward(plant, r, method=method, **kw), repeat)  # noqa: B023
         n_d, t_d, t_m, agree = 0, math.nan, math.nan, math.nan
-        n_try = 250
+        n_try = n_first
         while True:
             p, m = plant.C.shape[0], plant.B.shape[1]
             if 8 * n_try * (p + 2 * m) * n_try * m / 1e9 * 3 > memory:
@@ -238,9 +246,9 @@ def unconstrained_rows(N, budget, memory, ts, cases):
     return rows
 
 
-def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full):
+def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full, *, repeat=3):
     kw = dict(reg=1e-6, reg_rate=1e-5)
-    bounds = {k: np.array([float(v)]) for k, v in limits.items()}
+    bounds, _ = normalize_limits(limits, car.B.shape[1], ts)  # kind -> (m,) array, as feedforward reads them
     rows = []
 
     def add(solver, n, t, u, status, iterations, ref_u=None, ref_cost=None, W=None, lam=None, mu=None, r=None):
@@ -258,18 +266,18 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
 
     def ipm(n):
         r = road_target(car_system, n, ts)
-        t, d = timed(lambda: feedforward(car, r, limits=limits, **kw), 2 if n >= N else 3)
+        t, d = timed(lambda: feedforward(car, r, limits=limits, **kw), min(repeat, 2 if n >= N else 3))
         s = d.report["solver"]
         return r, t, d, s
 
     # first call: numba loads (or compiles, once per source version) the kernel; timed apart
-    t_first, _ = timed(lambda: feedforward(car, road_target(car_system, 300, ts), limits=limits, **kw))
+    t_first, _ = timed(lambda: feedforward(car, road_target(car_system, min(300, n_short), ts), limits=limits, **kw))
     # short: dense QP against the interior point
     r, t, d, s = ipm(n_short)
     W, lam, mu = np.asarray(d.report["weights"]["W"]), d.report["lam"], d.report["mu"]
     J_ipm = cost_of(car, d.u_ff, r, W, lam, mu)
     add("riccati_ipm (feedforward)", n_short, t, d.u_ff, s["status"], s["iterations"], d.u_ff, J_ipm, W, lam, mu, r)
-    td, (u_dense, st_d, it_d) = timed(lambda: dense_qp(car, r, W, lam, mu, limits))
+    td, (u_dense, st_d, it_d) = timed(lambda: dense_qp(car, r, W, lam, mu, bounds))
     add("dense lifted QP (cvxpy + Clarabel)", n_short, td, u_dense, st_d, it_d, d.u_ff, J_ipm, W, lam, mu, r)
     # moderate: windowed OSQP and the whole sparse QP, against the interior point
     r, t, d, s = ipm(n_mod)
@@ -296,7 +304,7 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
     if sparse_full:
         tc, (uc, stc, itc) = timed(lambda: clarabel_whole(car, r, W, lam, mu, bounds))
         add("whole sparse QP, Clarabel", N, tc, uc, stc, itc, d.u_ff, J_ipm, W, lam, mu, r)
-    tu, du = timed(lambda: feedforward(car, r, **kw), 3)
+    tu, du = timed(lambda: feedforward(car, r, **kw), repeat)
     add("lq_tracking, no limits (feedforward)", N, tu, du.u_ff, "exact", "-", r=r, W=W, lam=lam, mu=mu)
     return rows, t_first, {"constrained_over_unconstrained_at_N": t / tu,
                            "windowed_over_ipm_at_moderate_N": tw / t_mod}
@@ -345,7 +353,8 @@ def cli_runs(runs, ts, windowed):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="12,000 samples and small reference lengths")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: 2,000 samples, tiny references, one repeat; writes no file unless --json")
     ap.add_argument("--samples", type=int, default=120_000)
     ap.add_argument("--dense-budget", type=float, default=20.0,
                     help="stop doubling the dense length after a solve this long (s)")
@@ -355,11 +364,13 @@ def main(argv=None):
     ap.add_argument("--sparse-full", action="store_true", help="also Clarabel on the whole sparse QP at full length")
     ap.add_argument("--cli", type=int, default=0, metavar="RUNS", help="time RUNS alternating `studio run` pairs")
     ap.add_argument("--cli-windowed", action="store_true", help="also the windowed OSQP in the `studio run` rotation")
-    ap.add_argument("--json", default=str(RESULTS), help="where to write the results")
+    ap.add_argument("--json", help=f"where to write the results (default {RESULTS.relative_to(ROOT)}; "
+                                   f"none with --quick)")
     args = ap.parse_args(argv)
-    N = 12_000 if args.quick else args.samples
-    budget = 2.0 if args.quick else args.dense_budget
-    n_short, n_mod = (300, 3000) if args.quick else (args.qp_short, args.qp_moderate)
+    N = 2000 if args.quick else args.samples
+    budget = 0.0 if args.quick else args.dense_budget  # --quick: one dense length
+    n_short, n_mod = (100, 500) if args.quick else (args.qp_short, args.qp_moderate)
+    n_first, repeat = (200, 1) if args.quick else (250, 3)
     load0 = os.getloadavg()
 
     _, shaker, _ = load_model("two_mass_shaker_nmp")
@@ -371,9 +382,10 @@ def main(argv=None):
         ("lq_tracking", "quarter car (p = 2, m = 1)", car, lambda n: road_target(car_system, n, ts),
          dict(reg=1e-6, reg_rate=1e-5)),
     ]
-    unc = unconstrained_rows(N, budget, args.dense_memory, ts, cases)
+    unc = unconstrained_rows(N, budget, args.dense_memory, ts, cases, n_first=n_first, repeat=repeat)
     print()
-    con, t_first, ratios = constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, args.sparse_full)
+    con, t_first, ratios = constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, args.sparse_full,
+                                            repeat=repeat)
     cli = cli_runs(args.cli, ts, args.cli_windowed) if args.cli else None
 
     print(f"\nfeed-forward on {N:,} samples (Ts = {ts} s, {N * ts / 60:.1f} min), dense lifted reference at its "
@@ -426,7 +438,9 @@ def main(argv=None):
         "constrained": {"limits": limits, "rows": con, "first_call_s": t_first, "ratios": ratios},
         "cli": cli,
     }
-    path = Path(args.json)
+    if args.json is None and args.quick:
+        return
+    path = Path(args.json or RESULTS)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(res, indent=1, default=float) + "\n")
     print(f"\nwrote {path}")

@@ -18,6 +18,8 @@ shared: compare figures measured in one run, as ratios).
 Usage::
 
     .venv/bin/python benchmarks/four_poster.py [--samples 1000] [--repeat 3] [--no-certify]
+    .venv/bin/python benchmarks/four_poster.py --quick   # smoke test: 2 s target, 4 random points, 3 TWR
+                                                         # updates, once, no certificate, no file unless --out
 """
 
 from __future__ import annotations
@@ -61,8 +63,13 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=1000, help="random points of the box in the batch verification")
     ap.add_argument("--repeat", type=int, default=3, help="runs of the timed steps; the best is reported")
     ap.add_argument("--no-certify", action="store_true", help="skip the certificate (about 5 minutes)")
-    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--out", help=f"where to write the figures (default {OUT.relative_to(ROOT)}; none with --quick)")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: 2 s target, 4 random points, 3 TWR updates, once, no certificate, "
+                         "no file unless --out")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.samples, args.repeat, args.no_certify = 4, 1, True
 
     from studio import kernels, pipeline
     from studio.kernels import simulate_loops
@@ -72,6 +79,10 @@ def main(argv=None):
 
     load0 = os.getloadavg()[0]
     problem = load_problem(PROBLEM)
+    if args.quick:
+        problem = dataclasses.replace(problem, target=dataclasses.replace(problem.target, length=2.0),
+                                      verify=dataclasses.replace(problem.verify, samples=4),
+                                      baseline=dataclasses.replace(problem.baseline, iterations=3))
     t_load, _, _ = _timed(lambda: load_problem(PROBLEM))
     t_run, c_run, res = _timed(lambda: pipeline.run(problem), repeat=args.repeat)
     t_report, c_report, _ = _timed(lambda: pipeline.run(problem, verify=True, baseline=True))
@@ -92,7 +103,7 @@ def main(argv=None):
     print(f"load problem          {t_load:8.3f} s")
     print(f"run                   {t_run:8.3f} s wall ({c_run:.2f} s CPU, best of {args.repeat}): design, target, "
           f"feed-forward, 4 runs on the system")
-    print(f"run + verify + TWR    {t_report:8.3f} s wall (as `studio run` for report.html)")
+    print(f"run + verify + TWR    {t_report:8.3f} s wall ({c_report:.2f} s CPU; as `studio run` for report.html)")
     for k, v in vaf.items():
         print(f"    {k:8s} worst VAF {min(v):8.3f} %   spectral radius {res.metrics[k]['spectral_radius']:.6f}")
 
@@ -163,7 +174,9 @@ def main(argv=None):
         print(f"check                 {t_check:8.3f} s wall: {'VALID' if chk.valid else 'INVALID'}")
 
     out["machine"]["load_average_after"] = os.getloadavg()[0]
-    path = Path(args.out)
+    if args.quick and args.out is None:
+        return 0
+    path = Path(args.out or OUT)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1, allow_nan=False, default=float))
     print(f"\nwrote {path}")

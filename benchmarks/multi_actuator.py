@@ -15,6 +15,7 @@ Usage::
     .venv/bin/python benchmarks/multi_actuator.py --rig full --phi 0,0.3 --observer 0.2,0.5 --leak 1,0.95
     .venv/bin/python benchmarks/multi_actuator.py --rig full --outputs heave_velocity,heave_acceleration,...
     .venv/bin/python benchmarks/multi_actuator.py --study               # the variants behind the comments
+    .venv/bin/python benchmarks/multi_actuator.py --quick               # smoke test: both rigs on a 2 s target
 
 Figures measured with ``--study`` (ISO 8608 class C, 20 m/s, 20 s, seed 1; worst output, estimator (21)-(22) /
 observer (23)-(24); "(19) > ff": the direct law beats the feed-forward on every output):
@@ -158,6 +159,7 @@ def main(argv=None):
     ap.add_argument("--leak", help="estimator leaks, e.g. 1,0.95")
     ap.add_argument("--outputs", help="comma-separated output names (default: the file's)")
     ap.add_argument("--study", action="store_true", help="the variants behind the problem files' comments")
+    ap.add_argument("--quick", action="store_true", help="smoke test: the problem files as they are, on a 2 s target")
     a = ap.parse_args(argv)
     if a.study:
         for rig, label, over in STUDY:
@@ -178,6 +180,8 @@ def main(argv=None):
     outputs = _split(a.outputs) if a.outputs else None
     for rig in (["half", "full"] if a.rig == "both" else [a.rig]):
         base = load_problem(FILES[rig])
+        if a.quick:
+            base = dataclasses.replace(base, target=dataclasses.replace(base.target, length=2.0))
         for ts in grid["ts"]:
             for surface in grid["surface"]:
                 for phi in grid["phi"]:

@@ -2,6 +2,7 @@
 anti-windup and the noise (bandwidth) design.
 
     .venv/bin/python benchmarks/rig_worst_case.py [--rig file|noise3|tight] [--no-certify] [--problem PATH]
+    .venv/bin/python benchmarks/rig_worst_case.py --quick   # smoke test (seconds; see --help)
 
 (about 1.5 minutes per rig on two cores; certificates are computed once and cached across rigs).
 
@@ -45,7 +46,7 @@ from studio import metrics
 from studio.box import box_points
 from studio.discretize import discretize
 from studio.lmi.certify import certify_controller
-from studio.lmi.synthesis import candidate_designs
+from studio.lmi.synthesis import PHIS, SURFACE_DISKS, candidate_designs
 from studio.noise import bandwidth_candidates, design_bandwidth
 from studio.paper import HAND_PICKED
 from studio.pipeline import acceleration_outputs, box_of, design_of, drive_of, plant_of, plants_of, target_of
@@ -75,9 +76,20 @@ def main(argv=None):
     ap.add_argument("--problem", default=str(Path(__file__).resolve().parents[1] / "problems" / "quarter_car_rig.toml"))
     ap.add_argument("--rig", choices=("file", "noise3", "tight"), action="append")
     ap.add_argument("--no-certify", action="store_true", help="pick by the worst case without certificates")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke test: the file's rig, law smc, 2 s target, 4 random points (4 vertices for the "
+                         "bandwidth design), 2 LMI proposals of one surface disk and one Phi, 2 surface radii, "
+                         "no certificates")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     problem = load_problem(args.problem)
+    kinds, lmi_top, radii, lmi_opts = KINDS, LMI_TOP, SURFACE_RADII, {}
+    if args.quick:
+        args.rig, args.no_certify = ["file"], True
+        kinds, lmi_top, radii = ("smc",), 2, SURFACE_RADII[::2]
+        lmi_opts = {"surface_disks": SURFACE_DISKS[:1], "phis": PHIS[:1]}
+        problem = dataclasses.replace(problem, target=dataclasses.replace(problem.target, length=2.0),
+                                      verify=dataclasses.replace(problem.verify, points=("random",), samples=4))
     sp = plant_of(problem)
     model, system = plants_of(problem, sp)
     design = design_of(problem, model)
@@ -86,14 +98,14 @@ def main(argv=None):
     r, u_ff, ts = np.asarray(target.r), np.asarray(drive.u_ff), problem.ts
     cf, box = design.canonical, box_of(problem, sp)
     pts = [problem.params_model, problem.params_system] + box_points(problem.box, problem.params_model,
-                                                                      kind="vertices")
+                                                                      kind="vertices")[:4 if args.quick else None]
     plants = [discretize(sp, pt, ts) for pt in pts]
 
     def nominal(K):
         return metrics.vaf(simulate(system, K, u_ff, r).y, r)
 
-    base_nominal = {k: nominal(design.controllers[k]) for k in KINDS}
-    floor = {k: base_nominal[k] - 0.05 for k in KINDS}
+    base_nominal = {k: nominal(design.controllers[k]) for k in kinds}
+    floor = {k: base_nominal[k] - 0.05 for k in kinds}
     cert_cache: dict = {}
 
     def certified(name, K):
@@ -109,14 +121,14 @@ def main(argv=None):
 
     hand_surf = surface_from_S(cf, [list(row) for row in HAND_PICKED["S"]], model.C, model.B)
     base = {
-        "hand-picked": {k: build_controller(k, cf, hand_surf, np.diag(HAND_PICKED["Phi"]), Ts=ts) for k in KINDS},
+        "hand-picked": {k: build_controller(k, cf, hand_surf, np.diag(HAND_PICKED["Phi"]), Ts=ts) for k in kinds},
         "file": dict(design.controllers),
     }
     lmi = {}
-    for k in KINDS:
-        c = candidate_designs(sp, ts, box, k, nominal=model)["candidates"]
-        lmi[k] = [d["controller"] for d in c[:LMI_TOP]]
-    base["LMI"] = {k: dataclasses.replace(lmi[k][0], Baw=None) for k in KINDS}
+    for k in kinds:
+        c = candidate_designs(sp, ts, box, k, nominal=model, **lmi_opts)["candidates"]
+        lmi[k] = [d["controller"] for d in c[:lmi_top]]
+    base["LMI"] = {k: dataclasses.replace(lmi[k][0], Baw=None) for k in kinds}
     print(f"set-up {time.perf_counter() - t0:.1f} s; nominal (ideal system) VAF of the file's design: "
           + ", ".join(f"{k} {v[0]:.5f}/{v[1]:.3f}" for k, v in base_nominal.items()))
     for key in args.rig or ("file", "noise3", "tight"):
@@ -141,7 +153,7 @@ def main(argv=None):
                                             "file +aw", "file +aw +bw", "LMI", "LMI +aw", "LMI picked",
                                             "designed", "picked")}
         notes = []
-        for k in KINDS:
+        for k in kinds:
             cands = {}  # every candidate of this law, evaluated over the box in one call
             for name in ("hand-picked", "file", "LMI"):
                 cands[name] = base[name][k]
@@ -154,7 +166,7 @@ def main(argv=None):
             for i, K in enumerate(lmi[k]):
                 cands[f"LMI#{i}"] = with_anti_windup(K)
                 lmi_names.append(f"LMI#{i}")
-            surfaces = [design_surface(cf, radius=rad) for rad in SURFACE_RADII]
+            surfaces = [design_surface(cf, radius=rad) for rad in radii]
             bd = bandwidth(k, surfaces)
             cands["designed"] = bd.controller
             notes.append(f"designed, {k}: {short(bd.labels[bd.index])} ({bd.rule})")
@@ -175,11 +187,11 @@ def main(argv=None):
                 src = {"LMI picked": lmi_pick.name, "picked": pick.name}.get(name, name)
                 rows[name][k] = None if src is None else (cands[src], worst[src], src)
             notes.append(f"LMI picked, {k}: {lmi_pick.name}; picked, {k}: {pick.name} ({pick.rule})")
-        head = f"{'design':<20}" + "".join(f"| {k:<40}" for k in KINDS)
-        print(head + "\n" + f"{'':<20}" + "| worst VAF vel/acc  rho_max lim nom.acc  ok " * 3)
+        head = f"{'design':<20}" + "".join(f"| {k:<40}" for k in kinds)
+        print(head + "\n" + f"{'':<20}" + "| worst VAF vel/acc  rho_max lim nom.acc  ok " * len(kinds))
         for name, per in rows.items():
             line = f"{name:<20}"
-            for k in KINDS:
+            for k in kinds:
                 if per[k] is None:
                     line += f"| {'(no candidate qualified)':<40}"
                     continue

@@ -13,6 +13,7 @@ Usage::
 
     .venv/bin/python benchmarks/simulate.py [--samples 1000] [--steps 120000] [--controller smc_seo]
                                             [--loop-samples 3]
+    .venv/bin/python benchmarks/simulate.py --quick     # 20 points x 2000 steps (smoke test, seconds)
 """
 
 from __future__ import annotations
@@ -56,7 +57,10 @@ def main(argv=None):
     ap.add_argument("--loop-samples", type=int, default=3, help="samples run by the per-sample loops")
     ap.add_argument("--repeat", type=int, default=3, help="runs of the batch; the best is reported")
     ap.add_argument("--problem", default=str(ROOT / "problems" / "quarter_car_paper.toml"))
+    ap.add_argument("--quick", action="store_true", help="smoke test: 20 points x 2000 steps, 2 loop samples, once")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.samples, args.steps, args.loop_samples, args.repeat = 20, 2000, 2, 1
 
     import control
     import scipy.signal

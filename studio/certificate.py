@@ -77,7 +77,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .box import Box, grid_cells
-from .errors import CertificateError, StudioError
+from .errors import CertificateError, ExpressionError, StudioError
 from .symbolic import interval_eval
 
 __all__ = [
@@ -984,7 +984,6 @@ def _phi_function(pr: _Proof):
 
     import casadi as ca
 
-    from .errors import ExpressionError
     from .plant import parse_expression
 
     syms = {nm: ca.SX.sym(nm) for nm in pr.box["names"]}

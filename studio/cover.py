@@ -69,7 +69,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .box import Box, grid_cells
-from .discretize import readonly
+from .discretize import readonly, zoh
 from .errors import DimensionError, ProblemError, StudioError
 from .symbolic import IntervalUnsupported, degree_bounds, interval_eval, program, rational_eval
 
@@ -992,8 +992,6 @@ def cover_box(
     deflate : remove a common unit-circle mode if it is proven invariant (step 4).
     conditioning : use Lyapunov coordinates R of the mean node matrix (step 5); else R = I.
     """
-    from .discretize import zoh
-
     Ak, Bk, Ck, Dk = _controller_mats(controller)
     lift = lift if lift is not None else affine_lift(plant, box, Ts)
     pbox = lift.box
@@ -1083,7 +1081,6 @@ def _deflation(plant, box: Box, lift: Lift, scaled: np.ndarray, T: np.ndarray, c
             proof += f"; floating-point residual max |A_cl {what}| over the nodes = {res:.1e}"
             if V.shape[1] > 1:
                 per_drive = _directions(lift, V / T[:, None], Ck, Dk)[2]
-    from .discretize import zoh
 
     pts = _physical_points(box)
     phys = []

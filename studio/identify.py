@@ -64,8 +64,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from studio.discretize import readonly
-from studio.errors import DimensionError, IdentificationError, TargetError, check_shape
+from studio.discretize import DiscretePlant, readonly
+from studio.errors import DimensionError, IdentificationError, StructureError, TargetError, check_shape
 from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
 from studio.lti import lsim
 from studio.metrics import vaf
@@ -736,9 +736,6 @@ def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
     Raises :class:`studio.errors.StructureError` if ``D`` is nonzero and ``require_zero_D``: the
     sliding-mode design of the paper assumes ``y = C x`` (paper.md (1)).
     """
-    from studio.discretize import DiscretePlant
-    from studio.errors import StructureError
-
     if require_zero_D and np.any(model.D != 0):
         raise StructureError(
             f"the identified model has a direct feedthrough D (rms(D u)/rms(y) = "

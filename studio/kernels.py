@@ -1,9 +1,10 @@
 """The numba kernels of the batched simulation: many closed loops over many parameter points at once.
 
-Owns every use of numba in the package: the linear kernel (:func:`simulate_lti`), the rig kernel
+The numba code of the simulations: the linear kernel (:func:`simulate_lti`), the rig kernel
 (:func:`simulate_loops`, with the rig effects of :mod:`studio.rig`), its variant calling compiled
 nonlinear plant terms (:func:`compile_casadi` of the source that :func:`studio.symbolic.numba_source`
-writes), and the thread helpers that run ranges of samples in parallel. Signals are
+writes), and the thread helpers that run ranges of samples in parallel. The one other use of numba is the
+interior-point kernel of the constrained feed-forward (``studio.feedforward._ipm_kernel``). Signals are
 ``(sample, time, channel)``.
 
 * :func:`simulate_lti` -- many discrete LTI systems ``x[k+1] = A_s x[k] + B_s w[k]``,

@@ -2,14 +2,16 @@
 
     x[k+1] = A x[k] + B u[k],   y[k] = C x[k] + D u[k],   x[0] = x0,   k = 0 .. N-1
 
-(paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). Two simulators,
-and the finite-horizon Gramian :func:`finite_gramian` (the end-of-horizon correction of
-:mod:`studio.feedforward`, the noise variances of :mod:`studio.noise`):
+(paper.md (1) with ``D = 0``; the closed loops of :mod:`studio.loop` have a feed-through). One simulator,
+:func:`run_recursion`, with :func:`lsim` its outputs on top, and the finite-horizon Gramian
+:func:`finite_gramian` (the end-of-horizon correction of :mod:`studio.feedforward`, the noise variances
+of :mod:`studio.noise`):
 
-* :func:`run_recursion` -- the state recursion ``s[k+1] = F s[k] + G w[k]`` alone, returning the N + 1
+* :func:`run_recursion` -- the state recursion ``s[k+1] = F s[k] + G w[k]``, returning the N + 1
   states; the feed-forward designs (:mod:`studio.feedforward`) run their forward and time-reversed
   sweeps through it;
-* :func:`lsim` -- states and outputs of ``(A, B, C, D)`` driven by ``u`` (N, m): the closed-loop run of
+* :func:`lsim` -- states and outputs of ``(A, B, C, D)`` driven by ``u`` (N, m), the states from
+  :func:`run_recursion` and ``y = C x + D u`` from them: the closed-loop run of
   :mod:`studio.simulate`, the target through the system in the pipeline, model outputs in
   :mod:`studio.identify` (fit and validation) and the simulated rig of :mod:`studio.twr`.
 
@@ -18,7 +20,7 @@ loop. :func:`run_recursion` vectorises the recursion by blocks instead (one matr
 lifted block-Toeplitz map per block of 128 steps, only the block boundary states propagated
 sequentially): plain NumPy, no compiled extension. Measured side by side in one process (4 states,
 1 input, 120,000 steps, one thread): 10 ms, against 470 ms for ``dlsim``, 145 ms for a NumPy loop over
-time and 11 ms for the numba kernel of :mod:`studio.batch` on one sample; outputs equal to ``dlsim`` to
+time and 11 ms for the numba kernel of :mod:`studio.kernels` on one sample; outputs equal to ``dlsim`` to
 1.3e-15 of their peak. Rounding: the blocks sum the same terms as the loop in another order and
 multiply block boundary states by ``A^j`` (j <= 128), so strong transient growth ``max_k ||A^k||`` costs
 more digits than in the loop. Against a long-double loop: the quarter car system, the identified model
@@ -27,7 +29,7 @@ are within 2.3e-14 of the peak over 12,000 steps; a contrived 6-state system wit
 gives 1.3e-9 by blocks against 2.2e-11 by the loop. tests/test_lti.py checks 1e-12 against ``dlsim``
 and the loop written out, on well-conditioned systems up to spectral radius 0.9995 and on a double
 integrator. Many systems at once (the verifier over the parameter box) are a different problem, solved
-by the numba kernel of :mod:`studio.batch`.
+by the numba kernels of :mod:`studio.kernels` (:func:`studio.kernels.simulate_lti`).
 """
 
 from __future__ import annotations

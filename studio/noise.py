@@ -42,7 +42,7 @@ import scipy.linalg as sla
 
 from .comfort import default_band
 from .discretize import readonly
-from .errors import DesignError, DimensionError
+from .errors import DesignError, DimensionError, StructureError
 from .frf import frf_of_model
 from .kernels import simulate_loops, stack_loops
 from .loop import closed_loop
@@ -427,8 +427,6 @@ def bandwidth_candidates(kind: str, cf, surface, *, Ts, phis=BANDWIDTH_PHIS, lea
     are for a rig with limits) every law is fed the applied drive. Returns ``(controllers, labels)``; a
     setting whose law cannot be built (e.g. an observer placement that fails) is skipped.
     """
-    from .errors import StructureError
-
     if kind not in CONTROLLER_KINDS:
         raise DesignError(f"unknown controller kind {kind!r}; choose from {list(CONTROLLER_KINDS)}")
     several = isinstance(surface, Sequence)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -25,7 +25,7 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import CertificateError, ProblemError, StudioError
+from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
@@ -33,7 +33,15 @@ from .plant import SymbolicPlant, check_physical, contact_points, symbolic_plant
 from .problem import Problem, load_problem
 from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
-from .smc import Design, design_laws
+from .smc import (
+    Design,
+    build_controller,
+    check_minimum_phase,
+    design_laws,
+    design_surface,
+    surface_from_S,
+    with_anti_windup,
+)
 
 __all__ = [
     "Target",
@@ -150,7 +158,6 @@ def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | N
     Columns: ``[plant].inputs`` (default: the plant's input names) and ``[plant].outputs``; the options
     of ``[identification]``.
     """
-    from .errors import IdentificationError
     from .identify import to_discrete_plant
     from .io.identification import identify_record
 
@@ -257,16 +264,13 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     :data:`NOMINAL_SLACK` points. A law for which no candidate is certified still runs: the best uncertified
     candidate, marked so.
     """
-    import dataclasses
-
     from .lmi.certify import certify_controller
     from .lmi.synthesis import candidate_designs
     from .noise import bandwidth_candidates, design_bandwidth
-    from .smc import design_surface, with_anti_windup
     from .verify import pick_design, worst_case_evaluator
 
     spec = problem.controller
-    given = design_laws(model, dataclasses.replace(spec, design="given"), rank_tol=problem.plant.rank_tol)
+    given = design_laws(model, replace(spec, design="given"), rank_tol=problem.plant.rank_tol)
     cf = given.canonical
     box = box_of(problem, sp)
     ts = problem.ts
@@ -281,7 +285,7 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     # covers all the points of [verify])
     evaluate = worst_case_evaluator(sp, u_ff, r, ts=ts, box=problem.box, model_params=problem.params_model,
                                     system_params=problem.params_system,
-                                    settings=dataclasses.replace(ver, points=("vertices",)),
+                                    settings=replace(ver, points=("vertices",)),
                                     wk_channels=acceleration_outputs(sp))
     surfaces = []
     for rad in CERTIFIED_SURFACE_RADII:
@@ -335,7 +339,7 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
         else:
             controllers[kind] = choice.controller
             choices[kind] = {"name": choice.name, "certified": True, "rule": choice.rule, "table": choice.table}
-    return dataclasses.replace(given, controllers=MappingProxyType(controllers), choices=MappingProxyType(choices))
+    return replace(given, controllers=MappingProxyType(controllers), choices=MappingProxyType(choices))
 
 
 def drive_of(problem: Problem, model: DiscretePlant, r):
@@ -402,8 +406,6 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
     """The drive-file iteration on the *system* for the run's target (``[baseline]``), with the rig effects
     of ``[verify]`` (noise, actuator limits, nonlinear terms) as the controllers' verification has them,
     compared with each controller's single run (``controller_vaf``: kind -> VAF per output)."""
-    from dataclasses import replace
-
     from .rig import rig_from_settings
     from .twr import compare_runs, rig_runner, twr_baseline
 
@@ -457,8 +459,6 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
     progress : callable, optional
         Receives a short status line before each long step.
     """
-    import dataclasses
-
     t0 = time.perf_counter()
     timing = {}
     sp = plant_of(problem)
@@ -468,7 +468,6 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         ident = identification_of(problem, sp)
     model, system = plants_of(problem, sp, ident)
     if problem.controller.kinds:  # what the method needs of the plant, before the target and the drive
-        from .smc import check_minimum_phase
         from .structure import canonical_form
 
         check_minimum_phase(canonical_form(model.A, model.B, model.C, tol=problem.plant.rank_tol))
@@ -509,7 +508,7 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
     if certificate is not None:
         extra["certificate"] = certificate_summary(problem, sp, certificate)
     timing["total"] = time.perf_counter() - t0
-    return dataclasses.replace(res, timing=MappingProxyType(timing), **extra)
+    return replace(res, timing=MappingProxyType(timing), **extra)
 
 
 # ------------------------------------------------------------------------------------------ certificates
@@ -603,8 +602,6 @@ def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):
     design = design_of(problem, model)
     rebuild = None
     if design is not None and uses_certified_design(problem):
-        from .smc import build_controller, surface_from_S
-
         cf = design.canonical
 
         def rebuild(kind, S, Phi, L, Ak):
@@ -670,7 +667,6 @@ def check(certificate, *, rebuild: bool | None = None, problem: Problem | None =
 
     from .certificate import Certificate, load
     from .certificate import check as check_certificate
-    from .errors import OptionError
 
     if isinstance(certificate, Certificate):
         cert = dict(certificate.data)

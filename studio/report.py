@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import OutputError
-from .figures import LABELS, plot_tracking
+from .figures import LABELS, plot_tracking, plot_validation
 from .paper import PAPER_VAF, is_paper_example
 
 __all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
@@ -331,7 +331,6 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     if res.identification is not None:  # design model identified from a record (studio.io.identification)
         from functools import partial
 
-        from .figures import plot_validation
         from .io.identification import write_identification
 
         ident = res.identification

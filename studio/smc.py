@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 
 import numpy as np
@@ -33,7 +33,7 @@ import scipy.optimize as so
 from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, StudioError, check_shape
 from .problem import CONTROLLER_KINDS
-from .structure import NEAR_ZERO_RTOL, CanonicalForm, NearZeros, near_zeros
+from .structure import NEAR_ZERO_RTOL, CanonicalForm, NearZeros, canonical_form, near_zeros
 
 __all__ = [
     "Surface",
@@ -1073,8 +1073,6 @@ def with_anti_windup(controller: Controller) -> Controller:
     (:meth:`Controller.to_control`, the export); with it, the rig's real-time code must pass the deficit
     ``u_applied - u_cmd`` back every sample (:mod:`studio.export` writes that call).
     """
-    import dataclasses
-
     m = controller.Dk.shape[0]
     if controller.kind == "smc":
         Baw = np.zeros((0, m))
@@ -1093,7 +1091,7 @@ def with_anti_windup(controller: Controller) -> Controller:
         Baw = np.asarray(controller.L, dtype=float).copy()
     else:
         raise DesignError(f"no anti-windup for controller kind {controller.kind!r}; known: {list(CONTROLLER_KINDS)}")
-    return dataclasses.replace(controller, Baw=Baw)
+    return replace(controller, Baw=Baw)
 
 
 def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **options) -> Controller:
@@ -1140,8 +1138,6 @@ def design_laws(model, spec, *, rank_tol=None) -> Design | None:
     -------
     Design, or None when ``spec.kinds`` is empty (feed-forward only).
     """
-    from .structure import canonical_form
-
     if not spec.kinds:
         return None
     cf = canonical_form(model.A, model.B, model.C, tol=rank_tol)

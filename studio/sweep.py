@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OutputError, ProblemError
+from .errors import EXIT_OK, OutputError, ProblemError
 from .figures import plot_sweep
-from .problem import CONTROLLER_KINDS, SurfaceSpec
+from .problem import CONTROLLER_KINDS, SurfaceSpec, load_problem
 
 __all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
            "read_table",
@@ -258,9 +258,6 @@ def read_table(path) -> list:
 
 # -------------------------------------------------------------------------------------------------- CLI
 def _cmd_sweep(args) -> int:
-    from .errors import EXIT_OK
-    from .problem import load_problem
-
     problem = load_problem(args.problem)  # validates the file before any work is sent out
     spec = SweepSpec(radius=tuple(args.radius or ()), phi=tuple(args.phi or ()), seeds=tuple(args.seeds or ()),
                      speeds=tuple(args.speeds or ()), road_classes=tuple(args.road_classes or ()),

@@ -654,10 +654,6 @@ def test_synthesize_writes_three_designs_side_by_side(synth_path):
     s = laws["smc/synthesised"].statement
     assert syn["rate"] <= _number_after(s, "decay <=") <= syn["rate"] + 1e-5
     # second way: the synthesised loop, rebuilt from the certificate, on a dense grid of the physical box
-    import itertools
-
-    import numpy as np
-
     from studio.box import Box
     from studio.pipeline import plant_of
     from studio.problem import load_problem

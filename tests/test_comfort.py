@@ -145,8 +145,6 @@ def test_wk_padding_does_not_move_the_weighted_rms():
     """The weighted RMS with the settling-time padding equals the one with four times the record's length of
     zeros (a second, much longer circular transform), for a record shorter and one longer than the settling
     time of the 0.4 Hz high pass."""
-    from studio.comfort import wk_response
-
     ts = 0.005
     rng = np.random.default_rng(5)
     for N in (1000, 30000):

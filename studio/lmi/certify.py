@@ -46,7 +46,7 @@ from ..box import Box
 from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues
 from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
-from ..discretize import readonly
+from ..discretize import readonly, zoh
 from ..errors import IntervalUnsupported, ProblemError, StudioError
 from ..loop import closed_loop_matrix
 from ._solve import summarize
@@ -370,8 +370,6 @@ def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: i
     the points); it tells an unstable physical corner from an unstable point of the φ-hull that no physical
     plant reaches.
     """
-    from ..discretize import zoh
-
     def radius(th):
         Ac, Bc, C = plant.matrices(box.params(th))
         Ad, Bd = zoh(Ac, Bc, Ts)
