@@ -92,7 +92,7 @@ def test_quick_runs_write_nothing_into_results(runs):
 def test_quick_cross_checks_hold(runs):
     """The second ways the benchmarks print agree at the quick sizes too."""
     out = {name: proc.stdout for name, (proc, _) in runs[0].items()}
-    agree = [float(x) for x in re.findall(r"agreement (\S+)", out["feedforward"])]
+    agree = [float(x) for x in re.findall(rf"agreement ({NUMBER})", out["feedforward"])]
     assert agree and max(agree) < 1e-6  # the methods against the dense lifted least squares
     m = re.search(rf"max relative difference ({NUMBER}) \(y\); vs forced_response ({NUMBER})", out["simulate"])
     assert m and max(float(m[1]), float(m[2])) < 1e-9  # the batch against dlsim and forced_response
