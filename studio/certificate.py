@@ -66,6 +66,7 @@ import hashlib
 import itertools
 import json
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
@@ -237,7 +238,10 @@ class LawResult:
     ``status``: ``"strict"`` (whole box, full state, rate < 1), ``"relative"`` (whole box, relative to the
     invariant z = 1 line, rate < 1), ``"stable"`` (whole box at rate 1 only), ``"scaled"`` (only a box
     scaled by γ < 1), ``"none"`` (nothing proven), ``"failed"`` (a claim does not hold). ``rate``,
-    ``complement_rate`` and ``gamma`` are the entry's numbers (re-derived when the status is not failed).
+    ``complement_rate`` and ``gamma`` are the entry's numbers (re-derived when the status is not failed);
+    ``method`` the proofs' LMI method (None without a proof), ``strict`` the status ``"strict"``, ``deflated``
+    whether the proofs deflate z = 1 directions. ``statement`` holds only the checker's own words and numbers
+    (never a text of the certificate): what a report shows of a checked certificate is this value.
     """
 
     label: str
@@ -246,6 +250,9 @@ class LawResult:
     rate: float | None = None
     complement_rate: float | None = None
     gamma: float | None = None
+    method: str | None = None
+    strict: bool = False
+    deflated: bool = False
 
 
 @dataclass(frozen=True)
@@ -321,8 +328,17 @@ def _show(x) -> str:
         return "a list"
     if x is None:
         return "null"
+    if isinstance(x, str):  # never echoed: a certificate's text is not the checker's to print
+        return f"a string of {len(x)} characters"
     text = repr(x)
     return f"{type(x).__name__} {text[:60] + ('...' if len(text) > 60 else '')}"
+
+
+def _value(x) -> str:
+    """A stated value in a failure: a number as it is, anything else only by its kind (text is never echoed)."""
+    if x is None or isinstance(x, bool | int | float):
+        return repr(x)
+    return "a list" if isinstance(x, list) else "an object" if isinstance(x, Mapping) else "a string"
 
 
 def _malformed(path: str, expected: str, found) -> CertificateError:
@@ -337,6 +353,29 @@ def _field(d: Mapping, key: str, path: str):
         raise CertificateError(f"malformed certificate: {path}.{key} is missing; re-issue the certificate with "
                                f"`studio certify`")
     return d[key]
+
+
+_PARAMETER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,99}")
+_PROBLEM_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+_HEX = re.compile(r"[0-9a-f]{64}")
+KINDS = ("smc", "smc_de", "smc_seo")
+"""The laws a certificate may certify (:data:`studio.problem.CONTROLLER_KINDS`; kept here so that the checker
+reads no problem module, and compared with it in tests)."""
+DESIGNS = ("hand_picked", "pole_placement", "synthesised")
+"""The compared designs of ``studio certify --synthesize`` (:func:`studio.lmi.synthesis.add_designs`)."""
+SOLVER_STATUSES = ("optimal", "optimal_inaccurate", "infeasible", "infeasible_inaccurate", "unbounded",
+                   "unbounded_inaccurate", "solver_error", "user_limit", "infeasible_or_unbounded")
+"""Solver statuses the checker names in a failure (any other string is not echoed)."""
+METHODS = ("qs", "pdlf")
+
+
+def _key(x, path, allowed=None, pattern=_PARAMETER) -> str:
+    """A name of the format (a parameter, a law, a design): checked, so that what the checker prints of it is
+    one of the names the format allows, never free text."""
+    if not isinstance(x, str) or not (x in allowed if allowed is not None else pattern.fullmatch(x)):
+        want = f"one of {list(allowed)}" if allowed is not None else "a name of letters, digits and '_'"
+        raise _malformed(path, want, x)
+    return x
 
 
 def _mapping(x, path) -> Mapping:
@@ -407,14 +446,16 @@ def _array(x, path, shape) -> np.ndarray:
                            f"certificate with `studio certify`")
 
 
-def _box(x, path) -> dict:
+def _box(x, path, *, ratios=False) -> dict:
+    """A box; its names are parameter names, or (``ratios``) the lift's ratio expressions."""
     d = _mapping(x, path)
-    names = [_str(v, f"{path}.names[{i}]") for i, v in enumerate(_list(_field(d, "names", path), f"{path}.names"))]
+    name = _str if ratios else _key
+    names = [name(v, f"{path}.names[{i}]") for i, v in enumerate(_list(_field(d, "names", path), f"{path}.names"))]
     k = len(names)
     lo = _array(_field(d, "lo", path), f"{path}.lo", (k,))
     hi = _array(_field(d, "hi", path), f"{path}.hi", (k,))
     nom = _array(_field(d, "nominal", path), f"{path}.nominal", (k,))
-    fixed = {str(kk): _number(v, f"{path}.fixed.{kk}")
+    fixed = {_key(kk, f"{path}.fixed (a key)"): _number(v, f"{path}.fixed.{kk}")
              for kk, v in _mapping(d.get("fixed", {}), f"{path}.fixed").items()}
     if len(set(names)) != k:
         raise CertificateError(f"malformed certificate: {path}.names repeats a name ({names})")
@@ -522,7 +563,7 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     Ts = _number(_field(lift, "Ts", lp), f"{lp}.Ts", positive=True)
     basis = tuple(_str(v, f"{lp}.basis[{j}]") for j, v in enumerate(_list(_field(lift, "basis", lp), f"{lp}.basis")))
     r, q = len(basis), n + m
-    phi_box = _box(_field(lift, "phi_box", lp), f"{lp}.phi_box")
+    phi_box = _box(_field(lift, "phi_box", lp), f"{lp}.phi_box", ratios=True)
     if phi_box["names"] != basis:
         raise CertificateError(f"malformed certificate: {lp}.phi_box.names {list(phi_box['names'])} are not the lift "
                                f"basis {list(basis)}")
@@ -614,7 +655,8 @@ def _physical(x, path, names) -> dict | None:
     d = _mapping(x, path)
     at = d.get("at")
     if at is not None:
-        at = {str(k): _number(v, f"{path}.at.{k}") for k, v in _mapping(at, f"{path}.at").items()}
+        at = {_key(k, f"{path}.at (a key)"): _number(v, f"{path}.at.{k}")
+              for k, v in _mapping(at, f"{path}.at").items()}
         if set(at) != set(names):
             raise CertificateError(f"malformed certificate: {path}.at names {sorted(at)}, the box has {list(names)}")
     dropped = d.get("dropped_unit")
@@ -638,9 +680,11 @@ def _entry(x, label, kind, path, box_names) -> _Entry:
     summary = None
     if d.get("designs") is not None:
         for name, e in _mapping(d["designs"], f"{path}.designs").items():
+            name = _key(name, f"{path}.designs (a key)", DESIGNS + ("summary",))
             dp = f"{path}.designs.{name}"
             if name == "summary":
-                summary = {str(k): _mapping(v, f"{dp}.{k}") for k, v in _mapping(e, dp).items()}
+                summary = {_key(k, f"{dp} (a key)", DESIGNS): _mapping(v, f"{dp}.{k}")
+                           for k, v in _mapping(e, dp).items()}
             elif isinstance(e, Mapping) and "controller" in e:
                 designs[str(name)] = _entry(e, f"{label}/{name}", kind, dp, box_names)
             elif isinstance(e, Mapping) and "note" in e:
@@ -649,7 +693,7 @@ def _entry(x, label, kind, path, box_names) -> _Entry:
                 raise _malformed(dp, "a design entry (with 'controller') or a note", e)
     return _Entry(
         label=label, kind=kind,
-        method=_str(d.get("method"), f"{path}.method", optional=True),
+        method=None if d.get("method") is None else _key(d["method"], f"{path}.method", METHODS),
         strict=_bool(_field(d, "strict", path), f"{path}.strict"),
         rate=_number(_field(d, "rate", path), f"{path}.rate", optional=True),
         complement_rate=_number(d.get("complement_rate"), f"{path}.complement_rate", optional=True),
@@ -676,17 +720,21 @@ def _document(cert: Mapping) -> _Document:
     if not isinstance(cert, Mapping):
         raise _malformed("the certificate", "a JSON object", cert)
     if cert.get("format") != FORMAT:
-        raise CertificateError(f"the document is not a {FORMAT} certificate (format {cert.get('format')!r}); write "
-                               f"one with `studio certify`")
-    _str(_field(cert, "digest", "certificate"), "digest")
+        raise CertificateError(f"the document is not a {FORMAT} certificate (format {_show(cert.get('format'))}); "
+                               f"write one with `studio certify`")
+    _key(_field(cert, "digest", "certificate"), "digest", pattern=_HEX)
     box = _box(_field(cert, "box", "certificate"), "box")
     entries = {}
     for kind, e in _mapping(_field(cert, "controllers", "certificate"), "controllers").items():
-        entries[str(kind)] = _entry(e, str(kind), str(kind), f"controllers.{kind}", box["names"])
+        kind = _key(kind, "controllers (a key)", KINDS)
+        entries[kind] = _entry(e, kind, kind, f"controllers.{kind}", box["names"])
+    problem_hash = cert.get("problem_hash")
+    if problem_hash is not None:
+        _key(problem_hash, "problem_hash", pattern=_HEX)
     return _Document(
-        problem=_str(_field(cert, "problem", "certificate"), "problem"),
+        problem=_key(_field(cert, "problem", "certificate"), "problem", pattern=_PROBLEM_NAME),
         problem_file=_str(cert.get("problem_file"), "problem_file", optional=True),
-        problem_hash=_str(cert.get("problem_hash"), "problem_hash", optional=True),
+        problem_hash=problem_hash,
         ts=_number(_field(cert, "ts", "certificate"), "ts", positive=True), box=box, entries=entries,
     )
 
@@ -846,7 +894,7 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
         lo, hi = image
         if (lo < pbox.lo - 1e-9 * np.abs(pbox.lo)).any() or (hi > pbox.hi + 1e-9 * np.abs(pbox.hi)).any():
             j = int(np.argmax(np.maximum(pbox.lo - lo, hi - pbox.hi)))
-            fail(f"the phi-box does not contain the image of the proof's box: the ratio {pr.basis[j]} ranges over "
+            fail(f"the phi-box does not contain the image of the proof's box: ratio {j} of the lift ranges over "
                  f"[{lo[j]:.8g}, {hi[j]:.8g}] on the box, the phi-box only over [{pbox.lo[j]:.8g}, {pbox.hi[j]:.8g}]")
             return False
         done.append(f"{label}/{i}: the phi-box contains the interval image of the proof's box under the lift's ratios")
@@ -949,7 +997,8 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
             return False
     done.append(f"{label}/{i}: {len(nodes)} {method} multiplier LMIs hold at rate {rate:.8g} (min {worst:.3g})")
     if pr.status != "optimal":
-        fail(f"the solver status {pr.status!r} was recorded as a proof (only 'optimal' counts)")
+        status = repr(pr.status) if pr.status in SOLVER_STATUSES else "that is no solver status"
+        fail(f"the solver status {status} was recorded as a proof (only 'optimal' counts)")
         return False
     # 6. lift against the problem file
     if ref is not None:
@@ -1122,15 +1171,6 @@ def _rebuild_context(doc: _Document, kind, ctrl: _Controller):
 # ----------------------------------------------------------------------------------------- headline
 
 
-def _spectral_radius(plant, params, ts, ctrl: _Controller, *, drop_unit: int) -> float:
-    """Spectral radius of the closed loop at one parameter point, without its ``drop_unit`` eigenvalues nearest
-    to 1 (each only if within 1e-9 of 1: one per deflated z = 1 direction)."""
-    Ac, Bc, C = plant.matrices(params)
-    Ad, Bd = _zoh(Ac, Bc, ts)
-    lam = drop_unit_eigenvalues(np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk)), drop_unit)
-    return float(abs(lam).max()) if lam.size else 0.0
-
-
 def drop_unit_eigenvalues(lam: np.ndarray, count: int, *, tol: float = UNIT_TOL) -> np.ndarray:
     """``lam`` without its ``count`` eigenvalues nearest to 1, each removed only if within ``tol`` of 1 (the
     proven invariant z = 1 directions: the spectrum is {1 (count times)} ∪ λ(Ã))."""
@@ -1153,30 +1193,71 @@ def _dropped_unit(e: _Entry) -> int:
     return 1 if e.unit_circle_mode is not None else 0
 
 
-def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> None:
-    """Recompute the stated physical spectral radii (box corners, nominal point) from the problem's plant."""
+@dataclass(frozen=True)
+class _Radii:
+    """The checker's own closed-loop eigenvalues of an entry's law on the problem's plant: at the points of a
+    ``grid``-point tensor grid of the physical box and at the nominal point (:meth:`worst` leaves out the
+    proven z = 1 eigenvalues), and the largest spectral radius at the nodes of the entry's cover when derived."""
+
+    grid: int
+    points: tuple
+    eigenvalues: tuple
+    nominal: np.ndarray
+    names: tuple
+
+    def radius(self, lam, drop: int) -> float:
+        lam = drop_unit_eigenvalues(lam, drop)
+        return float(abs(lam).max()) if lam.size else 0.0
+
+    def worst(self, drop: int) -> tuple[float, dict]:
+        """``(largest radius, its point)`` over the grid (the first point of the largest radius)."""
+        radii = [self.radius(lam, drop) for lam in self.eigenvalues]
+        j = int(np.argmax(radii))
+        return radii[j], dict(zip(self.names, map(float, self.points[j])))
+
+    def at_nominal(self, drop: int) -> float:
+        return self.radius(self.nominal, drop)
+
+
+def _loop_eigenvalues(plant, params, ts, ctrl: _Controller) -> np.ndarray:
+    Ac, Bc, C = plant.matrices(params)
+    Ad, Bd = _zoh(Ac, Bc, ts)
+    return np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
+
+
+def _derive_radii(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> _Radii | None:
+    """The checker's own physical spectral radii of the entry (:class:`_Radii`), and the stated ``physical``
+    record held against them. The grid is the stated one (``studio certify`` writes the corners, 2 points
+    per parameter), or the corners when none is stated; a grid of more than :data:`PHYSICAL_GRID_MAX` points
+    is not recomputed and the certificate is refused: a stated radius the checker cannot confirm is no claim
+    it prints, and a sample of its own would not be the stated one. None when nothing could be derived (the
+    failure says why)."""
     ph = e.physical
     box = doc.box
-    drop = _dropped_unit(e)
-    k, d = ph["grid"], len(box["names"])
+    d = len(box["names"])
+    k = ph["grid"] if ph is not None else 2
     if k**d > PHYSICAL_GRID_MAX:
-        done.append(f"{e.label}: physical radii not recomputed ({k}^{d} points exceed {PHYSICAL_GRID_MAX})")
-        return
+        fail(f"the stated physical spectral radii are on a grid of {k}^{d} points, more than the "
+             f"{PHYSICAL_GRID_MAX} the checker recomputes: they cannot be confirmed (studio certify samples the "
+             f"box corners); re-issue the certificate with `studio certify`")
+        return None
 
-    def radius(theta):
-        return _spectral_radius(ref.plant, {**box["fixed"], **dict(zip(box["names"], map(float, theta)))}, doc.ts,
-                                e.controller, drop_unit=drop)
+    def eig(theta):
+        return _loop_eigenvalues(ref.plant, {**box["fixed"], **dict(zip(box["names"], map(float, theta)))}, doc.ts,
+                                 e.controller)
 
     axes = [np.linspace(lo, hi, k) if hi > lo else np.array([lo]) for lo, hi in zip(box["lo"], box["hi"])]
-    at = None if ph["at"] is None else np.array([ph["at"][nm] for nm in box["names"]])
-    inside = at is None or not ((at < box["lo"]).any() or (at > box["hi"]).any())
+    points = tuple(np.array(th, dtype=float) for th in itertools.product(*axes))
     try:
-        worst = max(radius(th) for th in itertools.product(*axes))
-        nominal = radius(box["nominal"])
-        r_at = radius(at) if at is not None and inside else None
-    except (StudioError, ValueError) as exc:
-        fail(f"the stated physical spectral radii cannot be recomputed on the problem's plant: {exc}")
-        return
+        radii = _Radii(k, points, tuple(eig(th) for th in points), eig(box["nominal"]), tuple(box["names"]))
+    except (StudioError, ValueError, np.linalg.LinAlgError) as exc:
+        fail(f"the physical spectral radii cannot be computed on the problem's plant: {exc}")
+        return None
+    if ph is None:
+        return radii
+    drop = _dropped_unit(e)
+    worst, _ = radii.worst(drop)
+    nominal = radii.at_nominal(drop)
     stated = ph["max_spectral_radius"]
     if abs(worst - stated) > RADIUS_RTOL * max(1.0, abs(worst)):
         fail(f"the stated largest spectral radius on the {k}-point grid of the box, {stated:.8g}, is not the one "
@@ -1184,13 +1265,62 @@ def _check_physical(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> 
     if abs(nominal - ph["nominal_radius"]) > RADIUS_RTOL * max(1.0, abs(nominal)):
         fail(f"the stated spectral radius at the nominal point, {ph['nominal_radius']:.8g}, is not the one recomputed "
              f"from the problem's plant ({nominal:.8g})")
-    if not inside:
-        fail(f"the stated worst point {_point(ph['at'])} is outside the box")
-    elif r_at is not None and abs(r_at - stated) > RADIUS_RTOL * max(1.0, abs(r_at)):
-        fail(f"the spectral radius at the stated worst point {_point(ph['at'])} is {r_at:.8g}, not the stated "
-             f"{stated:.8g}")
+    at = None if ph["at"] is None else np.array([ph["at"][nm] for nm in box["names"]])
+    if at is not None and ((at < box["lo"]).any() or (at > box["hi"]).any()):
+        fail("the stated worst point of the physical grid is outside the box")
+    elif at is not None:
+        try:
+            r_at = radii.radius(eig(at), drop)
+        except (StudioError, ValueError, np.linalg.LinAlgError) as exc:
+            fail(f"the spectral radius at the stated worst point cannot be computed on the problem's plant: {exc}")
+            return None
+        if abs(r_at - stated) > RADIUS_RTOL * max(1.0, abs(r_at)):
+            fail(f"the spectral radius at the stated worst point is {r_at:.8g}, not the stated {stated:.8g}")
     done.append(f"{e.label}: physical spectral radii recomputed from the problem's plant (grid {k}^{d}: "
                 f"max {worst:.6g}; nominal {nominal:.6g})")
+    return radii
+
+
+def _node_radius(e: _Entry, doc: _Document, ref: ProblemData, drop: int, fail) -> float | None:
+    """The largest spectral radius at the nodes of the entry's cover (``nodes.counts`` over the φ-box of the exact
+    lift of the problem's plant over the box), without the ``drop`` z = 1 eigenvalues, recomputed here; the stated
+    one must agree. None when the entry names no cover or the z = 1 eigenvalues are not exactly 1 at every node
+    (the reason then does not speak of the nodes)."""
+    from . import cover as cv
+
+    raw = e.raw.get("nodes")
+    counts = raw.get("counts") if isinstance(raw, Mapping) else None
+    if not isinstance(counts, list) or not counts or not all(
+            isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in counts):
+        return None
+    if math.prod(counts) > PHYSICAL_GRID_MAX:
+        fail(f"the entry's cover has {math.prod(counts)} nodes, more than the {PHYSICAL_GRID_MAX} the checker "
+             f"recomputes")
+        return None
+    try:
+        lift = cv.affine_lift(ref.plant, Box.from_dict(_box_dict(doc.box)), doc.ts)
+        if len(counts) != len(lift.basis):
+            fail(f"the entry's cover has {len(counts)} grid counts, the lift of the problem's plant {len(lift.basis)} "
+                 f"ratios")
+            return None
+        nodes, *_ = grid_cells(lift.box, counts)
+        radii = []
+        c = e.controller
+        for ph in nodes:
+            Ac, Bc, C = lift.matrices(ph)
+            Ad, Bd = _zoh(Ac, Bc, doc.ts)
+            lam = np.linalg.eigvals(_loop(Ad, Bd, C, c.Ak, c.Bk, c.Ck, c.Dk))
+            kept = drop_unit_eigenvalues(lam, drop)
+            if lam.size - kept.size != drop:
+                return None
+            radii.append(float(abs(kept).max()) if kept.size else 0.0)
+    except (StudioError, ValueError, RuntimeError, np.linalg.LinAlgError):
+        return None
+    rho = max(radii)
+    if e.node_radius is not None and abs(e.node_radius - rho) > 1e-6 * max(1.0, rho):
+        fail(f"the stated largest spectral radius at the cover's nodes, {e.node_radius:.8g}, is not the one "
+             f"recomputed at the {len(nodes)} nodes from the problem's plant ({rho:.8g})")
+    return rho
 
 
 def _radius_words(rho: float) -> tuple[str, str]:
@@ -1201,25 +1331,31 @@ def _radius_words(rho: float) -> tuple[str, str]:
     return "not strictly stable", "spectral radius 1 (eigenvalue on the unit circle)"
 
 
-def _why_not_whole(e: _Entry) -> str:
-    """Why the entry holds nothing on the whole box, from the numbers it states."""
-    ph = e.physical
-    k = _dropped_unit(e)
-    rel = ("" if e.unit_circle_mode is None else " (motion relative to the z = 1 line)" if k <= 1 else
+def _why_not_whole(e: _Entry, radii: _Radii | None, k: int, node: float | None) -> str:
+    """Why nothing holds on the whole box, in the checker's own words and numbers (:class:`_Radii`, computed
+    on the problem's plant; ``k`` z = 1 eigenvalues left out, one per direction the proofs deflate); the
+    entry's own text (``why_no_rate``) is never used."""
+    if radii is None:
+        return "the reason is derived only against the problem file"
+    rel = ("" if not k else " (motion relative to the z = 1 line)" if k == 1 else
            f" (motion relative to the invariant z = 1 subspace, {k} directions)")
-    if ph is None:
-        return e.why_no_rate or "no sound cover of the box"
-    if ph["nominal_radius"] >= 1.0:
-        word, radius = _radius_words(ph["nominal_radius"])
+    worst, at = radii.worst(k)
+    nominal = radii.at_nominal(k)
+    if nominal > 1.0 + UNIT_TOL:
+        word, radius = _radius_words(nominal)
         return f"{word} already at the nominal point: {radius}{rel}"
-    if ph["max_spectral_radius"] >= 1.0 and ph["at"] is not None:
-        word, radius = _radius_words(ph["max_spectral_radius"])
-        return f"{word} at {_point(ph['at'])}: {radius}{rel}"
-    if e.node_radius is not None and e.node_radius >= 1.0:
+    if worst >= 1.0 - UNIT_TOL:
+        word, radius = _radius_words(worst)
+        return f"{word} at {_point(at)}: {radius}{rel}"
+    if nominal >= 1.0 - UNIT_TOL:
+        word, radius = _radius_words(nominal)
+        return f"{word} already at the nominal point: {radius}{rel}"
+    grid = "the box corners reach" if radii.grid == 2 else f"the {radii.grid}-point grid of the box reaches"
+    if node is not None and node >= 1.0:
         return (f"a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral "
-                f"radius {_down(e.node_radius, 5)}{rel} but is no physical plant: the box corners reach only "
-                f"{_up(ph['max_spectral_radius'])}")
-    return "the LMI with the remainder bound is not feasible within the node budget"
+                f"radius {_down(node, 5)}{rel} but is no physical plant: {grid} only {_up(worst)}")
+    return (f"{grid} at most spectral radius {_up(worst)}{rel} and the nominal point {_up(nominal)}, yet no proof "
+            f"of the whole box holds")
 
 
 def _gamma_text(e: _Entry) -> str:
@@ -1241,7 +1377,7 @@ def _tail_relative(scope: str | None) -> str:
     return f"for {scope} (no strict margin: the z = 1 modes are shared by every plant of the box)"
 
 
-def _statement(e: _Entry, status: str, scaled_deflated: bool, scope: str | None = None) -> str:
+def _statement(e: _Entry, status: str, scaled_deflated: bool, scope: str | None = None, why: str = "") -> str:
     if status == "strict":
         return (f"{e.label}: certified strictly stable on the whole box with decay <= {_up(e.rate)} per step; "
                 f"{_gamma_text(e)}")
@@ -1251,13 +1387,13 @@ def _statement(e: _Entry, status: str, scaled_deflated: bool, scope: str | None 
     if status == "stable":
         tail = f" {_tail_relative(scope)}" if scaled_deflated else ""
         return (f"{e.label}: certified stable on the whole box{tail}, without a decay margin below 1 "
-                f"({_why_not_whole(e)}); {_gamma_text(e)}")
+                f"({why}); {_gamma_text(e)}")
     if status == "scaled":
         tail = f" for {scope or SCOPE_RELATIVE}" if scaled_deflated else ""
-        return (f"{e.label}: not certified on the box ({_why_not_whole(e)}); certified on the box scaled by "
+        return (f"{e.label}: not certified on the box ({why}); certified on the box scaled by "
                 f"{_down(e.gamma)} about the nominal point{tail}")
     search = "no scaled box certified either" if "gamma_search" in e.raw else "parameter margin not searched"
-    return f"{e.label}: not certified on the box ({_why_not_whole(e)}); {search}"
+    return f"{e.label}: not certified on the box ({why}); {search}"
 
 
 def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool, str | None]:
@@ -1328,7 +1464,7 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
     if e.proofs:
         want = scope_rel if is_rel else SCOPE_FULL
         if e.scope is not None and e.scope != want:
-            fail(f"the stated scope {e.scope!r} is not the proofs' ({want!r})")
+            fail(f"the stated scope is not the proofs' ({want!r})")
         if is_rel and not e.unit_circle_mode:
             fail("the proofs deflate a z = 1 mode but the entry states no unit_circle_mode")
         if not is_rel and e.unit_circle_mode:
@@ -1337,7 +1473,7 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
         allowed = ({SCOPE_FULL} if e.unit_circle_mode is None else
                    {cv.relative_scope(max(dropped, 1), per_drive=pd) for pd in (False, True)})
         if e.scope not in allowed:
-            fail(f"the stated scope {e.scope!r} does not agree with the stated unit_circle_mode")
+            fail("the stated scope does not agree with the stated unit_circle_mode")
     # 'no certificate' must be consistent
     if not whole and not e.why_no_rate:
         fail("nothing is proven on the whole box but the entry gives no why_no_rate")
@@ -1426,12 +1562,30 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
         else:
             done.append(f"{e.label}: the certified controller is the problem's design, re-computed from the "
                         f"problem file")
-    if ref is not None and e.physical is not None:
-        _check_physical(e, doc, ref, fail, done)
+    radii = _derive_radii(e, doc, ref, fail, done) if ref is not None else None
     status, defl, scope = _headline(e, good, fails, done)
-    statement = _statement(e, status, defl, scope) if status != "failed" else (
+    why = ""
+    if status in ("stable", "scaled", "none"):
+        k = e.proofs[0].V0.shape[1] if defl and e.proofs else 0
+        if ref is not None and e.physical is None:
+            fail("nothing is proven on the whole box with a decay margin, yet the entry states no physical spectral "
+                 "radii ('physical'), which the reason needs; re-issue the certificate with `studio certify`")
+            status = "failed"
+        elif radii is not None:
+            worst, _ = radii.worst(k)
+            node = (_node_radius(e, doc, ref, k, fail) if max(worst, radii.at_nominal(k)) < 1.0 - UNIT_TOL
+                    else None)
+            why = _why_not_whole(e, radii, k, node)
+            if any(f.controller == e.label for f in fails):
+                status = "failed"
+        else:
+            why = _why_not_whole(e, None, k, None)
+    statement = _statement(e, status, defl, scope, why) if status != "failed" else (
         f"{e.label}: NOT VERIFIED: " + "; ".join(f.what for f in fails if f.controller == e.label)[:400])
-    laws.append(LawResult(e.label, status, statement, e.rate, e.complement_rate, e.gamma))
+    methods = {p.method for p in e.proofs}
+    laws.append(LawResult(e.label, status, statement, e.rate, e.complement_rate, e.gamma,
+                          method=methods.pop() if len(methods) == 1 else None, strict=status == "strict",
+                          deflated=bool(defl and e.proofs)))
     # compared designs (studio certify --synthesize)
     for name, d in e.designs.items():
         if isinstance(d, _Entry):
@@ -1451,8 +1605,8 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
                 src = d.controller.raw if key in ("S", "Phi", "L") else d.raw
                 have = src.get(key)
                 if row.get(key) != have:
-                    fails.append(Failure(d.label, None, f"the design summary states {key} = {row.get(key)!r}, the "
-                                                        f"design entry {have!r}"))
+                    fails.append(Failure(d.label, None, f"the design summary states {key} = {_value(row.get(key))}, "
+                                                        f"the design entry {_value(have)}"))
 
 
 # ------------------------------------------------------------------------------------------- check
@@ -1475,7 +1629,7 @@ def _check_problem(doc: _Document, ref: ProblemData, fails, done) -> None:
                  f"{str(doc.problem_hash)[:12]}... in the certificate, {ref.file_hash[:12]}... now); re-run "
                  f"`studio certify` on it")
         else:
-            fail(f"foreign: the certificate was issued for the problem {doc.problem!r} ({doc.problem_file}, hash "
+            fail(f"foreign: the certificate was issued for the problem {doc.problem!r} (hash "
                  f"{str(doc.problem_hash)[:12]}...), not for {ref.name!r} ({ref.file}, hash {ref.file_hash[:12]}...)")
     else:
         done.append(f"problem file {ref.file}: hash {ref.file_hash[:12]}... matches the certificate")

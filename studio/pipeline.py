@@ -708,7 +708,9 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
     The certificate is re-checked against the run's problem (not the file it names); a forged one (a claim
     not re-derived), a foreign one (issued for another problem file) or a stale one (the problem file changed
     since) is refused, with the reason (``valid`` False, ``reason``). Valid: the format, digest, verdict and
-    per controller the headline numbers and the sentence of what is proven (``statement``).
+    per controller the headline numbers and the sentence of what is proven (``statement``), all as the checker
+    derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode`` is True when the proofs deflate
+    z = 1 directions): no text of the certificate file is passed on.
     """
     from .certificate import load
 
@@ -725,13 +727,13 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
         out["reason"] = "; ".join(str(f) for f in res.failures[:3]) + (
             f" (and {len(res.failures) - 3} more)" if len(res.failures) > 3 else "")
         return out
-    statements = {law.label: law.statement for law in res.laws}
-    out["format"] = cert.get("format")
-    out["digest"] = cert.get("digest")
-    out["controllers"] = {
-        k: {key: c.get(key) for key in ("method", "strict", "rate", "complement_rate", "gamma", "unit_circle_mode",
-                                         "why_no_rate")} | {"statement": statements.get(k)}
-        for k, c in dict(cert.get("controllers", {})).items()
+    out["format"] = cert.get("format")  # checked: the format the checker reads
+    out["digest"] = cert.get("digest")  # checked: the digest of the content
+    out["controllers"] = {  # only what the checker derived (studio.certificate.LawResult), never the file's text
+        law.label: {"method": law.method, "strict": law.strict, "rate": law.rate,
+                    "complement_rate": law.complement_rate, "gamma": law.gamma, "unit_circle_mode": law.deflated,
+                    "statement": law.statement}
+        for law in res.laws if "/" not in law.label
     }
     return out
 

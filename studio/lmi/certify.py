@@ -651,6 +651,8 @@ def certify_controller(
         out.update(strict=False, rate=None, complement_rate=None, gamma=None, proofs=[],
                    argument=f"no sound cover of the box could be built: {exc}",
                    why_no_rate=f"no sound cover of the box could be built: {exc}")
+        # the checker words its reason from these radii (it never prints why_no_rate)
+        out["physical"] = physical_radius(plant, Ts, box, controller)
         return out
     if res1 is not None:
         recs.append(res1.record)
