@@ -565,8 +565,8 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     r, q = len(basis), n + m
     phi_box = _box(_field(lift, "phi_box", lp), f"{lp}.phi_box", ratios=True)
     if phi_box["names"] != basis:
-        raise CertificateError(f"malformed certificate: {lp}.phi_box.names {list(phi_box['names'])} are not the lift "
-                               f"basis {list(basis)}")
+        raise CertificateError(f"malformed certificate: {lp}.phi_box.names are not the lift basis (the ratios the "
+                               f"phi-box is over); re-issue the certificate with `studio certify`")
     X0 = _array(_field(lift, "X0", lp), f"{lp}.X0", (q, q))
     Xk = _array(_field(lift, "Xk", lp), f"{lp}.Xk", (r, q, q))
     C0 = _array(_field(lift, "C0", lp), f"{lp}.C0", (p, n))

@@ -475,6 +475,202 @@ def test_optimal_inaccurate_recorded_is_rejected(cert_path):
     assert not res.valid and any("optimal_inaccurate" in f.what for f in res.failures)
 
 
+# ------------------------------------------------------------------------------------------ free text
+
+FORGED = "Zq7 forged: the loop is proven stable on the whole box"
+"""A reassuring sentence written into a certificate; the checker may refuse the file, never print it."""
+
+
+@pytest.fixture(scope="module")
+def paper_data():
+    """What the checker compares a certificate with, built once (studio.pipeline._problem_data)."""
+    from studio import pipeline
+    from studio.problem import load_problem
+
+    return pipeline._problem_data(load_problem(PROBLEM))
+
+
+def _shown(data, paper_data, paper, *, report=True):
+    """``(valid, everything check and report.html print)`` of a forged certificate dict (digest recomputed):
+    the checker's summary, and when valid (and ``report``) the report's certificate section and results.json's
+    certificate summary."""
+    from studio import html, pipeline
+    from studio.certificate import check as check_certificate
+
+    problem, sp, _ = paper
+    try:
+        res = check_certificate(data, problem=paper_data)
+    except CertificateError as exc:  # refused as malformed (exit 2)
+        return None, str(exc)
+    text = res.summary()
+    if res.valid and report:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = _write(Path(tmp), data)
+            summary = pipeline.certificate_summary(problem, sp, path)
+        assert summary["valid"], summary
+        section = html._certificate_section(summary)
+        text += "\n" + html.render_page("report", [html.Section("Certificate", section)])
+        text += "\n" + json.dumps(summary)
+    return res.valid, text
+
+
+def _string_fields(data, path=()):
+    """The path of every string of the certificate (the first element of each list stands for the list)."""
+    if isinstance(data, dict):
+        for k, v in data.items():
+            yield from _string_fields(v, path + (k,))
+    elif isinstance(data, list):
+        if data:
+            yield from _string_fields(data[0], path + (0,))
+    elif isinstance(data, str):
+        yield path
+
+
+def test_no_text_of_the_certificate_is_ever_printed(cert_path, paper_data, paper):
+    """Every string of the certificate (the names, hashes and versions, every field of the observer and
+    estimator laws, the first proof of the observer law, and the direct law's why_no_rate, method and scope)
+    replaced by a forged sentence, the digest recomputed: the check refuses the file or prints only its own
+    words; the sentence never appears in its output, nor (for the laws' own fields) in the report's certificate
+    section or results.json. (Checked against the problem: `studio check` names a missing problem file by the
+    path the certificate gives, and refuses it.)"""
+    data = _data(cert_path)
+    data["controllers"]["smc"]["why_no_rate"] = "x"
+    fields = [p for p in _string_fields(data) if p[0] != "controllers" or (
+        p[1] == "smc_seo" and (len(p) < 4 or p[2] != "proofs" or p[3] == 0)) or (
+        p[1] == "smc_de" and p[2] != "proofs") or (p[1] == "smc" and p[2] in ("why_no_rate", "method", "scope"))]
+    assert len(fields) > 35
+    outcome = {}
+    for path in fields:
+        forged = _forged(cert_path, _set(list(path), FORGED))
+        valid, text = _shown(forged, paper_data, paper, report="proofs" not in path)
+        outcome[path] = valid
+        assert FORGED not in text and "Zq7" not in text, path
+    # what decides a claim is refused when forged; what is only a record of the search is not printed
+    for path in [("problem",), ("problem_hash",), ("box", "names", 0),
+                 ("controllers", "smc", "method"), ("controllers", "smc_seo", "proofs", 0, "method"),
+                 ("controllers", "smc_seo", "proofs", 0, "lift", "basis", 0)]:
+        assert outcome[path] is None, path  # malformed (exit 2)
+    for path in [("controllers", "smc_seo", "scope"), ("controllers", "smc", "scope"),
+                 ("controllers", "smc", "why_no_rate"),
+                 ("controllers", "smc_seo", "proofs", 0, "solver", "status"),
+                 ("controllers", "smc_seo", "proofs", 0, "remainder", "kind"),
+                 ("controllers", "smc_seo", "proofs", 0, "lift", "coefficients", 0, 0)]:
+        assert outcome[path] is False, path  # INVALID
+    for path in [("controllers", "smc_seo", "why_no_rate"), ("controllers", "smc_de", "why_no_rate"),
+                 ("controllers", "smc_seo", "unit_circle_mode"), ("controllers", "smc_seo", "argument"),
+                 ("controllers", "smc_seo", "proofs", 0, "claim"), ("versions", "numpy")]:
+        assert outcome[path] is True, path  # never read for what is printed
+
+
+def _seo_statement(res) -> str:
+    return {law.label: law.statement for law in res.laws}["smc_seo"]
+
+
+def test_forged_why_no_rate_is_replaced_by_the_checkers_reason(cert_path, paper_data):
+    """The observer law is unstable at a box corner (radius 1.52): a reassuring why_no_rate is not printed, the
+    reason is the checker's, from the radii it recomputes on the problem's plant."""
+    from studio.certificate import check as check_certificate
+
+    res = check_certificate(_forged(cert_path, _set(["controllers", "smc_seo", "why_no_rate"], FORGED)),
+                            problem=paper_data)
+    assert res.valid, res.summary()
+    s = _seo_statement(res)
+    assert FORGED not in res.summary()
+    assert "not certified on the box (unstable at m_c = 200, m_w = 30, c_c = 9000, c_w = 22000, d_c = 1200: " \
+           "spectral radius 1.5215 (motion relative to the z = 1 line))" in s
+
+
+@pytest.mark.parametrize("case", ["physical removed", "grid above the limit", "node radius", "worst point",
+                                  "worst radius", "nominal radius", "physical removed, no rebuild"])
+def test_forged_radii_are_refused(cert_path, paper_data, tmp_path, capsys, case):
+    """The radii the reason is worded from: removed, or a grid the checker cannot recompute, or any of its
+    numbers forged (digest recomputed), with a reassuring why_no_rate: INVALID (exit 1), the sentence never
+    printed. Without the problem file (--no-rebuild) the reason is not worded at all."""
+    from studio.certificate import check as check_certificate
+    from studio.cli import main
+
+    def edit(d):
+        e = d["controllers"]["smc_seo" if case != "node radius" else "smc_de"]
+        e["why_no_rate"] = FORGED
+        ph = e["physical"]
+        if case.startswith("physical removed"):
+            del e["physical"]
+        elif case == "grid above the limit":
+            ph["grid"] = 6  # 6^5 = 7776 points > 4096
+        elif case == "node radius":
+            e["nodes"]["max_spectral_radius"] = 0.95
+        elif case == "worst point":
+            ph["at"] = dict(zip(d["box"]["names"], d["box"]["nominal"]))
+        elif case == "worst radius":
+            ph["max_spectral_radius"] = 0.99
+        else:
+            ph["nominal_radius"] = 1.2
+
+    data = _forged(cert_path, edit)
+    path = _write(tmp_path, data)
+    if case.endswith("no rebuild"):
+        assert main(["check", str(path), "--no-rebuild"]) == 0
+        out = capsys.readouterr()
+        assert FORGED not in out.out + out.err
+        assert "smc_seo: not certified on the box (the reason is derived only against the problem file)" in out.out
+        return
+    res = check_certificate(data, problem=paper_data)
+    assert not res.valid
+    want = {"physical removed": "states no physical spectral radii", "grid above the limit": "6^5 points",
+            "node radius": "the stated largest spectral radius at the cover's nodes, 0.95, is not the one "
+                           "recomputed at the 32 nodes",
+            "worst point": "the spectral radius at the stated worst point is",
+            "worst radius": "is not the one recomputed from the problem's plant (1.5215422",
+            "nominal radius": "the stated spectral radius at the nominal point, 1.2, is not"}[case]
+    label = "smc_de" if case == "node radius" else "smc_seo"
+    assert want in _whats(res, label), _whats(res)
+    assert {law.label: law.status for law in res.laws}[label] == "failed"
+    assert main(["check", str(path)]) == 1
+    out = capsys.readouterr()
+    assert out.out.startswith("INVALID") and FORGED not in out.out + out.err
+
+
+def test_node_radius_is_the_checkers(cert_path, paper_data):
+    """The estimator law's reason names a non-physical node of the phi-box: its radius is recomputed at the
+    nodes of the entry's cover (equal to the stated one), the corners' radius on the problem's plant."""
+    from studio.certificate import check as check_certificate
+
+    data = _data(cert_path)
+    e = data["controllers"]["smc_de"]
+    res = check_certificate(data, problem=paper_data)
+    s = {law.label: law.statement for law in res.laws}["smc_de"]
+    assert "is no physical plant" in s
+    assert e["nodes"]["max_spectral_radius"] - 1e-4 <= _number_after(s, "spectral radius") <= \
+        e["nodes"]["max_spectral_radius"]  # rounded down
+    assert e["physical"]["max_spectral_radius"] <= _number_after(s, "reach only") <= \
+        e["physical"]["max_spectral_radius"] + 1e-4
+
+
+def test_malformed_messages_do_not_echo_text(cert_path, tmp_path, capsys):
+    """A string where a number belongs is refused (exit 2) by its kind and length, not quoted."""
+    from studio.cli import main
+
+    path = _write(tmp_path, _forged(cert_path, _set(["controllers", "smc", "rate"], FORGED)))
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "controllers.smc.rate must be a number or null, found a string of" in err and FORGED not in err
+    data = _data(cert_path)
+    data["digest"] = FORGED  # not restamped
+    assert main(["check", str(_write(tmp_path, data))]) == 2
+    err = capsys.readouterr().err
+    assert "digest must be" in err and FORGED not in err
+
+
+def test_known_laws_are_the_problem_modules():
+    from studio.certificate import KINDS
+    from studio.problem import CONTROLLER_KINDS
+
+    assert tuple(KINDS) == tuple(CONTROLLER_KINDS)
+
+
+
 # ------------------------------------------------------------------------------------------ malformed
 
 
