@@ -550,13 +550,13 @@ def test_no_text_of_the_certificate_is_ever_printed(cert_path, paper_data, paper
     # what decides a claim is refused when forged; what is only a record of the search is not printed
     for path in [("problem",), ("problem_hash",), ("box", "names", 0),
                  ("controllers", "smc", "method"), ("controllers", "smc_seo", "proofs", 0, "method"),
-                 ("controllers", "smc_seo", "proofs", 0, "lift", "basis", 0)]:
+                 ("controllers", "smc_seo", "proofs", 0, "lift", "basis", 0),
+                 ("controllers", "smc_seo", "proofs", 0, "lift", "coefficients", 0, 0)]:
         assert outcome[path] is None, path  # malformed (exit 2)
     for path in [("controllers", "smc_seo", "scope"), ("controllers", "smc", "scope"),
                  ("controllers", "smc", "why_no_rate"),
                  ("controllers", "smc_seo", "proofs", 0, "solver", "status"),
-                 ("controllers", "smc_seo", "proofs", 0, "remainder", "kind"),
-                 ("controllers", "smc_seo", "proofs", 0, "lift", "coefficients", 0, 0)]:
+                 ("controllers", "smc_seo", "proofs", 0, "remainder", "kind")]:
         assert outcome[path] is False, path  # INVALID
     for path in [("controllers", "smc_seo", "why_no_rate"), ("controllers", "smc_de", "why_no_rate"),
                  ("controllers", "smc_seo", "unit_circle_mode"), ("controllers", "smc_seo", "argument"),
