@@ -39,10 +39,20 @@ problem file uses CasADi through :mod:`studio.plant`, still no solver) and:
    - ``gamma`` is the largest γ of the proofs (None only when the margin was not searched);
    - "no certificate" must be consistent: no rate or γ stated without a proof, ``why_no_rate`` present
      exactly when nothing holds on the whole box, and (against the problem) the stated physical spectral
-     radii (``physical``: the corners of the box, the nominal point) are recomputed from the plant;
+     radii (``physical``: the corners of the box, the nominal point) are recomputed from the plant; where
+     nothing holds on the whole box with a decay margin the record is required, a grid of more than
+     :data:`PHYSICAL_GRID_MAX` points is refused (a radius the checker cannot recompute is no claim), and the
+     stated largest radius at the cover's nodes (``nodes``) is recomputed when the reason speaks of them;
 6. against the problem the certificate names (:class:`ProblemData`, built by
    :func:`studio.pipeline.check`): the problem name and file hash, the sampling time, the box and each
    certified controller (it must be the problem's design of that law).
+
+Nothing the checker prints is text of the certificate: the sentence of each law, its reason why nothing holds
+on the whole box (an unstable or not strictly stable point of the box, the nominal point, a non-physical node
+of the cover, with the radii computed here on the problem's plant, never the entry's ``why_no_rate``), the
+verdict and the failures are its own words and numbers; the names it repeats (laws, designs, parameters, the
+problem, the LMI method) must be names the format allows, and a string where a number belongs is named by its
+kind, never quoted. Without the problem file the reason is not worded (it needs the plant).
 
 The content digest (SHA-256 of the document) is kept as evidence of *accidental* edits, truncation or
 corruption: a file that differs from what ``studio certify`` wrote is reported as such. It proves nothing
@@ -114,6 +124,8 @@ agree to ~1e-13 on these matrices)."""
 BOX_RTOL = 1e-12
 """A proof's box against the problem's box scaled by its γ (the same IEEE formula gives equal floats)."""
 PHYSICAL_GRID_MAX = 4096
+"""Most points of a physical grid (and nodes of a cover) the checker recomputes; ``studio certify`` samples the
+box corners (2^d points, 32 on the quarter car)."""
 SCOPE_FULL = "the full closed-loop state"
 SCOPE_RELATIVE = "the motion relative to the invariant z = 1 line"
 """The scope of a claim with one deflated z = 1 direction (k > 1: :func:`studio.cover.relative_scope`)."""
@@ -1210,10 +1222,17 @@ class _Radii:
         return float(abs(lam).max()) if lam.size else 0.0
 
     def worst(self, drop: int) -> tuple[float, dict]:
-        """``(largest radius, its point)`` over the grid (the first point of the largest radius)."""
+        """``(radius, point)``: the largest radius over the grid and its point; when it is 1 (within
+        :data:`UNIT_TOL`), the first grid point of radius 1, so that which of several points on the unit circle
+        is named does not depend on rounding (the last bits of equal radii differ between BLAS builds)."""
         radii = [self.radius(lam, drop) for lam in self.eigenvalues]
         j = int(np.argmax(radii))
+        if abs(radii[j] - 1.0) <= UNIT_TOL:
+            j = next(i for i, r in enumerate(radii) if r >= 1.0 - UNIT_TOL)
         return radii[j], dict(zip(self.names, map(float, self.points[j])))
+
+    def largest(self, drop: int) -> float:
+        return max(self.radius(lam, drop) for lam in self.eigenvalues)
 
     def at_nominal(self, drop: int) -> float:
         return self.radius(self.nominal, drop)
@@ -1256,7 +1275,7 @@ def _derive_radii(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> _R
     if ph is None:
         return radii
     drop = _dropped_unit(e)
-    worst, _ = radii.worst(drop)
+    worst = radii.largest(drop)
     nominal = radii.at_nominal(drop)
     stated = ph["max_spectral_radius"]
     if abs(worst - stated) > RADIUS_RTOL * max(1.0, abs(worst)):
