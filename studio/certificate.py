@@ -381,12 +381,16 @@ SOLVER_STATUSES = ("optimal", "optimal_inaccurate", "infeasible", "infeasible_in
 METHODS = ("qs", "pdlf")
 
 
+_PATTERNS = {_PARAMETER: "a name of letters, digits and '_'",
+             _PROBLEM_NAME: "a name of letters, digits, '_', '-' and '.'",
+             _HEX: "64 lowercase hexadecimal digits (a SHA-256)"}
+
+
 def _key(x, path, allowed=None, pattern=_PARAMETER) -> str:
-    """A name of the format (a parameter, a law, a design): checked, so that what the checker prints of it is
-    one of the names the format allows, never free text."""
+    """A name of the format (a parameter, a law, a design, a hash): checked, so that what the checker prints of
+    it is one of the names the format allows, never free text."""
     if not isinstance(x, str) or not (x in allowed if allowed is not None else pattern.fullmatch(x)):
-        want = f"one of {list(allowed)}" if allowed is not None else "a name of letters, digits and '_'"
-        raise _malformed(path, want, x)
+        raise _malformed(path, f"one of {list(allowed)}" if allowed is not None else _PATTERNS[pattern], x)
     return x
 
 
@@ -1009,8 +1013,8 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
             return False
     done.append(f"{label}/{i}: {len(nodes)} {method} multiplier LMIs hold at rate {rate:.8g} (min {worst:.3g})")
     if pr.status != "optimal":
-        status = repr(pr.status) if pr.status in SOLVER_STATUSES else "that is no solver status"
-        fail(f"the solver status {status} was recorded as a proof (only 'optimal' counts)")
+        status = repr(pr.status) if pr.status in SOLVER_STATUSES else "a string that is no solver status"
+        fail(f"the proof records the solver status {status}, not 'optimal' (only 'optimal' counts)")
         return False
     # 6. lift against the problem file
     if ref is not None:
