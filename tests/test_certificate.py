@@ -663,6 +663,40 @@ def test_malformed_messages_do_not_echo_text(cert_path, tmp_path, capsys):
     assert "digest must be" in err and FORGED not in err
 
 
+def test_reason_forms_are_worded_from_the_radii():
+    """The reason forms, from eigenvalues computed by the checker (here given directly; radii exact in binary,
+    stated rounded in the safe direction): the nominal point unstable, a point of the box unstable or on the
+    unit circle (then the first such grid point, whatever the last bits of the equal radii), the nominal point
+    on the unit circle, a non-physical node, and every point stable without a proof of the whole box."""
+    from studio.certificate import _Radii, _why_not_whole
+
+    pts = tuple(np.array([a, b]) for a in (1.0, 2.0) for b in (3.0, 4.0))
+
+    def radii(per_point, nominal, unit=()):  # unit: the proven z = 1 eigenvalue at every point
+        return _Radii(2, pts, tuple(np.array([*unit, r, 0.5]) for r in per_point), np.array([*unit, nominal, 0.1]),
+                      ("a", "b"))
+
+    stable = [0.875, 0.75, 0.625, 0.5]
+    assert _why_not_whole(None, radii([0.875, 1.625, 0.875, 0.875], 1.25), 0, None) == \
+        "unstable already at the nominal point: spectral radius 1.25"
+    assert _why_not_whole(None, radii([0.875, 1.625, 0.875, 0.875], 0.5), 0, None) == \
+        "unstable at a = 1, b = 4: spectral radius 1.625"
+    for ties in ([0.875, 1.0 - 1e-15, 1.0 + 1e-15, 0.875], [0.875, 1.0 + 1e-15, 1.0 - 1e-15, 0.875]):
+        assert _why_not_whole(None, radii(ties, 0.5), 0, None) == \
+            "not strictly stable at a = 1, b = 4: spectral radius 1 (eigenvalue on the unit circle)"
+    assert _why_not_whole(None, radii([0.875, 1.625, 0.875, 0.875], 0.5, unit=(1.0,)), 1, None) == \
+        "unstable at a = 1, b = 4: spectral radius 1.625 (motion relative to the z = 1 line)"
+    assert _why_not_whole(None, radii(stable, 1.0 - 1e-14), 0, None) == \
+        "not strictly stable already at the nominal point: spectral radius 1 (eigenvalue on the unit circle)"
+    assert _why_not_whole(None, radii(stable, 0.5), 0, 1.25) == (
+        "a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral radius "
+        "1.25 but is no physical plant: the box corners reach only 0.875")
+    assert _why_not_whole(None, radii(stable, 0.5), 0, None) == (
+        "the box corners reach at most spectral radius 0.875 and the nominal point 0.5, yet no proof of the whole "
+        "box holds")
+    assert _why_not_whole(None, None, 0, None) == "the reason is derived only against the problem file"
+
+
 def test_known_laws_are_the_problem_modules():
     from studio.certificate import KINDS
     from studio.problem import CONTROLLER_KINDS
