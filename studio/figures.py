@@ -24,7 +24,8 @@ import numpy as np
 from studio.frf import frf_of_model
 from studio.identify import Validation
 
-__all__ = ["LABELS", "signal_label", "plot_tracking", "plot_target", "plot_error_psd", "plot_baseline", "plot_box",
+__all__ = ["LABELS", "signal_label", "tracking_titles", "plot_tracking", "box_labels", "plot_target",
+           "plot_error_psd", "plot_baseline", "plot_box",
            "plot_sweep", "plot_validation"]
 
 #: the controllers' names in figures, tables and printed output
@@ -70,11 +71,30 @@ def _save(fig, path, dpi=100) -> bytes:
     return data
 
 
-def plot_tracking(t, r, y, *, names, units, title, vaf, path) -> bytes:
-    """Target ``r`` vs response ``y`` (N, p) and the error per output, with the VAF per output."""
+def tracking_titles(vaf, unstable: str | None = None) -> list[str]:
+    """The error panels' titles of :func:`plot_tracking`: ``"VAF 99.993 %"`` per output, or the ``unstable``
+    words (``studio.verify.unstable_words``, e.g. "UNSTABLE (spectral radius 1.00095)") for every output of a
+    loop that grows: no VAF is shown for it."""
+    if unstable is not None:
+        return [f"{unstable}: no VAF" for _ in vaf]
+    return [f"VAF {v:.3f} %" for v in vaf]
+
+
+def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | None = None) -> bytes:
+    """Target ``r`` vs response ``y`` (N, p) and the error per output, with the VAF per output (or, for an
+    unstable loop, ``unstable`` in every title and the response drawn up to where it stays finite)."""
     p = r.shape[1]
     fig = _figure(12, 2.8 * p + 0.6)
     axes = fig.subplots(p, 2, squeeze=False, sharex=True)
+    heads = tracking_titles(vaf, unstable)
+    y = np.asarray(y, dtype=float)
+    with np.errstate(invalid="ignore"):
+        finite = (np.abs(y) < 1e100).all(axis=1)  # NaN compares False
+    if not finite.all():  # an unstable run that overflowed: draw it up to its last finite sample
+        n = int(np.argmin(finite))
+        t, r, y = t[:n], r[:n], y[:n]
+    if unstable is not None:
+        title = f"{title}: {unstable}"
     for j, name in enumerate(names):
         lab = signal_label(name, _unit_of(units, j))
         ax = axes[j, 0]
@@ -85,7 +105,7 @@ def plot_tracking(t, r, y, *, names, units, title, vaf, path) -> bytes:
         ax2 = axes[j, 1]
         ax2.plot(t, y[:, j] - r[:, j], "C3", lw=0.6)
         ax2.set_ylabel(signal_label(f"error y - r, {name}", _unit_of(units, j)), fontsize=8)
-        ax2.set_title(f"VAF {vaf[j]:.3f} %", fontsize=9)
+        ax2.set_title(heads[j], fontsize=9, color="#b00" if unstable is not None else "black")
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
     fig.suptitle(title)
@@ -157,25 +177,40 @@ def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, 
     return _save(fig, path)
 
 
+def box_labels(ver) -> list[str]:
+    """The x tick labels of :func:`plot_box`: the law's name, and under it "UNSTABLE at n of S" where its loop
+    grows at n points of the box (those points have no VAF in the VAF panels)."""
+    out = []
+    for k in ver.metrics:
+        n = int(np.count_nonzero(ver.unstable(k)))
+        out.append(k + (f"\nUNSTABLE at {n} of {len(ver.points)}" if n else ""))
+    return out
+
+
 def plot_box(ver, path) -> bytes:
-    """Box plots over the points of the verification: ``100 - VAF`` per output and the spectral radius."""
+    """Box plots over the points of the verification: ``100 - VAF`` per output (over the points where the loop
+    is stable; the laws unstable somewhere are marked so) and the spectral radius."""
     kinds = list(ver.metrics)
+    ticks = box_labels(ver)
     p = len(ver.output_names)
     fig = _figure(5 * (p + 1), 4.0)
     axes = fig.subplots(1, p + 1, squeeze=False)
     for j, name in enumerate(ver.output_names):
         ax = axes[0, j]
-        data = [np.maximum(100.0 - np.where(np.isfinite(v := ver.metrics[k].vaf[:, j]), v, -1e6), 1e-8)
-                for k in kinds]
+        data = []
+        for k in kinds:
+            v = ver.metrics[k].vaf[~ver.unstable(k), j]
+            v = np.maximum(100.0 - np.where(np.isfinite(v), v, -1e6), 1e-8)
+            data.append(v if v.size else np.array([np.nan]))
         ax.boxplot(data, whis=(0, 100))
         ax.set_yscale("log")
-        ax.set_xticks(range(1, len(kinds) + 1), kinds)
+        ax.set_xticks(range(1, len(kinds) + 1), ticks, fontsize=7)
         ax.set_ylabel(f"100 - VAF of {name} [%]", fontsize=8)
-        ax.set_title(f"over {len(ver.points)} points of the box", fontsize=9)
+        ax.set_title(f"over the stable ones of {len(ver.points)} points of the box", fontsize=9)
     ax = axes[0, p]
     ax.boxplot([ver.spectral_radius[k] for k in kinds], whis=(0, 100))
     ax.axhline(1.0, color="r", lw=0.8)
-    ax.set_xticks(range(1, len(kinds) + 1), kinds)
+    ax.set_xticks(range(1, len(kinds) + 1), ticks, fontsize=7)
     ax.set_ylabel("closed-loop spectral radius [-]", fontsize=8)
     return _save(fig, path)
 

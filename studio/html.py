@@ -26,6 +26,7 @@ import numpy as np
 from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_target
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
+from .verify import unstable_words
 
 __all__ = ["write_report", "render_page", "Section", "Table", "Para", "Image", "Details"]
 
@@ -232,6 +233,13 @@ def _vaf_section(res) -> tuple:
     head += [_with_unit(f"RMS error {o}", _unit(units, j)) for j, o in enumerate(outs)]
     rows = []
     for kind, met in res.metrics.items():
+        if met.get("unstable"):  # no VAF (nor error) of a loop that grows: UNSTABLE with its radius in every cell
+            word = unstable_words(met["spectral_radius"])
+            row = [LABELS.get(kind, kind)] + [word] * len(outs)
+            if paper:
+                row += list(PAPER_VAF.get(kind, (None, None)))
+            rows.append(row + [word] * len(outs))
+            continue
         row = [LABELS.get(kind, kind)] + list(met["vaf"])
         if paper:
             row += list(PAPER_VAF.get(kind, (None, None)))
@@ -255,9 +263,13 @@ def _comfort_section(res, comfort, fig_psd) -> tuple:
             + [_with_unit("drive RMS", du), _with_unit("drive peak", du), _with_unit("stroke", du),
                _with_unit("drive vel. peak", f"{du}/s" if du else "")])
     rows = []
-    first = next(iter(comfort.values()))
+    first = next(iter(res.verification.metrics.values()))  # the target's W_k and the band: the same at every point
     if wk:
-        rows.append(["target"] + [None] * (4 * len(outs)) + [first.wk_rms_target[i] for i in wk] + [None] * 4)
+        rows.append(["target"] + [None] * (4 * len(outs)) + [first.wk_rms_target[0, i] for i in wk] + [None] * 4)
+    ncol = len(head) - 1
+    for kind, met in res.metrics.items():
+        if met.get("unstable"):
+            rows.append([LABELS.get(kind, kind)] + [unstable_words(met["spectral_radius"])] * ncol)
     for kind, mt in comfort.items():
         rows.append([LABELS.get(kind, kind)] + list(mt.relative_rms_error) + list(mt.peak_error)
                     + list(mt.band_rms_error) + list(mt.psd_error_db) + [mt.wk_rms_response[i] for i in wk]
@@ -269,9 +281,11 @@ def _comfort_section(res, comfort, fig_psd) -> tuple:
             Image(fig_psd, "error PSD"))
 
 
-def _baseline_section(twr, comparison, fig, outs) -> tuple:
+def _baseline_section(twr, comparison, fig, outs, unstable=None) -> tuple:
     s = twr.settings
     rows = []
+    for kind, words in (unstable or {}).items():  # laws unstable on the system: no single run to compare with
+        rows.append([LABELS.get(kind, kind)] + [words] * (len(outs) + 2 + len(outs)))
     for kind, c in comparison.items():
         it = c["iterations"]
         rows.append([LABELS.get(kind, kind)] + c["controller_vaf"]
@@ -295,6 +309,11 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
     outs = list(ver.output_names)
     rows = []
     for kind, w in d["worst"].items():
+        if w["unstable_points"]:  # the worst case of a law unstable somewhere in the box is that instability
+            word = f"{unstable_words(w['spectral_radius'])} at {w['unstable_points']} points"
+            n = 2 * len(outs) + len(w["drive_peak"]) + len(w["drive_stroke"])
+            rows.append([LABELS.get(kind, kind)] + [word] * n + [w["spectral_radius"], w["points_limited"]])
+            continue
         rows.append([LABELS.get(kind, kind)] + w["vaf"] + w["relative_rms_error"] + w["drive_peak"]
                     + w["drive_stroke"] + [w["spectral_radius"], w["points_limited"]])
     head = (["controller"] + [f"worst VAF {o} [%]" for o in outs] + [f"worst rel. RMS err {o} [-]" for o in outs]
@@ -303,11 +322,14 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
     dist_rows = []
     for kind, dd in d["distribution"].items():
         for j, o in enumerate(outs):
-            dist_rows.append([LABELS.get(kind, kind), o] + dd["vaf"][j])
+            over = (f"{dd['vaf_points']} stable points ({dd['unstable_points']} UNSTABLE: no VAF)"
+                    if dd["unstable_points"] else f"all {dd['vaf_points']} points")
+            dist_rows.append([LABELS.get(kind, kind), o, over] + dd["vaf"][j])
     wrows = []
     for kind, w in d["worst"].items():
         pt = w["vaf_point"][-1]
-        wrows.append([LABELS.get(kind, kind), w["vaf_point_label"][-1]] + [pt[k] for k in sorted(pt)])
+        where = w["vaf_point_label"][-1] + (" (largest spectral radius: UNSTABLE)" if w["unstable_points"] else "")
+        wrows.append([LABELS.get(kind, kind), where] + [pt[k] for k in sorted(pt)])
     keys = sorted(ver.points[0])
     st = ver.settings
     effects = []
@@ -322,13 +344,11 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
                    f"{ver.steps} steps each; same target and feed-forward drive everywhere; "
                    f"{'; '.join(effects) if effects else 'linear plant, no noise, no actuator limits'}.")]
     for k in ver.metrics:
-        n = int(np.sum(ver.spectral_radius[k] > 1.0 + 1e-9))
-        if n:
-            blocks.append(Para(f"{LABELS.get(k, k)}: closed loop unstable at {n} of {len(ver.points)} points "
-                               f"(spectral radius up to {d['worst'][k]['spectral_radius']:.4f}).", "bad"))
+        if d["worst"][k]["unstable_points"]:
+            blocks.append(Para(f"{LABELS.get(k, k)}: closed loop {d['worst'][k]['why_no_vaf']}.", "bad"))
     blocks += [_table(head, rows), Image(fig, "box"),
                Para("Distribution of VAF over the points (percentiles 0, 5, 50, 95, 100):"),
-               _table(["controller", "output", "0 %", "5 %", "50 %", "95 %", "100 %"], dist_rows, left=2),
+               _table(["controller", "output", "over", "0 %", "5 %", "50 %", "95 %", "100 %"], dist_rows, left=3),
                Para("Where the worst VAF of the last output occurs:"),
                _table(["controller", "point"] + keys, wrows, left=2)]
     return tuple(blocks)
@@ -341,7 +361,8 @@ def figure_jobs(res, out_dir) -> dict:
     out = Path(out_dir)
     ver = res.verification
     twr, single = res.baseline.result, res.baseline.single_run_vaf
-    band = next(iter(res.comfort.values())).band
+    band = next(iter(ver.metrics.values())).band
+    unstable = {k: unstable_words(m["spectral_radius"]) for k, m in res.metrics.items() if m.get("unstable")}
     outs = list(res.problem.outputs)
     units = list(res.symbolic.output_units)
     r = np.asarray(res.target.r)
@@ -349,12 +370,14 @@ def figure_jobs(res, out_dir) -> dict:
     return {
         "target": (plot_target, dict(t=np.asarray(res.target.t), r=r, ts=ts, names=outs, units=units,
                                      path=out / "report_target.png")),
-        "psd": (plot_error_psd, dict(r=r, ys={k: np.asarray(s.y) for k, s in res.simulations.items()}, ts=ts,
+        "psd": (plot_error_psd, dict(r=r, ys={k: np.asarray(s.y) for k, s in res.simulations.items()
+                                                          if k not in unstable}, ts=ts,
                                      names=outs, units=units, band=band, path=out / "report_error_psd.png")),
         "baseline": (plot_baseline, dict(
             vaf_history=twr.vaf, single=single, names=outs, path=out / "report_baseline.png",
             title=f"drive-file iteration on the system (alpha = {twr.settings.alpha}, band {twr.band[0]:.2f}-"
-                  f"{twr.band[1]:.1f} Hz, FRF {twr.frf_source}) vs one run of each controller")),
+                  f"{twr.band[1]:.1f} Hz, FRF {twr.frf_source}) vs one run of each controller"
+                  + "".join(f"\n{k}: {w} on the system, no run to compare" for k, w in unstable.items()))),
         "box": (plot_box, dict(ver=ver, path=out / "report_box.png")),
     }
 
@@ -385,7 +408,9 @@ def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
                 _vaf_section(res) + _tracking_figures(res, out)),
         Section("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
         Section("Industrial baseline: drive-file iteration",
-                _baseline_section(twr, comparison, figs["baseline"], outs)),
+                _baseline_section(twr, comparison, figs["baseline"], outs,
+                                  {k: unstable_words(m["spectral_radius"]) for k, m in res.metrics.items()
+                                   if m.get("unstable")})),
         Section("Worst case over the parameter box", _box_section(ver, figs["box"], units, drive_unit)),
     ]
     page = render_page(f"{res.problem.name}: time waveform replication report", sections)

@@ -372,15 +372,28 @@ def box_of(problem: Problem, sp: SymbolicPlant):
 
 def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius and the
-    closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs)."""
+    closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs).
+
+    A loop that is unstable on this plant (:func:`studio.verify.is_unstable` of its spectral radius) has no VAF,
+    error or drive figure: those are None, ``unstable`` is True and ``why_no_vaf`` says why (the run grows
+    without bound, whatever its first samples show)."""
+    from .verify import is_unstable, unstable_words
+
     marg = marginal_modes(Acl) if Acl is not None else np.zeros(0, complex)
-    return {
-        "unit_circle_modes": [[float(z.real), float(z.imag)] for z in marg],
+    rho = float(sim.spectral_radius)
+    out = {"unit_circle_modes": [[float(z.real), float(z.imag)] for z in marg], "spectral_radius": rho}
+    if is_unstable(rho):
+        p = np.asarray(r).shape[1]
+        return out | {"vaf": [None] * p, "rms_error": [None] * p, "rms_drive": None, "peak_drive": None,
+                      "unstable": True,
+                      "why_no_vaf": f"{unstable_words(rho)} on the system: the closed loop grows without bound, "
+                                    f"no VAF"}
+    return out | {
         "vaf": metrics.vaf(sim.y, r).tolist(),
         "rms_error": metrics.rms_error(sim.y, r).tolist(),
         "rms_drive": float(metrics.rms(sim.u).max()),
         "peak_drive": float(metrics.peak(sim.u).max()),
-        "spectral_radius": float(sim.spectral_radius),
+        "unstable": False,
     }
 
 
@@ -429,13 +442,14 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
 
 
 def comfort_of(problem: Problem, res: Results, *, band=None) -> dict:
-    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics)."""
+    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics); a law unstable
+    on the system has none (its run grows without bound, :func:`single_run_metrics`)."""
     from .comfort import tracking_metrics
 
     wk = acceleration_outputs(res.symbolic)
     r = np.asarray(res.target.r)
     return {k: tracking_metrics(np.asarray(s.y), r, np.asarray(s.u), problem.ts, band=band, wk_channels=wk)
-            for k, s in res.simulations.items()}
+            for k, s in res.simulations.items() if not res.metrics[k].get("unstable")}
 
 
 def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: bool = False,
@@ -503,7 +517,8 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         if baseline:
             t1 = time.perf_counter()
             _say(progress, "drive-file iteration baseline")
-            single = {k: ver.metrics[k].vaf[ver.labels.index("system")] for k in ver.metrics}
+            i_sys = ver.labels.index("system")
+            single = {k: ver.metrics[k].vaf[i_sys] for k in ver.metrics if not ver.unstable(k)[i_sys]}
             extra["baseline"] = baseline_of(problem, res, controller_vaf=single)
             timing["baseline"] = time.perf_counter() - t1
     if certificate is not None:

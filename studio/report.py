@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .certificate import UNIT_TOL  # radii within this of 1: the z = 1 mode (marginal, not growing; README)
 from .errors import OutputError
 from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
@@ -123,8 +124,6 @@ def _jsonable(x):
     return x
 
 
-#: spectral radii within this of 1 are the invariant-zero mode z = 1 (marginal, not growing; README)
-UNIT_TOL = 1e-9
 
 
 def _certified(res, kind):
@@ -143,23 +142,59 @@ def headline(res) -> dict:
     """Per law the numbers a rig engineer judges it by: VAF per output on the ideal linear system, on the
     system with the rig effects of ``[verify]`` (noise, actuator limits, nonlinear terms), and the worst over
     the points of the parameter box with those effects; the largest closed-loop spectral radius over the box
-    and how many points are unstable. Without a verification only the ideal system is known."""
+    and how many points are unstable. Without a verification only the ideal system is known.
+
+    Where the loop is unstable (:func:`studio.verify.is_unstable`: on the system for ``ideal`` and ``rig``, at
+    any point of the box for ``worst``) there is no VAF: the entry is None and ``<entry>_why_null`` says why
+    (the radius); :func:`vaf_table` prints it as UNSTABLE."""
+    from .verify import unstable_words
+
     ver = res.verification
     out = {}
     for kind, met in res.metrics.items():
-        row = {"ideal": list(met["vaf"]), "ideal_spectral_radius": met["spectral_radius"],
+        row = {"ideal": None if met.get("unstable") else list(met["vaf"]),
+               "ideal_spectral_radius": met["spectral_radius"],
                "certified": None if kind == "ff" else _certified(res, kind)}
+        if met.get("unstable"):
+            row["ideal_why_null"] = met["why_no_vaf"]
         if ver is not None and kind in ver.metrics:
             i_sys = ver.labels.index("system")
             w = ver.worst(kind)
             rho = np.asarray(ver.spectral_radius[kind])
-            row |= {"rig": [float(v) for v in ver.metrics[kind].vaf[i_sys]], "worst": w["vaf"],
+            sys_bad = bool(ver.unstable(kind)[i_sys])
+            row |= {"rig": None if sys_bad else [float(v) for v in ver.metrics[kind].vaf[i_sys]],
+                    "worst": None if w["unstable_points"] else w["vaf"],
                     "worst_at": w["vaf_point_label"], "worst_spectral_radius": w["spectral_radius"],
                     "worst_spectral_radius_at": w["spectral_radius_point"],
-                    "unstable_points": int(np.sum(rho > 1.0 + UNIT_TOL)), "points": len(ver.points),
+                    "unstable_points": w["unstable_points"], "points": len(ver.points),
                     "rig_effects": res.problem.verify.has_rig_effects}
+            if sys_bad:
+                row["rig_why_null"] = (f"{unstable_words(rho[i_sys])} on the system: the closed loop grows without "
+                                       f"bound, no VAF")
+            if w["unstable_points"]:
+                row["worst_why_null"] = w["why_no_vaf"]
         out[kind] = row
     return out
+
+
+def _vaf_cells(row, key, j) -> str:
+    """One VAF cell of :func:`vaf_table`: the number, UNSTABLE with the radius where the loop grows, or
+    'diverged' where a stable loop's run did not stay finite (rig effects)."""
+    v = row.get(key)
+    if v is None:
+        rho = row["ideal_spectral_radius"] if key in ("ideal", "rig") else row["worst_spectral_radius"]
+        return _unstable_cell(rho)
+    return f"{v[j]:.3f}" if np.isfinite(v[j]) else "diverged"
+
+
+def _unstable_cell(rho) -> str:
+    return f"UNSTABLE |z|={_radius_digits(rho)}"
+
+
+def _radius_digits(rho) -> str:
+    from .verify import unstable_words
+
+    return unstable_words(rho).removeprefix("UNSTABLE (spectral radius ").removesuffix(")")
 
 
 def _rho_text(rho, unstable) -> str:
@@ -234,7 +269,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
             cells = [LABELS.get(kind, kind)]
             pv = PAPER_VAF.get(kind, (float("nan"),) * len(outs))
             for j in range(len(outs)):
-                cells += [f"{row[key][j]:.3f}" if np.isfinite(row[key][j]) else "diverged" for _, key in groups]
+                cells += [_vaf_cells(row, key, j) for _, key in groups]
                 if show_paper:
                     cells.append(f"{pv[j]:.1f}")
             rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
@@ -251,13 +286,15 @@ def vaf_table(res, *, paper: bool = True) -> str:
             rho = row.get("worst_spectral_radius", row["ideal_spectral_radius"])
             for j, o in enumerate(outs):
                 cells = [LABELS.get(kind, kind) if j == 0 else "", o]
-                cells += [f"{row[key][j]:.3f}" if np.isfinite(row[key][j]) else "diverged" for _, key in groups]
+                cells += [_vaf_cells(row, key, j) for _, key in groups]
                 cells.append(_rho_text(rho, row.get("unstable_points", 0)) if j == 0 else "")
                 cells.append(_cert_text(row.get("certified"), kind) if j == 0 else "")
                 rows.append(cells)
         body = _grid(rows, right_from=2)
         lines += body[:1] + ["-" * max(len(x) for x in body)] + body[1:]
     for kind, row in hl.items():
+        if row.get("ideal") is None:
+            lines.append(f"! {LABELS.get(kind, kind)}: {row['ideal_why_null']}")
         if row.get("unstable_points"):
             lines.append(f"! {LABELS.get(kind, kind)}: unstable at {row['unstable_points']} of {row['points']} points "
                          f"of the box (spectral radius up to {row['worst_spectral_radius']:.4f})")
@@ -300,9 +337,11 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     jobs = []
     for kind, sim in res.simulations.items():
         fp = out / f"tracking_{kind}.png"
+        met = res.metrics[kind]
         jobs.append((plot_tracking, dict(t=np.asarray(res.target.t), r=np.asarray(res.target.r), y=np.asarray(sim.y),
-                                         names=list(res.problem.outputs), units=units, vaf=res.metrics[kind]["vaf"],
-                                         path=fp, title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")))
+                                         names=list(res.problem.outputs), units=units, vaf=met["vaf"],
+                                         unstable=met.get("why_no_vaf"), path=fp,
+                                         title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")))
         figs[kind] = fp.name
     report_jobs = {}
     if report:

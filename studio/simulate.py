@@ -58,10 +58,15 @@ def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
     if x0 is not None:
         xi0[: cl.n] = x0
     w = np.hstack([u_ff, r])
-    Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, x0=xi0)
+    # an unstable loop (spectral_radius > 1) may overflow to inf/NaN: that is its honest record, flagged by the
+    # radius the run carries (studio.verify.is_unstable), not a numerical accident to warn about
+    with np.errstate(over="ignore", invalid="ignore"):
+        Z, X = lsim(cl.A, cl.B, cl.C, cl.D, w, x0=xi0)
     p, m = plant.p, plant.m
     y, u, e = Z[:, :p], Z[:, p : p + m], Z[:, p + m :]
+    with np.errstate(over="ignore", invalid="ignore"):
+        u_fb = u - u_ff
     return Simulation(
-        y=readonly(y), u=readonly(u), u_fb=readonly(u - u_ff), e=readonly(e), x=readonly(X[:, : cl.n]),
+        y=readonly(y), u=readonly(u), u_fb=readonly(u_fb), e=readonly(e), x=readonly(X[:, : cl.n]),
         spectral_radius=cl.spectral_radius(),
     )

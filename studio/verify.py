@@ -18,12 +18,14 @@ with :func:`worst_case_evaluator` as the way to evaluate them.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .box import box_points
+from .certificate import UNIT_TOL
 from .comfort import TrackingMetrics, tracking_metrics
 from .discretize import discretize
 from .errors import DimensionError
@@ -34,6 +36,8 @@ from .rig import Rig, rig_from_settings, zoh_gamma
 
 __all__ = [
     "BoxVerification",
+    "is_unstable",
+    "unstable_words",
     "plants_at_points",
     "loops_at_points",
     "verify_over_box",
@@ -41,6 +45,31 @@ __all__ = [
     "DesignChoice",
     "pick_design",
 ]
+
+def is_unstable(rho) -> np.ndarray | bool:
+    """Whether a closed-loop spectral radius (of :func:`studio.loop.closed_loop` at a parameter point) is a
+    growing mode: above ``1 + UNIT_TOL`` (:data:`studio.certificate.UNIT_TOL`, the same line the certificate
+    draws between "unstable" and "not strictly stable").
+
+    Why 1e-9 is the right magnitude: the invariant z = 1 mode of the dynamic laws (disturbance estimator,
+    observer of the zeros block) is computed by ``eigvals`` to rounding, |λ| - 1 ~ 1e-15 on the paper's loops,
+    so it is never called unstable; a radius 1 + 1e-9 would grow by exp(1e-9 N) <= 1.0072 over the longest
+    record a problem may hold (``studio.problem.MAX_SAMPLES`` = 7.2e6 samples): a mode the record cannot show.
+    Everything above grows visibly and is unstable (1.00095 grows by 1e4 in 10^4 samples)."""
+    rho = np.asarray(rho, dtype=float)
+    out = ~(rho <= 1.0 + UNIT_TOL)  # NaN (a loop whose eigenvalues cannot be computed) counts as unstable
+    return bool(out) if out.ndim == 0 else out
+
+
+def unstable_words(rho: float) -> str:
+    """``"UNSTABLE (spectral radius 1.00095)"``: what every table, page and figure shows instead of a VAF where the
+    loop is unstable (:func:`is_unstable`), the radius with enough digits to show it is above 1."""
+    rho = float(rho)
+    if not np.isfinite(rho):
+        return "UNSTABLE (spectral radius not finite)"
+    digits = max(6, int(np.ceil(-np.log10(max(rho - 1.0, 1e-15)))) + 3)
+    return f"UNSTABLE (spectral radius {rho:.{digits}g})"
+
 
 @dataclass(frozen=True)
 class BoxVerification:
@@ -60,17 +89,31 @@ class BoxVerification:
     settings: VerifySpec
     steps: int
 
+    def unstable(self, kind) -> np.ndarray:
+        """(S,) bool: the points where the law's closed loop is unstable (:func:`is_unstable`); their VAF is NaN."""
+        return np.asarray(is_unstable(self.spectral_radius[kind]), dtype=bool).reshape(-1)
+
     def worst(self, kind) -> dict:
         """Worst case over the box for one controller: per output the lowest VAF (and where), the
         largest RMS / peak / band error; the largest drive peak, stroke and velocity; the largest
-        closed-loop spectral radius."""
+        closed-loop spectral radius. A law unstable at any point has no worst VAF: ``vaf`` is None per output,
+        ``vaf_point`` the point of the largest radius and ``why_no_vaf`` says so."""
         mt = self.metrics[kind]
-        i_vaf = np.argmin(mt.vaf, axis=0)
-        i_rho = int(np.argmax(self.spectral_radius[kind]))
-        return {
-            "vaf": [float(mt.vaf[i, j]) for j, i in enumerate(i_vaf)],
-            "vaf_point": [dict(self.points[i]) for i in i_vaf],
-            "vaf_point_label": [self.labels[i] for i in i_vaf],
+        rho = np.asarray(self.spectral_radius[kind])
+        i_rho = int(np.argmax(np.where(np.isnan(rho), np.inf, rho)))
+        bad = self.unstable(kind)
+        p = mt.vaf.shape[1]
+        if bad.any():
+            words = (f"{unstable_words(rho[i_rho])} at {int(bad.sum())} of {bad.size} points of the box "
+                     f"(largest at the {self.labels[i_rho]} point): no VAF where the loop grows")
+            vaf = {"vaf": [None] * p, "vaf_point": [dict(self.points[i_rho])] * p,
+                   "vaf_point_label": [self.labels[i_rho]] * p, "why_no_vaf": words}
+        else:
+            i_vaf = np.argmin(mt.vaf, axis=0)
+            vaf = {"vaf": [float(mt.vaf[i, j]) for j, i in enumerate(i_vaf)],
+                   "vaf_point": [dict(self.points[i]) for i in i_vaf],
+                   "vaf_point_label": [self.labels[i] for i in i_vaf]}
+        return vaf | {
             "rms_error": np.max(mt.rms_error, axis=0).tolist(),
             "peak_error": np.max(mt.peak_error, axis=0).tolist(),
             "relative_rms_error": np.max(mt.relative_rms_error, axis=0).tolist(),
@@ -79,17 +122,24 @@ class BoxVerification:
             "drive_peak": np.max(mt.drive_peak, axis=0).tolist(),
             "drive_stroke": np.max(mt.drive_stroke, axis=0).tolist(),
             "drive_velocity_peak": np.max(mt.drive_velocity_peak, axis=0).tolist(),
-            "spectral_radius": float(self.spectral_radius[kind][i_rho]),
+            "spectral_radius": float(rho[i_rho]),
             "spectral_radius_point": dict(self.points[i_rho]),
+            "unstable_points": int(bad.sum()),
             "points_limited": int(np.count_nonzero(self.limited[kind])),
         }
 
     def distribution(self, kind, q=(0, 5, 50, 95, 100)) -> dict:
-        """Percentiles over the points of VAF and relative RMS error per output, and of the spectral radius."""
+        """Percentiles over the points of VAF and relative RMS error per output, and of the spectral radius. The
+        VAF percentiles are over the points where the loop is stable (``vaf_points`` of them; None if none is)."""
         mt = self.metrics[kind]
+        ok = ~self.unstable(kind)
+        vaf = (np.percentile(mt.vaf[ok], q, axis=0, method="nearest").T.tolist() if ok.any()
+               else [[None] * len(q) for _ in range(mt.vaf.shape[1])])
         return {
             "percentiles": list(q),
-            "vaf": np.percentile(mt.vaf, q, axis=0, method="nearest").T.tolist(),
+            "vaf": vaf,
+            "vaf_points": int(ok.sum()),
+            "unstable_points": int((~ok).sum()),
             "relative_rms_error": np.percentile(mt.relative_rms_error, q, axis=0, method="nearest").T.tolist(),
             "spectral_radius": np.percentile(self.spectral_radius[kind], q, method="nearest").tolist(),
         }
@@ -204,8 +254,14 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
         sim = simulate_loops(stack, u_ff, r, ts=ts, limits=rig.limits, noise=rig.noise, nonlinear=rig.nonlinear,
                              theta=theta)
         y = sim.y_measured if sim.y_measured is not None else sim.y
-        metrics[kind] = _metrics_where_finite(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels)
-        rho[kind] = np.array([np.max(np.abs(np.linalg.eigvals(A))) for A in stack.A])
+        rho[kind] = np.array([np.max(np.abs(np.linalg.eigvals(A))) if A.size else 0.0 for A in stack.A])
+        mt = _metrics_where_finite(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels)
+        bad = np.asarray(is_unstable(rho[kind]), dtype=bool).reshape(-1)
+        if bad.any():  # no VAF where the loop grows, however finite its record stayed
+            vaf = np.array(mt.vaf, dtype=float)
+            vaf[bad] = np.nan
+            mt = dataclasses.replace(mt, vaf=vaf)
+        metrics[kind] = mt
         limited[kind] = sim.limited
         del sim
     return BoxVerification(points=tuple(points), labels=tuple(labels), metrics=metrics, spectral_radius=rho,
@@ -283,9 +339,10 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
     rows = []
     for name, K in candidates.items():
         w = worst[name]
-        vaf = np.asarray(w["vaf"], dtype=float)
+        vaf = np.asarray([np.nan if v is None else v for v in w["vaf"]], dtype=float)
         rho = float(w["spectral_radius"])
-        row = {"name": name, "worst_vaf": vaf.tolist(), "score": float(np.min(vaf)) if vaf.size else -np.inf,
+        score = float(np.min(vaf)) if vaf.size and not np.isnan(vaf).any() else -np.inf  # unstable: no VAF
+        row = {"name": name, "worst_vaf": list(w["vaf"]), "score": score,
                "spectral_radius": rho, "growing": bool(not rho <= 1.0 + radius_tol),
                "meets_goal": bool(vaf.size and np.all(vaf >= goal) and rho <= 1.0 + radius_tol),
                "certified": None, "worst": dict(w)}
