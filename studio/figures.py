@@ -217,7 +217,7 @@ def plot_box(ver, path) -> bytes:
 
 def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
     """Worst VAF per output (over targets and points) for every design and controller of a sweep: bars of
-    ``100 - VAF`` on a log axis; diverged loops are drawn at the top and marked."""
+    ``100 - VAF`` on a log axis; loops unstable (VAF None) or diverged somewhere are drawn at the top and marked."""
     designs = sorted({(r["design_id"], r["radius"], r["phi"]) for r in rows}, key=lambda t: t[0])
     kinds = list(dict.fromkeys(r["kind"] for r in rows))
     fig = _figure(6 * len(outputs), 4.2)
@@ -234,7 +234,8 @@ def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
         for k, kind in enumerate(kinds):
             worst = []
             for d in designs:
-                vals = [r[f"vaf_{o}"] for r in rows if r["design_id"] == d[0] and r["kind"] == kind]
+                vals = [-np.inf if r[f"vaf_{o}"] is None else r[f"vaf_{o}"]  # None: unstable at that point
+                        for r in rows if r["design_id"] == d[0] and r["kind"] == kind]
                 worst.append(min(vals) if vals else np.nan)
             loss = np.array([1e3 if not np.isfinite(v) else max(100.0 - v, 1e-8) for v in worst])
             x = np.arange(len(designs)) + k * width
@@ -245,7 +246,7 @@ def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
         ax.set_yscale("log")
         ax.set_xticks(np.arange(len(designs)) + 0.4 - width / 2, [design_name(d) for d in designs], fontsize=8)
         ax.set_ylabel(f"100 - worst VAF of {o} [%]", fontsize=8)
-        ax.set_title("worst over targets and box points (x: diverged)", fontsize=9)
+        ax.set_title("worst over targets and box points (x: unstable or diverged)", fontsize=9)
     axes[0, 0].legend(fontsize=7)
     path = Path(path)
     _save(fig, path)

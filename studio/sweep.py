@@ -131,8 +131,10 @@ def run_task(task) -> list:
             }
             row.update({f"param_{k}": float(v) for k, v in sorted(pt.items())})
             row["spectral_radius"] = float(ver.spectral_radius[kind][i])
+            bad = bool(ver.unstable(kind)[i])
+            row["unstable"] = bad  # the loop grows at this point: no VAF (empty in the table)
             for j, o in enumerate(outs):
-                row[f"vaf_{o}"] = float(mt.vaf[i, j])
+                row[f"vaf_{o}"] = None if bad else float(mt.vaf[i, j])
                 row[f"rms_error_{o}"] = float(mt.rms_error[i, j])
                 row[f"relative_rms_error_{o}"] = float(mt.relative_rms_error[i, j])
                 row[f"band_rms_error_{o}"] = float(mt.band_rms_error[i, j])
