@@ -132,7 +132,7 @@ def run_task(task) -> list:
             row.update({f"param_{k}": float(v) for k, v in sorted(pt.items())})
             row["spectral_radius"] = float(ver.spectral_radius[kind][i])
             bad = bool(ver.unstable(kind)[i])
-            row["unstable"] = bad  # the loop grows at this point: no VAF (empty in the table)
+            row["unstable"] = int(bad)  # 1: the loop grows at this point, no VAF (an empty cell in the table)
             for j, o in enumerate(outs):
                 row[f"vaf_{o}"] = None if bad else float(mt.vaf[i, j])
                 row[f"rms_error_{o}"] = float(mt.rms_error[i, j])
