@@ -310,6 +310,8 @@ def vaf_table(res, *, paper: bool = True) -> str:
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
                  "certify (report.html then shows the checked certificate)")
+    if any(row.get(key) is None for row in hl.values() for key in ("ideal", "rig", "worst") if key in row):
+        lines.append("UNSTABLE |z|=...: the closed loop grows there (spectral radius above 1), so it has no VAF")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
                  "README.md, 'What the numbers mean'")
     return "\n".join(lines)
