@@ -178,12 +178,12 @@ def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, 
 
 
 def box_labels(ver) -> list[str]:
-    """The x tick labels of :func:`plot_box`: the law's name, and under it "UNSTABLE at n of S" where its loop
-    grows at n points of the box (those points have no VAF in the VAF panels)."""
+    """The x tick labels of :func:`plot_box`: the law's name, and under it "UNSTABLE at n/S" where its loop
+    grows at n of the S points of the box (those points have no VAF in the VAF panels)."""
     out = []
     for k in ver.metrics:
         n = int(np.count_nonzero(ver.unstable(k)))
-        out.append(k + (f"\nUNSTABLE at {n} of {len(ver.points)}" if n else ""))
+        out.append(k + (f"\nUNSTABLE\nat {n}/{len(ver.points)}" if n else ""))
     return out
 
 

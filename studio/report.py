@@ -15,6 +15,7 @@ from .certificate import UNIT_TOL  # radii within this of 1: the z = 1 mode (mar
 from .errors import OutputError
 from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
+from .verify import unstable_words
 
 __all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
 
@@ -147,8 +148,6 @@ def headline(res) -> dict:
     Where the loop is unstable (:func:`studio.verify.is_unstable`: on the system for ``ideal`` and ``rig``, at
     any point of the box for ``worst``) there is no VAF: the entry is None and ``<entry>_why_null`` says why
     (the radius); :func:`vaf_table` prints it as UNSTABLE."""
-    from .verify import unstable_words
-
     ver = res.verification
     out = {}
     for kind, met in res.metrics.items():
@@ -192,8 +191,6 @@ def _unstable_cell(rho) -> str:
 
 
 def _radius_digits(rho) -> str:
-    from .verify import unstable_words
-
     return unstable_words(rho).removeprefix("UNSTABLE (spectral radius ").removesuffix(")")
 
 
@@ -342,7 +339,8 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         met = res.metrics[kind]
         jobs.append((plot_tracking, dict(t=np.asarray(res.target.t), r=np.asarray(res.target.r), y=np.asarray(sim.y),
                                          names=list(res.problem.outputs), units=units, vaf=met["vaf"],
-                                         unstable=met.get("why_no_vaf"), path=fp,
+                                         unstable=unstable_words(met["spectral_radius"]) if met.get("unstable")
+                                         else None, path=fp,
                                          title=f"{res.problem.name}: {LABELS.get(kind, kind)} on the system")))
         figs[kind] = fp.name
     report_jobs = {}

@@ -147,10 +147,11 @@ def test_a_law_growing_on_the_system_reads_unstable_everywhere(grown, capsys):
     # the figures: the tracking titles of the run's own data, the box plot's labels
     res = pipeline.run(problem, verify=True)
     met = res.metrics["smc_seo"]
-    titles = tracking_titles(met["vaf"], met["why_no_vaf"])
-    assert len(titles) == 2 and all(t.startswith("UNSTABLE (spectral radius 1.000934)") for t in titles)
+    titles = tracking_titles(met["vaf"], unstable_words(met["spectral_radius"]))
+    assert titles == ["UNSTABLE (spectral radius 1.000934): no VAF"] * 2
     assert not any(re.search(r"VAF \d", t) for t in titles)
-    assert any("smc_seo\nUNSTABLE at" in lab for lab in box_labels(res.verification))
+    assert any(lab.startswith("smc_seo\nUNSTABLE\nat ") for lab in box_labels(res.verification))
+    assert not any("UNSTABLE" in lab for lab in box_labels(res.verification) if lab.startswith("smc\n") or lab == "smc")
 
 
 def test_a_diverging_loop_is_reported_not_blamed_on_the_signal(servo, capsys):
@@ -174,7 +175,7 @@ def test_a_diverging_loop_is_reported_not_blamed_on_the_signal(servo, capsys):
         warnings.simplefilter("error")
         plot_tracking(np.asarray(res.target.t), np.asarray(res.target.r), np.asarray(sim.y), names=["a", "b"],
                       units=["", ""], title="t", vaf=res.metrics["smc"]["vaf"],
-                      unstable=res.metrics["smc"]["why_no_vaf"], path=out.parent / "t.png")
+                      unstable=unstable_words(res.metrics["smc"]["spectral_radius"]), path=out.parent / "t.png")
 
 
 def test_a_stable_problem_is_unchanged(tmp_path, capsys):
