@@ -292,8 +292,11 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     if not surfaces:
         surfaces = [given.surface]
 
-    def nominal(K):
-        return metrics.vaf(simulate(system, K, u_ff, r).y, r)
+    def nominal(K):  # VAF on the system; none (NaN: below any floor) for a candidate unstable there
+        from .verify import is_unstable
+
+        sim = simulate(system, K, u_ff, r)
+        return np.full(r.shape[1], np.nan) if is_unstable(sim.spectral_radius) else metrics.vaf(sim.y, r)
 
     cache: dict = {}
 
