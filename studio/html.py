@@ -281,12 +281,13 @@ def _comfort_section(res, comfort, fig_psd) -> tuple:
             Image(fig_psd, "error PSD"))
 
 
-def _baseline_section(twr, comparison, fig, outs, unstable=None) -> tuple:
+def _baseline_section(twr, comparison, fig, outs) -> tuple:
     s = twr.settings
     rows = []
-    for kind, words in (unstable or {}).items():  # laws unstable on the system: no single run to compare with
-        rows.append([LABELS.get(kind, kind)] + [words] * (len(outs) + 2 + len(outs)))
     for kind, c in comparison.items():
+        if c.get("unstable"):  # a law unstable on the system: no single run to compare with
+            rows.append([LABELS.get(kind, kind)] + [c["unstable"]] * (len(outs) + 2 + len(outs)))
+            continue
         it = c["iterations"]
         rows.append([LABELS.get(kind, kind)] + c["controller_vaf"]
                     + ["not reached" if it is None else str(it), "–" if it is None else str(c["rig_runs"])]
@@ -408,9 +409,7 @@ def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
                 _vaf_section(res) + _tracking_figures(res, out)),
         Section("Tracking, comfort and drive on the system", _comfort_section(res, comfort, figs["psd"])),
         Section("Industrial baseline: drive-file iteration",
-                _baseline_section(twr, comparison, figs["baseline"], outs,
-                                  {k: unstable_words(m["spectral_radius"]) for k, m in res.metrics.items()
-                                   if m.get("unstable")})),
+                _baseline_section(twr, comparison, figs["baseline"], outs)),
         Section("Worst case over the parameter box", _box_section(ver, figs["box"], units, drive_unit)),
     ]
     page = render_page(f"{res.problem.name}: time waveform replication report", sections)

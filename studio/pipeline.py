@@ -414,10 +414,12 @@ def verify_box(problem: Problem, res: Results):
                            wk_channels=acceleration_outputs(res.symbolic))
 
 
-def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> Baseline:
+def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,
+                unstable: Mapping | None = None) -> Baseline:
     """The drive-file iteration on the *system* for the run's target (``[baseline]``), with the rig effects
     of ``[verify]`` (noise, actuator limits, nonlinear terms) as the controllers' verification has them,
-    compared with each controller's single run (``controller_vaf``: kind -> VAF per output)."""
+    compared with each controller's single run (``controller_vaf``: kind -> VAF per output). ``unstable``: kind ->
+    why a law has no single run to compare (its loop grows on the system); its comparison entry says so."""
     from dataclasses import replace
 
     from .rig import rig_from_settings
@@ -440,7 +442,10 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
     result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run_, peak_max=peak_max,
                           rate_max=verify.rate_max)
     vafs = {k: [float(x) for x in v] for k, v in controller_vaf.items()}
-    return Baseline(result=result, comparison=MappingProxyType(compare_runs(result, vafs)),
+    comparison = {k: {"controller_vaf": None, "iterations": None, "unstable": why}
+                  for k, why in (unstable or {}).items()}
+    comparison |= compare_runs(result, vafs)
+    return Baseline(result=result, comparison=MappingProxyType(comparison),
                     single_run_vaf=MappingProxyType(vafs))
 
 
@@ -475,6 +480,8 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         Receives a short status line before each long step.
     """
     import dataclasses
+
+    from .verify import unstable_words
 
     t0 = time.perf_counter()
     timing = {}
@@ -522,7 +529,9 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
             _say(progress, "drive-file iteration baseline")
             i_sys = ver.labels.index("system")
             single = {k: ver.metrics[k].vaf[i_sys] for k in ver.metrics if not ver.unstable(k)[i_sys]}
-            extra["baseline"] = baseline_of(problem, res, controller_vaf=single)
+            grows = {k: f"{unstable_words(ver.spectral_radius[k][i_sys])} on the system: no single run to compare"
+                     for k in ver.metrics if k not in single}
+            extra["baseline"] = baseline_of(problem, res, controller_vaf=single, unstable=grows)
             timing["baseline"] = time.perf_counter() - t1
     if certificate is not None:
         extra["certificate"] = certificate_summary(problem, sp, certificate)

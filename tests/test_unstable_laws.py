@@ -135,7 +135,8 @@ def test_a_law_growing_on_the_system_reads_unstable_everywhere(grown, capsys):
     assert "UNSTABLE" in hl["worst_why_null"] and hl["unstable_points"] >= 1
     assert d["controllers"]["smc_seo"]["vaf"] == [None, None] and d["controllers"]["smc_seo"]["unstable"] is True
     assert d["verification"]["worst"]["smc_seo"]["vaf"] == [None, None]
-    assert "smc_seo" not in d["baseline"]["comparison"] and "smc_seo" not in d["comfort"]
+    assert d["baseline"]["comparison"]["smc_seo"]["controller_vaf"] is None and "smc_seo" not in d["comfort"]
+    assert d["baseline"]["comparison"]["smc_seo"]["unstable"].startswith("UNSTABLE (spectral radius 1.000934)")
     # the stable laws keep their numbers
     assert all(isinstance(v, float) for v in d["headline"]["smc"]["ideal"])
     page = (out / "report.html").read_text()
