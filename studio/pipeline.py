@@ -296,8 +296,11 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     if not surfaces:
         surfaces = [given.surface]
 
-    def nominal(K):
-        return metrics.vaf(simulate(system, K, u_ff, r).y, r)
+    def nominal(K):  # VAF on the system; none (NaN: below any floor) for a candidate unstable there
+        from .verify import is_unstable
+
+        sim = simulate(system, K, u_ff, r)
+        return np.full(r.shape[1], np.nan) if is_unstable(sim.spectral_radius) else metrics.vaf(sim.y, r)
 
     cache: dict = {}
 
@@ -377,15 +380,28 @@ def box_of(problem: Problem, sp: SymbolicPlant):
 
 def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius and the
-    closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs)."""
+    closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs).
+
+    A loop that is unstable on this plant (:func:`studio.verify.is_unstable` of its spectral radius) has no VAF,
+    error or drive figure: those are None, ``unstable`` is True and ``why_no_vaf`` says why (the run grows
+    without bound, whatever its first samples show)."""
+    from .verify import is_unstable, unstable_words
+
     marg = marginal_modes(Acl) if Acl is not None else np.zeros(0, complex)
-    return {
-        "unit_circle_modes": [[float(z.real), float(z.imag)] for z in marg],
+    rho = float(sim.spectral_radius)
+    out = {"unit_circle_modes": [[float(z.real), float(z.imag)] for z in marg], "spectral_radius": rho}
+    if is_unstable(rho):
+        p = np.asarray(r).shape[1]
+        return out | {"vaf": [None] * p, "rms_error": [None] * p, "rms_drive": None, "peak_drive": None,
+                      "unstable": True,
+                      "why_no_vaf": f"{unstable_words(rho)} on the system: the closed loop grows without bound, "
+                                    f"no VAF"}
+    return out | {
         "vaf": metrics.vaf(sim.y, r).tolist(),
         "rms_error": metrics.rms_error(sim.y, r).tolist(),
         "rms_drive": float(metrics.rms(sim.u).max()),
         "peak_drive": float(metrics.peak(sim.u).max()),
-        "spectral_radius": float(sim.spectral_radius),
+        "unstable": False,
     }
 
 
@@ -403,10 +419,12 @@ def verify_box(problem: Problem, res: Results):
                            wk_channels=acceleration_outputs(res.symbolic))
 
 
-def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> Baseline:
+def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,
+                unstable: Mapping | None = None) -> Baseline:
     """The drive-file iteration on the *system* for the run's target (``[baseline]``), with the rig effects
     of ``[verify]`` (noise, actuator limits, nonlinear terms) as the controllers' verification has them,
-    compared with each controller's single run (``controller_vaf``: kind -> VAF per output)."""
+    compared with each controller's single run (``controller_vaf``: kind -> VAF per output). ``unstable``: kind ->
+    why a law has no single run to compare (its loop grows on the system); its comparison entry says so."""
     from .rig import rig_from_settings
     from .twr import compare_runs, rig_runner, twr_baseline
 
@@ -427,18 +445,22 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
     result = twr_baseline(res.system, np.asarray(res.target.r), settings=settings, run=run_, peak_max=peak_max,
                           rate_max=verify.rate_max)
     vafs = {k: [float(x) for x in v] for k, v in controller_vaf.items()}
-    return Baseline(result=result, comparison=MappingProxyType(compare_runs(result, vafs)),
+    comparison = {k: {"controller_vaf": None, "iterations": None, "unstable": why}
+                  for k, why in (unstable or {}).items()}
+    comparison |= compare_runs(result, vafs)
+    return Baseline(result=result, comparison=MappingProxyType(comparison),
                     single_run_vaf=MappingProxyType(vafs))
 
 
 def comfort_of(problem: Problem, res: Results, *, band=None) -> dict:
-    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics)."""
+    """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics); a law unstable
+    on the system has none (its run grows without bound, :func:`single_run_metrics`)."""
     from .comfort import tracking_metrics
 
     wk = acceleration_outputs(res.symbolic)
     r = np.asarray(res.target.r)
     return {k: tracking_metrics(np.asarray(s.y), r, np.asarray(s.u), problem.ts, band=band, wk_channels=wk)
-            for k, s in res.simulations.items()}
+            for k, s in res.simulations.items() if not res.metrics[k].get("unstable")}
 
 
 def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: bool = False,
@@ -460,6 +482,8 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
     progress : callable, optional
         Receives a short status line before each long step.
     """
+    from .verify import unstable_words
+
     t0 = time.perf_counter()
     timing = {}
     sp = plant_of(problem)
@@ -503,8 +527,11 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         if baseline:
             t1 = time.perf_counter()
             _say(progress, "drive-file iteration baseline")
-            single = {k: ver.metrics[k].vaf[ver.labels.index("system")] for k in ver.metrics}
-            extra["baseline"] = baseline_of(problem, res, controller_vaf=single)
+            i_sys = ver.labels.index("system")
+            single = {k: ver.metrics[k].vaf[i_sys] for k in ver.metrics if not ver.unstable(k)[i_sys]}
+            grows = {k: f"{unstable_words(ver.spectral_radius[k][i_sys])} on the system: no single run to compare"
+                     for k in ver.metrics if k not in single}
+            extra["baseline"] = baseline_of(problem, res, controller_vaf=single, unstable=grows)
             timing["baseline"] = time.perf_counter() - t1
     if certificate is not None:
         extra["certificate"] = certificate_summary(problem, sp, certificate)
