@@ -227,7 +227,7 @@ def _tracking_figures(res, out) -> tuple:
 def _vaf_section(res) -> tuple:
     outs = list(res.problem.outputs)
     units = list(res.symbolic.output_units)
-    paper = is_paper_example(outs, res.model.input_names)
+    paper = is_paper_example(res.problem, res.model.input_names)
     head = ["controller"] + [f"VAF {o} [%]" for o in outs] + ([f"paper {o} [%]" for o in outs] if paper else [])
     head += [_with_unit(f"RMS error {o}", _unit(units, j)) for j, o in enumerate(outs)]
     rows = []
@@ -375,7 +375,7 @@ def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
     if figures is None:
         figures = {name: fn(**kw) for name, (fn, kw) in figure_jobs(res, out).items()}
     figs = {name: _b64(figures[name]) for name in ("target", "psd", "baseline", "box")}
-    paper = is_paper_example(outs, res.model.input_names)
+    paper = is_paper_example(res.problem, res.model.input_names)
     sections = [Section("Problem", _problem_section(res, figs["target"])), Section("Design", _design_section(res))]
     cert = _certificate_section(res.certificate)
     if cert is not None:

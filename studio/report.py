@@ -64,7 +64,7 @@ def results_dict(res) -> dict:
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
         "paper_vaf": ({k: list(v) for k, v in PAPER_VAF.items()}
-                      if is_paper_example(res.problem.outputs, res.model.input_names) else None),
+                      if is_paper_example(res.problem, res.model.input_names) else None),
         "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
                        "problem_sha256": res.problem.file_hash, "versions": versions()},
     }
@@ -215,7 +215,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
     where the run measures the paper's outputs. Columns are sized to their content."""
     outs = list(res.problem.outputs)
     hl = headline(res)
-    show_paper = paper and is_paper_example(outs, res.model.input_names)
+    show_paper = paper and is_paper_example(res.problem, res.model.input_names)
     verified = res.verification is not None
     groups = [("ideal system", "ideal")]
     if verified:  # without rig effects the rig column would repeat the ideal one
