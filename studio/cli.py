@@ -151,8 +151,9 @@ def _add_identify(sub):
 def _cmd_certify(args) -> int:
     from .certificate import Certificate
     from .io.outdir import OutputFolder
-    from .pipeline import certify, check
+    from .pipeline import certify, check, checked_summary
     from .problem import load_problem
+    from .report import update_certificate
 
     problem = load_problem(args.problem)
     out = Path(args.out) if args.out else Path("out") / problem.name
@@ -162,12 +163,15 @@ def _cmd_certify(args) -> int:
         cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
                        synthesize=args.synthesize, progress=_status(args))
         Certificate(cert).to_json(tmp / "certificate.json")
+        say = _status(args)
+        if say is not None:
+            say("re-checking the certificate without any solver")
+        res = check(cert, problem=problem)
+        # into a run's folder: its report shows the checked certificate (the design is not re-run)
+        updated = (update_certificate(out, tmp, checked_summary(cert, res, out / "certificate.json"))
+                   if same_run else None)
     path = out / "certificate.json"
 
-    say = _status(args)
-    if say is not None:
-        say("re-checking the certificate without any solver")
-    res = check(cert, problem=problem)
     for law in res.laws:
         print(law.statement)
     for kind, e in cert["controllers"].items():
@@ -184,6 +188,8 @@ def _cmd_certify(args) -> int:
                 print(f"  {name:15s} {d['note']}")
     print(f"\n{res.verdict}")
     print(f"wrote {path} ({cert['timing']['total']:.1f} s); what the words mean: README.md, 'What the numbers mean'")
+    if updated is not None:
+        print(f"updated the run's {updated} in {out}/ with the checked certificate")
     return EXIT_OK if res.valid else EXIT_CHECK_FAILED
 
 

@@ -27,7 +27,7 @@ from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_targe
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
 
-__all__ = ["write_report", "render_page", "Section", "Table", "Para", "Image", "Details"]
+__all__ = ["write_report", "render_page", "replace_certificate", "Section", "Table", "Para", "Image", "Details"]
 
 _CSS = """
 body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1180px;margin:2em auto;
@@ -42,6 +42,12 @@ code{background:#f4f4f4;padding:0 3px}.scroll{overflow-x:auto}details{margin:.5e
 _TEMPLATE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{{ title }}</title><style>{{ css }}</style></head>
 <body><h1>{{ title }}</h1>
+{% include "sections" %}</body></html>
+"""
+
+#: the sections of a page; a section with a ``marker`` is enclosed in ``<!-- studio:NAME -->`` comments, so a
+#: later command can replace it alone (:func:`replace_certificate`)
+_SECTIONS = """
 {%- macro block(b) -%}
 {%- if b.kind == "p" %}<p{% if b.cls %} class="{{ b.cls }}"{% endif %}>{{ b.text }}</p>
 {%- elif b.kind == "table" %}<div class="scroll"><table><tr>
@@ -53,10 +59,10 @@ _TEMPLATE = """<!DOCTYPE html>
 {%- for c in b.blocks %}{{ block(c) }}{% endfor %}</details>
 {%- endif -%}
 {%- endmacro -%}
-{% for s in sections %}<h2>{{ s.heading }}</h2>
+{% for s in sections %}{% if s.marker %}<!-- studio:{{ s.marker }} -->{% endif %}<h2>{{ s.heading }}</h2>
 {% for b in s.blocks %}{{ block(b) }}
-{% endfor %}{% endfor %}</body></html>
-"""
+{% endfor %}{% if s.marker %}<!-- /studio:{{ s.marker }} -->
+{% endif %}{% endfor %}"""
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,7 @@ class Details:
 class Section:
     heading: str
     blocks: tuple = field(default_factory=tuple)
+    marker: str = ""
 
 
 def _fmt(x) -> str:
@@ -128,12 +135,38 @@ def _b64(data: bytes) -> str:
     return base64.b64encode(data).decode("ascii")
 
 
-def render_page(title, sections) -> str:
-    """A complete HTML document from a list of :class:`Section` (autoescaped jinja2 template)."""
+def _env():
     import jinja2
 
-    env = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined)
-    return env.from_string(_TEMPLATE).render(title=title, css=_CSS, sections=sections)
+    return jinja2.Environment(loader=jinja2.DictLoader({"page": _TEMPLATE, "sections": _SECTIONS}),
+                              autoescape=True, undefined=jinja2.StrictUndefined)
+
+
+def render_page(title, sections) -> str:
+    """A complete HTML document from a list of :class:`Section` (autoescaped jinja2 template)."""
+    return _env().get_template("page").render(title=title, css=_CSS, sections=sections)
+
+
+def _certificate_slot(summary) -> Section:
+    """The page's certificate section: the checked certificate, or how to add one."""
+    blocks = _certificate_section(summary)
+    if blocks is None:
+        blocks = (Para("No certificate beside this run. `studio certify PROBLEM --out FOLDER` into this run's "
+                       "folder certifies the laws over the box and shows the checked certificate here.", "note"),)
+    return Section("Certificate", blocks, marker="certificate")
+
+
+def replace_certificate(page: str, summary) -> str | None:
+    """``page`` (a report.html of :func:`write_report`) with its certificate section rendered anew from
+    ``summary`` (:func:`studio.pipeline.certificate_summary`); None when the page has no marked certificate
+    section (a page written by an older studio)."""
+    import re
+
+    pattern = re.compile(r"<!-- studio:certificate -->.*?<!-- /studio:certificate -->\n?", flags=re.S)
+    if len(pattern.findall(page)) != 1:
+        return None
+    html = _env().get_template("sections").render(sections=[_certificate_slot(summary)])
+    return pattern.sub(lambda _: html.lstrip("\n"), page)
 
 
 # ------------------------------------------------------------------------------------------------ sections
@@ -377,9 +410,7 @@ def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
     figs = {name: _b64(figures[name]) for name in ("target", "psd", "baseline", "box")}
     paper = is_paper_example(res.problem, res.model.input_names)
     sections = [Section("Problem", _problem_section(res, figs["target"])), Section("Design", _design_section(res))]
-    cert = _certificate_section(res.certificate)
-    if cert is not None:
-        sections.append(Section("Certificate", cert))
+    sections.append(_certificate_slot(res.certificate))
     drive_unit = _unit(list(res.symbolic.input_units), 0)
     sections += [
         Section("VAF on the system" + (", next to the paper" if paper else ""),

@@ -54,6 +54,8 @@ __all__ = [
     "comfort_of",
     "certify",
     "check",
+    "certificate_summary",
+    "checked_summary",
     "identify",
     "export",
 ]
@@ -714,12 +716,18 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
     from .certificate import load
 
     path = Path(path)
-    out: dict = {"file": str(path)}
     try:
         cert = load(path)
         res = check(cert, problem=problem)
     except (StudioError, OSError) as exc:  # unreadable or malformed: not embedded, with the reason
-        return out | {"valid": False, "reason": str(exc)}
+        return {"file": str(path), "valid": False, "reason": str(exc)}
+    return checked_summary(cert, res, path)
+
+
+def checked_summary(cert: Mapping, res, path) -> dict:
+    """:func:`certificate_summary` of a certificate ``cert`` (as in the file ``path``) already checked against
+    the run's problem (``res``: the :class:`~studio.certificate.CheckResult` of ``check(cert, problem=...)``)."""
+    out: dict = {"file": str(path)}
     out["verdict"] = res.verdict
     out["valid"] = bool(res.valid)
     if not res.valid:

@@ -15,7 +15,7 @@ from .errors import OutputError
 from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
 
-__all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
+__all__ = ["results_dict", "write_results", "update_certificate", "vaf_table", "headline", "versions"]
 
 
 
@@ -132,9 +132,13 @@ def _certified(res, kind):
     d = res.design
     if d is not None and d.choices is not None and kind in d.choices:
         return bool(d.choices[kind]["certified"])
-    cert = res.certificate
-    if cert and cert.get("valid") and kind in (cert.get("controllers") or {}):
-        c = cert["controllers"][kind]
+    return _certificate_says(res.certificate, kind)
+
+
+def _certificate_says(summary, kind):
+    """True/False for a law of a checked certificate summary, None when it does not speak for the law."""
+    if summary and summary.get("valid") and kind in (summary.get("controllers") or {}):
+        c = summary["controllers"][kind]
         return c.get("rate") is not None or c.get("complement_rate") is not None
     return None
 
@@ -272,7 +276,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
             lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
-                 "certify (report.html then shows the checked certificate)")
+                 "certify PROBLEM --out into this run's folder (its report.html then shows the checked certificate)")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
                  "README.md, 'What the numbers mean'")
     return "\n".join(lines)
@@ -354,6 +358,41 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         d["nonfinite"] = nonfinite
     (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
     return d
+
+
+def update_certificate(run_dir, out_dir, summary) -> str:
+    """A run folder's report after ``studio certify`` into it, without re-running the design: from the run's
+    ``run_dir``, write into ``out_dir`` its ``report.html`` with the certificate section rendered from
+    ``summary`` (the checked certificate, :func:`studio.pipeline.certificate_summary`) and its ``results.json``
+    with that summary (``"certificate"``), the headline's ``certified`` of the laws the certificate speaks for
+    (a certified design keeps its own) and the report's new SHA-256. Returns what was updated, in words."""
+    import hashlib
+
+    from .html import replace_certificate
+
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    try:
+        data = json.loads((run_dir / "results.json").read_text())
+        page = (run_dir / "report.html").read_text(encoding="utf-8") if (run_dir / "report.html").is_file() else None
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"cannot read the run in {str(run_dir)!r} to update it: {exc}") from None
+    laws = (data.get("design") or {}).get("laws") or {}
+    for kind, row in (data.get("headline") or {}).items():
+        says = _certificate_says(summary, kind)
+        if kind != "ff" and says is not None and "certified" not in (laws.get(kind) or {}):
+            row["certified"] = says
+    data["certificate"] = dict(summary)
+    done = "results.json"
+    if page is not None:
+        new = replace_certificate(page, summary)
+        if new is None:
+            done += " (report.html was written by an older studio and is left as it was: run studio run again)"
+        else:
+            (out_dir / "report.html").write_text(new, encoding="utf-8")
+            data.setdefault("files", {})["report.html"] = hashlib.sha256(new.encode("utf-8")).hexdigest()
+            done = "report.html and results.json"
+    (out_dir / "results.json").write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False))
+    return done
 
 
 def _nonfinite(x, path="") -> dict:
