@@ -1,28 +1,62 @@
 """Command line: ``studio SUBCOMMAND ...`` (one sub-command per public function of :mod:`studio.pipeline`).
 
 Errors of the :class:`~studio.errors.StudioError` family are printed as one message without a traceback.
-
-Exit codes (every command):
-  0  success
-  1  a check that ran and failed (studio check: the certificate does not hold)
-  2  bad input: problem file, target, record, options, certificate file
-  3  a design that cannot be met (the message says what would make it feasible)
-  130  interrupted (Ctrl-C); the previous complete output is left in place
+Exit codes: :data:`studio.errors.EXIT_CODES`; each command's ``--help`` lists the codes it can return.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 from . import __version__
-from .errors import EXIT_CHECK_FAILED, EXIT_INTERRUPTED, EXIT_OK, StudioError, exit_code
+from .errors import (
+    EXIT_CHECK_FAILED,
+    EXIT_CODES,
+    EXIT_INFEASIBLE,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USER_ERROR,
+    StudioError,
+    exit_code,
+)
 
 __all__ = ["main", "build_parser", "SUBCOMMANDS"]
 
-EPILOG = """exit codes: 0 success, 1 a check that ran and failed, 2 bad input, 3 a design that cannot be met,
-130 interrupted. What the printed numbers mean: README.md, section "What the numbers mean"."""
+#: the codes a command can return (check and identify design nothing; only certify and check check)
+_CODES = {"run": (EXIT_OK, EXIT_USER_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED),
+          "identify": (EXIT_OK, EXIT_USER_ERROR, EXIT_INTERRUPTED),
+          "certify": (EXIT_OK, EXIT_CHECK_FAILED, EXIT_USER_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED),
+          "check": (EXIT_OK, EXIT_CHECK_FAILED, EXIT_USER_ERROR, EXIT_INTERRUPTED),
+          "export": (EXIT_OK, EXIT_USER_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED),
+          "sweep": (EXIT_OK, EXIT_USER_ERROR, EXIT_INFEASIBLE, EXIT_INTERRUPTED)}
+
+
+def epilog(command: str | None = None) -> str:
+    """The exit codes of one command (all of them for None), in the words of :data:`studio.errors.EXIT_CODES`."""
+    codes = _CODES[command] if command else tuple(EXIT_CODES)
+    return (f"exit codes: {', '.join(f'{c} {EXIT_CODES[c]}' for c in codes)}. What the printed numbers mean: "
+            f"README.md, section \"What the numbers mean\".")
+
+
+def plain(text: str) -> str:
+    """Docstring text as a terminal shows it: Sphinx roles and literals without their markup
+    (``:mod:`studio.pipeline``` -> ``studio.pipeline``, ``:class:`~a.B``` -> ``B``, double backquotes -> one)."""
+    text = re.sub(r":[a-z]+:`~[\w.]*?(\w+)`", r"\1", text)
+    text = re.sub(r":[a-z]+:`([^`]+)`", r"\1", text)
+    return text.replace("``", "`")
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose help never shows docstring markup (its sub-parsers are of the same class)."""
+
+    def format_help(self) -> str:
+        return plain(super().format_help())
+
+    def format_usage(self) -> str:
+        return plain(super().format_usage())
 
 
 def _status(args):
@@ -78,10 +112,11 @@ def _cmd_run(args) -> int:
 
 def _add_run(sub):
     p = sub.add_parser("run", help="design and verify one problem end to end, write results.json and figures",
-                       epilog=EPILOG)
+                       epilog=epilog("run"))
     p.add_argument("problem", help="problem file (TOML), e.g. problems/quarter_car_paper.toml")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
-    p.add_argument("--target", help="measured target CSV (header t,<outputs...>) replacing the problem's target")
+    p.add_argument("--target", help="measured target replacing the problem's target: CSV (header t,<outputs...>) "
+                                    "or RPC III (.rsp, .tim; channels matched by name)")
     p.add_argument("--no-report", action="store_true",
                    help="skip report.html (box verification, drive-file iteration baseline, comfort metrics)")
     _add_force(p)
@@ -129,9 +164,10 @@ def _finite(text):
 
 
 def _add_identify(sub):
-    p = sub.add_parser("identify", help="identify a discrete-time model (A, B, C, D) from a noise-run record (CSV)",
-                       epilog=EPILOG)
-    p.add_argument("record", help="CSV with header t,<inputs...>,<outputs...> (t in s, uniform steps)")
+    p = sub.add_parser("identify", help="identify a discrete-time model (A, B, C, D) from a noise-run record "
+                                         "(CSV or RPC III)", epilog=epilog("identify"))
+    p.add_argument("record", help="noise-run record: CSV with header t,<inputs...>,<outputs...> (t in s, uniform "
+                                  "steps) or RPC III (.rsp, .tim; channels by name, Ts from the header)")
     p.add_argument("--inputs", nargs="+", required=True, help="input (drive) column names")
     p.add_argument("--outputs", nargs="+", required=True, help="output (response) column names")
     p.add_argument("--ts", type=_finite, help="sampling time in s (default: from the t column; checked)")
@@ -139,8 +175,13 @@ def _add_identify(sub):
     p.add_argument("--validate", help="second record for validation (default: hold out the last 25 %%)")
     p.add_argument("--order", type=int, help="model order (default: gap rule on the singular values)")
     p.add_argument("--horizon", type=int, help="block rows of the Hankel matrices (default 30)")
-    p.add_argument("--method", default="moesp", choices=["moesp", "n4sid"])
-    p.add_argument("--feedthrough", default="auto", choices=["auto", "estimate", "zero"])
+    p.add_argument("--method", default="moesp", choices=["moesp", "n4sid"],
+                   help="subspace method: moesp (PO-MOESP, B and D fitted to the output error; default, the more "
+                        "accurate on noisy records) or n4sid (N4SID state sequence; the cross-check)")
+    p.add_argument("--feedthrough", default="auto", choices=["auto", "estimate", "zero"],
+                   help="the direct feedthrough D: auto (estimated, and set to zero with B refitted when D u is "
+                        "at most 1 %% of every output's RMS; default), estimate (keep the estimate) or zero "
+                        "(impose D = 0; the method needs y = C x)")
     p.add_argument("--blocking-zero", type=_finite, action="append",
                    help="impose H(z) = 0 at this z (repeatable), e.g. 1 for velocity/acceleration outputs")
     _add_force(p)
@@ -219,7 +260,7 @@ def _add_certify(sub):
     from .problem import CONTROLLER_KINDS
 
     p = sub.add_parser("certify", help="certify the controllers over the parameter box, write certificate.json",
-                       epilog=EPILOG)
+                       epilog=epilog("certify"))
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
     p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="controllers (default all)")
@@ -243,7 +284,7 @@ def _cmd_check(args) -> int:
 
 def _add_check(sub):
     p = sub.add_parser("check", help="re-verify a certificate without any solver, against the problem file it names "
-                                     "(exit 0 valid, 1 invalid, 2 unreadable)", epilog=EPILOG)
+                                     "(exit 0 valid, 1 invalid, 2 unreadable)", epilog=epilog("check"))
     p.add_argument("certificate", help="certificate.json written by `studio certify`")
     p.add_argument("--no-rebuild", action="store_true",
                    help="check the stored data only: the plant is NOT re-derived from the problem file (which then "
@@ -271,7 +312,7 @@ def _add_export(sub):
     from .problem import CONTROLLER_KINDS
 
     p = sub.add_parser("export", help="write each law as a discrete state space (JSON) and C code of one step "
-                                      "(CasADi), with a replay program", epilog=EPILOG)
+                                      "(CasADi), with a replay program", epilog=epilog("export"))
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>/export); one sub-folder per law")
     p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="laws (default all of the problem)")
@@ -298,8 +339,10 @@ SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="studio", description=__doc__.splitlines()[0], epilog=EPILOG,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    import textwrap
+
+    parser = _Parser(prog="studio", description=__doc__.splitlines()[0], epilog=textwrap.fill(epilog(), 110),
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"studio {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for _, add in SUBCOMMANDS:

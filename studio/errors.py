@@ -11,7 +11,12 @@ without a traceback and exits with the code of its class (:func:`exit_code`):
  3    a design that cannot be met (an infeasible LMI, an unreachable surface disk); the message says
       what would make it feasible
 ====  =====================================================================================
+
+The table's short words are :data:`EXIT_CODES`, the one place the command line's ``--help`` and the README take
+them from.
 """
+
+from types import MappingProxyType
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -19,12 +24,18 @@ EXIT_USER_ERROR = 2
 EXIT_INFEASIBLE = 3
 EXIT_INTERRUPTED = 130
 
+#: every exit code of the command line in a few words (README "Exit codes of every command", each --help)
+EXIT_CODES = MappingProxyType({EXIT_OK: "success", EXIT_CHECK_FAILED: "a check that ran and failed",
+                               EXIT_USER_ERROR: "bad input", EXIT_INFEASIBLE: "a design that cannot be met",
+                               EXIT_INTERRUPTED: "interrupted"})
+
 __all__ = [
     "EXIT_OK",
     "EXIT_CHECK_FAILED",
     "EXIT_USER_ERROR",
     "EXIT_INFEASIBLE",
     "EXIT_INTERRUPTED",
+    "EXIT_CODES",
     "StudioError",
     "ProblemError",
     "OptionError",

@@ -267,9 +267,11 @@ def vaf_table(res, *, paper: bool = True) -> str:
                          f"of the box (spectral radius up to {row['worst_spectral_radius']:.4f})")
     lines.append("target: " + _target_words(res.target.info) + (
         "; paper: Monsees & Scherpen's table, on their measured road (not available)" if show_paper else ""))
+    shown = [key for _, key in groups]  # the legend explains only the columns shown
     lines.append("ideal: the linear system of [parameters.system]" + (
-        "; rig: the same with the [verify] noise, actuator limits and nonlinear terms; worst: lowest VAF over the "
-        "model, system and box points with those effects" if verified else ""))
+        "; rig: the same with the [verify] noise, actuator limits and nonlinear terms" if "rig" in shown else "") + (
+        "; worst: lowest VAF over the model, system and box points" + (" with those effects" if "rig" in shown else "")
+        if "worst" in shown else ""))
     d = res.design
     if d is not None and d.choices is not None:
         for kind, ch in d.choices.items():

@@ -31,7 +31,7 @@ import numpy as np
 
 from .errors import OutputError, ProblemError
 from .figures import plot_sweep
-from .problem import CONTROLLER_KINDS, SurfaceSpec
+from .problem import CONTROLLER_KINDS, SurfaceSpec, VerifySpec
 
 __all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
            "read_table",
@@ -56,9 +56,9 @@ class SweepSpec:
     road_classes: tuple = ()
     length: float | None = None
     points: tuple = ("vertices",)
-    samples: int = 50
-    grid: int = 3
-    point_seed: int = 0
+    samples: int = VerifySpec.samples  # the defaults of the problem file's [verify], defined there only
+    grid: int = VerifySpec.grid
+    point_seed: int = VerifySpec.seed
     kinds: tuple = ()
 
     def designs(self, problem) -> list:
@@ -291,7 +291,10 @@ def _cmd_sweep(args) -> int:
 
 def add_parser(sub):
     """Register ``studio sweep`` on an argparse sub-parser collection (used by :mod:`studio.cli`)."""
-    p = sub.add_parser("sweep", help="grid of designs x targets x box points on Dask; one CSV table + a figure")
+    from .cli import epilog
+
+    p = sub.add_parser("sweep", help="grid of designs x targets x box points on Dask; one CSV table + a figure",
+                       epilog=epilog("sweep"))
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>_sweep)")
     p.add_argument("--scheduler", help="address of a running dask.distributed scheduler (tcp://host:8786), or "
@@ -306,9 +309,12 @@ def add_parser(sub):
     p.add_argument("--length", type=float, help="target length in s (default: the file's)")
     p.add_argument("--points", nargs="+", default=["vertices"], choices=["vertices", "grid", "random"],
                    help="points of the box (default: vertices); model and system points are always included")
-    p.add_argument("--samples", type=int, default=50, help="random points (default 50)")
-    p.add_argument("--grid", type=int, default=3, help="grid values per parameter (default 3)")
-    p.add_argument("--point-seed", type=int, default=0, help="seed of the random points")
+    p.add_argument("--samples", type=int, default=SweepSpec.samples,
+                   help=f"random points with --points random (default {SweepSpec.samples}, as [verify] samples)")
+    p.add_argument("--grid", type=int, default=SweepSpec.grid,
+                   help=f"grid values per parameter with --points grid (default {SweepSpec.grid}, as [verify] grid)")
+    p.add_argument("--point-seed", type=int, default=SweepSpec.point_seed,
+                   help=f"seed of the random points (default {SweepSpec.point_seed}, as [verify] seed)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--force", action="store_true",
                    help="replace --out even if it holds files studio did not write (they are deleted with it)")
