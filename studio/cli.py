@@ -330,7 +330,7 @@ def _add_force(p):
 def _add_sweep(sub):
     from .sweep import add_parser
 
-    add_parser(sub)
+    add_parser(sub, epilog=epilog("sweep"))
 
 
 #: (name, function adding the sub-parser). Further sub-commands register here.

@@ -289,12 +289,11 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
-def add_parser(sub):
-    """Register ``studio sweep`` on an argparse sub-parser collection (used by :mod:`studio.cli`)."""
-    from .cli import epilog
-
+def add_parser(sub, *, epilog=None):
+    """Register ``studio sweep`` on an argparse sub-parser collection (used by :mod:`studio.cli`, which gives
+    the ``epilog`` with the exit codes)."""
     p = sub.add_parser("sweep", help="grid of designs x targets x box points on Dask; one CSV table + a figure",
-                       epilog=epilog("sweep"))
+                       epilog=epilog)
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>_sweep)")
     p.add_argument("--scheduler", help="address of a running dask.distributed scheduler (tcp://host:8786), or "
