@@ -278,7 +278,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
             lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
-                 "certify PROBLEM --out into this run's folder (its report.html then shows the checked certificate)")
+                 "certify PROBLEM --out <this run's folder> (report.html then shows the checked certificate)")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
                  "README.md, 'What the numbers mean'")
     return "\n".join(lines)

@@ -50,3 +50,25 @@ def test_certify_into_the_run_folder_shows_the_checked_certificate(run_folder, c
     # a second certify replaces the section again (one certificate section, never two)
     assert main(["certify", str(problem), "--out", str(out), "--kinds", "smc", "--no-gamma", "--quiet"]) == 0
     assert (out / "report.html").read_text().count("<!-- studio:certificate -->") == 1
+
+
+def test_update_without_a_page_or_with_an_older_one(tmp_path):
+    """A run written with --no-report gets its results.json updated; a page without the marked section (an older
+    studio's) is left as it was, and the message says so. A certified design keeps its own verdict."""
+    from studio.report import update_certificate
+
+    run, out = tmp_path / "run", tmp_path / "new"
+    run.mkdir()
+    out.mkdir()
+    data = {"headline": {"ff": {"certified": None}, "smc": {"certified": None}, "smc_de": {"certified": True}},
+            "design": {"laws": {"smc": {}, "smc_de": {"certified": True}}}, "files": {}}
+    (run / "results.json").write_text(json.dumps(data))
+    summary = {"valid": True, "verdict": "VALID: ...", "controllers": {"smc": {"rate": None, "complement_rate": None},
+                                                                      "smc_de": {"rate": None}}}
+    assert update_certificate(run, out, summary) == "results.json"
+    new = json.loads((out / "results.json").read_text())
+    assert new["headline"]["smc"]["certified"] is False and new["headline"]["smc_de"]["certified"] is True
+    assert new["headline"]["ff"]["certified"] is None and new["certificate"] == summary
+    assert not (out / "report.html").exists()
+    (run / "report.html").write_text("<html><h2>Certificate</h2></html>")
+    assert "older studio" in update_certificate(run, out, summary) and not (out / "report.html").exists()
