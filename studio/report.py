@@ -17,7 +17,7 @@ from .figures import LABELS, plot_tracking, plot_validation
 from .paper import PAPER_VAF, is_paper_example
 from .verify import unstable_words
 
-__all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
+__all__ = ["results_dict", "write_results", "update_certificate", "vaf_table", "headline", "versions"]
 
 
 
@@ -66,7 +66,7 @@ def results_dict(res) -> dict:
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
         "paper_vaf": ({k: list(v) for k, v in PAPER_VAF.items()}
-                      if is_paper_example(res.problem.outputs, res.model.input_names) else None),
+                      if is_paper_example(res.problem, res.model.input_names) else None),
         "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
                        "problem_sha256": res.problem.file_hash, "versions": versions()},
     }
@@ -132,9 +132,13 @@ def _certified(res, kind):
     d = res.design
     if d is not None and d.choices is not None and kind in d.choices:
         return bool(d.choices[kind]["certified"])
-    cert = res.certificate
-    if cert and cert.get("valid") and kind in (cert.get("controllers") or {}):
-        c = cert["controllers"][kind]
+    return _certificate_says(res.certificate, kind)
+
+
+def _certificate_says(summary, kind):
+    """True/False for a law of a checked certificate summary, None when it does not speak for the law."""
+    if summary and summary.get("valid") and kind in (summary.get("controllers") or {}):
+        c = summary["controllers"][kind]
         return c.get("rate") is not None or c.get("complement_rate") is not None
     return None
 
@@ -247,7 +251,7 @@ def vaf_table(res, *, paper: bool = True) -> str:
     where the run measures the paper's outputs. Columns are sized to their content."""
     outs = list(res.problem.outputs)
     hl = headline(res)
-    show_paper = paper and is_paper_example(outs, res.model.input_names)
+    show_paper = paper and is_paper_example(res.problem, res.model.input_names)
     verified = res.verification is not None
     groups = [("ideal system", "ideal")]
     if verified:  # without rig effects the rig column would repeat the ideal one
@@ -297,16 +301,18 @@ def vaf_table(res, *, paper: bool = True) -> str:
                          f"of the box (spectral radius up to {row['worst_spectral_radius']:.4f})")
     lines.append("target: " + _target_words(res.target.info) + (
         "; paper: Monsees & Scherpen's table, on their measured road (not available)" if show_paper else ""))
+    shown = [key for _, key in groups]  # the legend explains only the columns shown
     lines.append("ideal: the linear system of [parameters.system]" + (
-        "; rig: the same with the [verify] noise, actuator limits and nonlinear terms; worst: lowest VAF over the "
-        "model, system and box points with those effects" if verified else ""))
+        "; rig: the same with the [verify] noise, actuator limits and nonlinear terms" if "rig" in shown else "") + (
+        "; worst: lowest VAF over the model, system and box points" + (" with those effects" if "rig" in shown else "")
+        if "worst" in shown else ""))
     d = res.design
     if d is not None and d.choices is not None:
         for kind, ch in d.choices.items():
             lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
-                 "certify (report.html then shows the checked certificate)")
+                 "certify PROBLEM --out <this run's folder> (report.html then shows the checked certificate)")
     if any(row.get(key) is None for row in hl.values() for key in ("ideal", "rig", "worst") if key in row):
         lines.append("UNSTABLE |z|=...: the closed loop grows there (spectral radius above 1), so it has no VAF")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
@@ -392,6 +398,41 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
         d["nonfinite"] = nonfinite
     (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
     return d
+
+
+def update_certificate(run_dir, out_dir, summary) -> str:
+    """A run folder's report after ``studio certify`` into it, without re-running the design: from the run's
+    ``run_dir``, write into ``out_dir`` its ``report.html`` with the certificate section rendered from
+    ``summary`` (the checked certificate, :func:`studio.pipeline.certificate_summary`) and its ``results.json``
+    with that summary (``"certificate"``), the headline's ``certified`` of the laws the certificate speaks for
+    (a certified design keeps its own) and the report's new SHA-256. Returns what was updated, in words."""
+    import hashlib
+
+    from .html import replace_certificate
+
+    run_dir, out_dir = Path(run_dir), Path(out_dir)
+    try:
+        data = json.loads((run_dir / "results.json").read_text())
+        page = (run_dir / "report.html").read_text(encoding="utf-8") if (run_dir / "report.html").is_file() else None
+    except (OSError, ValueError) as exc:
+        raise OutputError(f"cannot read the run in {str(run_dir)!r} to update it: {exc}") from None
+    laws = (data.get("design") or {}).get("laws") or {}
+    for kind, row in (data.get("headline") or {}).items():
+        says = _certificate_says(summary, kind)
+        if kind != "ff" and says is not None and "certified" not in (laws.get(kind) or {}):
+            row["certified"] = says
+    data["certificate"] = dict(summary)
+    done = "results.json"
+    if page is not None:
+        new = replace_certificate(page, summary)
+        if new is None:
+            done += " (report.html was written by an older studio and is left as it was: run studio run again)"
+        else:
+            (out_dir / "report.html").write_text(new, encoding="utf-8")
+            data.setdefault("files", {})["report.html"] = hashlib.sha256(new.encode("utf-8")).hexdigest()
+            done = "report.html and results.json"
+    (out_dir / "results.json").write_text(json.dumps(_jsonable(data), indent=2, allow_nan=False))
+    return done
 
 
 def _nonfinite(x, path="") -> dict:
