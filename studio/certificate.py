@@ -78,6 +78,7 @@ import scipy.linalg as sla
 
 from .box import Box, grid_cells
 from .errors import CertificateError, StudioError
+from .files import MIB, read_bytes
 from .symbolic import interval_eval
 
 __all__ = [
@@ -98,6 +99,8 @@ __all__ = [
 ]
 
 FORMAT = "studio-certificate/2"
+#: largest certificate file read: a generous cap (the paper problem's certificate is 0.4 MiB)
+MAX_CERTIFICATE_BYTES = 256 * MIB
 CHECK_TOL = 1e-9
 """Required positive slack of every LMI in a NumPy re-check, by the solver side (:mod:`studio.lmi`) and by
 :func:`check` alike: ``λ_min(M_i) - δ_i ‖G‖₂ >= CHECK_TOL``; well below the solver margin
@@ -181,15 +184,8 @@ def _reject_constant(name):
 def load(path) -> dict:
     """Read a certificate file; raise :class:`CertificateError` if it is not one (never another error)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise CertificateError(f"certificate file {path} does not exist; write one with `studio certify`") from None
-    except IsADirectoryError:
-        raise CertificateError(f"{path} is a directory, not a certificate file; give the certificate.json in it, "
-                               f"e.g. {path / 'certificate.json'}") from None
-    except OSError as exc:
-        raise CertificateError(f"certificate file {path} cannot be read ({exc.strerror or exc})") from None
+    raw = read_bytes(path, what="certificate file", error=CertificateError, max_bytes=MAX_CERTIFICATE_BYTES,
+                     hint="write one with `studio certify`", why="certificates of the largest problems are far smaller")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
@@ -201,6 +197,9 @@ def load(path) -> dict:
         raise CertificateError(f"{path} is not valid JSON ({exc}); it is not a certificate") from None
     except RecursionError:
         raise CertificateError(f"{path} is nested too deeply to be a certificate") from None
+    except ValueError as exc:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise CertificateError(f"{path}: a number has too many digits ({str(exc).split(';')[0]}); `studio certify` "
+                               f"never writes one: it is not a certificate") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT or "controllers" not in data:
         raise CertificateError(
             f"{path} is not a {FORMAT} certificate (missing 'format' or 'controllers'); write one with `studio certify`"

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from .errors import ProblemError
+from .files import MIB, read_bytes
 
 __all__ = [
     "CONTROLLER_KINDS",
@@ -941,17 +942,23 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     )
 
 
+#: largest problem file read, in bytes (matrices of MAX_STATES states written as expressions fit well below)
+MAX_PROBLEM_BYTES = 32 * MIB
+
+
 def load_problem(path) -> Problem:
     """Read and validate a problem file (see ``problems/README.md``)."""
     path = Path(path)
-    if not path.is_file():
-        raise ProblemError(f"problem file {str(path)!r} does not exist or is not a file")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ProblemError(f"problem file {str(path)!r} cannot be read: {exc.strerror}") from None
+    raw = read_bytes(path, what="problem file", error=ProblemError, max_bytes=MAX_PROBLEM_BYTES,
+                     why="a problem file is a short TOML text")
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ProblemError(f"{path.name} is not valid TOML: {exc}") from None
+    except ValueError as exc:  # an integer of more digits than Python converts (sys.get_int_max_str_digits)
+        raise ProblemError(f"{path.name}: a number has too many digits ({str(exc).split(';')[0]}); every number of "
+                           f"a problem file is a physical value: write it with at most 15 significant digits, "
+                           f"e.g. 1.5e20") from None
+    except RecursionError:
+        raise ProblemError(f"{path.name} is nested too deeply to be a problem file") from None
     return parse_problem(data, path=path.resolve(), file_hash=hashlib.sha256(raw).hexdigest())

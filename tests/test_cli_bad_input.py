@@ -121,7 +121,7 @@ INFEASIBLE = 3
 CASES = [
     # ------------------------------------------------------------------ problem file: syntax and schema
     ("missing problem file", lambda t: ["run", str(t / "nope.toml")], R, "does not exist"),
-    ("problem is a folder", lambda t: ["run", str(t)], R, "not a file"),
+    ("problem is a folder", lambda t: ["run", str(t)], R, "is a folder, not a regular file"),
     ("problem not UTF-8", lambda t: _run(t, text=b"\xff\xfe[problem]\n"), R, "not valid TOML"),
     ("TOML syntax error", lambda t: _run(t, text="[problem\nname = 1"), R, "not valid TOML"),
     ("unknown section", lambda t: _run(t, lambda d: d.update(controler={"x": 1})), R, r"unknown key.*controler"),

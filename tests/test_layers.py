@@ -13,7 +13,7 @@ PKG = Path(__file__).resolve().parents[1] / "studio"
 
 #: layer of each module (a package counts as one module); lower layers never import higher ones
 LAYERS = [
-    ["errors", "cores"],
+    ["errors", "cores", "files"],
     ["problem", "signals", "metrics", "comfort", "paper"],
     ["plant", "symbolic"],
     ["discretize", "lti"],

@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from studio.errors import DimensionError, TargetError
+from studio.files import read_bytes
+from studio.problem import MAX_SAMPLES
 
 __all__ = ["read_csv", "write_csv"]
 
@@ -45,11 +47,31 @@ def _is_blank(line: str) -> bool:
     return not _content(line).strip(",").strip()
 
 
+#: bytes allowed per field of a data row: the longest float text (``repr``, 24 characters), a comma, spaces
+BYTES_PER_FIELD = 32
+#: lines allowed besides the data rows (header, comments, blank lines)
+EXTRA_LINES = 100_000
+
+
+def _byte_cap(name: str):
+    """The size cap of a CSV from its head: ``MAX_SAMPLES`` rows of as many fields as its header has."""
+
+    def cap(head: bytes) -> int:
+        first = next((ln for ln in head.split(b"\n") if ln.split(b"#", 1)[0].strip(b" \t\r,")), b"")
+        fields = max(first.split(b"#", 1)[0].count(b",") + 1, 2)
+        return EXTRA_LINES * 256 + (MAX_SAMPLES + 1) * fields * BYTES_PER_FIELD
+
+    return cap
+
+
 def _read_text(path: Path) -> str:
-    if not path.is_file():
-        raise TargetError(f"CSV file {str(path)!r} does not exist; check the path (relative paths in a problem "
-                          f"file are relative to that file)")
-    raw = path.read_bytes()
+    raw = read_bytes(path, what="CSV file", error=TargetError, max_bytes=_byte_cap(path.name),
+                     hint="check the path (relative paths in a problem file are relative to that file)",
+                     why=f"{MAX_SAMPLES:,} rows at most, the cap of synthetic targets")
+    lines = raw.count(b"\n")
+    if lines > MAX_SAMPLES + EXTRA_LINES:
+        raise TargetError(f"{path.name} has {lines:,} lines; at most {MAX_SAMPLES:,} rows (samples) are read, the cap "
+                          f"of synthetic targets (10 h at 200 Hz); cut the record or resample it slower")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -186,6 +208,9 @@ def read_csv(path, columns: Sequence[str], *, ts=None, rtol=1e-6, min_rows=2) ->
                           f"rename the columns or ask for these")
     data = _parse(lines, h, header, name)
     N = data.shape[0]
+    if N > MAX_SAMPLES:
+        raise TargetError(f"{name}: {N:,} data rows; at most {MAX_SAMPLES:,} samples are read, the cap of synthetic "
+                          f"targets (10 h at 200 Hz); cut the record or resample it slower")
     if N < min_rows:
         raise TargetError(f"{name}: {N} data rows after the header, expected at least {min_rows} "
                           f"(one row per sample)")

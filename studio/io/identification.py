@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from studio.errors import TargetError
+from studio.files import MIB, file_size
 from studio.frf import frf_of_model
 from studio.identify import (
     IdentificationError,
@@ -34,6 +35,7 @@ from studio.identify import (
     validate,
 )
 from studio.io.signals import read_signals
+from studio.problem import MAX_STATES
 
 __all__ = [
     "RECORD_MIN_SAMPLES",
@@ -147,8 +149,14 @@ def save_model(model: IdentifiedModel, path) -> None:
     )
 
 
+#: largest model file read (A, B, C, D of MAX_STATES states take about 1 MiB)
+MAX_MODEL_BYTES = 64 * MIB
+
+
 def load_model(path) -> IdentifiedModel:
     """Read a model written by :func:`save_model` (a file with only A, B, C, D, Ts also loads)."""
+    file_size(path, what="model file", error=TargetError, max_bytes=MAX_MODEL_BYTES,
+              why=f"a model of at most {MAX_STATES} states is far smaller")
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:

@@ -53,6 +53,8 @@ import rpc3.rpc3 as _rpc3_module
 
 from ..discretize import readonly
 from ..errors import DimensionError, TargetError
+from ..files import open_regular
+from ..problem import MAX_SAMPLES
 
 __all__ = [
     "RpcInfo",
@@ -216,16 +218,59 @@ def _header_blocks(head: bytes) -> int | None:
         return None
 
 
+def _header_records(fh, blocks: int) -> dict:
+    """``{key: text}`` of the header records (128 bytes each) of the first ``blocks`` 512-byte blocks."""
+    fh.seek(0)
+    raw = fh.read(512 * blocks)
+    recs = {}
+    for i in range(0, len(raw) - 127, 128):
+        key = raw[i:i + 32].split(b"\0")[0].strip().decode("latin-1")
+        if key:
+            recs[key] = raw[i + 32:i + 128].split(b"\0")[0].strip().decode("latin-1")
+    return recs
+
+
+def _header_int(recs: dict, key: str) -> int | None:
+    try:
+        return int(float(recs[key]))
+    except (KeyError, ValueError, OverflowError):
+        return None
+
+
+#: most header blocks read (512 bytes each; a file of 1000 channels needs about 800)
+_MAX_HEADER_BLOCKS = 4096
+
+
+def _check_length(name: str, fh, size: int, blocks: int | None) -> None:
+    """Refuse a file whose header announces more than ``MAX_SAMPLES`` samples, or whose size exceeds what
+    that many samples of its channels take, before the samples are read."""
+    recs = _header_records(fh, min(blocks or 1, _MAX_HEADER_BLOCKS))
+    chans = max(_header_int(recs, "CHANNELS") or 1, 1)
+    samples = _header_int(recs, "SAMPLES")
+    frames, per_frame = _header_int(recs, "FRAMES"), _header_int(recs, "PTS_PER_FRAME")
+    if samples is None and frames is not None and per_frame is not None:
+        samples = frames * per_frame
+    why = "the cap of synthetic targets (10 h at 200 Hz); cut the record or resample it slower"
+    if samples is not None and samples > MAX_SAMPLES:
+        raise TargetError(f"RPC III file {name!r} announces {samples:,} samples per channel; at most {MAX_SAMPLES:,} "
+                          f"are read, {why}")
+    group = max(_header_int(recs, "PTS_PER_GROUP") or 0, 0)
+    cap = 512 * (blocks or 1) + (MAX_SAMPLES + group + 1) * chans * 4
+    if size > cap:
+        raise TargetError(f"RPC III file {name!r} has {size:,} bytes, more than {MAX_SAMPLES:,} samples of its "
+                          f"{chans} channel(s) take ({cap:,} bytes); at most {MAX_SAMPLES:,} samples are read, {why}")
+
+
 def _read_raw(path: Path) -> _Raw:
     name = str(path)
-    if not path.exists():
-        raise TargetError(f"RPC III file {name!r} does not exist; check the path")
-    if not path.is_file():
-        raise TargetError(f"RPC III file {name!r} is not a regular file (a folder?); give the path of a .rsp/.tim/.rpc")
+    fd = open_regular(path, what="RPC III file", error=TargetError,
+                      hint="check the path (relative paths in a problem file are relative to that file)")
     try:
-        size = path.stat().st_size
-        with path.open("rb") as fh:
+        with os.fdopen(fd, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
             head = fh.read(256)
+            if head[:32].split(b"\0")[0].strip() == b"FORMAT":
+                _check_length(name, fh, size, _header_blocks(head))
     except OSError as exc:
         raise TargetError(f"cannot read RPC III file {name!r}: {exc.strerror or exc}; check its permissions") from None
     if not head:
