@@ -24,7 +24,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, ClassVar, Literal, get_args
 
 from .errors import ProblemError
 from .files import MIB, read_bytes
@@ -66,9 +66,102 @@ MAX_SAMPLES = 7_200_000
 MAX_STATES = 200
 
 
-def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None):
-    """A field that is a key of the problem file: its default and its documentation, in one place."""
-    meta = {"doc": doc, "toml": toml}
+#: largest number of points of the box the verifier simulates at once (vertices + grid + random + 2)
+MAX_BOX_POINTS = 20_000
+#: the verifier's work arrays, estimated before the design (points x samples x (outputs + 1) x 4 arrays x 8 bytes)
+MAX_VERIFY_BYTES = 8 << 30
+#: largest magnitude of a physical parameter value, in SI units
+MAX_MAGNITUDE = 1e12
+#: largest seed (numpy takes any, a seed above 2**63 - 1 is no longer a number anybody typed)
+MAX_SEED = 2**63 - 1
+#: largest regularisation weight (dimensionless; 1 already weighs the drive as much as the tracking error)
+MAX_REG = 1e3
+#: largest measurement-noise standard deviation, in output units
+MAX_NOISE = 1e6
+
+
+@dataclass(frozen=True)
+class Bound:
+    """The allowed range of a numeric key (each entry of a list, each value of a table): finite, and
+    ``lo <(=) x <(=) hi``. Checked when a section value is made (``__post_init__``), so a value built by
+    :func:`dataclasses.replace` (``studio.sweep``) is checked by the same rule as the file's."""
+
+    lo: float | None = None
+    hi: float | None = None
+    finite: bool = True
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    integer: bool = False
+    why: str = ""
+
+    def text(self, name: str) -> str:
+        s = name
+        if self.lo is not None:
+            s = f"{_show(self.lo)} {'<' if self.lo_open else '<='} {s}"
+        if self.hi is not None:
+            s = f"{s} {'<' if self.hi_open else '<='} {_show(self.hi)}"
+        return s + (f" {self.unit}" if self.unit else "")
+
+    def holds(self, x: float) -> bool:
+        if self.lo is not None and (x < self.lo or (self.lo_open and x == self.lo)):
+            return False
+        return not (self.hi is not None and (x > self.hi or (self.hi_open and x == self.hi)))
+
+
+def _show(v) -> str:
+    """A value for a message: a huge integer by its number of digits, not its 400 digits."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**16:
+        return f"an integer of {len(str(abs(v)))} digits" if v.bit_length() < 14000 else "an integer of > 4000 digits"
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e16:
+        return f"{int(v):,}" if abs(v) >= 1e5 else repr(v)
+    if isinstance(v, int) and abs(v) >= 10**5:
+        return f"{v:,}"
+    return repr(v)
+
+
+def _check_bound(v, where: str, name: str, bound: Bound) -> None:
+    if isinstance(v, (tuple, list)):
+        for i, x in enumerate(v):
+            _check_bound(x, f"{where}[{i}]", name, bound)
+        return
+    if isinstance(v, Mapping):
+        for k, x in v.items():
+            _check_bound(x, f"{where}.{k}", name, bound)
+        return
+    if v is None or isinstance(v, str):  # absent, or a word ("auto", "deadbeat") checked by the parser
+        return
+    if not bound.finite and isinstance(v, float) and v == math.inf:  # "no bound"
+        return
+    allowed = bound.text(name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ProblemError(f"{where} must be a number ({allowed}), got {_show(v)}")
+    if bound.integer and not isinstance(v, int):
+        raise ProblemError(f"{where} must be an integer ({allowed}), got {_show(v)}")
+    if isinstance(v, int) and v.bit_length() > 1000 or not math.isfinite(float(v)):
+        raise ProblemError(f"{where} is out of range: allowed {allowed}, a finite number; got {_show(v)}")
+    if not bound.holds(v):
+        raise ProblemError(f"{where} is out of range: allowed {allowed}; got {_show(v)}"
+                           + (f" ({bound.why})" if bound.why else ""))
+
+
+class _Checked:
+    """Mixin of the section dataclasses: every key with a :class:`Bound` is checked on construction."""
+
+    SECTION: ClassVar[str] = ""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            bound = f.metadata.get("bound")
+            if bound is not None:
+                name = f.metadata.get("toml") or f.name
+                _check_bound(getattr(self, f.name), f"{self.SECTION}.{name}", name, bound)
+
+
+def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None, bound: Bound | None = None):
+    """A field that is a key of the problem file: its default, its documentation and its allowed range, in
+    one place."""
+    meta = {"doc": doc, "toml": toml, "bound": bound}
     if isinstance(default, (list, dict, set)):
         raise TypeError("problem keys must have immutable defaults")  # programming error, not user input
     if default is dataclasses.MISSING:
@@ -141,7 +234,12 @@ def _table(v, where) -> dict:
 
 
 def _number(v, where, *, positive=False, nonneg=False, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ProblemError(f"{where} must be a finite number, got {v!r:.60}")
+    if isinstance(v, int) and abs(v) > MAX_MAGNITUDE**2:  # beyond any physical value, and float(v) may overflow
+        raise ProblemError(f"{where} must be a finite number of plausible magnitude (|x| <= {MAX_MAGNITUDE:g}), got "
+                           f"{_show(v)}")
+    if not math.isfinite(float(v)):
         raise ProblemError(f"{where} must be a finite number, got {v!r:.60}")
     x = float(v)
     if positive and not x > 0:
@@ -157,9 +255,9 @@ def _number(v, where, *, positive=False, nonneg=False, lo=None, hi=None, lo_open
 
 def _integer(v, where, *, lo=None) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
-        raise ProblemError(f"{where} must be an integer, got {v!r:.60}")
+        raise ProblemError(f"{where} must be an integer, got {_show(v) if isinstance(v, float) else repr(v)[:60]}")
     if lo is not None and v < lo:
-        raise ProblemError(f"{where} = {v} must be >= {lo}")
+        raise ProblemError(f"{where} = {_show(v)} must be >= {lo}")
     return int(v)
 
 
@@ -203,7 +301,7 @@ def _numbers(v, where, *, length=None, positive=False, nonneg=False, allow_inf=F
 
 
 def _band(v, where) -> tuple[float, float]:
-    lo, hi = _numbers(v, where, length=2, nonneg=True)
+    lo, hi = _numbers(v, where, length=2)
     if not lo < hi:
         raise ProblemError(f"{where} = {list(v)} must be [lo, hi] Hz with lo < hi")
     return (lo, hi)
@@ -216,6 +314,8 @@ def _matrix(v, where) -> tuple:
         for j, x in enumerate(row):
             if isinstance(x, bool) or not isinstance(x, (int, float, str)):
                 raise ProblemError(f"{where}[{i}][{j}] must be a number or an expression string, got {x!r:.60}")
+            if not isinstance(x, str):
+                _number(x, f"{where}[{i}][{j}]")
     return tuple(tuple(r) for r in v)
 
 
@@ -232,11 +332,13 @@ def _number_matrix(v, where) -> tuple:
 
 
 @dataclass(frozen=True)
-class PlantSpec:
+class PlantSpec(_Checked):
     """``[plant]``: where the model comes from and what is measured."""
 
+    SECTION: ClassVar[str] = "[plant]"
+
     outputs: tuple = _key(doc="output names, one per measured channel (p >= m)")
-    ts: float = _key(doc="sampling time in seconds (exact zero-order hold)")
+    ts: float = _key(doc="sampling time in seconds (exact zero-order hold)", bound=Bound(0, 1, lo_open=True, unit="s"))
     builder: str | None = _key(None, doc="name of a built-in model, e.g. 'quarter_car' (or give A, B, C)")
     states: tuple | None = _key(None, doc="state names (matrix form)")
     inputs: tuple | None = _key(None, doc="input names (matrix form; record columns of the drives with identify)")
@@ -251,7 +353,8 @@ class PlantSpec:
     output_units: tuple | None = _key(None, doc="unit of each output (default: the SI unit of its quantity)")
     input_quantities: tuple | None = _key(None, doc="physical quantity of each input (matrix form)")
     input_units: tuple | None = _key(None, doc="unit of each input (default: the SI unit of its quantity)")
-    rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)")
+    rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)",
+                                  bound=Bound(0, 1, lo_open=True))
     identify: Path | None = _key(None, doc="CSV record (header t, inputs, outputs) the design model is identified "
                                       "from, path relative to the problem file; the builder/matrices then give "
                                       "the verified system")
@@ -265,43 +368,54 @@ class PlantSpec:
 
 
 @dataclass(frozen=True)
-class ParameterSpec:
+class ParameterSpec(_Checked):
     """``[parameters]``: nominal (design) values, the true specimen, the uncertainty box, units."""
 
-    model: Mapping = _key(doc="nominal parameter values the design uses")
-    system: Mapping = _key(None, doc="true parameter values the verifier simulates (default: model)")
-    box: Mapping = _key(None, doc="name = [lo, hi] per uncertain parameter (default: spanned by model and system)")
+    SECTION: ClassVar[str] = "[parameters]"
+
+    model: Mapping = _key(doc="nominal parameter values the design uses", bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    system: Mapping = _key(None, doc="true parameter values the verifier simulates (default: model)",
+                           bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    box: Mapping = _key(None, doc="name = [lo, hi] per uncertain parameter (default: spanned by model and system)",
+                        bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
     units: Mapping = _key(None, doc="name = unit string, for reports")
 
 
 @dataclass(frozen=True)
-class TargetSpec:
+class TargetSpec(_Checked):
     """``[target]``: a synthetic ISO 8608 road driven through the system, or a measured file."""
+
+    SECTION: ClassVar[str] = "[target]"
 
     kind: Literal["iso8608", "file"] = _key(doc="'iso8608' (synthetic road through the system) or 'file' (CSV)")
     road_class: str | None = _key(None, doc="ISO 8608 class A..H")
-    speed: float | None = _key(None, doc="vehicle speed, m/s")
-    length: float | None = _key(None, doc="record length, s")
-    seed: int | None = _key(None, doc="random seed of the road phases")
-    taper: float = _key(1.0, doc="fade in/out at both ends, s")
-    n_min: float = _key(0.011, doc="lowest spatial frequency, cycles/m")
-    n_max: float = _key(2.83, doc="highest spatial frequency, cycles/m")
+    speed: float | None = _key(None, doc="vehicle speed, m/s", bound=Bound(0, 150, lo_open=True, unit="m/s"))
+    length: float | None = _key(None, doc="record length, s", bound=Bound(0, None, lo_open=True, unit="s"))
+    seed: int | None = _key(None, doc="random seed of the road phases", bound=Bound(0, MAX_SEED, integer=True))
+    taper: float = _key(1.0, doc="fade in/out at both ends, s", bound=Bound(0, 3600, unit="s"))
+    n_min: float = _key(0.011, doc="lowest spatial frequency, cycles/m",
+                        bound=Bound(0, 100, lo_open=True, unit="cycles/m"))
+    n_max: float = _key(2.83, doc="highest spatial frequency, cycles/m",
+                        bound=Bound(0, 100, lo_open=True, unit="cycles/m"))
     file: Path | None = _key(None, doc="CSV target, path relative to the problem file (kind = 'file')")
     wheelbase: float | None = _key(None, doc="distance from the front to the rear axle, m (multi-post rigs; default: "
-                                             "the builder's a_f + a_r)")
+                                             "the builder's a_f + a_r)", bound=Bound(0, 100, lo_open=True, unit="m"))
     track: float | None = _key(None, doc="distance between the left and right wheels, m (four-poster; default: "
-                                         "the builder's 2 t_f)")
+                                         "the builder's 2 t_f)", bound=Bound(0, 100, lo_open=True, unit="m"))
     positions: tuple | None = _key(None, doc="road contact point of each drive, [[x, y], ...] in m: x behind the "
-                                             "front axle, y to the left (default: from the builder's geometry)")
+                                             "front axle, y to the left (default: from the builder's geometry)",
+                                    bound=Bound(-1000, 1000, unit="m"))
 
 
 @dataclass(frozen=True)
-class LimitsSpec:
+class LimitsSpec(_Checked):
     """The drive bounds of ``[feedforward.limits]`` (drive units; one number or one per input)."""
 
-    displacement: tuple | None = _key(None, doc="|u| bound")
-    velocity: tuple | None = _key(None, doc="|du/dt| bound")
-    acceleration: tuple | None = _key(None, doc="|d2u/dt2| bound")
+    SECTION: ClassVar[str] = "[feedforward.limits]"
+
+    displacement: tuple | None = _key(None, doc="|u| bound", bound=Bound(0, None, finite=False, lo_open=True))
+    velocity: tuple | None = _key(None, doc="|du/dt| bound", bound=Bound(0, None, finite=False, lo_open=True))
+    acceleration: tuple | None = _key(None, doc="|d2u/dt2| bound", bound=Bound(0, None, finite=False, lo_open=True))
 
     def as_mapping(self) -> dict:
         """``{kind: bounds}`` of the bounds given (``studio.feedforward.normalize_limits``)."""
@@ -309,46 +423,58 @@ class LimitsSpec:
 
 
 @dataclass(frozen=True)
-class QPOptions:
+class QPOptions(_Checked):
     """The QP options written in ``[feedforward.limits]`` beside the bounds."""
+
+    SECTION: ClassVar[str] = "[feedforward.limits]"
 
     qp_solver: str = _key("riccati_ipm", doc="riccati_ipm (default: interior point over the whole horizon, one "
                                              "Riccati recursion per iteration), or osqp, proxqp, qrqp (windowed QP)")
     window: int | None = _key(None, doc="samples kept per QP window, windowed solvers only (default from the model's "
-                                        "decay)")
+                                        "decay)", bound=Bound(1, MAX_SAMPLES, integer=True))
     preview: int | None = _key(None, doc="samples of preview beyond the window, windowed solvers only (default from "
-                                         "the model's decay)")
+                                         "the model's decay)", bound=Bound(0, MAX_SAMPLES, integer=True))
 
 
 @dataclass(frozen=True)
-class FeedforwardSpec:
+class FeedforwardSpec(_Checked):
     """``[feedforward]``: how the drive ``u_ff`` is designed (studio.feedforward)."""
 
+    SECTION: ClassVar[str] = "[feedforward]"
+
     method: str = _key("auto", doc="'auto' or a method of studio.feedforward")
-    reg: float = _key(1e-6, doc="dimensionless drive regularisation")
-    reg_rate: float = _key(0.0, doc="dimensionless drive-rate regularisation")
-    weights: tuple | None = _key(None, doc="per-output weights (default 1/var of each target channel)")
+    reg: float = _key(1e-6, doc="dimensionless drive regularisation", bound=Bound(0, MAX_REG))
+    reg_rate: float = _key(0.0, doc="dimensionless drive-rate regularisation", bound=Bound(0, MAX_REG))
+    weights: tuple | None = _key(None, doc="per-output weights (default 1/var of each target channel)",
+                                 bound=Bound(0, MAX_MAGNITUDE, lo_open=True))
     limits: LimitsSpec | None = _key(None, doc="drive bounds {displacement, velocity, acceleration} (drive units, "
                                           "one number or one per input) and QP options {qp_solver, window, preview}")
     qp: QPOptions = field(default_factory=QPOptions)
 
 
 @dataclass(frozen=True)
-class SurfaceSpec:
+class SurfaceSpec(_Checked):
     """``[controller.surface]``: a disk radius for the designed surface, or S given."""
 
+    SECTION: ClassVar[str] = "[controller.surface]"
+
     radius: float | str | None = _key(None, doc="disk radius for the movable sliding eigenvalues, or \"auto\" for the "
-                                                "smallest attainable one")
-    S: tuple | None = _key(None, doc="S given directly (m x p)")
+                                                "smallest attainable one", bound=Bound(0, 1, hi_open=True))
+    S: tuple | None = _key(None, doc="S given directly (m x p)", bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
 
 
 @dataclass(frozen=True)
-class ObserverSpec:
+class ObserverSpec(_Checked):
     """``[controller.observer]``: the gain L of the state-error observer (23)-(24)."""
 
-    poles: str | tuple | None = _key(None, doc="'deadbeat' or a list of n-p poles")
-    radius: float | None = _key(None, doc="spread real poles in [r/2, r]")
-    L: tuple | None = _key(None, doc="gain given directly ((n-p) x m)")
+    SECTION: ClassVar[str] = "[controller.observer]"
+
+    poles: str | tuple | None = _key(None, doc="'deadbeat' or a list of n-p poles",
+                                     bound=Bound(-1, 1, lo_open=True, hi_open=True,
+                                                 why="a pole outside the unit disk lets the observer error grow; "
+                                                     "0 = dead-beat"))
+    radius: float | None = _key(None, doc="spread real poles in [r/2, r]", bound=Bound(0, 1, hi_open=True))
+    L: tuple | None = _key(None, doc="gain given directly ((n-p) x m)", bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
 
     def options(self) -> dict:
         """Keyword options of ``studio.smc.observer_controller`` (``{}``: dead-beat)."""
@@ -362,17 +488,20 @@ class ObserverSpec:
 
 
 @dataclass(frozen=True)
-class ControllerSpec:
+class ControllerSpec(_Checked):
     """``[controller]``: which laws, the reaching law Φ, the surface and the observer."""
+
+    SECTION: ClassVar[str] = "[controller]"
 
     kinds: tuple = _key(CONTROLLER_KINDS, doc="controllers to design: any of 'smc', 'smc_de', 'smc_seo' "
                                               "(default all; [] = feed-forward only)")
-    Phi: tuple | None = _key(None, doc="reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)")
+    Phi: tuple | None = _key(None, doc="reaching law diagonal (17), one entry per input, 0 <= phi < 1 (default 0)",
+                             bound=Bound(0, 1, hi_open=True))
     surface: SurfaceSpec | None = _key(None, doc="{radius = r} or {radius = \"auto\"} to design M, or {S = [[...]]} "
                                             "to give S (default: radius = \"auto\")")
     observer: ObserverSpec = _key(ObserverSpec(), doc="{poles = 'deadbeat'} (default), {radius = r} or {L = [[...]]}")
     estimator_leak: float = _key(1.0, doc="leak 0 < λ <= 1 of the disturbance estimator (21): d[k] = λ d[k-1] + ... "
-                                         "(default 1, the paper's)")
+                                         "(default 1, the paper's)", bound=Bound(0, 1, lo_open=True))
     anti_windup: bool = _key(True, doc="feed the dynamic laws (22), (23)-(24) the drive actually applied when the "
                                        "actuator saturates (methods.md §9); without active limits the laws are the "
                                        "paper's exactly")
@@ -389,44 +518,60 @@ class ControllerSpec:
 
 
 @dataclass(frozen=True)
-class IdentificationSpec:
+class IdentificationSpec(_Checked):
     """``[identification]``: options of ``[plant] identify`` (studio.identify)."""
 
-    order: int | None = _key(None, doc="model order (default: gap rule on the singular values)")
-    horizon: int | None = _key(None, doc="block rows of the Hankel matrices (default 30)")
+    SECTION: ClassVar[str] = "[identification]"
+
+    order: int | None = _key(None, doc="model order (default: gap rule on the singular values)",
+                              bound=Bound(1, MAX_STATES, integer=True))
+    horizon: int | None = _key(None, doc="block rows of the Hankel matrices (default 30)",
+                                bound=Bound(2, 10_000, integer=True))
     method: str = _key("moesp", doc="'moesp' (default) or 'n4sid'")
     feedthrough: str = _key("auto", doc="'auto' (default: D set to zero if negligible), 'estimate' or 'zero'")
-    gap: float = _key(3.0, doc="singular-value ratio the gap rule counts as a gap")
+    gap: float = _key(3.0, doc="singular-value ratio the gap rule counts as a gap", bound=Bound(1, 1e12, lo_open=True))
     validate: Path | None = _key(None, doc="second CSV record for validation (default: hold out the end of the record)")
-    validation_fraction: float = _key(0.25, doc="fraction held out when no validate file is given")
+    validation_fraction: float = _key(0.25, doc="fraction held out when no validate file is given",
+                                     bound=Bound(0, 1, lo_open=True, hi_open=True))
     remove_means: bool = _key(False, doc="subtract the record means first (sensor offsets)")
     blocking_zeros: tuple = _key((), doc="points z where H(z) = 0 is imposed, e.g. [1.0] for velocity/acceleration "
-                                         "outputs")
+                                         "outputs", bound=Bound(-1e6, 1e6))
 
 
 @dataclass(frozen=True)
-class NonlinearSpec:
+class NonlinearSpec(_Checked):
     """``[verify.nonlinear]``: additive nonlinear plant terms (continuous time), as expressions."""
+
+    SECTION: ClassVar[str] = "[verify.nonlinear]"
 
     state: Mapping = _key(None, doc="state = 'expr' added to the state derivative")
     output: Mapping = _key(None, doc="output = 'expr' added to the output")
-    parameters: Mapping = _key(None, doc="name = value of the extra parameters the expressions use")
+    parameters: Mapping = _key(None, doc="name = value of the extra parameters the expressions use",
+                               bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
 
 
 @dataclass(frozen=True)
-class VerifySpec:
+class VerifySpec(_Checked):
     """``[verify]``: the verifier over the box and the rig effects it simulates (studio.verify, report.html)."""
+
+    SECTION: ClassVar[str] = "[verify]"
 
     points: tuple = _key(("vertices", "random"), doc="points of the box besides model and system: any of 'vertices', "
                                                      "'grid', 'random'")
-    samples: int = _key(200, doc="number of random points")
-    grid: int = _key(3, doc="values per parameter of the grid")
-    seed: int = _key(0, doc="seed of the random points and of the measurement noise")
-    band: tuple | None = _key(None, doc="evaluation band [lo, hi] in Hz (default [0.5, 50], at most 0.8 x Nyquist)")
-    noise: tuple | None = _key(None, doc="measurement noise std per output, in output units (default none)")
-    u_min: tuple | None = _key(None, doc="actuator stroke limit per input, lower (default none)")
-    u_max: tuple | None = _key(None, doc="actuator stroke limit per input, upper (default none)")
-    rate_max: tuple | None = _key(None, doc="actuator velocity limit per input, drive units per second (default none)")
+    samples: int = _key(200, doc="number of random points", bound=Bound(0, MAX_BOX_POINTS, integer=True))
+    grid: int = _key(3, doc="values per parameter of the grid", bound=Bound(2, MAX_BOX_POINTS, integer=True))
+    seed: int = _key(0, doc="seed of the random points and of the measurement noise",
+                     bound=Bound(0, MAX_SEED, integer=True))
+    band: tuple | None = _key(None, doc="evaluation band [lo, hi] in Hz (default [0.5, 50], at most 0.8 x Nyquist)",
+                              bound=Bound(0, 1e6, unit="Hz"))
+    noise: tuple | None = _key(None, doc="measurement noise std per output, in output units (default none)",
+                               bound=Bound(0, MAX_NOISE))
+    u_min: tuple | None = _key(None, doc="actuator stroke limit per input, lower (default none)",
+                               bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    u_max: tuple | None = _key(None, doc="actuator stroke limit per input, upper (default none)",
+                               bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    rate_max: tuple | None = _key(None, doc="actuator velocity limit per input, drive units per second (default none)",
+                                  bound=Bound(0, MAX_MAGNITUDE, lo_open=True))
     nonlinear: NonlinearSpec | None = _key(None, doc="additive nonlinear plant terms: {state = {state = 'expr'}, "
                                                 "output = {output = 'expr'}, parameters = {name = value}}")
 
@@ -440,33 +585,30 @@ class VerifySpec:
 
 
 @dataclass(frozen=True)
-class BaselineSpec:
+class BaselineSpec(_Checked):
     """``[baseline]``: the drive-file iteration of the industrial tools (studio.twr), defaults of a rig engineer."""
 
-    alpha: float = _key(0.7, doc="iteration gain, 0 < alpha <= 1")
-    beta: float = _key(1e-3, doc="regularisation relative to the largest squared weighted gain in the band")
-    coherence_min: float = _key(0.9, doc="coherence below which an output is not used at a frequency")
+    SECTION: ClassVar[str] = "[baseline]"
+
+    alpha: float = _key(0.7, doc="iteration gain, 0 < alpha <= 1", bound=Bound(0, 1, lo_open=True))
+    beta: float = _key(1e-3, doc="regularisation relative to the largest squared weighted gain in the band",
+                       bound=Bound(0, MAX_REG))
+    coherence_min: float = _key(0.9, doc="coherence below which an output is not used at a frequency",
+                                bound=Bound(0, 1, hi_open=True))
     band: tuple | None = _key(None, doc="iteration band [lo, hi] Hz (default: band_power of each target "
-                                        "channel's power)")
-    band_power: float = _key(0.9995, doc="fraction of each target channel's power the automatic band holds")
-    iterations: int = _key(30, doc="updates after the initial drive")
-    nperseg: int = _key(4096, doc="FRF segment length in samples")
-    ident_seconds: float = _key(240.0, doc="length of the identification noise run in s")
-    ident_seed: int = _key(0, doc="seed of the identification noise")
+                                        "channel's power)", bound=Bound(0, 1e6, unit="Hz"))
+    band_power: float = _key(0.9995, doc="fraction of each target channel's power the automatic band holds",
+                             bound=Bound(0, 1, lo_open=True))
+    iterations: int = _key(30, doc="updates after the initial drive", bound=Bound(0, 10_000, integer=True))
+    nperseg: int = _key(4096, doc="FRF segment length in samples", bound=Bound(16, MAX_SAMPLES, integer=True))
+    ident_seconds: float = _key(240.0, doc="length of the identification noise run in s",
+                                bound=Bound(0, None, lo_open=True, unit="s"))
+    ident_seed: int = _key(0, doc="seed of the identification noise", bound=Bound(0, MAX_SEED, integer=True))
     ident_rms: float | None = _key(None, doc="RMS of the identification noise drive (default: RMS of the "
-                                        "feed-forward drive)")
+                                        "feed-forward drive)", bound=Bound(0, MAX_MAGNITUDE, lo_open=True))
 
     def __post_init__(self):  # also built directly from Python (studio.twr): the ranges hold either way
-        if not 0 < self.alpha <= 1:
-            raise ProblemError(f"alpha must satisfy 0 < alpha <= 1 (iteration gain), got {self.alpha}")
-        if not self.beta >= 0:
-            raise ProblemError(f"beta must be >= 0, got {self.beta}")
-        if not 0 <= self.coherence_min < 1:
-            raise ProblemError(f"coherence_min must lie in [0, 1), got {self.coherence_min}")
-        if not 0 < self.band_power <= 1:
-            raise ProblemError(f"band_power must lie in (0, 1], got {self.band_power}")
-        if int(self.iterations) < 0:
-            raise ProblemError(f"iterations must be >= 0, got {self.iterations}")
+        super().__post_init__()
         if self.band is not None:
             lo, hi = (float(b) for b in self.band)
             if not 0 <= lo < hi:
@@ -526,6 +668,48 @@ class Problem:
     verify: VerifySpec
     baseline: BaselineSpec
 
+    def __post_init__(self):
+        """The checks across sections (a problem made by :func:`dataclasses.replace` is checked the same way):
+        record lengths against :data:`MAX_SAMPLES`, the verifier's points and memory against
+        :data:`MAX_BOX_POINTS` and :data:`MAX_VERIFY_BYTES`, before anything is designed or allocated."""
+        ts = self.plant.ts
+        tgt = self.target
+        n = 0
+        if tgt is not None and tgt.kind == "iso8608" and tgt.length is not None:
+            n = tgt.length / ts
+            if n > MAX_SAMPLES:
+                raise ProblemError(f"[target] length = {_show(tgt.length)} s at ts = {ts:g} s is {n:.3g} samples; at "
+                                   f"most {MAX_SAMPLES:,} are allowed (10 h at 200 Hz): shorten the record or sample "
+                                   f"slower")
+        ident = self.baseline.ident_seconds / ts
+        if ident > MAX_SAMPLES:
+            raise ProblemError(f"[baseline] ident_seconds = {_show(self.baseline.ident_seconds)} s at ts = {ts:g} s is "
+                               f"{ident:.3g} samples; at most {MAX_SAMPLES:,} are allowed")
+        points = self.box_points_count()
+        if points > MAX_BOX_POINTS:
+            raise ProblemError(f"[verify] points = {list(self.verify.points)} give {_show(points)} points of the box "
+                               f"({len(self.box)} parameters; samples = {_show(self.verify.samples)}, grid = "
+                               f"{_show(self.verify.grid)}); at most {MAX_BOX_POINTS:,} are simulated: lower samples "
+                               f"or grid, or drop 'grid'")
+        need = points * n * (len(self.plant.outputs) + 1) * 4 * 8
+        if need > MAX_VERIFY_BYTES:
+            raise ProblemError(f"[verify] {points:,} points of the box x {int(n):,} samples need about "
+                               f"{need / 2**30:.1f} GiB of work arrays; at most {MAX_VERIFY_BYTES / 2**30:.0f} GiB are "
+                               f"allowed: fewer points (samples, grid) or a shorter target")
+
+    def box_points_count(self) -> int:
+        """How many points the verifier simulates: the model, the system and the requested points of the box."""
+        d = len(self.parameters.box or ())
+        count = 2
+        for kind in self.verify.points:
+            if kind == "vertices":
+                count += 2**d if d < 64 else MAX_BOX_POINTS + 1
+            elif kind == "grid":
+                count += self.verify.grid**d if d * math.log2(max(self.verify.grid, 2)) < 64 else MAX_BOX_POINTS + 1
+            elif kind == "random":
+                count += self.verify.samples
+        return count
+
     # shorthands used throughout the orchestration layer
     @property
     def ts(self) -> float:
@@ -567,7 +751,7 @@ def _parse_plant(t, base) -> PlantSpec:
         if k not in t:
             raise ProblemError(f"[plant] is missing the required key {k!r} ({section_keys(PlantSpec)[k]})")
     outputs = _names(t["outputs"], "[plant].outputs")
-    ts = _number(t["ts"], "[plant].ts", positive=True)
+    ts = _number(t["ts"], "[plant].ts")
     has = [k for k in ("A", "B", "C") if k in t]
     if has and len(has) != 3:
         raise ProblemError("[plant] matrix form needs all of A, B and C")
@@ -612,7 +796,7 @@ def _parse_plant(t, base) -> PlantSpec:
             raise ProblemError(f"[plant] {given}: a builder declares the quantities and units of its signals; "
                                f"remove them (they are for plants given as matrices)")
     if "rank_tol" in t:
-        kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol", positive=True)
+        kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol")
     if "identify" in t:
         kw["identify"] = (base / _string(t["identify"], "[plant].identify")).resolve()
     return PlantSpec(**kw)
@@ -667,14 +851,14 @@ def _parse_target(t, base, ts) -> TargetSpec:
         miss = [k for k in ("road_class", "speed", "length", "seed") if k not in t]
         if miss:
             raise ProblemError(f"[target] kind = 'iso8608' needs {miss}")
-        n_min = _number(t.get("n_min", 0.011), "[target].n_min", positive=True)
-        n_max = _number(t.get("n_max", 2.83), "[target].n_max", positive=True)
+        n_min = _number(t.get("n_min", 0.011), "[target].n_min")
+        n_max = _number(t.get("n_max", 2.83), "[target].n_max")
         if not n_min < n_max:
             raise ProblemError(f"[target] needs n_min < n_max (spatial band, cycles/m), got {n_min} and {n_max}")
         geom: dict = {}
         for k in ("wheelbase", "track"):
             if k in t:
-                geom[k] = _number(t[k], f"[target].{k}", positive=True)
+                geom[k] = _number(t[k], f"[target].{k}")
         if "positions" in t:
             pos = t["positions"]
             if not isinstance(pos, list) or not pos or not all(isinstance(p, list) and len(p) == 2 for p in pos):
@@ -683,18 +867,14 @@ def _parse_target(t, base, ts) -> TargetSpec:
                                       for i, p in enumerate(pos))
             if geom.keys() & {"wheelbase", "track"}:
                 raise ProblemError("[target] give either positions or wheelbase/track, not both")
-        length = _number(t["length"], "[target].length", positive=True)
-        samples = length / ts
-        if samples > MAX_SAMPLES:
-            raise ProblemError(f"[target] length = {length:g} s at ts = {ts:g} s is {samples:.3g} samples; at most "
-                               f"{MAX_SAMPLES:,} are allowed (10 h at 200 Hz): shorten the record or sample slower")
+        length = _number(t["length"], "[target].length")
         return TargetSpec(
             **geom,
             kind="iso8608", road_class=_string(t["road_class"], "[target].road_class", choices=ROAD_CLASSES),
-            speed=_number(t["speed"], "[target].speed", positive=True),
+            speed=_number(t["speed"], "[target].speed"),
             length=length,
-            seed=_integer(t["seed"], "[target].seed", lo=0),
-            taper=_number(t.get("taper", 1.0), "[target].taper", nonneg=True), n_min=n_min, n_max=n_max,
+            seed=_integer(t["seed"], "[target].seed"),
+            taper=_number(t.get("taper", 1.0), "[target].taper"), n_min=n_min, n_max=n_max,
         )
     if kind == "file":
         if "file" not in t:
@@ -713,9 +893,9 @@ def _parse_feedforward(t) -> FeedforwardSpec:
         kw["method"] = _string(t["method"], "[feedforward].method")
     for k in ("reg", "reg_rate"):
         if k in t:
-            kw[k] = _number(t[k], f"[feedforward].{k}", nonneg=True)
+            kw[k] = _number(t[k], f"[feedforward].{k}")
     if "weights" in t:
-        kw["weights"] = _numbers(t["weights"], "[feedforward].weights", positive=True)
+        kw["weights"] = _numbers(t["weights"], "[feedforward].weights")
     if "limits" in t:
         lim = _table(t["limits"], "[feedforward.limits]")
         _check_keys(lim, section_keys(LimitsSpec) | section_keys(QPOptions), "[feedforward.limits]")
@@ -725,9 +905,9 @@ def _parse_feedforward(t) -> FeedforwardSpec:
         if "qp_solver" in lim:
             qp["qp_solver"] = _string(lim["qp_solver"], "[feedforward.limits].qp_solver")
         if "window" in lim:
-            qp["window"] = _integer(lim["window"], "[feedforward.limits].window", lo=1)
+            qp["window"] = _integer(lim["window"], "[feedforward.limits].window")
         if "preview" in lim:
-            qp["preview"] = _integer(lim["preview"], "[feedforward.limits].preview", lo=0)
+            qp["preview"] = _integer(lim["preview"], "[feedforward.limits].preview")
         kw["limits"] = LimitsSpec(**bounds) if bounds else None
         kw["qp"] = QPOptions(**qp)
     return FeedforwardSpec(**kw)
@@ -749,11 +929,7 @@ def _parse_controller(t) -> ControllerSpec:
         kw["kinds"] = tuple(kinds)
     kinds = kw.get("kinds", CONTROLLER_KINDS)
     if "Phi" in t:
-        phi = _numbers(t["Phi"], "[controller].Phi")
-        for i, ph in enumerate(phi):
-            if not 0 <= ph < 1:
-                raise ProblemError(f"[controller].Phi[{i}] = {ph}: reaching-law entries must satisfy 0 <= phi < 1")
-        kw["Phi"] = phi
+        kw["Phi"] = _numbers(t["Phi"], "[controller].Phi")
     if "surface" in t:
         s = _table(t["surface"], "[controller.surface]")
         _check_keys(s, section_keys(SurfaceSpec), "[controller.surface]")
@@ -763,10 +939,7 @@ def _parse_controller(t) -> ControllerSpec:
             if s["radius"] == "auto":
                 kw["surface"] = SurfaceSpec(radius="auto")
             else:
-                r = _number(s["radius"], "[controller.surface].radius")
-                if not 0 <= r < 1:
-                    raise ProblemError(f"[controller.surface].radius must be in [0, 1) or \"auto\", got {r}")
-                kw["surface"] = SurfaceSpec(radius=r)
+                kw["surface"] = SurfaceSpec(radius=_number(s["radius"], "[controller.surface].radius"))
         else:
             kw["surface"] = SurfaceSpec(S=_number_matrix(s["S"], "[controller.surface].S"))
     if "observer" in t:
@@ -781,14 +954,8 @@ def _parse_controller(t) -> ControllerSpec:
                 ob["poles"] = _string(p, "[controller.observer].poles", choices=("deadbeat",))
             else:
                 ob["poles"] = _numbers(p, "[controller.observer].poles")
-                bad = [x for x in ob["poles"] if not abs(x) < 1]
-                if bad:
-                    raise ProblemError(f"[controller.observer].poles {bad} lie outside the unit disk: the observer "
-                                       f"error would grow; give poles with |z| < 1 (0 = dead-beat)")
         if "radius" in o:
             ob["radius"] = _number(o["radius"], "[controller.observer].radius")
-            if not 0 <= ob["radius"] < 1:
-                raise ProblemError(f"[controller.observer].radius must be in [0, 1), got {ob['radius']}")
         if "L" in o:
             ob["L"] = _number_matrix(o["L"], "[controller.observer].L")
         kw["observer"] = ObserverSpec(**ob)
@@ -797,11 +964,7 @@ def _parse_controller(t) -> ControllerSpec:
     if "design" in t:
         kw["design"] = _string(t["design"], "[controller].design", choices=("auto", "certified", "given"))
     if "estimator_leak" in t:
-        lk = _number(t["estimator_leak"], "[controller].estimator_leak")
-        if not 0 < lk <= 1:
-            raise ProblemError(f"[controller].estimator_leak = {lk}: it must satisfy 0 < leak <= 1 "
-                               f"(1 = the paper's estimator)")
-        kw["estimator_leak"] = lk
+        kw["estimator_leak"] = _number(t["estimator_leak"], "[controller].estimator_leak")
     return ControllerSpec(**kw)
 
 
@@ -809,21 +972,20 @@ def _parse_identification(t, base) -> IdentificationSpec:
     _check_keys(t, section_keys(IdentificationSpec), "[identification]")
     kw: dict = {}
     if "order" in t:
-        kw["order"] = _integer(t["order"], "[identification].order", lo=1)
+        kw["order"] = _integer(t["order"], "[identification].order")
     if "horizon" in t:
-        kw["horizon"] = _integer(t["horizon"], "[identification].horizon", lo=2)
+        kw["horizon"] = _integer(t["horizon"], "[identification].horizon")
     if "method" in t:
         kw["method"] = _string(t["method"], "[identification].method", choices=("moesp", "n4sid"))
     if "feedthrough" in t:
         kw["feedthrough"] = _string(t["feedthrough"], "[identification].feedthrough",
                                     choices=("auto", "estimate", "zero"))
     if "gap" in t:
-        kw["gap"] = _number(t["gap"], "[identification].gap", lo=1.0, lo_open=True)
+        kw["gap"] = _number(t["gap"], "[identification].gap")
     if "validate" in t:
         kw["validate"] = (base / _string(t["validate"], "[identification].validate")).resolve()
     if "validation_fraction" in t:
-        kw["validation_fraction"] = _number(t["validation_fraction"], "[identification].validation_fraction",
-                                            lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        kw["validation_fraction"] = _number(t["validation_fraction"], "[identification].validation_fraction")
     if "remove_means" in t:
         kw["remove_means"] = _bool(t["remove_means"], "[identification].remove_means")
     if "blocking_zeros" in t:
@@ -840,20 +1002,20 @@ def _parse_verify(t) -> VerifySpec:
             raise ProblemError(f"[verify].points has {pts!r:.60}; choose from {list(BOX_POINT_KINDS)}")
         kw["points"] = tuple(pts)
     if "samples" in t:
-        kw["samples"] = _integer(t["samples"], "[verify].samples", lo=0)
+        kw["samples"] = _integer(t["samples"], "[verify].samples")
     if "grid" in t:
-        kw["grid"] = _integer(t["grid"], "[verify].grid", lo=2)
+        kw["grid"] = _integer(t["grid"], "[verify].grid")
     if "seed" in t:
-        kw["seed"] = _integer(t["seed"], "[verify].seed", lo=0)
+        kw["seed"] = _integer(t["seed"], "[verify].seed")
     if "band" in t:
         kw["band"] = _band(t["band"], "[verify].band")
     if "noise" in t:
-        kw["noise"] = _numbers(t["noise"], "[verify].noise", nonneg=True)
+        kw["noise"] = _numbers(t["noise"], "[verify].noise")
     for k in ("u_min", "u_max"):
         if k in t:
             kw[k] = _numbers(t[k], f"[verify].{k}")
     if "rate_max" in t:
-        kw["rate_max"] = _numbers(t["rate_max"], "[verify].rate_max", positive=True)
+        kw["rate_max"] = _numbers(t["rate_max"], "[verify].rate_max")
     if "nonlinear" in t:
         nl = _table(t["nonlinear"], "[verify.nonlinear]")
         bad = [k for k in nl if k not in section_keys(NonlinearSpec)]
@@ -877,25 +1039,25 @@ def _parse_baseline(t) -> BaselineSpec:
     _check_keys(t, section_keys(BaselineSpec), "[baseline]")
     kw: dict = {}
     if "alpha" in t:
-        kw["alpha"] = _number(t["alpha"], "[baseline].alpha", lo=0.0, hi=1.0, lo_open=True)
+        kw["alpha"] = _number(t["alpha"], "[baseline].alpha")
     if "beta" in t:
-        kw["beta"] = _number(t["beta"], "[baseline].beta", nonneg=True)
+        kw["beta"] = _number(t["beta"], "[baseline].beta")
     if "coherence_min" in t:
-        kw["coherence_min"] = _number(t["coherence_min"], "[baseline].coherence_min", lo=0.0, hi=1.0, hi_open=True)
+        kw["coherence_min"] = _number(t["coherence_min"], "[baseline].coherence_min")
     if "band" in t:
         kw["band"] = _band(t["band"], "[baseline].band")
     if "band_power" in t:
-        kw["band_power"] = _number(t["band_power"], "[baseline].band_power", lo=0.0, hi=1.0, lo_open=True)
+        kw["band_power"] = _number(t["band_power"], "[baseline].band_power")
     if "iterations" in t:
-        kw["iterations"] = _integer(t["iterations"], "[baseline].iterations", lo=0)
+        kw["iterations"] = _integer(t["iterations"], "[baseline].iterations")
     if "nperseg" in t:
-        kw["nperseg"] = _integer(t["nperseg"], "[baseline].nperseg", lo=16)
+        kw["nperseg"] = _integer(t["nperseg"], "[baseline].nperseg")
     if "ident_seconds" in t:
-        kw["ident_seconds"] = _number(t["ident_seconds"], "[baseline].ident_seconds", positive=True)
+        kw["ident_seconds"] = _number(t["ident_seconds"], "[baseline].ident_seconds")
     if "ident_seed" in t:
-        kw["ident_seed"] = _integer(t["ident_seed"], "[baseline].ident_seed", lo=0)
+        kw["ident_seed"] = _integer(t["ident_seed"], "[baseline].ident_seed")
     if "ident_rms" in t:
-        kw["ident_rms"] = _number(t["ident_rms"], "[baseline].ident_rms", positive=True)
+        kw["ident_rms"] = _number(t["ident_rms"], "[baseline].ident_rms")
     return BaselineSpec(**kw)
 
 
@@ -922,9 +1084,6 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
                            f"(it names the output folder out/<name>), e.g. 'quarter_car_paper'")
     plant = _parse_plant(data["plant"], base)
     baseline = _parse_baseline(data.get("baseline", {}))
-    if baseline.ident_seconds / plant.ts > MAX_SAMPLES:
-        raise ProblemError(f"[baseline] ident_seconds = {baseline.ident_seconds:g} s at ts = {plant.ts:g} s is "
-                           f"{baseline.ident_seconds / plant.ts:.3g} samples; at most {MAX_SAMPLES:,} are allowed")
     return Problem(
         name=name,
         description=_string(prob.get("description", ""), "[problem].description"),
