@@ -19,24 +19,48 @@ The functions ``feedforward`` and ``identify`` are attributes of the package und
 
 __version__ = "0.2.0"
 
-from .certificate import Certificate, CheckResult  # noqa: E402
-from .discretize import DiscretePlant, discretize  # noqa: E402
-from .errors import (  # noqa: E402
-    CertificateError,
-    DesignError,
-    DimensionError,
-    InfeasibleError,
-    ProblemError,
-    StructureError,
-    StudioError,
-    TargetError,
-)
-from .feedforward import Drive, feedforward  # noqa: E402
-from .pipeline import Results, Target, certify, check, identify, run  # noqa: E402
-from .plant import SymbolicPlant  # noqa: E402
-from .problem import Problem, load_problem  # noqa: E402
-from .simulate import Simulation, simulate  # noqa: E402
-from .smc import Controller, Design, Surface  # noqa: E402
+
+def _is_command() -> bool:
+    """Whether this process is the ``studio`` command (the console script or ``python -m studio``)."""
+    import os
+    import sys
+
+    argv = list(getattr(sys, "orig_argv", ()))
+    name = os.path.basename(sys.argv[0]) if sys.argv else ""
+    return name in ("studio", "studio.exe") or any(a == "-m" and b == "studio" for a, b in zip(argv, argv[1:]))
+
+
+# The imports below take a second or two (numpy, scipy, CasADi, cvxpy). Ctrl-C during them ends the
+# `studio` command with one line and exit code 130, like Ctrl-C during the work (studio.cli.main); a
+# program importing the package gets its KeyboardInterrupt as usual.
+try:
+    from .certificate import Certificate, CheckResult  # noqa: E402
+    from .discretize import DiscretePlant, discretize  # noqa: E402
+    from .errors import (  # noqa: E402
+        CertificateError,
+        DesignError,
+        DimensionError,
+        InfeasibleError,
+        ProblemError,
+        StructureError,
+        StudioError,
+        TargetError,
+    )
+    from .feedforward import Drive, feedforward  # noqa: E402
+    from .pipeline import Results, Target, certify, check, identify, run  # noqa: E402
+    from .plant import SymbolicPlant  # noqa: E402
+    from .problem import Problem, load_problem  # noqa: E402
+    from .simulate import Simulation, simulate  # noqa: E402
+    from .smc import Controller, Design, Surface  # noqa: E402
+except KeyboardInterrupt:
+    if not _is_command():
+        raise
+    import os as _os
+    import sys as _sys
+
+    print("studio: interrupted while starting; nothing was done", file=_sys.stderr, flush=True)
+    # at once: a half-imported extension module must not run its exit handlers (nothing was written yet)
+    _os._exit(130)
 
 __all__ = [
     "__version__",

@@ -288,8 +288,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:  # building the parser imports the sweep's modules (numpy, matplotlib): Ctrl-C there is handled too
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("studio: interrupted while starting; nothing was done", file=sys.stderr)
+        return EXIT_INTERRUPTED
     try:
         return int(args.func(args))
     except StudioError as exc:

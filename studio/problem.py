@@ -111,11 +111,11 @@ class Bound:
 
 def _show(v) -> str:
     """A value for a message: a huge integer by its number of digits, not its 400 digits."""
-    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**16:
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
         return f"an integer of {len(str(abs(v)))} digits" if v.bit_length() < 14000 else "an integer of > 4000 digits"
-    if isinstance(v, float) and v.is_integer() and abs(v) < 1e16:
-        return f"{int(v):,}" if abs(v) >= 1e5 else repr(v)
-    if isinstance(v, int) and abs(v) >= 10**5:
+    if isinstance(v, float) and v.is_integer() and 1e4 <= abs(v) < 1e16:
+        return f"{int(v):,}"
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**4:
         return f"{v:,}"
     return repr(v)
 
@@ -152,16 +152,23 @@ class _Checked:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            bound = f.metadata.get("bound")
+            bound, choices = f.metadata.get("bound"), f.metadata.get("choices")
+            name = f.metadata.get("toml") or f.name
+            value = getattr(self, f.name)
             if bound is not None:
-                name = f.metadata.get("toml") or f.name
-                _check_bound(getattr(self, f.name), f"{self.SECTION}.{name}", name, bound)
+                _check_bound(value, f"{self.SECTION}.{name}", name, bound)
+            if choices is not None and value is not None:
+                for v in value if isinstance(value, tuple) else (value,):
+                    if v not in choices:
+                        raise ProblemError(f"{self.SECTION}.{name} = {v!r:.40} is not allowed; choose from "
+                                           f"{list(choices)}")
 
 
-def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None, bound: Bound | None = None):
-    """A field that is a key of the problem file: its default, its documentation and its allowed range, in
-    one place."""
-    meta = {"doc": doc, "toml": toml, "bound": bound}
+def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = None, bound: Bound | None = None,
+         choices: tuple | None = None):
+    """A field that is a key of the problem file: its default, its documentation and its allowed range or
+    words, in one place."""
+    meta = {"doc": doc, "toml": toml, "bound": bound, "choices": choices}
     if isinstance(default, (list, dict, set)):
         raise TypeError("problem keys must have immutable defaults")  # programming error, not user input
     if default is dataclasses.MISSING:
@@ -388,7 +395,7 @@ class TargetSpec(_Checked):
     SECTION: ClassVar[str] = "[target]"
 
     kind: Literal["iso8608", "file"] = _key(doc="'iso8608' (synthetic road through the system) or 'file' (CSV)")
-    road_class: str | None = _key(None, doc="ISO 8608 class A..H")
+    road_class: str | None = _key(None, doc="ISO 8608 class A..H", choices=ROAD_CLASSES)
     speed: float | None = _key(None, doc="vehicle speed, m/s", bound=Bound(0, 150, lo_open=True, unit="m/s"))
     length: float | None = _key(None, doc="record length, s", bound=Bound(0, None, lo_open=True, unit="s"))
     seed: int | None = _key(None, doc="random seed of the road phases", bound=Bound(0, MAX_SEED, integer=True))
@@ -557,7 +564,7 @@ class VerifySpec(_Checked):
     SECTION: ClassVar[str] = "[verify]"
 
     points: tuple = _key(("vertices", "random"), doc="points of the box besides model and system: any of 'vertices', "
-                                                     "'grid', 'random'")
+                                                     "'grid', 'random'", choices=BOX_POINT_KINDS)
     samples: int = _key(200, doc="number of random points", bound=Bound(0, MAX_BOX_POINTS, integer=True))
     grid: int = _key(3, doc="values per parameter of the grid", bound=Bound(2, MAX_BOX_POINTS, integer=True))
     seed: int = _key(0, doc="seed of the random points and of the measurement noise",
@@ -870,7 +877,7 @@ def _parse_target(t, base, ts) -> TargetSpec:
         length = _number(t["length"], "[target].length")
         return TargetSpec(
             **geom,
-            kind="iso8608", road_class=_string(t["road_class"], "[target].road_class", choices=ROAD_CLASSES),
+            kind="iso8608", road_class=_string(t["road_class"], "[target].road_class"),
             speed=_number(t["speed"], "[target].speed"),
             length=length,
             seed=_integer(t["seed"], "[target].seed"),

@@ -104,8 +104,12 @@ def sweep_tasks(problem, spec: SweepSpec) -> list:
     tasks = []
     for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(problem)),
                                                         enumerate(spec.targets(problem))):
-        tasks.append({"design_id": di, "target_id": ti, "design": design, "target": target,
-                      "problem": varied_problem(problem, design, target, spec)})
+        try:  # the varied problem is checked by the schema's own rules (studio.problem, __post_init__)
+            varied = varied_problem(problem, design, target, spec)
+        except ProblemError as exc:
+            given = {k: v for k, v in {**design, **target}.items() if v is not None}
+            raise ProblemError(f"the sweep's problem with {given} is refused: {exc}") from None
+        tasks.append({"design_id": di, "target_id": ti, "design": design, "target": target, "problem": varied})
     return tasks
 
 
