@@ -69,13 +69,14 @@ MAX_STATES = 200
 #: largest number of points of the box the verifier simulates at once (vertices + grid + random + 2)
 MAX_BOX_POINTS = 20_000
 #: the verifier's work arrays, estimated before the design (points x samples x (outputs + 1) x 4 arrays x 8 bytes)
-MAX_VERIFY_BYTES = 8 << 30
+MAX_VERIFY_BYTES = 4 << 30
 #: largest magnitude of a physical parameter value, in SI units
 MAX_MAGNITUDE = 1e12
 #: largest seed (numpy takes any, a seed above 2**63 - 1 is no longer a number anybody typed)
 MAX_SEED = 2**63 - 1
-#: largest regularisation weight (dimensionless; 1 already weighs the drive as much as the tracking error)
-MAX_REG = 1e3
+#: largest regularisation weight (dimensionless; 1 already weighs the drive as much as the tracking error, and
+#: at 1e3 the paper problem's drive is so small that the feed-forward VAF reads -1.3e9 %)
+MAX_REG = 1.0
 #: largest measurement-noise standard deviation, in output units
 MAX_NOISE = 1e6
 
@@ -113,8 +114,8 @@ def _show(v) -> str:
     """A value for a message: a huge integer by its number of digits, not its 400 digits."""
     if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**30:
         return f"an integer of {len(str(abs(v)))} digits" if v.bit_length() < 14000 else "an integer of > 4000 digits"
-    if isinstance(v, float) and v.is_integer() and 1e4 <= abs(v) < 1e16:
-        return f"{int(v):,}"
+    if isinstance(v, float) and abs(v) >= 1e6:
+        return f"{v:g}"
     if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**4:
         return f"{v:,}"
     return repr(v)
@@ -138,7 +139,9 @@ def _check_bound(v, where: str, name: str, bound: Bound) -> None:
         raise ProblemError(f"{where} must be a number ({allowed}), got {_show(v)}")
     if bound.integer and not isinstance(v, int):
         raise ProblemError(f"{where} must be an integer ({allowed}), got {_show(v)}")
-    if isinstance(v, int) and v.bit_length() > 1000 or not math.isfinite(float(v)):
+    if isinstance(v, int) and v.bit_length() > 1000:
+        raise ProblemError(f"{where} is out of range: allowed {allowed}; got {_show(v)}")
+    if not math.isfinite(float(v)):
         raise ProblemError(f"{where} is out of range: allowed {allowed}, a finite number; got {_show(v)}")
     if not bound.holds(v):
         raise ProblemError(f"{where} is out of range: allowed {allowed}; got {_show(v)}"

@@ -89,6 +89,41 @@ def _noise_record(tmp, n=3000, const_input=False, names=("t", "x_0", "body_veloc
     return _record(tmp, names, np.c_[t, u, y])
 
 
+def _sparse(tmp, name, head: bytes, size: int):
+    """A file of ``size`` bytes that starts with ``head`` and takes no disk space (a sparse file)."""
+    p = tmp / name
+    with p.open("wb") as fh:
+        fh.write(head)
+        fh.truncate(size)
+    return p
+
+
+def _rpc(tmp, samples=None, size=None, name="t.rsp"):
+    """A small RPC III target whose header announces ``samples`` samples, or which is ``size`` bytes long."""
+    from studio.io.rpc3 import write_rpc3
+
+    p = write_rpc3(tmp / name, np.zeros((1000, 2)), names=["body_velocity", "body_acceleration"],
+                   units=["m/s", "m/s^2"], ts=0.005)
+    raw = bytearray(p.read_bytes())
+    if samples is not None:
+        for key, value in ((b"SAMPLES", samples), (b"FRAMES", -(-samples // 2048))):
+            i = raw.index(key.ljust(32, b"\0"))
+            raw[i + 32:i + 128] = str(value).encode().ljust(96, b"\0")
+    p.write_bytes(bytes(raw))
+    if size is not None:
+        with p.open("r+b") as fh:
+            fh.truncate(size)
+    return p
+
+
+def _sweep(tmp, *opts):
+    return ["sweep", str(PAPER), "--scheduler", "serial", "--out", str(tmp / "out"), "--no-progress", *opts]
+
+
+def _digits(n):
+    return int("9" * n)
+
+
 def _cert_file(tmp, name, edit):
     data = json.loads(VALID_CERT.read_text())
     edit(data)
@@ -128,7 +163,8 @@ CASES = [
     ("unknown key in plant", lambda t: _run(t, _set("plant", "sample_time", 0.005)), R, r"unknown key.*sample_time"),
     ("missing plant", lambda t: _run(t, lambda d: d.pop("plant")), R, r"missing section \[plant\]"),
     ("missing ts", lambda t: _run(t, _set("plant", "ts", None)), R, "required key 'ts'"),
-    ("negative ts", lambda t: _run(t, _set("plant", "ts", -0.005)), R, r"\[plant\]\.ts is out of range: allowed 0 < ts <= 1 s; got -0\.005"),
+    ("negative ts", lambda t: _run(t, _set("plant", "ts", -0.005)), R,
+     r"\[plant\]\.ts is out of range: allowed 0 < ts <= 1 s; got -0\.005"),
     ("ts as a string", lambda t: _run(t, _set("plant", "ts", "5 ms")), R, r"\[plant\]\.ts must be a finite number"),
     ("ts infinite", lambda t: _run(t, _set("plant", "ts", float("inf"))), R, "finite"),
     ("ts tiny: too many samples", lambda t: _run(t, _set("plant", "ts", 1e-9)), R, "samples; at most"),
@@ -169,7 +205,8 @@ CASES = [
     ("unknown target kind", lambda t: _run(t, _set("target", "kind", "measured")), R, "'iso8608' or 'file'"),
     ("road without speed", lambda t: _run(t, _set("target", "speed", None)), R, r"needs \['speed'\]"),
     ("speed infinite", lambda t: _run(t, _set("target", "speed", float("inf"))), R, "finite"),
-    ("speed zero", lambda t: _run(t, _set("target", "speed", 0.0)), R, r"\[target\]\.speed is out of range: allowed 0 < speed"),
+    ("speed zero", lambda t: _run(t, _set("target", "speed", 0.0)), R,
+     r"\[target\]\.speed is out of range: allowed 0 < speed"),
     ("length infinite", lambda t: _run(t, _set("target", "length", float("inf"))), R, "finite"),
     ("seed negative", lambda t: _run(t, _set("target", "seed", -1)), R, r"allowed 0 <= seed <= .*; got -1"),
     ("road class Z", lambda t: _run(t, _set("target", "road_class", "Z")), R, "not allowed"),
@@ -256,6 +293,73 @@ CASES = [
     ("sweep targets of a file target", lambda t: ["sweep", str(PROBLEMS / "two_mass_shaker_nmp.toml"), "--seeds",
                                                   "1", "2", "--scheduler", "serial", "--out", str(t / "out")], R,
      "synthetic target"),
+    # ------------------------------------------------------------------ sizes and special files (issue 18, item 4)
+    ("target is a folder", lambda t: ["run", str(PAPER), "--target", str(t), "--out", str(t / "out")], R,
+     r"CSV file '.*' is a folder, not a regular file"),
+    ("target of 10 GB (10^7 rows and more)", lambda t: ["run", str(PAPER), "--target", str(_sparse(
+        t, "big.csv", HEAD.encode(), 10**10)), "--out", str(t / "out")], R,
+     r"has 9536\.7 MiB; at most 683\.6 MiB are read \(7,200,000 rows at most, the cap of synthetic targets\)"),
+    ("RPC III target announcing 10^7 samples", lambda t: ["run", str(PAPER), "--target", str(_rpc(t, 10**7)),
+                                                           "--out", str(t / "out")], R,
+     "announces 10,000,000 samples per channel; at most 7,200,000 are read"),
+    ("RPC III target of 10 GB", lambda t: ["run", str(PAPER), "--target", str(_rpc(t, size=10**10)), "--out",
+                                           str(t / "out")], R, r"has 10,000,000,000 bytes, more than 7,200,000 sample"),
+    ("problem file of 100 MB", lambda t: ["run", str(_sparse(t, "p.toml", PAPER.read_bytes(), 10**8)), "--out",
+                                          str(t / "out")], R, r"problem file .* has 95\.4 MiB; at most 32\.0 MiB"),
+    ("certificate of 1 GB", lambda t: ["check", str(_sparse(t, "c.json", b"{", 10**9))], R,
+     r"certificate file .* has 953\.7 MiB; at most 256\.0 MiB"),
+    ("record is a folder", lambda t: ["identify", str(t), "--inputs", "x_0", "--outputs", "y", "--out",
+                                      str(t / "out")], R, "is a folder, not a regular file"),
+    ("check a character device", lambda t: ["check", "/dev/null"], R,
+     r"certificate file '/dev/null' is a character device, not a regular file"),
+    # ------------------------------------------------------------------ numbers no float holds (item 5)
+    ("400-digit parameter", lambda t: _run(t, lambda d: d["parameters"]["model"].update(m_c=_digits(400))), R,
+     r"\[parameters\.model\]\.m_c must be a finite number of plausible magnitude .*an integer of 400 digits"),
+    ("400-digit ts", lambda t: _run(t, _set("plant", "ts", _digits(400))), R,
+     r"\[plant\]\.ts must be a finite number of plausible magnitude .*an integer of 400 digits"),
+    ("5000-digit integer in a problem file", lambda t: _run(t, text=PAPER.read_text().replace(
+        "ts = 0.005", "ts = " + "9" * 5000)), R, r"p\.toml: a number has too many digits"),
+    ("5000-digit integer in a certificate", lambda t: ["check", str(_csv(t, VALID_CERT.read_text().replace(
+        '"ts": 0.005', '"ts": ' + "9" * 5000), "c.json"))], R, "a number has too many digits"),
+    ("400-digit seed", lambda t: _run(t, _set("target", "seed", _digits(400))), R,
+     r"\[target\]\.seed is out of range: allowed 0 <= seed <= 9,223,372,036,854,775,807; got an integer of 400"),
+    ("verify samples 1e9", lambda t: _run(t, _set("verify", "samples", 10**9)), R,
+     r"\[verify\]\.samples is out of range: allowed 0 <= samples <= 20,000; got 1,000,000,000"),
+    ("verify samples as 1e9 (a float)", lambda t: _run(t, _set("verify", "samples", 1e9)), R,
+     r"\[verify\]\.samples must be an integer, got 1e\+09"),
+    ("verify grid of 1000", lambda t: _run(t, lambda d: d.setdefault("verify", {}).update(grid=1000, points=["grid"])),
+     R, r"give 1,000,000,000,000,002 points of the box .*at most 20,000 are simulated"),
+    ("verify memory", lambda t: _run(t, _set("verify", "samples", 15000)), R,
+     r"15,034 points of the box x 4,000 samples need about 5\.4 GiB of work arrays; at most 4 GiB"),
+    ("sweep --length 1e9", lambda t: _sweep(t, "--length", "1e9"), R,
+     r"\[target\] length = 1e\+09 s at ts = 0\.005 s is 2e\+11 samples; at most 7,200,000"),
+    ("sweep --seeds -1", lambda t: _sweep(t, "--seeds", "-1"), R, r"\[target\]\.seed is out of range.*got -1"),
+    ("sweep --samples 1e9", lambda t: _sweep(t, "--points", "random", "--samples", str(10**9)), R,
+     r"\[verify\]\.samples is out of range: allowed 0 <= samples <= 20,000; got 1,000,000,000"),
+    ("sweep --grid 1000", lambda t: _sweep(t, "--points", "grid", "--grid", "1000"), R, "points of the box"),
+    # ------------------------------------------------------------------ physical plausibility (item 6)
+    ("sweep --radius -0.2", lambda t: _sweep(t, "--radius", "-0.2"), R,
+     r"\[controller\.surface\]\.radius is out of range: allowed 0 <= radius < 1; got -0\.2"),
+    ("sweep --phi 1.5", lambda t: _sweep(t, "--phi", "1.5"), R,
+     r"\[controller\]\.Phi\[0\] is out of range: allowed 0 <= Phi < 1; got 1\.5"),
+    ("sweep --radius nan", lambda t: _sweep(t, "--radius", "nan"), R, "a finite number; got nan"),
+    ("sweep --speeds 1e400", lambda t: _sweep(t, "--speeds", "1e400"), R,
+     r"\[target\]\.speed is out of range: allowed 0 < speed <= 150 m/s, a finite number; got inf"),
+    ("sweep --road-classes Z", lambda t: _sweep(t, "--road-classes", "Z"), R,
+     r"\[target\]\.road_class = 'Z' is not allowed; choose from"),
+    ("verify noise 1e300", lambda t: _run(t, _set("verify", "noise", [1e300, 1e300])), R,
+     r"\[verify\]\.noise\[0\] is out of range: allowed 0 <= noise <= 1e\+06; got 1e\+300"),
+    ("feed-forward reg 1e300", lambda t: _run(t, _set("feedforward", "reg", 1e300)), R,
+     r"\[feedforward\]\.reg is out of range: allowed 0 <= reg <= 1\.0; got 1e\+300"),
+    ("ts of 2 s", lambda t: _run(t, _set("plant", "ts", 2.0)), R, r"allowed 0 < ts <= 1 s; got 2\.0"),
+    ("speed 1000 m/s", lambda t: _run(t, _set("target", "speed", 1000.0)), R, r"0 < speed <= 150 m/s; got 1000\.0"),
+    ("parameter 1e20", lambda t: _run(t, lambda d: (d["parameters"]["model"].update(c_w=1e20),
+                                                   d["parameters"].pop("box"))), R,
+     r"\[parameters\]\.model\.c_w is out of range: allowed -1e\+12 <= model <= 1e\+12; got 1e\+20"),
+    ("identification order 10^6", lambda t: _run(t, lambda d: d.update(identification={"order": 10**6})), R,
+     r"\[identification\]\.order is out of range: allowed 1 <= order <= 200; got 1,000,000"),
+    ("baseline iterations 10^9", lambda t: _run(t, _set("baseline", "iterations", 10**9)), R,
+     r"\[baseline\]\.iterations is out of range: allowed 0 <= iterations <= 10,000; got 1,000,000,000"),
     # ------------------------------------------------------------------ check
     ("check a folder", lambda t: ["check", str(t)], R, "folder|directory|not a certificate"),
     ("check a binary file", lambda t: ["check", str(_csv(t, bytes(range(256)) * 4, "c.json"))], R,
