@@ -128,3 +128,58 @@ def test_cli_wrong_ts_target(tmp_path, capsys):
     code = main(["run", str(PROBLEMS / "quarter_car_paper.toml"), "--target", str(p), "--out", str(tmp_path / "o")])
     assert code == 2
     assert "differs from ts = 0.005 s" in capsys.readouterr().err
+
+
+def test_csv_row_cap_is_the_synthetic_target_cap(tmp_path, monkeypatch):
+    """A measured target is capped at the synthetic targets' MAX_SAMPLES: by its line count before any parsing,
+    and by its data rows after (comments and blank lines do not count). The cap made small, not the file large."""
+    import studio.io.csv as csv_mod
+    from studio.problem import MAX_SAMPLES
+
+    assert csv_mod.MAX_SAMPLES is MAX_SAMPLES
+    monkeypatch.setattr(csv_mod, "MAX_SAMPLES", 100)
+    path = _csv(tmp_path, _HEAD + "# a comment\n" * 50 + _good_rows(100))
+    assert _read(path)[1].shape == (100, 2)  # exactly the cap: read
+    path = _csv(tmp_path, _HEAD + _good_rows(101))
+    with pytest.raises(TargetError, match=r"t\.csv: 101 data rows; at most 100 samples are read, the cap of synthetic"):
+        _read(path)
+    monkeypatch.setattr(csv_mod, "EXTRA_LINES", 0)
+    with pytest.raises(TargetError, match=r"t\.csv has 102 lines; at most 100 rows \(samples\) are read"):
+        _read(path)
+
+
+def test_rpc3_cap_is_the_synthetic_target_cap(tmp_path, monkeypatch):
+    import studio.io.rpc3 as rpc_mod
+    from studio.problem import MAX_SAMPLES
+
+    assert rpc_mod.MAX_SAMPLES is MAX_SAMPLES
+    path = rpc_mod.write_rpc3(tmp_path / "t.rsp", np.ones((300, 2)), names=["a", "b"], units=["m", "m"], ts=0.005)
+    assert rpc_mod.read_rpc3(path)[1].shape == (300, 2)
+    monkeypatch.setattr(rpc_mod, "MAX_SAMPLES", 299)
+    with pytest.raises(TargetError, match="announces 300 samples per channel; at most 299 are read"):
+        rpc_mod.read_rpc3(path)
+
+
+def test_every_reader_refuses_special_files(tmp_path):
+    """Problem files, targets and records, RPC III files, certificates and model files: one guarded open."""
+    from studio.certificate import load
+    from studio.errors import CertificateError
+    from studio.io.identification import load_model
+    from studio.io.rpc3 import read_rpc3
+    from studio.problem import load_problem
+
+    readers = [(load_problem, ProblemError, "problem file"), (_read, TargetError, "CSV file"),
+               (read_rpc3, TargetError, "RPC III file"), (load, CertificateError, "certificate file"),
+               (load_model, TargetError, "model file")]
+    for reader, exc, what in readers:
+        with pytest.raises(exc, match=f"{what} '{tmp_path}' is a folder, not a regular file"):
+            reader(tmp_path)
+        with pytest.raises(exc, match=f"{what} '/dev/zero' is a character device, not a regular file"):
+            reader("/dev/zero")
+        with pytest.raises(exc, match=f"{what} '{tmp_path / 'none'}' does not exist"):
+            reader(tmp_path / "none")
+    big = tmp_path / "model.npz"
+    with big.open("wb") as fh:
+        fh.truncate(10**9)  # sparse: no disk space
+    with pytest.raises(TargetError, match=r"model file .* has 953\.7 MiB; at most 64\.0 MiB are read"):
+        load_model(big)
