@@ -45,6 +45,7 @@ import numpy as np
 
 from .discretize import readonly
 from .errors import DimensionError, ProblemError, check_shape
+from .files import MIB, read_bytes
 
 __all__ = [
     "ControllerLike",
@@ -483,15 +484,21 @@ def _matrix(doc, key, shape, path, *, optional=False):
     return readonly(a)
 
 
+#: largest controller file read (a law of MAX_STATES states is well under 10 MiB of JSON)
+MAX_CONTROLLER_BYTES = 64 * MIB
+
+
 def read_controller_json(path) -> ExportedController:
     """Read a ``controller.json`` written by :func:`export_controller` (same doubles, shapes checked)."""
     path = Path(path)
+    raw = read_bytes(path, what="controller file", error=ProblemError, max_bytes=MAX_CONTROLLER_BYTES,
+                     hint="export the controller with `studio export`")
     try:
-        doc = json.loads(path.read_text())
-    except OSError as exc:
-        raise ProblemError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
-    except json.JSONDecodeError as exc:
+        doc = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ProblemError(f"{str(path)!r} is not JSON ({exc}); export the controller again") from None
+    except (ValueError, RecursionError):  # too many digits, nested too deeply: not a file export writes
+        raise ProblemError(f"{str(path)!r} is not a studio controller file; export the controller again") from None
     if not isinstance(doc, dict) or doc.get("format") != JSON_FORMAT:
         found = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise ProblemError(f"{str(path)!r} is not a studio controller file: format {found!r}, expected {JSON_FORMAT!r}")

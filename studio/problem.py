@@ -352,11 +352,13 @@ class PlantSpec(_Checked):
     builder: str | None = _key(None, doc="name of a built-in model, e.g. 'quarter_car' (or give A, B, C)")
     states: tuple | None = _key(None, doc="state names (matrix form)")
     inputs: tuple | None = _key(None, doc="input names (matrix form; record columns of the drives with identify)")
-    A: tuple | None = _key(None, doc="continuous-time A: rows of numbers or expressions of the parameters")
-    B: tuple | None = _key(None, doc="continuous-time B")
-    C: tuple | None = _key(None, doc="output matrix C (y = C x)")
+    A: tuple | None = _key(None, doc="continuous-time A: rows of numbers or expressions of the parameters",
+                           bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    B: tuple | None = _key(None, doc="continuous-time B", bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
+    C: tuple | None = _key(None, doc="output matrix C (y = C x)", bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
     discrete: Mapping | None = _key(None, doc="the plant as discrete-time matrices {A, B, C, D} at ts (what `studio "
-                                              "identify` writes), instead of a builder or A, B, C")
+                                              "identify` writes), instead of a builder or A, B, C",
+                                  bound=Bound(-MAX_MAGNITUDE, MAX_MAGNITUDE))
     output_quantities: tuple | None = _key(None, doc="physical quantity of each output (matrix form; a builder "
                                                  "declares its own): displacement, velocity, acceleration, angle, "
                                                  "angular_velocity, angular_acceleration, force or other")
@@ -852,7 +854,7 @@ def _parse_parameters(t) -> ParameterSpec:
                          box=FrozenMap(box), units=FrozenMap(units))
 
 
-def _parse_target(t, base, ts) -> TargetSpec:
+def _parse_target(t, base) -> TargetSpec:
     _check_keys(t, section_keys(TargetSpec), "[target]")
     if "kind" not in t:
         raise ProblemError("[target] is missing the required key 'kind' ('iso8608' or 'file')")
@@ -1102,7 +1104,7 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
         plant=plant,
         parameters=(_parse_parameters(data["parameters"]) if "parameters" in data else
                     ParameterSpec(model=FrozenMap(), system=FrozenMap(), box=FrozenMap(), units=FrozenMap())),
-        target=_parse_target(data["target"], base, plant.ts) if "target" in data else None,
+        target=_parse_target(data["target"], base) if "target" in data else None,
         feedforward=_parse_feedforward(data.get("feedforward", {})),
         controller=_parse_controller(data.get("controller", {})),
         identification=_parse_identification(data.get("identification", {}), base),

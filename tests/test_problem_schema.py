@@ -61,3 +61,40 @@ def test_no_documented_key_is_unknown(section):
 def test_every_problem_file_loads():
     for path in sorted(PROBLEMS.glob("*.toml")):
         assert P.load_problem(path).name == path.stem
+
+
+#: keys that hold no number (names, words, paths, flags, expressions, nested sections): every other key has a Bound
+NOT_NUMERIC = {
+    "PlantSpec": {"outputs", "builder", "states", "inputs", "output_quantities", "output_units", "input_quantities",
+                  "input_units", "identify"},
+    "ParameterSpec": {"units"}, "TargetSpec": {"kind", "road_class", "file"}, "QPOptions": {"qp_solver"},
+    "FeedforwardSpec": {"method", "limits", "qp"}, "ControllerSpec": {"kinds", "surface", "observer", "anti_windup",
+                                                                      "design"},
+    "IdentificationSpec": {"method", "feedthrough", "validate", "remove_means"}, "NonlinearSpec": {"state", "output"},
+    "VerifySpec": {"points", "nonlinear"},
+}
+
+
+@pytest.mark.parametrize("cls", [P.PlantSpec, P.ParameterSpec, P.TargetSpec, P.LimitsSpec, P.QPOptions,
+                                 P.FeedforwardSpec, P.SurfaceSpec, P.ObserverSpec, P.ControllerSpec,
+                                 P.IdentificationSpec, P.NonlinearSpec, P.VerifySpec, P.BaselineSpec],
+                         ids=lambda c: c.__name__)
+def test_every_numeric_key_has_a_bound(cls):
+    import dataclasses
+
+    unbounded = {f.name for f in dataclasses.fields(cls) if f.metadata.get("bound") is None}
+    assert unbounded == NOT_NUMERIC.get(cls.__name__, set())
+
+
+def test_replace_is_checked_by_the_same_rule_as_the_file():
+    """studio.sweep varies problems with dataclasses.replace: the file's rule holds there (one copy of it)."""
+    import dataclasses
+
+    problem = P.load_problem(PROBLEMS / "quarter_car_paper.toml")
+    with pytest.raises(P.ProblemError, match=r"\[controller\]\.Phi\[0\] is out of range: allowed 0 <= Phi < 1"):
+        dataclasses.replace(problem.controller, Phi=(1.5,))
+    with pytest.raises(P.ProblemError, match=r"\[target\] length = 1e\+09 s at ts = 0\.005 s is 2e\+11 samples"):
+        dataclasses.replace(problem, target=dataclasses.replace(problem.target, length=1e9))
+    with pytest.raises(P.ProblemError, match="points of the box"):
+        dataclasses.replace(problem, verify=dataclasses.replace(problem.verify, points=("grid",), grid=1000))
+    assert dataclasses.replace(problem.controller, Phi=(0.5,)).Phi == (0.5,)
