@@ -95,6 +95,13 @@ def _cmd_identify(args) -> int:
     def split(names):
         return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
 
+    from .errors import ProblemError
+    from .problem import IdentificationSpec
+
+    try:  # the options are keys of [identification]: the schema's ranges hold for them
+        IdentificationSpec(order=args.order, horizon=args.horizon, blocking_zeros=tuple(args.blocking_zero or ()))
+    except ProblemError as exc:
+        raise ProblemError(f"--order, --horizon and --blocking-zero are the keys of [identification]: {exc}") from None
     say = _status(args)
     if say is not None:
         say(f"identifying a model of {args.record} (subspace method {args.method})")

@@ -151,6 +151,8 @@ def _sort_key(row):
     return (row["design_id"], row["target_id"], row["kind"], row["point_id"])
 
 
+#: most worker processes of the local cluster
+MAX_WORKERS = 256
 #: seconds to wait for an existing dask scheduler to answer
 SCHEDULER_TIMEOUT = 10
 
@@ -276,6 +278,10 @@ def _cmd_sweep(args) -> int:
     if args.workers < 1 and args.scheduler is None:
         raise ProblemError(f"the local cluster needs at least one worker, got --workers {args.workers}; use 1 or more "
                            f"(or --scheduler serial)")
+    if args.workers > MAX_WORKERS and args.scheduler is None:
+        shown = f"{args.workers:,}" if args.workers < 10**9 else f"of {len(str(args.workers))} digits"
+        raise ProblemError(f"--workers {shown} would start as many processes on this machine; at most {MAX_WORKERS} "
+                           f"are allowed (a cluster of many machines: --scheduler tcp://host:8786)")
     ntasks = len(sweep_tasks(problem, spec))
     where = "serially" if args.scheduler == "serial" else (
         f"on the scheduler {args.scheduler}" if args.scheduler else f"on a local cluster of {args.workers} workers")
