@@ -40,9 +40,11 @@ def _same_problem(path: Path, key: str, file_hash: str) -> bool:
     """Whether a JSON file of an output folder belongs to the problem with this file hash."""
     import json
 
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
+    from .files import MIB, read_bytes
+
+    try:  # a guarded read: the folder's entry may be anything (a FIFO would block a plain read)
+        data = json.loads(read_bytes(path, what="output file", error=OSError, max_bytes=256 * MIB))
+    except (OSError, ValueError, RecursionError):
         return False
     for k in key.split("."):
         data = data.get(k) if isinstance(data, dict) else None

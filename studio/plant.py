@@ -135,7 +135,14 @@ def parse_expression(text, symbols: Mapping[str, ca.SX], *, where: str = "expres
         if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(
             node.value, bool
         ):
-            return ca.SX(float(node.value))
+            try:
+                x = float(node.value)
+            except OverflowError:  # an integer of hundreds of digits
+                x = math.inf
+            if not math.isfinite(x):
+                raise ExpressionError(f"{where}: a number in {text!r:.80} is beyond the float range (|x| < 1.8e308); "
+                                      f"write physical values, e.g. 1.5e20")
+            return ca.SX(x)
         if isinstance(node, ast.Name):
             if node.id in symbols:
                 return symbols[node.id]

@@ -326,6 +326,8 @@ CASES = [
     # ------------------------------------------------------------------ numbers no float holds (item 5)
     ("400-digit parameter", lambda t: _run(t, lambda d: d["parameters"]["model"].update(m_c=_digits(400))), R,
      r"\[parameters\.model\]\.m_c must be a finite number of plausible magnitude .*an integer of 400 digits"),
+    ("400-digit integer in an expression", lambda t: _run(t, lambda d: _matrix_plant(
+        d, B=[[0], [0], [0], ["9" * 400 + " * c_w/m_w"]])), R, r"is beyond the float range \(\|x\| < 1\.8e308\)"),
     ("400-digit ts", lambda t: _run(t, _set("plant", "ts", _digits(400))), R,
      r"\[plant\]\.ts must be a finite number of plausible magnitude .*an integer of 400 digits"),
     ("5000-digit integer in a problem file", lambda t: _run(t, text=PAPER.read_text().replace(
