@@ -184,6 +184,9 @@ def _reject_constant(name):
 def load(path) -> dict:
     """Read a certificate file; raise :class:`CertificateError` if it is not one (never another error)."""
     path = Path(path)
+    if path.is_dir():
+        raise CertificateError(f"{path} is a directory, not a certificate file; give the certificate.json in it, "
+                               f"e.g. {path / 'certificate.json'}")
     raw = read_bytes(path, what="certificate file", error=CertificateError, max_bytes=MAX_CERTIFICATE_BYTES,
                      hint="write one with `studio certify`", why="certificates of the largest problems are far smaller")
     try:

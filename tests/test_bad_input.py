@@ -172,7 +172,9 @@ def test_every_reader_refuses_special_files(tmp_path):
                (read_rpc3, TargetError, "RPC III file"), (load, CertificateError, "certificate file"),
                (load_model, TargetError, "model file")]
     for reader, exc, what in readers:
-        with pytest.raises(exc, match=f"{what} '{tmp_path}' is a folder, not a regular file"):
+        folder = (f"{tmp_path} is a directory, not a certificate file; give the certificate.json in it"
+                  if reader is load else f"{what} '{tmp_path}' is a folder, not a regular file")
+        with pytest.raises(exc, match=folder):
             reader(tmp_path)
         with pytest.raises(exc, match=f"{what} '/dev/zero' is a character device, not a regular file"):
             reader("/dev/zero")
