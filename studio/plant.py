@@ -140,7 +140,8 @@ def parse_expression(text, symbols: Mapping[str, ca.SX], *, where: str = "expres
             except OverflowError:  # an integer of hundreds of digits
                 x = math.inf
             if not math.isfinite(x):
-                raise ExpressionError(f"{where}: a number in {text!r:.80} is beyond the float range (|x| < 1.8e308); "
+                shown = text if len(text) <= 60 else text[:57] + "..."
+                raise ExpressionError(f"{where}: a number in {shown!r} is beyond the float range (|x| < 1.8e308); "
                                       f"write physical values, e.g. 1.5e20")
             return ca.SX(x)
         if isinstance(node, ast.Name):

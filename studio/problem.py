@@ -158,7 +158,10 @@ class _Checked:
             bound, choices = f.metadata.get("bound"), f.metadata.get("choices")
             name = f.metadata.get("toml") or f.name
             value = getattr(self, f.name)
-            if bound is not None:
+            if bound is not None and isinstance(value, Mapping):  # a table of values: [parameters.model].m_c
+                for k, x in value.items():
+                    _check_bound(x, f"{self.SECTION[:-1]}.{name}].{k}", k, bound)
+            elif bound is not None:
                 _check_bound(value, f"{self.SECTION}.{name}", name, bound)
             if choices is not None and value is not None:
                 for v in value if isinstance(value, tuple) else (value,):

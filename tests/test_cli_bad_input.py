@@ -368,7 +368,7 @@ CASES = [
     ("speed 1000 m/s", lambda t: _run(t, _set("target", "speed", 1000.0)), R, r"0 < speed <= 150 m/s; got 1000\.0"),
     ("parameter 1e20", lambda t: _run(t, lambda d: (d["parameters"]["model"].update(c_w=1e20),
                                                    d["parameters"].pop("box"))), R,
-     r"\[parameters\]\.model\.c_w is out of range: allowed -1e\+12 <= model <= 1e\+12; got 1e\+20"),
+     r"\[parameters\.model\]\.c_w is out of range: allowed -1e\+12 <= c_w <= 1e\+12; got 1e\+20"),
     ("identification order 10^6", lambda t: _run(t, lambda d: d.update(identification={"order": 10**6})), R,
      r"\[identification\]\.order is out of range: allowed 1 <= order <= 200; got 1,000,000"),
     ("baseline iterations 10^9", lambda t: _run(t, _set("baseline", "iterations", 10**9)), R,
