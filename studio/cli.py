@@ -19,6 +19,7 @@ from .errors import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USER_ERROR,
+    ProblemError,
     StudioError,
     exit_code,
 )
@@ -74,9 +75,11 @@ def _same_problem(path: Path, key: str, file_hash: str) -> bool:
     """Whether a JSON file of an output folder belongs to the problem with this file hash."""
     import json
 
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
+    from .files import MIB, read_bytes
+
+    try:  # a guarded read: the folder's entry may be anything (a FIFO would block a plain read)
+        data = json.loads(read_bytes(path, what="output file", error=OSError, max_bytes=256 * MIB))
+    except (OSError, ValueError, RecursionError):
         return False
     for k in key.split("."):
         data = data.get(k) if isinstance(data, dict) else None
@@ -132,6 +135,12 @@ def _cmd_identify(args) -> int:
     def split(names):
         return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
 
+    from .problem import IdentificationSpec
+
+    try:  # the options are keys of [identification]: the schema's ranges hold for them
+        IdentificationSpec(order=args.order, horizon=args.horizon, blocking_zeros=tuple(args.blocking_zero or ()))
+    except ProblemError as exc:
+        raise ProblemError(f"--order, --horizon and --blocking-zero are the keys of [identification]: {exc}") from None
     from .io.outdir import OutputFolder
 
     folder = OutputFolder(args.out, inputs=(("the record", args.record), ("the validation record", args.validate)),
@@ -351,8 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    try:  # building the parser imports the sweep's modules (numpy, matplotlib): Ctrl-C there is handled too
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("studio: interrupted while starting; nothing was done", file=sys.stderr)
+        return EXIT_INTERRUPTED
     try:
         return int(args.func(args))
     except StudioError as exc:

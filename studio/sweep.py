@@ -104,8 +104,12 @@ def sweep_tasks(problem, spec: SweepSpec) -> list:
     tasks = []
     for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(problem)),
                                                         enumerate(spec.targets(problem))):
-        tasks.append({"design_id": di, "target_id": ti, "design": design, "target": target,
-                      "problem": varied_problem(problem, design, target, spec)})
+        try:  # the varied problem is checked by the schema's own rules (studio.problem, __post_init__)
+            varied = varied_problem(problem, design, target, spec)
+        except ProblemError as exc:
+            given = {k: v for k, v in {**design, **target}.items() if v is not None}
+            raise ProblemError(f"the sweep's problem with {given} is refused: {exc}") from None
+        tasks.append({"design_id": di, "target_id": ti, "design": design, "target": target, "problem": varied})
     return tasks
 
 
@@ -149,6 +153,8 @@ def _sort_key(row):
     return (row["design_id"], row["target_id"], row["kind"], row["point_id"])
 
 
+#: most worker processes of the local cluster
+MAX_WORKERS = 256
 #: seconds to wait for an existing dask scheduler to answer
 SCHEDULER_TIMEOUT = 10
 
@@ -270,6 +276,10 @@ def _cmd_sweep(args) -> int:
     if args.workers < 1 and args.scheduler is None:
         raise ProblemError(f"the local cluster needs at least one worker, got --workers {args.workers}; use 1 or more "
                            f"(or --scheduler serial)")
+    if args.workers > MAX_WORKERS and args.scheduler is None:
+        shown = f"{args.workers:,}" if args.workers < 10**9 else f"of {len(str(args.workers))} digits"
+        raise ProblemError(f"--workers {shown} would start as many processes on this machine; at most {MAX_WORKERS} "
+                           f"are allowed (a cluster of many machines: --scheduler tcp://host:8786)")
     out = Path(args.out) if args.out else Path("out") / f"{problem.name}_sweep"
     folder = OutputFolder(out, inputs=problem.input_files, force=args.force, command="sweep")
     ntasks = len(sweep_tasks(problem, spec))
