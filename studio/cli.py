@@ -59,6 +59,10 @@ class _Parser(argparse.ArgumentParser):
     def format_usage(self) -> str:
         return plain(super().format_usage())
 
+    def error(self, message: str):
+        """Bad arguments: one line that names the command and the argument, exit 2 (not the usage block)."""
+        self.exit(EXIT_USER_ERROR, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 def _status(args):
     """A one-line status on stderr for long work (None with --quiet)."""

@@ -26,6 +26,7 @@ import numpy as np
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError
+from .files import describe
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
@@ -663,9 +664,13 @@ def _named_problem_file(cert: Mapping, certificate) -> tuple[Path | None, str | 
         if alt.is_file():
             path = alt
     if not path.is_file():
-        return None, (f"the problem file {pf} named by the certificate does not exist (or is not a file), so the "
-                      f"plant cannot be re-derived and the claims cannot be checked against the problem; restore it, "
-                      f"or check the stored data only with --no-rebuild")
+        try:
+            what = f"is {describe(path.stat().st_mode)}, not a regular file" if path.exists() else "does not exist"
+        except OSError:
+            what = "cannot be read"
+        return None, (f"the problem file {pf} named by the certificate {what}, so the plant cannot be re-derived "
+                      f"and the claims cannot be checked against the problem; restore it, or check the stored data "
+                      f"only with --no-rebuild")
     return path, None
 
 

@@ -350,6 +350,8 @@ CASES = [
     ("sweep --samples 1e9", lambda t: _sweep(t, "--points", "random", "--samples", str(10**9)), R,
      r"\[verify\]\.samples is out of range: allowed 0 <= samples <= 20,000; got 1,000,000,000"),
     ("sweep --grid 1000", lambda t: _sweep(t, "--points", "grid", "--grid", "1000"), R, "points of the box"),
+    ("sweep --samples 1e9 (not an integer)", lambda t: _sweep(t, "--samples", "1e9"), R,
+     r"^studio sweep: error: argument --samples: invalid int value: '1e9' \(see studio sweep --help\)\n$"),
     # ------------------------------------------------------------------ physical plausibility (item 6)
     ("sweep --radius -0.2", lambda t: _sweep(t, "--radius", "-0.2"), R,
      r"\[controller\.surface\]\.radius is out of range: allowed 0 <= radius < 1; got -0\.2"),

@@ -85,3 +85,15 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path):
         assert not out.exists() and not list(tmp_path.glob(".out*")), list(tmp_path.iterdir())
         seen.append(delay)
     assert len(seen) >= 3, f"only {seen} of the interrupts reached the package"
+
+
+def test_problem_file_named_by_a_certificate_is_a_fifo(tmp_path):
+    """A certificate naming a FIFO as its problem file: the reason says what the path is (never opened)."""
+    from studio.pipeline import _named_problem_file
+
+    fifo = tmp_path / "p.toml"
+    os.mkfifo(fifo)
+    path, why = _named_problem_file({"problem_file": str(fifo)}, {})
+    assert path is None and f"the problem file {fifo} named by the certificate is a FIFO (named pipe)" in why
+    path, why = _named_problem_file({"problem_file": str(tmp_path / "gone.toml")}, {})
+    assert path is None and "does not exist" in why
