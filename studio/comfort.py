@@ -8,8 +8,8 @@
   Ts = 5 ms the 100 Hz band limit sits exactly at the Nyquist frequency, where a bilinear transform
   cannot place it even with prewarping. The gains match the standard's table :data:`WK_TABLE` to
   0.3 % (the table has three significant digits), see tests/test_comfort.py.
-* Error spectra: Welch PSD of the tracking error on an evaluation band, its band RMS, and the PSD
-  error of response against target in dB, the quantities drive-file iteration is judged by
+* Error spectra: Welch PSD of the tracking error on an evaluation band, its band RMS, and the error's
+  band power relative to the target's in dB, the quantities drive-file iteration is judged by
   (docs/methods.md §6, step 5).
 * Per-output tracking metrics (VAF as docs/paper.md defines it, :func:`studio.metrics.vaf`; RMS and peak
   error, relative RMS error) and drive metrics (RMS, peak, stroke = max - min, velocity), for one run
@@ -273,15 +273,24 @@ def _spectra(y, r, ts, nper, bins):
     return Pe, Pr, Py
 
 
+#: the floor of ``psd_error_db`` (an error of 1e-15 of the target's RMS: round-off, a perfect match)
+PSD_ERROR_DB_FLOOR = -300.0
+
+
 def _band_figures(Pe, Pr, Py, df):
-    """Band RMS of the error and the target, and the mean |dB| of response against target, over the band
-    bins the PSDs ``(B, F_band, c)`` hold."""
+    """Band RMS of the error and the target, and the error's band power over the target's in dB, over the band
+    bins the PSDs ``(B, F_band, c)`` hold.
+
+    The dB figure is ``10 log10(sum Pe / sum Pr)`` = ``20 log10(relative band error)``: the error PSD relative
+    to the target PSD, integrated over the band, so a smaller error always reads lower (0 dB: the error is as
+    large as the target). It replaces the mean over the band's bins of ``|10 log10(P_response / P_target)|``,
+    which the bins where the target has almost no power dominate (a loop of VAF 99.9 % read 1.2 dB, the
+    feed-forward of VAF 85 % 2.9 dB on the four-poster) and which is blind to phase."""
     e_b = np.sqrt(np.sum(Pe, axis=1) * df)
     r_b = np.sqrt(np.sum(Pr, axis=1) * df)
-    tiny = np.finfo(float).tiny
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.where(r_b > 0, e_b / np.where(r_b > 0, r_b, 1.0), np.inf)
-        db = np.mean(np.abs(10.0 * np.log10((Py + tiny) / (Pr + tiny))), axis=1)
+        db = np.maximum(20.0 * np.log10(rel), PSD_ERROR_DB_FLOOR)
     return e_b, rel, db
 
 
@@ -300,8 +309,9 @@ def error_psd(y, r, ts, *, band=None, nperseg=None):
     -------
     dict with ``freqs`` (F,), ``P_error`` / ``P_target`` / ``P_response`` (PSDs, shaped like the
     signals with time replaced by F), ``band`` and, per channel, ``band_rms_error`` (RMS of the error in
-    the band), ``relative_band_error`` (that over the target's band RMS) and ``psd_error_db`` (mean over
-    the band of ``|10 log10(P_response / P_target)|``, the spectral match a rig engineer reads).
+    the band), ``relative_band_error`` (that over the target's band RMS) and ``psd_error_db`` (the error's
+    PSD relative to the target's over the band, ``10 log10(band power of y - r / band power of r)`` dB: 0 dB =
+    an error as large as the target, lower is better; floored at :data:`PSD_ERROR_DB_FLOOR`).
     """
     y = _signals("y", y)
     r = _signals("r", r)

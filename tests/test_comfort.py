@@ -80,8 +80,8 @@ def test_band_rms_and_error_psd():
     y = 1.1 * r
     spec = error_psd(y, r, ts, band=(2.0, 40.0))
     np.testing.assert_allclose(spec["relative_band_error"], [0.1, 0.1], rtol=1e-6)
-    np.testing.assert_allclose(spec["psd_error_db"], 20 * np.log10(1.1), rtol=1e-6)
-    assert error_psd(r, r, ts, band=(2.0, 40.0))["psd_error_db"] == pytest.approx([0, 0], abs=1e-9)
+    np.testing.assert_allclose(spec["psd_error_db"], [-20.0, -20.0], rtol=1e-6)  # error 0.1 of the target
+    assert error_psd(r, r, ts, band=(2.0, 40.0))["psd_error_db"] == pytest.approx([-300, -300])  # the floor
     with pytest.raises(ProblemError, match="band"):
         error_psd(y, r, ts, band=(40.0, 2.0))
 
@@ -111,6 +111,39 @@ def test_tracking_metrics_single_and_batch():
     assert mb.as_dict()["band"] == list(mb.band)
     with pytest.raises(DimensionError, match="u has shape"):
         tracking_metrics(Y, r, U[:, :10], ts)
+
+
+def test_psd_error_db_is_the_error_relative_to_the_target_and_ranks_trackers():
+    """``psd_error_db`` is the error's band power over the target's (dB): a better tracker reads lower, also when
+    its small error lies where the target has no power (the mean |dB| of response over target it replaces read
+    such a tracker worse than one with 30 times its error), and it equals the ratio of the band-limited RMS
+    computed a second way (brick-wall FFT filter in time)."""
+    ts = 0.005
+    rng = np.random.default_rng(7)
+    N = 40_000
+    r = scipy.signal.lfilter(*scipy.signal.butter(4, 3.0, fs=1 / ts), rng.standard_normal((N, 1)), axis=0)
+    hf = scipy.signal.lfilter(*scipy.signal.butter(4, 20.0, "high", fs=1 / ts), rng.standard_normal((N, 1)), axis=0)
+    good = r + 0.01 * np.std(r) * hf / np.std(hf)  # 1 % error, all of it where the target has no power
+    bad = 0.7 * r + 0.3 * np.roll(r, 25, axis=0)  # a third of the target wrong, in the target's own band
+    band = (0.5, 50.0)
+    db = {k: error_psd(y, r, ts, band=band)["psd_error_db"][0] for k, y in (("good", good), ("bad", bad))}
+    assert db["good"] < db["bad"] - 20
+    assert metrics.vaf(good, r)[0] > metrics.vaf(bad, r)[0]
+    f = np.fft.rfftfreq(N, ts)
+    keep = (f >= band[0]) & (f <= band[1])
+
+    def band_limited_rms(x):
+        return np.sqrt(np.mean(np.fft.irfft(np.fft.rfft(x[:, 0]) * keep, N) ** 2))
+
+    for k, y in (("good", good), ("bad", bad)):
+        second = 20 * np.log10(band_limited_rms(y - r) / band_limited_rms(r))
+        assert db[k] == pytest.approx(second, abs=0.3), k
+    # the measure it replaces ranked them the other way
+    P = {k: welch_psd(y, ts)[1][:, 0] for k, y in (("good", good), ("bad", bad), ("r", r))}
+    fw = welch_psd(r, ts)[0]
+    inb = (fw >= band[0]) & (fw <= band[1])
+    old = {k: np.mean(np.abs(10 * np.log10(P[k][inb] / P["r"][inb]))) for k in ("good", "bad")}
+    assert old["good"] > old["bad"]
 
 
 @pytest.mark.parametrize("nperseg", [None, 256, 301])
