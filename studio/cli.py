@@ -90,9 +90,12 @@ def _add_run(sub):
 
 
 def _cmd_identify(args) -> int:
+    from functools import partial
+
     from .figures import plot_validation
     from .io.identification import identification_text, write_identification
     from .pipeline import identify
+    from .plant import builder_signal_unit
 
     def split(names):
         return [c for n in names for c in n.split(",") if c]  # "a,b" or "a b"
@@ -110,7 +113,9 @@ def _cmd_identify(args) -> int:
             validation=args.validate, order=args.order, horizon=args.horizon, method=args.method,
             feedthrough=args.feedthrough, blocking_zeros=tuple(args.blocking_zero or ()),
         )
-        info = write_identification(model, val, tmp, record=args.record, plot=plot_validation)
+        info = write_identification(model, val, tmp, record=args.record, plot=partial(
+            plot_validation, output_units=[builder_signal_unit(n) or "" for n in val.output_names],
+            input_units=[builder_signal_unit(n) or "" for n in val.input_names]))
     print(identification_text(info))
     print(f"\nwrote model.npz, plant.toml, validation.png and identification.json to {args.out}/")
     return EXIT_OK

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_target
+from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_target, psd_ratio_words
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
 from .verify import unstable_words
@@ -256,14 +256,16 @@ def _comfort_section(res, comfort, fig_psd) -> tuple:
     units = list(res.symbolic.output_units)
     du = _unit(list(res.symbolic.input_units), 0)
     wk = acceleration_outputs(res.symbolic)
-    head = (["controller"] + [f"rel. RMS err {o} [-]" for o in outs]
+    first = next(iter(res.verification.metrics.values()))  # the target's W_k and the band: the same at every point
+    band = first.band
+    head = (["controller"] + [f"RMS err / RMS target {o} [-]" for o in outs]
             + [_with_unit(f"peak err {o}", _unit(units, j)) for j, o in enumerate(outs)]
             + [_with_unit(f"band RMS err {o}", _unit(units, j)) for j, o in enumerate(outs)]
-            + [f"PSD err {o} [dB]" for o in outs] + [f"W_k a_w {outs[i]} [m/s²]" for i in wk]
+            + [f"error PSD / target PSD in {band[0]:g}-{band[1]:g} Hz, {o} [dB]" for o in outs]
+            + [f"W_k a_w {outs[i]} [m/s²]" for i in wk]
             + [_with_unit("drive RMS", du), _with_unit("drive peak", du), _with_unit("stroke", du),
                _with_unit("drive vel. peak", f"{du}/s" if du else "")])
     rows = []
-    first = next(iter(res.verification.metrics.values()))  # the target's W_k and the band: the same at every point
     if wk:
         rows.append(["target"] + [None] * (4 * len(outs)) + [first.wk_rms_target[0, i] for i in wk] + [None] * 4)
     ncol = len(head) - 1
@@ -274,9 +276,10 @@ def _comfort_section(res, comfort, fig_psd) -> tuple:
         rows.append([LABELS.get(kind, kind)] + list(mt.relative_rms_error) + list(mt.peak_error)
                     + list(mt.band_rms_error) + list(mt.psd_error_db) + [mt.wk_rms_response[i] for i in wk]
                     + [mt.drive_rms[0], mt.drive_peak[0], mt.drive_stroke[0], mt.drive_velocity_peak[0]])
-    band = first.band
     return (_table(head, rows),
-            Para(f"Evaluation band {band[0]:g}-{band[1]:g} Hz; W_k: ISO 2631-1 weighting of the acceleration outputs "
+            Para(f"Evaluation band {band[0]:g}-{band[1]:g} Hz. RMS err / RMS target: RMS(y - r) / RMS(r) over the "
+                 f"record; peak err: max |y - r|; band RMS err: RMS of y - r within the band; error PSD / target PSD: "
+                 f"{psd_ratio_words(band)}. W_k: ISO 2631-1 weighting of the acceleration outputs "
                  f"(frequency domain, gains checked against the standard's table to 0.3 %).", "note"),
             Image(fig_psd, "error PSD"))
 
@@ -318,7 +321,8 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
             continue
         rows.append([LABELS.get(kind, kind)] + w["vaf"] + w["relative_rms_error"] + w["drive_peak"]
                     + w["drive_stroke"] + [w["spectral_radius"], w["points_limited"]])
-    head = (["controller"] + [f"worst VAF {o} [%]" for o in outs] + [f"worst rel. RMS err {o} [-]" for o in outs]
+    head = (["controller"] + [f"worst VAF {o} [%]" for o in outs]
+            + [f"worst RMS err / RMS target {o} [-]" for o in outs]
             + [_with_unit("max drive peak", drive_unit), _with_unit("max stroke", drive_unit),
                "max spectral radius", "points with limits acting"])
     dist_rows = []

@@ -51,6 +51,7 @@ __all__ = [
     "plant_from_discrete",
     "check_physical",
     "POSITIVE_PARAMETERS",
+    "builder_signal_unit",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -393,6 +394,17 @@ def _quantity(output: str) -> str:
         if word in output:
             return word
     return "displacement"  # displacements and suspension deflections
+
+
+def builder_signal_unit(name: str) -> str | None:
+    """The unit of a signal named as the builders name theirs (an output of :data:`QUARTER_CAR_OUTPUTS`,
+    :data:`HALF_CAR_OUTPUTS`, :data:`FULL_CAR_OUTPUTS`, or a post's displacement ``x_0``, ``x_0f``, ``x_0fl``,
+    ...), by the one rule the builders use; None for any other name (its unit is not known)."""
+    if name in QUARTER_CAR_OUTPUTS or name in HALF_CAR_OUTPUTS or name in FULL_CAR_OUTPUTS:
+        return QUANTITY_UNITS[_quantity(name)]
+    if name == "x_0" or name in {f"x_0{c}" for c in _HALF_CORNERS + _FULL_CORNERS}:
+        return "m"
+    return None
 
 
 def _units_of(outputs, inputs, params) -> dict:
