@@ -25,7 +25,7 @@ from studio.frf import frf_of_model
 from studio.identify import Validation
 
 __all__ = ["LABELS", "signal_label", "tracking_titles", "plot_tracking", "box_labels", "plot_target",
-           "plot_error_psd", "plot_baseline", "plot_box", "box_marks", "psd_ratio_words", "LOSS_WORDS",
+           "plot_error_psd", "plot_baseline", "plot_box", "box_marks", "box_data", "psd_ratio_words", "LOSS_WORDS",
            "plot_sweep", "plot_validation", "validation_labels"]
 
 #: the controllers' names in figures, tables and printed output
@@ -83,6 +83,7 @@ def _panel_grid(n, *, title="", fontsize=8.5, bottom=0.55, left=0.8, right=0.2, 
     per_line = max(20, int(w * 72 / (0.6 * fontsize)))  # characters of a line at this font size
     lines = [x for part in title.split("\n") for x in (textwrap.wrap(part, per_line) or [""])] if title else []
     top = 0.3 + 1.45 * fontsize / 72 * len(lines)
+    ph = max(ph, (w / 3 - top - bottom - (rows - 1) * gap_h) / rows)  # one row of three: taller, not a strip
     h = top + bottom + rows * ph + (rows - 1) * gap_h
     fig = _figure(w, h, left=left, right=right, bottom=bottom, top=top, wspace=gap_w / pw, hspace=gap_h / ph)
     grid = fig.add_gridspec(rows, cols)
@@ -122,7 +123,7 @@ def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | No
     """Target ``r`` vs response ``y`` (N, p) and the error per output, with the VAF per output (or, for an
     unstable loop, ``unstable`` in every title and the response drawn up to where it stays finite)."""
     p = r.shape[1]
-    fig = _figure(12, 2.8 * p + 0.6)
+    fig = _figure(12, max(2.8 * p + 0.6, 4.4))  # at most 12 : 4.4 for one output
     axes = fig.subplots(p, 2, squeeze=False, sharex=True)
     heads = tracking_titles(vaf, unstable)
     y = np.asarray(y, dtype=float)
@@ -155,7 +156,7 @@ def plot_target(t, r, ts, *, names, units, path) -> bytes:
     from .comfort import welch_psd
 
     p = r.shape[1]
-    fig = _figure(12, 2.6 * p + 0.6)
+    fig = _figure(12, max(2.6 * p + 0.6, 4.2))  # at most 12 : 4.2 for one output
     axes = fig.subplots(p, 2, squeeze=False)
     f, P = welch_psd(r, ts)
     for j, name in enumerate(names):
@@ -218,6 +219,8 @@ def plot_error_psd(r, ys: Mapping[str, np.ndarray], ts, *, names, units, band, p
 def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, title, path) -> bytes:
     """``100 - VAF`` after each drive-file iteration, beside each controller's single run (dashed), one panel
     per output in rows of at most :data:`GRID_COLUMNS`."""
+    from matplotlib.ticker import MaxNLocator
+
     vaf_history = np.asarray(vaf_history)
     p = vaf_history.shape[1]
     fig, axes = _panel_grid(p, title=title)
@@ -232,6 +235,7 @@ def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, 
                        label=f"{LABELS.get(kind, kind)} (1 run)")
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("iteration (0 = initial drive H+ r)", fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylabel(f"{LOSS_WORDS} [%]", fontsize=7)
         ax.tick_params(labelsize=7, which="both")
         ax.grid(True, which="both", lw=0.3)
@@ -263,6 +267,17 @@ def box_marks(ver, j) -> list[tuple[int, str]]:
     return out
 
 
+def box_data(ver, j) -> list[np.ndarray]:
+    """The values :func:`plot_box` draws for output ``j``, per law: ``100 - VAF`` (%) at the points where the
+    loop is stable and the run finite, nothing else (``[nan]``, no box, where no point has a VAF)."""
+    out = []
+    for k in ver.metrics:
+        v = np.asarray(ver.metrics[k].vaf)[~np.asarray(ver.unstable(k), dtype=bool), j]
+        v = v[np.isfinite(v)]
+        out.append(np.maximum(100.0 - v, 1e-8) if v.size else np.array([np.nan]))
+    return out
+
+
 def plot_box(ver, path) -> bytes:
     """Box plots over the points of the verification, one panel per output in rows of at most
     :data:`GRID_COLUMNS`: ``100 - VAF`` over the points where the loop is stable and the run finite (the points
@@ -277,12 +292,7 @@ def plot_box(ver, path) -> bytes:
                                          f"counts the points without one (loop UNSTABLE, or run diverged)")
     for j, name in enumerate(ver.output_names):
         ax = axes[j]
-        data = []
-        for k in kinds:
-            v = np.asarray(ver.metrics[k].vaf)[~np.asarray(ver.unstable(k), dtype=bool), j]
-            v = v[np.isfinite(v)]
-            data.append(np.maximum(100.0 - v, 1e-8) if v.size else np.array([np.nan]))
-        ax.boxplot(data, whis=(0, 100))
+        ax.boxplot(box_data(ver, j), whis=(0, 100))
         ax.set_yscale("log")
         ax.set_xticks(range(1, len(kinds) + 1), ticks, fontsize=6.5)
         ax.set_ylabel(f"{LOSS_WORDS} [%]", fontsize=7)
@@ -373,6 +383,7 @@ def plot_validation(validation: Validation, path, *, true_model=None, title=None
     frf_labels, time_labels = validation_labels(validation, output_units, input_units)
     pw, ph, gap_w, gap_h, left, right, top, bottom = 3.3, 2.3, 1.3, 0.75, 0.8, 0.3, 0.45 if title else 0.3, 0.5
     w = left + right + (m + 1) * pw + m * gap_w
+    ph = max(ph, (w / 3 - top - bottom - (p - 1) * gap_h) / p)  # taller panels, not a strip, for many inputs
     h = top + bottom + p * ph + (p - 1) * gap_h
     fig = _figure(w, h, left=left, right=right, top=top, bottom=bottom, wspace=gap_w / pw, hspace=gap_h / ph)
     grid = fig.add_gridspec(p, m + 1)

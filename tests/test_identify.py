@@ -231,8 +231,13 @@ def test_save_load_fragment_and_figure(tmp_path):
     assert frag["plant"]["outputs"] == ["v", "a"] and frag["plant"]["ts"] == TS
     val = validate(mod, u, y)
     png = tmp_path / "validation.png"
-    plot_validation(val, png, true_model=(A, B, C, None), title="test")
+    plot_validation(val, png, true_model=(A, B, C, None), title="test", output_units=["m/s", "m/s^2"],
+                    input_units=["m"])
     assert png.stat().st_size > 10_000
+    import struct
+
+    w, h = struct.unpack(">II", png.read_bytes()[16:24])
+    assert 1 / 3 <= w / h <= 3, (w, h)  # a page-sized shape, not a strip
 
 
 def test_write_identification_folder(tmp_path):
