@@ -338,7 +338,7 @@ def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
             loss = np.where(np.isfinite(worst), np.maximum(100.0 - worst, 1e-8), np.nan)
             x = np.arange(len(designs)) + k * width
             ax.bar(x, loss, width=width, label=LABELS.get(kind, kind), color=f"C{k}")
-            _edge_marks(ax, x[bad], ["x"] * int(bad.sum()), color=f"C{k}")
+            _edge_marks(ax, x[bad], ["no VAF"] * int(bad.sum()), color=f"C{k}")
         ax.set_yscale("log")
         ax.set_xticks(np.arange(len(designs)) + 0.4 - width / 2, [design_name(d) for d in designs], fontsize=6.5)
         ax.set_ylabel(f"{LOSS_WORDS} [%]", fontsize=7)
