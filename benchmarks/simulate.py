@@ -74,7 +74,7 @@ def main(argv=None):
     from studio.lti import lsim
     from studio.pipeline import design_of, plant_of, plants_of
     from studio.problem import load_problem
-    from studio.rig import ActuatorLimits, MeasurementNoise
+    from studio.rig import ActuatorLimits, MeasurementNoise, Rig
     from studio.signals import iso8608_road
     from studio.verify import loops_at_points
 
@@ -99,8 +99,8 @@ def main(argv=None):
     del sim  # 1000 x 120,000 x 3 doubles = 2.9 GB
     limits = ActuatorLimits(u_min=[-0.05], u_max=[0.05], rate_max=[0.5])
     noise = MeasurementNoise(std=0.01 * np.sqrt(np.mean(r**2, axis=0)), seed=1)
-    simulate_loops(stack, u_ff[:50], r[:50], ts=ts, limits=limits, noise=noise)
-    t_rig, rig, c_rig = _timed(lambda: simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise))
+    Rig(limits=limits, noise=noise).simulate(stack, u_ff[:50], r[:50], ts=ts)
+    t_rig, rig, c_rig = _timed(lambda: Rig(limits=limits, noise=noise).simulate(stack, u_ff, r, ts=ts))
     del rig
 
     w = np.hstack([u_ff, r])

@@ -42,19 +42,26 @@ See docs/methods.md §3.3 (the verifier simulates the same augmented matrices th
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import types
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, ProblemError, StructureError
 from .symbolic import numba_source
+
+if TYPE_CHECKING:
+    import casadi as ca
+
+    from .loop import ClosedLoop
 
 try:  # numba is a declared dependency; the import guard only gives a clear message if it is missing
     import numba as nb
@@ -62,9 +69,6 @@ except ImportError as exc:  # pragma: no cover - exercised only on a broken inst
     raise ImportError(
         "studio.kernels needs numba (a dependency of studio); install it with `pip install numba`"
     ) from exc
-
-if TYPE_CHECKING:
-    from .rig import ActuatorLimits, MeasurementNoise, NonlinearTerms
 
 __all__ = [
     "threads",
@@ -225,7 +229,8 @@ def _exogenous(name, w, S, nw):
     return _own(arr)
 
 
-def simulate_lti(A, B, C, D, w, *, x0=None):
+def simulate_lti(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike, w: ArrayLike, *,
+                 x0: ArrayLike | None = None) -> np.ndarray:
     """Simulate S discrete LTI systems at once.
 
     ``x_s[k+1] = A_s x_s[k] + B_s w_s[k]``, ``y_s[k] = C_s x_s[k] + D_s w_s[k]``, ``k = 0..N-1``.
@@ -281,7 +286,7 @@ def simulate_lti(A, B, C, D, w, *, x0=None):
     return y
 
 
-def compile_casadi(fun, *, name="f"):
+def compile_casadi(fun: ca.Function, *, name: str = "f") -> Callable:
     """Translate a scalar-expression (SX) ``casadi.Function`` into a numba function.
 
     The result has the signature ``g(in_0, ..., in_{k-1}, out)`` with 1-D float arrays: each input
@@ -365,15 +370,16 @@ class LoopStack:
         object.__setattr__(self, "params", tuple(dict(p) for p in self.params))
 
     @property
-    def S(self):
+    def S(self) -> int:
         return self.A.shape[0]
 
     @property
-    def nx(self):
+    def nx(self) -> int:
         return self.A.shape[1]
 
 
-def stack_loops(loops: Sequence, *, params=(), Gamma=None):
+def stack_loops(loops: Sequence[ClosedLoop], *, params: Sequence[Mapping[str, float]] = (),
+                Gamma: Sequence[np.ndarray] | None = None) -> LoopStack:
     """Stack closed loops from :func:`studio.loop.closed_loop` (one per parameter point).
 
     Every loop must have the same sizes ``n, nc, m, p``. Only the outputs ``[y; u]`` (the first
@@ -432,7 +438,7 @@ class BatchSimulation:
     ts: float
 
     @property
-    def e(self):
+    def e(self) -> np.ndarray:
         """Tracking error ``y - r`` of the true outputs, (S, N, p)."""
         return self.y - (self.r if self.r.ndim == 3 else self.r[None])
 
@@ -603,12 +609,14 @@ def _rig_kernel_for(f_fun, g_fun):
     return nb.njit(nogil=True)(fn)
 
 
-def rig_kernel(state_term=None, output_term=None):
+@functools.cache
+def rig_kernel(state_term: Callable | None = None, output_term: Callable | None = None) -> Callable:
     """The rig-loop kernel of :func:`simulate_loops` calling compiled nonlinear terms.
 
     ``state_term(x, u, theta, out)`` and ``output_term(x, theta, out)`` are numba functions
     (:func:`compile_casadi`), ``None`` for an absent term. Without terms this is the module's kernel
-    (cached on disk); with terms, a copy of it compiled (not cached) on first call: keep the result.
+    (cached on disk); with terms, a copy of it compiled (not cached on disk) on first call, one per pair of
+    terms (``functools.cache`` on the pair: the same terms give the same kernel).
     """
     if state_term is None and output_term is None:
         return _rig_kernel
@@ -616,10 +624,24 @@ def rig_kernel(state_term=None, output_term=None):
                            _no_output_term if output_term is None else output_term)
 
 
-def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | None = None,
-                   noise: MeasurementNoise | None = None, nonlinear: NonlinearTerms | None = None,
-                   theta=None):
+def _limit_vector(name: str, a: ArrayLike | None, m: int, default: float) -> np.ndarray:
+    if a is None:
+        return np.full(m, default)
+    arr = np.asarray(a, dtype=float)
+    if arr.shape != (m,) or np.any(np.isnan(arr)):
+        raise DimensionError(f"{name} has shape {arr.shape}, expected ({m},): one number per input of the loop")
+    return arr
+
+
+def simulate_loops(stack: LoopStack, u_ff: ArrayLike, r: ArrayLike, *, ts: float,
+                   u_min: ArrayLike | None = None, u_max: ArrayLike | None = None,
+                   rate_max: ArrayLike | None = None, u_initial: ArrayLike | None = None,
+                   noise: ArrayLike | None = None, theta: ArrayLike | None = None,
+                   state_term: Callable | None = None, output_term: Callable | None = None) -> BatchSimulation:
     """Simulate stacked closed loops on a rig: target ``r``, feed-forward ``u_ff``, optional rig effects.
+
+    The effects come as arrays and compiled functions; :meth:`studio.rig.Rig.simulate` translates a
+    :class:`studio.rig.Rig` value into them (this module knows no rig type).
 
     Parameters
     ----------
@@ -629,13 +651,19 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     r : array_like, shape (N, p) or (S, N, p)
     ts : float
         Sampling time in s (used by the rate limit).
-    limits : studio.rig.ActuatorLimits, optional
-    noise : studio.rig.MeasurementNoise, optional
-    nonlinear : studio.rig.NonlinearTerms, optional
-        Needs ``stack.Gamma`` (:func:`studio.rig.zoh_gamma` of each sample's continuous A) for a state
-        term, and ``theta`` (S, q): the values of ``nonlinear.param_names`` at each sample.
-        A :class:`studio.rig.Rig` holds all three: pass ``limits=rig.limits, noise=rig.noise,
-        nonlinear=rig.nonlinear, theta=rig.theta(points)``.
+    u_min, u_max : array_like, shape (m,), optional
+        Stroke limits of the total drive (``None``: unbounded on that side; +-inf allowed).
+    rate_max : array_like, shape (m,), optional
+        Largest drive velocity in drive units per second (``None``: no rate limit).
+    u_initial : array_like, shape (m,), optional
+        Drive before the first sample, from which the rate limit starts (zero by default).
+    noise : array_like, shape (S, N, p), optional
+        Measurement noise added to the outputs the controller sees.
+    theta : array_like, shape (S, q), optional
+        Parameter values of the nonlinear terms at each sample (needed with a term).
+    state_term, output_term : numba functions, optional
+        ``state_term(x, u, theta, out)`` (a state term; needs ``stack.Gamma``) and
+        ``output_term(x, theta, out)``, as compiled by :func:`compile_casadi`.
 
     Returns
     -------
@@ -652,14 +680,17 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     w = np.concatenate([np.broadcast_to(u_ff, (max(u_ff.shape[0], r.shape[0]), N, m)),
                         np.broadcast_to(r, (max(u_ff.shape[0], r.shape[0]), N, p))], axis=2)
     r_out = r[0] if r.shape[0] == 1 else r
-    if limits is None and noise is None and nonlinear is None:
+    limited_drive = u_min is not None or u_max is not None or rate_max is not None
+    if not limited_drive and noise is None and state_term is None and output_term is None:
         out = simulate_lti(stack.A, stack.B, stack.C, stack.D, w)
         return BatchSimulation(y=out[:, :, :p], u=out[:, :, p:], r=r_out, y_measured=None,
                                limited=np.zeros(S, dtype=np.int64), ts=float(ts))
-    if limits is not None and limits.m != m:
-        raise DimensionError(f"actuator limits are given for {limits.m} inputs, the loop has {m}")
-    if noise is not None and noise.std.shape[0] != p:
-        raise DimensionError(f"noise std is given for {noise.std.shape[0]} outputs, the loop has {p}")
+    if noise is not None:
+        nz = np.asarray(noise, dtype=float)
+        if nz.shape != (S, N, p):
+            raise DimensionError(f"the noise has shape {nz.shape}, expected ({S}, {N}, {p}): (sample, time, output)")
+    else:
+        nz = np.zeros((1, 1, p))
     Duu = stack.D[:, p:, :m]
     try:
         Duu_inv = np.linalg.inv(Duu)
@@ -668,32 +699,19 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
             "the closed loop's feed-through from u_ff to u_total is singular; the drive cannot be "
             "limited consistently (check the plant's D and the controller's Dk)"
         ) from exc
-    if limits is None:
-        umin = np.full(m, -np.inf)
-        umax = np.full(m, np.inf)
-        rate_step = np.zeros(0)
-        u_init = np.zeros(m)
-    else:
-        umin, umax = np.array(limits.u_min), np.array(limits.u_max)
-        rate_step = np.zeros(0) if limits.rate_max is None else np.array(limits.rate_max) * ts
-        u_init = np.array(limits.u_initial)
-    if noise is not None:
-        nz = noise.draw(S, N)
-    else:
-        nz = np.zeros((1, 1, p))
-    kernel = _rig_kernel
-    has_f = has_g = False
+    umin = _limit_vector("u_min", u_min, m, -np.inf)
+    umax = _limit_vector("u_max", u_max, m, np.inf)
+    rate_step = np.zeros(0) if rate_max is None else _limit_vector("rate_max", rate_max, m, np.inf) * ts
+    u_init = _limit_vector("u_initial", u_initial, m, 0.0)
+    kernel = rig_kernel(state_term, output_term)
+    has_f, has_g = state_term is not None, output_term is not None
     theta_arr = np.zeros((S, 0))
     E = np.zeros((S, n, 0))
-    if nonlinear is not None:
-        kernel = nonlinear.kernel()
-        has_f, has_g = nonlinear.state is not None, nonlinear.output is not None
-        q = len(nonlinear.param_names)
+    if has_f or has_g:
         theta_arr = _as_float("theta", theta if theta is not None else np.zeros((S, 0)))
-        if theta_arr.shape != (S, q):
+        if theta_arr.ndim != 2 or theta_arr.shape[0] != S:
             raise DimensionError(
-                f"theta has shape {theta_arr.shape}, expected ({S}, {q}): values of "
-                f"{nonlinear.param_names} per sample"
+                f"theta has shape {theta_arr.shape}, expected ({S}, q): the nonlinear terms' parameters per sample"
             )
         if has_f:
             if stack.Gamma is None:

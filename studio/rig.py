@@ -18,16 +18,24 @@ nonlinear state term, held over a sample, enters the sampled plant.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import functools
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
+import casadi as ca
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, ProblemError
-from .kernels import compile_casadi, rig_kernel
+from .kernels import BatchSimulation, LoopStack, compile_casadi, simulate_loops
 from .plant import parse_expression
+
+if TYPE_CHECKING:
+    from .plant import SymbolicPlant
+    from .problem import VerifySpec
 
 __all__ = [
     "ActuatorLimits",
@@ -86,7 +94,7 @@ class ActuatorLimits:
         object.__setattr__(self, "u_initial", readonly(u_init))
 
     @property
-    def m(self):
+    def m(self) -> int:
         return self.u_min.shape[0]
 
 
@@ -113,7 +121,7 @@ class MeasurementNoise:
             raise ProblemError(f"noise std must be a non-negative vector, one per output; got {std}")
         object.__setattr__(self, "std", readonly(std))
 
-    def draw(self, S, N, *, first_sample=0):
+    def draw(self, S: int, N: int, *, first_sample: int = 0) -> np.ndarray:
         """Noise of samples ``first_sample .. first_sample+S-1``, shape (S, N, p)."""
         p = self.std.shape[0]
         out = np.empty((S, N, p))
@@ -144,12 +152,11 @@ class NonlinearTerms:
         the body sees ``-k3 (x_c - x_w)^3 / m_c``).
     """
 
-    param_names: tuple
-    state: object = None
-    output: object = None
-    _compiled: dict = field(default_factory=dict, repr=False, compare=False)
+    param_names: tuple[str, ...]
+    state: ca.Function | None = None
+    output: ca.Function | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "param_names", tuple(self.param_names))
         if self.state is not None and self.state.n_in() != 3:
             raise ProblemError("the nonlinear state term must be a function f(x, u, theta)")
@@ -157,8 +164,11 @@ class NonlinearTerms:
             raise ProblemError("the nonlinear output term must be a function g(x, theta)")
 
     @classmethod
-    def from_expressions(cls, *, state_names, input_names, output_names, param_names,
-                         state_terms=None, output_terms=None, parse=None):
+    def from_expressions(cls, *, state_names: Sequence[str], input_names: Sequence[str],
+                         output_names: Sequence[str], param_names: Sequence[str],
+                         state_terms: Mapping[str, ca.SX | str | float] | None = None,
+                         output_terms: Mapping[str, ca.SX | str | float] | None = None,
+                         parse: Callable[[str, Mapping[str, ca.SX]], ca.SX] | None = None) -> NonlinearTerms:
         """Build from expressions written in the problem file.
 
         ``state_terms`` maps a state name to an expression (its additive time derivative, in state
@@ -166,8 +176,6 @@ class NonlinearTerms:
         may be CasADi SX expressions in symbols named like the states, inputs and parameters, or
         strings parsed by ``parse(text, symbols) -> SX`` (the problem-file expression parser).
         """
-        import casadi as ca
-
         names = list(state_names) + list(input_names) + list(param_names)
         if len(set(names)) != len(names):
             raise ProblemError(f"state, input and parameter names must be distinct; got {names}")
@@ -232,23 +240,12 @@ class NonlinearTerms:
                                  ["x", "theta"], ["y"])
         return cls(param_names=tuple(param_names), state=state, output=output)
 
-    def numba_functions(self):
+    def numba_functions(self) -> tuple[Callable | None, Callable | None]:
         """(state_fun, output_fun) compiled with numba by :func:`studio.kernels.compile_casadi` (``None``
-        for an absent term); compiled on first use, then kept."""
-        if "fns" not in self._compiled:
-            fs = compile_casadi(self.state, name="f_nl") if self.state is not None else None
-            gs = compile_casadi(self.output, name="g_nl") if self.output is not None else None
-            self._compiled["fns"] = (fs, gs)
-        return self._compiled["fns"]
+        for an absent term); compiled once per pair of CasADi functions (:func:`_compiled_terms`)."""
+        return _compiled_terms(self.state, self.output)
 
-    def kernel(self):
-        """The rig-loop kernel calling these terms (:func:`studio.kernels.rig_kernel`; compiled on first
-        use, then kept)."""
-        if "kernel" not in self._compiled:
-            self._compiled["kernel"] = rig_kernel(*self.numba_functions())
-        return self._compiled["kernel"]
-
-    def theta(self, params: Mapping[str, float]):
+    def theta(self, params: Mapping[str, float]) -> np.ndarray:
         """Values of :attr:`param_names` from a parameter mapping, shape (q,)."""
         missing = [n for n in self.param_names if n not in params]
         if missing:
@@ -256,7 +253,16 @@ class NonlinearTerms:
         return np.array([float(params[n]) for n in self.param_names])
 
 
-def zoh_gamma(Ac, ts):
+@functools.cache
+def _compiled_terms(state: ca.Function | None, output: ca.Function | None) -> tuple[Callable | None, Callable | None]:
+    """The numba functions of a pair of CasADi terms (a pure function of the two; CasADi functions hash by
+    identity, so one pair is compiled once per process)."""
+    fs = compile_casadi(state, name="f_nl") if state is not None else None
+    gs = compile_casadi(output, name="g_nl") if output is not None else None
+    return fs, gs
+
+
+def zoh_gamma(Ac: ArrayLike, ts: float) -> np.ndarray:
     """``Gamma = int_0^Ts exp(A_c t) dt``, the ZOH input matrix of a term held over one sample.
 
     Computed exactly as the top-right block of ``expm([[A_c, I], [0, 0]] Ts)``.
@@ -309,7 +315,7 @@ class Rig:
         """Whether any effect is present (else the rig is the linear plant and the fast linear path runs)."""
         return self.limits is not None or self.noise is not None or self.nonlinear is not None
 
-    def theta(self, points: Sequence[Mapping[str, float]]):
+    def theta(self, points: Sequence[Mapping[str, float]]) -> np.ndarray | None:
         """Values of the nonlinear terms' parameters at each point, shape (S, q); ``None`` without terms.
 
         Each point is a full plant parameter set; :attr:`extra_params` are added (and win on a clash).
@@ -319,8 +325,38 @@ class Rig:
         q = len(self.nonlinear.param_names)
         return np.array([self.nonlinear.theta(dict(pt, **self.extra_params)) for pt in points]).reshape(-1, q)
 
+    def simulate(self, stack: LoopStack, u_ff: ArrayLike, r: ArrayLike, *, ts: float,
+                 points: Sequence[Mapping[str, float]] | None = None) -> BatchSimulation:
+        """The closed loops of ``stack`` on this rig (:func:`studio.kernels.simulate_loops`).
 
-def rig_from_settings(settings, plant) -> Rig:
+        Translates the effects into the kernel's arrays and compiled functions: the stroke and rate
+        limits, the noise of samples ``0 .. S-1`` (:meth:`MeasurementNoise.draw`), and the nonlinear
+        terms with their parameter values at ``points`` (one full plant parameter set per sample of the
+        stack; needed with nonlinear terms).
+        """
+        S, N = stack.S, np.shape(u_ff)[-2]
+        kw: dict = {}
+        if self.limits is not None:
+            if self.limits.m != stack.m:
+                raise DimensionError(f"actuator limits are given for {self.limits.m} inputs, the loop has {stack.m}")
+            kw.update(u_min=self.limits.u_min, u_max=self.limits.u_max, rate_max=self.limits.rate_max,
+                      u_initial=self.limits.u_initial)
+        if self.noise is not None:
+            if self.noise.std.shape[0] != stack.p:
+                raise DimensionError(
+                    f"noise std is given for {self.noise.std.shape[0]} outputs, the loop has {stack.p}")
+            kw["noise"] = self.noise.draw(S, N)
+        if self.nonlinear is not None:
+            if points is None or len(points) != S:
+                raise DimensionError(
+                    f"a rig with nonlinear terms needs the parameter point of each of the {S} loops; got "
+                    f"{'none' if points is None else len(points)}")
+            state_term, output_term = self.nonlinear.numba_functions()
+            kw.update(theta=self.theta(points), state_term=state_term, output_term=output_term)
+        return simulate_loops(stack, u_ff, r, ts=ts, **kw)
+
+
+def rig_from_settings(settings: VerifySpec, plant: SymbolicPlant) -> Rig:
     """The :class:`Rig` of the verifier's settings for a plant.
 
     Parameters

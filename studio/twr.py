@@ -30,9 +30,11 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.signal
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, ProblemError
 from .frf import FRF, estimate_frf, frf_of_model
@@ -40,6 +42,10 @@ from .lti import lsim
 from .metrics import vaf
 from .problem import BaselineSpec
 from .rig import Rig
+
+if TYPE_CHECKING:
+    from .discretize import DiscretePlant
+    from .plant import SymbolicPlant
 
 __all__ = [
     "InverseFRF",
@@ -98,7 +104,7 @@ class TWRResult:
         """Rig runs spent to reach ``iteration`` (0 = the initial drive)."""
         return self.ident_runs + iteration + 1
 
-    def iterations_to_match(self, vaf_target) -> int | None:
+    def iterations_to_match(self, vaf_target: float | ArrayLike) -> int | None:
         """First iteration whose VAF reaches ``vaf_target`` on every output (None: not reached)."""
         return runs_to_match(self.vaf, vaf_target)
 
@@ -112,7 +118,7 @@ class TWRResult:
         }
 
 
-def runs_to_match(vaf_history, vaf_target) -> int | None:
+def runs_to_match(vaf_history: ArrayLike, vaf_target: float | ArrayLike) -> int | None:
     """First row of ``vaf_history`` (I+1, p) that is >= ``vaf_target`` (p,) on every output."""
     hist = np.asarray(vaf_history, dtype=float)
     tgt = np.asarray(vaf_target, dtype=float)
@@ -121,7 +127,8 @@ def runs_to_match(vaf_history, vaf_target) -> int | None:
     return int(idx[0]) if idx.size else None
 
 
-def plant_runner(plant, *, noise_std=None, seed=0) -> Callable[[np.ndarray], np.ndarray]:
+def plant_runner(plant: DiscretePlant, *, noise_std: ArrayLike | None = None,
+                 seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
     """A rig run on a :class:`~studio.discretize.DiscretePlant` from rest: ``u (N, m) -> y (N, p)``.
 
     With ``noise_std`` (p,), each run adds fresh white measurement noise (seeded by run number).
@@ -139,7 +146,8 @@ def plant_runner(plant, *, noise_std=None, seed=0) -> Callable[[np.ndarray], np.
     return run
 
 
-def iteration_band(r, ts, *, power=0.9995, nperseg=None):
+def iteration_band(r: ArrayLike, ts: float, *, power: float = 0.9995,
+                   nperseg: int | None = None) -> tuple[float, float]:
     """The band holding ``power`` of every target channel's power (equal tails per channel, the union
     over channels), cut at 0.8 x Nyquist: what a rig engineer reads off the target's PSD."""
     r = np.asarray(r, dtype=float)
@@ -153,8 +161,9 @@ def iteration_band(r, ts, *, power=0.9995, nperseg=None):
     return float(lo), float(min(hi, 0.8 * 0.5 / ts))
 
 
-def identify_rig(run, *, ts, m, band, seconds=240.0, rms=1.0, seed=0, nperseg=4096, peak_max=None,
-                 rate_max=None) -> FRF:
+def identify_rig(run: Callable[[np.ndarray], np.ndarray], *, ts: float, m: int, band: tuple[float, float],
+                 seconds: float = 240.0, rms: float = 1.0, seed: int = 0, nperseg: int = 4096,
+                 peak_max: ArrayLike | None = None, rate_max: ArrayLike | None = None) -> FRF:
     """FRF from one random-noise rig run: Gaussian noise band-limited to ``band`` (FFT mask), RMS
     ``rms`` per input, uncorrelated between inputs; H1 with Welch averaging (:func:`estimate_frf`).
 
@@ -184,14 +193,15 @@ def identify_rig(run, *, ts, m, band, seconds=240.0, rms=1.0, seed=0, nperseg=40
     return estimate_frf(u, y, ts=ts, nperseg=nperseg)
 
 
-def exact_frf(plant, *, nperseg=4096) -> FRF:
+def exact_frf(plant: DiscretePlant, *, nperseg: int = 4096) -> FRF:
     """The exact FRF of a plant on the grid of ``nperseg`` (coherence 1): the ideal identification."""
     freqs = np.fft.rfftfreq(nperseg, plant.Ts)
     H = frf_of_model(plant.A, plant.B, plant.C, plant.D, ts=plant.Ts, freqs=freqs)
     return FRF(freqs=freqs, H=H, coherence=np.ones((freqs.size, H.shape[1])), ts=plant.Ts)
 
 
-def regularised_inverse(frf: FRF, *, band, beta=1e-3, coherence_min=0.9, weights=None) -> InverseFRF:
+def regularised_inverse(frf: FRF, *, band: tuple[float, float], beta: float = 1e-3, coherence_min: float = 0.9,
+                        weights: ArrayLike | None = None) -> InverseFRF:
     """``H+ = (H^H W H + beta_abs I)^-1 H^H W`` per frequency (docs/methods.md §6 step 2).
 
     ``beta_abs = beta * max_band ||W^(1/2) H||^2``. At each frequency an output whose coherence is
@@ -247,7 +257,7 @@ def _impulse_response(inv: InverseFRF):
     return h * win[:, None, None], nper // 2
 
 
-def apply_inverse(inv: InverseFRF, e) -> np.ndarray:
+def apply_inverse(inv: InverseFRF, e: ArrayLike) -> np.ndarray:
     """``H+`` applied to a whole record ``e`` (N, p) -> (N, m): linear convolution with the centred
     inverse impulse response (zero padding, no circular wrap-around)."""
     e = np.asarray(e, dtype=float)
@@ -264,7 +274,9 @@ def apply_inverse(inv: InverseFRF, e) -> np.ndarray:
     return out
 
 
-def drive_iteration(run, r, inv: InverseFRF, *, alpha, iterations, keep_drives=False):
+def drive_iteration(run: Callable[[np.ndarray], np.ndarray], r: ArrayLike, inv: InverseFRF, *, alpha: float,
+                    iterations: int, keep_drives: bool = False,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
     """``u_0 = H+ r``; ``u_{i+1} = u_i + alpha H+ (r - y_i)``; VAF and RMS error after every run.
 
     Returns ``(vaf (I+1, p), rms_error (I+1, p), u, y, drives)``.
@@ -285,8 +297,9 @@ def drive_iteration(run, r, inv: InverseFRF, *, alpha, iterations, keep_drives=F
     return np.array(vafs), np.array(rmss), u, y, tuple(drives)
 
 
-def twr_baseline(system, r, *, settings: BaselineSpec | None = None, frf: FRF | None = None, run=None,
-                 keep_drives=False, peak_max=None, rate_max=None) -> TWRResult:
+def twr_baseline(system: DiscretePlant, r: ArrayLike, *, settings: BaselineSpec | None = None, frf: FRF | None = None,
+                 run: Callable[[np.ndarray], np.ndarray] | None = None, keep_drives: bool = False,
+                 peak_max: ArrayLike | None = None, rate_max: ArrayLike | None = None) -> TWRResult:
     """The drive-file iteration on ``system`` (a DiscretePlant) for the target ``r`` (N, p).
 
     ``frf=None`` identifies the FRF from a noise run on the system (the industrial procedure, one rig
@@ -338,27 +351,26 @@ def compare_runs(result: TWRResult, controller_vaf: Mapping[str, object]) -> dic
 __all__.append("compare_runs")
 
 
-def rig_runner(symbolic_plant, params, *, ts, rig: Rig | None = None):
+def rig_runner(symbolic_plant: SymbolicPlant, params: Mapping[str, float], *, ts: float,
+               rig: Rig | None = None) -> Callable[[np.ndarray], np.ndarray]:
     """A rig run on the plant at ``params`` with the effects of a :class:`studio.rig.Rig` (actuator
     limits, sensor noise, nonlinear terms; default none), open loop: ``u (N, m) -> measured y (N, p)``.
 
     Each run draws fresh noise: run ``i`` uses the seed ``rig.noise.seed * 1000 + i``."""
-    from .kernels import simulate_loops
     from .verify import loops_at_points
 
     rig = rig if rig is not None else Rig()
     stack = loops_at_points(symbolic_plant, [dict(params)], None, ts=ts, with_gamma=rig.nonlinear is not None)
-    theta = rig.theta([params])
     count = [0]
 
     def run(u):
         u = np.asarray(u, dtype=float)
-        noise = None
+        run_rig = rig
         if rig.noise is not None:
-            noise = dataclasses.replace(rig.noise, seed=int(rig.noise.seed) * 1000 + count[0])
+            seed = int(rig.noise.seed) * 1000 + count[0]
+            run_rig = dataclasses.replace(rig, noise=dataclasses.replace(rig.noise, seed=seed))
         count[0] += 1
-        sim = simulate_loops(stack, u, np.zeros((u.shape[0], stack.p)), ts=ts, limits=rig.limits, noise=noise,
-                             nonlinear=rig.nonlinear, theta=theta)
+        sim = run_rig.simulate(stack, u, np.zeros((u.shape[0], stack.p)), ts=ts, points=[dict(params)])
         return (sim.y_measured if sim.y_measured is not None else sim.y)[0]
 
     return run

@@ -19,20 +19,27 @@ with :func:`worst_case_evaluator` as the way to evaluate them.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .box import box_points
 from .certificate import UNIT_TOL
 from .comfort import TrackingMetrics, tracking_metrics
 from .discretize import discretize
 from .errors import DimensionError
-from .kernels import LoopStack, simulate_loops, stack_loops
+from .kernels import LoopStack, stack_loops
 from .loop import closed_loop
 from .problem import VerifySpec
 from .rig import Rig, rig_from_settings, zoh_gamma
+
+if TYPE_CHECKING:
+    from .discretize import DiscretePlant
+    from .plant import SymbolicPlant
+    from .smc import Controller
 
 __all__ = [
     "BoxVerification",
@@ -46,7 +53,7 @@ __all__ = [
     "pick_design",
 ]
 
-def is_unstable(rho) -> np.ndarray | bool:
+def is_unstable(rho: ArrayLike) -> np.ndarray | bool:
     """Whether a closed-loop spectral radius (of :func:`studio.loop.closed_loop` at a parameter point) is a
     growing mode: above ``1 + UNIT_TOL`` (:data:`studio.certificate.UNIT_TOL`, the same line the certificate
     draws between "unstable" and "not strictly stable").
@@ -89,11 +96,11 @@ class BoxVerification:
     settings: VerifySpec
     steps: int
 
-    def unstable(self, kind) -> np.ndarray:
+    def unstable(self, kind: str) -> np.ndarray:
         """(S,) bool: the points where the law's closed loop is unstable (:func:`is_unstable`); their VAF is NaN."""
         return np.asarray(is_unstable(self.spectral_radius[kind]), dtype=bool).reshape(-1)
 
-    def worst(self, kind) -> dict:
+    def worst(self, kind: str) -> dict:
         """Worst case over the box for one controller: per output the lowest VAF (and where), the
         largest RMS / peak / band error; the largest drive peak, stroke and velocity; the largest
         closed-loop spectral radius. A law unstable at any point has no worst VAF: ``vaf`` is None per output,
@@ -128,7 +135,7 @@ class BoxVerification:
             "points_limited": int(np.count_nonzero(self.limited[kind])),
         }
 
-    def distribution(self, kind, q=(0, 5, 50, 95, 100)) -> dict:
+    def distribution(self, kind: str, q: Sequence[float] = (0, 5, 50, 95, 100)) -> dict:
         """Percentiles over the points of VAF and relative RMS error per output, and of the spectral radius. The
         VAF percentiles are over the points where the loop is stable (``vaf_points`` of them; None if none is)."""
         mt = self.metrics[kind]
@@ -156,13 +163,15 @@ class BoxVerification:
         }
 
 
-def plants_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], *, ts) -> list:
+def plants_at_points(symbolic_plant: SymbolicPlant, points: Sequence[Mapping[str, float]], *,
+                     ts: float) -> list[DiscretePlant]:
     """The plant sampled (exact ZOH, :func:`studio.discretize.discretize`) at each point."""
     return [discretize(symbolic_plant, pt, ts) for pt in points]
 
 
-def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], controller, *, ts,
-                    with_gamma: bool = False, plants=None) -> LoopStack:
+def loops_at_points(symbolic_plant: SymbolicPlant, points: Sequence[Mapping[str, float]],
+                    controller: Controller | None, *, ts: float, with_gamma: bool = False,
+                    plants: Sequence[DiscretePlant] | None = None) -> LoopStack:
     """Closed loops of one controller at many parameter points, stacked.
 
     Each point's plant is sampled with :func:`studio.discretize.discretize` (exact ZOH; or taken from
@@ -211,9 +220,11 @@ def _metrics_where_finite(y, r, u, ts, *, band, wk_channels):
     return TrackingMetrics(band=good.band, **fields)
 
 
-def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, model_params, system_params,
+def verify_over_box(symbolic_plant: SymbolicPlant, controllers: Mapping[str, Controller | None], u_ff: ArrayLike,
+                    r: ArrayLike, *, ts: float, box: Mapping[str, tuple[float, float]],
+                    model_params: Mapping[str, float], system_params: Mapping[str, float],
                     settings: VerifySpec | None = None, rig: Rig | None = None,
-                    wk_channels=()) -> BoxVerification:
+                    wk_channels: Sequence[int] = ()) -> BoxVerification:
     """Simulate every controller (``None`` = feed-forward only) at the model point, the system point
     and the requested points of the box, on the rig, and compute the tracking, comfort and drive metrics
     at every point (:func:`studio.comfort.tracking_metrics`).
@@ -246,13 +257,11 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
     u_ff = np.asarray(u_ff, dtype=float)
     r = np.asarray(r, dtype=float)
     metrics, rho, limited = {}, {}, {}
-    theta = rig.theta(points)
     plants = plants_at_points(symbolic_plant, points, ts=ts)
     for kind, ctrl in controllers.items():
         stack = loops_at_points(symbolic_plant, points, ctrl, ts=ts, with_gamma=rig.nonlinear is not None,
                                 plants=plants)
-        sim = simulate_loops(stack, u_ff, r, ts=ts, limits=rig.limits, noise=rig.noise, nonlinear=rig.nonlinear,
-                             theta=theta)
+        sim = rig.simulate(stack, u_ff, r, ts=ts, points=points)
         y = sim.y_measured if sim.y_measured is not None else sim.y
         rho[kind] = np.array([np.max(np.abs(np.linalg.eigvals(A))) if A.size else 0.0 for A in stack.A])
         mt = _metrics_where_finite(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels)
@@ -272,8 +281,11 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
 # ------------------------------------------------------------------------------------------ design choice
 
 
-def worst_case_evaluator(symbolic_plant, u_ff, r, *, ts, box, model_params, system_params,
-                         settings: VerifySpec | None = None, rig: Rig | None = None, wk_channels=()):
+def worst_case_evaluator(symbolic_plant: SymbolicPlant, u_ff: ArrayLike, r: ArrayLike, *, ts: float,
+                         box: Mapping[str, tuple[float, float]], model_params: Mapping[str, float],
+                         system_params: Mapping[str, float], settings: VerifySpec | None = None,
+                         rig: Rig | None = None, wk_channels: Sequence[int] = (),
+                         ) -> Callable[[Mapping[str, Controller | None]], dict[str, dict]]:
     """A function ``controllers -> {name: worst case}`` running :func:`verify_over_box` with these settings.
 
     The worst case of each controller is :meth:`BoxVerification.worst` (per output the lowest VAF over the
@@ -309,7 +321,11 @@ class DesignChoice:
     rule: str
 
 
-def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None, nominal_floor=None,
+def pick_design(candidates: Mapping[str, Controller],
+                worst_case: Callable[[Mapping[str, Controller]], Mapping[str, Mapping]], *,
+                certified: Callable[[str, Controller], bool] | Mapping[str, bool] | None = None,
+                nominal: Callable[[Controller], ArrayLike] | Mapping[str, ArrayLike] | None = None,
+                nominal_floor: ArrayLike | None = None,
                 goal: float = 99.5, radius_tol: float = 1e-9) -> DesignChoice:
     """Pick the candidate with the best worst-case tracking over the box among the certified ones.
 

@@ -124,18 +124,22 @@ def test_rig_loop_with_saturation_rate_limit_and_noise_equals_reference():
     r = rng.standard_normal((N, 2))
     limits = ActuatorLimits(u_min=[-2.0], u_max=[2.0], rate_max=[300.0])
     noise = MeasurementNoise(std=[0.05, 0.1], seed=7)
-    sim = simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise)
+    sim = Rig(limits=limits, noise=noise).simulate(stack, u_ff, r, ts=ts)
     nz = noise.draw(S, N)
     for s in range(S):
         Y, U = _reference_rig(plants[s], ctrls[s], u_ff[s], r, lo=-2.0, hi=2.0, rate_step=3.0, noise=nz[s])
         assert np.max(np.abs(sim.y[s] - Y)) <= RTOL * np.max(np.abs(Y))
         assert np.max(np.abs(sim.u[s] - U)) <= RTOL * np.max(np.abs(U))
+    # the kernel takes arrays: the rig value's translation is exactly these arrays
+    direct = simulate_loops(stack, u_ff, r, ts=ts, u_min=[-2.0], u_max=[2.0], rate_max=[300.0], noise=nz)
+    np.testing.assert_array_equal(direct.y, sim.y)
+    np.testing.assert_array_equal(direct.u, sim.u)
     assert np.all(sim.limited[[2, 3, 5]] > 0)
     assert np.all(sim.limited[[0, 1, 4]] == 0)
     np.testing.assert_array_equal(sim.y_measured, sim.y + nz)
     # where no limit acted and without noise, the rig path equals the fast linear path
     lin = simulate_loops(stack, u_ff, r, ts=ts)
-    rig = simulate_loops(stack, u_ff, r, ts=ts, limits=limits)
+    rig = Rig(limits=limits).simulate(stack, u_ff, r, ts=ts)
     for s in (0, 1, 4):
         assert np.max(np.abs(rig.y[s] - lin.y[s])) <= RTOL * np.max(np.abs(lin.y[s]))
     # a sample's noise does not depend on the other samples
@@ -161,7 +165,7 @@ def test_rig_loop_with_anti_windup_equals_reference():
     r = rng.standard_normal((N, 2))
     limits = ActuatorLimits(u_min=[-2.0], u_max=[2.0], rate_max=[300.0])
     noise = MeasurementNoise(std=[0.05, 0.1], seed=3)
-    sim = simulate_loops(stack, u_ff, r, ts=ts, limits=limits, noise=noise)
+    sim = Rig(limits=limits, noise=noise).simulate(stack, u_ff, r, ts=ts)
     nz = noise.draw(S, N)
     assert np.all(sim.limited > 50)
     for s in range(S):
@@ -169,8 +173,8 @@ def test_rig_loop_with_anti_windup_equals_reference():
         assert np.max(np.abs(sim.y[s] - Y)) <= RTOL * np.max(np.abs(Y))
         assert np.max(np.abs(sim.u[s] - U)) <= RTOL * np.max(np.abs(U))
     # the anti-windup input changes the limited runs (the test would pass if Baw were ignored otherwise)
-    plain = simulate_loops(stack_loops([closed_loop(*pl, dataclasses.replace(c, Baw=None))
-                                        for pl, c in zip(plants, ctrls)]), u_ff, r, ts=ts, limits=limits, noise=noise)
+    plain = Rig(limits=limits, noise=noise).simulate(stack_loops([closed_loop(*pl, dataclasses.replace(c, Baw=None))
+                                                             for pl, c in zip(plants, ctrls)]), u_ff, r, ts=ts)
     assert np.max(np.abs(plain.u[1] - sim.u[1])) > 1e-3
     np.testing.assert_array_equal(plain.u[0], sim.u[0])
     with pytest.raises(DimensionError, match="Baw"):
@@ -204,8 +208,7 @@ def test_rig_problem_laws_with_anti_windup_equal_reference(kind):
     r = 2.5 * np.asarray(target.r)[:N]
     u_ff = 2.5 * np.asarray(drive_of(problem, model, target.r).u_ff)[:N]
     stack = loops_at_points(sp, pts, ctrl, ts=problem.ts, with_gamma=True)
-    sim = simulate_loops(stack, u_ff, r, ts=problem.ts, limits=rig.limits, noise=rig.noise,
-                         nonlinear=rig.nonlinear, theta=rig.theta(pts))
+    sim = rig.simulate(stack, u_ff, r, ts=problem.ts, points=pts)
     nz = rig.noise.draw(len(pts), N)
     f_ca, g_ca = rig.nonlinear.state, rig.nonlinear.output
     st = problem.verify
@@ -275,8 +278,8 @@ def test_nonlinear_quarter_car_equals_reference():
     rng = np.random.default_rng(4)
     u_ff = np.cumsum(rng.standard_normal((N, 1)), axis=0) * 2e-3
     r = np.zeros((N, 2))
-    sim = simulate_loops(stack, u_ff, r, ts=problem.ts, nonlinear=nl, theta=theta,
-                         limits=ActuatorLimits(u_min=[-0.04], u_max=[0.04]))
+    sim = Rig(limits=ActuatorLimits(u_min=[-0.04], u_max=[0.04]), nonlinear=nl).simulate(stack, u_ff, r, ts=problem.ts,
+                                                                                     points=pts)
     f_ca, g_ca = nl.state, nl.output
     for s, pt in enumerate(pts):
         from studio.discretize import discretize
@@ -289,7 +292,7 @@ def test_nonlinear_quarter_car_equals_reference():
         assert np.max(np.abs(sim.y[s] - Y)) <= 1e-10 * np.max(np.abs(Y))
         assert np.max(np.abs(sim.u[s] - U)) <= 1e-10 * np.max(np.abs(U))
     # the spring matters: the linear loop differs
-    lin = simulate_loops(stack, u_ff, r, ts=problem.ts, limits=ActuatorLimits(u_min=[-0.04], u_max=[0.04]))
+    lin = Rig(limits=ActuatorLimits(u_min=[-0.04], u_max=[0.04])).simulate(stack, u_ff, r, ts=problem.ts)
     assert np.max(np.abs(lin.y - sim.y)) > 1e-3 * np.max(np.abs(sim.y))
 
 
@@ -348,7 +351,11 @@ def test_bad_inputs():
     with pytest.raises(DimensionError, match="same length"):
         simulate_loops(stack, np.zeros((10, 1)), np.zeros((11, 2)), ts=0.01)
     with pytest.raises(DimensionError, match="noise std"):
-        simulate_loops(stack, np.zeros((10, 1)), np.zeros((10, 2)), ts=0.01, noise=MeasurementNoise(std=[1.0]))
+        Rig(noise=MeasurementNoise(std=[1.0])).simulate(stack, np.zeros((10, 1)), np.zeros((10, 2)), ts=0.01)
+    with pytest.raises(DimensionError, match="noise has shape"):
+        simulate_loops(stack, np.zeros((10, 1)), np.zeros((10, 2)), ts=0.01, noise=np.zeros((2, 10, 1)))
+    with pytest.raises(DimensionError, match="u_min"):
+        simulate_loops(stack, np.zeros((10, 1)), np.zeros((10, 2)), ts=0.01, u_min=[-1.0, -1.0])
 
 
 # ---------------------------------------------------------------------------------------------- rig

@@ -1,6 +1,6 @@
-"""The package's data flow runs one way (architecture.md): every import, function-level ones included,
-points down or sideways in the layer order below, and no two modules import each other (directly or
-through others). cvxpy is imported only under studio/lmi/."""
+"""The package's data flow runs one way (architecture.md): every import, function-level ones and those under
+``if TYPE_CHECKING:`` included, points down or sideways in the layer order below, and no two modules import
+each other (directly or through others). cvxpy is imported only under studio/lmi/."""
 
 from __future__ import annotations
 
@@ -20,7 +20,12 @@ LAYERS = [
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
-    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr", "noise"],
+    # two chains above the loop (architecture.md, "The next shape"): the simulation, kernels -> rig ->
+    # verify -> twr, and the proof, cover -> certificate -> lmi; a layer holds one step of each
+    ["kernels", "cover", "simulate"],
+    ["rig", "certificate"],
+    ["verify", "lmi", "noise"],
+    ["twr"],
     ["io", "export"],
     ["pipeline"],
     ["report", "html", "figures", "sweep"],
@@ -39,13 +44,7 @@ def _imports(path: Path):
     tree = ast.parse(path.read_text(), filename=str(path))
     rel = path.relative_to(PKG)
     depth = len(rel.parts) - 1  # 0 for studio/x.py, 1 for studio/lmi/x.py
-    typing_only = set()  # imports under `if TYPE_CHECKING:` never run
-    for node in ast.walk(tree):
-        if isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING":
-            typing_only.update(id(n) for b in node.body for n in ast.walk(b))
-    for node in ast.walk(tree):
-        if id(node) in typing_only:
-            continue
+    for node in ast.walk(tree):  # `if TYPE_CHECKING:` imports count: a type is a dependency too
         if isinstance(node, ast.Import):
             for a in node.names:
                 parts = a.name.split(".")

@@ -9,7 +9,7 @@ from conftest import PROBLEMS
 
 from studio.errors import DesignError, DimensionError
 from studio.frf import frf_of_model
-from studio.kernels import simulate_loops, stack_loops
+from studio.kernels import stack_loops
 from studio.loop import closed_loop
 from studio.noise import (
     bandwidth_candidates,
@@ -19,7 +19,7 @@ from studio.noise import (
     noise_gains,
     predict_tracking,
 )
-from studio.rig import MeasurementNoise
+from studio.rig import MeasurementNoise, Rig
 from studio.smc import build_controller, design_surface, surface_from_S
 from studio.structure import canonical_form
 from studio.verify import pick_design
@@ -71,8 +71,8 @@ def test_noise_gains_against_monte_carlo(quarter_car_plants, laws, kind):
     S, N = 400, 1500
     g = noise_gains(system.A, system.B, system.C, K, noise_std=NOISE, steps=N)
     cl = closed_loop(system.A, system.B, system.C, K)
-    sim = simulate_loops(stack_loops([cl] * S), np.zeros((N, 1)), np.zeros((N, 2)), ts=K.Ts,
-                         noise=MeasurementNoise(std=NOISE, seed=11))
+    sim = Rig(noise=MeasurementNoise(std=NOISE, seed=11)).simulate(stack_loops([cl] * S), np.zeros((N, 1)),
+                                                                   np.zeros((N, 2)), ts=K.Ts)
     em = sim.y_measured[:, 500:, :].reshape(-1, 2)
     du = np.diff(sim.u[:, 499:, 0], axis=1).ravel() / K.Ts
     assert np.allclose(em.std(axis=0), g.measured_error_std, rtol=0.01)
