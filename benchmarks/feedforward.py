@@ -226,11 +226,11 @@ def unconstrained_rows(N, budget, memory, ts, cases, *, n_first=250, repeat=3):
                 break
             rs = target(n_try)
             t1, small = timed(lambda: feedforward(plant, rs, method=method, **kw))  # noqa: B023
-            W = np.asarray(small.report["weights"]["W"])
+            W = np.asarray(small.report.weights.W)
             if method == "stable_inversion":
-                lam, mu = 1e-14 * small.report["peak_gain"] ** 2, 0.0
+                lam, mu = 1e-14 * small.report.peak_gain ** 2, 0.0
             else:
-                lam, mu = small.report["lam"], small.report["mu"]
+                lam, mu = small.report.lam, small.report.mu
             t2, u_ref = timed(lambda: dense_ls(plant, rs, W, lam, mu))  # noqa: B023
             n_d, t_d, t_m = n_try, t2, t1
             k = n_try - 1 if method == "stable_inversion" else n_try  # last sample: held-target extension
@@ -241,7 +241,7 @@ def unconstrained_rows(N, budget, memory, ts, cases, *, n_first=250, repeat=3):
                 break
             n_try *= 2
         rows.append({"method": method, "rig": rig, "N": N, "time_s": t_big,
-                     "residual_relative": max(drv.report["residual"]["relative"]), "dense_N": n_d,
+                     "residual_relative": max(drv.report.residual.relative), "dense_N": n_d,
                      "dense_time_s": t_d, "method_time_at_dense_N_s": t_m, "agreement": agree})
     return rows
 
@@ -267,14 +267,14 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
     def ipm(n):
         r = road_target(car_system, n, ts)
         t, d = timed(lambda: feedforward(car, r, limits=limits, **kw), min(repeat, 2 if n >= N else 3))
-        s = d.report["solver"]
+        s = d.report.solver
         return r, t, d, s
 
     # first call: numba loads (or compiles, once per source version) the kernel; timed apart
     t_first, _ = timed(lambda: feedforward(car, road_target(car_system, min(300, n_short), ts), limits=limits, **kw))
     # short: dense QP against the interior point
     r, t, d, s = ipm(n_short)
-    W, lam, mu = np.asarray(d.report["weights"]["W"]), d.report["lam"], d.report["mu"]
+    W, lam, mu = np.asarray(d.report.weights.W), d.report.lam, d.report.mu
     J_ipm = cost_of(car, d.u_ff, r, W, lam, mu)
     add("riccati_ipm (feedforward)", n_short, t, d.u_ff, s["status"], s["iterations"], d.u_ff, J_ipm, W, lam, mu, r)
     td, (u_dense, st_d, it_d) = timed(lambda: dense_qp(car, r, W, lam, mu, bounds))
@@ -282,11 +282,11 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
     # moderate: windowed OSQP and the whole sparse QP, against the interior point
     r, t, d, s = ipm(n_mod)
     t_mod = t
-    W, lam, mu = np.asarray(d.report["weights"]["W"]), d.report["lam"], d.report["mu"]
+    W, lam, mu = np.asarray(d.report.weights.W), d.report.lam, d.report.mu
     J_ipm = cost_of(car, d.u_ff, r, W, lam, mu)
     add("riccati_ipm (feedforward)", n_mod, t, d.u_ff, s["status"], s["iterations"], d.u_ff, J_ipm, W, lam, mu, r)
     tw, dw = timed(lambda: feedforward(car, r, limits=dict(limits, qp_solver="osqp"), **kw))
-    sw = dw.report["solver"]
+    sw = dw.report.solver
     add("windowed Opti + OSQP (feedforward)", n_mod, tw, dw.u_ff, "/".join(sw["solver_status"]),
         f"{sw['windows']} windows", d.u_ff, J_ipm, W, lam, mu, r)
     for name, fn in (("whole sparse QP, Clarabel", clarabel_whole), ("whole sparse QP, OSQP", osqp_whole)):
@@ -294,13 +294,13 @@ def constrained_rows(car, car_system, limits, ts, N, n_short, n_mod, sparse_full
         add(name, n_mod, tc, uc, stc, itc, d.u_ff, J_ipm, W, lam, mu, r)
     # full length: interior point and the unconstrained run
     r, t, d, s = ipm(N)
-    W, lam, mu = np.asarray(d.report["weights"]["W"]), d.report["lam"], d.report["mu"]
+    W, lam, mu = np.asarray(d.report.weights.W), d.report.lam, d.report.mu
     J_ipm = cost_of(car, d.u_ff, r, W, lam, mu)
     big = add("riccati_ipm (feedforward)", N, t, d.u_ff, s["status"], s["iterations"], d.u_ff, J_ipm, W, lam, mu, r)
     big.update(check=s["check"], residuals=s["residuals"], violation_before_repair=s["violation_before_repair"],
-               limits=d.report["limits"]["violation"],
-               active_samples={k: v["active_samples"][0] for k, v in d.report["limits"]["active"].items()},
-               cost_increase_relative=d.report["limits"]["cost_increase_relative"])
+               limits=d.report.limits.violation,
+               active_samples={k: v["active_samples"][0] for k, v in d.report.limits.active.items()},
+               cost_increase_relative=d.report.limits.cost_increase_relative)
     if sparse_full:
         tc, (uc, stc, itc) = timed(lambda: clarabel_whole(car, r, W, lam, mu, bounds))
         add("whole sparse QP, Clarabel", N, tc, uc, stc, itc, d.u_ff, J_ipm, W, lam, mu, r)

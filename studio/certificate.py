@@ -186,14 +186,14 @@ class Certificate:
     def controllers(self) -> Mapping[str, Any]:
         return self.data.get("controllers", {})
 
-    def to_json(self, path) -> Path:
+    def to_json(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.data, indent=1, allow_nan=False))
         return path
 
     @classmethod
-    def from_json(cls, path) -> Certificate:
+    def from_json(cls, path: str | Path) -> Certificate:
         return cls(load(path))
 
 
@@ -204,7 +204,7 @@ def _reject_constant(name):
     )
 
 
-def load(path) -> dict:
+def load(path: str | Path) -> dict:
     """Read a certificate file; raise :class:`CertificateError` if it is not one (never another error)."""
     path = Path(path)
     try:
@@ -1730,7 +1730,8 @@ def _verdict(doc, laws, fails, ref, problem_unavailable) -> str:
             f"plant lift, closed loop, box and controllers rebuilt from it); {counts}{tail}")
 
 
-def check(cert, *, problem: ProblemData | None = None, problem_unavailable: str | None = None) -> CheckResult:
+def check(cert: Mapping[str, Any] | Certificate | str | Path, *, problem: ProblemData | None = None,
+          problem_unavailable: str | None = None) -> CheckResult:
     """Re-verify a certificate without any solver (module docstring).
 
     Parameters

@@ -19,11 +19,13 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
 import scipy.signal
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, ProblemError
 from .metrics import vaf
@@ -57,7 +59,7 @@ _WK = {"f1": 0.4, "f2": 100.0, "f3": 12.5, "f4": 12.5, "Q4": 0.63, "f5": 2.37, "
        "f6": 3.35, "Q6": 0.91}
 
 
-def wk_response(freqs) -> np.ndarray:
+def wk_response(freqs: ArrayLike) -> np.ndarray:
     """Complex analogue response ``W_k(j 2 pi f)`` of the ISO 2631-1 weighting (dimensionless).
 
     ``H = H_h H_l H_t H_s`` with, for ``p = j 2 pi f`` and ``w_i = 2 pi f_i``:
@@ -100,7 +102,7 @@ def _time_contiguous(x):
     return np.moveaxis(np.ascontiguousarray(np.moveaxis(x, -2, -1)), -1, -2)
 
 
-def apply_wk(x, ts) -> np.ndarray:
+def apply_wk(x: ArrayLike, ts: float) -> np.ndarray:
     """The W_k-weighted acceleration of ``x`` (m/s^2), same shape as ``x``.
 
     ``x`` is ``(N, channels)`` or ``(S, N, channels)``; time is the axis before the channels. The
@@ -135,7 +137,7 @@ def _wk_time_last(xt, ts) -> np.ndarray:
     return scipy.fft.irfft(X, n=nfft, axis=-1, workers=-1, overwrite_x=True)[..., :N]
 
 
-def wk_rms(x, ts) -> np.ndarray:
+def wk_rms(x: ArrayLike, ts: float) -> np.ndarray:
     """ISO 2631-1 weighted RMS acceleration ``a_w`` per channel (shape ``x.shape`` without time)."""
     x = _signals("x", x)
     return _wk_rms_time_last(np.moveaxis(x, -2, -1), ts)
@@ -146,7 +148,7 @@ def _wk_rms_time_last(xt, ts) -> np.ndarray:
     return np.sqrt(np.einsum("...n,...n->...", a, a) / a.shape[-1])
 
 
-def default_band(ts, *, lo=0.5, hi=50.0):
+def default_band(ts: float, *, lo: float = 0.5, hi: float = 50.0) -> tuple[float, float]:
     """Evaluation band a rig engineer would use for road replication: 0.5-50 Hz (ride and comfort
     content of a road target), cut at 80 % of the Nyquist frequency."""
     return (float(lo), float(min(hi, 0.8 * 0.5 / ts)))
@@ -206,7 +208,8 @@ def _psd_batch(x, ts, nper, bins=None):
     return out
 
 
-def welch_psd(x, ts, *, band=None, nperseg=None):
+def welch_psd(x: ArrayLike, ts: float, *, band: tuple[float, float] | None = None,
+              nperseg: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """One-sided Welch PSD (Hann window, 50 % overlap, mean removed per segment, density scaling: the
     estimate of ``scipy.signal.welch`` with those settings, batched over runs): ``(freqs (F,), P)`` with
     ``P`` shaped like ``x`` with the time axis replaced by F (units^2 / Hz).
@@ -237,7 +240,8 @@ def _band_mask(f, band):
     return mask
 
 
-def band_rms(x, ts, *, band=None, nperseg=None) -> np.ndarray:
+def band_rms(x: ArrayLike, ts: float, *, band: tuple[float, float] | None = None,
+             nperseg: int | None = None) -> np.ndarray:
     """RMS of ``x`` within the band: square root of the Welch PSD integrated over the band."""
     band = default_band(ts) if band is None else tuple(band)
     f, P = welch_psd(x, ts, band=band, nperseg=nperseg)
@@ -293,7 +297,8 @@ def _pair_batch(y, r):
     return _as_batch(y), _as_batch(r)
 
 
-def error_psd(y, r, ts, *, band=None, nperseg=None):
+def error_psd(y: ArrayLike, r: ArrayLike, ts: float, *, band: tuple[float, float] | None = None,
+              nperseg: int | None = None) -> dict:
     """Error spectra on the evaluation band (docs/methods.md §6, step 5).
 
     Returns
@@ -349,7 +354,8 @@ class TrackingMetrics:
                 for k, v in self.__dict__.items()}
 
 
-def tracking_metrics(y, r, u, ts, *, band=None, wk_channels=(), nperseg=None) -> TrackingMetrics:
+def tracking_metrics(y: ArrayLike, r: ArrayLike, u: ArrayLike, ts: float, *, band: tuple[float, float] | None = None,
+                     wk_channels: Sequence[int] = (), nperseg: int | None = None) -> TrackingMetrics:
     """All tracking and drive metrics of one run or a batch.
 
     Parameters

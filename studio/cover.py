@@ -60,18 +60,24 @@ from __future__ import annotations
 import itertools
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from .box import Box, grid_cells
 from .discretize import readonly, zoh
 from .errors import DimensionError, ProblemError, StudioError
 from .symbolic import IntervalUnsupported, degree_bounds, interval_eval, program, rational_eval
+
+if TYPE_CHECKING:
+    from .plant import SymbolicPlant
+    from .smc import Controller
 
 __all__ = [
     "Cover",
@@ -196,7 +202,7 @@ class Lift:
     Ts: float
     proof: str
 
-    def matrices(self, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def matrices(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A_c, B_c, C)`` at a point φ of the lifted box."""
         phi = np.asarray(phi, dtype=float)
         X = self.X0 + np.tensordot(phi, self.Xk, axes=1)
@@ -204,7 +210,7 @@ class Lift:
         n = self.n
         return X[:n, :n] / self.Ts, X[:n, n:] / self.Ts, C
 
-    def phi(self, theta) -> np.ndarray:
+    def phi(self, theta: ArrayLike) -> np.ndarray:
         """φ(θ) for a point of the physical box (numerically)."""
         return np.asarray(self._phi_fun(np.asarray(theta, dtype=float)), dtype=float).reshape(-1)
 
@@ -212,7 +218,7 @@ class Lift:
     def _phi_fun(self):
         return self.__dict__["_fun"]
 
-    def scaled(self, gamma: float, plant) -> Lift:
+    def scaled(self, gamma: float, plant: SymbolicPlant) -> Lift:
         """The lift of the physical box scaled by γ about its nominal point."""
         return affine_lift(plant, self.theta_box.scaled(gamma), self.Ts)
 
@@ -236,7 +242,7 @@ def _exact_float(f: Fraction) -> bool:
     return Fraction(float(f)) == f
 
 
-def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
+def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
     """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
     th, A, B, C = _plant_sx(plant, box)
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
@@ -434,7 +440,8 @@ def _majorant_variation(lift: Lift, mid: np.ndarray, h: np.ndarray, K: dict) -> 
     return out
 
 
-def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controller_mats: dict):
+def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray,
+                 controller_mats: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Entrywise remainder bound of the multilinear interpolation of ``A_cl`` over each cell.
 
     Parameters
@@ -465,7 +472,8 @@ def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controlle
 # ---------------------------------------------------------------------------------------------- cover
 
 
-def loop_structure_residual(Acl, A, B, C, Ak, Bk, Ck, Dk) -> float:
+def loop_structure_residual(Acl: np.ndarray, A: np.ndarray, B: np.ndarray, C: np.ndarray, Ak: np.ndarray,
+                            Bk: np.ndarray, Ck: np.ndarray, Dk: np.ndarray) -> float:
     """``‖Acl - [[A + B Dk C, B Ck], [Bk C, Ak]]‖ / max(1, ‖Acl‖)`` (state order [plant; controller])."""
     n = A.shape[0]
     nc = Ak.shape[0]
@@ -484,7 +492,8 @@ def _controller_mats(controller):
     return Ak.reshape(nc, nc), Bk.reshape(nc, p), Ck.reshape(m, nc), Dk
 
 
-def remainder_maps(n: int, scaling, basis, lyapunov_transform):
+def remainder_maps(n: int, scaling: ArrayLike, basis: ArrayLike,
+                   lyapunov_transform: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``(U, Vr)`` with ``R V⊥ᵀ T Δ T⁻¹ V⊥ R⁻¹ = U Θ Vr`` for a remainder ``Δ = [Θ; 0]`` in plant rows."""
     T = np.asarray(scaling, dtype=float)
     V = np.asarray(basis, dtype=float)
@@ -597,7 +606,7 @@ class MatrixSet:
         return np.array([max(abs(np.linalg.eigvals(A))) for A in self.matrices])
 
 
-def node_entry_bounds(entries, cells, N) -> np.ndarray:
+def node_entry_bounds(entries: np.ndarray, cells: Sequence[Sequence[int]], N: int) -> np.ndarray:
     """Entrywise max of the cell bounds over the cells containing each node, (N, nu, nv)."""
     entries = np.asarray(entries, dtype=float)
     out = np.zeros((N,) + entries.shape[1:])
@@ -668,7 +677,7 @@ class Cover:
         return self.lift.theta_box
 
     @property
-    def maps(self):
+    def maps(self) -> tuple[np.ndarray, np.ndarray]:
         """``(U, Vr)`` of :func:`remainder_maps`."""
         return remainder_maps(self.lift.n, self.scaling, self.basis, self.lyapunov_transform)
 
@@ -966,10 +975,10 @@ def lyapunov_coordinates(A: np.ndarray, *, kappa_max: float = 1e8) -> np.ndarray
 
 
 def cover_box(
-    plant,
+    plant: SymbolicPlant,
     Ts: float,
     box: Box,
-    controller,
+    controller: Controller,
     *,
     closed_loop: Callable,
     counts: Sequence[int] | None = None,

@@ -53,19 +53,26 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, TargetError
 from .lti import finite_gramian
 from .lti import run_recursion as _lti_run
+from .problem import LimitsSpec, QPOptions
 
 __all__ = [
     "Drive",
+    "DriveReport",
+    "DriveStats",
+    "DriveWeights",
+    "LimitsReport",
+    "Residual",
     "feedforward",
     "peak_gain",
     "vector_relative_degree",
@@ -78,6 +85,121 @@ __all__ = [
 ]
 
 METHODS = ("auto", "lq_tracking", "stable_inversion", "constrained_qp")
+
+
+def _floats(v: ArrayLike) -> tuple[float, ...]:
+    return tuple(float(x) for x in np.asarray(v, dtype=float).reshape(-1))
+
+
+@dataclass(frozen=True)
+class DriveWeights:
+    """The output weight W of the tracking cost and where it came from (``"given"`` or the target's variance)."""
+
+    source: str
+    W: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "W", readonly(np.asarray(self.W, dtype=float)))
+
+
+@dataclass(frozen=True)
+class Residual:
+    """Tracking residual ``y_d - r`` of the model under the drive, per output: RMS, RMS relative to the
+    target's, largest magnitude."""
+
+    rms: tuple[float, ...]
+    relative: tuple[float, ...]
+    max_abs: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class DriveStats:
+    """RMS, peak and stroke per drive channel; with ``band`` (Hz) the fraction of each channel's power above
+    it (None for short or unsampled drives)."""
+
+    rms: tuple[float, ...]
+    peak: tuple[float, ...]
+    stroke: tuple[float, ...]
+    band: tuple[float, float] | None = None
+    power_above_band: tuple[float, ...] | None = None
+
+    def to_json(self) -> dict[str, list[float]]:
+        out = {"rms": list(self.rms), "peak": list(self.peak), "stroke": list(self.stroke)}
+        if self.band is not None:
+            out["band"] = list(self.band)
+            out["power_above_band"] = list(self.power_above_band or ())
+        return out
+
+
+@dataclass(frozen=True)
+class LimitsReport:
+    """What the drive limits cost: per bound kind its active samples and peak fraction (``active``), the
+    largest relative violation (``violation``), the cost and relative residual with and without limits."""
+
+    active: Mapping[str, Mapping[str, list]]
+    violation: Mapping[str, float]
+    cost_unconstrained: float
+    cost_constrained: float
+    cost_increase_relative: float
+    residual_relative_unconstrained: tuple[float, ...]
+    residual_relative_constrained: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class DriveReport:
+    """Summary of a feed-forward design (:func:`feedforward`); :meth:`to_json` is its JSON form
+    (``results.json``, section ``feedforward``).
+
+    ``zeros`` lists the model's invariant zeros (``re``, ``im``, ``modulus``, ``class``), or holds
+    ``{"error": ...}`` when they could not be computed; ``solver`` the details of the method's solver
+    (their keys depend on the method); ``stable_inversion_drive_over_lq`` the RMS and peak ratio of the exact
+    inverse to the LQ drive when ``auto`` weighed them; ``limits`` the cost of the drive limits.
+    """
+
+    method: str
+    method_reason: str
+    N: int
+    n: int
+    m: int
+    p: int
+    Ts: float | None
+    weights: DriveWeights
+    reg: float
+    reg_rate: float
+    lam: float
+    mu: float
+    peak_gain: float
+    cost: float
+    residual: Residual
+    drive: DriveStats
+    zeros: Sequence[Mapping[str, float | str]] | Mapping[str, str]
+    solver: Mapping[str, Any]
+    stable_inversion_drive_over_lq: Mapping[str, float] | None = None
+    limits: LimitsReport | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The report as JSON-ready values (lists and dicts)."""
+        out: dict[str, Any] = {
+            "method": self.method, "method_reason": self.method_reason, "N": self.N, "n": self.n, "m": self.m,
+            "p": self.p, "Ts": self.Ts, "weights": {"source": self.weights.source, "W": self.weights.W.tolist()},
+            "reg": self.reg, "reg_rate": self.reg_rate, "lam": self.lam, "mu": self.mu, "peak_gain": self.peak_gain,
+            "cost": self.cost,
+            "residual": {"rms": list(self.residual.rms), "relative": list(self.residual.relative),
+                         "max_abs": list(self.residual.max_abs)},
+            "drive": self.drive.to_json(), "zeros": self.zeros, "solver": dict(self.solver),
+        }
+        if self.stable_inversion_drive_over_lq is not None:
+            out["stable_inversion_drive_over_lq"] = dict(self.stable_inversion_drive_over_lq)
+        if self.limits is not None:
+            lim = self.limits
+            out["limits"] = {
+                "active": {k: dict(v) for k, v in lim.active.items()}, "violation": dict(lim.violation),
+                "cost_unconstrained": lim.cost_unconstrained, "cost_constrained": lim.cost_constrained,
+                "cost_increase_relative": lim.cost_increase_relative,
+                "residual_relative_unconstrained": list(lim.residual_relative_unconstrained),
+                "residual_relative_constrained": list(lim.residual_relative_constrained),
+            }
+        return out
 
 
 @dataclass(frozen=True)
@@ -94,16 +216,16 @@ class Drive:
         Model output ``C x_d``.
     method : str
         Method that produced the drive (``"lq_tracking"``, ...).
-    report : dict
-        JSON-serialisable summary: residual per output on the model, drive RMS/peak, the weights and
-        regularisation used, invariant zeros and their classes, solver details.
+    report : DriveReport or None
+        Summary: residual per output on the model, drive RMS/peak, the weights and regularisation used,
+        invariant zeros and their classes, solver details (:meth:`DriveReport.to_json` for JSON).
     """
 
     u_ff: np.ndarray
     x_d: np.ndarray
     y_d: np.ndarray
     method: str
-    report: dict = field(default_factory=dict)
+    report: DriveReport | None = None
 
     def __post_init__(self):
         for name in ("u_ff", "x_d", "y_d"):
@@ -528,31 +650,44 @@ QP_SOLVERS = ("riccati_ipm", "osqp", "proxqp", "qrqp")
 WINDOWED_QP_SOLVERS = QP_SOLVERS[1:]
 
 
-def normalize_limits(limits, m, Ts):
-    """Validate a limits mapping; returns (bounds dict of (m,) arrays, options dict) or (None, {}).
+def normalize_limits(limits: LimitsSpec | Mapping[str, Any] | None, m: int, Ts: float | None,
+                     qp: QPOptions | None = None) -> tuple[dict[str, np.ndarray] | None, dict[str, Any]]:
+    """Validate drive limits; returns (bounds dict of (m,) arrays, options dict) or (None, {}).
 
-    Keys: ``displacement`` (|u_k| <= U), ``velocity`` (|u_k - u_{k-1}| / Ts <= V) and ``acceleration``
-    (|u_k - 2 u_{k-1} + u_{k-2}| / Ts^2 <= Acc), each a positive number or a list of m (``inf`` = none),
-    in the drive's units (u_{-1} = u_{-2} = 0: the rig starts at rest); options ``qp_solver`` (one of
-    QP_SOLVERS, default "riccati_ipm": the whole horizon at once), and, for the windowed solvers only,
-    ``window`` and ``preview`` (samples, default from the model's decay).
+    ``limits`` is the typed :class:`studio.problem.LimitsSpec` with its :class:`studio.problem.QPOptions`
+    ``qp``, or a mapping with the same keys: ``displacement`` (|u_k| <= U), ``velocity``
+    (|u_k - u_{k-1}| / Ts <= V) and ``acceleration`` (|u_k - 2 u_{k-1} + u_{k-2}| / Ts^2 <= Acc), each a
+    positive number or a list of m (``inf`` = none), in the drive's units (u_{-1} = u_{-2} = 0: the rig
+    starts at rest); options ``qp_solver`` (one of QP_SOLVERS, default "riccati_ipm": the whole horizon at
+    once), and, for the windowed solvers only, ``window`` and ``preview`` (samples, default from the model's
+    decay).
     """
     if limits is None:
         return None, {}
-    if not isinstance(limits, Mapping):
+    if isinstance(limits, LimitsSpec):
+        values = {key: getattr(limits, key) for key in LIMIT_KEYS}
+        q = qp if qp is not None else QPOptions()
+        options = {"qp_solver": q.qp_solver, "window": q.window, "preview": q.preview}
+    elif isinstance(limits, Mapping):
+        if qp is not None:
+            raise ProblemError("give the QP options in the limits mapping or as qp, not both")
+        unknown = sorted(set(limits) - set(LIMIT_KEYS) - set(LIMIT_OPTIONS))
+        if unknown:
+            raise ProblemError(
+                f"unknown drive-limit key(s) {unknown}; allowed: {', '.join(LIMIT_KEYS + LIMIT_OPTIONS)}"
+            )
+        values = {key: limits.get(key) for key in LIMIT_KEYS}
+        options = {key: limits[key] for key in LIMIT_OPTIONS if key in limits}
+    else:
         raise ProblemError(
-            f"limits must be a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; got {type(limits).__name__}"
-        )
-    unknown = sorted(set(limits) - set(LIMIT_KEYS) - set(LIMIT_OPTIONS))
-    if unknown:
-        raise ProblemError(
-            f"unknown drive-limit key(s) {unknown}; allowed: {', '.join(LIMIT_KEYS + LIMIT_OPTIONS)}"
+            f"limits must be a studio.problem.LimitsSpec or a mapping with keys among {LIMIT_KEYS + LIMIT_OPTIONS}; "
+            f"got {type(limits).__name__}"
         )
     bounds = {}
     for key in LIMIT_KEYS:
-        if key not in limits or limits[key] is None:
+        if values[key] is None:
             continue
-        v = np.asarray(limits[key], dtype=float).reshape(-1)
+        v = np.asarray(values[key], dtype=float).reshape(-1)
         if v.size == 1:
             v = np.repeat(v, m)
         if v.shape != (m,):
@@ -565,13 +700,13 @@ def normalize_limits(limits, m, Ts):
             raise ProblemError(f"limits[{key!r}] needs the plant's sampling time Ts > 0")
         bounds[key] = v
     opts = {"qp_solver": QP_SOLVERS[0]}
-    if "qp_solver" in limits:
-        if limits["qp_solver"] not in QP_SOLVERS:
-            raise ProblemError(f"limits['qp_solver'] = {limits['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
-        opts["qp_solver"] = limits["qp_solver"]
+    if "qp_solver" in options:
+        if options["qp_solver"] not in QP_SOLVERS:
+            raise ProblemError(f"limits['qp_solver'] = {options['qp_solver']!r}; allowed: {', '.join(QP_SOLVERS)}")
+        opts["qp_solver"] = options["qp_solver"]
     for key in ("window", "preview"):
-        if key in limits and limits[key] is not None:
-            val = limits[key]
+        if options.get(key) is not None:
+            val = options[key]
             if not (isinstance(val, (int, np.integer)) and val >= (1 if key == "window" else 0)):
                 raise ProblemError(
                     f"limits[{key!r}] must be an integer number of samples (>= 1 for window); got {val!r}"
@@ -1477,11 +1612,10 @@ INFLATION_RMS = 1.25
 INFLATION_PEAK = 1.5
 
 
-def _drive_report(u, Ts) -> dict:
+def _drive_report(u: np.ndarray, Ts: float | None) -> DriveStats:
     """RMS, peak, stroke per drive, and the fraction of its power above the evaluation band (content a rig's
     actuator must produce but the tracking is not judged on; studio.comfort.default_band)."""
-    out = {"rms": _rms(u).tolist(), "peak": np.abs(u).max(axis=0).tolist(),
-           "stroke": (u.max(axis=0) - u.min(axis=0)).tolist()}
+    rms, peak, stroke = _floats(_rms(u)), _floats(np.abs(u).max(axis=0)), _floats(u.max(axis=0) - u.min(axis=0))
     if Ts and u.shape[0] >= 64:
         import scipy.signal
 
@@ -1490,9 +1624,9 @@ def _drive_report(u, Ts) -> dict:
         lo, hi = default_band(Ts)
         f, P = scipy.signal.welch(u, fs=1.0 / Ts, nperseg=min(1024, u.shape[0]), axis=0)
         total = np.maximum(P.sum(axis=0), 1e-300)
-        out["band"] = [lo, hi]
-        out["power_above_band"] = (P[f > hi].sum(axis=0) / total).tolist()
-    return out
+        return DriveStats(rms=rms, peak=peak, stroke=stroke, band=(lo, hi),
+                          power_above_band=_floats(P[f > hi].sum(axis=0) / total))
+    return DriveStats(rms=rms, peak=peak, stroke=stroke)
 
 
 def _choose_method(method, A, B, C, bounds, reg):
@@ -1539,7 +1673,8 @@ def feedforward(
     reg: float = 1e-6,
     reg_rate: float = 0.0,
     x0=None,
-    limits: Mapping[str, Any] | None = None,
+    limits: LimitsSpec | Mapping[str, Any] | None = None,
+    qp: QPOptions | None = None,
 ) -> Drive:
     """Design the feed-forward drive that makes the model track ``r`` (docs/paper.md step 2; docs/methods.md §4).
 
@@ -1561,9 +1696,11 @@ def feedforward(
         zeros on the unit circle are moved radially by ``eps = sqrt(reg)`` (docs/methods.md §4.3 (c)).
     x0 : None or (n,)
         Initial model state (zeros by default).
-    limits : None or mapping
-        Drive bounds, see :func:`normalize_limits` (keys displacement, velocity, acceleration, and the
-        options qp_solver, window, preview).
+    limits : None, studio.problem.LimitsSpec or mapping
+        Drive bounds, see :func:`normalize_limits` (displacement, velocity, acceleration; a mapping may also
+        hold the options qp_solver, window, preview).
+    qp : studio.problem.QPOptions, optional
+        The QP options beside typed ``limits`` (default ``QPOptions()``).
 
     Returns
     -------
@@ -1595,7 +1732,7 @@ def feedforward(
             raise ProblemError(f"{name} must be a finite number >= 0; got {val!r}")
     if method not in METHODS:
         raise ProblemError(f"unknown feed-forward method {method!r}; allowed: {', '.join(METHODS)}")
-    bounds, qp_opts = normalize_limits(limits, m, Ts)
+    bounds, qp_opts = normalize_limits(limits, m, Ts, qp)
     if bounds and method not in ("auto", "constrained_qp"):
         raise ProblemError(f"drive limits are handled by method 'constrained_qp' only, not {method!r}")
     if method == "constrained_qp" and not bounds:
@@ -1658,32 +1795,7 @@ def feedforward(
     y_d = x_d @ C.T
     e = y_d - r
     J, rel = _stats(u, e, r, W, lam_used, mu_used)
-    report = {
-        "method": chosen,
-        "method_reason": why,
-        "N": int(N),
-        "n": int(n),
-        "m": int(m),
-        "p": int(p),
-        "Ts": Ts,
-        "weights": {"source": w_src, "W": W.tolist()},
-        "reg": float(reg),
-        "reg_rate": float(reg_rate),
-        "lam": lam_used,
-        "mu": mu_used,
-        "peak_gain": g,
-        "cost": J,
-        "residual": {
-            "rms": _rms(e).tolist(),
-            "relative": rel,
-            "max_abs": np.abs(e).max(axis=0).tolist(),
-        },
-        "drive": _drive_report(u, Ts),
-        "zeros": _zeros_report(A, B, C),
-        "solver": info,
-    }
-    if "inflation" in extra:
-        report["stable_inversion_drive_over_lq"] = extra["inflation"]
+    limits_report = None
     if bounds:
         U, V, Acc = _bound_steps(bounds, Ts)
         up = np.vstack([np.zeros((2, m)), u])
@@ -1700,13 +1812,18 @@ def feedforward(
                     "peak_fraction": (np.abs(val).max(axis=0) / b).tolist(),
                 }
         J0 = extra["unconstrained"]["cost"]
-        report["limits"] = {
-            "active": act,
-            "violation": limit_violation(u, bounds, Ts),
-            "cost_unconstrained": J0,
-            "cost_constrained": J,
-            "cost_increase_relative": float((J - J0) / J0) if J0 > 0 else float(J - J0),
-            "residual_relative_unconstrained": extra["unconstrained"]["residual_relative"],
-            "residual_relative_constrained": rel,
-        }
+        limits_report = LimitsReport(
+            active=act, violation=limit_violation(u, bounds, Ts), cost_unconstrained=J0, cost_constrained=J,
+            cost_increase_relative=float((J - J0) / J0) if J0 > 0 else float(J - J0),
+            residual_relative_unconstrained=_floats(extra["unconstrained"]["residual_relative"]),
+            residual_relative_constrained=_floats(rel),
+        )
+    report = DriveReport(
+        method=chosen, method_reason=why, N=int(N), n=int(n), m=int(m), p=int(p), Ts=Ts,
+        weights=DriveWeights(source=w_src, W=W), reg=float(reg), reg_rate=float(reg_rate), lam=lam_used,
+        mu=mu_used, peak_gain=g, cost=J,
+        residual=Residual(rms=_floats(_rms(e)), relative=_floats(rel), max_abs=_floats(np.abs(e).max(axis=0))),
+        drive=_drive_report(u, Ts), zeros=_zeros_report(A, B, C), solver=info,
+        stable_inversion_drive_over_lq=extra.get("inflation"), limits=limits_report,
+    )
     return Drive(u_ff=u, x_d=x_d, y_d=y_d, method=chosen, report=report)

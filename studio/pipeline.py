@@ -15,11 +15,11 @@ finished :class:`Results`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -42,6 +42,15 @@ from .smc import (
     surface_from_S,
     with_anti_windup,
 )
+
+if TYPE_CHECKING:  # the stages are imported where they run (their numerics load on demand)
+    from .box import Box
+    from .certificate import Certificate, CheckResult
+    from .export import ControllerExport
+    from .feedforward import Drive
+    from .identify import IdentifiedModel, Validation
+    from .twr import TWRResult
+    from .verify import BoxVerification
 
 __all__ = [
     "Target",
@@ -89,8 +98,8 @@ class Identification:
     """The design model identified from a record: the plant, the subspace model and its validation."""
 
     plant: DiscretePlant
-    model: Any
-    validation: Any
+    model: IdentifiedModel
+    validation: Validation
     record: Path
 
 
@@ -99,7 +108,7 @@ class Baseline:
     """The drive-file iteration on the system (:class:`studio.twr.TWRResult`) and its comparison with
     each controller's single run (``studio.twr.compare_runs``)."""
 
-    result: Any
+    result: TWRResult
     comparison: Mapping[str, Any]
     single_run_vaf: Mapping[str, Any]
 
@@ -117,12 +126,12 @@ class Results:
     model: DiscretePlant
     system: DiscretePlant
     target: Target
-    drive: Any
+    drive: Drive
     design: Design | None
     simulations: Mapping[str, Simulation]
     metrics: Mapping[str, Mapping[str, Any]]
     identification: Identification | None = None
-    verification: Any = None
+    verification: BoxVerification | None = None
     baseline: Baseline | None = None
     comfort: Mapping[str, Any] | None = None
     certificate: Mapping[str, Any] | None = None
@@ -178,7 +187,8 @@ def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | N
     return Identification(plant=to_discrete_plant(model), model=model, validation=val, record=spec.identify)
 
 
-def plants_of(problem: Problem, sp: SymbolicPlant, identification: Identification | None = None):
+def plants_of(problem: Problem, sp: SymbolicPlant,
+              identification: Identification | None = None) -> tuple[DiscretePlant, DiscretePlant]:
     """``(model, system)``: the design model (sampled at the nominal values, or identified) and the true
     plant, both sampled with exact ZOH."""
     system = discretize(sp, problem.params_system, problem.ts)
@@ -187,7 +197,7 @@ def plants_of(problem: Problem, sp: SymbolicPlant, identification: Identificatio
     return discretize(sp, problem.params_model, problem.ts), system
 
 
-def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> Target:
+def target_of(problem: Problem, system: DiscretePlant, *, target_file: str | Path | None = None) -> Target:
     """The target r: a file (``target_file`` or ``[target] kind = 'file'``: CSV or RPC III ``.rsp``/``.tim``,
     channels named as the outputs) or ISO 8608 roads driven through the *system* from rest
     (``kind = 'iso8608'``, one track per drive)."""
@@ -249,8 +259,8 @@ def uses_certified_design(problem: Problem) -> bool:
     return bool(problem.box) and not spec.explicit
 
 
-def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, system: DiscretePlant, target,
-                     drive, *, progress: Progress = None) -> Design:
+def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, system: DiscretePlant,
+                     target: Target, drive: Drive, *, progress: Progress = None) -> Design:
     """Per law the certified design with the best worst-case tracking over the box (issue: robust on a rig).
 
     Candidates per law: the designed bandwidth (:func:`studio.noise.design_bandwidth`: Φ, the leak, the
@@ -346,7 +356,7 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     return replace(given, controllers=MappingProxyType(controllers), choices=MappingProxyType(choices))
 
 
-def drive_of(problem: Problem, model: DiscretePlant, r):
+def drive_of(problem: Problem, model: DiscretePlant, r: np.ndarray) -> Drive:
     """The feed-forward drive for the target ``r`` on the design model (``[feedforward]``)."""
     from .feedforward import feedforward
 
@@ -357,17 +367,11 @@ def drive_of(problem: Problem, model: DiscretePlant, r):
         if w.shape != (model.p,):
             raise ProblemError(f"[feedforward].weights has {w.size} entries, the plant has p = {model.p} outputs")
         kwargs["weights"] = np.diag(w)
-    if spec.limits is not None:
-        lim = spec.limits.as_mapping()
-        lim["qp_solver"] = spec.qp.qp_solver
-        for k in ("window", "preview"):
-            if getattr(spec.qp, k) is not None:
-                lim[k] = getattr(spec.qp, k)
-        kwargs["limits"] = lim
-    return feedforward(model, r, method=spec.method, reg=spec.reg, reg_rate=spec.reg_rate, **kwargs)
+    return feedforward(model, r, method=spec.method, reg=spec.reg, reg_rate=spec.reg_rate, limits=spec.limits,
+                       qp=spec.qp, **kwargs)
 
 
-def box_of(problem: Problem, sp: SymbolicPlant):
+def box_of(problem: Problem, sp: SymbolicPlant) -> Box:
     """The problem's parameter box (``[parameters.box]``) as a :class:`Box`; other parameters fixed at
     their model values."""
     from .box import Box
@@ -378,7 +382,7 @@ def box_of(problem: Problem, sp: SymbolicPlant):
                [problem.params_model[k] for k in names], fixed)
 
 
-def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
+def single_run_metrics(sim: Simulation, r: np.ndarray, *, Acl: np.ndarray | None = None) -> dict:
     """Per-run figures: VAF per output, RMS error, RMS/peak drive, closed-loop spectral radius and the
     closed-loop eigenvalues on the unit circle (``unit_circle_modes``, [re, im] pairs).
 
@@ -405,7 +409,7 @@ def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     }
 
 
-def verify_box(problem: Problem, res: Results):
+def verify_box(problem: Problem, res: Results) -> BoxVerification:
     """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
     target and drive: :class:`studio.verify.BoxVerification`."""
     from .verify import verify_over_box
@@ -452,7 +456,7 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,
                     single_run_vaf=MappingProxyType(vafs))
 
 
-def comfort_of(problem: Problem, res: Results, *, band=None) -> dict:
+def comfort_of(problem: Problem, res: Results, *, band: tuple[float, float] | None = None) -> dict:
     """:class:`studio.comfort.TrackingMetrics` of each single run on the system (kind -> metrics); a law unstable
     on the system has none (its run grows without bound, :func:`single_run_metrics`)."""
     from .comfort import tracking_metrics
@@ -463,8 +467,8 @@ def comfort_of(problem: Problem, res: Results, *, band=None) -> dict:
             for k, s in res.simulations.items() if not res.metrics[k].get("unstable")}
 
 
-def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: bool = False,
-        certificate=None, progress: Progress = None) -> Results:
+def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool = False, baseline: bool = False,
+        certificate: str | Path | None = None, progress: Progress = None) -> Results:
     """The whole pipeline on one problem: design on the model, simulate on the system.
 
     Parameters
@@ -542,7 +546,8 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
 # ------------------------------------------------------------------------------------------ certificates
 
 
-def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
+def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str = "pdlf",
+            counts: Sequence[int] | None = None, gamma_max: float = 2.0,
             find_gamma: bool = True, design: Design | None = None, synthesize: bool = False,
             max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> dict:
     """The certificate (dict) of every controller of a problem over its box; see :mod:`studio.certificate`.
@@ -667,7 +672,8 @@ def _named_problem_file(cert: Mapping, certificate) -> tuple[Path | None, str | 
     return path, None
 
 
-def check(certificate, *, rebuild: bool | None = None, problem: Problem | None = None):
+def check(certificate: str | Path | Mapping[str, Any] | Certificate, *, rebuild: bool | None = None,
+          problem: Problem | None = None) -> CheckResult:
     """Re-verify a certificate without any solver, against the problem it names (:func:`studio.certificate.check`).
 
     Parameters
@@ -726,7 +732,7 @@ def check(certificate, *, rebuild: bool | None = None, problem: Problem | None =
     return check_certificate(cert, problem=data)
 
 
-def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
+def certificate_summary(problem: Problem, sp: SymbolicPlant, path: str | Path) -> dict:
     """What a report shows of a certificate beside a run: only one that checks against *this* problem.
 
     The certificate is re-checked against the run's problem (not the file it names); a forged one (a claim
@@ -765,8 +771,10 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
 # ------------------------------------------------------------------------------------------ identification
 
 
-def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
-             feedthrough="auto", blocking_zeros=()):
+def identify(record: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
+             validation: str | Path | None = None, order: int | None = None, horizon: int | None = None,
+             method: str = "moesp", feedthrough: str = "auto",
+             blocking_zeros: Sequence[complex] = ()) -> tuple[IdentifiedModel, Validation]:
     """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``)."""
     from .io.identification import identify_record
 
@@ -778,7 +786,8 @@ def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, h
 # ------------------------------------------------------------------------------------------ export
 
 
-def export(problem: Problem, folder, *, kinds=None, progress: Progress = None) -> dict:
+def export(problem: Problem, folder: str | Path, *, kinds: Sequence[str] | None = None,
+           progress: Progress = None) -> dict[str, ControllerExport]:
     """Write each law of the problem's design for a rig's real-time target: ``folder/<kind>/`` with
     ``controller.json`` (discrete state space, names, Ts, S, Φ, L) and C sources generated by CasADi of
     one step, plus ``replay.c`` (:func:`studio.export.export_controller`). Returns ``{kind:

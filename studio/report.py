@@ -62,7 +62,8 @@ def results_dict(res) -> dict:
         "controllers": ctrls,
         "headline": headline(res),
         "design": design,
-        "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
+        "feedforward": {"method": res.drive.method,
+                        **_jsonable(res.drive.report.to_json() if res.drive.report is not None else {})},
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
         "paper_vaf": ({k: list(v) for k, v in PAPER_VAF.items()}

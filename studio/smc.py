@@ -23,18 +23,26 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.optimize as so
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DesignError, DimensionError, ProblemError, StructureError, StudioError, check_shape
 from .problem import CONTROLLER_KINDS
 from .structure import NEAR_ZERO_RTOL, CanonicalForm, NearZeros, canonical_form, near_zeros
+
+if TYPE_CHECKING:
+    import control
+
+    from .discretize import DiscretePlant
+    from .problem import ControllerSpec
 
 __all__ = [
     "Surface",
@@ -107,7 +115,8 @@ class Surface:
         return float(np.max(np.abs(self.eigenvalues))) if np.size(self.eigenvalues) else 0.0
 
 
-def signal_names(*, output_names, input_names, nc: int) -> tuple:
+def signal_names(*, output_names: Sequence[str], input_names: Sequence[str],
+                 nc: int) -> tuple[list[str], list[str], list[str]]:
     """``(inputs, outputs, states)`` of a controller: ``e_<output>``, ``u_fb_<input>``, ``xc0..``.
 
     One naming rule for :meth:`Controller.to_control` and the export (:mod:`studio.export`).
@@ -183,7 +192,7 @@ class Controller:
     def nc(self) -> int:
         return self.Ak.shape[0]
 
-    def named(self, output_names, input_names) -> Controller:
+    def named(self, output_names: Sequence[str], input_names: Sequence[str]) -> Controller:
         """This law with the plant's output (p) and input (m) names, the ones :meth:`to_control` uses."""
         m, p = self.Dk.shape
         outs, ins = tuple(str(o) for o in output_names), tuple(str(u) for u in input_names)
@@ -194,7 +203,8 @@ class Controller:
             )
         return dataclasses.replace(self, plant_outputs=outs, plant_inputs=ins)
 
-    def to_control(self, *, output_names=None, input_names=None, anti_windup: bool = False):
+    def to_control(self, *, output_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
+                   anti_windup: bool = False) -> control.StateSpace:
         """This controller as a python-control ``StateSpace`` from ``e_y = y - r`` to ``u_fb``, ``dt = Ts``.
 
         Inputs are named ``e_<output>``, outputs ``u_fb_<input>`` (:func:`studio.export.signal_names`), states
@@ -328,13 +338,14 @@ def _surface(cf: CanonicalForm, M, red: NearZeros, *, how: str, radius=None, lim
     )
 
 
-def surface_from_M(cf: CanonicalForm, M, *, how: str = "given", radius=None, limited_by: str = "") -> Surface:
+def surface_from_M(cf: CanonicalForm, M: ArrayLike, *, how: str = "given", radius: float | None = None,
+                   limited_by: str = "") -> Surface:
     """Surface with ``S = B2⁻¹ [M I] Tᵀ`` (paper (12), docs/methods.md §1.2) and its sliding eigenvalues."""
     check_minimum_phase(cf)
     return _surface(cf, M, _reduced_zeros(cf), how=how, radius=radius, limited_by=limited_by)
 
 
-def surface_from_S(cf: CanonicalForm, S, C, B) -> Surface:
+def surface_from_S(cf: CanonicalForm, S: ArrayLike, C: ArrayLike, B: ArrayLike) -> Surface:
     """Surface from a user-given S (e.g. the paper's ``[0.123, 0.00058]``), normalised to ``S C B = I``.
 
     The normalisation ``S ← (S C B)⁻¹ S`` leaves the surface ``σ = 0`` and the sliding dynamics unchanged
@@ -749,13 +760,13 @@ class SigmaCoordinates:
     Bbar: np.ndarray
     sizes: tuple
 
-    def block(self, i, j):
+    def block(self, i: int, j: int) -> np.ndarray:
         r, n1, q, m = self.sizes
         c = np.cumsum([0, r, n1, q, m])
         return self.Abar[c[i - 1] : c[i], c[j - 1] : c[j]]
 
 
-def sigma_coordinates(cf: CanonicalForm, S) -> SigmaCoordinates:
+def sigma_coordinates(cf: CanonicalForm, S: ArrayLike) -> SigmaCoordinates:
     """``T_z = T_σ T_can`` with ``T_σ = [[I, 0, 0], [0, I, 0], [0, S1, S2]]``, ``[S1 S2] = S T``.
 
     With ``S C B = I`` the input matrix becomes ``[0; 0; 0; I_m]`` (docs/methods.md §1.2).
@@ -795,7 +806,8 @@ def _direct_gain(sc: SigmaCoordinates, S, Phi, T):
     return (Phi - sc.block(4, 4)) @ S - sc.block(4, 3) @ E1T
 
 
-def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, anti_windup: bool = False) -> Controller:
+def direct_controller(cf: CanonicalForm, surface: Surface, Phi: ArrayLike, *, Ts: float,
+                      anti_windup: bool = False) -> Controller:
     """Law (19): ``u_fb = (Φ - Ā44) σ - Ā43 e_y1`` as a static LTI controller ``u_fb = F e_y``.
 
     The law has no state, so a saturated drive leaves nothing inconsistent: with ``anti_windup`` its
@@ -810,7 +822,7 @@ def direct_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, anti_wind
                       Baw=np.zeros((0, m)) if anti_windup else None)
 
 
-def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: float = 1.0,
+def estimator_controller(cf: CanonicalForm, surface: Surface, Phi: ArrayLike, *, Ts: float, leak: float = 1.0,
                          anti_windup: bool = False) -> Controller:
     """Laws (21)-(22): ``d[k] = d[k-1] + σ[k] - Φσ[k-1]``, ``u_fb = (Φ - Ā44)σ - Ā43 e_y1 - d[k]``.
 
@@ -847,7 +859,8 @@ def estimator_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, leak: 
                       T_z=sc.T_z, notes=notes, Baw=Baw)
 
 
-def observer_blocks(cf: CanonicalForm, S):
+def observer_blocks(cf: CanonicalForm, S: ArrayLike,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, SigmaCoordinates]:
     """``(A_ξξ, A_ξm, A_σξ, C_m)`` of the reduced-order observer (docs/methods.md §3.1; paper (23)-(24)).
 
     ``ξ = [e_x0; e_x1]`` (n-p), measured ``y_m = [e_y1; σ] = C_m e_y``; ``A_ξξ = [[Ā11, Ā12], [0, Ā22]]``,
@@ -864,7 +877,7 @@ def observer_blocks(cf: CanonicalForm, S):
     return Axx, Axm, Asx, Cm, sc
 
 
-def controllability_indices(A, B, *, tol=None) -> tuple:
+def controllability_indices(A: ArrayLike, B: ArrayLike, *, tol: float | None = None) -> tuple:
     """Controllability (Kronecker) indices of ``(A, B)``, largest first, from the ranks of the Krylov blocks.
 
     ``κ_i = #{j : rank[B, AB, .., A^j B] - rank[B, .., A^(j-1) B] >= i}``; their sum is the dimension of the
@@ -946,7 +959,7 @@ def _jordan_groups(target, m, kappa):
     return groups
 
 
-def place(A, B, poles, *, seed: int = 0, tries: int = 40) -> np.ndarray:
+def place(A: ArrayLike, B: ArrayLike, poles: Sequence[complex], *, seed: int = 0, tries: int = 40) -> np.ndarray:
     """State-feedback gain K with ``λ(A - B K)`` = ``poles`` (exact, repeated poles allowed), m >= 1.
 
     Parametric eigenstructure assignment: with a real target matrix Λ (block diagonal, one real Jordan block
@@ -1027,7 +1040,8 @@ def place(A, B, poles, *, seed: int = 0, tries: int = 40) -> np.ndarray:
     return K
 
 
-def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
+def observer_gain(Axx: np.ndarray, Asx: np.ndarray, *, poles: Sequence[complex] | None = None,
+                  radius: float | None = None) -> np.ndarray:
     """Gain L ((n-p) x m) placing ``λ(A_ξξ + L A_σξ)``, the observer error dynamics of (23)-(24).
 
     With the correction ``-L(σ[k+1] - Φσ[k])`` of (24) and ``σ[k+1] - Φσ[k] = A_σξ ε[k]`` (ε = ξ - ξ̂),
@@ -1077,8 +1091,9 @@ def observer_gain(Axx, Asx, *, poles=None, radius=None) -> np.ndarray:
     return -K.T
 
 
-def observer_controller(cf: CanonicalForm, surface: Surface, Phi, *, Ts, L=None, poles=None, radius=None,
-                        anti_windup: bool = False) -> Controller:
+def observer_controller(cf: CanonicalForm, surface: Surface, Phi: ArrayLike, *, Ts: float,
+                        L: ArrayLike | None = None, poles: Sequence[complex] | None = None,
+                        radius: float | None = None, anti_windup: bool = False) -> Controller:
     """Laws (23)-(24) with the reduced-order state-error observer, as an LTI controller of order n - p.
 
     ``ξ̂[k+1] = A_ξξ ξ̂ + A_ξm y_m - L(σ[k+1] - Φσ[k])`` is made causal with ``w = ξ̂ + Lσ``::
@@ -1140,7 +1155,8 @@ def with_anti_windup(controller: Controller) -> Controller:
     return replace(controller, Baw=Baw)
 
 
-def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi, *, Ts, **options) -> Controller:
+def build_controller(kind: str, cf: CanonicalForm, surface: Surface, Phi: ArrayLike, *, Ts: float,
+                     **options: object) -> Controller:
     """Dispatch on ``kind`` in :data:`CONTROLLER_KINDS`; ``options`` go to the builder of that kind
     (``anti_windup`` for all; ``leak`` for ``"smc_de"``; ``L``, ``poles`` or ``radius`` for ``"smc_seo"``)."""
     if kind == "smc":
@@ -1168,7 +1184,7 @@ class Design:
     the candidates' worst cases over the box, certification and the rule; None for the settings as given."""
 
 
-def design_laws(model, spec, *, rank_tol=None) -> Design | None:
+def design_laws(model: DiscretePlant, spec: ControllerSpec, *, rank_tol: float | None = None) -> Design | None:
     """The sliding surface, Φ and every law ``spec`` asks for, on the nominal model (paper (6)-(24)).
 
     Parameters

@@ -23,15 +23,21 @@ import csv
 import itertools
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import EXIT_OK, OutputError, ProblemError
 from .figures import plot_sweep
 from .problem import CONTROLLER_KINDS, SurfaceSpec, load_problem
+
+if TYPE_CHECKING:
+    import argparse
+
+    from .problem import Problem
 
 __all__ = ["SweepSpec", "varied_problem", "sweep_tasks", "run_task", "run_sweep", "write_table", "write_parquet",
            "read_table",
@@ -61,13 +67,13 @@ class SweepSpec:
     point_seed: int = 0
     kinds: tuple = ()
 
-    def designs(self, problem) -> list:
+    def designs(self, problem: Problem) -> list[dict]:
         surf = problem.controller.surface
         radii = self.radius or ((surf.radius,) if surf is not None and surf.radius is not None else (None,))
         phis = self.phi or ((None,))
         return [{"radius": r, "phi": ph} for r, ph in itertools.product(radii, phis)]
 
-    def targets(self, problem) -> list:
+    def targets(self, problem: Problem) -> list[dict]:
         tgt = problem.target
         synthetic = tgt is not None and tgt.kind == "iso8608"
         if not synthetic and (self.seeds or self.speeds or self.road_classes or self.length is not None):
@@ -78,7 +84,7 @@ class SweepSpec:
         return [{"seed": s, "speed": v, "road_class": c} for c, v, s in itertools.product(classes, speeds, seeds)]
 
 
-def varied_problem(problem, design: dict, target: dict, spec: SweepSpec):
+def varied_problem(problem: Problem, design: dict, target: dict, spec: SweepSpec) -> Problem:
     """The problem with one design and one target of the sweep (``dataclasses.replace`` on its sections)."""
     ctrl = problem.controller
     if spec.kinds:
@@ -99,7 +105,7 @@ def varied_problem(problem, design: dict, target: dict, spec: SweepSpec):
     return replace(problem, controller=ctrl, target=tgt, verify=ver)
 
 
-def sweep_tasks(problem, spec: SweepSpec) -> list:
+def sweep_tasks(problem: Problem, spec: SweepSpec) -> list[dict]:
     """The task list: one dict per (design, target) with the varied problem a worker runs."""
     tasks = []
     for (di, design), (ti, target) in itertools.product(enumerate(spec.designs(problem)),
@@ -109,7 +115,7 @@ def sweep_tasks(problem, spec: SweepSpec) -> list:
     return tasks
 
 
-def run_task(task) -> list:
+def run_task(task: Mapping[str, Any]) -> list[dict]:
     """Design, feed-forward and box verification for one (design, target); returns the table rows."""
     from .pipeline import run, verify_box
 
@@ -153,8 +159,8 @@ def _sort_key(row):
 SCHEDULER_TIMEOUT = 10
 
 
-def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
-              progress: bool = True) -> list:
+def run_sweep(problem: Problem, spec: SweepSpec, *, scheduler: str | None = None, n_workers: int = 2,
+              progress: bool = True) -> list[dict]:
     """Run every task and gather the rows (sorted by design, target, controller, point).
 
     ``scheduler``: None -> a new ``LocalCluster(n_workers, threads_per_worker=1)``; ``"serial"`` -> no
@@ -205,7 +211,7 @@ def run_sweep(problem, spec: SweepSpec, *, scheduler: str | None = None, n_worke
     return sorted(rows, key=_sort_key)
 
 
-def write_table(rows: Sequence[dict], path) -> Path:
+def write_table(rows: Sequence[dict], path: str | Path) -> Path:
     """CSV with a header; floats written with full precision (``repr``), None as empty."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -223,7 +229,7 @@ def write_table(rows: Sequence[dict], path) -> Path:
     return path
 
 
-def write_parquet(rows: Sequence[dict], path) -> Path | None:
+def write_parquet(rows: Sequence[dict], path: str | Path) -> Path | None:
     """The same table as Parquet (columnar, typed: what pandas/polars/Arrow users load in one call) when
     pyarrow is installed (the ``parquet`` extra); None without it."""
     try:
@@ -242,7 +248,7 @@ def write_parquet(rows: Sequence[dict], path) -> Path | None:
     return path
 
 
-def read_table(path) -> list:
+def read_table(path: str | Path) -> list[dict]:
     """Rows of a table written by :func:`write_table` (numbers parsed back to int/float)."""
     def conv(v):
         if v == "":
@@ -288,7 +294,7 @@ def _cmd_sweep(args) -> int:
     return EXIT_OK
 
 
-def add_parser(sub):
+def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``studio sweep`` on an argparse sub-parser collection (used by :mod:`studio.cli`)."""
     p = sub.add_parser("sweep", help="grid of designs x targets x box points on Dask; one CSV table + a figure")
     p.add_argument("problem", help="problem file (TOML)")

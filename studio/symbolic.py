@@ -38,6 +38,7 @@ from fractions import Fraction
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, IntervalUnsupported, ProblemError
 
@@ -119,7 +120,7 @@ def _dense(sp) -> tuple:
     return tuple(int(r) + int(c) * sp.size1() for r, c in zip(sp.row(), sp.get_col()))
 
 
-def program(fun, *, error: type[Exception] = IntervalUnsupported) -> Program:
+def program(fun: ca.Function, *, error: type[Exception] = IntervalUnsupported) -> Program:
     """Read the instructions of an SX ``casadi.Function`` (raises ``error`` for anything else)."""
     if isinstance(fun, Program):
         return fun
@@ -158,16 +159,16 @@ class Semantics:
     supported: str = ""
     rules: Mapping[str, Callable] = {}
 
-    def constant(self, value: float):
+    def constant(self, value: float) -> object:
         raise NotImplementedError
 
-    def input(self, index: int, entry: int):
+    def input(self, index: int, entry: int) -> object:
         raise NotImplementedError
 
-    def store(self, slot: int, value):
+    def store(self, slot: int, value: object) -> object:
         return value
 
-    def output(self, index: int, entry: int, value) -> None:
+    def output(self, index: int, entry: int, value: object) -> None:
         raise NotImplementedError
 
     def unsupported(self, prog: Program, code: int) -> Exception:
@@ -176,7 +177,7 @@ class Semantics:
         )
 
 
-def walk(fun, semantics: Semantics) -> Semantics:
+def walk(fun: ca.Function | Program, semantics: Semantics) -> Semantics:
     """Run the instructions of ``fun`` (an SX ``casadi.Function`` or its :class:`Program`) with
     ``semantics``; returns the semantics, which holds what the walk produced."""
     prog = program(fun, error=semantics.error)
@@ -320,7 +321,7 @@ class _Interval(Semantics):
         self.out_lo[:, entry], self.out_hi[:, entry] = value
 
 
-def interval_eval(fun, lo, hi):
+def interval_eval(fun: ca.Function | Program, lo: ArrayLike, hi: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Outward-rounded interval enclosure of a CasADi SX function of one vector input over boxes.
 
     Parameters
@@ -388,7 +389,7 @@ class _Rational(Semantics):
         self.out[entry] = value
 
 
-def rational_eval(fun, theta: Sequence[Fraction]) -> list:
+def rational_eval(fun: ca.Function | Program, theta: Sequence[Fraction]) -> list[Fraction]:
     """Exact value of a rational SX function at a rational point.
 
     Every constant is taken as the rational number its double represents, every operation is done in
@@ -453,7 +454,7 @@ class _Degree(Semantics):
         self.out[entry] = value
 
 
-def degree_bounds(fun) -> dict:
+def degree_bounds(fun: ca.Function | Program) -> dict:
     """Per-variable degree bounds of each output entry of a rational SX function.
 
     Every intermediate value is treated as ``N/D`` with polynomials N and D; the rules bound
@@ -535,7 +536,7 @@ class _NumbaSource(Semantics):
         )
 
 
-def numba_source(fun, *, name: str = "f") -> str:
+def numba_source(fun: ca.Function, *, name: str = "f") -> str:
     """Python source of ``def name(in_0, ..., in_{k-1}, out)`` computing an SX function with scalar
     ``math`` operations only (so that ``numba.njit`` compiles it).
 

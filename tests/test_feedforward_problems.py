@@ -88,9 +88,9 @@ def test_limited_rig_optimum_against_windowed_qp(limited_run):
     spec = problem.feedforward
     lim = dict(spec.limits.as_mapping(), qp_solver="osqp")
     win = feedforward(model, r, reg=spec.reg, reg_rate=spec.reg_rate, limits=lim)
-    assert win.report["solver"]["windows"] > 1
+    assert win.report.solver["windows"] > 1
     J = res["feedforward"]["cost"]
-    assert J * (1 - 1e-9) <= win.report["cost"] <= J * 1.01
+    assert J * (1 - 1e-9) <= win.report.cost <= J * 1.01
 
 
 def test_unknown_limit_key_rejected_at_load(tmp_path):
@@ -127,10 +127,10 @@ def test_auto_drive_of_the_nmp_shaker_is_playable(noise):
     drive = feedforward(model, r)
     u = np.asarray(drive.u_ff)[:, 0]
     assert np.sqrt(np.mean(u**2)) <= 2.0 * 50.0 and np.abs(u).max() <= 2.0 * np.abs(force).max()
-    infl = drive.report["stable_inversion_drive_over_lq"]
+    infl = drive.report.stable_inversion_drive_over_lq
     if drive.method == "lq_tracking":
         assert infl["rms"] > INFLATION_RMS or infl["peak"] > INFLATION_PEAK
-        assert "would ask for" in drive.report["method_reason"]
+        assert "would ask for" in drive.report.method_reason
     else:
         assert infl["rms"] <= INFLATION_RMS and infl["peak"] <= INFLATION_PEAK
-    assert 0.0 <= drive.report["drive"]["power_above_band"][0] <= 1.0
+    assert 0.0 <= drive.report.drive.power_above_band[0] <= 1.0

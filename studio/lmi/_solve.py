@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -105,7 +106,7 @@ def solve(problem: cp.Problem) -> SolveRecord:
     )
 
 
-def summarize(records) -> dict:
+def summarize(records: Sequence[SolveRecord]) -> dict:
     """Totals of a list of :class:`SolveRecord` (for the searches' bookkeeping and the benchmark)."""
     records = list(records)
     return {

@@ -176,7 +176,8 @@ class MarginResult:
     total_time: float
 
 
-def lmi_blocks(method: str, matrices, rate: float, P: Sequence[np.ndarray], G=None) -> list:
+def lmi_blocks(method: str, matrices: Sequence[np.ndarray], rate: float, P: Sequence[np.ndarray],
+               G: Sequence[np.ndarray] | None = None) -> list:
     """The LMI matrices ``M_i`` of the module docstring, in NumPy (symmetrised)."""
     out = []
     for i, A in enumerate(np.asarray(matrices, dtype=float)):
@@ -192,7 +193,8 @@ def lmi_blocks(method: str, matrices, rate: float, P: Sequence[np.ndarray], G=No
     return out
 
 
-def structured_blocks(method: str, A, rate: float, P, G, U, V, D, ell, lam):
+def structured_blocks(method: str, A: np.ndarray, rate: float, P: np.ndarray, G: np.ndarray | None, U: np.ndarray,
+                      V: np.ndarray, D: np.ndarray, ell: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(big, side)`` of the structured-remainder LMIs of one node (module docstring), in NumPy.
 
     ``P`` is the node's Lyapunov matrix (QS: the common one), ``D`` the node's entry bounds (nu, nv).
@@ -217,7 +219,9 @@ def structured_blocks(method: str, A, rate: float, P, G, U, V, D, ell, lam):
     return 0.5 * (big + big.T), 0.5 * (side + side.T)
 
 
-def structured_blocks_batch(method: str, mats, rate: float, P, G, U, V, D, ell, lam):
+def structured_blocks_batch(method: str, mats: np.ndarray, rate: float, P: np.ndarray, G: np.ndarray | None,
+                            U: np.ndarray, V: np.ndarray, D: np.ndarray, ell: np.ndarray,
+                            lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`structured_blocks` of every node at once: ``(big, side)`` of shapes (N, k, k) and (N, s, s).
 
     ``P`` holds the node matrices (PDLF) or the one common matrix (QS); ``D`` is (N, nu, nv), ``ell``
@@ -273,7 +277,8 @@ def _lowest(stack: np.ndarray) -> np.ndarray:
     return np.linalg.eigvalsh(stack)[:, 0]
 
 
-def recheck(method: str, mset: MatrixSet, rate: float, P, G=None, ell=None, lam=None) -> np.ndarray:
+def recheck(method: str, mset: MatrixSet, rate: float, P: np.ndarray, G: np.ndarray | None = None,
+            ell: np.ndarray | None = None, lam: np.ndarray | None = None) -> np.ndarray:
     """NumPy re-check per node; a proof needs all values ``>= CHECK_TOL`` (see :class:`LMIResult`.slack).
 
     Batched over the nodes; ``tests/test_lmi.py`` compares it with the node-by-node
@@ -466,7 +471,7 @@ def _scaled_maps(mset: MatrixSet):
     return a, b, scaled
 
 
-def precompile(mset, *, method: str = "pdlf") -> bool:
+def precompile(mset: MatrixSet, *, method: str = "pdlf") -> bool:
     """Canonicalise (cvxpy) the LMI problem of the shape of ``mset`` now, without solving it.
 
     Processes forked afterwards inherit the compiled problem (:func:`studio.lmi.certify.certify_controllers`
@@ -518,8 +523,8 @@ def _repair_side(method, mset, ell, lam):
     return ell, lam
 
 
-def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEFAULT_MARGIN,
-                 scaling: str = "none") -> LMIResult:
+def lyapunov_lmi(mset: MatrixSet | Sequence[np.ndarray], rate: float, *, method: str = "pdlf",
+                 margin: float = DEFAULT_MARGIN, scaling: str = "none") -> LMIResult:
     """Test the QS or PDLF LMI of the module docstring at one rate ρ.
 
     Parameters
@@ -591,7 +596,7 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
 
 
 def best_rate(
-    mset,
+    mset: MatrixSet | Sequence[np.ndarray],
     *,
     method: str = "pdlf",
     tol: float = 1e-5,

@@ -37,8 +37,9 @@ import itertools
 import multiprocessing
 import queue as queue_mod
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -59,6 +60,11 @@ from .analysis import (
     precompile,
     recheck,
 )
+
+if TYPE_CHECKING:
+    from ..cover import Cover, Lift, MatrixSet
+    from ..plant import SymbolicPlant
+    from ..smc import Controller
 
 __all__ = [
     "certify_controller",
@@ -86,7 +92,7 @@ def _say(progress: Progress, msg: str) -> None:
         progress(msg)
 
 
-def proof_record(cover, res: LMIResult, *, gamma: float, claim: str, solved_gamma: float | None = None) -> dict:
+def proof_record(cover: Cover, res: LMIResult, *, gamma: float, claim: str, solved_gamma: float | None = None) -> dict:
     """One checkable proof: the set, the matrices, the Lyapunov data and multipliers, the solver evidence.
 
     ``solved_gamma``: the γ whose cover the solver saw, if the solution was carried to ``gamma`` by
@@ -193,7 +199,7 @@ def _descend(mset, res: LMIResult, lo: float) -> LMIResult:
                                solved_rate=float(res.solved_rate if res.solved_rate is not None else res.rate))
 
 
-def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
+def best_certified_rate(mset: MatrixSet, *, method: str = "pdlf", tol: float = 1e-4, rate_max: float = 1.0,
                         margin: float = DEFAULT_MARGIN, start: LMIResult | None = None, max_solves: int = 14,
                         target: float | None = None, progress: Progress = None) -> dict:
     """Smallest certified rate ρ* (docs/methods.md §2.1 "decay-rate margin"), few solves.
@@ -318,8 +324,10 @@ def _rate_out(rate, res, lower, recs, reason) -> dict:
 # ---------------------------------------------------------------------------------------- refinement
 
 
-def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method="pdlf", rate=1.0,
-                  max_nodes: int = DEFAULT_MAX_NODES, max_steps: int = 4, progress: Progress = None):
+def refine_counts(plant: SymbolicPlant, Ts: float, box: Box, controller: Controller, *, lift: Lift | None = None,
+                  counts: Sequence[int] | None = None, method: str = "pdlf", rate: float = 1.0,
+                  max_nodes: int = DEFAULT_MAX_NODES, max_steps: int = 4,
+                  progress: Progress = None) -> tuple[Cover, LMIResult | None, list]:
     """Adaptive subdivision: add grid nodes along the φ whose curvature dominates the remainder.
 
     Tries the LMI at ``rate`` on the current cover; if it fails while every node is strictly inside the
@@ -362,7 +370,8 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
 # -------------------------------------------------------------------------------------- honesty helpers
 
 
-def physical_radius(plant, Ts, box: Box, controller, *, k: int = 2, drop_unit: int = 0) -> dict:
+def physical_radius(plant: SymbolicPlant, Ts: float, box: Box, controller: Controller, *, k: int = 2,
+                    drop_unit: int | bool = 0) -> dict:
     """Largest closed-loop spectral radius over a ``k``-point tensor grid of the *physical* box.
 
     ``drop_unit``: ignore that many eigenvalues within 1e-9 of z = 1 (the proven invariant directions, one
@@ -603,13 +612,13 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
 
 
 def certify_controller(
-    plant,
+    plant: SymbolicPlant,
     Ts: float,
     box: Box,
-    controller,
+    controller: Controller,
     *,
     method: str = "pdlf",
-    counts=None,
+    counts: Sequence[int] | None = None,
     gamma_max: float = 2.0,
     gamma_tol: float = 0.05,
     rate_tol: float = 1e-4,
@@ -774,7 +783,7 @@ def _why_no_rate(cover, res, history, phys) -> str:
             f"exceeds the node budget")
 
 
-def controller_record(K) -> dict:
+def controller_record(K: Controller) -> dict:
     """The controller matrices and design data stored in the certificate (how to rebuild the loop)."""
     return {
         "Ak": np.asarray(K.Ak).tolist(), "Bk": np.asarray(K.Bk).tolist(),
@@ -844,9 +853,9 @@ def _resolve_workers(workers, n_jobs: int) -> int:
     return max(1, min(workers, n_jobs))
 
 
-def certify_controllers(plant, Ts: float, box: Box, controllers: Mapping, *, workers: int | None = None,
-                        progress: Progress = None, job_opts: Mapping | None = None, after: Mapping | None = None,
-                        **opts) -> dict:
+def certify_controllers(plant: SymbolicPlant, Ts: float, box: Box, controllers: Mapping[str, Controller], *,
+                        workers: int | None = None, progress: Progress = None, job_opts: Mapping | None = None,
+                        after: Mapping | None = None, **opts: object) -> dict:
     """Certify several controllers of one plant and box, in parallel processes (one per core by default).
 
     Parameters

@@ -38,7 +38,8 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import cvxpy as cp
 import numpy as np
@@ -50,7 +51,15 @@ from ..paper import HAND_PICKED
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .certify import _lift, certify_controllers, controller_record, drop_unit_eigenvalues
+from .certify import Progress, _lift, certify_controllers, controller_record, drop_unit_eigenvalues
+
+if TYPE_CHECKING:
+    from ..box import Box
+    from ..cover import Lift
+    from ..discretize import DiscretePlant
+    from ..plant import SymbolicPlant
+    from ..smc import Controller, Design
+    from ..structure import CanonicalForm
 
 __all__ = [
     "sof_structured_slack",
@@ -109,8 +118,8 @@ def _sof_problem(N: int, nx: int, m: int, q: int):
     return _COMPILED[key]
 
 
-def sof_structured_slack(A_list, B_list, q: int, *, center: float = 0.0, radius: float = 1.0,
-                         margin: float = 1e-7) -> dict:
+def sof_structured_slack(A_list: Sequence[np.ndarray], B_list: Sequence[np.ndarray], q: int, *, center: float = 0.0,
+                         radius: float = 1.0, margin: float = 1e-7) -> dict:
     """Robust static output feedback ``A_i + B_i K [0 I_q]`` in the disk ``D(center, radius)`` (docs/methods.md §2.4).
 
     Parameters
@@ -179,8 +188,8 @@ def _observer_problem(N: int, k: int, m: int):
     return _COMPILED[key]
 
 
-def robust_observer_gain(Axx_list, Asx_list, *, center: float = 0.0, radius: float = 0.5,
-                         margin: float = 1e-7) -> dict:
+def robust_observer_gain(Axx_list: Sequence[np.ndarray], Asx_list: Sequence[np.ndarray], *, center: float = 0.0,
+                         radius: float = 0.5, margin: float = 1e-7) -> dict:
     """Observer gain L with ``A_ξξ,i + L A_σξ,i`` in ``D(center, radius)`` at every vertex (docs/methods.md §3.2).
 
     Returns ``{"L", "feasible", "status", "t", "vertex_radii"}`` (``feasible``: status 'optimal', margin
@@ -214,7 +223,7 @@ def robust_observer_gain(Axx_list, Asx_list, *, center: float = 0.0, radius: flo
 # ------------------------------------------------------------------------------------------ vertex data
 
 
-def vertex_plants(lift, Ts: float) -> list:
+def vertex_plants(lift: Lift, Ts: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """``(A_d, B_d, C)`` at the corners of the lift's φ-box (exact ZOH)."""
     from ..discretize import zoh
 
@@ -227,7 +236,8 @@ def vertex_plants(lift, Ts: float) -> list:
     return out
 
 
-def reduced_triples(cf, plants) -> tuple[list, list]:
+def reduced_triples(cf: CanonicalForm, plants: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                    ) -> tuple[list, list]:
     """``(Ã_i, B̃_i)`` of each vertex plant in the nominal canonical coordinates ``T_can``.
 
     docs/methods.md §7, step 4.
@@ -242,7 +252,8 @@ def reduced_triples(cf, plants) -> tuple[list, list]:
     return At, Bt
 
 
-def observer_pairs(cf, S, plants) -> tuple[list, list]:
+def observer_pairs(cf: CanonicalForm, S: np.ndarray, plants: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                   ) -> tuple[list, list]:
     """``(A_ξξ,i, A_σξ,i)`` of each vertex plant in the nominal M–S coordinates of the surface S."""
     T_z = sigma_coordinates(cf, S).T_z
     Tzi = np.linalg.inv(T_z)
@@ -258,7 +269,8 @@ def observer_pairs(cf, S, plants) -> tuple[list, list]:
 # ------------------------------------------------------------------------------------------- candidates
 
 
-def node_radius(plants, K, *, unit_tol: float = 1e-9) -> float:
+def node_radius(plants: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]], K: Controller, *,
+                unit_tol: float = 1e-9) -> float:
     """Largest spectral radius of the loops at the cover nodes, without the common z = 1 modes (no solver).
 
     ``plants``: the ``(A_d, B_d, C)`` at the nodes of the default cover (the φ-box corners,
@@ -279,9 +291,9 @@ def node_radius(plants, K, *, unit_tol: float = 1e-9) -> float:
     return float(max((np.abs(lam).max() if lam.size else 0.0) for lam in lams))
 
 
-def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
-                      surface_disks: Sequence = SURFACE_DISKS, phis: Sequence = PHIS,
-                      observer_disks: Sequence = OBSERVER_DISKS, progress=None) -> dict:
+def candidate_designs(plant: SymbolicPlant, Ts: float, box: Box, kind: str, *, nominal: DiscretePlant,
+                      lift: Lift | None = None, surface_disks: Sequence = SURFACE_DISKS, phis: Sequence = PHIS,
+                      observer_disks: Sequence = OBSERVER_DISKS, progress: Progress = None) -> dict:
     """LMI proposals for one controller kind, screened at the cover nodes (module docstring).
 
     Parameters
@@ -419,7 +431,7 @@ def _certify_racing(plant, Ts, box, jobs: dict, *, workers, progress, opts) -> d
     return {name: entries[name] for name in jobs}
 
 
-def racing(jobs) -> dict:
+def racing(jobs: Mapping[str, Controller]) -> dict:
     """The ``after`` argument of :func:`studio.lmi.certify.certify_controllers` for proposals named
     ``<kind>/synthesised/<i>``: each later proposal waits for (and races) the first one of its kind."""
     later = [name for name in jobs if "/synthesised/" in name and not name.endswith("/synthesised/0")]
@@ -434,8 +446,9 @@ def _race(e0: dict) -> dict:
     return {"rate_target": float(target), "target_strict": bool(e0.get("strict"))}
 
 
-def synthesize_design(plant, Ts: float, box, kind: str, *, nominal, lift=None, n_certify: int = 2, search=None,
-                      workers: int | None = None, progress=None, **opts) -> dict:
+def synthesize_design(plant: SymbolicPlant, Ts: float, box: Box, kind: str, *, nominal: DiscretePlant,
+                      lift: Lift | None = None, n_certify: int = 2, search: Mapping | None = None,
+                      workers: int | None = None, progress: Progress = None, **opts: object) -> dict:
     """Synthesise, screen and certify one controller kind: the design :func:`compare_designs` calls
     ``synthesised`` (docs/methods.md §2.4, §3.2, §7).
 
@@ -531,9 +544,11 @@ def _assemble(meta, baseline, design, entries, jobs) -> dict:
     return out
 
 
-def compare_designs(plant, Ts: float, nominal_params, model, design, box, kind: str, *, baseline: dict,
-                    method="pdlf", counts=None, gamma_max=2.0, find_gamma=True, max_nodes=64, n_certify: int = 2,
-                    search=None, rate_tol: float = 1e-4, workers: int | None = None, progress=None) -> dict:
+def compare_designs(plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str, float], model: DiscretePlant,
+                    design: Design, box: Box, kind: str, *, baseline: dict, method: str = "pdlf",
+                    counts: Sequence[int] | None = None, gamma_max: float = 2.0, find_gamma: bool = True,
+                    max_nodes: int = 64, n_certify: int = 2, search: Mapping | None = None, rate_tol: float = 1e-4,
+                    workers: int | None = None, progress: Progress = None) -> dict:
     """The three designs of one controller kind side by side, each certified over the same box.
 
     ``plant`` is the SymbolicPlant, ``nominal_params`` its nominal parameter values, ``model`` the design
@@ -555,8 +570,9 @@ def compare_designs(plant, Ts: float, nominal_params, model, design, box, kind: 
     return _assemble(meta, baseline, design, entries, jobs)
 
 
-def design_jobs(*, plant, Ts: float, nominal_params, model, design, box, kinds, n_certify: int = 2, search=None,
-                progress=None) -> tuple[dict, dict]:
+def design_jobs(*, plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str, float], model: DiscretePlant,
+                design: Design, box: Box, kinds: Sequence[str], n_certify: int = 2, search: Mapping | None = None,
+                progress: Progress = None) -> tuple[dict, dict]:
     """The controllers ``studio certify --synthesize`` certifies besides the problem's laws: per kind the
     hand-picked design and the ``n_certify`` best-screened LMI proposals (:func:`candidate_designs`), as
     ``(jobs, metas)``: name -> Controller, and kind -> what :func:`add_designs` assembles them from."""
@@ -569,10 +585,11 @@ def design_jobs(*, plant, Ts: float, nominal_params, model, design, box, kinds, 
     return jobs, metas
 
 
-def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, box, kinds=None,
-                method: str = "pdlf", counts=None, gamma_max: float = 2.0, find_gamma: bool = True,
-                max_nodes: int = 64, n_certify: int = 2, search=None, workers: int | None = None,
-                progress=None, prepared: tuple | None = None) -> dict:
+def add_designs(cert: dict, *, plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str, float],
+                model: DiscretePlant, design: Design, box: Box, kinds: Sequence[str] | None = None,
+                method: str = "pdlf", counts: Sequence[int] | None = None, gamma_max: float = 2.0,
+                find_gamma: bool = True, max_nodes: int = 64, n_certify: int = 2, search: Mapping | None = None,
+                workers: int | None = None, progress: Progress = None, prepared: tuple | None = None) -> dict:
     """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
     certificate (:func:`studio.pipeline.certify`), and re-issue it (new digest).
 
