@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, ProblemError
@@ -71,7 +72,7 @@ class Box:
             self.fixed,
         )
 
-    def params(self, theta) -> dict:
+    def params(self, theta: ArrayLike) -> dict:
         """A full parameter mapping (box parameters at θ, fixed ones at their values)."""
         out = dict(self.fixed)
         out.update({k: float(v) for k, v in zip(self.names, np.asarray(theta, dtype=float))})
@@ -91,7 +92,7 @@ class Box:
         return cls(tuple(d["names"]), d["lo"], d["hi"], d["nominal"], d.get("fixed", {}))
 
 
-def grid_cells(box: Box, counts: Sequence[int]):
+def grid_cells(box: Box, counts: Sequence[int]) -> tuple[np.ndarray, list[tuple[int, ...]], np.ndarray, np.ndarray]:
     """Nodes of a tensor grid and its cells.
 
     Returns

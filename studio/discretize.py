@@ -9,16 +9,23 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, ProblemError, check_shape
+
+if TYPE_CHECKING:
+    import control
+
+    from .plant import SymbolicPlant
 
 __all__ = ["DiscretePlant", "zoh", "discretize", "readonly"]
 
 
-def readonly(a, dtype=float) -> np.ndarray:
+def readonly(a: ArrayLike, dtype: type | np.dtype = float) -> np.ndarray:
     """A read-only float copy of ``a`` (stage outputs are immutable, architecture.md rule 1)."""
     out = np.array(a, dtype=dtype, copy=True)
     out.setflags(write=False)
@@ -94,7 +101,7 @@ class DiscretePlant:
     def p(self) -> int:
         return self.C.shape[0]
 
-    def to_control(self):
+    def to_control(self) -> control.StateSpace:
         """This plant as a python-control ``StateSpace`` with ``dt = Ts`` and the state, input and output names.
 
         python-control is imported here rather than at module level: it takes about a second to import and
@@ -106,7 +113,8 @@ class DiscretePlant:
                           inputs=list(self.input_names), outputs=list(self.output_names))
 
     @classmethod
-    def from_control(cls, sys, *, method: str = "control") -> DiscretePlant:
+    def from_control(cls, sys: control.StateSpace | control.TransferFunction, *,
+                     method: str = "control") -> DiscretePlant:
         """A plant from a discrete-time python-control ``StateSpace`` or ``TransferFunction`` (converted).
 
         ``Ts`` is ``sys.dt``; names of states, inputs and outputs are carried over unless they are
@@ -154,7 +162,7 @@ class DiscretePlant:
                    output_names=names(sys.output_labels, "y"), method=method)
 
 
-def zoh(Ac, Bc, Ts) -> tuple[np.ndarray, np.ndarray]:
+def zoh(Ac: ArrayLike, Bc: ArrayLike, Ts: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact ZOH: ``(A_d, B_d)`` from ``expm([[Ac, Bc], [0, 0]] Ts)`` (docs/methods.md §4.4)."""
     Ac = np.asarray(Ac, dtype=float)
     Bc = np.asarray(Bc, dtype=float)
@@ -169,7 +177,7 @@ def zoh(Ac, Bc, Ts) -> tuple[np.ndarray, np.ndarray]:
     return E[:n, :n].copy(), E[:n, n:].copy()
 
 
-def discretize(symbolic_plant, params: Mapping[str, float], Ts: float) -> DiscretePlant:
+def discretize(symbolic_plant: SymbolicPlant, params: Mapping[str, float], Ts: float) -> DiscretePlant:
     """Sample a :class:`~studio.plant.SymbolicPlant` at ``params`` with exact ZOH and period ``Ts``."""
     if not (float(Ts) > 0):
         raise ProblemError(f"Ts must be a positive number of seconds, got {Ts!r}")

@@ -106,7 +106,7 @@ def exit_code(exc: BaseException) -> int:
     return int(getattr(exc, "exit_code", EXIT_USER_ERROR)) if isinstance(exc, StudioError) else EXIT_USER_ERROR
 
 
-def check_shape(name, array, expected):
+def check_shape(name: str, array: object, expected: tuple[int | None, ...]) -> None:
     """Raise :class:`DimensionError` unless ``array.shape`` matches ``expected``.
 
     ``expected`` is a tuple whose entries are ints or ``None`` (any size).

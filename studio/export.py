@@ -168,7 +168,7 @@ def _matrices(controller) -> dict:
     return mats
 
 
-def step_function(controller, *, name: str = "law") -> ca.Function:
+def step_function(controller: ControllerLike, *, name: str = "law") -> ca.Function:
     """ONE step of the controller as a CasADi function (module doc).
 
     ``f(state (nc), e_y (p)) -> (u_fb (m), state_next (nc))``, or with ``Baw``
@@ -364,7 +364,7 @@ int main(void) {{
 """
 
 
-def export_controller(controller: ControllerLike, folder, *, output_names: Sequence[str],
+def export_controller(controller: ControllerLike, folder: str | Path, *, output_names: Sequence[str],
                       input_names: Sequence[str]) -> ControllerExport:
     """Write ``folder/<kind>/`` for a rig's real-time target (files and equations: module doc).
 
@@ -475,7 +475,7 @@ def _matrix(doc, key, shape, path, *, optional=False):
     return readonly(a)
 
 
-def read_controller_json(path) -> ExportedController:
+def read_controller_json(path: str | Path) -> ExportedController:
     """Read a ``controller.json`` written by :func:`export_controller` (same doubles, shapes checked)."""
     path = Path(path)
     try:

@@ -55,7 +55,7 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -65,6 +65,9 @@ from .errors import DesignError, DimensionError, ProblemError, StructureError, T
 from .lti import finite_gramian
 from .lti import run_recursion as _lti_run
 from .problem import LimitsSpec, QPOptions
+
+if TYPE_CHECKING:
+    from .discretize import DiscretePlant
 
 __all__ = [
     "Drive",
@@ -326,7 +329,7 @@ def _sqrtm_psd(W):
 # --------------------------------------------------------------------------------------------------
 
 
-def peak_gain(A, B, C, *, n_grid=1024):
+def peak_gain(A: ArrayLike, B: ArrayLike, C: ArrayLike, *, n_grid: int = 1024) -> float:
     """Largest singular value of ``C (zI - A)^-1 B`` on the unit circle (frequency grid).
 
     The grid is uniform in ``[0, pi]`` plus the angles of the eigenvalues of ``A`` (so that lightly damped
@@ -482,7 +485,8 @@ TOL_UNIT = 1e-6  # |z| within this of 1: "on the unit circle" (a double zero at 
 DECAY_TOL = 1e-10  # padding / preview: samples until a mode has decayed to this fraction
 
 
-def vector_relative_degree(A, B, C, *, tol=1e-10):
+def vector_relative_degree(A: ArrayLike, B: ArrayLike, C: ArrayLike, *,
+                           tol: float = 1e-10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative degree per output and the decoupling matrix (output shifting, docs/methods.md §4.1).
 
     Returns ``(d, C_shift, D_star)`` with ``d[i]`` the smallest ``d >= 1`` such that
@@ -729,7 +733,7 @@ def _bound_steps(bounds, Ts):
     return U, V, Acc
 
 
-def limit_violation(u, bounds, Ts):
+def limit_violation(u: np.ndarray, bounds: Mapping[str, np.ndarray], Ts: float | None) -> dict[str, float]:
     """Largest violation of each bound relative to the bound (0 when respected), per kind."""
     U, V, Acc = _bound_steps(bounds, Ts)
     m = u.shape[1]
@@ -1570,7 +1574,7 @@ def _invariant_zeros(A, B, C):
     return np.asarray(invariant_zeros(A, B, C), dtype=complex)
 
 
-def classify_zero(z, *, tol_unit=1e-6, near=0.05):
+def classify_zero(z: complex, *, tol_unit: float = 1e-6, near: float = 0.05) -> str:
     """Class of a sampled zero: ``"unit_circle_dc"`` (z = 1), ``"unit_circle_nyquist"`` (z = -1),
     ``"unit_circle"``, ``"near_unit_circle"`` (| |z| - 1 | < near), ``"unstable"`` or ``"stable"``."""
     a = abs(z)
@@ -1665,14 +1669,14 @@ def _stats(u, e, r, W, lam, mu):
 
 
 def feedforward(
-    plant,
-    r,
+    plant: DiscretePlant,
+    r: ArrayLike,
     *,
     method: str = "auto",
-    weights=None,
+    weights: ArrayLike | None = None,
     reg: float = 1e-6,
     reg_rate: float = 0.0,
-    x0=None,
+    x0: ArrayLike | None = None,
     limits: LimitsSpec | Mapping[str, Any] | None = None,
     qp: QPOptions | None = None,
 ) -> Drive:

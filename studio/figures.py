@@ -18,11 +18,15 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from studio.frf import frf_of_model
 from studio.identify import Validation
+
+if TYPE_CHECKING:
+    from studio.verify import BoxVerification
 
 __all__ = ["LABELS", "signal_label", "tracking_titles", "plot_tracking", "box_labels", "plot_target",
            "plot_error_psd", "plot_baseline", "plot_box",
@@ -71,7 +75,7 @@ def _save(fig, path, dpi=100) -> bytes:
     return data
 
 
-def tracking_titles(vaf, unstable: str | None = None) -> list[str]:
+def tracking_titles(vaf: Sequence[float | None] | None, unstable: str | None = None) -> list[str]:
     """The error panels' titles of :func:`plot_tracking`: ``"VAF 99.993 %"`` per output, or the ``unstable``
     words (``studio.verify.unstable_words``, e.g. "UNSTABLE (spectral radius 1.00095)") for every output of a
     loop that grows: no VAF is shown for it."""
@@ -80,7 +84,9 @@ def tracking_titles(vaf, unstable: str | None = None) -> list[str]:
     return [f"VAF {v:.3f} %" for v in vaf]
 
 
-def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | None = None) -> bytes:
+def plot_tracking(t: np.ndarray, r: np.ndarray, y: np.ndarray, *, names: Sequence[str], units: Sequence[str],
+                  title: str, vaf: Sequence[float | None] | None, path: str | Path,
+                  unstable: str | None = None) -> bytes:
     """Target ``r`` vs response ``y`` (N, p) and the error per output, with the VAF per output (or, for an
     unstable loop, ``unstable`` in every title and the response drawn up to where it stays finite)."""
     p = r.shape[1]
@@ -112,7 +118,8 @@ def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | No
     return _save(fig, path, dpi=110)
 
 
-def plot_target(t, r, ts, *, names, units, path) -> bytes:
+def plot_target(t: np.ndarray, r: np.ndarray, ts: float, *, names: Sequence[str], units: Sequence[str],
+                path: str | Path) -> bytes:
     """The target per output in time and its Welch PSD."""
     from .comfort import welch_psd
 
@@ -132,7 +139,8 @@ def plot_target(t, r, ts, *, names, units, path) -> bytes:
     return _save(fig, path)
 
 
-def plot_error_psd(r, ys: Mapping[str, np.ndarray], ts, *, names, units, band, path) -> bytes:
+def plot_error_psd(r: np.ndarray, ys: Mapping[str, np.ndarray], ts: float, *, names: Sequence[str],
+                   units: Sequence[str], band: tuple[float, float], path: str | Path) -> bytes:
     """Error PSD of each run (kind -> response (N, p)) against the target's PSD, evaluation band shaded."""
     from .comfort import error_psd
 
@@ -154,7 +162,8 @@ def plot_error_psd(r, ys: Mapping[str, np.ndarray], ts, *, names, units, band, p
     return _save(fig, path)
 
 
-def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, title, path) -> bytes:
+def plot_baseline(vaf_history: np.ndarray, single: Mapping[str, Sequence[float]], *, names: Sequence[str],
+                  title: str, path: str | Path) -> bytes:
     """``100 - VAF`` after each drive-file iteration, beside each controller's single run (dashed)."""
     vaf_history = np.asarray(vaf_history)
     p = vaf_history.shape[1]
@@ -177,7 +186,7 @@ def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, 
     return _save(fig, path)
 
 
-def box_labels(ver) -> list[str]:
+def box_labels(ver: BoxVerification) -> list[str]:
     """The x tick labels of :func:`plot_box`: the law's name, and under it "UNSTABLE at n/S" where its loop
     grows at n of the S points of the box (those points have no VAF in the VAF panels)."""
     out = []
@@ -187,7 +196,7 @@ def box_labels(ver) -> list[str]:
     return out
 
 
-def plot_box(ver, path) -> bytes:
+def plot_box(ver: BoxVerification, path: str | Path) -> bytes:
     """Box plots over the points of the verification: ``100 - VAF`` per output (over the points where the loop
     is stable; the laws unstable somewhere are marked so) and the spectral radius."""
     kinds = list(ver.metrics)
@@ -215,7 +224,7 @@ def plot_box(ver, path) -> bytes:
     return _save(fig, path)
 
 
-def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
+def plot_sweep(rows: Sequence[Mapping], path: str | Path, *, outputs: Sequence[str]) -> Path:
     """Worst VAF per output (over targets and points) for every design and controller of a sweep: bars of
     ``100 - VAF`` on a log axis; loops unstable (VAF None) or diverged somewhere are drawn at the top and marked."""
     designs = sorted({(r["design_id"], r["radius"], r["phi"]) for r in rows}, key=lambda t: t[0])
@@ -253,7 +262,9 @@ def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
     return path
 
 
-def plot_validation(validation: Validation, path, *, true_model=None, title=None, max_seconds=10.0,
+def plot_validation(validation: Validation, path: str | Path, *,
+                    true_model: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+                    title: str | None = None, max_seconds: float = 10.0,
                     output_units: Sequence[str] = (), input_units: Sequence[str] = ()) -> None:
     """Write a PNG: per output and input the FRF magnitude (H1 of the validation record, identified model,
     optionally the true model ``(A, B, C, D)``) with the coherence, and per output a free-run window

@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal as _signal
 
 from studio.discretize import readonly
@@ -102,7 +103,8 @@ def _default_nperseg(N):
     return int(min(max(2**k, 16), 4096, N))
 
 
-def estimate_frf(u, y, *, ts, nperseg=None, window="hann", overlap=0.5, detrend=True) -> FRF:
+def estimate_frf(u: ArrayLike, y: ArrayLike, *, ts: float, nperseg: int | None = None, window: str = "hann",
+                 overlap: float = 0.5, detrend: bool = True) -> FRF:
     """H1 frequency-response estimate with Welch averaging and multiple coherence (docs/methods.md §6, step 1).
 
     Parameters
@@ -221,7 +223,8 @@ def estimate_frf(u, y, *, ts, nperseg=None, window="hann", overlap=0.5, detrend=
     return FRF(freqs=freqs, H=H, coherence=coh, ts=ts)
 
 
-def frf_of_model(A, B, C, D, *, ts, freqs) -> np.ndarray:
+def frf_of_model(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None, *, ts: float,
+                 freqs: ArrayLike) -> np.ndarray:
     """Exact frequency response of a discrete-time state-space model.
 
     ``H(f) = C (z I - A)^{-1} B + D`` with ``z = exp(j 2 pi f ts)`` for the model

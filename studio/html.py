@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_targe
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
 from .verify import unstable_words
+
+if TYPE_CHECKING:
+    from .pipeline import Results
 
 __all__ = ["write_report", "render_page", "Section", "Table", "Para", "Image", "Details"]
 
@@ -129,7 +133,7 @@ def _b64(data: bytes) -> str:
     return base64.b64encode(data).decode("ascii")
 
 
-def render_page(title, sections) -> str:
+def render_page(title: str, sections: Sequence[Section]) -> str:
     """A complete HTML document from a list of :class:`Section` (autoescaped jinja2 template)."""
     import jinja2
 
@@ -356,7 +360,7 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
     return tuple(blocks)
 
 
-def figure_jobs(res, out_dir) -> dict:
+def figure_jobs(res: Results, out_dir: str | Path) -> dict:
     """The report's figures as jobs ``name -> (plot function, keyword arguments)`` (each writes its PNG into
     ``out_dir`` and returns its bytes), for :func:`write_report` to draw, alone or with the run's other figures
     (:func:`studio.cores.parallel_calls`)."""
@@ -384,7 +388,7 @@ def figure_jobs(res, out_dir) -> dict:
     }
 
 
-def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
+def write_report(res: Results, out_dir: str | Path, *, figures: Mapping[str, bytes] | None = None) -> dict:
     """Write ``report.html`` (self-contained) and its figures as PNG into ``out_dir`` for one finished
     run (verification and baseline included); return the summary to merge into ``results.json``
     (``verification``, ``baseline``, ``comfort``, ``report``). ``figures``: the PNG bytes of

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from studio.discretize import DiscretePlant, readonly
 from studio.errors import DimensionError, IdentificationError, StructureError, TargetError, check_shape
@@ -168,7 +169,7 @@ class IdentifiedModel:
     def spectral_radius(self) -> float:
         return float(np.max(np.abs(np.linalg.eigvals(self.A)))) if self.n else 0.0
 
-    def frf(self, freqs) -> np.ndarray:
+    def frf(self, freqs: ArrayLike) -> np.ndarray:
         """Model FRF ``(F, p, m)`` at ``freqs`` (Hz)."""
         return frf_of_model(self.A, self.B, self.C, self.D, ts=self.ts, freqs=freqs)
 
@@ -315,7 +316,8 @@ def _conv_regressors(P, u):
     return out
 
 
-def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
+def fit_initial_state(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, u: np.ndarray,
+                      y: np.ndarray) -> np.ndarray:
     """Least-squares initial state ``x0`` (n,) minimising ``||y - lsim(A, B, C, D, u, x0=x0)[0]||``
     (:func:`studio.lti.lsim`): the free response ``C A^k x0`` is linear in ``x0``."""
     A, B, C, D = _check_model(A, B, C, D)
@@ -327,7 +329,7 @@ def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
     return x0
 
 
-def select_order(singular_values, *, max_order=None, gap=3.0) -> int:
+def select_order(singular_values: ArrayLike, *, max_order: int | None = None, gap: float = 3.0) -> int:
     """Gap rule: the order is the last index k whose ratio ``sigma_k / sigma_{k+1}`` is at least ``gap``.
 
     Singular values below ``1e-12 sigma_1`` count as ``1e-12 sigma_1`` (rounding level), so noise-free
@@ -456,17 +458,17 @@ def _ac_from_gamma(Gamma, p):
 
 
 def identify(
-    u,
-    y,
+    u: ArrayLike,
+    y: ArrayLike,
     *,
-    ts,
-    order=None,
-    max_order=None,
-    gap=3.0,
-    horizon=None,
-    method="moesp",
-    feedthrough="auto",
-    d_tol=0.01,
+    ts: float,
+    order: int | None = None,
+    max_order: int | None = None,
+    gap: float = 3.0,
+    horizon: int | None = None,
+    method: str = "moesp",
+    feedthrough: str = "auto",
+    d_tol: float = 0.01,
     remove_means: bool = False,
     blocking_zeros: Sequence[complex] = (),
     input_names: Sequence[str] = (),
@@ -679,7 +681,8 @@ def _n4sid_ABCD(L, Z, u, y, s, n, *, with_D):
     return A, B, C, D
 
 
-def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_means=False) -> Validation:
+def validate(model: IdentifiedModel, u: ArrayLike, y: ArrayLike, *, nperseg: int | None = None, fit_x0: bool = True,
+             remove_means: bool = False) -> Validation:
     """Free-run validation on a record not used for identification.
 
     Parameters
@@ -730,7 +733,7 @@ def validate(model: IdentifiedModel, u, y, *, nperseg=None, fit_x0=True, remove_
     )
 
 
-def to_discrete_plant(model: IdentifiedModel, *, require_zero_D=True):
+def to_discrete_plant(model: IdentifiedModel, *, require_zero_D: bool = True) -> DiscretePlant:
     """The identified model as a :class:`studio.discretize.DiscretePlant` (``method="identified"``).
 
     Raises :class:`studio.errors.StructureError` if ``D`` is nonzero and ``require_zero_D``: the

@@ -20,11 +20,16 @@ the certificate and the spectral radius do not depend on ``Baw``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, check_shape
+
+if TYPE_CHECKING:
+    from .smc import Controller
 
 __all__ = ["ClosedLoop", "closed_loop", "closed_loop_matrix", "marginal_modes"]
 
@@ -76,13 +81,13 @@ def _parts(A, B, C, controller):
     return A, B, C, Ak, Bk, Ck, Dk
 
 
-def closed_loop_matrix(A, B, C, controller) -> np.ndarray:
+def closed_loop_matrix(A: ArrayLike, B: ArrayLike, C: ArrayLike, controller: Controller | None) -> np.ndarray:
     """State matrix ``[[A + B Dk C, B Ck], [Bk C, Ak]]`` of the loop (``controller=None``: open loop)."""
     A, B, C, Ak, Bk, Ck, Dk = _parts(A, B, C, controller)
     return np.block([[A + B @ Dk @ C, B @ Ck], [Bk @ C, Ak]])
 
 
-def closed_loop(A, B, C, controller) -> ClosedLoop:
+def closed_loop(A: ArrayLike, B: ArrayLike, C: ArrayLike, controller: Controller | None) -> ClosedLoop:
     """The full augmented system with inputs ``[u_ff; r]`` and outputs ``[y; u; e_y]``, and the controller
     states' input of the drive deficit (:attr:`ClosedLoop.Baw`) when the controller has anti-windup."""
     A, B, C, Ak, Bk, Ck, Dk = _parts(A, B, C, controller)
@@ -103,7 +108,7 @@ def closed_loop(A, B, C, controller) -> ClosedLoop:
                       Baw=None if Baw is None else readonly(Baw))
 
 
-def marginal_modes(Acl, *, tol: float = 1e-8) -> np.ndarray:
+def marginal_modes(Acl: ArrayLike, *, tol: float = 1e-8) -> np.ndarray:
     """Eigenvalues of ``Acl`` within ``tol`` of the unit circle (no strict stability margin exists there).
 
     On the paper's quarter car the invariant zero z = 1 (a constant base offset is not measured) shows up

@@ -35,13 +35,14 @@ by the numba kernels of :mod:`studio.kernels` (:func:`studio.kernels.simulate_lt
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, TargetError, check_shape
 
 __all__ = ["lsim", "run_recursion", "finite_gramian"]
 
 
-def run_recursion(F, G, w, s0, *, block=128):
+def run_recursion(F: np.ndarray, G: np.ndarray, w: np.ndarray, s0: np.ndarray, *, block: int = 128) -> np.ndarray:
     """Exact recursion ``s[k+1] = F s[k] + G w[k]``, k = 0..N-1; returns s, shape (N+1, ns).
 
     Vectorised by blocks: within a block of length L the zero-state response is one matrix product with
@@ -94,7 +95,8 @@ def run_recursion(F, G, w, s0, *, block=128):
     return out
 
 
-def lsim(A, B, C, D, u, *, x0=None) -> tuple[np.ndarray, np.ndarray]:
+def lsim(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None, u: ArrayLike, *,
+         x0: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Response of one discrete LTI system: ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``.
 
     Parameters
@@ -152,7 +154,7 @@ def lsim(A, B, C, D, u, *, x0=None) -> tuple[np.ndarray, np.ndarray]:
     return x @ C.T + u @ D.T, x
 
 
-def finite_gramian(A, Q, steps: int) -> np.ndarray:
+def finite_gramian(A: ArrayLike, Q: ArrayLike, steps: int) -> np.ndarray:
     """``W_N = sum_{k=0}^{N-1} A^k Q A^kᵀ``: the state covariance after N steps of ``x+ = A x + w``, cov(w) = Q.
 
     By doubling (``W_2a = W_a + A^a W_a A^aᵀ``, binary digits of N): ``log2 N`` products, exact up to

@@ -9,6 +9,7 @@ one zero-variance rule.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError
 
@@ -27,7 +28,7 @@ def _pair(y, r):
     return y, r
 
 
-def vaf(y, r) -> np.ndarray:
+def vaf(y: ArrayLike, r: ArrayLike) -> np.ndarray:
     """Variance accounted for per channel, in percent: the paper's definition (docs/paper.md, under Table "VAF")
 
         ``VAF(y, r) = (1 - var(y - r) / var(y)) * 100``
@@ -77,7 +78,7 @@ def vaf(y, r) -> np.ndarray:
                         np.where(ve == 0, 100.0, -np.inf))
 
 
-def rms(x) -> np.ndarray:
+def rms(x: ArrayLike) -> np.ndarray:
     """Root mean square per channel."""
     x = np.asarray(x, float)
     if x.ndim == 1:
@@ -85,7 +86,7 @@ def rms(x) -> np.ndarray:
     return np.sqrt(np.mean(x**2, axis=0))
 
 
-def peak(x) -> np.ndarray:
+def peak(x: ArrayLike) -> np.ndarray:
     """Largest absolute value per channel."""
     x = np.asarray(x, float)
     if x.ndim == 1:
@@ -93,7 +94,7 @@ def peak(x) -> np.ndarray:
     return np.max(np.abs(x), axis=0)
 
 
-def rms_error(y, r) -> np.ndarray:
+def rms_error(y: ArrayLike, r: ArrayLike) -> np.ndarray:
     """RMS of ``y - r`` per channel."""
     y, r = _pair(y, r)
     return rms(y - r)

@@ -36,9 +36,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from .comfort import default_band
 from .discretize import readonly
@@ -48,6 +50,10 @@ from .kernels import simulate_loops, stack_loops
 from .loop import closed_loop
 from .lti import finite_gramian
 from .smc import CONTROLLER_KINDS, build_controller
+
+if TYPE_CHECKING:
+    from .smc import Controller, Surface
+    from .structure import CanonicalForm
 
 __all__ = [
     "NoiseGains",
@@ -129,7 +135,8 @@ def _noise_system(cl):
     return cl.A, -cl.B[:, m:], cl.C, -cl.D[:, m:]
 
 
-def noise_gains(A, B, C, controller, *, noise_std, steps: int) -> NoiseGains:
+def noise_gains(A: np.ndarray, B: np.ndarray, C: np.ndarray, controller: Controller | None, *,
+                noise_std: ArrayLike, steps: int) -> NoiseGains:
     """The closed loop's transfer from white sensor noise to the error, output and drive (module doc).
 
     Parameters
@@ -289,7 +296,8 @@ def _band_noise_std(cl, sn, band, Ts, n_freq=1024):
     return np.sqrt(2.0 * Ts * np.trapezoid(dens, f, axis=0))
 
 
-def predict_tracking(controller, plants, u_ff, r, *, noise_std=None, band=None) -> TrackingPrediction:
+def predict_tracking(controller: Controller | None, plants: Sequence, u_ff: ArrayLike, r: ArrayLike, *,
+                     noise_std: ArrayLike | None = None, band: tuple[float, float] | None = None) -> TrackingPrediction:
     """Predict the rig run of ``controller`` on each plant: tracking, noise floor and drive (module doc).
 
     Parameters
@@ -415,8 +423,10 @@ class BandwidthDesign:
         return rows
 
 
-def bandwidth_candidates(kind: str, cf, surface, *, Ts, phis=BANDWIDTH_PHIS, leaks=BANDWIDTH_LEAKS,
-                         observer_radii=BANDWIDTH_OBSERVER_RADII, L=None, anti_windup: bool = True) -> tuple:
+def bandwidth_candidates(kind: str, cf: CanonicalForm, surface: Surface, *, Ts: float,
+                         phis: Sequence[float] = BANDWIDTH_PHIS, leaks: Sequence[float] = BANDWIDTH_LEAKS,
+                         observer_radii: Sequence[float] = BANDWIDTH_OBSERVER_RADII, L: ArrayLike | None = None,
+                         anti_windup: bool = True) -> tuple:
     """Controllers of one kind over the bandwidth settings, for :func:`design_bandwidth`.
 
     ``"smc"``: Φ; ``"smc_de"``: Φ x leak λ; ``"smc_seo"``: Φ x observer radius (or Φ alone with a given
@@ -457,9 +467,10 @@ def bandwidth_candidates(kind: str, cf, surface, *, Ts, phis=BANDWIDTH_PHIS, lea
     return tuple(ctrls), tuple(labels)
 
 
-def design_bandwidth(candidates: Sequence, plants, u_ff, r, *, noise_std, band=None, u_min=None, u_max=None,
-                     rate_max=None, peak_factor: float = 4.0, tolerance: float = 0.002,
-                     labels=None) -> BandwidthDesign:
+def design_bandwidth(candidates: Sequence, plants: Sequence, u_ff: ArrayLike, r: ArrayLike, *, noise_std: ArrayLike,
+                     band: tuple[float, float] | None = None, u_min: ArrayLike | None = None,
+                     u_max: ArrayLike | None = None, rate_max: ArrayLike | None = None, peak_factor: float = 4.0,
+                     tolerance: float = 0.002, labels: Sequence[str] | None = None) -> BandwidthDesign:
     """Choose the bandwidth of a law from the sensor noise and the target: noise gain against rejection.
 
     Every candidate (e.g. :func:`bandwidth_candidates`: the reaching-law pole Φ, the estimator leak λ,
@@ -530,10 +541,12 @@ def design_bandwidth(candidates: Sequence, plants, u_ff, r, *, noise_std, band=N
                            excess=readonly(excess), rule=rule, ranking=(idx, *rest))
 
 
-def design_estimator_bandwidth(cf, surface, plants, u_ff, r, *, Ts, noise_std, band=None, phis=BANDWIDTH_PHIS,
-                               leaks=BANDWIDTH_LEAKS, u_min=None, u_max=None, rate_max=None,
-                               anti_windup: bool = True, peak_factor: float = 4.0,
-                               tolerance: float = 0.002) -> BandwidthDesign:
+def design_estimator_bandwidth(cf: CanonicalForm, surface: Surface, plants: Sequence, u_ff: ArrayLike, r: ArrayLike,
+                               *, Ts: float, noise_std: ArrayLike, band: tuple[float, float] | None = None,
+                               phis: Sequence[float] = BANDWIDTH_PHIS, leaks: Sequence[float] = BANDWIDTH_LEAKS,
+                               u_min: ArrayLike | None = None, u_max: ArrayLike | None = None,
+                               rate_max: ArrayLike | None = None, anti_windup: bool = True,
+                               peak_factor: float = 4.0, tolerance: float = 0.002) -> BandwidthDesign:
     """Φ and the leak λ of the disturbance estimator (21)-(22) from the noise level and the target.
 
     :func:`bandwidth_candidates` over Φ x λ, chosen by :func:`design_bandwidth` (its rule is the stated

@@ -24,11 +24,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, ExpressionError, ProblemError, StructureError
+
+if TYPE_CHECKING:
+    from .problem import ParameterSpec, PlantSpec
 
 __all__ = [
     "SymbolicPlant",
@@ -96,7 +101,7 @@ _FUNCS = {
 _CONSTS = {"pi": math.pi}
 
 
-def parse_expression(text, symbols: Mapping[str, ca.SX], *, where: str = "expression") -> ca.SX:
+def parse_expression(text: str, symbols: Mapping[str, ca.SX], *, where: str = "expression") -> ca.SX:
     """Parse an arithmetic expression of named parameters into CasADi SX.
 
     Allowed: numbers, parameter names, ``+ - * / **``, unary ``-``, parentheses, the functions
@@ -325,9 +330,9 @@ def plant_from_matrices(
     *,
     name: str,
     param_names: Sequence[str],
-    A,
-    B,
-    C,
+    A: Sequence[Sequence[str | float]],
+    B: Sequence[Sequence[str | float]],
+    C: Sequence[Sequence[str | float]],
     state_names: Sequence[str] | None = None,
     input_names: Sequence[str] | None = None,
     output_names: Sequence[str],
@@ -672,7 +677,7 @@ def _signal_units(spec) -> dict:
     return out
 
 
-def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
+def symbolic_plant(spec: PlantSpec, parameters: ParameterSpec, *, name: str = "plant") -> SymbolicPlant:
     """The CasADi plant a problem's ``[plant]`` section names: a builder or expression matrices.
 
     Parameters
@@ -712,7 +717,8 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
     return sp
 
 
-def contact_points(builder: str | None, m: int, params: Mapping[str, float], *, wheelbase=None, track=None):
+def contact_points(builder: str | None, m: int, params: Mapping[str, float], *, wheelbase: float | None = None,
+                   track: float | None = None) -> tuple[tuple[float, float], ...]:
     """Road contact point of each drive, ``[(x, y), ...]`` in m (x behind the front axle, y to the left), in the
     order of the builder's inputs: what a multi-track road target needs (:func:`studio.signals.iso8608_tracks`).
 
@@ -739,8 +745,10 @@ def contact_points(builder: str | None, m: int, params: Mapping[str, float], *, 
     )
 
 
-def plant_from_discrete(*, name: str, A, B, C, D=None, Ts: float, state_names=None, input_names=None,
-                        output_names, **units) -> SymbolicPlant:
+def plant_from_discrete(*, name: str, A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None = None,
+                        Ts: float, state_names: Sequence[str] | None = None,
+                        input_names: Sequence[str] | None = None, output_names: Sequence[str],
+                        **units: Sequence[str] | Mapping[str, str]) -> SymbolicPlant:
     """A plant given as discrete-time matrices (``[plant.discrete]``, e.g. what ``studio identify`` writes),
     as the continuous-time model whose exact zero-order hold it is.
 

@@ -75,7 +75,7 @@ def _key(default: Any = dataclasses.MISSING, *, doc: str, toml: str | None = Non
     return field(default=default, metadata=meta)
 
 
-def section_keys(cls) -> dict[str, str]:
+def section_keys(cls: type) -> dict[str, str]:
     """``{toml key: doc}`` of a section dataclass (the allowed keys of that table)."""
     return {(f.metadata.get("toml") or f.name): f.metadata["doc"] for f in dataclasses.fields(cls)
             if "doc" in f.metadata}
@@ -556,7 +556,7 @@ class Problem:
                  ("the validation record", self.identification.validate)]
         return tuple((what, path) for what, path in files if path is not None)
 
-    def resolve(self, relpath) -> Path:
+    def resolve(self, relpath: str | Path) -> Path:
         """A path in the problem file, relative to the file's folder."""
         base = self.path.parent if self.path is not None else Path.cwd()
         return (base / relpath).resolve()
@@ -951,7 +951,7 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
     )
 
 
-def load_problem(path) -> Problem:
+def load_problem(path: str | Path) -> Problem:
     """Read and validate a problem file (see ``problems/README.md``)."""
     path = Path(path)
     if not path.is_file():

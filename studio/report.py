@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import platform
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +17,9 @@ from .errors import OutputError
 from .figures import LABELS, plot_tracking, plot_validation
 from .paper import PAPER_VAF, is_paper_example
 from .verify import unstable_words
+
+if TYPE_CHECKING:
+    from .pipeline import Results
 
 __all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
 
@@ -38,7 +42,7 @@ def _zeros_list(z) -> list:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z).ravel()]
 
 
-def results_dict(res) -> dict:
+def results_dict(res: Results) -> dict:
     """The JSON report of one :func:`studio.pipeline.run` (schema in README.md)."""
     d = res.design
     ctrls = {}
@@ -140,7 +144,7 @@ def _certified(res, kind):
     return None
 
 
-def headline(res) -> dict:
+def headline(res: Results) -> dict:
     """Per law the numbers a rig engineer judges it by: VAF per output on the ideal linear system, on the
     system with the rig effects of ``[verify]`` (noise, actuator limits, nonlinear terms), and the worst over
     the points of the parameter box with those effects; the largest closed-loop spectral radius over the box
@@ -242,7 +246,7 @@ def _grouped(groups, rows) -> list[str]:
     return lines
 
 
-def vaf_table(res, *, paper: bool = True) -> str:
+def vaf_table(res: Results, *, paper: bool = True) -> str:
     """The table ``studio run`` prints: per law the VAF per output (%) on the ideal system, on the rig and
     the worst over the box, with the largest closed-loop spectral radius over the box; the paper's VAF only
     where the run measures the paper's outputs. Columns are sized to their content."""
@@ -322,7 +326,7 @@ def _target_words(info) -> str:
     return f"target file {info.get('file')}"
 
 
-def write_results(res, out_dir, *, report: bool = False) -> dict:
+def write_results(res: Results, out_dir: str | Path, *, report: bool = False) -> dict:
     """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict.
 
     Renders a finished :class:`studio.pipeline.Results` only: the identification files when the design

@@ -12,8 +12,11 @@ and the lateral coherence must follow a stated model, which no road generator am
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import scipy.special as ssp
+from numpy.typing import ArrayLike
 
 from .errors import TargetError
 
@@ -78,7 +81,7 @@ def iso8608_road(*, road_class: str, speed: float, length: float, ts: float, see
     return z
 
 
-def isotropic_coherence(n, distance, *, waviness: float = 2.0) -> np.ndarray:
+def isotropic_coherence(n: ArrayLike, distance: float, *, waviness: float = 2.0) -> np.ndarray:
     """Coherence function of two parallel tracks of an isotropic road, ``ρ(n) = G_lr(n) / G_d(n)``.
 
     For a homogeneous isotropic road whose single-track displacement PSD is ``G_d(n) ∝ n^(-w)`` (ISO 8608
@@ -113,7 +116,7 @@ def isotropic_coherence(n, distance, *, waviness: float = 2.0) -> np.ndarray:
     return np.clip(np.nan_to_num(out, nan=0.0), 0.0, 1.0)
 
 
-def fractional_delay(x, delay_samples: float) -> np.ndarray:
+def fractional_delay(x: ArrayLike, delay_samples: float) -> np.ndarray:
     """Delay a periodic record by a real number of samples, exactly: ``y[k] = x(k - d)``.
 
     ``x`` (N,) or (N, c) is read as the trigonometric polynomial of its DFT (one period of a periodic,
@@ -132,8 +135,9 @@ def fractional_delay(x, delay_samples: float) -> np.ndarray:
     return np.fft.irfft(X, n=N, axis=0)
 
 
-def iso8608_tracks(*, road_class: str, speed: float, length: float, ts: float, seed: int, positions,
-                   n_min: float = 0.011, n_max: float = 2.83, waviness: float = 2.0, taper: float = 1.0) -> np.ndarray:
+def iso8608_tracks(*, road_class: str, speed: float, length: float, ts: float, seed: int,
+                   positions: Sequence[tuple[float, float]], n_min: float = 0.011, n_max: float = 2.83,
+                   waviness: float = 2.0, taper: float = 1.0) -> np.ndarray:
     """One ISO 8608 road per drive of a multi-post rig, shaped (N, m), m = ``len(positions)``.
 
     Parameters
@@ -222,7 +226,7 @@ def iso8608_tracks(*, road_class: str, speed: float, length: float, ts: float, s
     return out
 
 
-def check_target(r, *, names, where="target") -> np.ndarray:
+def check_target(r: ArrayLike, *, names: Sequence[str], where: str = "target") -> np.ndarray:
     """Validate a target array (N, p): finite, long enough, one column per output."""
     r = np.asarray(r, dtype=float)
     if r.ndim != 2 or r.shape[1] != len(names):

@@ -8,13 +8,19 @@ live in :mod:`studio.verify` (on the kernels of :mod:`studio.kernels`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, TargetError
 from .loop import closed_loop
 from .lti import lsim
+
+if TYPE_CHECKING:
+    from .discretize import DiscretePlant
+    from .smc import Controller
 
 __all__ = ["Simulation", "simulate"]
 
@@ -35,7 +41,8 @@ class Simulation:
     spectral_radius: float
 
 
-def simulate(plant, controller, u_ff, r, *, x0=None) -> Simulation:
+def simulate(plant: DiscretePlant, controller: Controller | None, u_ff: ArrayLike, r: ArrayLike, *,
+             x0: ArrayLike | None = None) -> Simulation:
     """Run ``plant`` (a :class:`~studio.discretize.DiscretePlant`, usually the *system*) under
     ``u = u_ff + u_fb`` with ``u_fb`` from ``controller`` acting on ``e_y = y - r`` (None: feed-forward only).
 

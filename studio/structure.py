@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import StructureError, check_shape
@@ -52,7 +53,7 @@ __all__ = [
 NEAR_ZERO_RTOL = 5e-3
 
 
-def default_tol(*mats) -> float:
+def default_tol(*mats: ArrayLike | None) -> float:
     """Default absolute tolerance of rank decisions: ``1e-9 · max(1, max ‖M‖₂)``.
 
     Chosen so that exact structural zeros (e.g. z = 1 of velocity/acceleration outputs, seen at ~1e-14)
@@ -73,7 +74,8 @@ def _check_abc(A, B, C):
     return A, B, C
 
 
-def rosenbrock_singular_values(A, B, C, D=None, z=0.0) -> np.ndarray:
+def rosenbrock_singular_values(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None = None,
+                               z: complex = 0.0) -> np.ndarray:
     """Singular values of the Rosenbrock matrix ``[[A - zI, B], [C, D]]`` at a point z."""
     A, B, C = _check_abc(A, B, C)
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
@@ -117,7 +119,8 @@ def _smallest_rosenbrock(A, B, C, D, z) -> float:
     return float(np.linalg.svd(R, compute_uv=False)[-1])
 
 
-def invariant_zeros(A, B, C, D=None, *, tol=None) -> np.ndarray:
+def invariant_zeros(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None = None, *,
+                    tol: float | None = None) -> np.ndarray:
     """Invariant zeros of ``(A, B, C, D)``, square or not (finite values only), sorted by modulus.
 
     Square systems: finite generalized eigenvalues of the Rosenbrock pencil
@@ -173,7 +176,8 @@ class NearZeros:
         return int(self.values.size)
 
 
-def near_zeros(A, B, C, D=None, *, rtol: float = NEAR_ZERO_RTOL, seed: int = 0) -> NearZeros:
+def near_zeros(A: ArrayLike, B: ArrayLike, C: ArrayLike, D: ArrayLike | None = None, *, rtol: float = NEAR_ZERO_RTOL,
+               seed: int = 0) -> NearZeros:
     """Points where the Rosenbrock matrix of ``(A, B, C, D)`` loses rank or nearly so (docs/methods.md §1.2, §4.3).
 
     A sampled plant whose continuous model has zeros but more outputs than inputs (or fewer) keeps only the
@@ -228,7 +232,7 @@ def near_zeros(A, B, C, D=None, *, rtol: float = NEAR_ZERO_RTOL, seed: int = 0) 
                      exact=readonly(d <= 1e-9 * level, bool), rtol=rtol)
 
 
-def observability_staircase(A, C, *, tol) -> tuple[np.ndarray, int]:
+def observability_staircase(A: np.ndarray, C: np.ndarray, *, tol: float) -> tuple[np.ndarray, int]:
     """Orthogonal ``T_o`` putting ``(A, C)`` in observability staircase form, unobservable part first.
 
     Returns ``(T_o, r)`` with ``T_o A T_oᵀ = [[Ao11, Ao12], [0, Ao22]]``, ``C T_oᵀ = [0, Co2]``,
@@ -340,7 +344,7 @@ class CanonicalForm:
         return At.reshape(n1 + q, n1 + q), Bt.reshape(n1 + q, m), Ct
 
 
-def canonical_form(A, B, C, *, tol=None) -> CanonicalForm:
+def canonical_form(A: ArrayLike, B: ArrayLike, C: ArrayLike, *, tol: float | None = None) -> CanonicalForm:
     """Bring ``(A, B, C)`` to the Edwards–Spurgeon canonical form (docs/methods.md §1.1, steps 1-4).
 
     Parameters

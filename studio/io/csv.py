@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from studio.errors import DimensionError, TargetError
 
@@ -128,7 +129,8 @@ def _parse(lines, h, header, name) -> np.ndarray:
                       f"must be a decimal number")
 
 
-def read_csv(path, columns: Sequence[str], *, ts=None, rtol=1e-6, min_rows=2) -> tuple[np.ndarray, np.ndarray, float]:
+def read_csv(path: str | Path, columns: Sequence[str], *, ts: float | None = None, rtol: float = 1e-6,
+             min_rows: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
     """Read named columns of a CSV file with a time column (the format in the module docstring).
 
     Parameters
@@ -226,7 +228,8 @@ def read_csv(path, columns: Sequence[str], *, ts=None, rtol=1e-6, min_rows=2) ->
     return t, data[:, idx], float(ts_used)
 
 
-def write_csv(path, t, values, *, columns: Sequence[str], comments: Sequence[str] = ()) -> Path:
+def write_csv(path: str | Path, t: ArrayLike, values: ArrayLike, *, columns: Sequence[str],
+              comments: Sequence[str] = ()) -> Path:
     """Write ``t`` and ``values`` as a CSV that :func:`read_csv` reads back bit for bit.
 
     Parameters

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import DimensionError, TargetError
 from .rpc3 import write_rpc3
@@ -122,7 +123,7 @@ def _commit(tmp: Path, path: Path) -> None:
         raise TargetError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
-def write_signal_csv(path, data, *, names: Sequence[str], ts: float) -> Path:
+def write_signal_csv(path: str | Path, data: ArrayLike, *, names: Sequence[str], ts: float) -> Path:
     """Write signals ``data`` (N, k) sampled every ``ts`` s as CSV: header ``t,<names>``, rows ``k Ts, data[k]``.
 
     Full precision (module doc). Returns the path. Raises :class:`~studio.errors.TargetError` (names,
@@ -137,7 +138,7 @@ def write_signal_csv(path, data, *, names: Sequence[str], ts: float) -> Path:
     return path
 
 
-def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts: float,
+def write_drive(folder: str | Path, u_ff: ArrayLike, *, names: Sequence[str], units: Sequence[str], ts: float,
                 storage: Literal["float32", "int16"] = "float32") -> DriveFiles:
     """Write the feed-forward drive ``u_ff`` (N, m) as ``folder/drive.csv`` and ``folder/drive.tim``.
 
@@ -177,7 +178,8 @@ def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts:
     return DriveFiles(csv=csv_path, tim=tim_path)
 
 
-def write_predicted(folder, *, model, system, names: Sequence[str], ts: float) -> PredictedFiles:
+def write_predicted(folder: str | Path, *, model: ArrayLike, system: ArrayLike, names: Sequence[str],
+                    ts: float) -> PredictedFiles:
     """Write the predicted responses on the design model and on the system, each (N, p), as
     ``folder/predicted_model.csv`` and ``folder/predicted_system.csv`` (header ``t`` then ``names``,
     the plant's outputs)."""

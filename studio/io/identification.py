@@ -19,6 +19,7 @@ and knows no files.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ __all__ = [
 RECORD_MIN_SAMPLES = 200
 
 
-def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
+def read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
+                rtol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Read an identification record: CSV with a header, first column ``t`` (s), then named columns
     (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error), or an RPC III
     file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
@@ -85,21 +87,21 @@ def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
 
 
 def identify_record(
-    record,
+    record: str | Path,
     *,
-    inputs,
-    outputs,
-    ts=None,
-    validation=None,
-    validation_fraction=0.25,
-    order=None,
-    horizon=None,
-    method="moesp",
-    feedthrough="auto",
-    gap=3.0,
-    remove_means=False,
-    blocking_zeros=(),
-):
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    ts: float | None = None,
+    validation: str | Path | None = None,
+    validation_fraction: float = 0.25,
+    order: int | None = None,
+    horizon: int | None = None,
+    method: str = "moesp",
+    feedthrough: str = "auto",
+    gap: float = 3.0,
+    remove_means: bool = False,
+    blocking_zeros: Sequence[complex] = (),
+) -> tuple[IdentifiedModel, Validation]:
     """Identify from a CSV record and validate on a second record (or the held-out end of the first).
 
     Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.
@@ -124,7 +126,7 @@ def identify_record(
 # --------------------------------------------------------------------------------------- persistence
 
 
-def save_model(model: IdentifiedModel, path) -> None:
+def save_model(model: IdentifiedModel, path: str | Path) -> None:
     """Write ``path`` (.npz) with arrays A, B, C, D, Ts (and the order decision for provenance)."""
     np.savez(
         path,
@@ -147,7 +149,7 @@ def save_model(model: IdentifiedModel, path) -> None:
     )
 
 
-def load_model(path) -> IdentifiedModel:
+def load_model(path: str | Path) -> IdentifiedModel:
     """Read a model written by :func:`save_model` (a file with only A, B, C, D, Ts also loads)."""
     try:
         z = np.load(path, allow_pickle=False)
@@ -223,8 +225,10 @@ def plant_fragment(model: IdentifiedModel, *, record: str | None = None) -> str:
 # ----------------------------------------------------------------------------------- studio identify
 
 
-def write_identification(model: IdentifiedModel, val: Validation, out_dir, *, record=None, true_model=None,
-                         plot=None) -> dict:
+def write_identification(model: IdentifiedModel, val: Validation, out_dir: str | Path, *,
+                         record: str | Path | None = None,
+                         true_model: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+                         plot: Callable[..., None] | None = None) -> dict:
     """Write ``model.npz`` (A, B, C, D, Ts), ``plant.toml`` (fragment), ``validation.png`` and
     ``identification.json`` (order and D decisions, identification and validation VAF) into ``out_dir``.
 

@@ -32,7 +32,7 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from ..errors import OutputError
@@ -101,7 +101,7 @@ def _foreign(folder: Path) -> list:
     return foreign
 
 
-def check_writable(out, *, inputs: Iterable = (), force: bool = False, shown: str | None = None) -> Path:
+def check_writable(out: str | Path, *, inputs: Iterable = (), force: bool = False, shown: str | None = None) -> Path:
     """The resolved folder ``out`` if it may become an output folder, else :class:`OutputError` now (before any
     computation).
 
@@ -388,7 +388,7 @@ class OutputFolder:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def file_digests(folder, *, exclude=("results.json",)) -> dict:
+def file_digests(folder: str | Path, *, exclude: Sequence[str] = ("results.json",)) -> dict[str, str]:
     """``{relative path: sha256}`` of every file below ``folder`` (sorted), except ``exclude``."""
     folder = Path(folder)
     out = {}

@@ -50,6 +50,7 @@ from typing import Literal
 import numpy as np
 import rpc3
 import rpc3.rpc3 as _rpc3_module
+from numpy.typing import ArrayLike
 
 from ..discretize import readonly
 from ..errors import DimensionError, TargetError
@@ -153,7 +154,7 @@ def _header_float(x: float) -> str:
     return r if "." in r else r.replace("e", ".0e")
 
 
-def storage_error_bound(data, *, storage: str = "float32") -> np.ndarray:
+def storage_error_bound(data: ArrayLike, *, storage: str = "float32") -> np.ndarray:
     """Largest error ``|x̂ - x|`` per sample of writing ``data`` (N, k) with ``storage`` (module doc)."""
     x = np.asarray(data, dtype=float)
     if storage == "float32":
@@ -275,7 +276,7 @@ def _read_raw(path: Path) -> _Raw:
     )
 
 
-def read_rpc3(path, *, channels: Sequence[str] | None = None, ts: float | None = None,
+def read_rpc3(path: str | Path, *, channels: Sequence[str] | None = None, ts: float | None = None,
               ts_rtol: float = 1e-6) -> tuple[np.ndarray, np.ndarray, RpcInfo]:
     """Read an RPC III time history: the channels named ``channels``, in that order.
 
@@ -357,7 +358,7 @@ def read_rpc3(path, *, channels: Sequence[str] | None = None, ts: float | None =
     return readonly(np.arange(N) * raw.dt), readonly(data), info
 
 
-def write_rpc3(path, data, *, names: Sequence[str], units: Sequence[str], ts: float,
+def write_rpc3(path: str | Path, data: ArrayLike, *, names: Sequence[str], units: Sequence[str], ts: float,
                storage: Literal["float32", "int16"] = "float32",
                time_type: Literal["RESPONSE", "DRIVE"] = "RESPONSE") -> Path:
     """Write ``data`` (N, k) as an RPC III time history at exactly ``path`` (any suffix: .tim, .rsp, ...).

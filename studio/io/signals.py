@@ -17,7 +17,7 @@ __all__ = ["RPC_SUFFIXES", "read_signals"]
 RPC_SUFFIXES = (".rsp", ".tim", ".rpc", ".rpc3", ".drv")
 
 
-def read_signals(path, columns: Sequence[str], *, ts=None, rtol: float = 1e-6,
+def read_signals(path: str | Path, columns: Sequence[str], *, ts: float | None = None, rtol: float = 1e-6,
                  min_rows: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
     """``(t (N,), data (N, k), ts)`` of the channels ``columns`` of a CSV or RPC III file.
 
