@@ -11,9 +11,10 @@ A rig has (each optional, docs/methods.md §6):
 The box verifier (:func:`studio.verify.verify_over_box`), the drive-file baseline
 (:func:`studio.twr.rig_runner`) and the sweeps all simulate through one :class:`Rig`, built from the
 ``[verify]`` settings by :func:`rig_from_settings`, so the three cannot disagree on what the rig does.
-This module says what the effects are; :mod:`studio.kernels` applies them inside the time loop
-(:func:`studio.kernels.simulate_loops`), and :func:`zoh_gamma` gives the input matrix through which a
-nonlinear state term, held over a sample, enters the sampled plant.
+This module says what the effects are and translates them (:meth:`Rig.simulate`) into the arrays and
+compiled functions that :func:`studio.kernels.simulate_loops` applies inside the time loop (the kernels know
+no rig type); :func:`zoh_gamma` gives the input matrix through which a nonlinear state term, held over a
+sample, enters the sampled plant.
 """
 
 from __future__ import annotations
