@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from . import __version__
@@ -368,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     try:  # building the parser imports the sweep's modules (numpy, matplotlib): Ctrl-C there is handled too
         args = build_parser().parse_args(argv)
     except KeyboardInterrupt:

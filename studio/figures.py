@@ -18,11 +18,15 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from studio.frf import frf_of_model
 from studio.identify import Validation
+
+if TYPE_CHECKING:
+    from studio.verify import BoxVerification
 
 __all__ = ["LABELS", "signal_label", "tracking_titles", "plot_tracking", "box_labels", "plot_target",
            "plot_error_psd", "plot_baseline", "plot_box", "box_marks", "box_data", "psd_ratio_words", "LOSS_WORDS",
@@ -110,7 +114,7 @@ def _save(fig, path, dpi=100) -> bytes:
     return data
 
 
-def tracking_titles(vaf, unstable: str | None = None) -> list[str]:
+def tracking_titles(vaf: Sequence[float | None] | None, unstable: str | None = None) -> list[str]:
     """The error panels' titles of :func:`plot_tracking`: ``"VAF 99.993 %"`` per output, or the ``unstable``
     words (``studio.verify.unstable_words``, e.g. "UNSTABLE (spectral radius 1.00095)") for every output of a
     loop that grows: no VAF is shown for it."""
@@ -119,7 +123,9 @@ def tracking_titles(vaf, unstable: str | None = None) -> list[str]:
     return [f"VAF {v:.3f} %" for v in vaf]
 
 
-def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | None = None) -> bytes:
+def plot_tracking(t: np.ndarray, r: np.ndarray, y: np.ndarray, *, names: Sequence[str], units: Sequence[str],
+                  title: str, vaf: Sequence[float | None] | None, path: str | Path,
+                  unstable: str | None = None) -> bytes:
     """Target ``r`` vs response ``y`` (N, p) and the error per output, with the VAF per output (or, for an
     unstable loop, ``unstable`` in every title and the response drawn up to where it stays finite)."""
     p = r.shape[1]
@@ -151,7 +157,8 @@ def plot_tracking(t, r, y, *, names, units, title, vaf, path, unstable: str | No
     return _save(fig, path, dpi=110)
 
 
-def plot_target(t, r, ts, *, names, units, path) -> bytes:
+def plot_target(t: np.ndarray, r: np.ndarray, ts: float, *, names: Sequence[str], units: Sequence[str],
+                path: str | Path) -> bytes:
     """The target per output in time and its Welch PSD."""
     from .comfort import welch_psd
 
@@ -175,14 +182,15 @@ def plot_target(t, r, ts, *, names, units, path) -> bytes:
 LOSS_WORDS = "100 - VAF = 100 var(y-r)/var(y)"
 
 
-def psd_ratio_words(band) -> str:
+def psd_ratio_words(band: tuple[float, float]) -> str:
     """What :func:`studio.comfort.error_psd`'s ``psd_error_db`` is, for legends and column notes."""
     return (f"error vs target in {band[0]:g}-{band[1]:g} Hz: 10 log10 of the error's band power (PSD of y - r "
             f"integrated over the band) over the target's; 0 dB = an error as large as the target, -20 dB = a tenth "
             f"of its RMS; lower is better")
 
 
-def plot_error_psd(r, ys: Mapping[str, np.ndarray], ts, *, names, units, band, path) -> bytes:
+def plot_error_psd(r: np.ndarray, ys: Mapping[str, np.ndarray], ts: float, *, names: Sequence[str],
+                   units: Sequence[str], band: tuple[float, float], path: str | Path) -> bytes:
     """Error PSD of each run (kind -> response (N, p)) against the target's PSD, one panel per output in rows of
     at most :data:`GRID_COLUMNS`, evaluation band shaded, each law's error/target band power in dB in the panel."""
     from .comfort import error_psd
@@ -216,7 +224,8 @@ def plot_error_psd(r, ys: Mapping[str, np.ndarray], ts, *, names, units, band, p
     return _save(fig, path)
 
 
-def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, title, path) -> bytes:
+def plot_baseline(vaf_history: np.ndarray, single: Mapping[str, Sequence[float]], *, names: Sequence[str],
+                  title: str, path: str | Path) -> bytes:
     """``100 - VAF`` after each drive-file iteration, beside each controller's single run (dashed), one panel
     per output in rows of at most :data:`GRID_COLUMNS`."""
     from matplotlib.ticker import MaxNLocator
@@ -243,7 +252,7 @@ def plot_baseline(vaf_history, single: Mapping[str, Sequence[float]], *, names, 
     return _save(fig, path)
 
 
-def box_labels(ver) -> list[str]:
+def box_labels(ver: BoxVerification) -> list[str]:
     """The x tick labels of :func:`plot_box`: the law's name, and under it "UNSTABLE at n/S" where its loop
     grows at n of the S points of the box (those points have no VAF in the VAF panels)."""
     out = []
@@ -253,7 +262,7 @@ def box_labels(ver) -> list[str]:
     return out
 
 
-def box_marks(ver, j) -> list[tuple[int, str]]:
+def box_marks(ver: BoxVerification, j: int) -> list[tuple[int, str]]:
     """The points of :func:`plot_box`'s panel of output ``j`` that have no VAF, per law (1-based box position):
     ``(position, "n UNSTABLE")`` where the loop grows at n points and ``(position, "n diverged")`` where a stable
     loop's run did not stay finite (rig effects); drawn as markers on the panel's top edge, never as a value."""
@@ -267,7 +276,7 @@ def box_marks(ver, j) -> list[tuple[int, str]]:
     return out
 
 
-def box_data(ver, j) -> list[np.ndarray]:
+def box_data(ver: BoxVerification, j: int) -> list[np.ndarray]:
     """The values :func:`plot_box` draws for output ``j``, per law: ``100 - VAF`` (%) at the points where the
     loop is stable and the run finite, nothing else (``[nan]``, no box, where no point has a VAF)."""
     out = []
@@ -278,7 +287,7 @@ def box_data(ver, j) -> list[np.ndarray]:
     return out
 
 
-def plot_box(ver, path) -> bytes:
+def plot_box(ver: BoxVerification, path: str | Path) -> bytes:
     """Box plots over the points of the verification, one panel per output in rows of at most
     :data:`GRID_COLUMNS`: ``100 - VAF`` over the points where the loop is stable and the run finite (the points
     without a VAF, unstable or diverged, are counted in a marker on the top edge: :func:`box_marks`), and the
@@ -310,7 +319,7 @@ def plot_box(ver, path) -> bytes:
     return _save(fig, path)
 
 
-def plot_sweep(rows: Sequence[Mapping], path, *, outputs) -> Path:
+def plot_sweep(rows: Sequence[Mapping], path: str | Path, *, outputs: Sequence[str]) -> Path:
     """Worst VAF per output (over targets and points) for every design and controller of a sweep: bars of
     ``100 - VAF`` on a log axis, one panel per output in rows of at most :data:`GRID_COLUMNS`; a design and
     law unstable (VAF None) or diverged somewhere has no bar but a marker on the panel's top edge."""
@@ -356,7 +365,8 @@ def _ratio_unit(uo: str, ui: str) -> str:
     return f"{wrap(uo)}/{wrap(ui)}"
 
 
-def validation_labels(validation: Validation, output_units: Sequence[str] = (), input_units: Sequence[str] = ()):
+def validation_labels(validation: Validation, output_units: Sequence[str] = (),
+                      input_units: Sequence[str] = ()) -> tuple[list[list[str]], list[str]]:
     """The axis labels of :func:`plot_validation`: ``(frf, time)`` with ``frf[i][j]`` the |H| label of output i
     and input j (``"|H| [(m/s^2)/m]"``, or "in the record's units, y/u" where a unit is not known: never a bare
     ``-``) and ``time[i]`` the signal label of output i (its unit, or "record's unit")."""
@@ -368,7 +378,9 @@ def validation_labels(validation: Validation, output_units: Sequence[str] = (), 
     return frf, time
 
 
-def plot_validation(validation: Validation, path, *, true_model=None, title=None, max_seconds=10.0,
+def plot_validation(validation: Validation, path: str | Path, *,
+                    true_model: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
+                    title: str | None = None, max_seconds: float = 10.0,
                     output_units: Sequence[str] = (), input_units: Sequence[str] = ()) -> None:
     """Write a PNG: per output and input the FRF magnitude (H1 of the validation record, identified model,
     optionally the true model ``(A, B, C, D)``) with the coherence, and per output a free-run window

@@ -39,7 +39,7 @@ def describe(mode: int) -> str:
     return "not a regular file"
 
 
-def open_regular(path, *, what: str, error: type[Exception], hint: str = "check the path") -> int:
+def open_regular(path: str | os.PathLike, *, what: str, error: type[Exception], hint: str = "check the path") -> int:
     """A read-only descriptor of ``path``, which must be an existing regular file (symlinks followed).
 
     Raises ``error`` (a :class:`~studio.errors.StudioError` class) with a message that names ``what``
@@ -72,8 +72,8 @@ def _size_words(n: int) -> str:
     return f"{n / MIB:.1f} MiB" if n >= MIB else f"{n:,} bytes"
 
 
-def file_size(path, *, what: str, error: type[Exception], max_bytes: int, hint: str = "check the path",
-              why: str = "") -> int:
+def file_size(path: str | os.PathLike, *, what: str, error: type[Exception], max_bytes: int,
+              hint: str = "check the path", why: str = "") -> int:
     """The size in bytes of the regular file ``path``, refused (``error``) above ``max_bytes``; nothing read."""
     fd = open_regular(path, what=what, error=error, hint=hint)
     try:
@@ -94,8 +94,8 @@ def _check_size(path, size, *, what, error, max_bytes, why):
 HEAD_BYTES = 64 * 1024
 
 
-def read_bytes(path, *, what: str, error: type[Exception], max_bytes, hint: str = "check the path",
-               why: str = "") -> bytes:
+def read_bytes(path: str | os.PathLike, *, what: str, error: type[Exception], max_bytes: int,
+               hint: str = "check the path", why: str = "") -> bytes:
     """The bytes of the regular file ``path``, at most ``max_bytes`` (checked on the size before reading,
     and again on what was read: a file that grows or reports a false size is cut off and refused).
 

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from .figures import LABELS, plot_baseline, plot_box, plot_error_psd, plot_targe
 from .paper import PAPER_VAF, is_paper_example
 from .pipeline import acceleration_outputs
 from .verify import unstable_words
+
+if TYPE_CHECKING:
+    from .pipeline import Results
 
 __all__ = ["write_report", "render_page", "replace_certificate", "Section", "Table", "Para", "Image", "Details"]
 
@@ -143,7 +147,7 @@ def _env():
                               autoescape=True, undefined=jinja2.StrictUndefined)
 
 
-def render_page(title, sections) -> str:
+def render_page(title: str, sections: Sequence[Section]) -> str:
     """A complete HTML document from a list of :class:`Section` (autoescaped jinja2 template)."""
     return _env().get_template("page").render(title=title, css=_CSS, sections=sections)
 
@@ -157,7 +161,7 @@ def _certificate_slot(summary) -> Section:
     return Section("Certificate", blocks, marker="certificate")
 
 
-def replace_certificate(page: str, summary) -> str | None:
+def replace_certificate(page: str, summary: Mapping | None) -> str | None:
     """``page`` (a report.html of :func:`write_report`) with its certificate section rendered anew from
     ``summary`` (:func:`studio.pipeline.certificate_summary`); None when the page has no marked certificate
     section (a page written by an older studio)."""
@@ -393,7 +397,7 @@ def _box_section(ver, fig, units, drive_unit) -> tuple:
     return tuple(blocks)
 
 
-def figure_jobs(res, out_dir) -> dict:
+def figure_jobs(res: Results, out_dir: str | Path) -> dict:
     """The report's figures as jobs ``name -> (plot function, keyword arguments)`` (each writes its PNG into
     ``out_dir`` and returns its bytes), for :func:`write_report` to draw, alone or with the run's other figures
     (:func:`studio.cores.parallel_calls`)."""
@@ -421,7 +425,7 @@ def figure_jobs(res, out_dir) -> dict:
     }
 
 
-def write_report(res, out_dir, *, figures: Mapping | None = None) -> dict:
+def write_report(res: Results, out_dir: str | Path, *, figures: Mapping[str, bytes] | None = None) -> dict:
     """Write ``report.html`` (self-contained) and its figures as PNG into ``out_dir`` for one finished
     run (verification and baseline included); return the summary to merge into ``results.json``
     (``verification``, ``baseline``, ``comfort``, ``report``). ``figures``: the PNG bytes of

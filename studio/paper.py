@@ -11,6 +11,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .problem import Problem
 
 __all__ = ["TABLE1_MODEL", "TABLE1_SYSTEM", "HAND_PICKED", "PAPER_VAF", "PAPER_OUTPUTS", "PAPER_TS",
            "is_paper_example"]
@@ -34,7 +38,7 @@ def _same_values(values: Mapping[str, float], table: Mapping[str, float]) -> boo
     return set(values) == set(table) and all(math.isclose(float(values[k]), table[k], rel_tol=1e-9) for k in table)
 
 
-def is_paper_example(problem, inputs: Sequence[str]) -> bool:
+def is_paper_example(problem: Problem, inputs: Sequence[str]) -> bool:
     """A run is comparable with the paper's VAF table only when it is the paper's system: the paper's two
     outputs from one drive (the quarter car on a platform, builder or the same plant written as matrices),
     the "model" and "system" values of its Table 1 and its sampling time (a heavier car, or the same car

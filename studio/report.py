@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import json
 import platform
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +18,9 @@ from .errors import OutputError
 from .figures import LABELS, plot_tracking, plot_validation
 from .paper import PAPER_VAF, is_paper_example
 from .verify import unstable_words
+
+if TYPE_CHECKING:
+    from .pipeline import Results
 
 __all__ = ["results_dict", "write_results", "update_certificate", "vaf_table", "headline", "versions"]
 
@@ -38,7 +43,7 @@ def _zeros_list(z) -> list:
     return [[float(np.real(v)), float(np.imag(v))] for v in np.asarray(z).ravel()]
 
 
-def results_dict(res) -> dict:
+def results_dict(res: Results) -> dict:
     """The JSON report of one :func:`studio.pipeline.run` (schema in README.md)."""
     d = res.design
     ctrls = {}
@@ -62,7 +67,8 @@ def results_dict(res) -> dict:
         "controllers": ctrls,
         "headline": headline(res),
         "design": design,
-        "feedforward": {"method": res.drive.method, **_jsonable(res.drive.report)},
+        "feedforward": {"method": res.drive.method,
+                        **_jsonable(res.drive.report.to_json() if res.drive.report is not None else {})},
         "parameters": {"model": dict(res.problem.params_model), "system": dict(res.problem.params_system),
                        "box": {k: list(v) for k, v in res.problem.box.items()}},
         "paper_vaf": ({k: list(v) for k, v in PAPER_VAF.items()}
@@ -143,7 +149,7 @@ def _certificate_says(summary, kind):
     return None
 
 
-def headline(res) -> dict:
+def headline(res: Results) -> dict:
     """Per law the numbers a rig engineer judges it by: VAF per output on the ideal linear system, on the
     system with the rig effects of ``[verify]`` (noise, actuator limits, nonlinear terms), and the worst over
     the points of the parameter box with those effects; the largest closed-loop spectral radius over the box
@@ -245,7 +251,7 @@ def _grouped(groups, rows) -> list[str]:
     return lines
 
 
-def vaf_table(res, *, paper: bool = True) -> str:
+def vaf_table(res: Results, *, paper: bool = True) -> str:
     """The table ``studio run`` prints: per law the VAF per output (%) on the ideal system, on the rig and
     the worst over the box, with the largest closed-loop spectral radius over the box; the paper's VAF only
     where the run measures the paper's outputs. Columns are sized to their content."""
@@ -327,7 +333,7 @@ def _target_words(info) -> str:
     return f"target file {info.get('file')}"
 
 
-def write_results(res, out_dir, *, report: bool = False) -> dict:
+def write_results(res: Results, out_dir: str | Path, *, report: bool = False) -> dict:
     """Write ``results.json`` and one PNG per controller into ``out_dir``; returns the JSON dict.
 
     Renders a finished :class:`studio.pipeline.Results` only: the identification files when the design
@@ -400,7 +406,7 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
     return d
 
 
-def update_certificate(run_dir, out_dir, summary) -> str:
+def update_certificate(run_dir: str | Path, out_dir: str | Path, summary: Mapping) -> str:
     """A run folder's report after ``studio certify`` into it, without re-running the design: from the run's
     ``run_dir``, write into ``out_dir`` its ``report.html`` with the certificate section rendered from
     ``summary`` (the checked certificate, :func:`studio.pipeline.certificate_summary`) and its ``results.json``
