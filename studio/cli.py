@@ -274,6 +274,26 @@ def _add_export(sub):
     p.set_defaults(func=_cmd_export)
 
 
+def _cmd_assess(args) -> int:
+    from .pipeline import assess
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)
+    result, _, _ = assess(problem, args.response, target_file=args.target)
+    print(f"{problem.name}: {args.response} against the target")
+    print(result.table())
+    return EXIT_OK if result.passed else EXIT_CHECK_FAILED
+
+
+def _add_assess(sub):
+    p = sub.add_parser("assess", help="judge a measured response by the acceptance criteria of [acceptance] (exit 0 "
+                                      "accepted, 1 not accepted, 2 bad input)", epilog=EPILOG)
+    p.add_argument("problem", help="problem file (TOML)")
+    p.add_argument("--response", required=True, help="measured response: CSV (header t,<outputs...>) or RPC III")
+    p.add_argument("--target", help="the target the run replicated (default: the problem's [target])")
+    p.set_defaults(func=_cmd_assess)
+
+
 def _add_force(p):
     """``--force`` of every command that writes a folder (see :mod:`studio.io.outdir`)."""
     p.add_argument("--force", action="store_true",
@@ -288,7 +308,7 @@ def _add_sweep(sub):
 
 #: (name, function adding the sub-parser). Further sub-commands register here.
 SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check),
-               ("export", _add_export), ("sweep", _add_sweep)]
+               ("export", _add_export), ("sweep", _add_sweep), ("assess", _add_assess)]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,8 @@ finished :class:`Results`.
     certify(problem)        LMI certificates of the problem's laws over its box (+ design comparison)
     check(path)             re-verify a certificate without any solver, against the problem it names
     identify(record, ...)   a model from a noise-run record (``studio identify``)
+    assess(problem, file)   the acceptance criteria of a measured response (``studio assess``)
+    iterate(problem, ...)   the next feed-forward from the measured response of a run (``studio iterate``)
 """
 
 from __future__ import annotations
@@ -56,6 +58,8 @@ __all__ = [
     "check",
     "identify",
     "export",
+    "response_of",
+    "assess",
 ]
 
 Progress = Callable[[str], None] | None
@@ -777,3 +781,48 @@ def export(problem: Problem, folder, *, kinds=None, progress: Progress = None) -
         out[kind] = export_controller(design.controllers[kind], folder, output_names=list(model.output_names),
                                       input_names=list(model.input_names))
     return out
+
+
+# ------------------------------------------------------------------------------------------ measured runs
+
+
+def response_of(problem: Problem, path, target: Target) -> np.ndarray:
+    """The response measured on the rig (CSV ``t,<outputs>`` or RPC III), checked against the run's target:
+    the problem's output channels, its sampling time, finite values and as many samples as the target.
+
+    Raises
+    ------
+    TargetError
+        Missing channels, another sampling time, NaN/inf, or a record shorter or longer than the target.
+    """
+    from .errors import TargetError
+
+    path = Path(path)
+    _, y, _ = read_signals(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
+    bad = ~np.isfinite(y)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise TargetError(f"{path.name}: {int(bad.sum())} NaN/inf value(s), the first at sample {k} of "
+                          f"{problem.outputs[j]!r}; a measured response must be complete: repeat the run or cut "
+                          f"the record")
+    N = np.asarray(target.r).shape[0]
+    if y.shape[0] != N:
+        raise TargetError(f"{path.name} holds {y.shape[0]} samples, the target {N} ({N * problem.ts:g} s at ts = "
+                          f"{problem.ts:g} s); give the response recorded while the whole drive was played, "
+                          f"sample by sample from its start")
+    return readonly(y)
+
+
+def assess(problem: Problem, response, *, target_file=None):
+    """``(Assessment, Target, y)``: the acceptance criteria of ``[acceptance]`` (:mod:`studio.acceptance`)
+    on a measured response file against the problem's target (or ``target_file``)."""
+    from .acceptance import assess as assess_response
+
+    sp = plant_of(problem)
+    ident = identification_of(problem, sp) if problem.plant.identify is not None else None
+    _, system = plants_of(problem, sp, ident)
+    target = target_of(problem, system, target_file=target_file)
+    y = response_of(problem, response, target)
+    result = assess_response(y, target.r, ts=problem.ts, spec=problem.acceptance, names=problem.outputs,
+                             band=problem.verify.band)
+    return result, target, y

@@ -44,6 +44,7 @@ __all__ = [
     "NonlinearSpec",
     "VerifySpec",
     "BaselineSpec",
+    "AcceptanceSpec",
     "Problem",
     "SECTIONS",
     "load_problem",
@@ -473,6 +474,37 @@ class BaselineSpec:
             object.__setattr__(self, "band", (lo, hi))
 
 
+@dataclass(frozen=True)
+class AcceptanceSpec:
+    """``[acceptance]``: the criteria a measured (or predicted) response is accepted by, per output
+    (studio.acceptance; ``studio assess``, ``studio iterate``)."""
+
+    vaf_min: float = _key(99.0, doc="lowest VAF per output, percent")
+    rms_error_max: float = _key(0.1, doc="largest RMS of the error relative to the target's RMS")
+    band: tuple | None = _key(None, doc="evaluation band [lo, hi] Hz of the PSD criterion (default: [verify].band, "
+                                        "else [0.5, 50] cut at 0.8 x Nyquist)")
+    psd_tolerance_db: float = _key(3.0, doc="largest |10 log10(PSD response / PSD target)| in any one-third-octave "
+                                            "band of the evaluation band, dB (MIL-STD-810H 525.2: +-3 dB)")
+    psd_floor_db: float = _key(-40.0, doc="one-third-octave bands whose target power lies more than this below the "
+                                          "strongest band are not judged, dB")
+    window: float = _key(0.5, doc="length of the running RMS window of the windowed error, s")
+    window_error_max: float = _key(0.2, doc="largest running RMS of the error (window above) relative to the "
+                                            "target's RMS")
+    basquin_exponent: float = _key(5.0, doc="Basquin exponent k of the pseudo-damage sum(n_i S_i^k) of the "
+                                            "rainflow cycles (ASTM E1049-85)")
+    damage_ratio: tuple = _key((0.8, 1.25), doc="[lo, hi] accepted ratio of the response's pseudo-damage to the "
+                                                "target's")
+
+    def __post_init__(self):
+        if not self.window > 0:
+            raise ProblemError(f"[acceptance].window must be positive (seconds), got {self.window}")
+        lo, hi = (float(x) for x in self.damage_ratio)
+        if not 0 < lo <= 1 <= hi:
+            raise ProblemError(f"[acceptance].damage_ratio = {list(self.damage_ratio)} must be [lo, hi] with "
+                               f"0 < lo <= 1 <= hi")
+        object.__setattr__(self, "damage_ratio", (lo, hi))
+
+
 def _plain(x):
     """JSON-able copy of a section value."""
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
@@ -497,6 +529,7 @@ SECTIONS = {
     "identification": "options of [plant] identify (IdentificationSpec)",
     "verify": "the verifier over the box and rig effects (VerifySpec)",
     "baseline": "the drive-file iteration baseline (BaselineSpec)",
+    "acceptance": "the acceptance criteria of a measured response (AcceptanceSpec)",
 }
 
 
@@ -508,7 +541,8 @@ class Problem:
     ----------
     name, description : str
     path : Path or None; file_hash : sha256 of the file bytes (provenance)
-    plant, parameters, target, feedforward, controller, identification, verify, baseline : section values
+    plant, parameters, target, feedforward, controller, identification, verify, baseline, acceptance : section
+    values
     target is None when the file has no ``[target]`` (a target file must then be given to ``run``).
     """
 
@@ -524,6 +558,7 @@ class Problem:
     identification: IdentificationSpec
     verify: VerifySpec
     baseline: BaselineSpec
+    acceptance: AcceptanceSpec = field(default_factory=AcceptanceSpec)
 
     # shorthands used throughout the orchestration layer
     @property
@@ -908,6 +943,23 @@ def _parse_baseline(t) -> BaselineSpec:
     return BaselineSpec(**kw)
 
 
+def _parse_acceptance(t) -> AcceptanceSpec:
+    _check_keys(t, section_keys(AcceptanceSpec), "[acceptance]")
+    kw: dict = {}
+    if "vaf_min" in t:
+        kw["vaf_min"] = _number(t["vaf_min"], "[acceptance].vaf_min", hi=100.0)
+    for k in ("rms_error_max", "psd_tolerance_db", "window", "window_error_max", "basquin_exponent"):
+        if k in t:
+            kw[k] = _number(t[k], f"[acceptance].{k}", positive=True)
+    if "psd_floor_db" in t:
+        kw["psd_floor_db"] = _number(t["psd_floor_db"], "[acceptance].psd_floor_db", hi=0.0, hi_open=True)
+    if "band" in t:
+        kw["band"] = _band(t["band"], "[acceptance].band")
+    if "damage_ratio" in t:
+        kw["damage_ratio"] = _numbers(t["damage_ratio"], "[acceptance].damage_ratio", length=2, positive=True)
+    return AcceptanceSpec(**kw)
+
+
 def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "") -> Problem:
     """Validate the parsed TOML ``data`` and build a :class:`Problem` (relative paths resolve against
     ``path``'s folder, or the working directory without a path)."""
@@ -948,6 +1000,7 @@ def parse_problem(data: Mapping, *, path: Path | None = None, file_hash: str = "
         identification=_parse_identification(data.get("identification", {}), base),
         verify=_parse_verify(data.get("verify", {})),
         baseline=baseline,
+        acceptance=_parse_acceptance(_table(data.get("acceptance", {}), "[acceptance]")),
     )
 
 

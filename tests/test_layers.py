@@ -14,13 +14,13 @@ PKG = Path(__file__).resolve().parents[1] / "studio"
 #: layer of each module (a package counts as one module); lower layers never import higher ones
 LAYERS = [
     ["errors", "cores"],
-    ["problem", "signals", "metrics", "comfort", "paper"],
+    ["problem", "signals", "metrics", "comfort", "paper", "acceptance"],
     ["plant", "symbolic"],
     ["discretize", "lti"],
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
-    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr", "noise"],
+    ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr", "noise", "learning"],
     ["io", "export"],
     ["pipeline"],
     ["report", "html", "figures", "sweep"],

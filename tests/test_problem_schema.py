@@ -20,6 +20,7 @@ SECTIONS = {
     "identification": P.IdentificationSpec,
     "verify": P.VerifySpec,
     "baseline": P.BaselineSpec,
+    "acceptance": P.AcceptanceSpec,
 }
 NESTED = {"feedforward": (P.LimitsSpec, P.QPOptions), "controller": (P.SurfaceSpec, P.ObserverSpec),
           "verify": (P.NonlinearSpec,)}
