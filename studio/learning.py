@@ -44,7 +44,7 @@ from types import MappingProxyType
 import numpy as np
 
 from .discretize import readonly
-from .errors import DesignError, DimensionError, TargetError
+from .errors import DimensionError, TargetError
 from .feedforward import feedforward, peak_gain
 from .frf import estimate_frf, frf_of_model
 from .loop import closed_loop
@@ -353,8 +353,8 @@ def correction_of_run(model_loop: LoopModel, data, *, Q, band, coherence_min=COH
     low_coh = np.nonzero(~good & (fd > centre) & (fd <= hi))[0]
     if low_coh.size:
         hi = float(fd[low_coh[0]]) / EDGE
-    return Correction(freqs=readonly(fd), M=readonly(M, complex), used=readonly(good & (fd <= hi * EDGE), bool), band=(lo, hi),
-                      coherence_min=float(coherence_min))
+    return Correction(freqs=readonly(fd), M=readonly(M, complex), used=readonly(good & (fd <= hi * EDGE), bool),
+                      band=(lo, hi), coherence_min=float(coherence_min))
 
 
 @dataclass(frozen=True)
