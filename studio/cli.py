@@ -294,6 +294,44 @@ def _add_assess(sub):
     p.set_defaults(func=_cmd_assess)
 
 
+def _cmd_iterate(args) -> int:
+    from .io.outdir import OutputFolder
+    from .pipeline import iterate
+    from .problem import load_problem
+    from .report import iteration_text, write_iteration
+
+    problem = load_problem(args.problem)
+    prev = Path(args.previous)
+    inputs = (*problem.input_files, ("the target file", args.target), ("the response", args.response),
+              ("the previous run's drive", prev / "drive.csv"), ("the previous run's results", prev / "results.json"))
+    with OutputFolder(args.out, inputs=inputs, force=args.force, command="iterate") as tmp:  # locked from here
+        it = iterate(problem, prev, args.response, law=args.law, target_file=args.target, progress=_status(args))
+        write_iteration(it, tmp)
+    print(iteration_text(it))
+    print(f"\nwrote the drive of run {it.index + 1} ({Path(args.out) / 'drive.csv'}, {Path(args.out) / 'drive.tim'}), "
+          f"predicted_response.csv, iteration.png and results.json to {args.out}/")
+    return EXIT_OK
+
+
+def _add_iterate(sub):
+    from .problem import CONTROLLER_KINDS
+
+    p = sub.add_parser("iterate", help="the next feed-forward drive from a run's measured response (norm-optimal "
+                                       "learning on the closed loop; the controller is unchanged)", epilog=EPILOG)
+    p.add_argument("problem", help="problem file (TOML)")
+    p.add_argument("--previous", required=True, help="output folder of `studio run` or of an earlier `studio "
+                                                     "iterate` (its drive.csv was played)")
+    p.add_argument("--response", required=True, help="response measured while that drive was played: CSV (header "
+                                                     "t,<outputs...>) or RPC III")
+    p.add_argument("--law", choices=list(CONTROLLER_KINDS), help="the law in the loop during that run (default: "
+                   "the one the previous folder names: its iteration's law, else the run's best certified law)")
+    p.add_argument("--target", help="the target of the run when it was not the problem's [target]")
+    p.add_argument("--out", required=True, help="output folder of the next drive")
+    _add_force(p)
+    p.add_argument("--quiet", action="store_true", help="no status lines on stderr")
+    p.set_defaults(func=_cmd_iterate)
+
+
 def _add_force(p):
     """``--force`` of every command that writes a folder (see :mod:`studio.io.outdir`)."""
     p.add_argument("--force", action="store_true",
@@ -308,7 +346,8 @@ def _add_sweep(sub):
 
 #: (name, function adding the sub-parser). Further sub-commands register here.
 SUBCOMMANDS = [("run", _add_run), ("identify", _add_identify), ("certify", _add_certify), ("check", _add_check),
-               ("export", _add_export), ("sweep", _add_sweep), ("assess", _add_assess)]
+               ("export", _add_export), ("sweep", _add_sweep), ("assess", _add_assess),
+               ("iterate", _add_iterate)]
 
 
 def build_parser() -> argparse.ArgumentParser:

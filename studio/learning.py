@@ -156,6 +156,8 @@ def learning_map(T_hat, Q, lam, F) -> np.ndarray:
 def _gain(L, T) -> np.ndarray:
     """σ_max(I - L T) per frequency, (F,)."""
     m = L.shape[1]
+    if m == 1:  # one drive: the map is a number per frequency (and batched SVDs of 1 x 1 matrices are slow)
+        return np.abs(1.0 - np.einsum("fj,fj->f", L[:, 0, :], T[:, :, 0]))
     return np.linalg.svd(np.eye(m)[None] - L @ T, compute_uv=False)[:, 0]
 
 
@@ -171,7 +173,9 @@ class Convergence:
     monotone_below : highest frequency up to which (from the band's lower edge) the map is a contraction at
         every point of the box
     worst_gain : largest gain over the whole grid (1 where the learning is off: the error is left as it is)
-    data_factor : the same gain with the loop's FRF estimated from the run (inside the trusted band), or None
+    data_factor : the same gain with the loop's FRF estimated from the run (with its correction), or None
+    error_factor : the largest ratio over the box of the next run's error to this run's, in the band
+        (``||Q^½ (I - T(θ) L) e|| / ||Q^½ e||`` over the record's spectrum), or None without an error
     points, frequencies : how many box points and grid frequencies the statement rests on
     """
 
@@ -184,7 +188,7 @@ class Convergence:
     points: int
     frequencies: int
     data_factor: float | None = None
-    labels: tuple = ()
+    error_factor: float | None = None
 
     @property
     def holds(self) -> bool:
@@ -192,11 +196,14 @@ class Convergence:
 
     def words(self) -> str:
         lo, hi = self.band
-        where = f"{lo:g}-{hi:g} Hz" if lo > 0 else f"below {hi:g} Hz"
-        head = (f"monotone over the box in {where}, contraction factor <= {math.ceil(self.factor * 100) / 100:.2f}"
-                if self.holds else
+        where = f"{lo:.3g}-{hi:.3g} Hz" if lo > 0 else f"below {hi:.3g} Hz"
+        up = math.ceil(self.factor * 1000) / 1000
+        head = (f"monotone over the box in {where}, largest gain {up:.3f} per frequency" if self.holds else
                 f"NOT monotone over the box in {where}: gain up to {self.factor:.3f} (contraction only below "
-                f"{self.monotone_below:g} Hz)")
+                f"{self.monotone_below:.3g} Hz)")
+        if self.error_factor is not None:
+            head += (f"; contraction factor <= {math.ceil(self.error_factor * 100) / 100:.2f} on this run's error "
+                     f"(the next run's error in the band at most that fraction of this one's at every box point)")
         data = ("" if self.data_factor is None else
                 f"; with the loop's FRF from this run: factor {math.ceil(self.data_factor * 100) / 100:.2f}")
         return (head + data + f" (largest singular value of I - L T(theta), {self.frequencies} frequencies x "
@@ -206,7 +213,8 @@ class Convergence:
     def as_dict(self) -> dict:
         return {"reg": self.reg, "lam": self.lam, "band": list(self.band), "factor": self.factor,
                 "monotone_below_hz": self.monotone_below, "worst_gain": self.worst_gain, "holds": self.holds,
-                "data_factor": self.data_factor, "points": self.points, "frequencies": self.frequencies,
+                "data_factor": self.data_factor, "error_factor": self.error_factor, "points": self.points,
+                "frequencies": self.frequencies,
                 "statement": self.words()}
 
 
@@ -220,12 +228,13 @@ def _frfs(model_loop: LoopModel, loops: Sequence[LoopModel]):
 
 
 def convergence(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, reg, band,
-                data: tuple | None = None, frfs=None, correction=None) -> Convergence:
+                data: tuple | None = None, frfs=None, correction=None, error=None) -> Convergence:
     """The statement for one ``reg``: gains on the dense grid at every loop of ``loops`` (the box's points).
 
     ``data``: ``(freqs, T_tilde, ...)`` the loop's FRF estimated from a run (its own frequencies), checked
     too, with the run's ``correction`` (:class:`Correction`: the map ``I - M^-1 L T̃``) when given. ``frfs``:
-    the grid and the FRFs of the model and of ``loops`` when already computed.
+    the grid and the FRFs of the model and of ``loops`` when already computed. ``error``: ``(E, fe, T_hat_e,
+    T_box_e)`` the spectrum of this run's error (:func:`_error_spectrum`) for :attr:`Convergence.error_factor`.
     """
     Q = np.asarray(Q, float)
     f, T_hat, T_box = frfs if frfs is not None else _frfs(model_loop, loops)
@@ -246,21 +255,48 @@ def convergence(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, reg, ba
             if correction is not None:
                 Ld = correction.inverse_at(fd[sel]) @ Ld
             dfac = float(_gain(Ld, Td[sel]).max())
+    efac = None
+    if error is not None:
+        E, fe, The, Tbe = error
+        Le = learning_map(The, Q, lam, q_filter(fe, band) ** 2)
+        Qh = np.sqrt(Q)
+        base = np.sum(np.abs(E @ Qh) ** 2)
+        worst = 0.0
+        for Tb in Tbe:
+            nxt = E - np.einsum("fij,fj->fi", Tb @ Le, E)
+            worst = max(worst, float(np.sum(np.abs(nxt @ Qh) ** 2)))
+        efac = math.sqrt(worst / base) if base > 0 else 0.0
     return Convergence(reg=float(reg), lam=lam, band=(float(band[0]), float(band[1])), factor=factor,
                        monotone_below=below, worst_gain=float(gains.max()), points=len(T_box),
-                       frequencies=int(f.size), data_factor=dfac)
+                       frequencies=int(f.size), data_factor=dfac, error_factor=efac)
 
 
-def choose_reg(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, band, data=None,
-               ladder: Sequence[float] = REG_LADDER) -> Convergence:
-    """The ``reg`` of ``ladder`` with the smallest worst case over the box in the band (and, given the run's
-    FRF, over the data too); its :class:`Convergence`."""
+def _error_spectrum(model_loop: LoopModel, loops: Sequence[LoopModel], e, band):
+    """The spectrum of the error ``e`` (N, p) on the padded FFT grid inside the band's filter, with the FRFs
+    of the model and of ``loops`` there."""
+    e = np.asarray(e, float)
+    n = 2 * e.shape[0]
+    fe = np.fft.rfftfreq(n, model_loop.Ts)
+    E = np.fft.rfft(e, n=n, axis=0)
+    sel = (q_filter(fe, band) > 0) & (fe > 0)
+    fe, E = fe[sel], E[sel]
+    return E, fe, model_loop.frf(fe), [lp.frf(fe) for lp in loops]
+
+
+def choose_reg(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, band, data=None, correction=None,
+               error=None, ladder: Sequence[float] = REG_LADDER) -> Convergence:
+    """The ``reg`` of ``ladder`` for which the map is monotone over the box and which gives the smallest
+    worst case over the box: of the next run's error when this run's ``error`` (N, p) is given, else of the
+    largest gain per frequency in the band; its :class:`Convergence`. When no ``reg`` is monotone, the one
+    with the smallest largest gain (the statement then says NOT monotone)."""
     frfs = _frfs(model_loop, loops)
+    spec = _error_spectrum(model_loop, loops, error, band) if error is not None else None
     best = None
     for reg in ladder:
-        c = convergence(model_loop, loops, Q=Q, reg=reg, band=band, data=data, frfs=frfs)
-        score = max(c.factor, c.data_factor if c.data_factor is not None else 0.0)
-        if best is None or score < best[0] - 1e-12:
+        c = convergence(model_loop, loops, Q=Q, reg=reg, band=band, data=data, frfs=frfs, correction=correction,
+                        error=spec)
+        score = (0 if c.holds else 1, c.error_factor if c.error_factor is not None else c.factor, c.factor)
+        if best is None or score < best[0]:
             best = (score, c)
     return best[1]
 

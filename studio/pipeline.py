@@ -60,6 +60,9 @@ __all__ = [
     "export",
     "response_of",
     "assess",
+    "Iteration",
+    "previous_run",
+    "iterate",
 ]
 
 Progress = Callable[[str], None] | None
@@ -826,3 +829,171 @@ def assess(problem: Problem, response, *, target_file=None):
     result = assess_response(y, target.r, ts=problem.ts, spec=problem.acceptance, names=problem.outputs,
                              band=problem.verify.band)
     return result, target, y
+
+
+@dataclass(frozen=True)
+class Iteration:
+    """One learning update (``studio iterate``): the run it learned from and the next drive.
+
+    ``index``: 1 for the update after the first run, k after run k. ``previous``: the previous folder's
+    results.json (a mapping). ``measured`` / ``predicted``: :class:`studio.acceptance.Assessment` of the
+    measured response and of the one the model predicts for the next drive. ``step``: the
+    :class:`studio.learning.LearningStep`; ``convergence``: the :class:`studio.learning.Convergence`
+    statement; ``correction``: the :class:`studio.learning.Correction` from the run's FRF.
+    """
+
+    problem: Problem
+    symbolic: SymbolicPlant
+    index: int
+    law: str
+    controller: Any
+    target: Target
+    u: np.ndarray
+    y: np.ndarray
+    step: Any
+    convergence: Any
+    correction: Any
+    measured: Any
+    predicted: Any
+    consistency: np.ndarray
+    previous: Mapping[str, Any]
+    previous_dir: Path
+    response_file: Path
+
+
+#: the model's response to the previous drive must explain at least this VAF (percent, every output) of the
+#: measured response: below it the response was not recorded while that drive was played
+CONSISTENCY_VAF = 50.0
+
+
+def _best_law(prev: Mapping) -> str:
+    """The law a previous run names: an iteration's law, else the run's best certified law (the one with the
+    highest lowest VAF on the rig, or the ideal system), else the best law."""
+    it = prev.get("iteration")
+    if isinstance(it, Mapping) and isinstance(it.get("law"), str):
+        return it["law"]
+    rows = {k: v for k, v in dict(prev.get("headline") or {}).items() if k != "ff" and isinstance(v, Mapping)}
+    if not rows:
+        raise ProblemError("the previous run has no feedback law (results.json names none); studio iterate learns "
+                           "the feed-forward of a law in the loop: give --law KIND")
+
+    def score(row):
+        v = row.get("rig") or row.get("ideal") or []
+        v = [x for x in v if isinstance(x, (int, float))]
+        return min(v) if v else -np.inf
+
+    certified = [k for k, v in rows.items() if v.get("certified") is True]
+    pool = certified or list(rows)
+    return max(pool, key=lambda k: score(rows[k]))
+
+
+def previous_run(problem: Problem, folder, *, law: str | None = None):
+    """``(results, u_ff (N, m), law, controller)`` of a ``studio run`` or ``studio iterate`` output folder,
+    checked: it belongs to this very problem file, its drive.csv is the one its results.json lists (SHA-256)
+    and the law is one the run had in the loop (rebuilt from its stored state space: the controller is
+    unchanged)."""
+    import hashlib
+    import json
+
+    from .smc import Controller
+
+    folder = Path(folder)
+    res_path = folder / "results.json"
+    drive_path = folder / "drive.csv"
+    if not res_path.is_file() or not drive_path.is_file():
+        raise ProblemError(f"--previous {str(folder)!r} holds no results.json and drive.csv: give the output folder of "
+                           f"`studio run` or of an earlier `studio iterate`")
+    try:
+        prev = json.loads(res_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ProblemError(f"{res_path} cannot be read as JSON ({exc}); give an output folder studio wrote") from None
+    if not isinstance(prev, dict):
+        raise ProblemError(f"{res_path} is not a results.json of studio")
+    sha = (prev.get("provenance") or {}).get("problem_sha256")
+    if sha != problem.file_hash:
+        raise ProblemError(f"--previous {str(folder)!r} was written for another problem file (or this file changed "
+                           f"since): its results.json names problem {prev.get('problem')!r} with SHA-256 "
+                           f"{str(sha)[:12]}..., this file has {problem.file_hash[:12]}...; iterate on the folder of "
+                           f"this problem's run")
+    digest = (prev.get("files") or {}).get("drive.csv")
+    if digest != hashlib.sha256(drive_path.read_bytes()).hexdigest():
+        raise ProblemError(f"{drive_path} is not the drive its results.json lists (SHA-256 differs): the drive was "
+                           f"edited or replaced after the run; restore it or run `studio run` again")
+    sp_inputs = list(prev.get("inputs") or [])
+    _, u, _ = read_signals(drive_path, sp_inputs, ts=problem.ts, min_rows=MIN_SAMPLES)
+    law = law or _best_law(prev)
+    ctrl = (prev.get("controllers") or {}).get(law)
+    laws = (prev.get("design") or {}).get("laws") or {}
+    if not isinstance(ctrl, Mapping) or not ctrl.get("lti") or law not in laws:
+        have = [k for k, v in dict(prev.get("controllers") or {}).items() if isinstance(v, Mapping) and v.get("lti")]
+        raise ProblemError(f"--law {law!r}: the previous run had {have or 'no law'} in the loop; give one of them")
+    lti = ctrl["lti"]
+    m, p = len(sp_inputs), len(problem.outputs)
+    nc = len(lti["A"])
+    try:
+        K = Controller(kind=law, Ak=np.array(lti["A"], float).reshape(nc, nc),
+                       Bk=np.array(lti["B"], float).reshape(nc, p), Ck=np.array(lti["C"], float).reshape(m, nc),
+                       Dk=np.array(lti["D"], float).reshape(m, p), Ts=problem.ts,
+                       S=np.array(laws[law]["S"], float), Phi=np.array(laws[law]["Phi"], float))
+    except (ValueError, TypeError, KeyError, StudioError) as exc:
+        raise ProblemError(f"{res_path}: the law {law!r} cannot be rebuilt from its stored state space "
+                           f"({exc})") from None
+    return prev, readonly(u), law, K
+
+
+def iterate(problem: Problem, previous, response, *, law: str | None = None, target_file=None,
+            progress: Progress = None) -> Iteration:
+    """The next feed-forward drive from the response measured while the previous folder's drive was played
+    with ``law`` in the loop (norm-optimal ILC on the closed loop, :mod:`studio.learning`); the controller is
+    unchanged. Raises :class:`~studio.errors.TargetError` for a response that is not of that run (channels,
+    sampling time, NaN, length, or one the model's response to the drive does not explain)."""
+    from . import learning
+    from .acceptance import assess as assess_response
+    from .box import box_points
+    from .errors import TargetError
+    from .twr import iteration_band
+
+    prev, u, law, K = previous_run(problem, previous, law=law)
+    sp = plant_of(problem)
+    ident = identification_of(problem, sp) if problem.plant.identify is not None else None
+    model, system = plants_of(problem, sp, ident)
+    target = target_of(problem, system, target_file=target_file)
+    r = np.asarray(target.r)
+    if u.shape[0] != r.shape[0]:
+        raise ProblemError(f"the previous drive has {u.shape[0]} samples, the target {r.shape[0]}: the folder was "
+                           f"written for another target; pass the run's --target")
+    y = np.asarray(response_of(problem, response, target))
+    model_loop = learning.loop_model(model, K)
+    # a response recorded while another drive was played is not explained by the model's response to this one
+    expected = simulate(model, K, u, r).y
+    consistency = metrics.vaf(y, np.asarray(expected))
+    if not np.all(consistency >= CONSISTENCY_VAF):
+        j = int(np.argmin(consistency))
+        raise TargetError(f"{Path(response).name} does not belong to the drive of {Path(previous).name}: the model's "
+                          f"response to that drive with {law} in the loop explains only {consistency[j]:.1f} % of "
+                          f"{problem.outputs[j]!r} (at least {CONSISTENCY_VAF:g} % expected); give the response "
+                          f"measured while {Path(previous) / 'drive.csv'} was played")
+    Q = np.diag(1.0 / np.maximum(np.var(r, axis=0), np.finfo(float).tiny))
+    spec = problem.baseline
+    band = spec.band or iteration_band(r, problem.ts, power=spec.band_power)
+    _say(progress, "the closed loop's FRF from the run")
+    data = learning.loop_frf_from_run(K, u, y, r, ts=problem.ts)
+    corr = learning.correction_of_run(model_loop, data, Q=Q, band=band)
+    pts = [problem.params_model, problem.params_system] + (
+        box_points(problem.box, problem.params_model, kind="vertices") if problem.box else [])
+    loops = [learning.loop_model(discretize(sp, pt, problem.ts), K) for pt in pts]
+    _say(progress, f"convergence over the box ({len(loops)} points)")
+    conv = learning.choose_reg(model_loop, loops, Q=Q, band=corr.band, data=data, correction=corr,
+                               error=learning.band_limit(r - y, problem.ts, corr.band))
+    _say(progress, "the learning step (Riccati recursion of the closed loop)")
+    step = learning.learning_step(model_loop, u, y, r, Q=Q, reg=conv.reg, band=corr.band, correction=corr)
+    names = problem.outputs
+    measured = assess_response(y, r, ts=problem.ts, spec=problem.acceptance, names=names, band=problem.verify.band)
+    predicted = assess_response(np.asarray(step.y_pred), r, ts=problem.ts, spec=problem.acceptance, names=names,
+                                band=problem.verify.band)
+    it = prev.get("iteration") if isinstance(prev.get("iteration"), Mapping) else None
+    index = int(it["index"]) + 1 if it and isinstance(it.get("index"), int) else 1
+    return Iteration(problem=problem, symbolic=sp, index=index, law=law, controller=K, target=target,
+                     u=readonly(u), y=readonly(y), step=step, convergence=conv, correction=corr, measured=measured,
+                     predicted=predicted, consistency=readonly(consistency), previous=MappingProxyType(prev),
+                     previous_dir=Path(previous), response_file=Path(response))

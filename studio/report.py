@@ -15,7 +15,8 @@ from .errors import OutputError
 from .figures import LABELS, plot_tracking
 from .paper import PAPER_VAF, is_paper_example
 
-__all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions"]
+__all__ = ["results_dict", "write_results", "vaf_table", "headline", "versions", "iteration_dict", "write_iteration",
+           "iteration_text"]
 
 
 
@@ -373,3 +374,101 @@ def _nonfinite(x, path="") -> dict:
                    + (" or its response has no variance" if "vaf" in path else ""))
         out[path] = why
     return out
+
+
+# ------------------------------------------------------------------------------------------ studio iterate
+
+
+def iteration_dict(it) -> dict:
+    """The JSON report of one :func:`studio.pipeline.iterate` (results.json of the new folder): what the next
+    ``studio iterate`` needs (the law's state space and design data, the target, the provenance) and the
+    ``"iteration"`` record."""
+    prev = it.previous
+    names = list(it.problem.outputs)
+    step, conv = it.step, it.convergence
+    vaf_meas = it.measured.as_dict()["outputs"]
+    vaf_pred = it.predicted.as_dict()["outputs"]
+    record = {
+        "index": it.index,
+        "law": it.law,
+        "label": LABELS.get(it.law, it.law),
+        "previous": str(it.previous_dir),
+        "response": str(it.response_file),
+        "measured": {o: {"vaf": vaf_meas[o]["vaf"]["value"], "rms_error": vaf_meas[o]["rms_error"]["value"]}
+                     for o in names},
+        "predicted": {o: {"vaf": vaf_pred[o]["vaf"]["value"], "rms_error": vaf_pred[o]["rms_error"]["value"]}
+                      for o in names},
+        "consistency_vaf": [float(v) for v in it.consistency],
+        "gain": {"reg": step.reg, "lam": step.lam, "band": list(step.band),
+                 "note": "drive-change weight lam = reg g^2, g the peak gain of Q^(1/2) T (the loop u_ff -> y); "
+                         "Q = diag(1/var r)"},
+        "convergence": conv.as_dict(),
+        "correction": it.correction.as_dict(),
+        "acceptance_measured": it.measured.as_dict(),
+        "acceptance_predicted": it.predicted.as_dict(),
+        "solver": dict(step.solver),
+        "drive_change_rms": np.sqrt(np.mean(np.asarray(step.du) ** 2, axis=0)).tolist(),
+    }
+    return {
+        "problem": prev.get("problem"),
+        "outputs": names,
+        "inputs": list(prev.get("inputs") or []),
+        "units": prev.get("units"),
+        "ts": it.problem.ts,
+        "target": prev.get("target"),
+        "controllers": {it.law: dict(prev["controllers"][it.law])},
+        "design": {"laws": {it.law: dict(prev["design"]["laws"][it.law])}},
+        "iteration": record,
+        "provenance": {"problem_file": str(it.problem.path) if it.problem.path else None,
+                       "problem_sha256": it.problem.file_hash, "versions": versions()},
+    }
+
+
+def write_iteration(it, out_dir) -> dict:
+    """Write the next drive (``drive.csv``, ``drive.tim``), the predicted response
+    (``predicted_response.csv``), ``iteration.png`` and ``results.json`` into ``out_dir``."""
+    from .io.drive import write_drive, write_signal_csv
+    from .io.outdir import file_digests
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d = iteration_dict(it)
+    names = list(it.problem.outputs)
+    units = list(it.symbolic.input_units) or [""] * it.u.shape[1]
+    write_drive(out, np.asarray(it.step.u_next), names=d["inputs"], units=units, ts=it.problem.ts)
+    write_signal_csv(out / "predicted_response.csv", np.asarray(it.step.y_pred), names=names, ts=it.problem.ts)
+    r = np.asarray(it.target.r)
+    plot_tracking(t=np.asarray(it.target.t), r=r, y=np.asarray(it.step.y_pred), names=names,
+                  units=list(it.symbolic.output_units), vaf=[it.predicted.get("vaf", o).value for o in names],
+                  path=out / "iteration.png",
+                  title=f"{it.problem.name}: run {it.index + 1} predicted ({LABELS.get(it.law, it.law)} in the loop)")
+    d["figures"] = {"predicted": "iteration.png"}
+    d["drive"] = {"csv": "drive.csv", "rpc3": "drive.tim", "predicted": "predicted_response.csv",
+                  "note": f"the feed-forward drive of run {it.index + 1} (drive units), played with the same law in "
+                          f"the loop; predicted_response: the measured response of run {it.index} plus the model's "
+                          f"response to the change"}
+    d["files"] = file_digests(out)
+    (out / "results.json").write_text(json.dumps(_jsonable(d), indent=2, allow_nan=False))
+    return d
+
+
+def iteration_text(it) -> str:
+    """What ``studio iterate`` prints: measured and predicted VAF per output, the convergence statement and
+    the acceptance of the measured run and of the predicted next one."""
+    names = list(it.problem.outputs)
+    rows = [["output", f"run {it.index} measured VAF [%]", f"run {it.index + 1} predicted VAF [%]"]]
+    for o in names:
+        rows.append([o, f"{it.measured.get('vaf', o).value:.3f}", f"{it.predicted.get('vaf', o).value:.3f}"])
+    body = _grid(rows)
+    lines = [f"{it.problem.name}: learning update {it.index} with {LABELS.get(it.law, it.law)} in the loop "
+             f"(the controller is unchanged)"]
+    lines += body[:1] + ["-" * max(len(x) for x in body)] + body[1:]
+    c = it.correction.as_dict()
+    lines.append(f"learning band {it.step.band[0]:g}-{it.step.band[1]:g} Hz; model corrected from the run's FRF at "
+                 f"{c['frequencies_used']} of {c['frequencies']} frequencies (coherence >= {c['coherence_min']:g})")
+    lines.append("convergence: " + it.convergence.words())
+    lines.append(f"\nacceptance of run {it.index} (measured):")
+    lines.append(it.measured.table())
+    lines.append(f"\nacceptance of run {it.index + 1} (predicted by the corrected model):")
+    lines.append(it.predicted.table())
+    return "\n".join(lines)
