@@ -105,16 +105,19 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "iterate.json"))
     args = ap.parse_args(argv)
     problem = load_problem(PROBLEM)
-    if args.quick:  # a given design instead of the certified search (minutes): slower surface and reaching law
-        problem = dataclasses.replace(problem, controller=dataclasses.replace(
-            problem.controller, design="given", surface=SurfaceSpec(radius=0.85), Phi=(0.85,),
-            observer=ObserverSpec(radius=0.9)))
+    # a given design, slower than the problem's certified one: behind the 60 Hz actuator the certified laws are
+    # unstable (spectral radius 1.12 direct, 1.09 estimator at the system point, measured), and no learning of
+    # the feed-forward fixes a loop the actuator destabilises
+    problem = dataclasses.replace(problem, controller=dataclasses.replace(
+        problem.controller, design="given", surface=SurfaceSpec(radius=0.85), Phi=(0.85,),
+        observer=ObserverSpec(radius=0.9)))
     laws = ["smc_de"] if args.quick else ["smc", "smc_de"]
     runs = 3 if args.quick else 10
     updates = 5 if args.quick else 15
     t0 = time.perf_counter()
     res = P.run(problem)
-    print(f"studio run: {time.perf_counter() - t0:.1f} s ({'given' if args.quick else 'certified'} design)")
+    print(f"studio run: {time.perf_counter() - t0:.1f} s (given design: surface radius 0.85, Phi 0.85, observer "
+          f"radius 0.9)")
     sp = res.symbolic
     rig_effects = rig_from_settings(problem.verify, sp)
     points = {"system": dict(problem.params_system)}
@@ -123,7 +126,7 @@ def main(argv=None):
         hi = dict(problem.params_model) | {k: v[1] for k, v in problem.box.items()}
         points |= {"vertex (all parameters low)": lo, "vertex (all parameters high)": hi}
     report = {"problem": problem.name, "actuator": {"hz": ACTUATOR_HZ, "zeta": ACTUATOR_ZETA}, "runs": runs,
-              "design": "given (quick)" if args.quick else "certified", "points": {}}
+              "design": "given: surface radius 0.85, Phi 0.85, observer radius 0.9", "points": {}}
     for label, pt in points.items():
         print(f"\n{label}: {pt}")
         plant = with_actuator(sp, pt, problem.ts)

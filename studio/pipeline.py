@@ -58,6 +58,7 @@ __all__ = [
     "check",
     "identify",
     "export",
+    "acceptance_of",
     "response_of",
     "assess",
     "Iteration",
@@ -126,6 +127,9 @@ class Results:
     comfort: Mapping[str, Any] | None = None
     certificate: Mapping[str, Any] | None = None
     timing: Mapping[str, float] | None = None
+    acceptance: Mapping[str, Any] | None = None
+    """Per run on the system the :class:`studio.acceptance.Assessment` of ``[acceptance]`` (kind -> value, or
+    the reason it could not be judged)."""
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -391,6 +395,26 @@ def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     }
 
 
+def acceptance_of(problem: Problem, sims: Mapping[str, Simulation], target: Target) -> dict:
+    """The acceptance criteria (``[acceptance]``) of each single run on the system: kind ->
+    :class:`studio.acceptance.Assessment`, or a string saying why the run cannot be judged (it diverged, or the
+    record is shorter than the criteria's window)."""
+    from .acceptance import assess as assess_response
+
+    out: dict = {}
+    for kind, sim in sims.items():
+        y = np.asarray(sim.y)
+        if not np.isfinite(y).all():
+            out[kind] = "the run diverged"
+            continue
+        try:
+            out[kind] = assess_response(y, target.r, ts=problem.ts, spec=problem.acceptance, names=problem.outputs,
+                                        band=problem.verify.band)
+        except StudioError as exc:
+            out[kind] = str(exc)
+    return out
+
+
 def verify_box(problem: Problem, res: Results):
     """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
     target and drive: :class:`studio.verify.BoxVerification`."""
@@ -498,7 +522,7 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
     timing["design_and_runs"] = time.perf_counter() - t0
     res = Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
                   design=design, simulations=MappingProxyType(sims), metrics=MappingProxyType(mets),
-                  identification=ident)
+                  identification=ident, acceptance=MappingProxyType(acceptance_of(problem, sims, target)))
     extra: dict = {}
     if verify or baseline:
         t1 = time.perf_counter()

@@ -68,7 +68,25 @@ def results_dict(res) -> dict:
                       if is_paper_example(res.problem.outputs, res.model.input_names) else None),
         "provenance": {"problem_file": str(res.problem.path) if res.problem.path else None,
                        "problem_sha256": res.problem.file_hash, "versions": versions()},
+        "acceptance": {k: (a if isinstance(a, str) else a.as_dict()) for k, a in (res.acceptance or {}).items()},
     }
+
+
+def _acceptance_line(res) -> str:
+    """One line: which single runs on the system pass every criterion of [acceptance], and what fails."""
+    parts = []
+    for kind, a in (res.acceptance or {}).items():
+        name = LABELS.get(kind, kind)
+        if isinstance(a, str):
+            parts.append(f"{name}: not judged ({a})")
+        elif a.passed:
+            parts.append(f"{name}: accepted")
+        else:
+            fails = a.failures()
+            what = (", ".join(f"{c.name} of {c.output}" for c in fails) if len(fails) <= 3 else
+                    f"{len(fails)} of {len(a.criteria)}: " + ", ".join(dict.fromkeys(c.name for c in fails)))
+            parts.append(f"{name}: NOT accepted ({what})")
+    return "acceptance on the ideal system ([acceptance]; studio assess judges a measured run): " + "; ".join(parts)
 
 
 def _design_dict(d) -> dict:
@@ -274,6 +292,8 @@ def vaf_table(res, *, paper: bool = True) -> str:
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
                  "certify (report.html then shows the checked certificate)")
+    if res.acceptance:
+        lines.append(_acceptance_line(res))
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "
                  "README.md, 'What the numbers mean'")
     return "\n".join(lines)
