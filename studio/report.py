@@ -428,6 +428,7 @@ def iteration_dict(it) -> dict:
         "acceptance_predicted": it.predicted.as_dict(),
         "solver": dict(step.solver),
         "drive_change_rms": np.sqrt(np.mean(np.asarray(step.du) ** 2, axis=0)).tolist(),
+        "limits": _drive_limits(it),
     }
     return {
         "problem": prev.get("problem"),
@@ -442,6 +443,22 @@ def iteration_dict(it) -> dict:
         "provenance": {"problem_file": str(it.problem.path) if it.problem.path else None,
                        "problem_sha256": it.problem.file_hash, "versions": versions()},
     }
+
+
+def _drive_limits(it) -> dict:
+    """The next drive against the actuator's stroke and velocity limits of ``[verify]`` (fractions of the limits
+    per drive; the learning does not impose them: a fraction above 1 says the rig will clip the drive)."""
+    ver = it.problem.verify
+    u = np.asarray(it.step.u_next)
+    out: dict = {}
+    if ver.u_min is not None or ver.u_max is not None:
+        lo = np.full(u.shape[1], np.inf) if ver.u_min is None else -np.asarray(ver.u_min, float)
+        hi = np.full(u.shape[1], np.inf) if ver.u_max is None else np.asarray(ver.u_max, float)
+        out["stroke_fraction"] = np.maximum(u.max(axis=0) / hi, -u.min(axis=0) / lo).tolist()
+    if ver.rate_max is not None:
+        rate = np.abs(np.diff(np.vstack([np.zeros((1, u.shape[1])), u]), axis=0)).max(axis=0) / it.problem.ts
+        out["rate_fraction"] = (rate / np.asarray(ver.rate_max, float)).tolist()
+    return out
 
 
 def write_iteration(it, out_dir) -> dict:
@@ -487,6 +504,12 @@ def iteration_text(it) -> str:
     lines.append(f"learning band {it.step.band[0]:g}-{it.step.band[1]:g} Hz; model corrected from the run's FRF at "
                  f"{c['frequencies_used']} of {c['frequencies']} frequencies (coherence >= {c['coherence_min']:g})")
     lines.append("convergence: " + it.convergence.words())
+    for key, what in (("stroke_fraction", "stroke"), ("rate_fraction", "velocity limit")):
+        frac = _drive_limits(it).get(key)
+        if frac is not None:
+            worst = max(frac)
+            lines.append(f"{'! ' if worst > 1 else ''}the next drive uses {worst:.0%} of the actuator's {what}"
+                         + (" (the rig will clip it; the learning does not impose the limits)" if worst > 1 else ""))
     lines.append(f"\nacceptance of run {it.index} (measured):")
     lines.append(it.measured.table())
     lines.append(f"\nacceptance of run {it.index + 1} (predicted by the corrected model):")

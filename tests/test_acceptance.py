@@ -127,3 +127,18 @@ def test_studio_assess_exit_codes(paper_target, tmp_path, capsys):
         err = capsys.readouterr().err
         assert "error:" in err and "Traceback" not in err, why
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_acceptance_of_each_run_says_why_one_cannot_be_judged(paper_target):
+    from types import SimpleNamespace
+
+    from studio.pipeline import Target, acceptance_of
+
+    prob, r = paper_target
+    target = Target(t=np.arange(r.shape[0]) * prob.ts, r=r, info={})
+    diverged = r.copy()
+    diverged[-1] = np.inf
+    out = acceptance_of(prob, {"good": SimpleNamespace(y=r * 1.001), "bad": SimpleNamespace(y=diverged)}, target)
+    assert out["good"].passed and out["bad"] == "the run diverged"
+    short = Target(t=target.t[:80], r=r[:80], info={})
+    assert "window" in acceptance_of(prob, {"good": SimpleNamespace(y=r[:80])}, short)["good"]
