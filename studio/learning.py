@@ -6,7 +6,8 @@ builder; the target enters too, but it is the same in every run and cancels in t
 lifted map ``T`` over the record: ``y_{k+1} = y_k + T (u_{k+1} - u_k)``, so ``e_{k+1} = e_k - T Δu``. The
 next drive minimises (Amann, Owens & Rogers 1996)
 
-    J(Δu) = ||F e_k - T̂ Δu||²_Q + λ ||Δu||²,        u_{k+1} = u_k + F Δu*,
+    J(Δu) = ||F e_k - T̂ Δu||²_Q + λ ||Δu||²,        u_{k+1} = u_k + F Δu*   (F Δu*, and F² in the maps
+                                                                           below: both pass the filter)
 
 with ``T̂`` the loop on the design model, ``Q = diag(1 / var r)`` (the feed-forward's default weights) and
 ``F`` the Q-filter below. This is an LQ tracking problem of the closed loop with target ``F e_k``: it is
@@ -30,8 +31,18 @@ learning map is ``L(ω) = F(ω) (T̂ᴴQT̂ + λI)^-1 T̂ᴴQ`` and the drive it
 (u_k - u*)``; the error map ``I - T(θ) L`` has the same eigenvalues besides 1 (on the errors no drive can
 reach when p > m, which it leaves as they are). Monotone convergence over the box holds where
 ``σ_max(I - L(ω) T(θ, ω)) < 1`` for every plant θ of the box: checked on a dense frequency grid at the box's
-points (model, system, vertices), stated as such (not a certificate between grid points). ``λ`` is chosen
-from a ladder as the one with the smallest worst case over the box in the learning band.
+points (model, system, vertices), stated as such (not a certificate between grid points). Towards 0 Hz the
+grid stops at its first point (Nyquist / 4096): a loop whose gain from the drive vanishes at z = 1 (velocity
+and acceleration outputs) has a map tending to 1 there, which no finite record resolves. ``λ`` is chosen from
+a ladder (:data:`REG_LADDER`) as the one that is monotone over the box and gives the smallest worst case over
+the box of the next run's error (:attr:`Convergence.error_factor`, this run's error spectrum through the map
+at every box point). The correction ``M`` is taken common to the box's plants (the rig's unmodelled dynamics);
+with one drive it commutes, so the box statement of the corrected law is that of the map ``I - L T(θ)``; the
+run's own FRF is checked with the correction (``I - M^-1 L T̃``, :attr:`Convergence.data_factor`).
+
+Noise costs: the learning acts on the filtered error of one run, noise included, so the next run carries the
+previous run's in-band noise through ``T L`` (about the noise itself where ``T L ≈ 1``): an exactly known plant
+settles after one update at the noise level per output and does not drift (tests/test_learning.py).
 """
 
 from __future__ import annotations
