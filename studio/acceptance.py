@@ -105,8 +105,11 @@ class Assessment:
         lines = ["  ".join(c.ljust(w) if j in (0, len(head) - 2, len(head) - 1) else c.rjust(w)
                            for j, (c, w) in enumerate(zip(r, widths))).rstrip() for r in rows]
         lines.insert(1, "-" * max(len(x) for x in lines))
+        skipped = max(c.detail.get("bands_without_bins", 0) for c in self.criteria if c.name == "psd_db")
         lines.append(("accepted: every criterion passes on every output" if self.passed else
                       f"NOT accepted: {len(self.failures())} criterion/output pair(s) fail (marked !)")
+                     + (f"; {skipped} one-third-octave band(s) at the low end hold no bin of the spectrum of this "
+                        f"record and are not judged" if skipped else "")
                      + f"; PSD over {self.band[0]:g}-{self.band[1]:g} Hz in one-third-octave bands, pseudo-damage "
                        f"with Basquin exponent {self.spec.basquin_exponent:g} (rainflow, ASTM E1049-85)")
         return "\n".join(lines)
@@ -180,10 +183,11 @@ def assess(y, r, *, ts: float, spec: AcceptanceSpec, names: Sequence[str], band=
     if bands.shape[0] == 0:
         raise TargetError(f"the evaluation band {band[0]:g}-{band[1]:g} Hz holds no one-third-octave centre; "
                           f"widen [acceptance].band")
-    # Welch segments resolving the lowest band (>= 2 bins across it), at most a quarter of the record
+    # Welch segments resolving the lowest band (>= 2 bins across it), at most two thirds of the record (two
+    # segments overlapping by half, at least: a 20 s record at 200 Hz resolves the 0.5 Hz band with one bin)
     width = bands[0, 2] - bands[0, 0]
     want = 2 ** math.ceil(math.log2(max(16.0, 2.0 / (width * ts))))
-    nper = int(min(want, 2 ** int(math.floor(math.log2(max(N // 4, 16))))))
+    nper = int(min(want, 2 ** int(math.floor(math.log2(max(2 * N // 3, 16))))))
     if nper > N:
         raise TargetError(f"the record has {N} samples, too short for a spectrum; at least {nper} are needed")
     f, Py = welch_psd(y, ts, nperseg=nper)
