@@ -14,7 +14,7 @@ PKG = Path(__file__).resolve().parents[1] / "studio"
 #: layer of each module (a package counts as one module); lower layers never import higher ones
 LAYERS = [
     ["errors", "cores", "files"],
-    ["problem", "signals", "metrics", "comfort", "paper"],
+    ["problem", "signals", "metrics", "comfort", "paper", "acceptance"],
     ["plant", "symbolic"],
     ["discretize", "lti"],
     ["structure", "box"],
@@ -25,7 +25,7 @@ LAYERS = [
     ["kernels", "cover", "simulate"],
     ["rig", "certificate"],
     ["verify", "lmi", "noise"],
-    ["twr"],
+    ["twr", "learning"],
     ["io", "export"],
     ["pipeline"],
     ["report", "html", "figures", "sweep"],
