@@ -40,9 +40,26 @@ def _is_command() -> bool:
     return name in ("studio", "studio.exe") or any(a == "-m" and b == "studio" for a, b in zip(argv, argv[1:]))
 
 
+def _interrupted_while_starting(signum, frame):  # noqa: ARG001
+    import os
+    import sys
+
+    print("studio: interrupted while starting; nothing was done", file=sys.stderr, flush=True)
+    # at once: a half-imported extension module must not run its exit handlers (nothing was written yet)
+    os._exit(130)
+
+
 # The imports below take a second or two (numpy, scipy, CasADi, cvxpy). Ctrl-C during them ends the
 # `studio` command with one line and exit code 130, like Ctrl-C during the work (studio.cli.main); a
-# program importing the package gets its KeyboardInterrupt as usual.
+# program importing the package gets its KeyboardInterrupt as usual. The command takes the signal itself
+# while importing: a KeyboardInterrupt raised inside an extension module's initialisation surfaces as an
+# ImportError of another module (numpy: 'PyCapsule_Import could not import module "datetime"'), which no
+# except clause can tell from a broken installation.
+_command = _is_command()
+if _command:
+    import signal as _signal
+
+    _signal.signal(_signal.SIGINT, _interrupted_while_starting)
 try:
     from .certificate import Certificate, CheckResult  # noqa: E402
     from .cores import limit_blas_threads as _limit_blas_threads  # noqa: E402
@@ -70,15 +87,9 @@ try:
     from .simulate import Simulation  # noqa: E402
     from .simulate import simulate as simulate_loop  # noqa: E402
     from .smc import Controller, Design, Surface  # noqa: E402
-except KeyboardInterrupt:
-    if not _is_command():
-        raise
-    import os as _os
-    import sys as _sys
-
-    print("studio: interrupted while starting; nothing was done", file=_sys.stderr, flush=True)
-    # at once: a half-imported extension module must not run its exit handlers (nothing was written yet)
-    _os._exit(130)
+finally:
+    if _command:  # the work's Ctrl-C is a KeyboardInterrupt again, handled by studio.cli.main
+        _signal.signal(_signal.SIGINT, _signal.default_int_handler)
 
 _limit_blas_threads()  # one BLAS thread for every entry point (console script, python -m, import, forked workers)
 
