@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import metrics
 from .comfort import default_band, welch_psd
@@ -125,7 +126,7 @@ def _fmt(name, v) -> str:
     return f"{v:.4f}"
 
 
-def third_octave_bands(band) -> np.ndarray:
+def third_octave_bands(band: Sequence[float]) -> np.ndarray:
     """``(K, 3)`` rows ``[lower edge, centre, upper edge]`` Hz of the base-10 one-third-octave bands
     (IEC 61260: ``fc = 10^(k/10)``, edges ``fc 10^(-+1/20)``) whose centres lie in ``band``."""
     lo, hi = float(band[0]), float(band[1])
@@ -135,21 +136,22 @@ def third_octave_bands(band) -> np.ndarray:
     return np.column_stack([fc * 10 ** -0.05, fc, fc * 10 ** 0.05])
 
 
-def running_rms(x, n: int) -> np.ndarray:
+def running_rms(x: ArrayLike, n: int) -> np.ndarray:
     """RMS of ``x`` (N, c) over every window of ``n`` consecutive samples, ``(N - n + 1, c)``."""
     x = np.asarray(x, float)
     c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x**2]), axis=0)
     return np.sqrt(np.maximum(c[n:] - c[:-n], 0.0) / n)
 
 
-def pseudo_damage(x, exponent: float) -> float:
+def pseudo_damage(x: ArrayLike, exponent: float) -> float:
     """``sum_i n_i S_i^k`` over the rainflow cycles of the series ``x`` (ASTM E1049-85, ``rainflow``)."""
     import rainflow
 
     return float(sum(count * rng**exponent for rng, count in rainflow.count_cycles(np.asarray(x, float))))
 
 
-def assess(y, r, *, ts: float, spec: AcceptanceSpec, names: Sequence[str], band=None) -> Assessment:
+def assess(y: ArrayLike, r: ArrayLike, *, ts: float, spec: AcceptanceSpec, names: Sequence[str],
+           band: Sequence[float] | None = None) -> Assessment:
     """The acceptance criteria of the response ``y`` against the target ``r`` (module docstring).
 
     Parameters

@@ -51,8 +51,10 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .discretize import readonly
 from .errors import DimensionError, TargetError
@@ -60,6 +62,10 @@ from .feedforward import feedforward, peak_gain
 from .frf import estimate_frf, frf_of_model
 from .loop import closed_loop
 from .lti import lsim
+
+if TYPE_CHECKING:
+    from .discretize import DiscretePlant
+    from .smc import Controller
 
 __all__ = [
     "LoopModel",
@@ -105,17 +111,17 @@ class LoopModel:
     def p(self) -> int:
         return self.C.shape[0]
 
-    def frf(self, freqs) -> np.ndarray:
+    def frf(self, freqs: ArrayLike) -> np.ndarray:
         """(F, p, m) frequency response."""
         return frf_of_model(self.A, self.B, self.C, None, ts=self.Ts, freqs=freqs)
 
-    def response(self, u) -> np.ndarray:
+    def response(self, u: ArrayLike) -> np.ndarray:
         """(N, p) response from rest to ``u`` (N, m)."""
         y, _ = lsim(self.A, self.B, self.C, np.zeros((self.p, self.m)), np.asarray(u, float))
         return y
 
 
-def loop_model(plant, controller) -> LoopModel:
+def loop_model(plant: DiscretePlant, controller: Controller | None) -> LoopModel:
     """The loop ``u_ff -> y`` of ``plant`` (A, B, C, Ts) with ``controller`` (None: open loop), built by
     :func:`studio.loop.closed_loop`."""
     cl = closed_loop(plant.A, plant.B, plant.C, controller)
@@ -123,7 +129,7 @@ def loop_model(plant, controller) -> LoopModel:
                      Ts=float(plant.Ts))
 
 
-def q_filter(freqs, band) -> np.ndarray:
+def q_filter(freqs: ArrayLike, band: tuple[float, float]) -> np.ndarray:
     """Real gain of the zero-phase Q-filter at ``freqs`` Hz: 1 in ``band``, raised-cosine edges spanning
     :data:`EDGE` outside it (in log frequency), 0 beyond. A band starting at 0 Hz has no lower edge."""
     f = np.abs(np.asarray(freqs, float))
@@ -139,7 +145,7 @@ def q_filter(freqs, band) -> np.ndarray:
     return F
 
 
-def band_limit(x, ts, band) -> np.ndarray:
+def band_limit(x: ArrayLike, ts: float, band: tuple[float, float]) -> np.ndarray:
     """``x`` (N, c) through the Q-filter: FFT of the record zero-padded to twice its length (no wrap-around
     of the response into the start), times :func:`q_filter`, inverse FFT."""
     x = np.asarray(x, float)
@@ -156,7 +162,7 @@ def _lam(loop: LoopModel, Q, reg) -> float:
     return float(reg) * g * g
 
 
-def learning_map(T_hat, Q, lam, F) -> np.ndarray:
+def learning_map(T_hat: np.ndarray, Q: np.ndarray, lam: float, F: ArrayLike) -> np.ndarray:
     """``L(ω) = F(ω) (T̂ᴴQT̂ + λI)^-1 T̂ᴴQ``, (F, m, p), from the model's FRF ``T_hat`` (F, p, m)."""
     Th = np.conj(np.swapaxes(T_hat, 1, 2))
     m = T_hat.shape[2]
@@ -192,7 +198,7 @@ class Convergence:
 
     reg: float
     lam: float
-    band: tuple
+    band: tuple[float, float]
     factor: float
     monotone_below: float
     worst_gain: float
@@ -238,8 +244,12 @@ def _frfs(model_loop: LoopModel, loops: Sequence[LoopModel]):
     return f, model_loop.frf(f), [lp.frf(f) for lp in loops]
 
 
-def convergence(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, reg, band,
-                data: tuple | None = None, frfs=None, correction=None, error=None) -> Convergence:
+def convergence(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q: ArrayLike, reg: float,
+                band: tuple[float, float],
+                data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                frfs: tuple[np.ndarray, np.ndarray, Sequence[np.ndarray]] | None = None,
+                correction: Correction | None = None,
+                error: tuple[np.ndarray, np.ndarray, np.ndarray, Sequence[np.ndarray]] | None = None) -> Convergence:
     """The statement for one ``reg``: gains on the dense grid at every loop of ``loops`` (the box's points).
 
     ``data``: ``(freqs, T_tilde, ...)`` the loop's FRF estimated from a run (its own frequencies), checked
@@ -294,8 +304,9 @@ def _error_spectrum(model_loop: LoopModel, loops: Sequence[LoopModel], e, band):
     return E, fe, model_loop.frf(fe), [lp.frf(fe) for lp in loops]
 
 
-def choose_reg(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, band, data=None, correction=None,
-               error=None, ladder: Sequence[float] = REG_LADDER) -> Convergence:
+def choose_reg(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q: ArrayLike, band: tuple[float, float],
+               data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, correction: Correction | None = None,
+               error: ArrayLike | None = None, ladder: Sequence[float] = REG_LADDER) -> Convergence:
     """The ``reg`` of ``ladder`` for which the map is monotone over the box and which gives the smallest
     worst case over the box: of the next run's error when this run's ``error`` (N, p) is given, else of the
     largest gain per frequency in the band; its :class:`Convergence`. When no ``reg`` is monotone, the one
@@ -312,7 +323,7 @@ def choose_reg(model_loop: LoopModel, loops: Sequence[LoopModel], *, Q, band, da
     return best[1]
 
 
-def feedback_of_run(controller, y, r) -> np.ndarray:
+def feedback_of_run(controller: Controller | None, y: ArrayLike, r: ArrayLike) -> np.ndarray:
     """``u_fb`` (N, m) the law applied during a run: the controller (from rest) on ``e_y = y - r``."""
     if controller is None:
         return np.zeros((np.asarray(y).shape[0], 0))
@@ -331,7 +342,8 @@ def _h1(u, y, ts, nperseg):
     return np.asarray(est.freqs), np.asarray(est.H), np.asarray(est.coherence)
 
 
-def loop_frf_from_run(controller, u_ff, y, r, *, ts, nperseg=None):
+def loop_frf_from_run(controller: Controller | None, u_ff: ArrayLike, y: ArrayLike, r: ArrayLike, *, ts: float,
+                      nperseg: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(freqs, T̃ (F, p, m), coherence (F, p))``: the closed loop's FRF from one run's own data.
 
     The plant input the loop applied, ``u = u_ff + u_fb`` (``u_fb`` rebuilt from the measured ``y``), gives
@@ -388,10 +400,10 @@ class Correction:
     freqs: np.ndarray
     M: np.ndarray
     used: np.ndarray
-    band: tuple
+    band: tuple[float, float]
     coherence_min: float
 
-    def inverse_at(self, f) -> np.ndarray:
+    def inverse_at(self, f: np.ndarray) -> np.ndarray:
         """``M^-1`` (F, m, m) at the frequencies ``f`` (linear interpolation; the identity where unused)."""
         m = self.M.shape[1]
         Minv = np.where(self.used[:, None, None], np.linalg.inv(self.M), np.eye(m)[None])
@@ -418,7 +430,8 @@ class Correction:
 COHERENCE_MIN = 0.7
 
 
-def correction_of_run(model_loop: LoopModel, data, *, Q, band, coherence_min=COHERENCE_MIN) -> Correction:
+def correction_of_run(model_loop: LoopModel, data: tuple[np.ndarray, np.ndarray, np.ndarray], *, Q: ArrayLike,
+                      band: tuple[float, float], coherence_min: float = COHERENCE_MIN) -> Correction:
     """The :class:`Correction` of the design model's loop from the run's FRF ``data`` = ``(freqs, T̃,
     coherence)`` (:func:`loop_frf_from_run`). The learning band is cut at the first frequency above the
     target's main content (the band's geometric centre) where the coherence of some output falls below
@@ -451,7 +464,7 @@ class LearningStep:
     y_pred: np.ndarray
     reg: float
     lam: float
-    band: tuple
+    band: tuple[float, float]
     solver: Mapping
 
 
@@ -464,8 +477,8 @@ def _apply(x, ts, gain_at):
     return np.fft.irfft(np.einsum("fij,fj->fi", G, X), n=n, axis=0)[:N]
 
 
-def learning_step(model_loop: LoopModel, u, y, r, *, Q, reg, band, correction: Correction | None = None
-                  ) -> LearningStep:
+def learning_step(model_loop: LoopModel, u: ArrayLike, y: ArrayLike, r: ArrayLike, *, Q: ArrayLike, reg: float,
+                  band: tuple[float, float], correction: Correction | None = None) -> LearningStep:
     """The norm-optimal update from one run (module docstring): ``u`` (N, m) the drive played, ``y`` (N, p)
     the response measured, ``r`` (N, p) the target. With a ``correction`` the solved change ``Δv`` is played
     as ``Δu = M^-1 Δv`` so that the rig's loop ``T̂ M`` gives the change ``T̂ Δv`` the model was solved for,

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError
+from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError, TargetError
 from .files import describe
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
@@ -37,6 +37,7 @@ from .problem import Problem, load_problem
 from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
 from .smc import (
+    Controller,
     Design,
     build_controller,
     check_minimum_phase,
@@ -47,11 +48,13 @@ from .smc import (
 )
 
 if TYPE_CHECKING:  # the stages are imported where they run (their numerics load on demand)
+    from .acceptance import Assessment
     from .box import Box
     from .certificate import Certificate, CheckResult
     from .export import ControllerExport
     from .feedforward import Drive
     from .identify import IdentifiedModel, Validation
+    from .learning import Convergence, Correction, LearningStep
     from .twr import TWRResult
     from .verify import BoxVerification
 
@@ -861,7 +864,7 @@ def export(problem: Problem, folder: str | Path, *, kinds: Sequence[str] | None 
 # ------------------------------------------------------------------------------------------ measured runs
 
 
-def response_of(problem: Problem, path, target: Target) -> np.ndarray:
+def response_of(problem: Problem, path: str | Path, target: Target) -> np.ndarray:
     """The response measured on the rig (CSV ``t,<outputs>`` or RPC III), checked against the run's target:
     the problem's output channels, its sampling time, finite values and as many samples as the target.
 
@@ -870,8 +873,6 @@ def response_of(problem: Problem, path, target: Target) -> np.ndarray:
     TargetError
         Missing channels, another sampling time, NaN/inf, or a record shorter or longer than the target.
     """
-    from .errors import TargetError
-
     path = Path(path)
     _, y, _ = read_signals(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
     bad = ~np.isfinite(y)
@@ -888,7 +889,8 @@ def response_of(problem: Problem, path, target: Target) -> np.ndarray:
     return readonly(y)
 
 
-def assess(problem: Problem, response, *, target_file=None):
+def assess(problem: Problem, response: str | Path, *, target_file: str | Path | None = None
+           ) -> tuple[Assessment, Target, np.ndarray]:
     """``(Assessment, Target, y)``: the acceptance criteria of ``[acceptance]`` (:mod:`studio.acceptance`)
     on a measured response file against the problem's target (or ``target_file``)."""
     from .acceptance import assess as assess_response
@@ -918,15 +920,15 @@ class Iteration:
     symbolic: SymbolicPlant
     index: int
     law: str
-    controller: Any
+    controller: Controller
     target: Target
     u: np.ndarray
     y: np.ndarray
-    step: Any
-    convergence: Any
-    correction: Any
-    measured: Any
-    predicted: Any
+    step: LearningStep
+    convergence: Convergence
+    correction: Correction
+    measured: Assessment
+    predicted: Assessment
     consistency: np.ndarray
     previous: Mapping[str, Any]
     previous_dir: Path
@@ -959,15 +961,14 @@ def _best_law(prev: Mapping) -> str:
     return max(pool, key=lambda k: score(rows[k]))
 
 
-def previous_run(problem: Problem, folder, *, law: str | None = None):
+def previous_run(problem: Problem, folder: str | Path, *, law: str | None = None
+                 ) -> tuple[dict[str, Any], np.ndarray, str, Controller]:
     """``(results, u_ff (N, m), law, controller)`` of a ``studio run`` or ``studio iterate`` output folder,
     checked: it belongs to this very problem file, its drive.csv is the one its results.json lists (SHA-256)
     and the law is one the run had in the loop (rebuilt from its stored state space: the controller is
     unchanged)."""
     import hashlib
     import json
-
-    from .smc import Controller
 
     folder = Path(folder)
     res_path = folder / "results.json"
@@ -1013,16 +1014,15 @@ def previous_run(problem: Problem, folder, *, law: str | None = None):
     return prev, readonly(u), law, K
 
 
-def iterate(problem: Problem, previous, response, *, law: str | None = None, target_file=None,
-            progress: Progress = None) -> Iteration:
+def iterate(problem: Problem, previous: str | Path, response: str | Path, *, law: str | None = None,
+            target_file: str | Path | None = None, progress: Progress = None) -> Iteration:
     """The next feed-forward drive from the response measured while the previous folder's drive was played
     with ``law`` in the loop (norm-optimal ILC on the closed loop, :mod:`studio.learning`); the controller is
     unchanged. Raises :class:`~studio.errors.TargetError` for a response that is not of that run (channels,
     sampling time, NaN, length, or one the model's response to the drive does not explain)."""
-    from . import learning
     from .acceptance import assess as assess_response
     from .box import box_points
-    from .errors import TargetError
+    from .learning import band_limit, choose_reg, correction_of_run, learning_step, loop_frf_from_run, loop_model
     from .twr import iteration_band
 
     prev, u, law, K = previous_run(problem, previous, law=law)
@@ -1035,7 +1035,7 @@ def iterate(problem: Problem, previous, response, *, law: str | None = None, tar
         raise ProblemError(f"the previous drive has {u.shape[0]} samples, the target {r.shape[0]}: the folder was "
                            f"written for another target; pass the run's --target")
     y = np.asarray(response_of(problem, response, target))
-    model_loop = learning.loop_model(model, K)
+    model_loop = loop_model(model, K)
     # a response recorded while another drive was played is not explained by the model's response to this one
     expected = simulate(model, K, u, r).y
     consistency = metrics.vaf(y, np.asarray(expected))
@@ -1049,16 +1049,16 @@ def iterate(problem: Problem, previous, response, *, law: str | None = None, tar
     spec = problem.baseline
     band = spec.band or iteration_band(r, problem.ts, power=spec.band_power)
     _say(progress, "the closed loop's FRF from the run")
-    data = learning.loop_frf_from_run(K, u, y, r, ts=problem.ts)
-    corr = learning.correction_of_run(model_loop, data, Q=Q, band=band)
+    data = loop_frf_from_run(K, u, y, r, ts=problem.ts)
+    corr = correction_of_run(model_loop, data, Q=Q, band=band)
     pts = [problem.params_model, problem.params_system] + (
         box_points(problem.box, problem.params_model, kind="vertices") if problem.box else [])
-    loops = [learning.loop_model(discretize(sp, pt, problem.ts), K) for pt in pts]
+    loops = [loop_model(discretize(sp, pt, problem.ts), K) for pt in pts]
     _say(progress, f"convergence over the box ({len(loops)} points)")
-    conv = learning.choose_reg(model_loop, loops, Q=Q, band=corr.band, data=data, correction=corr,
-                               error=learning.band_limit(r - y, problem.ts, corr.band))
+    conv = choose_reg(model_loop, loops, Q=Q, band=corr.band, data=data, correction=corr,
+                      error=band_limit(r - y, problem.ts, corr.band))
     _say(progress, "the learning step (Riccati recursion of the closed loop)")
-    step = learning.learning_step(model_loop, u, y, r, Q=Q, reg=conv.reg, band=corr.band, correction=corr)
+    step = learning_step(model_loop, u, y, r, Q=Q, reg=conv.reg, band=corr.band, correction=corr)
     names = problem.outputs
     measured = assess_response(y, r, ts=problem.ts, spec=problem.acceptance, names=names, band=problem.verify.band)
     predicted = assess_response(np.asarray(step.y_pred), r, ts=problem.ts, spec=problem.acceptance, names=names,

@@ -20,7 +20,7 @@ from .paper import PAPER_VAF, is_paper_example
 from .verify import unstable_words
 
 if TYPE_CHECKING:
-    from .pipeline import Results
+    from .pipeline import Iteration, Results
 
 __all__ = ["results_dict", "write_results", "update_certificate", "vaf_table", "headline", "versions",
            "iteration_dict", "write_iteration", "iteration_text"]
@@ -484,7 +484,7 @@ def _nonfinite(x, path="") -> dict:
 # ------------------------------------------------------------------------------------------ studio iterate
 
 
-def iteration_dict(it) -> dict:
+def iteration_dict(it: Iteration) -> dict:
     """The JSON report of one :func:`studio.pipeline.iterate` (results.json of the new folder): what the next
     ``studio iterate`` needs (the law's state space and design data, the target, the provenance) and the
     ``"iteration"`` record."""
@@ -530,7 +530,7 @@ def iteration_dict(it) -> dict:
     }
 
 
-def _drive_limits(it) -> dict:
+def _drive_limits(it: Iteration) -> dict:
     """The next drive against the actuator's stroke and velocity limits of ``[verify]`` (fractions of the limits
     per drive; the learning does not impose them: a fraction above 1 says the rig will clip the drive)."""
     ver = it.problem.verify
@@ -546,7 +546,7 @@ def _drive_limits(it) -> dict:
     return out
 
 
-def write_iteration(it, out_dir) -> dict:
+def write_iteration(it: Iteration, out_dir: str | Path) -> dict:
     """Write the next drive (``drive.csv``, ``drive.tim``), the predicted response
     (``predicted_response.csv``), ``iteration.png`` and ``results.json`` into ``out_dir``."""
     from .io.drive import write_drive, write_signal_csv
@@ -574,7 +574,7 @@ def write_iteration(it, out_dir) -> dict:
     return d
 
 
-def iteration_text(it) -> str:
+def iteration_text(it: Iteration) -> str:
     """What ``studio iterate`` prints: measured and predicted VAF per output, the convergence statement and
     the acceptance of the measured run and of the predicted next one."""
     names = list(it.problem.outputs)
