@@ -500,5 +500,5 @@ def learning_step(model_loop: LoopModel, u: ArrayLike, y: ArrayLike, r: ArrayLik
     y_pred = y + model_loop.response(dv)  # the change the model was solved for (what the corrected loop gives)
     du = dv if correction is None else _apply(dv, model_loop.Ts, correction.inverse_at)
     return LearningStep(u_next=readonly(u + du), du=readonly(du), y_pred=readonly(y_pred), reg=float(reg),
-                        lam=float(d.report["lam"]), band=(float(band[0]), float(band[1])),
-                        solver=MappingProxyType(dict(d.report["solver"])))
+                        lam=float(d.report.lam), band=(float(band[0]), float(band[1])),
+                        solver=MappingProxyType(dict(d.report.solver)))
