@@ -27,7 +27,7 @@ from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError
 from .files import describe
-from .io.signals import read_signals
+from .io.signals import read_signal_file
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
 from .plant import SymbolicPlant, check_physical, contact_points, symbolic_plant
@@ -50,6 +50,7 @@ __all__ = [
     "Baseline",
     "Results",
     "plant_of",
+    "output_units",
     "identification_of",
     "plants_of",
     "target_of",
@@ -190,17 +191,30 @@ def plants_of(problem: Problem, sp: SymbolicPlant, identification: Identificatio
     return discretize(sp, problem.params_model, problem.ts), system
 
 
-def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> Target:
+def output_units(problem: Problem, sp: SymbolicPlant) -> list[str]:
+    """The unit of each of the problem's outputs as the plant declares it (``""`` where it declares none)."""
+    units = dict(zip(sp.output_names, sp.output_units or ()))
+    return [units.get(o, "") for o in problem.outputs]
+
+
+def target_of(problem: Problem, system: DiscretePlant, *, target_file=None, units=None,
+              progress: Progress = None) -> Target:
     """The target r: a file (``target_file`` or ``[target] kind = 'file'``: CSV or RPC III ``.rsp``/``.tim``,
     channels named as the outputs) or ISO 8608 roads driven through the *system* from rest
-    (``kind = 'iso8608'``, one track per drive)."""
+    (``kind = 'iso8608'``, one track per drive).
+
+    A file's columns are converted to ``units`` (the outputs' units, :func:`output_units`; None: SI) and a
+    file of another sampling time is resampled to ``ts`` (:func:`studio.io.signals.read_signal_file`); what
+    was done is in ``info["notes"]`` and said to ``progress``."""
     spec = problem.target
     if target_file is not None or (spec is not None and spec.kind == "file"):
         path = Path(target_file) if target_file is not None else spec.file
-        t, r, _ = read_signals(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
-        r = check_target(r, names=problem.outputs, where=path.name)
-        info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
-        return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
+        sig = read_signal_file(path, problem.outputs, ts=problem.ts, units=units, resample=True, min_rows=MIN_SAMPLES)
+        r = check_target(sig.values, names=problem.outputs, where=path.name)
+        for note in sig.notes:
+            _say(progress, note)
+        info = {"source": "file", "file": str(path), "samples": int(r.shape[0]), "notes": list(sig.notes)}
+        return Target(t=readonly(sig.t), r=readonly(r), info=MappingProxyType(info))
     if spec is None:
         raise ProblemError("the problem has no [target] section; add one or pass --target FILE.csv")
     m = system.m
@@ -499,7 +513,8 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         from .structure import canonical_form
 
         check_minimum_phase(canonical_form(model.A, model.B, model.C, tol=problem.plant.rank_tol))
-    target = target_of(problem, system, target_file=target_file)
+    target = target_of(problem, system, target_file=target_file, units=output_units(problem, sp),
+                       progress=progress)
     _say(progress, "feed-forward drive")
     drive = drive_of(problem, model, target.r)
     if uses_certified_design(problem):
@@ -570,7 +585,7 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     model, system = plants_of(problem, sp, ident)
     if design is None:
         if uses_certified_design(problem):
-            target = target_of(problem, system)
+            target = target_of(problem, system, units=output_units(problem, sp))
             design = certified_design(problem, sp, model, system, target, drive_of(problem, model, target.r),
                                       progress=progress)
         else:

@@ -324,7 +324,8 @@ def _target_words(info) -> str:
     if info.get("source") == "iso8608":
         return (f"ISO 8608 class {info['road_class']} road at {info['speed']} m/s, {info['length']} s, seed "
                 f"{info['seed']}, driven through the system")
-    return f"target file {info.get('file')}"
+    notes = [str(n).split(": ", 1)[-1] for n in info.get("notes", ())]
+    return f"target file {info.get('file')}" + "".join(f"; {n}" for n in notes)
 
 
 def write_results(res, out_dir, *, report: bool = False) -> dict:
@@ -368,8 +369,10 @@ def write_results(res, out_dir, *, report: bool = False) -> dict:
 
     units = list(res.symbolic.input_units) or [""] * res.model.m
     write_drive(out, np.asarray(res.drive.u_ff), names=list(res.model.input_names), units=units, ts=res.problem.ts)
+    from .pipeline import output_units
+
     write_predicted(out, model=np.asarray(res.drive.y_d), system=np.asarray(res.simulations["ff"].y),
-                    names=list(res.problem.outputs), ts=res.problem.ts)
+                    names=list(res.problem.outputs), ts=res.problem.ts, units=output_units(res.problem, res.symbolic))
     d["drive"] = {"csv": "drive.csv", "rpc3": "drive.tim", "predicted_model": "predicted_model.csv",
                   "predicted_system": "predicted_system.csv", "note": "the feed-forward drive u_ff (drive units); "
                   "predicted_*: the response of the design model and of the system to u_ff alone"}

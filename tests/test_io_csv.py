@@ -78,7 +78,7 @@ BAD = [
     ("empty file", "", dict(), r"is empty .*expected a header 't,a,b'"),
     ("only comments", "# nothing here\n\n  \n", dict(), "is empty"),
     ("not UTF-8", b"t,a,b\n0,1,2\n0.005,\xe9,3\n", dict(), r"line 3 is not UTF-8 text \(byte 0xe9"),
-    ("first column not t", "time,a,b\n" + _rows(10), dict(), r"first column must be 't'.*found 'time'"),
+    ("first column not t", "Zeit,a,b\n" + _rows(10), dict(), r"first column must be the time .*found 'Zeit'"),
     ("missing column", "t,a,c\n" + _rows(10), dict(), r"missing column\(s\) \['b'\]; the file has \['a', 'c'\]"),
     ("duplicated column", "t,a,b,a\n" + _rows(10, cols=3), dict(), r"names column\(s\) \['a'\] more than once"),
     ("empty column name", "t,a,b,\n" + _rows(10, cols=3), dict(), "empty column name at position 4"),

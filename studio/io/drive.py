@@ -1,12 +1,13 @@
 """Rig I/O: the files a rig run takes from a design, the feed-forward drive and the predicted responses.
 
-- ``drive.csv``: header ``t`` then one column per drive, named as the plant's inputs; one row per sample
+- ``drive.csv``: header ``t [s]`` then one column per drive, named as the plant's inputs with the unit in
+  brackets (``t [s],x_0 [m]``; read back by :func:`studio.io.csv.read_csv`); one row per sample
   ``t = k Ts``; every number is the shortest decimal that reads back to the same double (Python's
   ``repr``), so the CSV holds the drive to full precision.
 - ``drive.tim``: the same drive as an MTS RPC III time history (``TIME_TYPE = DRIVE``), written by
   :func:`studio.io.rpc3.write_rpc3` (float32 samples unless ``storage="int16"``; precision there).
-- ``predicted_model.csv``, ``predicted_system.csv``: ``t`` then one column per output, the responses the
-  design predicts on the design model and on the (true) system.
+- ``predicted_model.csv``, ``predicted_system.csv``: ``t [s]`` then one column per output (``name [unit]``),
+  the responses the design predicts on the design model and on the (true) system.
 
 The functions take plain arrays, names, units and ``Ts`` (no Problem, no Results): the pipeline chooses
 what to write. Each file is written under a temporary name in its folder and renamed when complete, so a
@@ -96,10 +97,24 @@ def _check_folder(folder) -> Path:
     return folder
 
 
-def _csv_text(x: np.ndarray, names: tuple, ts: float) -> str:
+def _header(names: tuple, units) -> str:
+    """``t [s],name [unit],...`` (a name without a unit where ``units`` is None or gives ``""``)."""
+    if units is None:
+        return ",".join(("t", *names))
+    units = tuple(str(u) for u in units)
+    if len(units) != len(names):
+        raise DimensionError(f"{len(units)} units for {len(names)} columns {list(names)}; give one unit per column")
+    bad = [u for u in units if any(c in u for c in ',"[]\r\n#')]
+    if bad:
+        raise TargetError(f"units {bad} cannot be written in a CSV header (no ',', quotes, brackets, '#' or line "
+                          f"breaks)")
+    return ",".join(("t [s]", *(f"{n} [{u}]" if u.strip() else n for n, u in zip(names, units))))
+
+
+def _csv_text(x: np.ndarray, names: tuple, ts: float, units=None) -> str:
     t = np.arange(x.shape[0]) * ts
     rows = np.column_stack([t, x]).tolist()
-    lines = [",".join(("t", *names))]
+    lines = [_header(names, units)]
     lines.extend(",".join(map(repr, row)) for row in rows)
     return "\n".join(lines) + "\n"
 
@@ -122,8 +137,9 @@ def _commit(tmp: Path, path: Path) -> None:
         raise TargetError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
-def write_signal_csv(path, data, *, names: Sequence[str], ts: float) -> Path:
-    """Write signals ``data`` (N, k) sampled every ``ts`` s as CSV: header ``t,<names>``, rows ``k Ts, data[k]``.
+def write_signal_csv(path, data, *, names: Sequence[str], ts: float, units: Sequence[str] | None = None) -> Path:
+    """Write signals ``data`` (N, k) sampled every ``ts`` s as CSV: header ``t,<names>`` (with ``units``:
+    ``t [s],<name [unit]>``), rows ``k Ts, data[k]``.
 
     Full precision (module doc). Returns the path. Raises :class:`~studio.errors.TargetError` (names,
     NaN/inf, ts, folder) or :class:`~studio.errors.DimensionError` (shape); nothing is written then.
@@ -133,7 +149,8 @@ def write_signal_csv(path, data, *, names: Sequence[str], ts: float) -> Path:
     x = _check_signals(data, names, path.name)
     ts = _check_ts(ts)
     _check_folder(path.parent)
-    _commit(_write_tmp(path, _csv_text(x, names, ts)), path)
+    text = _csv_text(x, names, ts, units)
+    _commit(_write_tmp(path, text), path)
     return path
 
 
@@ -150,7 +167,8 @@ def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts:
     names : sequence of m str
         The plant's input names: CSV columns and RPC III channel names.
     units : sequence of m str
-        Units of the inputs (RPC III ``UNITS.CHAN_i``; the CSV has no units row).
+        Units of the inputs: RPC III ``UNITS.CHAN_i`` and the CSV header (``t [s],x_0 [m]``; a name
+        without brackets where the unit is ``""``), which :func:`studio.io.csv.read_csv` reads back.
     ts : float
         Sampling time (s).
     storage : {"float32", "int16"}
@@ -163,7 +181,7 @@ def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts:
     x = _check_signals(u_ff, names, "u_ff")
     ts = _check_ts(ts)
     csv_path, tim_path = folder / "drive.csv", folder / "drive.tim"
-    tmp = _write_tmp(csv_path, _csv_text(x, names, ts))
+    tmp = _write_tmp(csv_path, _csv_text(x, names, ts, units))
     try:
         write_rpc3(tim_path, x, names=names, units=units, ts=ts, storage=storage, time_type="DRIVE")
     except BaseException:
@@ -177,10 +195,11 @@ def write_drive(folder, u_ff, *, names: Sequence[str], units: Sequence[str], ts:
     return DriveFiles(csv=csv_path, tim=tim_path)
 
 
-def write_predicted(folder, *, model, system, names: Sequence[str], ts: float) -> PredictedFiles:
+def write_predicted(folder, *, model, system, names: Sequence[str], ts: float,
+                    units: Sequence[str] | None = None) -> PredictedFiles:
     """Write the predicted responses on the design model and on the system, each (N, p), as
     ``folder/predicted_model.csv`` and ``folder/predicted_system.csv`` (header ``t`` then ``names``,
-    the plant's outputs)."""
+    the plant's outputs, with their ``units`` in brackets when given)."""
     folder = _check_folder(folder)
     names = _check_names(names, "output names")
     ym = _check_signals(model, names, "the predicted model response")
@@ -190,9 +209,10 @@ def write_predicted(folder, *, model, system, names: Sequence[str], ts: float) -
                              f"both cover the same samples")
     ts = _check_ts(ts)
     paths = PredictedFiles(model=folder / "predicted_model.csv", system=folder / "predicted_system.csv")
-    tmp_m = _write_tmp(paths.model, _csv_text(ym, names, ts))
+    head_m = _csv_text(ym, names, ts, units)
+    tmp_m = _write_tmp(paths.model, head_m)
     try:
-        tmp_s = _write_tmp(paths.system, _csv_text(ys, names, ts))
+        tmp_s = _write_tmp(paths.system, _csv_text(ys, names, ts, units))
     except TargetError:
         tmp_m.unlink(missing_ok=True)
         raise
