@@ -72,14 +72,14 @@ def test_rsp_target_gives_the_csv_vafs(paper_run, tmp_path):
 
 
 @pytest.mark.parametrize("edit, match", [
-    ("names", "no channel"), ("ts", "time step|sampling time|DELTA_T"), ("truncate", "truncated|short|size"),
+    ("names", "no channel"), ("ts", "ratio 1.4142136 is not a fraction"), ("truncate", "truncated|short|size"),
     ("binary", "RPC"),
 ])
 def test_bad_rpc_targets_exit_2_and_write_nothing(tmp_path, capsys, edit, match):
     rsp = tmp_path / "road.rsp"
     data = np.random.default_rng(0).standard_normal((500, 2))
     names = ["body_velocity", "body_acceleration"] if edit != "names" else ["heave", "acc"]
-    write_rpc3(rsp, data, names=names, units=["m/s", "m/s^2"], ts=0.01 if edit == "ts" else 0.005)
+    write_rpc3(rsp, data, names=names, units=["m/s", "m/s^2"], ts=0.005 * np.sqrt(2) if edit == "ts" else 0.005)
     if edit == "truncate":
         rsp.write_bytes(rsp.read_bytes()[:-700])
     if edit == "binary":
