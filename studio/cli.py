@@ -122,8 +122,10 @@ def _add_run(sub):
                        epilog=epilog("run"))
     p.add_argument("problem", help="problem file (TOML), e.g. problems/quarter_car_paper.toml")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
-    p.add_argument("--target", help="measured target replacing the problem's target: CSV (header t,<outputs...>) "
-                                    "or RPC III (.rsp, .tim; channels matched by name)")
+    p.add_argument("--target", help="measured target replacing the problem's target: CSV (header t,<outputs...>; "
+                                    "units such as 'body_velocity [mm/s]' converted, ';' or tab separators with "
+                                    "decimal commas, another sampling rate resampled to ts) or RPC III (.rsp, .tim; "
+                                    "channels matched by name)")
     p.add_argument("--no-report", action="store_true",
                    help="skip report.html (box verification, drive-file iteration baseline, comfort metrics)")
     _add_force(p)

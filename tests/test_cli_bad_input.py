@@ -222,7 +222,11 @@ CASES = [
      "more than once"),
     ("target not UTF-8", lambda t: _target(t, b"t,body_velocity,body_acceleration\n\xff\xfe,1,2\n"), R,
      "UTF-8|utf-8|decode"),
-    ("target at another ts", lambda t: _target(t, HEAD + _rows(200, ts=0.01)), R, "differs from ts"),
+    ("target at a rate of no small ratio", lambda t: _target(t, HEAD + _rows(200, ts=0.005005)), R,
+     r"sampled at 199\.8 Hz .*ratio 1\.001 is not a fraction up/down with up and down at most 1000"),
+    ("target at another rate, not uniform", lambda t: _target(t, HEAD + "".join(
+        ln for i, ln in enumerate(_rows(200, ts=0.01).splitlines(keepends=True)) if i != 100)), R,
+     r"not uniform: 0\.02 s .*only a uniform file is resampled to ts"),
     ("target missing a column", lambda t: _target(t, "t,body_velocity,acc\n" + _rows(200)), R, "missing column"),
     ("target too short", lambda t: _target(t, HEAD + _rows(10)), R, "at least"),
     # ------------------------------------------------------------------ controller, feed-forward, verify

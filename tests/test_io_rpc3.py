@@ -327,7 +327,7 @@ def test_drive_files(tmp_path):
     assert files.csv == tmp_path / "drive.csv" and files.tim == tmp_path / "drive.tim"
     assert sorted(os.listdir(tmp_path)) == ["drive.csv", "drive.tim"]
     header, table = _read_csv(files.csv)
-    assert header == ["t", "x_0", "F_act"]
+    assert header == ["t [s]", "x_0 [m]", "F_act [N]"]
     assert np.array_equal(table[:, 1:], u)  # full precision
     assert np.array_equal(table[:, 0], np.arange(777) * 0.005)
     assert files.csv.read_text().splitlines()[1].split(",")[1] == "0.1"
