@@ -176,6 +176,8 @@ def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | N
             validation_fraction=opts.validation_fraction, order=opts.order, horizon=opts.horizon,
             method=opts.method, feedthrough=opts.feedthrough, gap=opts.gap, remove_means=opts.remove_means,
             blocking_zeros=tuple(opts.blocking_zeros),
+            units={**dict(zip(sp.input_names, sp.input_units or ())),
+                   **dict(zip(sp.output_names, sp.output_units or ()))},
         )
     except IdentificationError as exc:
         raise ProblemError(f"[plant].identify = {spec.identify.name!r}: {exc}") from None
@@ -795,12 +797,16 @@ def checked_summary(cert: Mapping, res, path) -> dict:
 
 def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
              feedthrough="auto", blocking_zeros=()):
-    """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``)."""
+    """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``); signals named as the
+    builders name theirs are expected in their units (:func:`studio.plant.builder_signal_unit`: a header unit
+    such as ``x_0 [mm]`` is converted, one of another kind refused)."""
     from .io.identification import identify_record
+    from .plant import builder_signal_unit
 
+    units = {n: builder_signal_unit(n) for n in [*inputs, *outputs] if builder_signal_unit(n)}
     return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,
                            horizon=horizon, method=method, feedthrough=feedthrough,
-                           blocking_zeros=tuple(blocking_zeros))
+                           blocking_zeros=tuple(blocking_zeros), units=units)
 
 
 # ------------------------------------------------------------------------------------------ export

@@ -194,8 +194,9 @@ def test_header_units_are_converted(tmp_path, unit, want, factor):
 LAB_BAD = [
     ("velocity for an acceleration", "t,a [m/s],b\n", dict(units=["m/s^2", None]),
      r"column 'a \[m/s\]': the column is in m/s \(a velocity\), the signal is in m/s\^2 \(an acceleration\); "
-     r"export the column in m/s\^2 or one of .*mm/s\^2.*g"),
-    ("unknown unit", "t,a [furlong],b\n", dict(units=["m", None]), r"unit 'furlong' is not known; it should be in m"),
+     r"export the column in m/s\^2 or one of mm/s\^2, cm/s\^2, g, mg, or name the right column"),
+    ("unknown unit", "t,a [furlong],b\n", dict(units=["m", None]),
+     r"unit 'furlong' is not known; it should be m \(a displacement\) or one of mm, cm, um, in;"),
     ("other unit, unknown kind", "t,a [V],b\n", dict(units=["mV", None]), r"unit 'V' differs from the signal's unit"),
     ("time in hours", "t [h],a,b\n", dict(), r"time column 't \[h\]': unit 'h' is not known"),
     ("Zeit", "Zeit [s];a;b\n", dict(), r"first column must be the time"),
@@ -352,3 +353,25 @@ def test_lab_target_refusals_exit_2_and_write_nothing(tmp_path, capsys, head, ma
     assert re.search(match, err), err
     assert len(err.strip().splitlines()) == 1, err
     assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_record_units_checked_and_converted(tmp_path):
+    """An identification record in lab form (';', decimal commas, x_0 in mm, velocity in mm/s) reads as the
+    SI record; a velocity column given for an acceleration output is refused with exit 2."""
+    from studio.cli import main
+    from studio.io.identification import read_record
+
+    rec = PROBLEMS / "quarter_car_record.csv"
+    _, u, y, ts = read_record(rec, inputs=["x_0"], outputs=["body_velocity"], ts=TS)
+    t = np.arange(u.shape[0]) * TS
+    text = "t [s];x_0 [mm];body_velocity [mm/s]\n" + "".join(
+        f"{float(t[k])!r};{float(u[k, 0] * 1e3)!r};{float(y[k, 0] * 1e3)!r}\n".replace(".", ",") for k in range(t.size))
+    lab = _file(tmp_path, text, "lab_record.csv")
+    _, u2, y2, _ = read_record(lab, inputs=["x_0"], outputs=["body_velocity"], ts=TS, units={"x_0": "m"})
+    np.testing.assert_allclose(u2, u, rtol=1e-14)
+    np.testing.assert_allclose(y2, y, rtol=1e-14)
+    bad = _file(tmp_path, text.replace("body_velocity [mm/s]", "body_acceleration [mm/s]"), "bad_record.csv")
+    out = tmp_path / "id"
+    rc = main(["identify", str(bad), "--inputs", "x_0", "--outputs", "body_acceleration", "--ts", "0.005",
+               "--out", str(out), "--quiet"])
+    assert rc == 2 and not out.exists()

@@ -34,7 +34,7 @@ from studio.identify import (
     identify,
     validate,
 )
-from studio.io.signals import read_signals
+from studio.io.signals import read_signal_file
 from studio.problem import MAX_STATES
 
 __all__ = [
@@ -52,7 +52,7 @@ __all__ = [
 RECORD_MIN_SAMPLES = 200
 
 
-def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
+def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6, units=None):
     """Read an identification record: CSV with a header, first column ``t`` (s), then named columns
     (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error), or an RPC III
     file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
@@ -66,6 +66,9 @@ def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
         Expected sampling time; default: read from the ``t`` column.
     rtol : float
         Relative tolerance of the sampling-time check.
+    units : mapping of column name to unit, optional
+        The unit each signal is expected in (the plant's): a unit in the file's header (``x_0 [mm]``) is
+        converted to it or refused when of another kind; columns not named here are converted to SI.
 
     Returns
     -------
@@ -82,7 +85,9 @@ def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6):
     if not inputs or not outputs:
         raise TargetError(f"name at least one input and one output column of {Path(path).name}; got inputs "
                           f"{inputs}, outputs {outputs}")
-    t, X, ts = read_signals(path, inputs + outputs, ts=ts, rtol=rtol, min_rows=RECORD_MIN_SAMPLES)
+    want = [(units or {}).get(c) for c in inputs + outputs]
+    sig = read_signal_file(path, inputs + outputs, ts=ts, rtol=rtol, units=want, min_rows=RECORD_MIN_SAMPLES)
+    t, X, ts = sig.t, sig.values, sig.ts
     return t, X[:, : len(inputs)], X[:, len(inputs) :], ts
 
 
@@ -101,16 +106,18 @@ def identify_record(
     gap=3.0,
     remove_means=False,
     blocking_zeros=(),
+    units=None,
 ):
     """Identify from a CSV record and validate on a second record (or the held-out end of the first).
 
     Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.
     ``validation`` is a second CSV with the same columns; without it the last ``validation_fraction``
-    of the record is held out (and not used for identification).
+    of the record is held out (and not used for identification). ``units``: the unit of each signal by
+    name (:func:`read_record`).
     """
-    _, u, y, ts = read_record(record, inputs=inputs, outputs=outputs, ts=ts)
+    _, u, y, ts = read_record(record, inputs=inputs, outputs=outputs, ts=ts, units=units)
     if validation is not None:
-        _, uv, yv, _ = read_record(validation, inputs=inputs, outputs=outputs, ts=ts)
+        _, uv, yv, _ = read_record(validation, inputs=inputs, outputs=outputs, ts=ts, units=units)
     else:
         if not (0.0 < float(validation_fraction) < 1.0):
             raise IdentificationError(f"validation_fraction must be in (0, 1), got {validation_fraction}")

@@ -59,8 +59,8 @@ def split_unit(field: str) -> tuple[str, str | None]:
     return m.group("name"), unit.strip() or None
 
 
-def _known(kind: str) -> str:
-    return ", ".join(u for u, (k, _) in UNIT_FACTORS.items() if k == kind)
+def _known(kind: str, but: str = "") -> str:
+    return ", ".join(u for u, (k, _) in UNIT_FACTORS.items() if k == kind and u != but)
 
 
 def conversion(unit: str, expected: str | None, *, where: str) -> tuple[float, str]:
@@ -79,8 +79,8 @@ def conversion(unit: str, expected: str | None, *, where: str) -> tuple[float, s
             return 1.0, str(unit)
         if e in UNIT_FACTORS:
             kind = UNIT_FACTORS[e][0]
-            raise TargetError(f"{where}: unit {unit!r} is not known; it should be in {expected} ({_KINDS[kind]}) "
-                              f"or one of {_known(kind)}; write the unit in the header as one of those")
+            raise TargetError(f"{where}: unit {unit!r} is not known; it should be {expected} ({_KINDS[kind]}) "
+                              f"or one of {_known(kind, e)}; write the unit in the header as one of those")
         raise TargetError(f"{where}: unit {unit!r} differs from the signal's unit {expected!r}; export the column "
                           f"in {expected}")
     kind, f = UNIT_FACTORS[u]
@@ -89,6 +89,6 @@ def conversion(unit: str, expected: str | None, *, where: str) -> tuple[float, s
     if e not in UNIT_FACTORS or UNIT_FACTORS[e][0] != kind:
         exp_kind = f" ({_KINDS[UNIT_FACTORS[e][0]]})" if e in UNIT_FACTORS else ""
         raise TargetError(f"{where}: the column is in {unit} ({_KINDS[kind]}), the signal is in {expected}{exp_kind}; "
-                          f"export the column in {expected}" + (f" or one of {_known(UNIT_FACTORS[e][0])}"
+                          f"export the column in {expected}" + (f" or one of {_known(UNIT_FACTORS[e][0], e)}"
                                                                  if exp_kind else "") + ", or name the right column")
     return f / UNIT_FACTORS[e][1], str(expected)
