@@ -193,8 +193,8 @@ def test_header_units_are_converted(tmp_path, unit, want, factor):
 
 LAB_BAD = [
     ("velocity for an acceleration", "t,a [m/s],b\n", dict(units=["m/s^2", None]),
-     r"column 'a \[m/s\]': the column is in m/s \(a velocity\), the signal is in m/s\^2 \(an acceleration\); "
-     r"export the column in m/s\^2 or one of mm/s\^2, cm/s\^2, g, mg, or name the right column"),
+     r"column 'a \[m/s\]': it is in m/s \(a velocity\), the signal is in m/s\^2 \(an acceleration\); "
+     r"export it in m/s\^2 or one of mm/s\^2, cm/s\^2, g, mg, or name the right column"),
     ("unknown unit", "t,a [furlong],b\n", dict(units=["m", None]),
      r"unit 'furlong' is not known; it should be m \(a displacement\) or one of mm, cm, um, in;"),
     ("other unit, unknown kind", "t,a [V],b\n", dict(units=["mV", None]), r"unit 'V' differs from the signal's unit"),
@@ -327,7 +327,7 @@ def test_lab_target_at_1khz_end_to_end(tmp_path, capsys):
 
 LAB_CLI_BAD = [
     ("velocity for an acceleration", '"t [s]";"body_velocity [mm/s]";"body_acceleration [mm/s]"',
-     r"column 'body_acceleration \[mm/s\]': the column is in mm/s \(a velocity\), the signal is in m/s\^2"),
+     r"column 'body_acceleration \[mm/s\]': it is in mm/s \(a velocity\), the signal is in m/s\^2"),
     ("unknown unit", "t [s];body_velocity [knots];body_acceleration", r"unit 'knots' is not known"),
     ("non-uniform", None, r"the time steps are not uniform"),
     ("ratio not a fraction", "irr", r"is not a fraction up/down"),
@@ -375,3 +375,24 @@ def test_record_units_checked_and_converted(tmp_path):
     rc = main(["identify", str(bad), "--inputs", "x_0", "--outputs", "body_acceleration", "--ts", "0.005",
                "--out", str(out), "--quiet"])
     assert rc == 2 and not out.exists()
+
+
+def test_rpc3_units_and_rate_through_the_entry_point(tmp_path):
+    """The same conversions and resampling for an RPC III file (UNITS.CHAN_i, DELTA_T)."""
+    from studio.io.rpc3 import write_rpc3
+    from studio.io.signals import read_signal_file
+
+    t = np.arange(2000) * 0.001
+    X = np.column_stack([np.sin(2 * np.pi * 2 * t), np.cos(2 * np.pi * 1.5 * t)])
+    rsp = write_rpc3(tmp_path / "r.rsp", X * [1e3, 1 / 9.80665], names=["v", "a"], units=["mm/s", "g"], ts=0.001)
+    s = read_signal_file(rsp, ["v", "a"], ts=TS, units=["m/s", "m/s^2"], resample=True)
+    t2 = np.arange(400) * TS
+    want = np.column_stack([np.sin(2 * np.pi * 2 * t2), np.cos(2 * np.pi * 1.5 * t2)])
+    np.testing.assert_allclose(s.values[40:-40], want[40:-40], atol=2e-3)  # float32 storage, filter edges cut
+    assert s.units == ("m/s", "m/s^2") and s.ts == TS
+    assert "r.rsp: resampled from 1000 Hz to 200 Hz (scipy.signal.resample_poly, up 1, down 5): 2000 -> 400 samples" \
+        in s.notes and "r.rsp: channel 'a' converted from g to m/s^2 (x 9.80665)" in s.notes
+    none = write_rpc3(tmp_path / "n.rsp", X, names=["v", "a"], units=["none", "-"], ts=TS)
+    np.testing.assert_allclose(read_signal_file(none, ["v"], ts=TS, units=["m/s"]).values[:, 0], X[:, 0], rtol=1e-7)
+    with pytest.raises(TargetError, match=r"channel 'a': it is in g \(an acceleration\), the signal is in m"):
+        read_signal_file(rsp, ["a"], ts=0.001, units=["m"])

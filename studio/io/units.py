@@ -14,7 +14,7 @@ import re
 
 from ..errors import TargetError
 
-__all__ = ["UNIT_FACTORS", "G_N", "normalize_unit", "conversion", "split_unit"]
+__all__ = ["UNIT_FACTORS", "NO_UNIT", "G_N", "normalize_unit", "conversion", "split_unit"]
 
 #: standard acceleration of gravity, m/s^2 (ISO 80000-3, the value of "g" in an accelerometer's unit)
 G_N = 9.80665
@@ -35,6 +35,9 @@ UNIT_FACTORS = {
     "rad/s^2": ("rad/s^2", 1.0), "deg/s^2": ("rad/s^2", _DEG),
     "N": ("N", 1.0), "kN": ("N", 1e3), "mN": ("N", 1e-3),
 }
+
+#: unit texts that say no unit (taken as the unit the signal is expected in)
+NO_UNIT = ("", "-", "--", "none", "n/a", "na")
 
 _UNIT = re.compile(r"^(?P<name>.*?)\s*(?:\[(?P<b>[^\[\]]*)\]|\((?P<p>[^()]*)\))$")
 
@@ -72,6 +75,8 @@ def conversion(unit: str, expected: str | None, *, where: str) -> tuple[float, s
     """
     u = normalize_unit(unit)
     e = normalize_unit(expected) if expected else ""
+    if u.lower() in NO_UNIT:
+        return 1.0, str(expected or "")
     if u == e:
         return 1.0, str(expected)
     if u not in UNIT_FACTORS:
@@ -88,7 +93,7 @@ def conversion(unit: str, expected: str | None, *, where: str) -> tuple[float, s
         return f, kind
     if e not in UNIT_FACTORS or UNIT_FACTORS[e][0] != kind:
         exp_kind = f" ({_KINDS[UNIT_FACTORS[e][0]]})" if e in UNIT_FACTORS else ""
-        raise TargetError(f"{where}: the column is in {unit} ({_KINDS[kind]}), the signal is in {expected}{exp_kind}; "
-                          f"export the column in {expected}" + (f" or one of {_known(UNIT_FACTORS[e][0], e)}"
+        raise TargetError(f"{where}: it is in {unit} ({_KINDS[kind]}), the signal is in {expected}{exp_kind}; "
+                          f"export it in {expected}" + (f" or one of {_known(UNIT_FACTORS[e][0], e)}"
                                                                  if exp_kind else "") + ", or name the right column")
     return f / UNIT_FACTORS[e][1], str(expected)
