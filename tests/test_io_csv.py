@@ -164,8 +164,9 @@ def test_lab_forms_read_the_same_numbers(tmp_path, kw):
     np.testing.assert_array_equal(got.values, ref.values)
     np.testing.assert_allclose(got.t, ref.t, rtol=0, atol=1e-15)
     assert got.ts == TS and got.values.shape == (80, 2)
-    assert not any("resampled" in n or "converted" in n for n in got.notes)
+    assert not any("resampled" in n or "column '" in n for n in got.notes)
     assert ("decimal commas" in " ".join(got.notes)) == (kw.get("decimal") == ",")
+    assert ("f.csv: time column in ms, converted to s" in got.notes) == ("t_scale" in kw)
 
 
 # unit in the header, unit asked for, factor from the header's unit to the asked one (written out by hand)

@@ -317,6 +317,8 @@ def read_csv_signals(path, columns: Sequence[str], *, ts=None, units: Sequence[s
     if hd.units[0] is not None:  # the time column's unit: s, ms, ...
         t_factor, _ = conversion(hd.units[0], "s", where=f"{name}, time column {hd.fields[0]!r}")
     factors, out_units, notes = [], [], []
+    if t_factor != 1.0:
+        notes.append(f"{name}: time column in {hd.units[0]}, converted to s")
     if hd.sep != ",":
         notes.append(f"{name}: {'tab' if hd.sep == chr(9) else repr(hd.sep)}-separated"
                      + (", decimal commas read" if any("," in ln for ln in lines[h + 1 : h + 50]) else ""))
