@@ -30,7 +30,7 @@ from .files import describe
 from .io.signals import read_signal_file
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
-from .plant import SymbolicPlant, check_physical, contact_points, symbolic_plant
+from .plant import SymbolicPlant, builder_signal_unit, check_physical, contact_points, symbolic_plant
 from .problem import Problem, load_problem
 from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
@@ -801,7 +801,6 @@ def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, h
     builders name theirs are expected in their units (:func:`studio.plant.builder_signal_unit`: a header unit
     such as ``x_0 [mm]`` is converted, one of another kind refused)."""
     from .io.identification import identify_record
-    from .plant import builder_signal_unit
 
     units = {n: builder_signal_unit(n) for n in [*inputs, *outputs] if builder_signal_unit(n)}
     return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DimensionError, TargetError
-from .csv import CsvSignals
+from .csv import CsvSignals, read_csv_signals, resample_uniform
 
 __all__ = ["RPC_SUFFIXES", "SignalFile", "read_signal_file", "read_signals"]
 
@@ -24,7 +24,6 @@ SignalFile = CsvSignals
 
 
 def _rpc(path: Path, columns, *, ts, units, resample, rtol, min_rows) -> SignalFile:
-    from .csv import resample_uniform
     from .rpc3 import read_rpc3
     from .units import conversion
 
@@ -65,8 +64,6 @@ def read_signal_file(path, columns: Sequence[str], *, ts=None, units: Sequence[s
     columns = [columns] if isinstance(columns, str) else list(columns)
     if path.suffix.lower() in RPC_SUFFIXES:
         return _rpc(path, columns, ts=ts, units=units, resample=resample, rtol=rtol, min_rows=min_rows)
-    from .csv import read_csv_signals
-
     return read_csv_signals(path, columns, ts=ts, units=units, resample=resample, rtol=rtol, min_rows=min_rows)
 
 
