@@ -29,10 +29,10 @@ from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError, TargetError
 from .files import describe
-from .io.signals import read_signals
+from .io.signals import read_signal_file, read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
-from .plant import SymbolicPlant, check_physical, contact_points, symbolic_plant
+from .plant import SymbolicPlant, builder_signal_unit, check_physical, contact_points, symbolic_plant
 from .problem import Problem, load_problem
 from .signals import MIN_SAMPLES, check_target, iso8608_tracks
 from .simulate import Simulation, simulate
@@ -64,6 +64,7 @@ __all__ = [
     "Baseline",
     "Results",
     "plant_of",
+    "output_units",
     "identification_of",
     "plants_of",
     "target_of",
@@ -198,6 +199,8 @@ def identification_of(problem: Problem, sp: SymbolicPlant) -> Identification | N
             validation_fraction=opts.validation_fraction, order=opts.order, horizon=opts.horizon,
             method=opts.method, feedthrough=opts.feedthrough, gap=opts.gap, remove_means=opts.remove_means,
             blocking_zeros=tuple(opts.blocking_zeros),
+            units={**dict(zip(sp.input_names, sp.input_units or ())),
+                   **dict(zip(sp.output_names, sp.output_units or ()))},
         )
     except IdentificationError as exc:
         raise ProblemError(f"[plant].identify = {spec.identify.name!r}: {exc}") from None
@@ -214,17 +217,30 @@ def plants_of(problem: Problem, sp: SymbolicPlant,
     return discretize(sp, problem.params_model, problem.ts), system
 
 
-def target_of(problem: Problem, system: DiscretePlant, *, target_file: str | Path | None = None) -> Target:
+def output_units(problem: Problem, sp: SymbolicPlant) -> list[str]:
+    """The unit of each of the problem's outputs as the plant declares it (``""`` where it declares none)."""
+    units = dict(zip(sp.output_names, sp.output_units or ()))
+    return [units.get(o, "") for o in problem.outputs]
+
+
+def target_of(problem: Problem, system: DiscretePlant, *, target_file=None, units=None,
+              progress: Progress = None) -> Target:
     """The target r: a file (``target_file`` or ``[target] kind = 'file'``: CSV or RPC III ``.rsp``/``.tim``,
     channels named as the outputs) or ISO 8608 roads driven through the *system* from rest
-    (``kind = 'iso8608'``, one track per drive)."""
+    (``kind = 'iso8608'``, one track per drive).
+
+    A file's columns are converted to ``units`` (the outputs' units, :func:`output_units`; None: SI) and a
+    file of another sampling time is resampled to ``ts`` (:func:`studio.io.signals.read_signal_file`); what
+    was done is in ``info["notes"]`` and said to ``progress``."""
     spec = problem.target
     if target_file is not None or (spec is not None and spec.kind == "file"):
         path = Path(target_file) if target_file is not None else spec.file
-        t, r, _ = read_signals(path, problem.outputs, ts=problem.ts, min_rows=MIN_SAMPLES)
-        r = check_target(r, names=problem.outputs, where=path.name)
-        info = {"source": "file", "file": str(path), "samples": int(r.shape[0])}
-        return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info))
+        sig = read_signal_file(path, problem.outputs, ts=problem.ts, units=units, resample=True, min_rows=MIN_SAMPLES)
+        r = check_target(sig.values, names=problem.outputs, where=path.name)
+        for note in sig.notes:
+            _say(progress, note)
+        info = {"source": "file", "file": str(path), "samples": int(r.shape[0]), "notes": list(sig.notes)}
+        return Target(t=readonly(sig.t), r=readonly(r), info=MappingProxyType(info))
     if spec is None:
         raise ProblemError("the problem has no [target] section; add one or pass --target FILE.csv")
     m = system.m
@@ -537,7 +553,8 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
         from .structure import canonical_form
 
         check_minimum_phase(canonical_form(model.A, model.B, model.C, tol=problem.plant.rank_tol))
-    target = target_of(problem, system, target_file=target_file)
+    target = target_of(problem, system, target_file=target_file, units=output_units(problem, sp),
+                       progress=progress)
     _say(progress, "feed-forward drive")
     drive = drive_of(problem, model, target.r)
     if uses_certified_design(problem):
@@ -609,7 +626,7 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
     model, system = plants_of(problem, sp, ident)
     if design is None:
         if uses_certified_design(problem):
-            target = target_of(problem, system)
+            target = target_of(problem, system, units=output_units(problem, sp))
             design = certified_design(problem, sp, model, system, target, drive_of(problem, model, target.r),
                                       progress=progress)
         else:
@@ -818,16 +835,17 @@ def checked_summary(cert: Mapping, res: CheckResult, path: str | Path) -> dict:
 # ------------------------------------------------------------------------------------------ identification
 
 
-def identify(record: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
-             validation: str | Path | None = None, order: int | None = None, horizon: int | None = None,
-             method: str = "moesp", feedthrough: str = "auto",
-             blocking_zeros: Sequence[complex] = ()) -> tuple[IdentifiedModel, Validation]:
-    """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``)."""
+def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
+             feedthrough="auto", blocking_zeros=()):
+    """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``); signals named as the
+    builders name theirs are expected in their units (:func:`studio.plant.builder_signal_unit`: a header unit
+    such as ``x_0 [mm]`` is converted, one of another kind refused)."""
     from .io.identification import identify_record
 
+    units = {n: builder_signal_unit(n) for n in [*inputs, *outputs] if builder_signal_unit(n)}
     return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,
                            horizon=horizon, method=method, feedthrough=feedthrough,
-                           blocking_zeros=tuple(blocking_zeros))
+                           blocking_zeros=tuple(blocking_zeros), units=units)
 
 
 # ------------------------------------------------------------------------------------------ export
