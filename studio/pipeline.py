@@ -223,7 +223,8 @@ def output_units(problem: Problem, sp: SymbolicPlant) -> list[str]:
     return [units.get(o, "") for o in problem.outputs]
 
 
-def target_of(problem: Problem, system: DiscretePlant, *, target_file=None, units=None,
+def target_of(problem: Problem, system: DiscretePlant, *, target_file: str | Path | None = None,
+              units: Sequence[str] | None = None,
               progress: Progress = None) -> Target:
     """The target r: a file (``target_file`` or ``[target] kind = 'file'``: CSV or RPC III ``.rsp``/``.tim``,
     channels named as the outputs) or ISO 8608 roads driven through the *system* from rest
@@ -835,8 +836,10 @@ def checked_summary(cert: Mapping, res: CheckResult, path: str | Path) -> dict:
 # ------------------------------------------------------------------------------------------ identification
 
 
-def identify(record, *, inputs, outputs, ts=None, validation=None, order=None, horizon=None, method="moesp",
-             feedthrough="auto", blocking_zeros=()):
+def identify(record: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
+             validation: str | Path | None = None, order: int | None = None, horizon: int | None = None,
+             method: str = "moesp", feedthrough: str = "auto",
+             blocking_zeros: Sequence[complex] = ()) -> tuple[IdentifiedModel, Validation]:
     """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``); signals named as the
     builders name theirs are expected in their units (:func:`studio.plant.builder_signal_unit`: a header unit
     such as ``x_0 [mm]`` is converted, one of another kind refused)."""

@@ -251,8 +251,9 @@ def resample_uniform(t0: float, values: np.ndarray, ts_file: float, ts: float, *
     return float(t0) + np.arange(n_out) * ts, out, note
 
 
-def read_csv_signals(path, columns: Sequence[str], *, ts=None, units: Sequence[str | None] | None = None,
-                     resample: bool = False, rtol=1e-6, min_rows=2) -> CsvSignals:
+def read_csv_signals(path: str | Path, columns: Sequence[str], *, ts: float | None = None,
+                     units: Sequence[str | None] | None = None, resample: bool = False, rtol: float = 1e-6,
+                     min_rows: int = 2) -> CsvSignals:
     """Read named columns of a CSV file with a time column (the formats in the module docstring).
 
     Parameters
@@ -388,7 +389,8 @@ def read_csv_signals(path, columns: Sequence[str], *, ts=None, units: Sequence[s
     return CsvSignals(t=t, values=values, ts=float(ts_used), units=tuple(out_units), notes=tuple(notes))
 
 
-def read_csv(path, columns: Sequence[str], *, ts=None, rtol=1e-6, min_rows=2) -> tuple[np.ndarray, np.ndarray, float]:
+def read_csv(path: str | Path, columns: Sequence[str], *, ts: float | None = None, rtol: float = 1e-6,
+             min_rows: int = 2) -> tuple[np.ndarray, np.ndarray, float]:
     """``(t (N,), values (N, len(columns)), ts)`` of a CSV file: :func:`read_csv_signals` without units asked
     for (a unit in the header is converted to SI) and without resampling (a step other than ``ts`` is an
     error). Raises :class:`~studio.errors.TargetError` as :func:`read_csv_signals` does."""

@@ -138,7 +138,8 @@ def _commit(tmp: Path, path: Path) -> None:
         raise TargetError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
-def write_signal_csv(path, data, *, names: Sequence[str], ts: float, units: Sequence[str] | None = None) -> Path:
+def write_signal_csv(path: str | Path, data: ArrayLike, *, names: Sequence[str], ts: float,
+                     units: Sequence[str] | None = None) -> Path:
     """Write signals ``data`` (N, k) sampled every ``ts`` s as CSV: header ``t,<names>`` (with ``units``:
     ``t [s],<name [unit]>``), rows ``k Ts, data[k]``.
 
@@ -196,7 +197,7 @@ def write_drive(folder: str | Path, u_ff: ArrayLike, *, names: Sequence[str], un
     return DriveFiles(csv=csv_path, tim=tim_path)
 
 
-def write_predicted(folder, *, model, system, names: Sequence[str], ts: float,
+def write_predicted(folder: str | Path, *, model: ArrayLike, system: ArrayLike, names: Sequence[str], ts: float,
                     units: Sequence[str] | None = None) -> PredictedFiles:
     """Write the predicted responses on the design model and on the system, each (N, p), as
     ``folder/predicted_model.csv`` and ``folder/predicted_system.csv`` (header ``t`` then ``names``,

@@ -19,7 +19,7 @@ and knows no files.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +53,9 @@ __all__ = [
 RECORD_MIN_SAMPLES = 200
 
 
-def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6, units=None):
+def read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
+                rtol: float = 1e-6,
+                units: Sequence[str | None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Read an identification record: CSV with a header, first column ``t`` (s), then named columns
     (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error), or an RPC III
     file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
@@ -95,20 +97,20 @@ def read_record(path, *, inputs, outputs, ts=None, rtol=1e-6, units=None):
 def identify_record(
     record: str | Path,
     *,
-    inputs,
-    outputs,
-    ts=None,
-    validation=None,
-    validation_fraction=0.25,
-    order=None,
-    horizon=None,
-    method="moesp",
-    feedthrough="auto",
-    gap=3.0,
-    remove_means=False,
-    blocking_zeros=(),
-    units=None,
-):
+    inputs: Sequence[str],
+    outputs: Sequence[str],
+    ts: float | None = None,
+    validation: str | Path | None = None,
+    validation_fraction: float = 0.25,
+    order: int | None = None,
+    horizon: int | None = None,
+    method: str = "moesp",
+    feedthrough: str = "auto",
+    gap: float = 3.0,
+    remove_means: bool = False,
+    blocking_zeros: Sequence[complex] = (),
+    units: Sequence[str | None] | None = None,
+) -> tuple[IdentifiedModel, Validation]:
     """Identify from a CSV record and validate on a second record (or the held-out end of the first).
 
     Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.

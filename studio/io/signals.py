@@ -51,8 +51,9 @@ def _rpc(path: Path, columns, *, ts, units, resample, rtol, min_rows) -> SignalF
     return SignalFile(t=t, values=values, ts=ts_file, units=tuple(out_units), notes=tuple(notes))
 
 
-def read_signal_file(path, columns: Sequence[str], *, ts=None, units: Sequence[str | None] | None = None,
-                     resample: bool = False, rtol: float = 1e-6, min_rows: int = 2) -> SignalFile:
+def read_signal_file(path: str | Path, columns: Sequence[str], *, ts: float | None = None,
+                     units: Sequence[str | None] | None = None, resample: bool = False, rtol: float = 1e-6,
+                     min_rows: int = 2) -> SignalFile:
     """The channels ``columns`` of a CSV or RPC III file, in ``units``, at ``ts`` (resampled with ``resample``).
 
     CSV: :func:`studio.io.csv.read_csv_signals` (header ``t, <names...>``, units in brackets). RPC III:
