@@ -238,6 +238,9 @@ def _exact_float(f: Fraction) -> bool:
 
 def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
     """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
+    from .plant import refuse_delay
+
+    refuse_delay(plant, "the box certificate")
     th, A, B, C = _plant_sx(plant, box)
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     v = ca.vertcat(ca.vec(ca.densify(A)), ca.vec(ca.densify(B)), ca.vec(ca.densify(C)))
@@ -848,6 +851,9 @@ def _plant_sx_exact(plant, box: Box):
     """``(θ, A, B, C, values)``: the plant with every parameter a symbol, θ = [box parameters, fixed parameters],
     and the exact values of the fixed ones: the decimals of the problem file (the shortest decimal that reads
     back as the double, e.g. ``a_f = 11/10``), not the doubles that :func:`_plant_sx` folds into the graph."""
+    from .plant import refuse_delay
+
+    refuse_delay(plant, "the box certificate")
     syms = {name: ca.SX.sym(name) for name in box.names}
     fixed = []
     for name in plant.param_names:

@@ -15,7 +15,7 @@ import scipy.linalg as sla
 
 from .errors import DimensionError, ProblemError, check_shape
 
-__all__ = ["DiscretePlant", "zoh", "discretize", "readonly"]
+__all__ = ["DiscretePlant", "zoh", "delayed", "discretize", "readonly"]
 
 
 def readonly(a, dtype=float) -> np.ndarray:
@@ -169,12 +169,44 @@ def zoh(Ac, Bc, Ts) -> tuple[np.ndarray, np.ndarray]:
     return E[:n, :n].copy(), E[:n, n:].copy()
 
 
+def delayed(Ad, Bd, C, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sampled plant with a computation delay of ``k`` samples: ``x[t+1] = A_d x[t] + B_d u[t-k]``.
+
+    Exact for a ZOH drive: ``k m`` shift states ``z_j[t] = u[t-j]`` (``j = 1..k``) follow the plant states,
+    ``z_1[t+1] = u[t]``, ``z_{j+1}[t+1] = z_j[t]``, and the plant is driven by ``z_k``::
+
+        A = [[A_d, 0, ..., 0, B_d],      B = [0; I; 0; ...; 0],      C = [C, 0]
+             [0,   0, ...,    0 ],
+             [0,   I, 0, ...  0 ],
+             [...        I,   0 ]]
+
+    The delay adds ``k m`` eigenvalues at z = 0 and ``k`` to the relative degree of every output
+    (``C B = 0`` for ``k >= 1``: the first Markov parameter is ``C A^k B``). ``k = 0`` returns the plant.
+    """
+    Ad, Bd, C = (np.asarray(M, dtype=float) for M in (Ad, Bd, C))
+    k = int(k)
+    if k <= 0:
+        return Ad, Bd, C
+    n, m = Bd.shape
+    N = n + k * m
+    A = np.zeros((N, N))
+    A[:n, :n] = Ad
+    A[:n, N - m:] = Bd
+    for j in range(1, k):
+        A[n + j * m: n + (j + 1) * m, n + (j - 1) * m: n + j * m] = np.eye(m)
+    B = np.zeros((N, m))
+    B[n: n + m] = np.eye(m)
+    return A, B, np.hstack([C, np.zeros((C.shape[0], k * m))])
+
+
 def discretize(symbolic_plant, params: Mapping[str, float], Ts: float) -> DiscretePlant:
-    """Sample a :class:`~studio.plant.SymbolicPlant` at ``params`` with exact ZOH and period ``Ts``."""
+    """Sample a :class:`~studio.plant.SymbolicPlant` at ``params`` with exact ZOH and period ``Ts``, with the
+    plant's computation delay (``delay_samples``, :func:`delayed`) as shift states after the plant's states."""
     if not (float(Ts) > 0):
         raise ProblemError(f"Ts must be a positive number of seconds, got {Ts!r}")
     Ac, Bc, C = symbolic_plant.matrices(params)
     Ad, Bd = zoh(Ac, Bc, Ts)
+    Ad, Bd, C = delayed(Ad, Bd, C, getattr(symbolic_plant, "delay_samples", 0))
     return DiscretePlant(
         A=Ad,
         B=Bd,
@@ -182,7 +214,7 @@ def discretize(symbolic_plant, params: Mapping[str, float], Ts: float) -> Discre
         D=np.zeros((C.shape[0], Bd.shape[1])),
         Ts=Ts,
         params={k: float(params[k]) for k in symbolic_plant.param_names},
-        state_names=symbolic_plant.state_names,
+        state_names=getattr(symbolic_plant, "sampled_state_names", symbolic_plant.state_names),
         input_names=symbolic_plant.input_names,
         output_names=symbolic_plant.output_names,
         method="zoh",

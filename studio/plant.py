@@ -51,6 +51,10 @@ __all__ = [
     "plant_from_discrete",
     "check_physical",
     "POSITIVE_PARAMETERS",
+    "ACTUATORS",
+    "with_actuator",
+    "actuator_parameters",
+    "refuse_delay",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -207,8 +211,13 @@ class SymbolicPlant:
     input_units: tuple = ()
     output_quantities: tuple = ()
     input_quantities: tuple = ()
+    delay_samples: int = 0
 
     def __post_init__(self):
+        k = self.delay_samples
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
+            raise ProblemError(f"plant {self.name!r}: delay_samples must be an integer >= 0, got {k!r}")
+        object.__setattr__(self, "delay_samples", int(k))
         units = dict(self.param_units or {})
         unknown = [k for k in units if k not in self.param_names]
         if unknown:
@@ -246,6 +255,17 @@ class SymbolicPlant:
     @property
     def n(self) -> int:
         return len(self.state_names)
+
+    @property
+    def delay_state_names(self) -> tuple:
+        """Names of the shift states the sampled plant gets for the computation delay: ``<input>_d1`` holds the
+        drive of one sample ago, ..., ``<input>_d<k>`` the one applied now (:func:`studio.discretize.delayed`)."""
+        return tuple(f"{u}_d{j}" for j in range(1, self.delay_samples + 1) for u in self.input_names)
+
+    @property
+    def sampled_state_names(self) -> tuple:
+        """State names of the sampled plant: the continuous states, then :attr:`delay_state_names`."""
+        return tuple(self.state_names) + self.delay_state_names
 
     @property
     def m(self) -> int:
@@ -653,6 +673,87 @@ def full_car(
 BUILDERS = {"quarter_car": quarter_car, "half_car": half_car, "full_car": full_car}
 
 
+# ------------------------------------------------------------------------------------------ actuators
+
+#: actuator models a builder's drives can be given (``[plant] actuator``): ``"ideal"`` (the drive is the base
+#: displacement itself) or ``"servo"`` (a second-order displacement servo in front of each drive)
+ACTUATORS = ("ideal", "servo")
+#: the two parameters of the servo and their units
+_SERVO_PARAMS = {"f_act": "Hz", "zeta_act": "-"}
+
+
+def _drive_suffixes(sp: SymbolicPlant) -> tuple:
+    """Per-drive name suffix of a builder's inputs: ``x_0fl -> "fl"`` (one drive: ``""``)."""
+    if sp.m == 1:
+        return ("",)
+    return tuple(nm[len("x_0"):] if nm.startswith("x_0") else nm for nm in sp.input_names)
+
+
+def actuator_parameters(sp: SymbolicPlant, *, per_drive: bool) -> tuple:
+    """Names of the servo parameters :func:`with_actuator` adds to ``sp``, in order.
+
+    Shared (``per_drive`` False): ``("f_act", "zeta_act")``, one pair for all drives. Per drive: ``f_act_<d>``,
+    ``zeta_act_<d>`` for each drive suffix ``d`` of the inputs (``fl, fr, rl, rr`` on the full car, ``f, r``
+    on the half car); a plant with one drive has only the shared pair.
+    """
+    if not per_drive:
+        return tuple(_SERVO_PARAMS)
+    if sp.m == 1:
+        raise ProblemError(f"[plant].actuator_parameters = 'per_drive': plant {sp.name!r} has one drive; use "
+                           f"'shared' (parameters f_act, zeta_act)")
+    return tuple(f"{k}_{d}" for d in _drive_suffixes(sp) for k in _SERVO_PARAMS)
+
+
+def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False) -> SymbolicPlant:
+    """``sp`` with a second-order displacement servo in front of each drive (``[plant] actuator = "servo"``).
+
+    Drive i is now the *command* ``u_i`` of a servo whose displacement ``x_ai`` is the base displacement the
+    plant had as input::
+
+        ẍ_ai = ω_i² (u_i − x_ai) − 2 ζ_i ω_i ẋ_ai,     ω_i = 2π f_act,i
+
+    (the closed displacement loop of a servo-hydraulic actuator, unit DC gain, bandwidth ≈ f_act for
+    ζ ≈ 0.7). With ``x = [x_plant; x_a1, ẋ_a1, x_a2, ẋ_a2, ...]``::
+
+        A = [[A_p, B_p E], [0, blkdiag(A_a,i)]],   A_a,i = [[0, 1], [−ω_i², −2ζ_i ω_i]],
+        B = [0; blkdiag([0; ω_i²])],              C = [C_p, 0],
+
+    with ``E`` picking the positions ``x_ai``. Every output of the plant is a function of its own state, so C
+    gets zero columns. Parameters: those of ``sp`` followed by :func:`actuator_parameters` (Hz, dimensionless).
+    Each drive adds two poles at ``ω_i (−ζ_i ± j√(1−ζ_i²))``; the relative degree of every output grows by two
+    (methods.md: the consequences for the sliding surface are in :mod:`studio.structure`).
+    """
+    names = tuple(sp.param_names) + actuator_parameters(sp, per_drive=per_drive)
+    clash = sorted(set(sp.param_names) & set(names[len(sp.param_names):]))
+    if clash:
+        raise ProblemError(f"plant {sp.name!r} already has parameters {clash}; the servo cannot add them")
+    syms = [ca.SX.sym(k) for k in names]
+    theta_p = ca.vertcat(*syms[: len(sp.param_names)]) if sp.param_names else ca.SX(0, 1)
+    Ap, Bp, Cp = sp.A_fun(theta_p), sp.B_fun(theta_p), sp.C_fun(theta_p)
+    n, m, p = sp.n, sp.m, sp.p
+    act = dict(zip(names[len(sp.param_names):], syms[len(sp.param_names):]))
+    A = ca.SX.zeros(n + 2 * m, n + 2 * m)
+    B = ca.SX.zeros(n + 2 * m, m)
+    A[:n, :n] = Ap
+    for i, d in enumerate(_drive_suffixes(sp) if per_drive else ("",) * m):
+        tail = f"_{d}" if d else ""
+        w = 2 * math.pi * act[f"f_act{tail}"]
+        z = act[f"zeta_act{tail}"]
+        j = n + 2 * i
+        A[:n, j] = Bp[:, i]
+        A[j, j + 1] = 1
+        A[j + 1, j], A[j + 1, j + 1] = -w * w, -2 * z * w
+        B[j + 1, i] = w * w
+    C = ca.horzcat(Cp, ca.SX.zeros(p, 2 * m))
+    sfx = _drive_suffixes(sp)
+    states = tuple(sp.state_names) + tuple(nm for d in sfx for nm in (f"x_a{d}", f"xdot_a{d}"))
+    units = dict(sp.param_units) | {k: ("Hz" if k.startswith("f_act") else "-") for k in act}
+    # the drives keep their names: each is now the command of its servo (the commanded base displacement, m)
+    return _make(sp.name, syms, ca.simplify(A), ca.simplify(B), C, states, sp.input_names, sp.output_names,
+                 param_units=units, output_units=sp.output_units, input_units=sp.input_units,
+                 output_quantities=sp.output_quantities, input_quantities=sp.input_quantities)
+
+
 def _signal_units(spec) -> dict:
     """Quantities and units of a matrix-form plant's signals from its ``[plant]`` section (a unit defaults to
     the SI unit of the quantity)."""
@@ -693,6 +794,8 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
         if spec.builder not in BUILDERS:
             raise ProblemError(f"[plant].builder {spec.builder!r} is unknown; available builders: {sorted(BUILDERS)}")
         sp = BUILDERS[spec.builder](outputs=spec.outputs)
+        if getattr(spec, "actuator", "ideal") == "servo":
+            sp = with_actuator(sp, per_drive=spec.actuator_parameters == "per_drive")
     else:
         sp = plant_from_matrices(
             name=name, param_names=list(parameters.model), A=[list(r) for r in spec.A],
@@ -700,14 +803,24 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
             input_names=spec.inputs, output_names=spec.outputs, param_units=dict(parameters.units) or None,
             **_signal_units(spec),
         )
+    if spec.delay_samples:
+        import dataclasses
+
+        sp = dataclasses.replace(sp, delay_samples=spec.delay_samples)
     missing = [k for k in sp.param_names if k not in parameters.model]
     if missing:
-        raise ProblemError(f"[parameters.model] is missing {missing}, which plant {sp.name!r} needs")
+        act = [k for k in missing if k.startswith(("f_act", "zeta_act"))]
+        hint = (f" (the servo actuator's bandwidth in Hz and damping ratio: give {act} in [parameters.model] and "
+                f"[parameters.system])" if act else "")
+        raise ProblemError(f"[parameters.model] is missing {missing}, which plant {sp.name!r} needs{hint}")
     unused = [k for k in parameters.model if k not in sp.param_names]
     if unused and spec.builder is not None:
+        act = [k for k in unused if k.startswith(("f_act", "zeta_act"))]
+        hint = ("; the servo's parameters need [plant] actuator = 'servo' (per-drive names such as f_act_fl also "
+                "actuator_parameters = 'per_drive')" if act else "")
         raise ProblemError(
             f"[parameters.model] has {unused}, which plant {sp.name!r} does not use; its parameters are "
-            f"{list(sp.param_names)}"
+            f"{list(sp.param_names)}{hint}"
         )
     return sp
 
@@ -803,6 +916,16 @@ def plant_from_discrete(*, name: str, A, B, C, D=None, Ts: float, state_names=No
                  tuple(output_names), **units)
 
 
+def refuse_delay(sp, what: str) -> None:
+    """Refuse a plant with a computation delay in a stage that samples the continuous model itself (the
+    box certificate, its affine lift and checker): there the delay's shift states are not modelled yet."""
+    k = getattr(sp, "delay_samples", 0)
+    if k:
+        raise ProblemError(f"{what} does not model the computation delay yet ([plant] delay_samples = {k}); "
+                           f"certify the loop without it (delay_samples = 0) and check the delay with `studio run`, "
+                           f"whose design model and verifier include it")
+
+
 #: builders whose every parameter is a physical magnitude that must be positive (masses, inertias,
 #: stiffnesses, dampings, lengths)
 POSITIVE_PARAMETERS = {"quarter_car": QUARTER_CAR_PARAMS, "half_car": HALF_CAR_PARAMS, "full_car": FULL_CAR_PARAMS}
@@ -815,12 +938,14 @@ def check_physical(sp: SymbolicPlant, params: Mapping[str, float], *, where: str
     continuous model must have finite entries and no growing mode (a specimen on a rig is a passive
     structure: an eigenvalue with positive real part means a sign or a value is wrong).
     """
-    for k in POSITIVE_PARAMETERS.get(sp.name, ()):
+    servo = tuple(k for k in sp.param_names if k.startswith(("f_act", "zeta_act")))
+    for k in POSITIVE_PARAMETERS.get(sp.name, ()) + servo:
         v = float(params[k])
         if not v > 0:
             unit = dict(sp.param_units).get(k, "")
             raise ProblemError(f"{where}.{k} = {v:g}{(' ' + unit) if unit else ''}: {sp.name} needs it positive "
-                               f"(a mass, inertia, stiffness, damping or length); fix the value")
+                               f"(a mass, inertia, stiffness, damping, length, actuator bandwidth or damping "
+                               f"ratio); fix the value")
     Ac, _, _ = sp.matrices(params)
     lam = np.linalg.eigvals(Ac)
     scale = max(1.0, float(np.abs(lam).max()))

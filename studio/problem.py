@@ -251,6 +251,13 @@ class PlantSpec:
     input_quantities: tuple | None = _key(None, doc="physical quantity of each input (matrix form)")
     input_units: tuple | None = _key(None, doc="unit of each input (default: the SI unit of its quantity)")
     rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)")
+    actuator: str = _key("ideal", doc="actuator in front of each drive of a builder: 'ideal' (the drive is the base "
+                                      "displacement) or 'servo' (second-order displacement servo, parameters "
+                                      "f_act in Hz and zeta_act)")
+    actuator_parameters: str = _key("shared", doc="'shared' (one pair f_act, zeta_act for all drives) or "
+                                                  "'per_drive' (f_act_<drive>, zeta_act_<drive>, e.g. f_act_fl)")
+    delay_samples: int = _key(0, doc="computation delay: the controller's output is applied this many samples late "
+                                     "(k extra states of the sampled plant)")
     identify: Path | None = _key(None, doc="CSV record (header t, inputs, outputs) the design model is identified "
                                       "from, path relative to the problem file; the builder/matrices then give "
                                       "the verified system")
@@ -612,6 +619,24 @@ def _parse_plant(t, base) -> PlantSpec:
                                f"remove them (they are for plants given as matrices)")
     if "rank_tol" in t:
         kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol", positive=True)
+    if "actuator" in t or "actuator_parameters" in t:
+        from .plant import ACTUATORS
+
+        kw["actuator"] = _string(t.get("actuator", "ideal"), "[plant].actuator", choices=ACTUATORS)
+        if "builder" not in t and kw["actuator"] != "ideal":
+            raise ProblemError("[plant].actuator is for builders; a plant given as matrices writes its actuator "
+                               "states into A, B and C itself")
+        if "actuator_parameters" in t:
+            kw["actuator_parameters"] = _string(t["actuator_parameters"], "[plant].actuator_parameters",
+                                                choices=("shared", "per_drive"))
+            if kw["actuator"] == "ideal":
+                raise ProblemError("[plant].actuator_parameters needs actuator = 'servo'; remove it or set the "
+                                   "actuator")
+    if "delay_samples" in t:
+        kw["delay_samples"] = _integer(t["delay_samples"], "[plant].delay_samples", lo=0)
+        if kw["delay_samples"] > 50:
+            raise ProblemError(f"[plant].delay_samples = {kw['delay_samples']}: at most 50 samples of computation "
+                               f"delay are modelled (each is a state of the sampled plant)")
     if "identify" in t:
         kw["identify"] = (base / _string(t["identify"], "[plant].identify")).resolve()
     return PlantSpec(**kw)

@@ -347,8 +347,18 @@ def rig_from_settings(settings, plant) -> Rig:
         nl = settings.nonlinear
         extra = {k: float(v) for k, v in dict(nl.parameters or {}).items()}
         names = list(plant.param_names) + [k for k in extra if k not in plant.param_names]
+        if getattr(plant, "delay_samples", 0):
+            import re
+
+            texts = [str(e) for tab in (nl.state or {}, nl.output or {}) for e in dict(tab).values()]
+            used = sorted({u for u in plant.input_names for t in texts if re.search(rf"\b{re.escape(u)}\b", t)})
+            if used:
+                raise ProblemError(f"[verify.nonlinear] uses the drive(s) {used}, but the plant has a computation "
+                                   f"delay ([plant] delay_samples = {plant.delay_samples}): the drive that reaches the "
+                                   f"plant is the delayed one; write the terms in the states")
         nonlinear = NonlinearTerms.from_expressions(
-            state_names=plant.state_names, input_names=plant.input_names, output_names=plant.output_names,
+            state_names=getattr(plant, "sampled_state_names", plant.state_names), input_names=plant.input_names,
+            output_names=plant.output_names,
             param_names=names, state_terms=dict(nl.state or {}) or None,
             output_terms=dict(nl.output or {}) or None,
             parse=lambda text, symbols: parse_expression(text, symbols, where="[verify.nonlinear]"),

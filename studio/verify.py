@@ -127,8 +127,11 @@ def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], contr
     loops, gammas = [], []
     for pt, d in zip(points, plants):
         loops.append(closed_loop(d.A, d.B, d.C, controller))
-        if with_gamma:
-            gammas.append(zoh_gamma(symbolic_plant.matrices(pt)[0], ts))
+        if with_gamma:  # the delay's shift states (after the plant's) get no continuous term
+            g = zoh_gamma(symbolic_plant.matrices(pt)[0], ts)
+            G = np.zeros((d.n, d.n))
+            G[: g.shape[0], : g.shape[1]] = g
+            gammas.append(G)
     return stack_loops(loops, params=[dict(p) for p in points], Gamma=gammas if with_gamma else None)
 
 
