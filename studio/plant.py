@@ -55,6 +55,7 @@ __all__ = [
     "with_actuator",
     "actuator_parameters",
     "refuse_delay",
+    "actuator_outputs",
 ]
 
 #: The physical quantities an output or input may be (one vocabulary for the whole package).
@@ -704,7 +705,16 @@ def actuator_parameters(sp: SymbolicPlant, *, per_drive: bool) -> tuple:
     return tuple(f"{k}_{d}" for d in _drive_suffixes(sp) for k in _SERVO_PARAMS)
 
 
-def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False) -> SymbolicPlant:
+def actuator_outputs(sp: SymbolicPlant) -> tuple:
+    """Outputs a servo adds to a plant: ``actuator_displacement`` and ``actuator_velocity`` of each drive (with
+    the drive's suffix on a multi-drive plant, e.g. ``actuator_velocity_fl``): the servo's own transducers
+    (an LVDT, and its derivative or a velocity transducer) that every servo-hydraulic actuator has."""
+    return tuple(f"actuator_{w}{'_' + d if d else ''}" for d in _drive_suffixes(sp) for w in ("displacement",
+                                                                                              "velocity"))
+
+
+def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False, outputs: Sequence[str] | None = None
+                  ) -> SymbolicPlant:
     """``sp`` with a second-order displacement servo in front of each drive (``[plant] actuator = "servo"``).
 
     Drive i is now the *command* ``u_i`` of a servo whose displacement ``x_ai`` is the base displacement the
@@ -719,7 +729,9 @@ def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False) -> SymbolicPlan
         B = [0; blkdiag([0; ω_i²])],              C = [C_p, 0],
 
     with ``E`` picking the positions ``x_ai``. Every output of the plant is a function of its own state, so C
-    gets zero columns. Parameters: those of ``sp`` followed by :func:`actuator_parameters` (Hz, dimensionless).
+    gets zero columns. ``outputs`` (default: the plant's) may also name :func:`actuator_outputs`, the servo's
+    displacement and velocity (relative degree 2 and 1 from the command, where the body outputs of a quarter car
+    have 3 and 4: the sliding surface needs them, :mod:`studio.smc`). Parameters: those of ``sp`` followed by :func:`actuator_parameters` (Hz, dimensionless).
     Each drive adds two poles at ``ω_i (−ζ_i ± j√(1−ζ_i²))``; the relative degree of every output grows by two
     (methods.md: the consequences for the sliding surface are in :mod:`studio.structure`).
     """
@@ -744,14 +756,33 @@ def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False) -> SymbolicPlan
         A[j, j + 1] = 1
         A[j + 1, j], A[j + 1, j + 1] = -w * w, -2 * z * w
         B[j + 1, i] = w * w
-    C = ca.horzcat(Cp, ca.SX.zeros(p, 2 * m))
     sfx = _drive_suffixes(sp)
+    rows = {o: ca.horzcat(Cp[i, :], ca.SX.zeros(1, 2 * m)) for i, o in enumerate(sp.output_names)}
+    for i, d in enumerate(sfx):
+        tail = f"_{d}" if d else ""
+        for w, j in (("displacement", n + 2 * i), ("velocity", n + 2 * i + 1)):
+            r = ca.SX.zeros(1, n + 2 * m)
+            r[j] = 1
+            rows[f"actuator_{w}{tail}"] = r
+    outputs = tuple(sp.output_names) if outputs is None else tuple(outputs)
+    bad = [o for o in outputs if o not in rows]
+    if bad or not outputs:
+        raise ProblemError(f"{sp.name} with a servo: unknown outputs {bad or '(none given)'}; the plant's outputs "
+                           f"{list(sp.output_names)} and the servo's {list(actuator_outputs(sp))} are available")
+    C = ca.vertcat(*[rows[o] for o in outputs])
+    quantities = dict(zip(sp.output_names, sp.output_quantities or ("other",) * p))
+    units = dict(zip(sp.output_names, sp.output_units or ("",) * p))
+    for o in actuator_outputs(sp):
+        quantities[o] = "velocity" if "_velocity" in o else "displacement"
+        units[o] = QUANTITY_UNITS[quantities[o]]
     states = tuple(sp.state_names) + tuple(nm for d in sfx for nm in (f"x_a{d}", f"xdot_a{d}"))
-    units = dict(sp.param_units) | {k: ("Hz" if k.startswith("f_act") else "-") for k in act}
+    punits = dict(sp.param_units) | {k: ("Hz" if k.startswith("f_act") else "-") for k in act}
+    known = bool(sp.output_quantities)
     # the drives keep their names: each is now the command of its servo (the commanded base displacement, m)
-    return _make(sp.name, syms, ca.simplify(A), ca.simplify(B), C, states, sp.input_names, sp.output_names,
-                 param_units=units, output_units=sp.output_units, input_units=sp.input_units,
-                 output_quantities=sp.output_quantities, input_quantities=sp.input_quantities)
+    return _make(sp.name, syms, ca.simplify(A), ca.simplify(B), C, states, sp.input_names, outputs,
+                 param_units=punits, output_units=tuple(units[o] for o in outputs) if known else (),
+                 input_units=sp.input_units, input_quantities=sp.input_quantities,
+                 output_quantities=tuple(quantities[o] for o in outputs) if known else ())
 
 
 def _signal_units(spec) -> dict:
@@ -793,9 +824,12 @@ def symbolic_plant(spec, parameters, *, name: str = "plant") -> SymbolicPlant:
     if spec.builder is not None:
         if spec.builder not in BUILDERS:
             raise ProblemError(f"[plant].builder {spec.builder!r} is unknown; available builders: {sorted(BUILDERS)}")
-        sp = BUILDERS[spec.builder](outputs=spec.outputs)
         if getattr(spec, "actuator", "ideal") == "servo":
-            sp = with_actuator(sp, per_drive=spec.actuator_parameters == "per_drive")
+            own = [o for o in spec.outputs if not o.startswith("actuator_")]
+            sp = BUILDERS[spec.builder](**({"outputs": own} if own else {}))
+            sp = with_actuator(sp, per_drive=spec.actuator_parameters == "per_drive", outputs=spec.outputs)
+        else:
+            sp = BUILDERS[spec.builder](outputs=spec.outputs)
     else:
         sp = plant_from_matrices(
             name=name, param_names=list(parameters.model), A=[list(r) for r in spec.A],

@@ -391,6 +391,43 @@ def _deadbeat_ls(cf, At, Bt, Ct, red, k, starts):
     return found
 
 
+def single_output_zeros(cf: CanonicalForm) -> list:
+    """Zeros of each single output of the plant: the finite generalised eigenvalues of the Rosenbrock pencil
+    of ``(A, B, c_i)`` per row ``c_i`` of ``C`` (in the canonical coordinates, whose rows are the plant's
+    outputs in order)."""
+    n, m = cf.n, cf.m
+    out = []
+    for i in range(cf.p):
+        c = cf.C[i : i + 1]
+        M = np.block([[cf.A, cf.B], [c, np.zeros((1, m))]]) if m == 1 else None
+        if M is None:  # one output of several drives: not square, no pencil of its own
+            out.append(np.zeros(0, complex))
+            continue
+        N = np.zeros_like(M)
+        N[:n, :n] = np.eye(n)
+        with np.errstate(all="ignore"):
+            z = sla.eigvals(M, N)
+        out.append(z[np.isfinite(z) & (np.abs(z) < 1e8)])
+    return out
+
+
+def _unstable_sliding_reason(cf: CanonicalForm, reached: float) -> str:
+    """Why no surface slides stably (best movable radius ``reached`` >= 1): the sampling zeros of the outputs."""
+    if reached < 1.0:
+        return ""
+    zs = single_output_zeros(cf)
+    outside = [(i, float(np.abs(z).max())) for i, z in enumerate(zs) if z.size and np.abs(z).max() > 1.0]
+    if not outside:
+        return ""
+    each = ", ".join(f"output {i}: |z| up to {v:.3g}" for i, v in outside)
+    every = "each" if len(outside) == cf.p else "some"
+    return (f". The sliding motion of sigma = S y is the zero dynamics of that square-down of the outputs, and "
+            f"{every} single output has a zero outside the unit circle ({each}): sampling zeros of a relative "
+            f"degree above one, as an actuator in front of the drive gives (a second-order servo raises it by two, "
+            f"methods.md section 10). No surface of these outputs slides stably: measure the actuator as well "
+            f"(outputs actuator_velocity or actuator_displacement of a servo plant), whose relative degree is low")
+
+
 def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> Surface:
     """Choose M so that the sliding eigenvalues M can move lie in the disk ``|z| <= radius``.
 
@@ -475,6 +512,10 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
         if found is not None:
             return found
     if best.fun > radius:
+        why = _unstable_sliding_reason(cf, best.fun)
+        if why:
+            raise DesignError(f"no sliding surface found with the movable sliding eigenvalues inside |z| <= "
+                              f"{radius}: the best found reaches {best.fun:.4f}, outside the unit circle{why}")
         raise DesignError(
             f"no sliding surface found with the movable sliding eigenvalues inside |z| <= {radius}: the best "
             f"found reaches {best.fun:.4f}. Increase controller.surface.radius to at least {best.fun:.3f}, "
@@ -656,6 +697,10 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
         how_found = f"Nelder–Mead on the largest movable modulus from {n_starts} starts"
     M, surf = chosen
     rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
+    if rho >= 1.0:
+        raise DesignError(f"no sliding surface has its movable sliding eigenvalues inside the unit circle: the "
+                          f"smallest radius found (radius = \"auto\") is {rho:.4f}"
+                          f"{_unstable_sliding_reason(cf, rho) or ''}")
     sof_fixed = _sof_fixed_modes(At, Bt, Ct, cf.tol)
     parts = list(pre)
     if surf.near_fixed.size:

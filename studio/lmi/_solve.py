@@ -74,8 +74,13 @@ class SolveRecord:
         }
 
 
-def solve(problem: cp.Problem) -> SolveRecord:
-    """Solve ``problem`` with Clarabel; never raise on solver failure (record it instead)."""
+def solve(problem: cp.Problem, *, canon_backend: str | None = None) -> SolveRecord:
+    """Solve ``problem`` with Clarabel; never raise on solver failure (record it instead).
+
+    ``canon_backend``: cvxpy's canonicalisation backend (default: cvxpy's choice, which switches to its COO
+    backend at 1000 parameter entries; cvxpy 1.9.4's COO backend fails with "The truth value of an array ...
+    is ambiguous" on the 128-vertex structured-slack LMI of a quarter car with a servo actuator, so that LMI
+    asks for the C++ one, :func:`studio.lmi.synthesis.sof_structured_slack`)."""
     cache = getattr(problem, "_cache", None)
     fresh = getattr(cache, "param_prog", None) is None
     t0 = time.perf_counter()
@@ -83,7 +88,8 @@ def solve(problem: cp.Problem) -> SolveRecord:
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            problem.solve(solver=cp.CLARABEL, **CLARABEL_SETTINGS)
+            extra = {"canon_backend": canon_backend} if canon_backend is not None else {}
+            problem.solve(solver=cp.CLARABEL, **extra, **CLARABEL_SETTINGS)
         status = str(problem.status)
         message = "; ".join(str(w.message)[:120] for w in caught)
     except cp.error.SolverError as exc:  # near the feasibility boundary (methods.md §2.8)

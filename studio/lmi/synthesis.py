@@ -144,7 +144,7 @@ def sof_structured_slack(A_list, B_list, q: int, *, center: float = 0.0, radius:
         par.value = (Ai - center * np.eye(nx)) / radius
     for par, Bi in zip(B, B_list):
         par.value = Bi / radius
-    rec = solve(prob)
+    rec = solve(prob, canon_backend=cp.CPP_CANON_BACKEND)
     out = {"K": None, "feasible": False, "status": rec.status, "t": None, "vertex_radii": None}
     if not rec.accepted or t.value is None:
         return out
