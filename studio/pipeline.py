@@ -25,7 +25,7 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import CertificateError, ProblemError, StudioError
+from .errors import CertificateError, DesignError, ProblemError, StudioError
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
@@ -482,6 +482,7 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         design = design_of(problem, model)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     controllers = design.controllers if design is not None else {}
+    check_loops_stable(controllers, model, system)
     for kind, ctrl in controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
     mets = {
@@ -510,6 +511,23 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         extra["certificate"] = certificate_summary(problem, sp, certificate)
     timing["total"] = time.perf_counter() - t0
     return dataclasses.replace(res, timing=MappingProxyType(timing), **extra)
+
+
+def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: DiscretePlant) -> None:
+    """Refuse laws whose loop grows on the design model or on the system (spectral radius above 1 beyond the
+    invariant z = 1 modes, by more than 1e-9), before any run: their simulation would diverge and the failure
+    would surface far from its cause (a NaN in a metric). A stable sliding motion does not make the loop stable:
+    on a plant with a servo actuator the reaching dynamics couple the unmeasured states back into sigma
+    (:mod:`studio.smc`, "The actuator")."""
+    bad = []
+    for kind, ctrl in controllers.items():
+        for where, plant in (("[parameters.model]", model), ("[parameters.system]", system)):
+            rho = float(np.abs(np.linalg.eigvals(closed_loop_matrix(plant.A, plant.B, plant.C, ctrl))).max())
+            if rho > 1.0 + 1e-9:
+                bad.append(f"{kind} at {where}: spectral radius {rho:.4g}")
+    if bad:
+        raise DesignError(f"the closed loop grows: {'; '.join(bad)}. Its run would diverge; choose another surface "
+                          f"(radius), Phi or observer, use design = 'certified', or measure more outputs")
 
 
 # ------------------------------------------------------------------------------------------ certificates

@@ -730,10 +730,12 @@ def with_actuator(sp: SymbolicPlant, *, per_drive: bool = False, outputs: Sequen
 
     with ``E`` picking the positions ``x_ai``. Every output of the plant is a function of its own state, so C
     gets zero columns. ``outputs`` (default: the plant's) may also name :func:`actuator_outputs`, the servo's
-    displacement and velocity (relative degree 2 and 1 from the command, where the body outputs of a quarter car
-    have 3 and 4: the sliding surface needs them, :mod:`studio.smc`). Parameters: those of ``sp`` followed by :func:`actuator_parameters` (Hz, dimensionless).
-    Each drive adds two poles at ``ω_i (−ζ_i ± j√(1−ζ_i²))``; the relative degree of every output grows by two
-    (methods.md: the consequences for the sliding surface are in :mod:`studio.structure`).
+    displacement and velocity (relative degree 2 and 1 from the command). Parameters: those of ``sp`` followed
+    by :func:`actuator_parameters` (Hz, dimensionless).
+
+    Each drive adds two poles at ``ω_i (−ζ_i ± j√(1−ζ_i²))`` and raises the relative degree of every output of
+    the plant by two (quarter car: body acceleration 1 -> 3, body velocity 2 -> 4); what that does to the
+    sliding surface is in :mod:`studio.smc`, "The actuator".
     """
     names = tuple(sp.param_names) + actuator_parameters(sp, per_drive=per_drive)
     clash = sorted(set(sp.param_names) & set(names[len(sp.param_names):]))

@@ -17,6 +17,43 @@ applied (``anti_windup=True``, methods.md §9): the object gains ``Baw`` and
 ``xc[k+1] = Ak xc + Bk e_y + Baw (u_applied - u_cmd)``; without a deficit it is the paper's law. The
 bandwidth of a law against sensor noise (Φ, leak, observer radius) is designed in :mod:`studio.noise`,
 which needs the closed loop of :mod:`studio.loop` (a layer above this one).
+
+**The actuator** (``[plant] actuator = "servo"``, :func:`studio.plant.with_actuator`; measured on the quarter
+car of ``problems/quarter_car_rig.toml`` at its model values, Ts = 5 ms, ζ = 0.7 unless stated). A servo
+``ẍ_a = ω²(u − x_a) − 2ζω ẋ_a`` in front of the drive raises the relative degree of every body output by two
+(acceleration 1 -> 3, velocity 2 -> 4). In the sampled plant this shows three ways:
+
+- ``CB`` shrinks by about ``ω² Ts² / 6`` (the first Markov parameter of a relative-degree-ρ output is
+  ``≈ C A_c^{ρ-1} B_c Ts^ρ / ρ!``): ``CB = [0.043, 16.6]`` (velocity, acceleration) without the servo,
+  ``[0.0025, 1.83]`` at 30 Hz, ``[0.0049, 3.45]`` at 45 Hz, ``[0.0146, 8.99]`` at 100 Hz. rank(CB) stays m = 1,
+  so the canonical form exists (the tolerance of :func:`studio.structure.default_tol` is ~1e-7). A computation
+  delay (``[plant] delay_samples = k``, :func:`studio.discretize.delayed`) makes ``CB = 0`` exactly for
+  k >= 1: the method's condition rank(CB) = m fails and the canonical form refuses the plant.
+- The sampling zeros of each single output leave the unit circle: velocity ``{-7.25, -0.74, -0.08}``,
+  acceleration ``{-2.52, -0.19}`` at 30 Hz (besides ``exp(-Ts c_c/d_c) = 0.963`` and z = 1); 45 Hz: 6.28 and
+  2.09; 60 Hz: 5.44 and 1.71; 100 Hz: 3.79 and 0.96 (inside). Without the servo: velocity −0.94, acceleration
+  none.
+- The sliding motion of ``σ = S y`` is the zero dynamics of that square-down of the outputs, so with p − m = 1
+  the surface can only pick a point on the root locus between the two outputs' zeros. Over all directions
+  ``S ∝ [cos t, sin t]`` the smallest largest zero (z = 1 set aside) is 2.06 at 30 Hz (25 Hz / ζ 0.5: 2.28;
+  30 Hz / ζ 0.9: 1.96; 45 Hz: 1.77; 60 Hz: 1.52) and 0.963 at 100 Hz: **below about 100 Hz no surface of body
+  velocity and acceleration slides stably**, whatever the radius asked, and no Φ helps (the loop of (19) at
+  the best M, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22) 3.45..3.08; (23)-(24)
+  2.22). :func:`design_surface` then says so with the zeros (``DesignError``, exit 3) instead of returning an
+  unstable surface.
+- The z = 1 zero: velocity and acceleration do not see a constant offset of the drive, with or without the
+  servo (an invariant zero at z = 1, r = 1); the servo's displacement sees it (r = 0).
+
+What works is to measure the servo as well, as every servo-hydraulic actuator does for its own loop (LVDT
+displacement and its rate): outputs ``actuator_displacement`` and ``actuator_velocity`` (relative degree 2
+and 1). Smallest sliding radius (``radius = "auto"``) at 30 Hz: body outputs + ẋ_a 0.81 (z = 1 kept), + x_a
+0.983, + both 0.968. A stable sliding motion is not enough: with ẋ_a alone the loop of (19) at the model
+(35 Hz) has spectral radius 2.87 and (23)-(24) grows at the box corners (4.99), because ``Ā41, Ā42`` feed the
+unmeasured body and wheel positions back into σ; with both servo outputs (p = 4) every law is stable at the
+model, the system and the 32 box corners (m_c 200–300 kg, f_act 25–45 Hz, ζ 0.5–0.9): spectral radius
+0.982–0.991 for (19), 0.978–0.987 for (21)-(22) and (23)-(24) at Φ = 0–0.5. That is a slow loop (the sliding
+radius 0.97 is a time constant of ~35 samples): the feed-forward, which inverts the servo too, carries the
+band, and the estimator law's one-step disturbance estimate does the rest (``problems/quarter_car_servo.toml``).
 """
 
 from __future__ import annotations

@@ -149,3 +149,103 @@ def test_servo_parameters_must_be_positive():
     sp = with_actuator(quarter_car())
     with pytest.raises(ProblemError, match="f_act = -3 Hz"):
         check_physical(sp, dict(MODEL) | {"f_act": -3.0, "zeta_act": 0.7}, where="[parameters.model]")
+
+
+# ------------------------------------------------------------------------------- the method with the servo
+
+RIG_SERVO = dict(MODEL) | {"f_act": 35.0, "zeta_act": 0.7}
+
+
+def _servo_model(outputs):
+    from studio.structure import canonical_form
+
+    sp = with_actuator(quarter_car(outputs=[o for o in outputs if not o.startswith("actuator_")]), outputs=outputs)
+    d = discretize(sp, RIG_SERVO, TS)
+    return d, canonical_form(d.A, d.B, d.C)
+
+
+def test_single_output_zeros_match_scipy_and_leave_the_unit_circle():
+    from studio.smc import single_output_zeros
+
+    d, cf = _servo_model(("body_velocity", "body_acceleration"))
+    import control
+
+    zs = single_output_zeros(cf)
+    for i, z in enumerate(zs):  # a second way: python-control's zeros of the plant in its own coordinates
+        ref = control.ss(d.A, d.B, d.C[i : i + 1], 0, TS).zeros()
+        assert np.sort(np.abs(z)) == pytest.approx(np.sort(np.abs(ref)), rel=1e-5, abs=1e-6)
+    assert np.abs(zs[0]).max() > 6 and np.abs(zs[1]).max() > 2  # sampling zeros of relative degree 4 and 3
+
+
+def test_no_surface_of_body_outputs_slides_stably_behind_a_servo():
+    import control
+
+    from studio.errors import DesignError
+    from studio.smc import design_surface
+
+    _, cf = _servo_model(("body_velocity", "body_acceleration"))
+    with pytest.raises(DesignError, match="outside the unit circle.*sampling zeros.*actuator_velocity"):
+        design_surface(cf, radius=0.3)
+    # a second way: the sliding modes of sigma = s y are the zeros of that square-down; a dense scan of the
+    # directions s finds none with all its zeros (z = 1 aside) inside the unit circle
+    best = np.inf
+    for t in np.linspace(0, np.pi, 721)[:-1]:
+        c = np.array([np.cos(t), np.sin(t)]) @ cf.C
+        if abs(float((c @ cf.B)[0])) < 1e-9:
+            continue
+        z = control.ss(cf.A, cf.B, c[None, :], 0, TS).zeros()
+        z = z[np.abs(z - 1) > 1e-5]
+        best = min(best, float(np.abs(z).max()))
+    assert best > 1.5
+
+
+def test_servo_outputs_give_a_stable_surface_and_stable_loops_over_the_box_corners():
+    import dataclasses
+    import itertools
+
+    from studio.loop import closed_loop_matrix
+    from studio.problem import ControllerSpec, ObserverSpec, SurfaceSpec
+    from studio.smc import design_laws
+
+    outs = ("body_velocity", "body_acceleration", "actuator_displacement", "actuator_velocity")
+    d, cf = _servo_model(outs)
+    spec = dataclasses.replace(ControllerSpec(), design="given", surface=SurfaceSpec(radius="auto"), Phi=(0.5,),
+                               observer=ObserverSpec(radius=0.8))
+    des = design_laws(d, spec)
+    assert cf.r == 0 and np.abs(des.surface.eigenvalues).max() < 0.99
+    sp = with_actuator(quarter_car(), outputs=outs)
+    box = {"m_c": (200.0, 300.0), "f_act": (25.0, 45.0), "zeta_act": (0.5, 0.9)}
+    for corner in itertools.product(*box.values()):
+        q = discretize(sp, RIG_SERVO | dict(zip(box, corner)), TS)
+        for kind, K in des.controllers.items():
+            lam = np.linalg.eigvals(closed_loop_matrix(q.A, q.B, q.C, K))
+            assert np.abs(lam).max() < 1.0, (kind, corner)
+
+
+def test_a_loop_that_grows_is_refused_before_it_runs():
+    import dataclasses
+
+    from studio.errors import DesignError
+    from studio.pipeline import check_loops_stable
+    from studio.problem import ControllerSpec, SurfaceSpec
+    from studio.smc import design_laws
+
+    d, _ = _servo_model(("body_velocity", "body_acceleration", "actuator_velocity"))
+    spec = dataclasses.replace(ControllerSpec(), kinds=("smc",), design="given", surface=SurfaceSpec(radius="auto"))
+    des = design_laws(d, spec)  # the sliding motion is stable (0.79), the loop of (19) is not
+    assert np.abs(des.surface.movable).max() < 0.9
+    with pytest.raises(DesignError, match=r"smc at \[parameters.model\]: spectral radius 2\."):
+        check_loops_stable(des.controllers, d, d)
+
+
+def test_structured_slack_lmi_with_many_vertices_solves():
+    from studio.lmi.synthesis import sof_structured_slack
+
+    rng = np.random.default_rng(0)
+    A = [0.5 * np.eye(4) + 0.05 * rng.standard_normal((4, 4)) for _ in range(60)]  # 60 x 20 > 1000 entries
+    B = [rng.standard_normal((4, 1)) for _ in range(60)]
+    res = sof_structured_slack(A, B, 1, radius=0.995)
+    assert res["status"] == "optimal" and res["feasible"]
+    K = res["K"]
+    Ct = np.array([[0, 0, 0, 1.0]])
+    assert max(np.abs(np.linalg.eigvals(a + b @ K @ Ct)).max() for a, b in zip(A, B)) < 0.995
