@@ -25,7 +25,7 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import CertificateError, DesignError, ProblemError, StudioError
+from .errors import CertificateError, DesignError, ProblemError, StructureError, StudioError
 from .io.signals import read_signals
 from .loop import closed_loop_matrix, marginal_modes
 from .lti import lsim
@@ -214,8 +214,21 @@ def target_of(problem: Problem, system: DiscretePlant, *, target_file=None) -> T
     return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info), road=readonly(road))
 
 
+def refuse_delay_with_laws(problem: Problem) -> None:
+    """The sliding-mode laws need rank(CB) = m; a computation delay of k >= 1 samples makes CB = 0 exactly
+    (:func:`studio.discretize.delayed`), so a problem with both is refused in its own terms."""
+    k = problem.plant.delay_samples
+    if k and problem.controller.kinds:
+        raise StructureError(
+            f"[plant] delay_samples = {k}: the controller's output reaches the plant {k} sample(s) late, so the "
+            f"sampled plant has CB = 0 (its first {k} Markov parameter(s) vanish) and the sliding-mode laws, which "
+            f"need rank(CB) = m (relative degree one), cannot be designed on it. Run the feed-forward alone on the "
+            f"delayed plant ([controller] kinds = []) or design the laws without the delay (delay_samples = 0)")
+
+
 def design_of(problem: Problem, model: DiscretePlant) -> Design | None:
     """Canonical form, surface, Φ and each requested law (None for a feed-forward-only problem)."""
+    refuse_delay_with_laws(problem)
     return design_laws(model, problem.controller, rank_tol=problem.plant.rank_tol)
 
 
@@ -467,6 +480,7 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         _say(progress, "identifying the design model from the record")
         ident = identification_of(problem, sp)
     model, system = plants_of(problem, sp, ident)
+    refuse_delay_with_laws(problem)
     if problem.controller.kinds:  # what the method needs of the plant, before the target and the drive
         from .smc import check_minimum_phase
         from .structure import canonical_form
@@ -553,6 +567,7 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     if not problem.controller.kinds and design is None:
         raise ProblemError(f"{problem.name} designs no feedback law ([controller] kinds = []): there is nothing to "
                            f"certify; `studio run` verifies its feed-forward drive")
+    refuse_delay_with_laws(problem)
     sp = plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, system = plants_of(problem, sp, ident)

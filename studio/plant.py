@@ -958,8 +958,8 @@ def refuse_delay(sp, what: str) -> None:
     k = getattr(sp, "delay_samples", 0)
     if k:
         raise ProblemError(f"{what} does not model the computation delay yet ([plant] delay_samples = {k}); "
-                           f"certify the loop without it (delay_samples = 0) and check the delay with `studio run`, "
-                           f"whose design model and verifier include it")
+                           f"certify the loop without it (delay_samples = 0); the sampled plant of `studio run` (its "
+                           f"feed-forward and verifier) includes it")
 
 
 #: builders whose every parameter is a physical magnitude that must be positive (masses, inertias,

@@ -249,3 +249,28 @@ def test_structured_slack_lmi_with_many_vertices_solves():
     K = res["K"]
     Ct = np.array([[0, 0, 0, 1.0]])
     assert max(np.abs(np.linalg.eigvals(a + b @ K @ Ct)).max() for a, b in zip(A, B)) < 0.995
+
+
+@pytest.mark.parametrize("k", [0, 2])
+def test_feed_forward_inverts_the_servo_and_the_delay_and_the_laws_refuse_the_delay(k):
+    from studio import pipeline
+    from studio.errors import StructureError
+    from studio.lti import lsim as lsim_
+
+    data = {"problem": {"name": "servo_delay"},
+            "plant": {"builder": "quarter_car", "outputs": ["body_velocity", "body_acceleration"], "ts": TS,
+                      "actuator": "servo", "delay_samples": k},
+            "parameters": {"model": dict(RIG_SERVO)},
+            "target": {"kind": "iso8608", "road_class": "C", "speed": 20.0, "length": 5.0, "seed": 1},
+            "controller": {"kinds": []}}
+    res = pipeline.run(parse_problem(data))
+    assert res.model.n == 6 + k and min(res.metrics["ff"]["vaf"]) > 99.99
+    # the drive played step by step through the undelayed servo plant, shifted by k samples, tracks as well
+    d0 = discretize(with_actuator(quarter_car()), RIG_SERVO, TS)
+    u = np.asarray(res.drive.u_ff)
+    y, _ = lsim_(d0.A, d0.B, d0.C, None, np.vstack([np.zeros((k, 1)), u[: u.shape[0] - k]]))
+    assert np.allclose(y, res.simulations["ff"].y, rtol=1e-9, atol=1e-12)
+    if k:
+        data["controller"] = {"kinds": ["smc"]}
+        with pytest.raises(StructureError, match="delay_samples = 2.*CB = 0"):
+            pipeline.run(parse_problem(data))
