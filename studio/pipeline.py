@@ -291,10 +291,11 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     plants = [discretize(sp, pt, ts) for pt in pts]
     ver = problem.verify
     # candidates are compared at the model, the system and the corners of the box (the run's verification then
-    # covers all the points of [verify])
+    # covers all the points of [verify]); without [verify.actuator]: that servo is what the model does not know,
+    # a question the verification asks of the design, not something the design may tune to
     evaluate = worst_case_evaluator(sp, u_ff, r, ts=ts, box=problem.box, model_params=problem.params_model,
                                     system_params=problem.params_system,
-                                    settings=dataclasses.replace(ver, points=("vertices",)),
+                                    settings=dataclasses.replace(ver, points=("vertices",), actuator=None),
                                     wk_channels=acceleration_outputs(sp))
     surfaces = []
     for rad in CERTIFIED_SURFACE_RADII:
@@ -427,8 +428,12 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping) -> B
         if rms > 0:
             settings = replace(settings, ident_rms=rms)
     verify = problem.verify
-    rig = rig_from_settings(verify, res.symbolic)
-    run_ = rig_runner(res.symbolic, problem.params_system, ts=problem.ts, rig=rig) if rig.active else None
+    from .verify import rig_plant
+
+    sp_rig, over = rig_plant(res.symbolic, verify)
+    rig = rig_from_settings(verify, sp_rig)
+    run_ = (rig_runner(sp_rig, dict(problem.params_system) | over, ts=problem.ts, rig=rig)
+            if rig.active or over else None)
     peak_max = None
     if verify.u_min is not None or verify.u_max is not None:
         lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)

@@ -3,7 +3,8 @@
 Every section of the file becomes one frozen dataclass (:class:`PlantSpec`, :class:`ParameterSpec`,
 :class:`TargetSpec`, :class:`FeedforwardSpec` with :class:`LimitsSpec` and :class:`QPOptions`,
 :class:`ControllerSpec` with :class:`SurfaceSpec` and :class:`ObserverSpec`, :class:`IdentificationSpec`,
-:class:`VerifySpec` with :class:`NonlinearSpec`, :class:`BaselineSpec`). The dataclass *is* the schema:
+:class:`VerifySpec` with :class:`NonlinearSpec` and :class:`VerifyActuatorSpec`, :class:`BaselineSpec`).
+The dataclass *is* the schema:
 each key of the file is a field, its default is the field's default (defined here and nowhere else),
 and its meaning is the field's ``doc`` metadata, which ``problems/README.md`` documents (a test checks
 that every key is documented). Unknown keys are rejected with the list of allowed ones; types, ranges
@@ -42,6 +43,7 @@ __all__ = [
     "ControllerSpec",
     "IdentificationSpec",
     "NonlinearSpec",
+    "VerifyActuatorSpec",
     "VerifySpec",
     "BaselineSpec",
     "Problem",
@@ -420,6 +422,17 @@ class NonlinearSpec:
 
 
 @dataclass(frozen=True)
+class VerifyActuatorSpec:
+    """``[verify.actuator]``: a servo in the verifier's rig that the design model does not have, or has with
+    other values (studio.verify.rig_plant): "what if my actuator is slower than I think"."""
+
+    f_act: float = _key(doc="bandwidth of the rig's servo in Hz (every drive)")
+    zeta_act: float = _key(doc="damping ratio of the rig's servo")
+    kind: str = _key("servo", doc="'servo': the second-order displacement servo of [plant] actuator")
+    delay_samples: int = _key(0, doc="computation delay of the rig in samples (replaces [plant] delay_samples)")
+
+
+@dataclass(frozen=True)
 class VerifySpec:
     """``[verify]``: the verifier over the box and the rig effects it simulates (studio.verify, report.html)."""
 
@@ -435,11 +448,14 @@ class VerifySpec:
     rate_max: tuple | None = _key(None, doc="actuator velocity limit per input, drive units per second (default none)")
     nonlinear: NonlinearSpec | None = _key(None, doc="additive nonlinear plant terms: {state = {state = 'expr'}, "
                                                 "output = {output = 'expr'}, parameters = {name = value}}")
+    actuator: VerifyActuatorSpec | None = _key(None, doc="a servo in the rig the design model does not have (or "
+                                                         "has with other values): {f_act, zeta_act, delay_samples}")
 
     @property
     def has_rig_effects(self) -> bool:
         """Noise, actuator limits or nonlinear terms are given."""
-        return any(v is not None for v in (self.noise, self.u_min, self.u_max, self.rate_max, self.nonlinear))
+        return any(v is not None for v in (self.noise, self.u_min, self.u_max, self.rate_max, self.nonlinear,
+                                           self.actuator))
 
     def as_dict(self) -> dict:
         return _plain(self)
@@ -894,6 +910,21 @@ def _parse_verify(t) -> VerifySpec:
         terms["parameters"] = FrozenMap({n: _number(v, f"[verify.nonlinear].parameters.{n}")
                                                 for n, v in pars.items()})
         kw["nonlinear"] = NonlinearSpec(**terms)
+    if "actuator" in t:
+        a = _table(t["actuator"], "[verify.actuator]")
+        _check_keys(a, section_keys(VerifyActuatorSpec), "[verify.actuator]")
+        miss = [k for k in ("f_act", "zeta_act") if k not in a]
+        if miss:
+            raise ProblemError(f"[verify.actuator] is missing {miss}: the rig's servo bandwidth f_act (Hz) and "
+                               f"damping ratio zeta_act")
+        ak: dict = {"kind": _string(a.get("kind", "servo"), "[verify.actuator].kind", choices=("servo",)),
+                    "f_act": _number(a["f_act"], "[verify.actuator].f_act", positive=True),
+                    "zeta_act": _number(a["zeta_act"], "[verify.actuator].zeta_act", positive=True)}
+        if "delay_samples" in a:
+            ak["delay_samples"] = _integer(a["delay_samples"], "[verify.actuator].delay_samples", lo=0)
+            if ak["delay_samples"] > 50:
+                raise ProblemError(f"[verify.actuator].delay_samples = {ak['delay_samples']}: at most 50 samples")
+        kw["actuator"] = VerifyActuatorSpec(**ak)
     return VerifySpec(**kw)
 
 

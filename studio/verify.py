@@ -33,6 +33,7 @@ from .problem import VerifySpec
 from .rig import Rig, rig_from_settings, zoh_gamma
 
 __all__ = [
+    "rig_plant",
     "BoxVerification",
     "plants_at_points",
     "loops_at_points",
@@ -104,6 +105,29 @@ class BoxVerification:
             "worst": {k: self.worst(k) for k in self.metrics},
             "distribution": {k: self.distribution(k) for k in self.metrics},
         }
+
+
+def rig_plant(symbolic_plant, settings: VerifySpec | None):
+    """``(plant, overrides)``: the plant the verifier's rig simulates and the parameter values it fixes.
+
+    Without ``[verify.actuator]`` the plant itself and no overrides. With it, a servo of the given ``f_act`` and
+    ``zeta_act`` in front of every drive: a plant without one gets it (:func:`studio.plant.with_actuator`,
+    shared parameters), a plant with one gets its servo parameters (shared or per drive) set to these values
+    at every point; the rig's computation delay is ``delay_samples`` of the section. The design model, the
+    target and the box stay as they are: the actuator is what the model leaves out (or gets wrong).
+    """
+    import dataclasses
+
+    from .plant import with_actuator
+
+    spec = getattr(settings, "actuator", None) if settings is not None else None
+    if spec is None:
+        return symbolic_plant, {}
+    names = [k for k in symbolic_plant.param_names if k.startswith(("f_act", "zeta_act"))]
+    plant = symbolic_plant if names else with_actuator(symbolic_plant)
+    names = names or ["f_act", "zeta_act"]
+    over = {k: float(spec.f_act if k.startswith("f_act") else spec.zeta_act) for k in names}
+    return dataclasses.replace(plant, delay_samples=int(spec.delay_samples)), over
 
 
 def plants_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], *, ts) -> list:
@@ -188,6 +212,7 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
     The loops are built by :func:`loops_at_points` (exact ZOH + :func:`studio.loop.closed_loop`).
     """
     settings = settings or VerifySpec()
+    symbolic_plant, over = rig_plant(symbolic_plant, settings)
     rig = rig if rig is not None else rig_from_settings(settings, symbolic_plant)
     points = [dict(model_params), dict(system_params)]
     labels = ["model", "system"]
@@ -196,6 +221,7 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
                          seed=settings.seed)
         points += pts
         labels += ["vertex" if kind == "vertices" else kind] * len(pts)
+    points = [p | over for p in points]
     u_ff = np.asarray(u_ff, dtype=float)
     r = np.asarray(r, dtype=float)
     metrics, rho, limited = {}, {}, {}

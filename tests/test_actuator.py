@@ -274,3 +274,41 @@ def test_feed_forward_inverts_the_servo_and_the_delay_and_the_laws_refuse_the_de
         data["controller"] = {"kinds": ["smc"]}
         with pytest.raises(StructureError, match="delay_samples = 2.*CB = 0"):
             pipeline.run(parse_problem(data))
+
+
+def test_verify_actuator_puts_a_servo_into_the_rig_only():
+    from studio.problem import VerifyActuatorSpec, VerifySpec
+    from studio.verify import rig_plant, verify_over_box
+
+    sp = quarter_car()
+    settings = VerifySpec(points=(), actuator=VerifyActuatorSpec(f_act=30.0, zeta_act=0.7, delay_samples=1))
+    rp, over = rig_plant(sp, settings)
+    assert over == {"f_act": 30.0, "zeta_act": 0.7} and rp.n == 6 and rp.delay_samples == 1
+    # a plant with a servo keeps it and gets the rig's values (per drive: every drive)
+    hp, hover = rig_plant(with_actuator(half_car(), per_drive=True), settings)
+    assert set(hover) == {"f_act_f", "zeta_act_f", "f_act_r", "zeta_act_r"} and hp.n == 12
+    # the verifier's run equals a step-by-step run of the servo plant with the drive one sample late
+    u = np.random.default_rng(2).standard_normal((400, 1)) * 1e-3
+    d0 = discretize(with_actuator(sp), dict(MODEL) | over, TS)
+    y_ref, _ = lsim(d0.A, d0.B, d0.C, None, np.vstack([np.zeros((1, 1)), u[:-1]]))
+    ver = verify_over_box(sp, {"ff": None}, u, y_ref, ts=TS, box={}, model_params=MODEL, system_params=MODEL,
+                          settings=settings)
+    assert ver.points[0]["f_act"] == 30.0
+    assert min(ver.metrics["ff"].vaf[0]) == pytest.approx(100.0, abs=1e-9)
+    ideal = verify_over_box(sp, {"ff": None}, u, y_ref, ts=TS, box={}, model_params=MODEL, system_params=MODEL,
+                            settings=VerifySpec(points=()))
+    assert max(ideal.metrics["ff"].vaf[0]) < 99.0  # without the rig's servo the same drive misses its response
+
+
+def test_schema_of_verify_actuator():
+    base = {"problem": {"name": "v"},
+            "plant": {"builder": "quarter_car", "outputs": ["body_velocity", "body_acceleration"], "ts": TS},
+            "parameters": {"model": dict(MODEL)}}
+    pr = parse_problem(base | {"verify": {"actuator": {"f_act": 30.0, "zeta_act": 0.7}}})
+    assert pr.verify.actuator.f_act == 30.0 and pr.verify.actuator.delay_samples == 0 and pr.verify.has_rig_effects
+    with pytest.raises(ProblemError, match=r"missing \['zeta_act'\]"):
+        parse_problem(base | {"verify": {"actuator": {"f_act": 30.0}}})
+    with pytest.raises(ProblemError, match="unknown key"):
+        parse_problem(base | {"verify": {"actuator": {"f_act": 30.0, "zeta_act": 0.7, "omega": 3}}})
+    with pytest.raises(ProblemError, match="positive"):
+        parse_problem(base | {"verify": {"actuator": {"f_act": 0.0, "zeta_act": 0.7}}})

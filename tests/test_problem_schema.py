@@ -22,7 +22,7 @@ SECTIONS = {
     "baseline": P.BaselineSpec,
 }
 NESTED = {"feedforward": (P.LimitsSpec, P.QPOptions), "controller": (P.SurfaceSpec, P.ObserverSpec),
-          "verify": (P.NonlinearSpec,)}
+          "verify": (P.NonlinearSpec, P.VerifyActuatorSpec)}
 
 
 def _block(section):
