@@ -508,6 +508,10 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         k: single_run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, controllers.get(k)))
         for k, s in sims.items()
     }
+    if controllers:
+        _say(progress, "actuator margins")
+        mets = {k: (v | {"actuator_margin": margin_of(problem, sp, controllers[k])} if k in controllers else v)
+                for k, v in mets.items()}
     timing["design_and_runs"] = time.perf_counter() - t0
     res = Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
                   design=design, simulations=MappingProxyType(sims), metrics=MappingProxyType(mets),
@@ -530,6 +534,24 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
         extra["certificate"] = certificate_summary(problem, sp, certificate)
     timing["total"] = time.perf_counter() - t0
     return dataclasses.replace(res, timing=MappingProxyType(timing), **extra)
+
+
+def margin_of(problem: Problem, sp: SymbolicPlant, controller) -> dict:
+    """:func:`studio.verify.actuator_margin` of one law at the model, the system and the box corners: at the ends
+    of the box's ``zeta_act`` (else its model value, else 0.5 and 0.9), with the plant's delay; the delay margin
+    with the plant's own actuator (ideal or as modelled)."""
+    from .box import box_points
+    from .verify import actuator_margin
+
+    pts = [dict(problem.params_model), dict(problem.params_system)] + box_points(problem.box, problem.params_model,
+                                                                                  kind="vertices")
+    if "zeta_act" in problem.box:
+        zetas = tuple(problem.box["zeta_act"])
+    elif "zeta_act" in problem.params_model:
+        zetas = (float(problem.params_model["zeta_act"]),)
+    else:
+        zetas = (0.5, 0.9)
+    return actuator_margin(sp, controller, pts, ts=problem.ts, zetas=zetas, delay=problem.plant.delay_samples)
 
 
 def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: DiscretePlant) -> None:

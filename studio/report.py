@@ -271,6 +271,14 @@ def vaf_table(res, *, paper: bool = True) -> str:
         for kind, ch in d.choices.items():
             lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
+    for kind, met in res.metrics.items():
+        mg = met.get("actuator_margin")
+        if mg:
+            f = "not even at 1000 Hz" if mg["f_min"] is None else f"down to {mg['f_min']:.3g} Hz"
+            z = "-".join(f"{x:g}" for x in mg["zetas"])
+            k = "none" if mg["max_delay"] is None else f"up to {mg['max_delay']} sample(s)"
+            lines.append(f"{LABELS.get(kind, kind)}: stable with a servo {f} (zeta {z}) and a delay {k}, at the "
+                         f"{mg['points']} model, system and box-corner points (actuator margin)")
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
                  "certify (report.html then shows the checked certificate)")
     lines.append("VAF = (1 - var(y - r)/var(y)) x 100; |z| = 1 is the invariant zero z = 1 (marginal, not growing): "

@@ -19,7 +19,7 @@ with :func:`worst_case_evaluator` as the way to evaluate them.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,6 +34,7 @@ from .rig import Rig, rig_from_settings, zoh_gamma
 
 __all__ = [
     "rig_plant",
+    "actuator_margin",
     "BoxVerification",
     "plants_at_points",
     "loops_at_points",
@@ -352,3 +353,76 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
         rule += "; none qualified"
     return DesignChoice(name=chosen, controller=candidates.get(chosen) if chosen is not None else None,
                         table=tuple(rows), rule=rule)
+
+
+# ------------------------------------------------------------------------------------------ actuator margin
+
+#: bandwidths (Hz) between which :func:`actuator_margin` searches, and its resolution (relative)
+MARGIN_F_RANGE = (1.0, 1000.0)
+MARGIN_F_RTOL = 0.01
+#: the largest computation delay (samples) :func:`actuator_margin` tries
+MARGIN_MAX_DELAY = 10
+
+
+def _loops_stable(symbolic_plant, points, controller, *, ts, f_act, zetas, delay) -> bool:
+    from .problem import VerifyActuatorSpec
+
+    for zeta in zetas:
+        spec = VerifySpec(points=(), actuator=VerifyActuatorSpec(f_act=float(f_act), zeta_act=float(zeta),
+                                                                 delay_samples=int(delay)))
+        plant, over = rig_plant(symbolic_plant, spec)
+        for pt in points:
+            if not _stable(discretize(plant, dict(pt) | over, ts), controller):
+                return False
+    return True
+
+
+def actuator_margin(symbolic_plant, controller, points: Sequence[Mapping[str, float]], *, ts, zetas=(0.5, 0.9),
+                    delay: int = 0, base_f=None) -> dict:
+    """How slow a servo and how long a delay the loop carries: per law, at every point (the model, the system
+    and the box corners of the run).
+
+    ``f_min``: the lowest servo bandwidth (Hz) at which the loop is stable (spectral radius <= 1 + 1e-9, the
+    z = 1 modes counted as stable) at every point for each damping ratio of ``zetas`` (the box's range), with
+    ``delay`` samples of computation delay; bisection on log f over :data:`MARGIN_F_RANGE` to
+    :data:`MARGIN_F_RTOL`, which assumes the loop stays stable above a bandwidth at which it is (checked at
+    both ends; a loop unstable at 1000 Hz gets None, one stable at 1 Hz gets 1.0). ``max_delay``: the largest
+    computation delay (samples, up to :data:`MARGIN_MAX_DELAY`) at which the loop is stable at every point with
+    the servo at ``base_f`` (Hz; None: the plant's own actuator, ideal or as modelled). A necessary condition
+    at these points, not a proof between them.
+    """
+    lo, hi = MARGIN_F_RANGE
+    kw = {"ts": ts, "zetas": tuple(zetas)}
+    out: dict = {"zetas": [float(z) for z in zetas], "delay_samples": int(delay), "points": len(points)}
+    if not _loops_stable(symbolic_plant, points, controller, f_act=hi, delay=delay, **kw):
+        out["f_min"] = None
+    elif _loops_stable(symbolic_plant, points, controller, f_act=lo, delay=delay, **kw):
+        out["f_min"] = lo
+    else:
+        a, b = np.log(lo), np.log(hi)  # unstable at a, stable at b
+        while b - a > np.log1p(MARGIN_F_RTOL):
+            c = 0.5 * (a + b)
+            if _loops_stable(symbolic_plant, points, controller, f_act=float(np.exp(c)), delay=delay, **kw):
+                b = c
+            else:
+                a = c
+        out["f_min"] = float(np.exp(b))
+    k_ok = -1
+    for k in range(MARGIN_MAX_DELAY + 1):
+        if base_f is None:
+            plant = replace(symbolic_plant, delay_samples=k)
+            ok = all(_stable(discretize(plant, pt, ts), controller) for pt in points)
+        else:
+            ok = _loops_stable(symbolic_plant, points, controller, f_act=base_f, delay=k, **kw)
+        if not ok:
+            break
+        k_ok = k
+    out["max_delay"] = k_ok if k_ok >= 0 else None
+    out["delay_at_f"] = base_f
+    return out
+
+
+def _stable(d, controller) -> bool:
+    from .loop import closed_loop_matrix
+
+    return bool(np.abs(np.linalg.eigvals(closed_loop_matrix(d.A, d.B, d.C, controller))).max() <= 1.0 + 1e-9)

@@ -312,3 +312,45 @@ def test_schema_of_verify_actuator():
         parse_problem(base | {"verify": {"actuator": {"f_act": 30.0, "zeta_act": 0.7, "omega": 3}}})
     with pytest.raises(ProblemError, match="positive"):
         parse_problem(base | {"verify": {"actuator": {"f_act": 0.0, "zeta_act": 0.7}}})
+
+
+def test_actuator_margin_against_a_dense_grid():
+    import dataclasses
+
+    from studio.loop import closed_loop_matrix
+    from studio.problem import ControllerSpec, SurfaceSpec
+    from studio.smc import design_laws
+    from studio.verify import MARGIN_F_RTOL, actuator_margin
+
+    sp = quarter_car()  # the paper's design, no servo in the model
+    d = discretize(sp, MODEL, TS)
+    des = design_laws(d, dataclasses.replace(ControllerSpec(), kinds=("smc",), design="given",
+                                             surface=SurfaceSpec(radius=0.3), Phi=(0.0,)))
+    K = des.controllers["smc"]
+    pts = [dict(MODEL), dict(MODEL) | {"m_c": 300.0}]
+    mg = actuator_margin(sp, K, pts, ts=TS, zetas=(0.5, 0.9))
+    assert mg["f_min"] is not None and 1.0 < mg["f_min"] < 1000.0
+    servo = with_actuator(sp)
+
+    def stable(f):
+        for z in (0.5, 0.9):
+            for pt in pts:
+                q = discretize(servo, pt | {"f_act": f, "zeta_act": z}, TS)
+                if np.abs(np.linalg.eigvals(closed_loop_matrix(q.A, q.B, q.C, K))).max() > 1 + 1e-9:
+                    return False
+        return True
+
+    grid = np.geomspace(mg["f_min"] / 3, min(3 * mg["f_min"], 1000.0), 120)
+    ok = np.array([stable(f) for f in grid])
+    lowest = grid[np.argmax(ok)]  # the lowest stable bandwidth of the grid; every one above it is stable
+    assert ok[np.argmax(ok):].all()
+    assert lowest == pytest.approx(mg["f_min"], rel=3 * MARGIN_F_RTOL + np.log(grid[1] / grid[0]))
+    # the delay margin: the ideal actuator with k samples of delay, step by step
+    def radius(k):
+        return max(np.abs(np.linalg.eigvals(closed_loop_matrix(x.A, x.B, x.C, K))).max()
+                   for x in (discretize(dataclasses.replace(sp, delay_samples=k), pt, TS) for pt in pts))
+
+    assert all(radius(k) <= 1 + 1e-9 for k in range(mg["max_delay"] + 1))
+    q = discretize(dataclasses.replace(sp, delay_samples=mg["max_delay"] + 1), pts[0], TS)
+    q1 = discretize(dataclasses.replace(sp, delay_samples=mg["max_delay"] + 1), pts[1], TS)
+    assert max(np.abs(np.linalg.eigvals(closed_loop_matrix(x.A, x.B, x.C, K))).max() for x in (q, q1)) > 1 + 1e-9
