@@ -538,8 +538,9 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
 
 def margin_of(problem: Problem, sp: SymbolicPlant, controller) -> dict:
     """:func:`studio.verify.actuator_margin` of one law at the model, the system and the box corners: at the ends
-    of the box's ``zeta_act`` (else its model value, else 0.5 and 0.9), with the plant's delay; the delay margin
-    with the plant's own actuator (ideal or as modelled)."""
+    of the box's ``zeta_act`` (else its model value, else 0.5 and 0.9), with the plant's delay, down from the
+    lowest ``f_act`` of the box (else its model value, else 1000 Hz); the delay margin with the plant's own
+    actuator (ideal or as modelled)."""
     from .box import box_points
     from .verify import actuator_margin
 
@@ -551,7 +552,12 @@ def margin_of(problem: Problem, sp: SymbolicPlant, controller) -> dict:
         zetas = (float(problem.params_model["zeta_act"]),)
     else:
         zetas = (0.5, 0.9)
-    return actuator_margin(sp, controller, pts, ts=problem.ts, zetas=zetas, delay=problem.plant.delay_samples)
+    if "f_act" in problem.box:
+        anchor = float(problem.box["f_act"][0])
+    else:
+        anchor = float(problem.params_model["f_act"]) if "f_act" in problem.params_model else None
+    return actuator_margin(sp, controller, pts, ts=problem.ts, zetas=zetas, delay=problem.plant.delay_samples,
+                           f_anchor=anchor)
 
 
 def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: DiscretePlant) -> None:

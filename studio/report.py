@@ -274,7 +274,8 @@ def vaf_table(res, *, paper: bool = True) -> str:
     for kind, met in res.metrics.items():
         mg = met.get("actuator_margin")
         if mg:
-            f = "not even at 1000 Hz" if mg["f_min"] is None else f"down to {mg['f_min']:.3g} Hz"
+            f = (f"not even at {mg['f_anchor']:g} Hz" if mg["f_min"] is None
+                 else f"from {mg['f_anchor']:g} Hz down to {mg['f_min']:.3g} Hz")
             z = "-".join(f"{x:g}" for x in mg["zetas"])
             k = "none" if mg["max_delay"] is None else f"up to {mg['max_delay']} sample(s)"
             lines.append(f"{LABELS.get(kind, kind)}: stable with a servo {f} (zeta {z}) and a delay {k}, at the "

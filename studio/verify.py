@@ -360,6 +360,8 @@ def pick_design(candidates: Mapping, worst_case, *, certified=None, nominal=None
 #: bandwidths (Hz) between which :func:`actuator_margin` searches, and its resolution (relative)
 MARGIN_F_RANGE = (1.0, 1000.0)
 MARGIN_F_RTOL = 0.01
+#: bandwidths of the log grid :func:`actuator_margin` walks down before it bisects
+MARGIN_GRID = 13
 #: the largest computation delay (samples) :func:`actuator_margin` tries
 MARGIN_MAX_DELAY = 10
 
@@ -378,47 +380,52 @@ def _loops_stable(symbolic_plant, points, controller, *, ts, f_act, zetas, delay
 
 
 def actuator_margin(symbolic_plant, controller, points: Sequence[Mapping[str, float]], *, ts, zetas=(0.5, 0.9),
-                    delay: int = 0, base_f=None) -> dict:
-    """How slow a servo and how long a delay the loop carries: per law, at every point (the model, the system
-    and the box corners of the run).
+                    delay: int = 0, f_anchor: float | None = None) -> dict:
+    """How slow a servo and how long a delay the loop carries, at every point given (the run passes the model,
+    the system and the box corners).
 
-    ``f_min``: the lowest servo bandwidth (Hz) at which the loop is stable (spectral radius <= 1 + 1e-9, the
-    z = 1 modes counted as stable) at every point for each damping ratio of ``zetas`` (the box's range), with
-    ``delay`` samples of computation delay; bisection on log f over :data:`MARGIN_F_RANGE` to
-    :data:`MARGIN_F_RTOL`, which assumes the loop stays stable above a bandwidth at which it is (checked at
-    both ends; a loop unstable at 1000 Hz gets None, one stable at 1 Hz gets 1.0). ``max_delay``: the largest
-    computation delay (samples, up to :data:`MARGIN_MAX_DELAY`) at which the loop is stable at every point with
-    the servo at ``base_f`` (Hz; None: the plant's own actuator, ideal or as modelled). A necessary condition
-    at these points, not a proof between them.
+    ``f_min``: the lowest servo bandwidth (Hz) down to which the loop stays stable (spectral radius <= 1 + 1e-9,
+    the z = 1 modes counted as stable) at every point for each damping ratio of ``zetas``, with ``delay`` samples
+    of computation delay, going down from ``f_anchor``: the bandwidth the design is known to carry (a plant
+    with a servo: the lowest of its box, or its model value; without one: 1000 Hz, next to ideal). A log grid
+    of :data:`MARGIN_GRID` bandwidths from ``f_anchor`` down to 1 Hz finds the first unstable one, then
+    bisection on log f between it and the stable one above to :data:`MARGIN_F_RTOL`. None when the loop is
+    unstable at ``f_anchor``; 1.0 when it is stable at every grid point. A loop designed for a servo may also
+    fail at bandwidths far *above* its own (the servo's outputs change with it): the margin says nothing there.
+
+    ``max_delay``: the largest computation delay (samples, up to :data:`MARGIN_MAX_DELAY`) at which the loop is
+    stable at every point with the plant's own actuator (ideal or as modelled). Both are necessary conditions at
+    these points, not proofs between them.
     """
-    lo, hi = MARGIN_F_RANGE
-    kw = {"ts": ts, "zetas": tuple(zetas)}
-    out: dict = {"zetas": [float(z) for z in zetas], "delay_samples": int(delay), "points": len(points)}
-    if not _loops_stable(symbolic_plant, points, controller, f_act=hi, delay=delay, **kw):
+    lo = MARGIN_F_RANGE[0]
+    f_top = float(MARGIN_F_RANGE[1] if f_anchor is None else f_anchor)
+    kw = {"ts": ts, "zetas": tuple(zetas), "delay": delay}
+    out: dict = {"zetas": [float(z) for z in zetas], "delay_samples": int(delay), "points": len(points),
+                 "f_anchor": f_top}
+
+    def ok(f):
+        return _loops_stable(symbolic_plant, points, controller, f_act=float(f), **kw)
+
+    if not ok(f_top):
         out["f_min"] = None
-    elif _loops_stable(symbolic_plant, points, controller, f_act=lo, delay=delay, **kw):
-        out["f_min"] = lo
     else:
-        a, b = np.log(lo), np.log(hi)  # unstable at a, stable at b
-        while b - a > np.log1p(MARGIN_F_RTOL):
-            c = 0.5 * (a + b)
-            if _loops_stable(symbolic_plant, points, controller, f_act=float(np.exp(c)), delay=delay, **kw):
-                b = c
-            else:
-                a = c
-        out["f_min"] = float(np.exp(b))
+        out["f_min"] = lo
+        grid = np.geomspace(f_top, lo, MARGIN_GRID)
+        for above, f in zip(grid[:-1], grid[1:]):
+            if not ok(f):
+                a, b = np.log(f), np.log(above)  # unstable at a, stable at b
+                while b - a > np.log1p(MARGIN_F_RTOL):
+                    c = 0.5 * (a + b)
+                    a, b = (a, c) if ok(np.exp(c)) else (c, b)
+                out["f_min"] = float(np.exp(b))
+                break
     k_ok = -1
     for k in range(MARGIN_MAX_DELAY + 1):
-        if base_f is None:
-            plant = replace(symbolic_plant, delay_samples=k)
-            ok = all(_stable(discretize(plant, pt, ts), controller) for pt in points)
-        else:
-            ok = _loops_stable(symbolic_plant, points, controller, f_act=base_f, delay=k, **kw)
-        if not ok:
+        plant = replace(symbolic_plant, delay_samples=k)
+        if not all(_stable(discretize(plant, pt, ts), controller) for pt in points):
             break
         k_ok = k
     out["max_delay"] = k_ok if k_ok >= 0 else None
-    out["delay_at_f"] = base_f
     return out
 
 
