@@ -38,7 +38,7 @@ car of ``problems/quarter_car_rig.toml`` at its model values, Ts = 5 ms, ζ = 0.
   ``S ∝ [cos t, sin t]`` the smallest largest zero (z = 1 set aside) is 2.06 at 30 Hz (25 Hz / ζ 0.5: 2.28;
   30 Hz / ζ 0.9: 1.96; 45 Hz: 1.77; 60 Hz: 1.52) and 0.963 at 100 Hz: **below about 100 Hz no surface of body
   velocity and acceleration slides stably**, whatever the radius asked, and no Φ helps (the loop of (19) at
-  the best M, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22) 3.45..3.08; (23)-(24)
+  the best M of |M| <= 50, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22) 3.45..3.08; (23)-(24)
   2.22). :func:`design_surface` then says so with the zeros (``DesignError``, exit 3) instead of returning an
   unstable surface.
 - The z = 1 zero: velocity and acceleration do not see a constant offset of the drive, with or without the
@@ -54,6 +54,24 @@ model, the system and the 32 box corners (m_c 200–300 kg, f_act 25–45 Hz, ζ
 0.982–0.991 for (19), 0.978–0.987 for (21)-(22) and (23)-(24) at Φ = 0–0.5. That is a slow loop (the sliding
 radius 0.97 is a time constant of ~35 samples): the feed-forward, which inverts the servo too, carries the
 band, and the estimator law's one-step disturbance estimate does the rest (``problems/quarter_car_servo.toml``).
+
+Measured with ``studio run`` (certified design, 20 s class C road, rig effects of ``quarter_car_rig``: 0.1 %
+noise, stroke and velocity limits, cubic spring; ``[verify.actuator]`` puts a servo of ζ = 0.7 into the rig;
+VAF % body velocity / acceleration on the system with the rig effects, and the worst over model, system and
+box corners):
+
+- ``quarter_car_rig.toml`` (no servo in the model): 100 Hz rig: (19) 99.99 / 99.75, (21)-(22) 99.999 / 99.49
+  but unstable at 13 of 84 points (ρ 1.072), (23)-(24) 99.999 / 99.68; 60 Hz: (19) 41 / 1, (21)-(22)
+  99.94 / 81.9, (23)-(24) 99.91 / 77.2, all unstable at most points (ρ up to 1.13, 1.27, 1.20); 30 Hz: every
+  law unstable at every point (ρ 1.24, 1.36, 1.31). Their actuator margins (:func:`studio.verify.actuator_margin`,
+  ζ 0.5–0.9): stable only above 94, 131 and 109 Hz of servo bandwidth, and with no sample of delay.
+- ``quarter_car_servo.toml`` (servo 35 Hz / ζ 0.7 in the model, the system's 30 Hz / 0.6, box 25–45 Hz,
+  0.5–0.9, four outputs): no law certified (the PDLF LMI with the remainder bound is infeasible at rate 1 on
+  the 128-node cover, the loops' radii being 0.986–0.991; fixing ζ does not change that). Feed-forward alone
+  76.2 / 70.6 % on a 30 Hz rig (the spread of 200–300 kg and 30–35 Hz); (21)-(22) 99.42 / 98.90 (worst
+  95.9 / 93.8); (23)-(24) 98.27 / 97.83 (worst 90.7 / 85.1); (19) is stable (ρ 0.989) but amplifies the model
+  error (VAF below zero): none of its candidates does better. 60 Hz rig: (21)-(22) 99.37 / 98.82 (worst
+  94.7 / 87.6), (23)-(24) 97.72 / 95.02. No law diverges on any of these rigs.
 """
 
 from __future__ import annotations
