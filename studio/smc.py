@@ -38,9 +38,9 @@ car of ``problems/quarter_car_rig.toml`` at its model values, Ts = 5 ms, ζ = 0.
   ``S ∝ [cos t, sin t]`` the smallest largest zero (z = 1 set aside) is 2.06 at 30 Hz (25 Hz / ζ 0.5: 2.28;
   30 Hz / ζ 0.9: 1.96; 45 Hz: 1.77; 60 Hz: 1.52) and 0.963 at 100 Hz: **below about 100 Hz no surface of body
   velocity and acceleration slides stably**, whatever the radius asked, and no Φ helps (the loop of (19) at
-  the best M of |M| <= 50, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22) 3.45..3.08; (23)-(24)
-  2.22). :func:`design_surface` then says so with the zeros (``DesignError``, exit 3) instead of returning an
-  unstable surface.
+  the best M of |M| <= 50, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22)
+  3.45..3.08; (23)-(24) 2.22). :func:`design_surface` then says so with the zeros (``DesignError``, exit 3)
+  instead of returning an unstable surface.
 - The z = 1 zero: velocity and acceleration do not see a constant offset of the drive, with or without the
   servo (an invariant zero at z = 1, r = 1); the servo's displacement sees it (r = 0).
 
@@ -71,7 +71,10 @@ box corners):
   76.2 / 70.6 % on a 30 Hz rig (the spread of 200–300 kg and 30–35 Hz); (21)-(22) 99.42 / 98.90 (worst
   95.9 / 93.8); (23)-(24) 98.27 / 97.83 (worst 90.7 / 85.1); (19) is stable (ρ 0.989) but amplifies the model
   error (VAF below zero): none of its candidates does better. 60 Hz rig: (21)-(22) 99.37 / 98.82 (worst
-  94.7 / 87.6), (23)-(24) 97.72 / 95.02. No law diverges on any of these rigs.
+  94.7 / 87.6), (23)-(24) 97.72 / 95.02; 100 Hz rig: (21)-(22) 97.28 / 78.3, (23)-(24) 93.98 / 66.3: a servo
+  much *faster* than modelled hurts too (the servo's outputs and the feed-forward are made for 35 Hz). No law
+  diverges on any of these rigs; the margins from the box's 25 Hz down: stable to 1.0, 4.3 and 12.2 Hz, with
+  0, 0 and 1 sample of delay.
 """
 
 from __future__ import annotations
