@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import DimensionError, ExpressionError, ProblemError, StructureError
+from .problem import ACTUATORS
 
 __all__ = [
     "SymbolicPlant",
@@ -676,9 +677,6 @@ BUILDERS = {"quarter_car": quarter_car, "half_car": half_car, "full_car": full_c
 
 # ------------------------------------------------------------------------------------------ actuators
 
-#: actuator models a builder's drives can be given (``[plant] actuator``): ``"ideal"`` (the drive is the base
-#: displacement itself) or ``"servo"`` (a second-order displacement servo in front of each drive)
-ACTUATORS = ("ideal", "servo")
 #: the two parameters of the servo and their units
 _SERVO_PARAMS = {"f_act": "Hz", "zeta_act": "-"}
 

@@ -63,6 +63,9 @@ BOX_POINT_KINDS = ("vertices", "grid", "random")
 #: largest number of samples of a synthetic record (target, identification run): 10 h at 200 Hz, ~0.6 GB per
 #: channel of the verifier's work arrays; checked before anything is allocated
 MAX_SAMPLES = 7_200_000
+#: actuator models a builder's drives can be given (``[plant] actuator``, studio.plant.with_actuator): ``"ideal"``
+#: (the drive is the base displacement itself) or ``"servo"`` (a second-order displacement servo in front of each)
+ACTUATORS = ("ideal", "servo")
 #: largest model order accepted (states of a plant given as matrices)
 MAX_STATES = 200
 
@@ -636,8 +639,6 @@ def _parse_plant(t, base) -> PlantSpec:
     if "rank_tol" in t:
         kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol", positive=True)
     if "actuator" in t or "actuator_parameters" in t:
-        from .plant import ACTUATORS
-
         kw["actuator"] = _string(t.get("actuator", "ideal"), "[plant].actuator", choices=ACTUATORS)
         if "builder" not in t and kw["actuator"] != "ideal":
             raise ProblemError("[plant].actuator is for builders; a plant given as matrices writes its actuator "
