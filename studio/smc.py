@@ -73,8 +73,10 @@ box corners):
   error (VAF below zero): none of its candidates does better. 60 Hz rig: (21)-(22) 99.37 / 98.82 (worst
   94.7 / 87.6), (23)-(24) 97.72 / 95.02; 100 Hz rig: (21)-(22) 97.28 / 78.3, (23)-(24) 93.98 / 66.3: a servo
   much *faster* than modelled hurts too (the servo's outputs and the feed-forward are made for 35 Hz). No law
-  diverges on any of these rigs; the margins from the box's 25 Hz down: stable to 1.0, 4.3 and 12.2 Hz, with
-  0, 0 and 1 sample of delay.
+  diverges on these rigs; the margins from the box's 25 Hz down: stable to 1.0, 4.3 and 12.2 Hz, with 0, 0
+  and 1 sample of delay. A near-ideal rig (a 1000 Hz servo) is outside what these laws carry: the servo's
+  velocity there is a spike per drive step, and (21)-(22), (23)-(24) grow at every point (ρ 1.04, 1.15). A
+  law that measures the servo is a law for the servo range of its box.
 """
 
 from __future__ import annotations
