@@ -27,7 +27,16 @@ import numpy as np
 
 from . import metrics
 from .discretize import DiscretePlant, discretize, readonly
-from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError, TargetError
+from .errors import (
+    CertificateError,
+    DesignError,
+    IdentificationError,
+    OptionError,
+    ProblemError,
+    StructureError,
+    StudioError,
+    TargetError,
+)
 from .files import describe
 from .io.signals import read_signal_file, read_signals
 from .loop import closed_loop_matrix, marginal_modes
@@ -265,8 +274,21 @@ def target_of(problem: Problem, system: DiscretePlant, *, target_file: str | Pat
     return Target(t=readonly(t), r=readonly(r), info=MappingProxyType(info), road=readonly(road))
 
 
+def refuse_delay_with_laws(problem: Problem) -> None:
+    """The sliding-mode laws need rank(CB) = m; a computation delay of k >= 1 samples makes CB = 0 exactly
+    (:func:`studio.discretize.delayed`), so a problem with both is refused in its own terms."""
+    k = problem.plant.delay_samples
+    if k and problem.controller.kinds:
+        raise StructureError(
+            f"[plant] delay_samples = {k}: the controller's output reaches the plant {k} sample(s) late, so the "
+            f"sampled plant has CB = 0 (its first {k} Markov parameter(s) vanish) and the sliding-mode laws, which "
+            f"need rank(CB) = m (relative degree one), cannot be designed on it. Run the feed-forward alone on the "
+            f"delayed plant ([controller] kinds = []) or design the laws without the delay (delay_samples = 0)")
+
+
 def design_of(problem: Problem, model: DiscretePlant) -> Design | None:
     """Canonical form, surface, Φ and each requested law (None for a feed-forward-only problem)."""
+    refuse_delay_with_laws(problem)
     return design_laws(model, problem.controller, rank_tol=problem.plant.rank_tol)
 
 
@@ -326,10 +348,11 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
     plants = [discretize(sp, pt, ts) for pt in pts]
     ver = problem.verify
     # candidates are compared at the model, the system and the corners of the box (the run's verification then
-    # covers all the points of [verify])
+    # covers all the points of [verify]); without [verify.actuator]: that servo is what the model does not know,
+    # a question the verification asks of the design, not something the design may tune to
     evaluate = worst_case_evaluator(sp, u_ff, r, ts=ts, box=problem.box, model_params=problem.params_model,
                                     system_params=problem.params_system,
-                                    settings=replace(ver, points=("vertices",)),
+                                    settings=replace(ver, points=("vertices",), actuator=None),
                                     wk_channels=acceleration_outputs(sp))
     surfaces = []
     for rad in CERTIFIED_SURFACE_RADII:
@@ -493,8 +516,12 @@ def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,
         if rms > 0:
             settings = replace(settings, ident_rms=rms)
     verify = problem.verify
-    rig = rig_from_settings(verify, res.symbolic)
-    run_ = rig_runner(res.symbolic, problem.params_system, ts=problem.ts, rig=rig) if rig.active else None
+    from .verify import rig_plant
+
+    sp_rig, over = rig_plant(res.symbolic, verify)
+    rig = rig_from_settings(verify, sp_rig)
+    run_ = (rig_runner(sp_rig, dict(problem.params_system) | over, ts=problem.ts, rig=rig)
+            if rig.active or over else None)
     peak_max = None
     if verify.u_min is not None or verify.u_max is not None:
         lo = np.full(res.system.m, np.inf) if verify.u_min is None else -np.asarray(verify.u_min)
@@ -550,6 +577,7 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
         _say(progress, "identifying the design model from the record")
         ident = identification_of(problem, sp)
     model, system = plants_of(problem, sp, ident)
+    refuse_delay_with_laws(problem)
     if problem.controller.kinds:  # what the method needs of the plant, before the target and the drive
         from .structure import canonical_form
 
@@ -565,12 +593,17 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
         design = design_of(problem, model)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     controllers = design.controllers if design is not None else {}
+    check_loops_stable(controllers, model, system)
     for kind, ctrl in controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
     mets = {
         k: single_run_metrics(s, target.r, Acl=closed_loop_matrix(system.A, system.B, system.C, controllers.get(k)))
         for k, s in sims.items()
     }
+    if controllers:
+        _say(progress, "actuator margins")
+        mets = {k: (v | {"actuator_margin": margin_of(problem, sp, controllers[k])} if k in controllers else v)
+                for k, v in mets.items()}
     timing["design_and_runs"] = time.perf_counter() - t0
     res = Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
                   design=design, simulations=MappingProxyType(sims), metrics=MappingProxyType(mets),
@@ -598,6 +631,47 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
     return replace(res, timing=MappingProxyType(timing), **extra)
 
 
+def margin_of(problem: Problem, sp: SymbolicPlant, controller) -> dict:
+    """:func:`studio.verify.actuator_margin` of one law at the model, the system and the box corners: at the ends
+    of the box's ``zeta_act`` (else its model value, else 0.5 and 0.9), with the plant's delay, down from the
+    lowest ``f_act`` of the box (else its model value, else 1000 Hz); the delay margin with the plant's own
+    actuator (ideal or as modelled)."""
+    from .box import box_points
+    from .verify import actuator_margin
+
+    pts = [dict(problem.params_model), dict(problem.params_system)] + box_points(problem.box, problem.params_model,
+                                                                                  kind="vertices")
+    if "zeta_act" in problem.box:
+        zetas = tuple(problem.box["zeta_act"])
+    elif "zeta_act" in problem.params_model:
+        zetas = (float(problem.params_model["zeta_act"]),)
+    else:
+        zetas = (0.5, 0.9)
+    if "f_act" in problem.box:
+        anchor = float(problem.box["f_act"][0])
+    else:
+        anchor = float(problem.params_model["f_act"]) if "f_act" in problem.params_model else None
+    return actuator_margin(sp, controller, pts, ts=problem.ts, zetas=zetas, delay=problem.plant.delay_samples,
+                           f_anchor=anchor)
+
+
+def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: DiscretePlant) -> None:
+    """Refuse laws whose loop grows on the design model or on the system (spectral radius above 1 beyond the
+    invariant z = 1 modes, by more than 1e-9), before any run: their simulation would diverge and the failure
+    would surface far from its cause (a NaN in a metric). A stable sliding motion does not make the loop stable:
+    on a plant with a servo actuator the reaching dynamics couple the unmeasured states back into sigma
+    (:mod:`studio.smc`, "The actuator")."""
+    bad = []
+    for kind, ctrl in controllers.items():
+        for where, plant in (("[parameters.model]", model), ("[parameters.system]", system)):
+            rho = float(np.abs(np.linalg.eigvals(closed_loop_matrix(plant.A, plant.B, plant.C, ctrl))).max())
+            if rho > 1.0 + 1e-9:
+                bad.append(f"{kind} at {where}: spectral radius {rho:.4g}")
+    if bad:
+        raise DesignError(f"the closed loop grows: {'; '.join(bad)}. Its run would diverge; choose another surface "
+                          f"(radius), Phi or observer, use design = 'certified', or measure more outputs")
+
+
 # ------------------------------------------------------------------------------------------ certificates
 
 
@@ -622,6 +696,7 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
     if not problem.controller.kinds and design is None:
         raise ProblemError(f"{problem.name} designs no feedback law ([controller] kinds = []): there is nothing to "
                            f"certify; `studio run` verifies its feed-forward drive")
+    refuse_delay_with_laws(problem)
     sp = plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, system = plants_of(problem, sp, ident)

@@ -3,7 +3,8 @@
 Every section of the file becomes one frozen dataclass (:class:`PlantSpec`, :class:`ParameterSpec`,
 :class:`TargetSpec`, :class:`FeedforwardSpec` with :class:`LimitsSpec` and :class:`QPOptions`,
 :class:`ControllerSpec` with :class:`SurfaceSpec` and :class:`ObserverSpec`, :class:`IdentificationSpec`,
-:class:`VerifySpec` with :class:`NonlinearSpec`, :class:`BaselineSpec`). The dataclass *is* the schema:
+:class:`VerifySpec` with :class:`NonlinearSpec` and :class:`VerifyActuatorSpec`, :class:`BaselineSpec`).
+The dataclass *is* the schema:
 each key of the file is a field, its default is the field's default (defined here and nowhere else),
 and its meaning is the field's ``doc`` metadata, which ``problems/README.md`` documents (a test checks
 that every key is documented). Unknown keys are rejected with the list of allowed ones; types, ranges
@@ -43,6 +44,7 @@ __all__ = [
     "ControllerSpec",
     "IdentificationSpec",
     "NonlinearSpec",
+    "VerifyActuatorSpec",
     "VerifySpec",
     "BaselineSpec",
     "AcceptanceSpec",
@@ -63,6 +65,9 @@ BOX_POINT_KINDS = ("vertices", "grid", "random")
 #: largest number of samples of a synthetic record (target, identification run): 10 h at 200 Hz, ~0.6 GB per
 #: channel of the verifier's work arrays; checked before anything is allocated
 MAX_SAMPLES = 7_200_000
+#: actuator models a builder's drives can be given (``[plant] actuator``, studio.plant.with_actuator): ``"ideal"``
+#: (the drive is the base displacement itself) or ``"servo"`` (a second-order displacement servo in front of each)
+ACTUATORS = ("ideal", "servo")
 #: largest model order accepted (states of a plant given as matrices)
 MAX_STATES = 200
 
@@ -371,6 +376,14 @@ class PlantSpec(_Checked):
     input_units: tuple | None = _key(None, doc="unit of each input (default: the SI unit of its quantity)")
     rank_tol: float | None = _key(None, doc="absolute tolerance of rank decisions (zeros, canonical form)",
                                   bound=Bound(0, 1, lo_open=True))
+    actuator: str = _key("ideal", doc="actuator in front of each drive of a builder: 'ideal' (the drive is the base "
+                                      "displacement) or 'servo' (second-order displacement servo, parameters "
+                                      "f_act in Hz and zeta_act)")
+    actuator_parameters: str = _key("shared", doc="'shared' (one pair f_act, zeta_act for all drives) or "
+                                                  "'per_drive' (f_act_<drive>, zeta_act_<drive>, e.g. f_act_fl)")
+    delay_samples: int = _key(0, doc="computation delay: the controller's output is applied this many samples late "
+                                     "(k extra states of the sampled plant)",
+                              bound=Bound(0, 50, integer=True))
     identify: Path | None = _key(None, doc="CSV record (header t, inputs, outputs) the design model is identified "
                                       "from, path relative to the problem file; the builder/matrices then give "
                                       "the verified system")
@@ -567,6 +580,21 @@ class NonlinearSpec(_Checked):
 
 
 @dataclass(frozen=True)
+class VerifyActuatorSpec(_Checked):
+    """``[verify.actuator]``: a servo in the verifier's rig that the design model does not have, or has with
+    other values (studio.verify.rig_plant): "what if my actuator is slower than I think"."""
+
+    SECTION: ClassVar[str] = "[verify.actuator]"
+
+    f_act: float = _key(doc="bandwidth of the rig's servo in Hz (every drive)",
+                        bound=Bound(0, 1e5, lo_open=True, unit="Hz"))
+    zeta_act: float = _key(doc="damping ratio of the rig's servo", bound=Bound(0, 100, lo_open=True))
+    kind: str = _key("servo", doc="'servo': the second-order displacement servo of [plant] actuator")
+    delay_samples: int = _key(0, doc="computation delay of the rig in samples (replaces [plant] delay_samples)",
+                             bound=Bound(0, 50, integer=True))
+
+
+@dataclass(frozen=True)
 class VerifySpec(_Checked):
     """``[verify]``: the verifier over the box and the rig effects it simulates (studio.verify, report.html)."""
 
@@ -590,11 +618,14 @@ class VerifySpec(_Checked):
                                   bound=Bound(0, MAX_MAGNITUDE, lo_open=True))
     nonlinear: NonlinearSpec | None = _key(None, doc="additive nonlinear plant terms: {state = {state = 'expr'}, "
                                                 "output = {output = 'expr'}, parameters = {name = value}}")
+    actuator: VerifyActuatorSpec | None = _key(None, doc="a servo in the rig the design model does not have (or "
+                                                         "has with other values): {f_act, zeta_act, delay_samples}")
 
     @property
     def has_rig_effects(self) -> bool:
         """Noise, actuator limits or nonlinear terms are given."""
-        return any(v is not None for v in (self.noise, self.u_min, self.u_max, self.rate_max, self.nonlinear))
+        return any(v is not None for v in (self.noise, self.u_min, self.u_max, self.rate_max, self.nonlinear,
+                                           self.actuator))
 
     def as_dict(self) -> dict:
         return _plain(self)
@@ -857,6 +888,22 @@ def _parse_plant(t, base) -> PlantSpec:
                                f"remove them (they are for plants given as matrices)")
     if "rank_tol" in t:
         kw["rank_tol"] = _number(t["rank_tol"], "[plant].rank_tol")
+    if "actuator" in t or "actuator_parameters" in t:
+        kw["actuator"] = _string(t.get("actuator", "ideal"), "[plant].actuator", choices=ACTUATORS)
+        if "builder" not in t and kw["actuator"] != "ideal":
+            raise ProblemError("[plant].actuator is for builders; a plant given as matrices writes its actuator "
+                               "states into A, B and C itself")
+        if "actuator_parameters" in t:
+            kw["actuator_parameters"] = _string(t["actuator_parameters"], "[plant].actuator_parameters",
+                                                choices=("shared", "per_drive"))
+            if kw["actuator"] == "ideal":
+                raise ProblemError("[plant].actuator_parameters needs actuator = 'servo'; remove it or set the "
+                                   "actuator")
+    if "delay_samples" in t:
+        kw["delay_samples"] = _integer(t["delay_samples"], "[plant].delay_samples", lo=0)
+        if kw["delay_samples"] > 50:
+            raise ProblemError(f"[plant].delay_samples = {kw['delay_samples']}: at most 50 samples of computation "
+                               f"delay are modelled (each is a state of the sampled plant)")
     if "identify" in t:
         kw["identify"] = (base / _string(t["identify"], "[plant].identify")).resolve()
     return PlantSpec(**kw)
@@ -1092,6 +1139,21 @@ def _parse_verify(t) -> VerifySpec:
         terms["parameters"] = FrozenMap({n: _number(v, f"[verify.nonlinear].parameters.{n}")
                                                 for n, v in pars.items()})
         kw["nonlinear"] = NonlinearSpec(**terms)
+    if "actuator" in t:
+        a = _table(t["actuator"], "[verify.actuator]")
+        _check_keys(a, section_keys(VerifyActuatorSpec), "[verify.actuator]")
+        miss = [k for k in ("f_act", "zeta_act") if k not in a]
+        if miss:
+            raise ProblemError(f"[verify.actuator] is missing {miss}: the rig's servo bandwidth f_act (Hz) and "
+                               f"damping ratio zeta_act")
+        ak: dict = {"kind": _string(a.get("kind", "servo"), "[verify.actuator].kind", choices=("servo",)),
+                    "f_act": _number(a["f_act"], "[verify.actuator].f_act", positive=True),
+                    "zeta_act": _number(a["zeta_act"], "[verify.actuator].zeta_act", positive=True)}
+        if "delay_samples" in a:
+            ak["delay_samples"] = _integer(a["delay_samples"], "[verify.actuator].delay_samples", lo=0)
+            if ak["delay_samples"] > 50:
+                raise ProblemError(f"[verify.actuator].delay_samples = {ak['delay_samples']}: at most 50 samples")
+        kw["actuator"] = VerifyActuatorSpec(**ak)
     return VerifySpec(**kw)
 
 

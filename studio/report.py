@@ -336,6 +336,15 @@ def vaf_table(res: Results, *, paper: bool = True) -> str:
         for kind, ch in d.choices.items():
             lines.append(f"{LABELS.get(kind, kind)}: the certified design '{ch['name']}'"
                          + ("" if ch["certified"] else " (NOT certified over the box: no candidate was)"))
+    for kind, met in res.metrics.items():
+        mg = met.get("actuator_margin")
+        if mg:
+            f = (f"not even at {mg['f_anchor']:g} Hz" if mg["f_min"] is None
+                 else f"from {mg['f_anchor']:g} Hz down to {mg['f_min']:.3g} Hz")
+            z = "-".join(f"{x:g}" for x in mg["zetas"])
+            k = "none" if mg["max_delay"] is None else f"up to {mg['max_delay']} sample(s)"
+            lines.append(f"{LABELS.get(kind, kind)}: stable with a servo {f} (zeta {z}) and a delay {k}, at the "
+                         f"{mg['points']} model, system and box-corner points (actuator margin)")
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
                  "certify PROBLEM --out <this run's folder> (report.html then shows the checked certificate)")
     if any(row.get(key) is None for row in hl.values() for key in ("ideal", "rig", "worst") if key in row):

@@ -17,6 +17,66 @@ applied (``anti_windup=True``, docs/methods.md §9): the object gains ``Baw`` an
 ``xc[k+1] = Ak xc + Bk e_y + Baw (u_applied - u_cmd)``; without a deficit it is the paper's law. The
 bandwidth of a law against sensor noise (Φ, leak, observer radius) is designed in :mod:`studio.noise`,
 which needs the closed loop of :mod:`studio.loop` (a layer above this one).
+
+**The actuator** (``[plant] actuator = "servo"``, :func:`studio.plant.with_actuator`; measured on the quarter
+car of ``problems/quarter_car_rig.toml`` at its model values, Ts = 5 ms, ζ = 0.7 unless stated). A servo
+``ẍ_a = ω²(u − x_a) − 2ζω ẋ_a`` in front of the drive raises the relative degree of every body output by two
+(acceleration 1 -> 3, velocity 2 -> 4). In the sampled plant this shows three ways:
+
+- ``CB`` shrinks by about ``ω² Ts² / 6`` (the first Markov parameter of a relative-degree-ρ output is
+  ``≈ C A_c^{ρ-1} B_c Ts^ρ / ρ!``): ``CB = [0.043, 16.6]`` (velocity, acceleration) without the servo,
+  ``[0.0025, 1.83]`` at 30 Hz, ``[0.0049, 3.45]`` at 45 Hz, ``[0.0146, 8.99]`` at 100 Hz. rank(CB) stays m = 1,
+  so the canonical form exists (the tolerance of :func:`studio.structure.default_tol` is ~1e-7). A computation
+  delay (``[plant] delay_samples = k``, :func:`studio.discretize.delayed`) makes ``CB = 0`` exactly for
+  k >= 1: the method's condition rank(CB) = m fails and the canonical form refuses the plant.
+- The sampling zeros of each single output leave the unit circle: velocity ``{-7.25, -0.74, -0.08}``,
+  acceleration ``{-2.52, -0.19}`` at 30 Hz (besides ``exp(-Ts c_c/d_c) = 0.963`` and z = 1); 45 Hz: 6.28 and
+  2.09; 60 Hz: 5.44 and 1.71; 100 Hz: 3.79 and 0.96 (inside). Without the servo: velocity −0.94, acceleration
+  none.
+- The sliding motion of ``σ = S y`` is the zero dynamics of that square-down of the outputs, so with p − m = 1
+  the surface can only pick a point on the root locus between the two outputs' zeros. Over all directions
+  ``S ∝ [cos t, sin t]`` the smallest largest zero (z = 1 set aside) is 2.06 at 30 Hz (25 Hz / ζ 0.5: 2.28;
+  30 Hz / ζ 0.9: 1.96; 45 Hz: 1.77; 60 Hz: 1.52) and 0.963 at 100 Hz: **below about 100 Hz no surface of body
+  velocity and acceleration slides stably**, whatever the radius asked, and no Φ helps (the loop of (19) at
+  the best M of |M| <= 50, 35 Hz: spectral radius 3.08 at Φ = 0 down to 2.70 at Φ = 0.99; (21)-(22)
+  3.45..3.08; (23)-(24) 2.22). :func:`design_surface` then says so with the zeros (``DesignError``, exit 3)
+  instead of returning an unstable surface.
+- The z = 1 zero: velocity and acceleration do not see a constant offset of the drive, with or without the
+  servo (an invariant zero at z = 1, r = 1); the servo's displacement sees it (r = 0).
+
+What works is to measure the servo as well, as every servo-hydraulic actuator does for its own loop (LVDT
+displacement and its rate): outputs ``actuator_displacement`` and ``actuator_velocity`` (relative degree 2
+and 1). Smallest sliding radius (``radius = "auto"``) at 30 Hz: body outputs + ẋ_a 0.81 (z = 1 kept), + x_a
+0.983, + both 0.968. A stable sliding motion is not enough: with ẋ_a alone the loop of (19) at the model
+(35 Hz) has spectral radius 2.87 and (23)-(24) grows at the box corners (4.99), because ``Ā41, Ā42`` feed the
+unmeasured body and wheel positions back into σ; with both servo outputs (p = 4) every law is stable at the
+model, the system and the 32 box corners (m_c 200–300 kg, f_act 25–45 Hz, ζ 0.5–0.9): spectral radius
+0.982–0.991 for (19), 0.978–0.987 for (21)-(22) and (23)-(24) at Φ = 0–0.5. That is a slow loop (the sliding
+radius 0.97 is a time constant of ~35 samples): the feed-forward, which inverts the servo too, carries the
+band, and the estimator law's one-step disturbance estimate does the rest (``problems/quarter_car_servo.toml``).
+
+Measured with ``studio run`` (certified design, 20 s class C road, rig effects of ``quarter_car_rig``: 0.1 %
+noise, stroke and velocity limits, cubic spring; ``[verify.actuator]`` puts a servo of ζ = 0.7 into the rig;
+VAF % body velocity / acceleration on the system with the rig effects, and the worst over model, system and
+box corners):
+
+- ``quarter_car_rig.toml`` (no servo in the model): 100 Hz rig: (19) 99.99 / 99.75, (21)-(22) 99.999 / 99.49
+  but unstable at 13 of 84 points (ρ 1.072), (23)-(24) 99.999 / 99.68; 60 Hz: (19) 41 / 1, (21)-(22)
+  99.94 / 81.9, (23)-(24) 99.91 / 77.2, all unstable at most points (ρ up to 1.13, 1.27, 1.20); 30 Hz: every
+  law unstable at every point (ρ 1.24, 1.36, 1.31). Their actuator margins (:func:`studio.verify.actuator_margin`,
+  ζ 0.5–0.9): stable only above 94, 131 and 109 Hz of servo bandwidth, and with no sample of delay.
+- ``quarter_car_servo.toml`` (servo 35 Hz / ζ 0.7 in the model, the system's 30 Hz / 0.6, box 25–45 Hz,
+  0.5–0.9, four outputs): no law certified (the PDLF LMI with the remainder bound is infeasible at rate 1 on
+  the 128-node cover, the loops' radii being 0.986–0.991; fixing ζ does not change that). Feed-forward alone
+  76.2 / 70.6 % on a 30 Hz rig (the spread of 200–300 kg and 30–35 Hz); (21)-(22) 99.42 / 98.90 (worst
+  95.9 / 93.8); (23)-(24) 98.27 / 97.83 (worst 90.7 / 85.1); (19) is stable (ρ 0.989) but amplifies the model
+  error (VAF below zero): none of its candidates does better. 60 Hz rig: (21)-(22) 99.37 / 98.82 (worst
+  94.7 / 87.6), (23)-(24) 97.72 / 95.02; 100 Hz rig: (21)-(22) 97.28 / 78.3, (23)-(24) 93.98 / 66.3: a servo
+  much *faster* than modelled hurts too (the servo's outputs and the feed-forward are made for 35 Hz). No law
+  diverges on these rigs; the margins from the box's 25 Hz down: stable to 1.0, 4.3 and 12.2 Hz, with 0, 0
+  and 1 sample of delay. A near-ideal rig (a 1000 Hz servo) is outside what these laws carry: the servo's
+  velocity there is a spike per drive step, and (21)-(22), (23)-(24) grow at every point (ρ 1.04, 1.15). A
+  law that measures the servo is a law for the servo range of its box.
 """
 
 from __future__ import annotations
@@ -448,6 +508,43 @@ def _deadbeat_ls(cf, At, Bt, Ct, red, k, starts):
     return found
 
 
+def single_output_zeros(cf: CanonicalForm) -> list:
+    """Zeros of each single output of the plant: the finite generalised eigenvalues of the Rosenbrock pencil
+    of ``(A, B, c_i)`` per row ``c_i`` of ``C`` (in the canonical coordinates, whose rows are the plant's
+    outputs in order)."""
+    n, m = cf.n, cf.m
+    out = []
+    for i in range(cf.p):
+        c = cf.C[i : i + 1]
+        M = np.block([[cf.A, cf.B], [c, np.zeros((1, m))]]) if m == 1 else None
+        if M is None:  # one output of several drives: not square, no pencil of its own
+            out.append(np.zeros(0, complex))
+            continue
+        N = np.zeros_like(M)
+        N[:n, :n] = np.eye(n)
+        with np.errstate(all="ignore"):
+            z = sla.eigvals(M, N)
+        out.append(z[np.isfinite(z) & (np.abs(z) < 1e8)])
+    return out
+
+
+def _unstable_sliding_reason(cf: CanonicalForm, reached: float) -> str:
+    """Why no surface slides stably (best movable radius ``reached`` >= 1): the sampling zeros of the outputs."""
+    if reached < 1.0:
+        return ""
+    zs = single_output_zeros(cf)
+    outside = [(i, float(np.abs(z).max())) for i, z in enumerate(zs) if z.size and np.abs(z).max() > 1.0]
+    if not outside:
+        return ""
+    each = ", ".join(f"output {i}: |z| up to {v:.3g}" for i, v in outside)
+    every = "each" if len(outside) == cf.p else "some"
+    return (f". The sliding motion of sigma = S y is the zero dynamics of that square-down of the outputs, and "
+            f"{every} single output has a zero outside the unit circle ({each}): sampling zeros of a relative "
+            f"degree above one, as an actuator in front of the drive gives (a second-order servo raises it by two, "
+            f"methods.md section 10). No surface of these outputs slides stably: measure the actuator as well "
+            f"(outputs actuator_velocity or actuator_displacement of a servo plant), whose relative degree is low")
+
+
 def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> Surface:
     """Choose M so that the sliding eigenvalues M can move lie in the disk ``|z| <= radius``.
 
@@ -532,6 +629,10 @@ def design_surface(cf: CanonicalForm, *, radius: float | str, seed: int = 0) -> 
         if found is not None:
             return found
     if best.fun > radius:
+        why = _unstable_sliding_reason(cf, best.fun)
+        if why:
+            raise DesignError(f"no sliding surface found with the movable sliding eigenvalues inside |z| <= "
+                              f"{radius}: the best found reaches {best.fun:.4f}, outside the unit circle{why}")
         raise DesignError(
             f"no sliding surface found with the movable sliding eigenvalues inside |z| <= {radius}: the best "
             f"found reaches {best.fun:.4f}. Increase controller.surface.radius to at least {best.fun:.3f}, "
@@ -713,6 +814,10 @@ def _design_surface_auto(cf: CanonicalForm, *, seed: int = 0) -> Surface:
         how_found = f"Nelder–Mead on the largest movable modulus from {n_starts} starts"
     M, surf = chosen
     rho = float(np.max(np.abs(surf.movable))) if surf.movable.size else 0.0
+    if rho >= 1.0:
+        raise DesignError(f"no sliding surface has its movable sliding eigenvalues inside the unit circle: the "
+                          f"smallest radius found (radius = \"auto\") is {rho:.4f}"
+                          f"{_unstable_sliding_reason(cf, rho) or ''}")
     sof_fixed = _sof_fixed_modes(At, Bt, Ct, cf.tol)
     parts = list(pre)
     if surf.near_fixed.size:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,6 +42,8 @@ if TYPE_CHECKING:
     from .smc import Controller
 
 __all__ = [
+    "rig_plant",
+    "actuator_margin",
     "BoxVerification",
     "is_unstable",
     "unstable_words",
@@ -163,6 +165,27 @@ class BoxVerification:
         }
 
 
+def rig_plant(symbolic_plant: SymbolicPlant, settings: VerifySpec | None) -> tuple[SymbolicPlant, dict[str, float]]:
+    """``(plant, overrides)``: the plant the verifier's rig simulates and the parameter values it fixes.
+
+    Without ``[verify.actuator]`` the plant itself and no overrides. With it, a servo of the given ``f_act`` and
+    ``zeta_act`` in front of every drive: a plant without one gets it (:func:`studio.plant.with_actuator`,
+    shared parameters), a plant with one gets its servo parameters (shared or per drive) set to these values
+    at every point; the rig's computation delay is ``delay_samples`` of the section. The design model, the
+    target and the box stay as they are: the actuator is what the model leaves out (or gets wrong).
+    """
+    from .plant import with_actuator
+
+    spec = getattr(settings, "actuator", None) if settings is not None else None
+    if spec is None:
+        return symbolic_plant, {}
+    names = [k for k in symbolic_plant.param_names if k.startswith(("f_act", "zeta_act"))]
+    plant = symbolic_plant if names else with_actuator(symbolic_plant)
+    names = names or ["f_act", "zeta_act"]
+    over = {k: float(spec.f_act if k.startswith("f_act") else spec.zeta_act) for k in names}
+    return dataclasses.replace(plant, delay_samples=int(spec.delay_samples)), over
+
+
 def plants_at_points(symbolic_plant: SymbolicPlant, points: Sequence[Mapping[str, float]], *,
                      ts: float) -> list[DiscretePlant]:
     """The plant sampled (exact ZOH, :func:`studio.discretize.discretize`) at each point."""
@@ -186,8 +209,11 @@ def loops_at_points(symbolic_plant: SymbolicPlant, points: Sequence[Mapping[str,
     loops, gammas = [], []
     for pt, d in zip(points, plants):
         loops.append(closed_loop(d.A, d.B, d.C, controller))
-        if with_gamma:
-            gammas.append(zoh_gamma(symbolic_plant.matrices(pt)[0], ts))
+        if with_gamma:  # the delay's shift states (after the plant's) get no continuous term
+            g = zoh_gamma(symbolic_plant.matrices(pt)[0], ts)
+            G = np.zeros((d.n, d.n))
+            G[: g.shape[0], : g.shape[1]] = g
+            gammas.append(G)
     return stack_loops(loops, params=[dict(p) for p in points], Gamma=gammas if with_gamma else None)
 
 
@@ -246,6 +272,7 @@ def verify_over_box(symbolic_plant: SymbolicPlant, controllers: Mapping[str, Con
     The loops are built by :func:`loops_at_points` (exact ZOH + :func:`studio.loop.closed_loop`).
     """
     settings = settings or VerifySpec()
+    symbolic_plant, over = rig_plant(symbolic_plant, settings)
     rig = rig if rig is not None else rig_from_settings(settings, symbolic_plant)
     points = [dict(model_params), dict(system_params)]
     labels = ["model", "system"]
@@ -254,6 +281,7 @@ def verify_over_box(symbolic_plant: SymbolicPlant, controllers: Mapping[str, Con
                          seed=settings.seed)
         points += pts
         labels += ["vertex" if kind == "vertices" else kind] * len(pts)
+    points = [p | over for p in points]
     u_ff = np.asarray(u_ff, dtype=float)
     r = np.asarray(r, dtype=float)
     metrics, rho, limited = {}, {}, {}
@@ -396,3 +424,83 @@ def pick_design(candidates: Mapping[str, Controller],
         rule += "; none qualified"
     return DesignChoice(name=chosen, controller=candidates.get(chosen) if chosen is not None else None,
                         table=tuple(rows), rule=rule)
+
+
+# ------------------------------------------------------------------------------------------ actuator margin
+
+#: bandwidths (Hz) between which :func:`actuator_margin` searches, and its resolution (relative)
+MARGIN_F_RANGE = (1.0, 1000.0)
+MARGIN_F_RTOL = 0.01
+#: bandwidths of the log grid :func:`actuator_margin` walks down before it bisects
+MARGIN_GRID = 13
+#: the largest computation delay (samples) :func:`actuator_margin` tries
+MARGIN_MAX_DELAY = 10
+
+
+def _loops_stable(symbolic_plant, points, controller, *, ts, f_act, zetas, delay) -> bool:
+    from .problem import VerifyActuatorSpec
+
+    for zeta in zetas:
+        spec = VerifySpec(points=(), actuator=VerifyActuatorSpec(f_act=float(f_act), zeta_act=float(zeta),
+                                                                 delay_samples=int(delay)))
+        plant, over = rig_plant(symbolic_plant, spec)
+        for pt in points:
+            if not _stable(discretize(plant, dict(pt) | over, ts), controller):
+                return False
+    return True
+
+
+def actuator_margin(symbolic_plant, controller, points: Sequence[Mapping[str, float]], *, ts, zetas=(0.5, 0.9),
+                    delay: int = 0, f_anchor: float | None = None) -> dict:
+    """How slow a servo and how long a delay the loop carries, at every point given (the run passes the model,
+    the system and the box corners).
+
+    ``f_min``: the lowest servo bandwidth (Hz) down to which the loop stays stable (spectral radius <= 1 + 1e-9,
+    the z = 1 modes counted as stable) at every point for each damping ratio of ``zetas``, with ``delay`` samples
+    of computation delay, going down from ``f_anchor``: the bandwidth the design is known to carry (a plant
+    with a servo: the lowest of its box, or its model value; without one: 1000 Hz, next to ideal). A log grid
+    of :data:`MARGIN_GRID` bandwidths from ``f_anchor`` down to 1 Hz finds the first unstable one, then
+    bisection on log f between it and the stable one above to :data:`MARGIN_F_RTOL`. None when the loop is
+    unstable at ``f_anchor``; 1.0 when it is stable at every grid point. A loop designed for a servo may also
+    fail at bandwidths far *above* its own (the servo's outputs change with it): the margin says nothing there.
+
+    ``max_delay``: the largest computation delay (samples, up to :data:`MARGIN_MAX_DELAY`) at which the loop is
+    stable at every point with the plant's own actuator (ideal or as modelled). Both are necessary conditions at
+    these points, not proofs between them.
+    """
+    lo = MARGIN_F_RANGE[0]
+    f_top = float(MARGIN_F_RANGE[1] if f_anchor is None else f_anchor)
+    kw = {"ts": ts, "zetas": tuple(zetas), "delay": delay}
+    out: dict = {"zetas": [float(z) for z in zetas], "delay_samples": int(delay), "points": len(points),
+                 "f_anchor": f_top}
+
+    def ok(f):
+        return _loops_stable(symbolic_plant, points, controller, f_act=float(f), **kw)
+
+    if not ok(f_top):
+        out["f_min"] = None
+    else:
+        out["f_min"] = lo
+        grid = np.geomspace(f_top, lo, MARGIN_GRID)
+        for above, f in zip(grid[:-1], grid[1:]):
+            if not ok(f):
+                a, b = np.log(f), np.log(above)  # unstable at a, stable at b
+                while b - a > np.log1p(MARGIN_F_RTOL):
+                    c = 0.5 * (a + b)
+                    a, b = (a, c) if ok(np.exp(c)) else (c, b)
+                out["f_min"] = float(np.exp(b))
+                break
+    k_ok = -1
+    for k in range(MARGIN_MAX_DELAY + 1):
+        plant = replace(symbolic_plant, delay_samples=k)
+        if not all(_stable(discretize(plant, pt, ts), controller) for pt in points):
+            break
+        k_ok = k
+    out["max_delay"] = k_ok if k_ok >= 0 else None
+    return out
+
+
+def _stable(d, controller) -> bool:
+    from .loop import closed_loop_matrix
+
+    return bool(np.abs(np.linalg.eigvals(closed_loop_matrix(d.A, d.B, d.C, controller))).max() <= 1.0 + 1e-9)

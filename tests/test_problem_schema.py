@@ -23,7 +23,7 @@ SECTIONS = {
     "acceptance": P.AcceptanceSpec,
 }
 NESTED = {"feedforward": (P.LimitsSpec, P.QPOptions), "controller": (P.SurfaceSpec, P.ObserverSpec),
-          "verify": (P.NonlinearSpec,)}
+          "verify": (P.NonlinearSpec, P.VerifyActuatorSpec)}
 
 
 def _block(section):
