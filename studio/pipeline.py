@@ -631,7 +631,7 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
     return replace(res, timing=MappingProxyType(timing), **extra)
 
 
-def margin_of(problem: Problem, sp: SymbolicPlant, controller) -> dict:
+def margin_of(problem: Problem, sp: SymbolicPlant, controller: Controller) -> dict:
     """:func:`studio.verify.actuator_margin` of one law at the model, the system and the box corners: at the ends
     of the box's ``zeta_act`` (else its model value, else 0.5 and 0.9), with the plant's delay, down from the
     lowest ``f_act`` of the box (else its model value, else 1000 Hz); the delay margin with the plant's own

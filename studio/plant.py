@@ -22,7 +22,7 @@ from __future__ import annotations
 import ast
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
@@ -863,9 +863,7 @@ def symbolic_plant(spec: PlantSpec, parameters: ParameterSpec, *, name: str = "p
             **_signal_units(spec),
         )
     if spec.delay_samples:
-        import dataclasses
-
-        sp = dataclasses.replace(sp, delay_samples=spec.delay_samples)
+        sp = replace(sp, delay_samples=spec.delay_samples)
     missing = [k for k in sp.param_names if k not in parameters.model]
     if missing:
         act = [k for k in missing if k.startswith(("f_act", "zeta_act"))]
@@ -978,7 +976,7 @@ def plant_from_discrete(*, name: str, A: ArrayLike, B: ArrayLike, C: ArrayLike, 
                  tuple(output_names), **units)
 
 
-def refuse_delay(sp, what: str) -> None:
+def refuse_delay(sp: SymbolicPlant, what: str) -> None:
     """Refuse a plant with a computation delay in a stage that samples the continuous model itself (the
     box certificate, its affine lift and checker): there the delay's shift states are not modelled yet."""
     k = getattr(sp, "delay_samples", 0)

@@ -32,8 +32,8 @@ from .comfort import TrackingMetrics, tracking_metrics
 from .discretize import discretize
 from .errors import DimensionError
 from .kernels import LoopStack, stack_loops
-from .loop import closed_loop
-from .problem import VerifySpec
+from .loop import closed_loop, closed_loop_matrix
+from .problem import VerifyActuatorSpec, VerifySpec
 from .rig import Rig, rig_from_settings, zoh_gamma
 
 if TYPE_CHECKING:
@@ -438,8 +438,6 @@ MARGIN_MAX_DELAY = 10
 
 
 def _loops_stable(symbolic_plant, points, controller, *, ts, f_act, zetas, delay) -> bool:
-    from .problem import VerifyActuatorSpec
-
     for zeta in zetas:
         spec = VerifySpec(points=(), actuator=VerifyActuatorSpec(f_act=float(f_act), zeta_act=float(zeta),
                                                                  delay_samples=int(delay)))
@@ -450,7 +448,8 @@ def _loops_stable(symbolic_plant, points, controller, *, ts, f_act, zetas, delay
     return True
 
 
-def actuator_margin(symbolic_plant, controller, points: Sequence[Mapping[str, float]], *, ts, zetas=(0.5, 0.9),
+def actuator_margin(symbolic_plant: SymbolicPlant, controller: Controller, points: Sequence[Mapping[str, float]], *,
+                    ts: float, zetas: Sequence[float] = (0.5, 0.9),
                     delay: int = 0, f_anchor: float | None = None) -> dict:
     """How slow a servo and how long a delay the loop carries, at every point given (the run passes the model,
     the system and the box corners).
@@ -501,6 +500,4 @@ def actuator_margin(symbolic_plant, controller, points: Sequence[Mapping[str, fl
 
 
 def _stable(d, controller) -> bool:
-    from .loop import closed_loop_matrix
-
     return bool(np.abs(np.linalg.eigvals(closed_loop_matrix(d.A, d.B, d.C, controller))).max() <= 1.0 + 1e-9)
