@@ -89,6 +89,7 @@ import scipy.linalg as sla
 
 from .box import Box, grid_cells
 from .errors import CertificateError, ExpressionError, StudioError
+from .invariance import physical_points, prove_invariance, prove_invariance_on_box, rational_basis, relative_scope
 from .symbolic import interval_eval
 
 __all__ = [
@@ -1096,21 +1097,21 @@ def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _deflated_directions(pr: _Proof, ctrl: _Controller, cv) -> tuple[list | None, str, bool]:
-    """The rational basis of the plant parts of the proof's deflated directions (:func:`studio.cover._directions`,
+    """The rational basis of the plant parts of the proof's deflated directions (:func:`studio.invariance.directions`,
     re-derived from ``V0`` and the scaling), why there is none, and whether they are one per drive."""
     P = pr.V0 / pr.T[:, None]
     n = pr.n
     if np.linalg.svd(P[:n], compute_uv=False).min(initial=np.inf) < 1e-9 * np.linalg.norm(P):
         return None, "a deflated direction has no plant part", False
     parts = np.vstack([P[:n], ctrl.Ck @ P[n:] + ctrl.Dk @ (pr.C0 @ P[:n])])
-    return cv._rational_basis(parts, pr.m)
+    return rational_basis(parts, pr.m)
 
 
 def _physical_loops(pr: _Proof, ctrl: _Controller, lift, ref, cv) -> tuple[np.ndarray | None, str]:
-    """Closed loops (scaled by T) at the physical points of the proof's box (:func:`studio.cover._physical_points`):
+    """Closed loops (scaled by T) at the physical points of the proof's box (:func:`studio.invariance.physical_points`):
     from the problem's plant when it is given, else from the stored lift at the ratios of the parsed basis."""
     box = Box.from_dict(_box_dict(pr.box))
-    pts = cv._physical_points(box)
+    pts = physical_points(box)
     fun = None
     if ref is None:
         fun = _phi_function(pr)
@@ -1146,7 +1147,7 @@ def _check_deflation(label, pr: _Proof, ctrl: _Controller, lift, scaled, ref, do
     res = [max(float(np.linalg.norm(M @ V0[:, j] - V0[:, j])) for M in scaled) for j in range(k)]
     bad_lift = None
     if max(res) <= tol:
-        ok, bad_lift = cv._prove_invariance(lift, V0[:, 0] / T if k == 1 else V0 / T[:, None], ctrl.Ak, ctrl.Ck,
+        ok, bad_lift = prove_invariance(lift, V0[:, 0] / T if k == 1 else V0 / T[:, None], ctrl.Ak, ctrl.Ck,
                                             ctrl.Dk)
         if ok:
             done.append(f"{label}/{pr.index}: {'z = 1 direction' if k == 1 else f'{k} z = 1 directions'} "
@@ -1175,7 +1176,7 @@ def _check_deflation(label, pr: _Proof, ctrl: _Controller, lift, scaled, ref, do
                     f"(--no-rebuild)")
         return None
     box = Box.from_dict(_box_dict(pr.box))
-    W, results, why, _ = cv._prove_invariance_on_box(ref.plant, box, lift, V0[:, 0] / T if k == 1 else
+    W, results, why, _ = prove_invariance_on_box(ref.plant, box, lift, V0[:, 0] / T if k == 1 else
                                                      V0 / T[:, None], ctrl.Ak, ctrl.Ck, ctrl.Dk)
     if W is None:
         return f"the invariance of the deflated {what} over the box is not proven: {why}"
@@ -1460,7 +1461,7 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
     scope_rel = None
     if is_rel:
         drives = {_deflated_directions(p, e.controller, cv)[2] for p in e.proofs}
-        scope_rel = cv.relative_scope(k, per_drive=drives == {True})
+        scope_rel = relative_scope(k, per_drive=drives == {True})
     dropped = _dropped_unit(e)
     if (dropped > 0) != (e.unit_circle_mode is not None):
         fail(f"the physical spectral radii leave out {dropped} unit eigenvalue(s), which does not agree with the "
@@ -1511,7 +1512,7 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
             fail("the entry states a unit_circle_mode but no proof deflates one")
     elif e.scope is not None:
         allowed = ({SCOPE_FULL} if e.unit_circle_mode is None else
-                   {cv.relative_scope(max(dropped, 1), per_drive=pd) for pd in (False, True)})
+                   {relative_scope(max(dropped, 1), per_drive=pd) for pd in (False, True)})
         if e.scope not in allowed:
             fail("the stated scope does not agree with the stated unit_circle_mode")
     # 'no certificate' must be consistent

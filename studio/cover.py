@@ -57,8 +57,6 @@ vertices proves nothing in between. The argument used (stated in every certifica
 
 from __future__ import annotations
 
-import itertools
-import math
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -71,7 +69,20 @@ import scipy.linalg as sla
 from .box import Box, grid_cells
 from .discretize import readonly, zoh
 from .errors import DimensionError, ProblemError, StudioError
-from .symbolic import IntervalUnsupported, degree_bounds, interval_eval, program, rational_eval
+from .invariance import (
+    controller_residual,
+    directions,
+    offsets_text,
+    physical_points,
+    plant_parts,
+    prove_invariance,
+    prove_invariance_on_box,
+    rational_identity,
+    relative_scope,
+    unit_circle_subspace,
+    vector_text,
+)
+from .symbolic import IntervalUnsupported, interval_eval
 
 __all__ = [
     "Cover",
@@ -85,6 +96,7 @@ __all__ = [
     "lyapunov_coordinates",
     "entry_bounds",
     "ARGUMENT",
+    "relative_scope",
 ]
 
 ARGUMENT = (
@@ -97,60 +109,6 @@ ARGUMENT = (
     "controller rows are affine, hence exact); the LMIs with row/column multipliers (S-procedure) hold at every "
     "node for every remainder with these entry bounds, which proves every matrix of the box"
 )
-
-
-# ----------------------------------------------------------------------- exact rational identity test
-
-
-def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000,
-                      fixed: Sequence[Fraction] = ()) -> tuple[bool, str]:
-    """Prove ``fun(θ) ≡ 0`` for a rational SX function (exactly, not by sampling).
-
-    Each output is a rational function ``N/D`` whose per-variable degrees are bounded by walking the
-    expression graph (:func:`studio.symbolic.degree_bounds`). It is evaluated in exact rational arithmetic
-    (:func:`studio.symbolic.rational_eval`) on a
-    product grid with ``deg_j(N) + 1`` points per variable inside the box; where no division by zero
-    occurs, ``D ≠ 0`` there, so a zero value means ``N = 0``; a polynomial vanishing on such a grid is
-    identically zero (the product-grid form of the Schwartz–Zippel lemma). Returns ``(proven, detail)``.
-
-    ``fixed``: exact values of further inputs of ``fun`` after the box parameters (``fun`` then takes
-    ``box.d + len(fixed)`` entries). The identity is proven in the box parameters with these held at their
-    values: substituting constants does not raise the degree in the other variables.
-    """
-    d = box.d
-    fixed = [Fraction(x) for x in fixed]
-    try:
-        prog = program(fun)
-        degs = degree_bounds(prog)
-    except IntervalUnsupported as exc:
-        return False, f"not a rational expression ({exc})"
-    nmax = np.zeros(d, dtype=int)
-    for num, _ in degs.values():
-        nmax = np.maximum(nmax, num[:d])
-    npts = int(np.prod(nmax + 1))
-    if npts > max_points:
-        return False, f"degree bound needs {npts} exact evaluations (> {max_points})"
-    axes = []
-    for j in range(d):
-        lo = Fraction(box.lo[j]).limit_denominator(10**6)
-        hi = Fraction(box.hi[j]).limit_denominator(10**6)
-        if hi == lo:
-            hi = lo + 1
-        k = int(nmax[j]) + 1
-        # interior points (avoids poles at box ends such as a zero mass)
-        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
-    for point in itertools.product(*axes):
-        try:
-            vals = rational_eval(prog, list(point) + fixed)
-        except ZeroDivisionError:
-            return False, f"division by zero at the exact grid point {[float(x) for x in point]}"
-        bad = [i for i, v in enumerate(vals) if v != 0]
-        if bad:
-            return False, f"entry {bad[0]} is {float(vals[bad[0]]):.3g} at {[float(x) for x in point]}"
-    return True, (
-        f"rational identity proven exactly: numerator degrees {nmax.tolist()} per parameter, "
-        f"{npts} exact evaluations on a product grid"
-    )
 
 
 # ---------------------------------------------------------------------------------------- affine lift
@@ -633,7 +591,7 @@ class Cover:
     deflation_proof : str
     structure_residual : float
     deflated_per_drive : bool
-        The k > 1 deflated directions are one constant offset per drive (:func:`_rational_basis`).
+        The k > 1 deflated directions are one constant offset per drive (:func:`rational_basis`).
     components : dict
         ``dim_scores`` (weighted share of each φ_j in the remainder, for refinement), ``kappa_R``, ...
     argument : str
@@ -683,223 +641,16 @@ class Cover:
                          entries=self.entries, U=U, V=Vr)
 
 
-def _unit_circle_subspace(mats: np.ndarray, tol: float) -> np.ndarray:
-    """Orthonormal basis of the common eigenvectors of all ``mats`` for the eigenvalue 1."""
-    ncl = mats.shape[1]
-    stacked = (mats - np.eye(ncl)[None]).reshape(-1, ncl)
-    _, s, Vt = np.linalg.svd(stacked)
-    scale = max(1.0, float(np.abs(mats).max()))
-    k = int(np.sum(s < tol * scale * math.sqrt(mats.shape[0])))
-    return Vt[ncl - k :].T if k else np.zeros((ncl, 0))
-
-
-def _nice(v: np.ndarray) -> list:
-    v = v / v[np.argmax(np.abs(v))]
-    out = []
-    for x in v:
-        f = Fraction(float(x)).limit_denominator(1000)
-        out.append(f if abs(float(f) - x) < 1e-9 else None)
-    return out
-
-
-def _plant_parts(lift: Lift, V: np.ndarray, Ck, Dk) -> np.ndarray:
-    """``[x0; u0]`` (n + m, k) of closed-loop directions ``V = [x0; xc0]`` (ncl, k), with ``u0 = Ck xc0 + Dk C0 x0``."""
-    n = lift.n
-    return np.vstack([V[:n], Ck @ V[n:] + Dk @ (lift.C0 @ V[:n])])
-
-
-def _rational_basis(P: np.ndarray, m: int) -> tuple[list | None, str, bool]:
-    """A basis of small rational vectors of the column span of ``P`` (plant parts, (n + m, k)).
-
-    k = 1: the vector scaled to a largest entry of 1 (:func:`_nice`). k > 1: the reduced row echelon form of
-    ``Pᵀ`` with the pivots sought in the input rows first, so that a direction is the constant offset of one
-    drive (``u0 = e_j``) wherever the subspace allows it. Entries are accepted as fractions with denominators
-    up to 1000 that match to 1e-9. Returns ``(basis or None, why not, per_drive)``; ``per_drive``: k = m and
-    every pivot is an input (one direction per drive).
-    """
-    nm, k = P.shape
-    if k == 1:
-        w = _nice(P[:, 0])
-        if any(f is None for f in w):
-            return None, "the plant part [x0; u0] of the unit-circle direction is not a small rational vector", False
-        return [w], "", False
-    M = np.array(P, dtype=float).T.copy()
-    scale = float(np.abs(M).max())
-    pivots: list[int] = []
-    for c in list(range(nm - m, nm)) + list(range(nm - m)):
-        r = len(pivots)
-        if r == k:
-            break
-        i = r + int(np.argmax(np.abs(M[r:, c])))
-        if abs(M[i, c]) <= 1e-8 * scale:
-            continue
-        M[[r, i]] = M[[i, r]]
-        M[r] /= M[r, c]
-        for j in range(k):
-            if j != r:
-                M[j] -= M[j, c] * M[r]
-        pivots.append(c)
-    if len(pivots) < k:
-        return None, f"the plant parts [x0; u0] of the {k} unit-circle directions are not independent", False
-    basis = []
-    for row in M:
-        w = []
-        for x in row:
-            f = Fraction(float(x)).limit_denominator(1000)
-            if abs(float(f) - x) >= 1e-9 * max(1.0, abs(x)):
-                return None, (f"the plant parts [x0; u0] of the {k} unit-circle directions have no basis of small "
-                              f"rational vectors (reduced row echelon form)"), False
-            w.append(f)
-        basis.append(w)
-    return basis, "", k == m and all(c >= nm - m for c in pivots)
-
-
-def _vector_text(w) -> str:
-    return "[" + ", ".join(str(f) for f in w) + "]"
-
-
-def _lift_annihilates(lift: Lift, w: list) -> str | None:
-    """None if every term of the exact lift annihilates ``w = [x0; u0]`` (``X_k w = 0``, ``C_k x0 = 0``), else where
-    it does not."""
-    n, m, p = lift.n, lift.m, lift.p
-    txt = _vector_text(w)
-    # exact: X0 w = 0, Xk w = 0, C0 x0 = 0, Ck x0 = 0 with the exact lift coefficients (×Ts irrelevant)
-    coeffs = [[Fraction(s) for s in row] for row in lift.coefficients]
-    for k in range(len(coeffs[0])):
-        col = [row[k] for row in coeffs]
-        a = [col[: n * n][j * n : (j + 1) * n] for j in range(n)]  # a[j][i] = A[i, j]
-        b = [col[n * n : n * n + n * m][j * n : (j + 1) * n] for j in range(m)]
-        c = [col[n * n + n * m :][j * p : (j + 1) * p] for j in range(n)]
-        for i in range(n):
-            val = sum(a[j][i] * w[j] for j in range(n)) + sum(b[j][i] * w[n + j] for j in range(m))
-            if val != 0:
-                return f"A_c x0 + B_c u0 != 0 (row {i}, term {k}) for [x0; u0] = {txt}"
-        for i in range(p):
-            if sum(c[j][i] * w[j] for j in range(n)) != 0:
-                return f"C x0 != 0 (row {i}, term {k}) for [x0; u0] = {txt}"
-    return None
-
-
-def _directions(lift: Lift, V: np.ndarray, Ck, Dk) -> tuple[list | None, str, bool]:
-    """The rational plant parts of closed-loop directions ``V`` (original coordinates, (ncl,) or (ncl, k)):
-    :func:`_rational_basis` after checking that no combination of them lies in the controller alone."""
-    V = np.asarray(V, dtype=float)
-    V = V.reshape(V.shape[0], -1)
-    n, k = lift.n, V.shape[1]
-    if np.linalg.svd(V[:n], compute_uv=False).min(initial=np.inf) < 1e-9 * np.linalg.norm(V):
-        return None, ("the unit-circle direction has no plant part" if k == 1 else
-                      f"a combination of the {k} unit-circle directions has no plant part"), False
-    return _rational_basis(_plant_parts(lift, V, Ck, Dk), lift.m)
-
-
-def _controller_residual(lift: Lift, V: np.ndarray, Ak) -> float:
-    """``max_j |Ak xc0_j - xc0_j|`` of the controller parts of the directions ``V`` (original coordinates)."""
-    V = np.asarray(V, dtype=float)
-    Xc = V.reshape(V.shape[0], -1)[lift.n :]
-    return float(max(np.linalg.norm(Ak @ x - x) for x in Xc.T)) if Xc.size else 0.0
-
-
-def _offsets_text(per_drive: bool) -> str:
-    return "one per drive" if per_drive else "independent"
-
-
-def relative_scope(k: int, *, per_drive: bool = False) -> str:
-    """What a certificate with ``k`` deflated z = 1 directions is about (the ``scope`` of its entry)."""
-    if k == 1:
-        return "the motion relative to the invariant z = 1 line"
-    tail = ", one per drive" if per_drive else ""
-    return f"the motion relative to the invariant z = 1 subspace ({k} directions{tail})"
-
-
-def _prove_invariance(lift: Lift, V: np.ndarray, Ak, Ck, Dk) -> tuple[bool, str]:
-    """Exact argument that span(V) is invariant for every point of the φ-box (module docstring, step 4).
-
-    ``V``: the direction (ncl,) or the k directions (ncl, k), original coordinates.
-    """
-    W, why, per_drive = _directions(lift, V, Ck, Dk)
-    if W is None:
-        return False, why
-    for w in W:
-        bad = _lift_annihilates(lift, w)
-        if bad is not None:
-            return False, bad
-    res_c = _controller_residual(lift, V, Ak)
-    if len(W) == 1:
-        return True, (
-            f"A_c(phi) x0 + B_c(phi) u0 = 0 and C(phi) x0 = 0 exactly for every phi (each term of the exact affine "
-            f"lift annihilates [x0; u0] = {_vector_text(W[0])}), so e^(X) [x0; u0] = [x0; u0] on the whole box: the "
-            f"invariant zero z = 1 (a constant offset that no sensor sees). The controller holds u0 with zero error "
-            f"at the steady state xc0 (residual |Ak xc0 - xc0| = {res_c:.1e}), so v = [x0; xc0] is an eigenvector "
-            f"for z = 1 at every parameter point and span(v) is invariant"
-        )
-    k = len(W)
-    return True, (
-        f"A_c(phi) x0 + B_c(phi) u0 = 0 and C(phi) x0 = 0 exactly for every phi and each of {k} directions (each term "
-        f"of the exact affine lift annihilates every [x0; u0] of {', '.join(_vector_text(w) for w in W)}), so "
-        f"e^(X) [x0; u0] = [x0; u0] on the whole box for each: the invariant zero z = 1 {k} times ({k} constant "
-        f"offsets, {_offsets_text(per_drive)}, that no sensor sees). The controller holds each u0 with zero "
-        f"error at its steady state xc0 (residual max |Ak xc0 - xc0| = {res_c:.1e}), so the {k} directions "
-        f"v = [x0; xc0] are independent eigenvectors for z = 1 at every parameter point, span(V0) is invariant "
-        f"and z = 1 is semisimple on it"
-    )
-
-
-def _plant_sx_exact(plant, box: Box):
-    """``(θ, A, B, C, values)``: the plant with every parameter a symbol, θ = [box parameters, fixed parameters],
-    and the exact values of the fixed ones: the decimals of the problem file (the shortest decimal that reads
-    back as the double, e.g. ``a_f = 11/10``), not the doubles that :func:`_plant_sx` folds into the graph."""
-    syms = {name: ca.SX.sym(name) for name in box.names}
-    fixed = []
-    for name in plant.param_names:
-        if name not in box.names:
-            if name not in box.fixed:
-                raise ProblemError(f"parameter {name!r} is neither in the box nor fixed; give it a value")
-            fixed.append(name)
-    syms.update({name: ca.SX.sym(name) for name in fixed})
-    theta = ca.vertcat(*[syms[name] for name in plant.param_names])
-    th = ca.vertcat(*[syms[name] for name in (*box.names, *fixed)])
-    values = [Fraction(repr(float(box.fixed[name]))) for name in fixed]
-    return th, plant.A_fun(theta), plant.B_fun(theta), plant.C_fun(theta), values
-
-
-def _box_identity(plant, box: Box, w: list, n: int) -> tuple[bool, str]:
-    """Prove ``A_c(θ) x0 + B_c(θ) u0 ≡ 0`` and ``C(θ) x0 ≡ 0`` over the box for ``w = [x0; u0]`` (exact rationals),
-    the fixed parameters at their decimal values (:func:`_plant_sx_exact`, :func:`rational_identity`)."""
-    den = math.lcm(*(f.denominator for f in w))
-    ints = [int(f * den) for f in w]
-    if max(abs(i) for i in ints) >= 2**53:
-        return False, f"[x0; u0] = {_vector_text(w)} has no exact integer multiple in double precision"
-    th, A, B, C, values = _plant_sx_exact(plant, box)
-    x, u = ca.DM(ints[:n]), ca.DM(ints[n:])
-    res = ca.vertcat(ca.mtimes(A, x) + ca.mtimes(B, u), ca.mtimes(C, x))
-    return rational_identity(ca.Function("offset_invariance", [th], [ca.densify(res)]), box, fixed=values)
-
-
-def _prove_invariance_on_box(plant, box: Box, lift: Lift, V: np.ndarray, Ak, Ck, Dk
-                             ) -> tuple[list | None, list, str, bool]:
-    """Exact argument that each of the directions ``V`` is invariant at every point of the physical box.
-
-    Unlike :func:`_prove_invariance` (every point of the φ-box) this proves ``A_c(θ) x0 + B_c(θ) u0 ≡ 0``,
-    ``C(θ) x0 ≡ 0`` as a rational identity in the box parameters with the fixed ones at their decimal values
-    (module docstring, step 4). ``V``: (ncl,) or (ncl, k), original coordinates. Returns ``(basis or None,
-    [(proven, detail) per basis vector], why no basis, per_drive)``.
-    """
-    W, why, per_drive = _directions(lift, V, Ck, Dk)
-    if W is None:
-        return None, [], why, False
-    return W, [_box_identity(plant, box, w, lift.n) for w in W], "", per_drive
-
-
 def _box_invariance_text(W: list, results: list, res_c: float, per_drive: bool) -> str:
     k = len(W)
     detail = "; ".join(d.removeprefix("rational identity proven exactly: ") for _, d in results)
     if k == 1:
-        which = f"[x0; u0] = {_vector_text(W[0])}"
+        which = f"[x0; u0] = {vector_text(W[0])}"
         head = "the invariant zero z = 1 (a constant offset that no sensor sees)"
         held, eig = "u0", "v = [x0; xc0] is an eigenvector"
     else:
-        which = (f"each of the {k} directions [x0; u0] = {', '.join(_vector_text(w) for w in W)} "
-                 f"({_offsets_text(per_drive)})")
+        which = (f"each of the {k} directions [x0; u0] = {', '.join(vector_text(w) for w in W)} "
+                 f"({offsets_text(per_drive)})")
         head = f"the invariant zero z = 1 {k} times ({k} constant offsets that no sensor sees)"
         held, eig = "each u0", f"the {k} directions v = [x0; xc0] are independent eigenvectors"
     return (
@@ -915,21 +666,6 @@ def _box_invariance_text(W: list, results: list, res_c: float, per_drive: bool) 
         f"precision (the residual below is what the rounding leaves; the remainder bounds carry an absolute floor "
         f"of {ROUNDING_FLOOR:g} per entry)"
     )
-
-
-def _physical_points(box: Box) -> np.ndarray:
-    """Points of the physical box where a common unit-circle eigenspace is sought and checked: the nominal
-    point, each parameter alone at its bounds, and the lowest and highest corner."""
-    pts = [box.nominal.copy()]
-    for j in range(box.d):
-        if box.hi[j] > box.lo[j]:
-            for x in (box.lo[j], box.hi[j]):
-                th = box.nominal.copy()
-                th[j] = x
-                pts.append(th)
-    if box.d > 1:
-        pts += [box.lo.copy(), box.hi.copy()]
-    return np.array(pts).reshape(len(pts), box.d)
 
 
 def balancing(A: np.ndarray) -> np.ndarray:
@@ -1062,51 +798,51 @@ def _deflation(plant, box: Box, lift: Lift, scaled: np.ndarray, T: np.ndarray, c
     orthonormal, (ncl, k)), the proof text, and whether they are one per drive.
 
     First the common eigenspace for 1 of the node matrices, proven on the whole φ-box through the exact lift
-    (:func:`_prove_invariance`); if the physical box has more common directions (the φ-box treats ratios such
+    (:func:`prove_invariance`); if the physical box has more common directions (the φ-box treats ratios such
     as ``c_w/m_w`` and ``(c_c + c_w)/m_w`` as independent, so a direction invariant for every physical plant
     need not be one at its nodes), each direction of a rational basis of that eigenspace is proven on the
-    physical box (:func:`_prove_invariance_on_box`), and the proven ones are deflated if they are more.
+    physical box (:func:`prove_invariance_on_box`), and the proven ones are deflated if they are more.
     """
     ncl = scaled.shape[1]
     V0 = np.zeros((ncl, 0))
     per_drive = False
-    V = _unit_circle_subspace(scaled, 1e-9)
+    V = unit_circle_subspace(scaled, 1e-9)
     proof = "no common unit-circle eigenvector at the nodes: nothing deflated"
     if V.shape[1]:
-        ok, proof = _prove_invariance(lift, V / T[:, None] if V.shape[1] > 1 else V[:, 0] / T, Ak, Ck, Dk)
+        ok, proof = prove_invariance(lift, V / T[:, None] if V.shape[1] > 1 else V[:, 0] / T, Ak, Ck, Dk)
         if ok:
             V0 = V
             res = max(float(np.linalg.norm(M @ V0 - V0)) for M in scaled)
             what = "v - v" if V.shape[1] == 1 else "V0 - V0"
             proof += f"; floating-point residual max |A_cl {what}| over the nodes = {res:.1e}"
             if V.shape[1] > 1:
-                per_drive = _directions(lift, V / T[:, None], Ck, Dk)[2]
+                per_drive = directions(lift, V / T[:, None], Ck, Dk)[2]
 
-    pts = _physical_points(box)
+    pts = physical_points(box)
     phys = []
     for th in pts:
         Ac, Bc, C = plant.matrices(box.params(th))
         Ad, Bd = zoh(Ac, Bc, lift.Ts)
         phys.append(np.asarray(closed_loop(Ad, Bd, C, controller), dtype=float))
     phys = T[None, :, None] * np.array(phys) / T[None, None, :]
-    Vp = _unit_circle_subspace(phys, 1e-9)
+    Vp = unit_circle_subspace(phys, 1e-9)
     if Vp.shape[1] <= V0.shape[1]:
         return V0, proof, per_drive
-    W, results, why, pd = _prove_invariance_on_box(plant, box, lift, Vp / T[:, None], Ak, Ck, Dk)
+    W, results, why, pd = prove_invariance_on_box(plant, box, lift, Vp / T[:, None], Ak, Ck, Dk)
     keep = [j for j, (ok, _) in enumerate(results) if ok]
     if W is not None and keep and len(keep) < len(W):
         # the proven part of the eigenspace: its directions, re-derived as the checker will
-        P = _plant_parts(lift, Vp / T[:, None], Ck, Dk)
+        P = plant_parts(lift, Vp / T[:, None], Ck, Dk)
         G = np.linalg.lstsq(P, np.array([[float(f) for f in W[j]] for j in keep]).T, rcond=None)[0]
         Vp, _ = np.linalg.qr(Vp @ G)
-        W, results, why, pd = _prove_invariance_on_box(plant, box, lift, Vp / T[:, None], Ak, Ck, Dk)
+        W, results, why, pd = prove_invariance_on_box(plant, box, lift, Vp / T[:, None], Ak, Ck, Dk)
         keep = [j for j, (ok, _) in enumerate(results) if ok]
     if W is None or len(keep) < len(W) or len(keep) <= V0.shape[1]:
         if not V0.shape[1]:
             bad = why if W is None else next(d for ok, d in results if not ok)
             proof += f"; on the physical box ({Vp.shape[1]} common unit-circle directions): {bad}"
         return V0, proof, per_drive
-    res_c = _controller_residual(lift, Vp / T[:, None], Ak)
+    res_c = controller_residual(lift, Vp / T[:, None], Ak)
     res = max(float(np.linalg.norm(M @ Vp - Vp)) for M in phys)
     proof = (_box_invariance_text(W, results, res_c, pd) + f"; floating-point residual max |A_cl V0 - V0| at "
              f"{len(pts)} physical points (nominal, each parameter at its bounds, lowest and highest corner) = "

@@ -77,7 +77,7 @@ class FRF:
         return self.H.shape[2]
 
 
-def _as_record(name, x):
+def as_record(name, x):
     x = np.asarray(x)
     if x.ndim != 2:
         raise DimensionError(
@@ -140,8 +140,8 @@ def estimate_frf(u, y, *, ts, nperseg=None, window="hann", overlap=0.5, detrend=
         NaN/inf samples, non-positive ``ts``, a record shorter than one segment, a bad ``overlap`` or
         ``window``, or inputs that are linearly dependent (S_uu singular at every frequency).
     """
-    u = _as_record("u", u)
-    y = _as_record("y", y)
+    u = as_record("u", u)
+    y = as_record("y", y)
     if u.shape[0] != y.shape[0]:
         raise DimensionError(
             f"u has {u.shape[0]} samples but y has {y.shape[0]}; expected records of equal length "

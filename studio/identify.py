@@ -66,7 +66,7 @@ import scipy.linalg as sla
 
 from studio.discretize import DiscretePlant, readonly
 from studio.errors import DimensionError, IdentificationError, StructureError, TargetError, check_shape
-from studio.frf import FRF, _as_record, estimate_frf, frf_of_model
+from studio.frf import FRF, as_record, estimate_frf, frf_of_model
 from studio.lti import lsim
 from studio.metrics import vaf
 
@@ -236,8 +236,8 @@ class Validation:
 
 
 def _check_pair(u, y):
-    u = _as_record("u", u)
-    y = _as_record("y", y)
+    u = as_record("u", u)
+    y = as_record("y", y)
     if u.shape[0] != y.shape[0]:
         raise DimensionError(
             f"u has {u.shape[0]} samples but y has {y.shape[0]}; expected records of equal length "
@@ -272,7 +272,7 @@ def _check_ts(ts):
     return ts
 
 
-def _check_model(A, B, C, D):
+def check_model(A, B, C, D):
     A = np.asarray(A, dtype=float)
     n = A.shape[0] if A.ndim == 2 else -1
     check_shape("A", A, (n, n))
@@ -318,7 +318,7 @@ def _conv_regressors(P, u):
 def fit_initial_state(A, B, C, D, u, y) -> np.ndarray:
     """Least-squares initial state ``x0`` (n,) minimising ``||y - lsim(A, B, C, D, u, x0=x0)[0]||``
     (:func:`studio.lti.lsim`): the free response ``C A^k x0`` is linear in ``x0``."""
-    A, B, C, D = _check_model(A, B, C, D)
+    A, B, C, D = check_model(A, B, C, D)
     u, y = _check_pair(u, y)
     y0, _ = lsim(A, B, C, D, u)
     P = _powers_CA(A, C, u.shape[0]) if A.shape[0] else np.zeros((u.shape[0], C.shape[0], 0))

@@ -555,7 +555,7 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     ``studio run`` makes it (the certified design where the problem asks for it).
     """
     from .certificate import issue
-    from .lmi._solve import solver_versions
+    from .lmi import solver_versions
     from .lmi.certify import DEFAULT_MAX_NODES, certify_controllers, controller_record
 
     t0 = time.perf_counter()

@@ -73,19 +73,19 @@ def two_posts():
 
 def test_rational_basis_takes_one_offset_per_drive():
     """The reduced row echelon form with input pivots recovers the offsets from any basis of their span."""
-    from studio.cover import _rational_basis
+    from studio.invariance import rational_basis
 
     w1 = [Fraction(15, 26), Fraction(-5, 13), Fraction(1), Fraction(0), Fraction(1), Fraction(0)]
     w2 = [Fraction(11, 26), Fraction(5, 13), Fraction(0), Fraction(1), Fraction(0), Fraction(1)]
     Wf = np.array([[float(x) for x in w] for w in (w1, w2)]).T
     G = np.random.default_rng(3).normal(size=(2, 2))
-    W, why, per_drive = _rational_basis(Wf @ G, m=2)
+    W, why, per_drive = rational_basis(Wf @ G, m=2)
     assert W == [w1, w2] and per_drive and not why
     # no input rank: the pivots fall into the states and the directions are not one per drive
-    W, _, per_drive = _rational_basis(np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 0.0], [0.0, 0.0]]), m=2)
+    W, _, per_drive = rational_basis(np.array([[1.0, 0.0], [0.0, 2.0], [0.0, 0.0], [0.0, 0.0]]), m=2)
     assert W is not None and not per_drive
     # an irrational direction has no small rational basis
-    W, why, _ = _rational_basis(np.array([[1.0, 0.0], [np.sqrt(2.0), 1.0], [1.0, 0.0], [0.0, 1.0]]), m=2)
+    W, why, _ = rational_basis(np.array([[1.0, 0.0], [np.sqrt(2.0), 1.0], [1.0, 0.0], [0.0, 1.0]]), m=2)
     assert W is None and "small rational" in why
 
 
@@ -93,7 +93,7 @@ def test_two_post_lift_deflates_both_offsets(two_posts):
     """Both post offsets are deflated (proven on the whole phi-box through the exact lift); second way: at
     random points of the phi-box the deflated span is invariant for the closed loop built from the lift, and
     the plant parts span exactly the analytic offsets [e_j; e_j] (mass j displaced with post j)."""
-    from studio.cover import _plant_parts, _prove_invariance
+    from studio.invariance import plant_parts, prove_invariance
 
     sp, box, Ts, K, cov, _ = two_posts
     V0, T = np.asarray(cov.deflated), np.asarray(cov.scaling)
@@ -106,13 +106,13 @@ def test_two_post_lift_deflates_both_offsets(two_posts):
         Ad, Bd = zoh(Ac, Bc, Ts)
         A = T[:, None] * closed_loop_matrix(Ad, Bd, C, K) / T[None, :]
         assert np.abs(A @ V0 - V0).max() < 1e-12
-    P = _plant_parts(cov.lift, V0 / T[:, None], K.Ck, K.Dk)
+    P = plant_parts(cov.lift, V0 / T[:, None], K.Ck, K.Dk)
     offsets = np.array([[1, 0, 0, 0, 1, 0], [0, 1, 0, 0, 0, 1]], dtype=float).T
     coef = np.linalg.lstsq(P, offsets, rcond=None)[0]
     assert np.abs(P @ coef - offsets).max() < 1e-12 and np.linalg.matrix_rank(coef) == 2
     # a direction that is no eigenvector (one offset swapped for another closed-loop direction) is refused
     bad = np.column_stack([V0[:, 0], np.asarray(cov.basis)[:, 0]])
-    assert not _prove_invariance(cov.lift, bad / T[:, None], K.Ak, K.Ck, K.Dk)[0]
+    assert not prove_invariance(cov.lift, bad / T[:, None], K.Ak, K.Ck, K.Dk)[0]
 
 
 def test_node_radius_drops_every_common_unit_eigenvalue(two_posts):

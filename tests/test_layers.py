@@ -20,6 +20,7 @@ LAYERS = [
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
+    ["invariance"],
     ["cover", "lmi", "certificate", "simulate", "kernels", "rig", "verify", "twr", "noise"],
     ["io", "export"],
     ["pipeline"],

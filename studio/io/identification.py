@@ -29,7 +29,7 @@ from studio.identify import (
     IdentificationError,
     IdentifiedModel,
     Validation,
-    _check_model,
+    check_model,
     identify,
     validate,
 )
@@ -158,7 +158,7 @@ def load_model(path) -> IdentifiedModel:
         if missing:
             raise TargetError(f"model file {path} lacks {missing}; expected arrays A, B, C, D and Ts")
         A, B, C, D = (np.asarray(z[k], dtype=float) for k in "ABCD")
-        A, B, C, D = _check_model(A, B, C, D)
+        A, B, C, D = check_model(A, B, C, D)
         get = lambda k, default: z[k] if k in z.files else default  # noqa: E731
         n, p = A.shape[0], C.shape[0]
         return IdentifiedModel(

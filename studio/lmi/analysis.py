@@ -487,7 +487,7 @@ def _as_set(mset) -> MatrixSet:
     return mset if isinstance(mset, MatrixSet) else MatrixSet(matrices=np.asarray(mset, dtype=float))
 
 
-def _repair_side(method, mset, ell, lam):
+def repair_side(method, mset, ell, lam):
     """Raise the multipliers on the 'free' side just enough that the side condition holds exactly.
 
     The solver meets ``diag(ℓ) ⪰ D diag(λ) Dᵀ`` (PDLF) only to its tolerance; adding ``s ≥ -λ_min`` to ℓ
@@ -575,7 +575,7 @@ def lyapunov_lmi(mset, rate: float, *, method: str = "pdlf", margin: float = DEF
                 ell, lam = ell * (a**2)[None], lam / (b**2)[None]
             else:
                 ell, lam = ell / (a**2)[None], lam * (b**2)[None]
-        ell, lam = _repair_side(method, mset, ell, lam)
+        ell, lam = repair_side(method, mset, ell, lam)
         ell, lam = readonly(ell), readonly(lam)
     slack = readonly(recheck(method, mset, rate, P, G, ell, lam))
     if t < margin:

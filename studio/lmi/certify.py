@@ -54,10 +54,10 @@ from .analysis import (
     DEFAULT_MARGIN,
     METHODS,
     LMIResult,
-    _repair_side,
     lyapunov_lmi,
     precompile,
     recheck,
+    repair_side,
 )
 
 __all__ = [
@@ -143,7 +143,7 @@ def _box_key(box: Box) -> tuple:
     return (box.names, tuple(box.lo), tuple(box.hi), tuple(box.nominal), tuple(sorted(box.fixed.items())))
 
 
-def _lift(plant, box: Box, Ts: float):
+def cached_lift(plant, box: Box, Ts: float):
     """:func:`~studio.cover.affine_lift`, cached per (plant, box, Ts): the γ search and the screening of
     the synthesis ask for the same boxes again and again (each lift re-proves the exact identity)."""
     key = (id(plant), _box_key(box), float(Ts))
@@ -158,7 +158,7 @@ def _lift(plant, box: Box, Ts: float):
 
 
 def _cover(plant, Ts, box, controller, *, counts=None, lift=None):
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     return cover_box(plant, Ts, box, controller, closed_loop=closed_loop_matrix, counts=counts, lift=lift)
 
 
@@ -328,7 +328,7 @@ def refine_counts(plant, Ts, box, controller, *, lift=None, counts=None, method=
     long as the grid stays within ``max_nodes``. Returns ``(cover, result, history)``; ``result`` is the
     LMI at ``rate`` on the final cover (feasible or not).
     """
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     counts = list(counts) if counts is not None else [2] * lift.box.d
     history = []
     while True:
@@ -441,7 +441,7 @@ def _transfer(res: LMIResult, cover_from, cover_to, mset_to) -> LMIResult | None
     else:
         P = tuple(0.5 * (S.T @ p @ S + (S.T @ p @ S).T) for p in res.P)
         G = None
-    ell, lam = _repair_side(res.method, mset_to, np.array(res.ell), np.array(res.lam))
+    ell, lam = repair_side(res.method, mset_to, np.array(res.ell), np.array(res.lam))
     slack = recheck(res.method, mset_to, res.rate, P, G, ell, lam)
     if not np.all(np.isfinite(slack)) or slack.min() < PUSH_TOL:
         return None
@@ -642,7 +642,7 @@ def certify_controller(
     recs: list = []
     timing: dict = {}
     try:
-        lift = _lift(plant, box, Ts)
+        lift = cached_lift(plant, box, Ts)
         cover, res1, history = refine_counts(plant, Ts, box, controller, lift=lift, counts=counts, method=method,
                                              max_nodes=max_nodes, progress=progress)
     except IntervalUnsupported as exc:

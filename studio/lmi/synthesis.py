@@ -50,7 +50,7 @@ from ..paper import HAND_PICKED
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .certify import _lift, certify_controllers, controller_record, drop_unit_eigenvalues
+from .certify import cached_lift, certify_controllers, controller_record, drop_unit_eigenvalues
 
 __all__ = [
     "sof_structured_slack",
@@ -300,7 +300,7 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
         the Controller under ``"controller"``), ``lmi`` (statuses of every synthesis LMI), ``time``.
     """
     t0 = time.perf_counter()
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     cf = canonical_form(nominal.A, nominal.B, nominal.C)
     plants = vertex_plants(lift, Ts)  # = the nodes of the default cover (2 per φ)
     At, Bt = reduced_triples(cf, plants)
