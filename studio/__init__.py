@@ -9,7 +9,7 @@ The public API (``studio.__all__``)::
     problem = studio.load_problem("problems/quarter_car_paper.toml")
     res = studio.run(problem, verify=True, baseline=True)   # Results: design, drive, single runs, metrics
     res.baseline                                     # Baseline: the drive-file iteration on the system
-    cert = studio.certify(problem)                   # certificate dict (write it with Certificate(cert).to_json)
+    cert = studio.certify(problem)                   # a Certificate (cert.to_json(path) writes it)
     studio.check("out/quarter_car_paper/certificate.json").valid
     studio.export_laws(problem, "out/export")        # {kind: ControllerExport}: controller.json and C sources
     model, validation = studio.identify_record("problems/quarter_car_record.csv", inputs=["x_0"],

@@ -72,6 +72,7 @@ further dependencies.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import itertools
 import json
@@ -82,6 +83,7 @@ from dataclasses import dataclass
 from decimal import ROUND_CEILING, ROUND_FLOOR, Decimal
 from fractions import Fraction
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -95,6 +97,9 @@ from .symbolic import interval_eval
 __all__ = [
     "FORMAT",
     "Certificate",
+    "Entry",
+    "Proof",
+    "ControllerData",
     "CheckResult",
     "LawResult",
     "Failure",
@@ -108,6 +113,8 @@ __all__ = [
     "UNIT_TOL",
     "drop_unit_eigenvalues",
     "reaches_unit_circle",
+    "round_up",
+    "round_down",
 ]
 
 FORMAT = "studio-certificate/2"
@@ -171,31 +178,6 @@ def issue(cert: Mapping) -> dict:
     out["format"] = FORMAT
     out["digest"] = digest(out)
     return out
-
-
-@dataclass(frozen=True)
-class Certificate:
-    """A certificate value: the JSON document, with I/O. ``data`` is the dict written to disk."""
-
-    data: Mapping[str, Any]
-
-    @property
-    def problem(self) -> str:
-        return str(self.data.get("problem"))
-
-    @property
-    def controllers(self) -> Mapping[str, Any]:
-        return self.data.get("controllers", {})
-
-    def to_json(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.data, indent=1, allow_nan=False))
-        return path
-
-    @classmethod
-    def from_json(cls, path) -> Certificate:
-        return cls(load(path))
 
 
 def _reject_constant(name):
@@ -266,8 +248,12 @@ class LawResult:
     scaled by γ < 1), ``"none"`` (nothing proven), ``"failed"`` (a claim does not hold). ``rate``,
     ``complement_rate`` and ``gamma`` are the entry's numbers (re-derived when the status is not failed);
     ``method`` the proofs' LMI method (None without a proof), ``strict`` the status ``"strict"``, ``deflated``
-    whether the proofs deflate z = 1 directions. ``statement`` holds only the checker's own words and numbers
-    (never a text of the certificate): what a report shows of a checked certificate is this value.
+    whether the proofs deflate z = 1 directions. ``"absent"``: a compared design the certificate does not hold.
+    ``statement`` is one plain sentence of what holds, ``reason`` (where nothing holds on the whole box) why,
+    with the radii the checker computed, ``next_step`` what to try (the option of ``studio certify`` and its
+    value, or the problem file's section), ``design`` the S, Phi, L of a compared design. All hold only the
+    checker's own words and numbers (never a text of the certificate): what a report shows of a checked
+    certificate is this value.
     """
 
     label: str
@@ -279,6 +265,17 @@ class LawResult:
     method: str | None = None
     strict: bool = False
     deflated: bool = False
+    reason: str = ""
+    next_step: str = ""
+    design: str = ""
+
+    def lines(self) -> list[str]:
+        """The statement, then (indented) the reason, the design data and what to try, where there are any."""
+        out = [self.statement]
+        out += [f"  why: {self.reason}"] if self.reason else []
+        out += [f"  design: {self.design}"] if self.design else []
+        out += [f"  try: {self.next_step}"] if self.next_step else []
+        return out
 
 
 @dataclass(frozen=True)
@@ -338,7 +335,7 @@ class CheckResult:
 
     def summary(self) -> str:
         lines = [self.verdict or ("VALID" if self.valid else "INVALID")]
-        lines += ["  " + law.statement for law in self.laws]
+        lines += ["  " + line for law in self.laws for line in law.lines()]
         lines += ["  ok: " + c for c in self.checked]
         lines += ["  FAIL: " + str(f) for f in self.failures]
         return "\n".join(lines)
@@ -502,7 +499,10 @@ def _box_dict(b: Mapping) -> dict:
 
 
 @dataclass(frozen=True)
-class _Controller:
+class ControllerData:
+    """The certified controller of an entry (``controller``): the discrete LTI law ``(Ak, Bk, Ck, Dk)`` and the
+    design data it was built from (surface ``S``, reaching law ``Phi``, observer gain ``L`` or None)."""
+
     Ak: np.ndarray
     Bk: np.ndarray
     Ck: np.ndarray
@@ -516,8 +516,27 @@ class _Controller:
     def nc(self) -> int:
         return self.Ak.shape[0]
 
+    @classmethod
+    def parse(cls, x, path: str = "controller") -> ControllerData:
+        """The strict parse of a ``controller`` object (:class:`CertificateError` naming the field)."""
+        return _controller(x, path)
 
-def _controller(x, path) -> _Controller:
+    @classmethod
+    def of(cls, K) -> ControllerData:
+        """The record of a :class:`~studio.smc.Controller` (what ``studio certify`` stores of it)."""
+        return _controller({
+            "Ak": np.asarray(K.Ak).tolist(), "Bk": np.asarray(K.Bk).tolist(),
+            "Ck": np.asarray(K.Ck).tolist(), "Dk": np.asarray(K.Dk).tolist(),
+            "S": np.asarray(K.S).tolist(), "Phi": np.asarray(K.Phi).tolist(),
+            "L": None if K.L is None else np.asarray(K.L).tolist(),
+        }, "controller")
+
+    def to_json(self) -> dict:
+        """The JSON object of the record (a fresh copy)."""
+        return copy.deepcopy(dict(self.raw))
+
+
+def _controller(x, path) -> ControllerData:
     d = _mapping(x, path)
     Dk = _array(_field(d, "Dk", path), f"{path}.Dk", (None, None))
     m, p = Dk.shape
@@ -531,11 +550,15 @@ def _controller(x, path) -> _Controller:
     S = _array(_field(d, "S", path), f"{path}.S", (None, None))
     Phi = _array(_field(d, "Phi", path), f"{path}.Phi", (None, None))
     L = None if d.get("L") is None else _array(d["L"], f"{path}.L", (None, None))
-    return _Controller(Ak, Bk, Ck, Dk, S, Phi, L, d)
+    return ControllerData(Ak, Bk, Ck, Dk, S, Phi, L, d)
 
 
 @dataclass(frozen=True)
-class _Proof:
+class Proof:
+    """One proof record of an entry (``proofs[i]``), parsed strictly: the set (``box`` scaled by ``gamma``), the
+    lift, grid, remainder bounds, transform, node matrices, Lyapunov data and multipliers at ``rate`` by
+    ``method``, and the solver's ``status`` (evidence only). ``raw`` is the JSON object it was parsed from."""
+
     index: int
     path: str
     gamma: float
@@ -570,13 +593,23 @@ class _Proof:
     ell: np.ndarray
     lam: np.ndarray
     status: str
+    raw: Mapping
 
     @property
     def deflated(self) -> bool:
         return self.V0.shape[1] > 0
 
+    @classmethod
+    def parse(cls, x, controller: ControllerData, *, index: int = 0, path: str = "proof") -> Proof:
+        """The strict parse of a proof record of an entry with this ``controller``."""
+        return _proof(x, index, path, controller)
 
-def _proof(x, i, path, ctrl: _Controller) -> _Proof:
+    def to_json(self) -> dict:
+        """The JSON object of the record (a fresh copy)."""
+        return copy.deepcopy(dict(self.raw))
+
+
+def _proof(x, i, path, ctrl: ControllerData) -> Proof:
     d = _mapping(x, path)
     method = _str(_field(d, "method", path), f"{path}.method")
     if method not in ("qs", "pdlf"):
@@ -653,13 +686,19 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     lam = _array(_field(mult, "lam", mp), f"{mp}.lam", (None, None))
     solver = _mapping(_field(d, "solver", path), f"{path}.solver")
     status = _str(solver.get("status"), f"{path}.solver.status", optional=True)
-    return _Proof(i, path, gamma, rate, method, box, basis, phi_box, X0, Xk, C0, Ck, coefficients, n, m, p, Ts,
+    return Proof(i, path, gamma, rate, method, box, basis, phi_box, X0, Xk, C0, Ck, coefficients, n, m, p, Ts,
                   lift_proof, counts, nodes, cells, remainder_kind, entries, T, V, R, V0, matrices, closed_loop, P, G,
-                  ell, lam, str(status))
+                  ell, lam, str(status), d)
 
 
 @dataclass(frozen=True)
-class _Entry:
+class Entry:
+    """What one controller entry (``controllers.<kind>``, or a compared design ``designs.<name>``) states, parsed
+    strictly: the claims (``strict``, ``rate``, ``complement_rate``, ``gamma``, ``scope``, ``unit_circle_mode``),
+    the physical radii, the proofs, the controller and the compared designs (name -> Entry, or None where the
+    design is absent: the paper's surface does not apply, or no synthesised design was found). Every claim is
+    stated, none is trusted: :func:`check` re-derives them. ``raw`` is the JSON object it was parsed from."""
+
     label: str
     kind: str
     method: str | None
@@ -673,10 +712,19 @@ class _Entry:
     physical: dict | None
     node_radius: float | None
     proofs: tuple
-    controller: _Controller
-    designs: Mapping
+    controller: ControllerData
+    designs: Mapping[str, Entry | None]
     summary: Mapping | None
     raw: Mapping
+
+    @classmethod
+    def parse(cls, x, kind: str, box_names, *, label: str | None = None, path: str | None = None) -> Entry:
+        """The strict parse of an entry of the law ``kind`` over a box with these parameter names."""
+        return _entry(x, label or kind, kind, path or f"controllers.{kind}", tuple(box_names))
+
+    def to_json(self) -> dict:
+        """The JSON object of the record (a fresh copy)."""
+        return copy.deepcopy(dict(self.raw))
 
 
 def _physical(x, path, names) -> dict | None:
@@ -696,7 +744,7 @@ def _physical(x, path, names) -> dict | None:
             "dropped_unit": None if dropped is None else _int(dropped, f"{path}.dropped_unit")}
 
 
-def _entry(x, label, kind, path, box_names) -> _Entry:
+def _entry(x, label, kind, path, box_names) -> Entry:
     d = _mapping(x, path)
     ctrl = _controller(_field(d, "controller", path), f"{path}.controller")
     proofs = tuple(_proof(pr, i, f"{path}.proofs[{i}]", ctrl)
@@ -718,10 +766,11 @@ def _entry(x, label, kind, path, box_names) -> _Entry:
             elif isinstance(e, Mapping) and "controller" in e:
                 designs[str(name)] = _entry(e, f"{label}/{name}", kind, dp, box_names)
             elif isinstance(e, Mapping) and "note" in e:
-                designs[str(name)] = _str(e["note"], f"{dp}.note")
+                _str(e["note"], f"{dp}.note")  # the reason, in the writer's words: never kept, never printed
+                designs[str(name)] = None
             else:
                 raise _malformed(dp, "a design entry (with 'controller') or a note", e)
-    return _Entry(
+    return Entry(
         label=label, kind=kind,
         method=None if d.get("method") is None else _key(d["method"], f"{path}.method", METHODS),
         strict=_bool(_field(d, "strict", path), f"{path}.strict"),
@@ -737,22 +786,70 @@ def _entry(x, label, kind, path, box_names) -> _Entry:
 
 
 @dataclass(frozen=True)
-class _Document:
+class Certificate:
+    """A certificate (format :data:`FORMAT`), parsed strictly: the problem it is about (name, file, file hash),
+    the sampling time, the parameter box and one :class:`Entry` per certified law (``entries``, kind -> Entry).
+
+    Built only by :meth:`parse` (a JSON object), :meth:`from_json` (a file) or :meth:`issue` (``studio certify``
+    stamps the object it built with the format and digest, then parses it: what is written is what the checker
+    reads). ``text`` is the document as written to disk (:meth:`to_json`); :meth:`document` decodes a fresh
+    copy of it. The record states claims; :func:`check` proves or refutes them.
+    """
+
     problem: str
     problem_file: str | None
     problem_hash: str | None
     ts: float
     box: dict
-    entries: dict
+    entries: Mapping[str, Entry]
+    digest: str
+    total_time: float | None
+    text: str
+
+    @property
+    def controllers(self) -> Mapping[str, Entry]:
+        """kind -> :class:`Entry` (the certified laws)."""
+        return self.entries
+
+    @classmethod
+    def parse(cls, document: Mapping) -> Certificate:
+        """The strict parse of a certificate object: every field of the format present with its type, nesting and
+        shape, every number finite, else :class:`CertificateError` naming the field (the claims are not checked)."""
+        return _document(document)
+
+    @classmethod
+    def from_json(cls, path) -> Certificate:
+        """Read and parse a certificate file (:func:`load`, :meth:`parse`)."""
+        return _document(load(path))
+
+    @classmethod
+    def issue(cls, document: Mapping) -> Certificate:
+        """Stamp a certificate object with its format and digest (:func:`issue`) and parse it."""
+        return _document(issue(document))
+
+    def document(self) -> dict:
+        """The JSON object (a fresh copy: the record cannot be changed through it)."""
+        return json.loads(self.text)
+
+    def to_json(self, path=None):
+        """The document as JSON text; with ``path``, written there (folders created) and the path returned."""
+        if path is None:
+            return self.text
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(self.text)
+        return path
 
 
-def _document(cert: Mapping) -> _Document:
+def _document(cert: Mapping) -> Certificate:
+    if isinstance(cert, Certificate):
+        return cert
     if not isinstance(cert, Mapping):
         raise _malformed("the certificate", "a JSON object", cert)
     if cert.get("format") != FORMAT:
         raise CertificateError(f"the document is not a {FORMAT} certificate (format {_show(cert.get('format'))}); "
                                f"write one with `studio certify`")
-    _key(_field(cert, "digest", "certificate"), "digest", pattern=_HEX)
+    dig = _key(_field(cert, "digest", "certificate"), "digest", pattern=_HEX)
     box = _box(_field(cert, "box", "certificate"), "box")
     entries = {}
     for kind, e in _mapping(_field(cert, "controllers", "certificate"), "controllers").items():
@@ -761,11 +858,19 @@ def _document(cert: Mapping) -> _Document:
     problem_hash = cert.get("problem_hash")
     if problem_hash is not None:
         _key(problem_hash, "problem_hash", pattern=_HEX)
-    return _Document(
+    timing = cert.get("timing")
+    total = _number(timing.get("total"), "timing.total", optional=True) if isinstance(timing, Mapping) else None
+    try:
+        text = json.dumps(cert, indent=1, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise CertificateError(f"the certificate cannot be serialised as JSON ({exc}); it holds a value that is not "
+                               f"a finite number, string, list or object") from None
+    return Certificate(
         problem=_key(_field(cert, "problem", "certificate"), "problem", pattern=_PROBLEM_NAME),
         problem_file=_str(cert.get("problem_file"), "problem_file", optional=True),
         problem_hash=problem_hash,
-        ts=_number(_field(cert, "ts", "certificate"), "ts", positive=True), box=box, entries=entries,
+        ts=_number(_field(cert, "ts", "certificate"), "ts", positive=True), box=box,
+        entries=MappingProxyType(entries), digest=dig, total_time=total, text=text,
     )
 
 
@@ -870,13 +975,15 @@ def _sig(x: float, digits: int, rounding: str) -> str:
     return format(q.normalize(), "f")
 
 
-def _up(x: float, digits: int = 5) -> str:
-    """An upper bound stated safely (decay rates): rounded up."""
+def round_up(x: float, digits: int = 5) -> str:
+    """An upper bound stated safely (decay rates): ``x`` to ``digits`` significant digits, rounded up (exact
+    decimal rounding of the binary value). The one rounding of every upper bound printed, by the checker and by
+    the progress lines of ``studio certify`` alike."""
     return _sig(x, digits, ROUND_CEILING)
 
 
-def _down(x: float, digits: int = 4) -> str:
-    """A lower bound stated safely (margins γ, radii of instability): rounded down."""
+def round_down(x: float, digits: int = 4) -> str:
+    """A lower bound stated safely (margins γ, radii of instability): rounded down (see :func:`round_up`)."""
     return _sig(x, digits, ROUND_FLOOR)
 
 
@@ -887,7 +994,7 @@ def _point(at: Mapping) -> str:
 # -------------------------------------------------------------------------------------------- proofs
 
 
-def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, done, ref, ctx) -> bool:
+def _check_proof(label, pr: Proof, ctrl: ControllerData, doc: Certificate, fails, done, ref, ctx) -> bool:
     """Re-check one proof record; True if everything holds (failures appended otherwise)."""
     from . import cover as cv  # NumPy/SciPy/CasADi only; importing it never imports cvxpy
 
@@ -1051,7 +1158,7 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
     return len(fails) == nfail
 
 
-def _phi_function(pr: _Proof):
+def _phi_function(pr: Proof):
     """The lift's ratios φ (its basis, parsed as expressions) as a CasADi function of the proof's box parameters.
 
     None when a ratio is not an expression :func:`studio.plant.parse_expression` reads, or holds a number
@@ -1082,7 +1189,7 @@ def _phi_function(pr: _Proof):
         return None
 
 
-def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
+def _phi_image(pr: Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
     """Interval enclosure of the lift's ratios φ (:func:`_phi_function`) over the proof's box, or None."""
     if not pr.basis:
         return np.zeros(0), np.zeros(0)
@@ -1096,7 +1203,7 @@ def _phi_image(pr: _Proof, cv) -> tuple[np.ndarray, np.ndarray] | None:
     return lo[0], hi[0]
 
 
-def _deflated_directions(pr: _Proof, ctrl: _Controller, cv) -> tuple[list | None, str, bool]:
+def _deflated_directions(pr: Proof, ctrl: ControllerData, cv) -> tuple[list | None, str, bool]:
     """The rational basis of the plant parts of the proof's deflated directions (:func:`studio.invariance.directions`,
     re-derived from ``V0`` and the scaling), why there is none, and whether they are one per drive."""
     P = pr.V0 / pr.T[:, None]
@@ -1107,7 +1214,7 @@ def _deflated_directions(pr: _Proof, ctrl: _Controller, cv) -> tuple[list | None
     return rational_basis(parts, pr.m)
 
 
-def _physical_loops(pr: _Proof, ctrl: _Controller, lift, ref, cv) -> tuple[np.ndarray | None, str]:
+def _physical_loops(pr: Proof, ctrl: ControllerData, lift, ref, cv) -> tuple[np.ndarray | None, str]:
     """Closed loops (scaled by T) at the physical points of the proof's box (:func:`studio.invariance.physical_points`):
     from the problem's plant when it is given, else from the stored lift at the ratios of the parsed basis."""
     box = Box.from_dict(_box_dict(pr.box))
@@ -1131,7 +1238,7 @@ def _physical_loops(pr: _Proof, ctrl: _Controller, lift, ref, cv) -> tuple[np.nd
     return T[None, :, None] * np.array(mats) / T[None, None, :], ""
 
 
-def _check_deflation(label, pr: _Proof, ctrl: _Controller, lift, scaled, ref, done, cv) -> str | None:
+def _check_deflation(label, pr: Proof, ctrl: ControllerData, lift, scaled, ref, done, cv) -> str | None:
     """Re-derive the exact argument for each of the k deflated directions (cover.py, step 4); None if it holds.
 
     Either each direction is an eigenvector for 1 at every node and each vector of the rational basis of their
@@ -1189,7 +1296,7 @@ def _check_deflation(label, pr: _Proof, ctrl: _Controller, lift, scaled, ref, do
     return None
 
 
-def _rebuild_context(doc: _Document, kind, ctrl: _Controller):
+def _rebuild_context(doc: Certificate, kind, ctrl: ControllerData):
     from .loop import closed_loop_matrix
     from .smc import Controller
 
@@ -1214,7 +1321,7 @@ def drop_unit_eigenvalues(lam: np.ndarray, count: int, *, tol: float = UNIT_TOL)
     return lam
 
 
-def _dropped_unit(e: _Entry) -> int:
+def _dropped_unit(e: Entry) -> int:
     """How many unit eigenvalues the entry's physical radii leave out (older certificates: one per stated mode)."""
     ph = e.physical
     if ph is not None and ph.get("dropped_unit") is not None:
@@ -1255,13 +1362,13 @@ class _Radii:
         return self.radius(self.nominal, drop)
 
 
-def _loop_eigenvalues(plant, params, ts, ctrl: _Controller) -> np.ndarray:
+def _loop_eigenvalues(plant, params, ts, ctrl: ControllerData) -> np.ndarray:
     Ac, Bc, C = plant.matrices(params)
     Ad, Bd = _zoh(Ac, Bc, ts)
     return np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
 
 
-def _derive_radii(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> _Radii | None:
+def _derive_radii(e: Entry, doc: Certificate, ref: ProblemData, fail, done) -> _Radii | None:
     """The checker's own physical spectral radii of the entry (:class:`_Radii`), and the stated ``physical``
     record held against them. The grid is the stated one (``studio certify`` writes the corners, 2 points
     per parameter), or the corners when none is stated; a grid of more than :data:`PHYSICAL_GRID_MAX` points
@@ -1317,7 +1424,7 @@ def _derive_radii(e: _Entry, doc: _Document, ref: ProblemData, fail, done) -> _R
     return radii
 
 
-def _node_radius(e: _Entry, doc: _Document, ref: ProblemData, drop: int, fail) -> float | None:
+def _node_radius(e: Entry, doc: Certificate, ref: ProblemData, drop: int, fail) -> float | None:
     """The largest spectral radius at the nodes of the entry's cover (``nodes.counts`` over the φ-box of the exact
     lift of the problem's plant over the box), without the ``drop`` z = 1 eigenvalues, recomputed here; the stated
     one must agree. None when the entry names no cover or the z = 1 eigenvalues are not exactly 1 at every node
@@ -1363,16 +1470,23 @@ def _radius_words(rho: float) -> tuple[str, str]:
     """``(word, radius)``: "unstable" above 1, "not strictly stable" for a radius 1 (an eigenvalue on the unit
     circle, within :data:`UNIT_TOL`)."""
     if rho > 1.0 + UNIT_TOL:
-        return "unstable", f"spectral radius {_down(rho, 5)}"
+        return "unstable", f"spectral radius {round_down(rho, 5)}"
     return "not strictly stable", "spectral radius 1 (eigenvalue on the unit circle)"
 
 
-def _why_not_whole(e: _Entry, radii: _Radii | None, k: int, node: float | None) -> str:
-    """Why nothing holds on the whole box, in the checker's own words and numbers (:class:`_Radii`, computed
-    on the problem's plant; ``k`` z = 1 eigenvalues left out, one per direction the proofs deflate); the
-    entry's own text (``why_no_rate``) is never used."""
+REASONS = ("no problem", "nominal", "nominal-unit", "point", "point-unit", "node", "budget")
+"""The kinds of reason why nothing holds on the whole box (:func:`_reason`): not derived (no problem file), the
+nominal point or a point of the box unstable (or, ``-unit``, with an eigenvalue on the unit circle), a
+non-physical node of the cover, the LMI with the remainder bound not feasible although every point is stable
+(the cover's node budget)."""
+
+
+def _reason(radii: _Radii | None, k: int, node: float | None) -> tuple[str, str]:
+    """``(kind, reason)``: why nothing holds on the whole box (kind of :data:`REASONS`), in the checker's own words
+    and numbers (:class:`_Radii`, computed on the problem's plant; ``k`` z = 1 eigenvalues left out, one per
+    direction the proofs deflate); the entry's own text (``why_no_rate``) is never used."""
     if radii is None:
-        return "the reason is derived only against the problem file"
+        return "no problem", "the reason is derived only against the problem file"
     rel = ("" if not k else " (motion relative to the z = 1 line)" if k == 1 else
            f" (motion relative to the invariant z = 1 subspace, {k} directions)")
     worst, at = radii.worst(k)
@@ -1381,29 +1495,77 @@ def _why_not_whole(e: _Entry, radii: _Radii | None, k: int, node: float | None) 
     # nominal sentence outranks a grid point that reaches 1 only to rounding (reaches_unit_circle: UNIT_TOL)
     if nominal > 1.0 + UNIT_TOL:
         word, radius = _radius_words(nominal)
-        return f"{word} already at the nominal point: {radius}{rel}"
+        return "nominal", f"{word} already at the nominal point: {radius}{rel}"
     if worst > 1.0 + UNIT_TOL:
         word, radius = _radius_words(worst)
-        return f"{word} at {_point(at)}: {radius}{rel}"
+        return "point", f"{word} at {_point(at)}: {radius}{rel}"
     if reaches_unit_circle(nominal):
         word, radius = _radius_words(nominal)
-        return f"{word} already at the nominal point: {radius}{rel}"
+        return "nominal-unit", f"{word} already at the nominal point: {radius}{rel}"
     if reaches_unit_circle(worst):
         word, radius = _radius_words(worst)
-        return f"{word} at {_point(at)}: {radius}{rel}"
+        return "point-unit", f"{word} at {_point(at)}: {radius}{rel}"
     grid = "the box corners reach" if radii.grid == 2 else f"the {radii.grid}-point grid of the box reaches"
     if node is not None and node >= 1.0:
-        return (f"a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral "
-                f"radius {_down(node, 5)}{rel} but is no physical plant: {grid} only {_up(worst)}")
-    return (f"{grid} at most spectral radius {_up(worst)}{rel} and the nominal point {_up(nominal)}, yet no proof "
-            f"of the whole box holds")
+        return "node", (f"a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has "
+                        f"spectral radius {round_down(node, 5)}{rel} but is no physical plant: {grid} only "
+                        f"{round_up(worst)}")
+    return "budget", (f"{grid} at most spectral radius {round_up(worst)}{rel} and the nominal point "
+                      f"{round_up(nominal)}, yet the LMI with the cover's remainder bound does not hold on its nodes")
 
 
-def _gamma_text(e: _Entry) -> str:
+def _why_not_whole(e: Entry | None, radii: _Radii | None, k: int, node: float | None) -> str:
+    """The reason of :func:`_reason`, without its kind."""
+    return _reason(radii, k, node)[1]
+
+
+def _node_count(e: Entry) -> int | None:
+    """The number of nodes of the entry's cover (the product of its stated grid counts), or None."""
+    raw = e.raw.get("nodes")
+    counts = raw.get("counts") if isinstance(raw, Mapping) else None
+    if isinstance(counts, list) and counts and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1
+                                                   for c in counts):
+        return math.prod(counts)
+    return None
+
+
+def _next_step(e: Entry, status: str, kind: str, method: str | None) -> str:
+    """What to try next, as the option and its value (``studio certify``) or the problem file's section."""
+    searched = "gamma_search" in e.raw
+    if status in ("strict", "relative"):
+        return "" if e.gamma is not None else ("search the parameter margin: run `studio certify` without "
+                                               "--no-gamma")
+    if kind == "no problem":
+        return "check the certificate against its problem file: `studio check CERTIFICATE` without --no-rebuild"
+    margin = "" if searched else "; without --no-gamma `studio certify` also finds the largest scaled box certified"
+    shrink = (f"narrow the ranges in [parameters.box] of the problem file (the box scaled by {round_down(e.gamma)} "
+              f"is certified)" if e.gamma is not None else "narrow the ranges in [parameters.box] of the problem file")
+    redesign = "or compare LMI-synthesised designs with `studio certify --synthesize`"
+    if kind.startswith("nominal"):
+        return (f"the law itself has no decay margin at the nominal plant: change its design ([controller] of the "
+                f"problem file: the poles, the surface) {redesign}")
+    if kind.startswith("point"):
+        return (f"no proof of a decay margin can exist for this law on this box (a plant of the box has none): "
+                f"{shrink}, {redesign}{margin}")
+    if method == "qs":
+        return ("use a Lyapunov matrix per node of the cover: `studio certify --method pdlf` (less conservative than "
+                "--method qs)")
+    if kind == "node":
+        return (f"the cover over-approximates the box by combinations of the lifted ratios that no plant has, and a "
+                f"finer grid does not remove them: {shrink}, {redesign}{margin}")
+    nodes = _node_count(e)
+    more = 4 * nodes if nodes is not None else 4 * 64
+    now = f" (this cover has {nodes} nodes)" if nodes is not None else ""
+    return (f"a finer cover: `studio certify --max-nodes {more}`{now}; each node adds one LMI block, so it takes "
+            f"longer{margin}")
+
+
+def _gamma_text(e: Entry) -> str:
     if e.gamma is None:
         return "parameter margin not searched"
     if e.gamma > 1.0:
-        return f"parameter margin gamma >= {_down(e.gamma)}"
+        return (f"parameter margin gamma >= {round_down(e.gamma)} (the box enlarged by that factor about the nominal "
+                f"point is certified too)")
     return "parameter margin gamma >= 1 (no larger box certified)"
 
 
@@ -1418,26 +1580,47 @@ def _tail_relative(scope: str | None) -> str:
     return f"for {scope} (no strict margin: the z = 1 modes are shared by every plant of the box)"
 
 
-def _statement(e: _Entry, status: str, scaled_deflated: bool, scope: str | None = None, why: str = "") -> str:
+_PLAIN = {"no problem": "the reason needs the problem file", "nominal": "the law is unstable at the nominal plant",
+          "nominal-unit": "the loop has an eigenvalue on the unit circle already at the nominal plant",
+          "point": "a plant of the box is unstable with this law",
+          "point-unit": "a plant of the box has a loop eigenvalue on the unit circle with this law",
+          "node": "the proof's cover of the box reaches combinations of the parameters that no plant has",
+          "budget": "every plant tried is stable, but the proof does not close within the cover's node budget"}
+"""The reason kinds of :func:`_reason` in plain words (the first sentence says which; the reason gives numbers)."""
+
+
+def _statement(e: Entry, status: str, scaled_deflated: bool, scope: str | None = None, kind: str = "") -> str:
+    """One plain sentence of what the entry proves (its numbers rounded in the safe direction)."""
     if status == "strict":
-        return (f"{e.label}: certified strictly stable on the whole box with decay <= {_up(e.rate)} per step; "
+        return (f"{e.label}: certified strictly stable on the whole box with decay <= {round_up(e.rate)} per step; "
                 f"{_gamma_text(e)}")
     if status == "relative":
-        return (f"{e.label}: certified on the whole box {_tail_relative(scope)}, decay <= {_up(e.complement_rate)} "
-                f"per step; {_gamma_text(e)}")
+        return (f"{e.label}: certified on the whole box {_tail_relative(scope)}, decay <= "
+                f"{round_up(e.complement_rate)} per step; {_gamma_text(e)}")
+    plain = _PLAIN.get(kind, "")
     if status == "stable":
         tail = f" {_tail_relative(scope)}" if scaled_deflated else ""
-        return (f"{e.label}: certified stable on the whole box{tail}, without a decay margin below 1 "
-                f"({why}); {_gamma_text(e)}")
+        return (f"{e.label}: certified stable on the whole box{tail}, without a decay margin below 1 ({plain}); "
+                f"{_gamma_text(e)}")
     if status == "scaled":
         tail = f" for {scope or SCOPE_RELATIVE}" if scaled_deflated else ""
-        return (f"{e.label}: not certified on the box ({why}); certified on the box scaled by "
-                f"{_down(e.gamma)} about the nominal point{tail}")
-    search = "no scaled box certified either" if "gamma_search" in e.raw else "parameter margin not searched"
-    return f"{e.label}: not certified on the box ({why}); {search}"
+        return (f"{e.label}: not certified on the whole box ({plain}); certified on the box scaled by "
+                f"{round_down(e.gamma)} about the nominal point{tail}, i.e. with every parameter range shrunk to "
+                f"{round_down(100 * e.gamma, 4)} % of its width")
+    search = "no box scaled about the nominal point is certified either" if "gamma_search" in e.raw else \
+        "parameter margin not searched"
+    return f"{e.label}: not certified on the whole box ({plain}); {search}"
 
 
-def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool, str | None]:
+def _design_text(c: ControllerData) -> str:
+    """The design data of a compared design, as numbers: ``S``, ``Phi`` and ``L`` (rounded for reading)."""
+    S = ", ".join(f"{x:.5g}" for x in c.S.reshape(-1))
+    Phi = ", ".join(f"{x:.4g}" for x in c.Phi.reshape(-1))
+    L = "" if c.L is None else "; L = [" + ", ".join(f"{x:.4g}" for x in c.L.reshape(-1)) + "]"
+    return f"S = [{S}]; Phi = [{Phi}]{L}"
+
+
+def _headline(e: Entry, good: list, fails: list, done: list) -> tuple[str, bool, str | None]:
     """Re-derive the entry's claims from the proofs that hold; ``(status, deflated, relative scope or None)``."""
     from . import cover as cv
 
@@ -1540,7 +1723,7 @@ def _headline(e: _Entry, good: list, fails: list, done: list) -> tuple[str, bool
     return "none", is_rel, scope_rel
 
 
-def _same_controller(c: _Controller, K) -> str | None:
+def _same_controller(c: ControllerData, K) -> str | None:
     """None if the stored controller is ``K`` (the problem's design), else the largest difference."""
     worst, where = 0.0, ""
     for nm in ("Ak", "Bk", "Ck", "Dk", "S", "Phi", "L"):
@@ -1563,7 +1746,7 @@ def _same_controller(c: _Controller, K) -> str | None:
     return None
 
 
-def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of_problem=None):
+def _check_entry(doc: Certificate, e: Entry, fails, done, laws, ref, *, design_of_problem=None):
     def fail(what):
         fails.append(Failure(e.label, None, what))
 
@@ -1605,7 +1788,7 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
                         f"problem file")
     radii = _derive_radii(e, doc, ref, fail, done) if ref is not None else None
     status, defl, scope = _headline(e, good, fails, done)
-    why = ""
+    why, kind = "", ""
     if status in ("stable", "scaled", "none"):
         k = e.proofs[0].V0.shape[1] if defl and e.proofs else 0
         if ref is not None and e.physical is None:
@@ -1616,20 +1799,35 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
             worst, _ = radii.worst(k)
             node = (_node_radius(e, doc, ref, k, fail) if max(worst, radii.at_nominal(k)) < 1.0 - UNIT_TOL
                     else None)
-            why = _why_not_whole(e, radii, k, node)
+            kind, why = _reason(radii, k, node)
             if any(f.controller == e.label for f in fails):
                 status = "failed"
         else:
-            why = _why_not_whole(e, None, k, None)
-    statement = _statement(e, status, defl, scope, why) if status != "failed" else (
-        f"{e.label}: NOT VERIFIED: " + "; ".join(f.what for f in fails if f.controller == e.label)[:400])
+            kind, why = _reason(None, k, None)
     methods = {p.method for p in e.proofs}
+    method = methods.pop() if len(methods) == 1 else e.method
+    if status == "failed":
+        statement = f"{e.label}: NOT VERIFIED: " + "; ".join(f.what for f in fails if f.controller == e.label)[:400]
+        why, step = "", "re-issue the certificate with `studio certify` (the failures say what does not hold)"
+    else:
+        statement = _statement(e, status, defl, scope, kind)
+        step = _next_step(e, status, kind, method)
     laws.append(LawResult(e.label, status, statement, e.rate, e.complement_rate, e.gamma,
-                          method=methods.pop() if len(methods) == 1 else None, strict=status == "strict",
-                          deflated=bool(defl and e.proofs)))
+                          method=method if e.proofs else None, strict=status == "strict",
+                          deflated=bool(defl and e.proofs), reason=why, next_step=step,
+                          design=_design_text(e.controller) if "/" in e.label else ""))
     # compared designs (studio certify --synthesize)
+    p, m = e.controller.Dk.shape[1], e.controller.Dk.shape[0]
     for name, d in e.designs.items():
-        if isinstance(d, _Entry):
+        if d is None:
+            what = (f"the paper's hand-picked surface is for plants with p = 2 outputs and m = 1 input, this one has "
+                    f"p = {p}, m = {m}" if name == "hand_picked" else "the certificate holds no such design")
+            step = "" if name == "hand_picked" else (
+                "the synthesis found no design certified on the box: narrow the ranges in [parameters.box] of the "
+                "problem file")
+            laws.append(LawResult(f"{e.label}/{name}", "absent", f"{e.label}/{name}: no design ({what})",
+                                  next_step=step))
+        if isinstance(d, Entry):
             if name == "pole_placement":
                 diff = _same_controller(d.controller, e.controller)
                 if diff is not None:
@@ -1639,7 +1837,7 @@ def _check_entry(doc: _Document, e: _Entry, fails, done, laws, ref, *, design_of
     if e.summary is not None:
         for name, row in e.summary.items():
             d = e.designs.get(name)
-            if not isinstance(d, _Entry):
+            if not isinstance(d, Entry):
                 fails.append(Failure(e.label, None, f"the design summary lists {name!r}, which is no design entry"))
                 continue
             for key in ("strict", "rate", "complement_rate", "gamma", "S", "Phi", "L"):
@@ -1660,7 +1858,7 @@ def _same_file(a, b) -> bool:
         return False
 
 
-def _check_problem(doc: _Document, ref: ProblemData, fails, done) -> None:
+def _check_problem(doc: Certificate, ref: ProblemData, fails, done) -> None:
     def fail(what):
         fails.append(Failure("certificate", None, what))
 
@@ -1706,7 +1904,7 @@ def _count(laws) -> str:
 
 def _verdict(doc, laws, fails, ref, problem_unavailable) -> str:
     top = [law for law in laws if "/" not in law.label]
-    designs = len(laws) - len(top)
+    designs = sum(1 for law in laws if "/" in law.label and law.status != "absent")
     kinds = ", ".join(law.label for law in top)
     what = f"{len(top)} law{'s' if len(top) != 1 else ''} ({kinds})"
     if designs:
@@ -1757,10 +1955,12 @@ def check(cert, *, problem: ProblemData | None = None, problem_unavailable: str 
         The certificate is malformed (wrong type, nesting or shape, a non-finite number), or unreadable.
     """
     if isinstance(cert, Certificate):
-        cert = dict(cert.data)
-    elif not isinstance(cert, Mapping):
-        cert = load(cert)
-    doc = _document(cert)
+        doc = cert
+        cert = doc.document()
+    else:
+        if not isinstance(cert, Mapping):
+            cert = load(cert)
+        doc = _document(cert)
     fails: list[Failure] = []
     done: list[str] = []
     laws: list[LawResult] = []

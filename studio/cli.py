@@ -149,7 +149,6 @@ def _add_identify(sub):
 
 
 def _cmd_certify(args) -> int:
-    from .certificate import Certificate
     from .io.outdir import OutputFolder
     from .pipeline import certify, check
     from .problem import load_problem
@@ -160,65 +159,69 @@ def _cmd_certify(args) -> int:
     with OutputFolder(out, keep=lambda entry: same_run and entry.name != "certificate.json",
                       inputs=problem.input_files, force=args.force, command="certify") as tmp:  # locked from here
         cert = certify(problem, kinds=args.kinds, method=args.method, find_gamma=not args.no_gamma,
-                       synthesize=args.synthesize, progress=_status(args))
-        Certificate(cert).to_json(tmp / "certificate.json")
+                       synthesize=args.synthesize, max_nodes=args.max_nodes, progress=_status(args))
+        cert.to_json(tmp / "certificate.json")
     path = out / "certificate.json"
 
     say = _status(args)
     if say is not None:
         say("re-checking the certificate without any solver")
-    res = check(cert, problem=problem)
-    for law in res.laws:
-        print(law.statement)
-    for kind, e in cert["controllers"].items():
-        designs = e.get("designs") or {}
+    res = check(cert, problem=problem)  # every word printed below is the checker's (studio.certificate.LawResult)
+    top = [law for law in res.laws if "/" not in law.label]
+    for law in top:
+        print("\n".join(law.lines()))
+        designs = [d for d in res.laws if d.label.startswith(law.label + "/")]
         if designs:
-            print(f"\n{kind}: designs compared on the same box (studio certify --synthesize)")
-        for name, d in designs.items():
-            if isinstance(d, dict) and "controller" in d:
-                c = d["controller"]
-                L = "" if c.get("L") is None else f", L = {[round(x[0], 4) for x in c['L']]}"
-                print(f"  {name:15s} {_claim_words(d)}; S = {[round(x, 5) for x in c['S'][0]]}, "
-                      f"Phi = {c['Phi'][0][0]:g}{L}")
-            elif isinstance(d, dict) and "note" in d:
-                print(f"  {name:15s} {d['note']}")
+            print(f"\n{law.label}: designs compared on the same box (studio certify --synthesize)")
+            for d in designs:
+                print("\n".join("  " + line for line in d.lines()))
     print(f"\n{res.verdict}")
-    print(f"wrote {path} ({cert['timing']['total']:.1f} s); what the words mean: README.md, 'What the numbers mean'")
+    took = "" if cert.total_time is None else f" ({cert.total_time:.1f} s)"
+    print(f"wrote {path}{took}; what the words mean: README.md, 'What the numbers mean'")
     return EXIT_OK if res.valid else EXIT_CHECK_FAILED
 
 
-def _claim_words(e) -> str:
-    """What one compared design proves, in words (rates rounded up, margins down)."""
-    import math
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a positive number of nodes (at least 1)")
+    return v
 
-    def up(x):
-        return f"{math.ceil(x * 1e5) / 1e5:.5f}"
 
-    def down(x):
-        return f"{math.floor(x * 1e3) / 1e3:.3f}"
-
-    gamma = e.get("gamma")
-    capped = (e.get("gamma_search") or {}).get("capped")
-    g = "" if gamma is None else f"; margin gamma {'>= ' if capped else ''}{down(gamma)}"
-    if e.get("strict") and e.get("rate") is not None:
-        return f"strictly stable on the whole box, decay <= {up(e['rate'])}{g}"
-    if e.get("complement_rate") is not None:
-        return f"stable on the whole box relative to the z = 1 line, decay <= {up(e['complement_rate'])}{g}"
-    if gamma is not None:
-        return f"not certified on the whole box; certified on the box scaled by {down(gamma)}"
-    return "not certified"
+CERTIFY_EPILOG = """\
+what the verdicts say and what to try:
+  certified strictly stable on the whole box   every plant of [parameters.box] is proven stable with the stated
+                                               decay per step; gamma >= g: the box enlarged g times is proven too
+  certified on the box scaled by g             only the box shrunk to g (< 1) about the nominal point is proven;
+                                               the line "why:" says what stands in the way and "try:" what to do
+                                               (narrow [parameters.box], --max-nodes, --method pdlf, --synthesize)
+  not certified                                nothing is proven; "why:" and "try:" as above
+"""
 
 
 def _add_certify(sub):
+    from .lmi import DEFAULT_MAX_NODES
     from .problem import CONTROLLER_KINDS
 
     p = sub.add_parser("certify", help="certify the controllers over the parameter box, write certificate.json",
-                       epilog=EPILOG)
+                       epilog=CERTIFY_EPILOG + "\n" + EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("problem", help="problem file (TOML)")
     p.add_argument("--out", help="output folder (default out/<problem name>)")
     p.add_argument("--kinds", nargs="+", choices=list(CONTROLLER_KINDS), help="controllers (default all)")
-    p.add_argument("--method", choices=["pdlf", "qs"], default="pdlf", help="Lyapunov certificate (default pdlf)")
-    p.add_argument("--no-gamma", action="store_true", help="skip the parameter-margin search")
+    p.add_argument("--method", choices=["pdlf", "qs"], default="pdlf",
+                   help="the Lyapunov function the proof looks for: pdlf, one Lyapunov matrix per node of the cover "
+                        "(parameter-dependent, less conservative; the default), or qs, one matrix for the whole box "
+                        "(quadratic stability: fewer unknowns, faster, proves less)")
+    p.add_argument("--max-nodes", type=_positive_int, default=DEFAULT_MAX_NODES, metavar="N",
+                   help=f"node budget of the cover: the refinement of the grid over the box stops before it needs "
+                        f"more than N nodes per law (default {DEFAULT_MAX_NODES}). More nodes: smaller remainder "
+                        f"bounds, so a proof that failed may hold; each node adds one LMI block, so it takes longer")
+    p.add_argument("--no-gamma", action="store_true",
+                   help="skip the parameter-margin search (the largest box scaled about the nominal point that is "
+                        "certified)")
     p.add_argument("--synthesize", action="store_true",
                    help="also synthesise S, Phi, L by LMIs and certify the hand-picked, pole-placement and "
                         "synthesised designs side by side (slower)")

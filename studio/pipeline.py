@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from . import metrics
+from .certificate import Certificate, ProblemData, load
+from .certificate import check as check_certificate
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import CertificateError, IdentificationError, OptionError, ProblemError, StudioError
 from .io.signals import read_signals
@@ -544,8 +546,11 @@ def run(problem: Problem, *, target_file=None, verify: bool = False, baseline: b
 
 def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, gamma_max: float = 2.0,
             find_gamma: bool = True, design: Design | None = None, synthesize: bool = False,
-            max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> dict:
-    """The certificate (dict) of every controller of a problem over its box; see :mod:`studio.certificate`.
+            max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> Certificate:
+    """The certificate (:class:`studio.certificate.Certificate`) of every controller of a problem over its box.
+
+    The entries are built by :mod:`studio.lmi`; the document is issued and parsed strictly here
+    (:meth:`~studio.certificate.Certificate.issue`), so what is returned and written is what the checker reads.
 
     The laws are certified in parallel processes where cores are idle (``workers``,
     :func:`studio.lmi.certify.certify_controllers`). With ``synthesize``, each controller entry also carries
@@ -554,7 +559,6 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L). The laws certified are those of the problem's design as
     ``studio run`` makes it (the certified design where the problem asks for it).
     """
-    from .certificate import issue
     from .lmi import solver_versions
     from .lmi.certify import DEFAULT_MAX_NODES, certify_controllers, controller_record
 
@@ -608,7 +612,7 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
         entry["design"] = {"name": "pole_placement" if design.choices is None else "certified", "source": how}
         out["controllers"][kind] = entry
     out["timing"] = {"total": time.perf_counter() - t0}
-    cert = issue(out)
+    cert = Certificate.issue(out)
     if synthesize:
         from .lmi.synthesis import add_designs
 
@@ -622,8 +626,6 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
 def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):
     """What :func:`studio.certificate.check` compares a certificate with: the problem's name, file and hash,
     sampling time, box, plant and the controllers it designs now (no solver: the design is pole placement)."""
-    from .certificate import ProblemData
-
     sp = sp if sp is not None else plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, _ = plants_of(problem, sp, ident)
@@ -693,11 +695,8 @@ def check(certificate, *, rebuild: bool | None = None, problem: Problem | None =
     """
     import os
 
-    from .certificate import Certificate, load
-    from .certificate import check as check_certificate
-
     if isinstance(certificate, Certificate):
-        cert = dict(certificate.data)
+        cert = certificate.document()
     elif isinstance(certificate, Mapping):
         cert = dict(certificate)
     elif isinstance(certificate, str | os.PathLike):
@@ -736,8 +735,6 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
     derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode`` is True when the proofs deflate
     z = 1 directions): no text of the certificate file is passed on.
     """
-    from .certificate import load
-
     path = Path(path)
     out: dict = {"file": str(path)}
     try:

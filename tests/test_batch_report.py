@@ -50,11 +50,9 @@ def test_box_verification_at_the_system_point_equals_the_single_run(paper_run):
 @pytest.fixture(scope="module")
 def certificate_file(tmp_path_factory):
     """A real certificate of the direct law of the paper problem (no parameter-margin search: fast)."""
-    from studio.certificate import Certificate
-
     path = tmp_path_factory.mktemp("cert") / "certificate.json"
     problem = pipeline.load_problem(PROBLEMS / "quarter_car_paper.toml")
-    return Certificate(pipeline.certify(problem, kinds=["smc"], find_gamma=False)).to_json(path)
+    return pipeline.certify(problem, kinds=["smc"], find_gamma=False).to_json(path)
 
 
 def test_report_html_is_self_contained(paper_run, certificate_file, tmp_path):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.certificate import Certificate, digest, issue, load, validate
+from studio.certificate import digest, issue, load, validate
 from studio.errors import CertificateError
 from studio.pipeline import check
 
@@ -34,7 +34,7 @@ def cert_path(tmp_path_factory):
     from studio.problem import load_problem
 
     cert = certify_problem(load_problem(PROBLEM))
-    return Certificate(cert).to_json(tmp_path_factory.mktemp("cert") / "certificate.json")
+    return cert.to_json(tmp_path_factory.mktemp("cert") / "certificate.json")
 
 
 @pytest.fixture(scope="module")
@@ -158,6 +158,7 @@ def test_per_law_sentences_state_the_entries_numbers(cert_path):
     for kind, e in data["controllers"].items():
         s = laws[kind].statement
         assert s.startswith(f"{kind}: ")
+        why = laws[kind].reason
         if e["strict"]:
             assert laws[kind].status == "strict" and "strictly stable on the whole box" in s
             d = _number_after(s, "decay <=")
@@ -165,20 +166,22 @@ def test_per_law_sentences_state_the_entries_numbers(cert_path):
             g = _number_after(s, "gamma >=")
             assert e["gamma"] * (1 - 1e-3) <= g <= e["gamma"]  # rounded down: the margin stays a lower bound
         else:
-            assert laws[kind].status == "scaled" and "not certified on the box" in s
+            assert laws[kind].status == "scaled" and "not certified on the whole box" in s
             g = _number_after(s, "scaled by")
             assert e["gamma"] * (1 - 1e-3) <= g <= e["gamma"]
             assert ("z = 1" in s) == (e["unit_circle_mode"] is not None)
             ph = e["physical"]
-            if ph["max_spectral_radius"] >= 1:  # unstable at a physical point: the sentence names it
-                assert "unstable at" in s
+            assert laws[kind].next_step  # what to try
+            if ph["max_spectral_radius"] >= 1:  # unstable at a physical point: the reason names it
+                assert "a plant of the box is unstable with this law" in s and "unstable at" in why
                 for name, v in ph["at"].items():
-                    assert _number_after(s, f"{name} =") == pytest.approx(v, rel=1e-5)
-                r = _number_after(s, "spectral radius")
+                    assert _number_after(why, f"{name} =") == pytest.approx(v, rel=1e-5)
+                r = _number_after(why, "spectral radius")
                 assert ph["max_spectral_radius"] * (1 - 1e-4) <= r <= ph["max_spectral_radius"]
+                assert "[parameters.box]" in laws[kind].next_step and "--max-nodes" not in laws[kind].next_step
             else:  # a non-physical node of the phi-hull
-                assert "no physical plant" in s
-                r = _number_after(s, "spectral radius")
+                assert "combinations of the parameters that no plant has" in s and "no physical plant" in why
+                r = _number_after(why, "spectral radius")
                 assert 1 <= r <= e["nodes"]["max_spectral_radius"]
     # the verdict counts what the entries state
     n_strict = sum(e["strict"] for e in data["controllers"].values())
@@ -578,8 +581,10 @@ def test_forged_why_no_rate_is_replaced_by_the_checkers_reason(cert_path, paper_
     assert res.valid, res.summary()
     s = _seo_statement(res)
     assert FORGED not in res.summary()
-    assert "not certified on the box (unstable at m_c = 200, m_w = 30, c_c = 9000, c_w = 22000, d_c = 1200: " \
-           "spectral radius 1.5215 (motion relative to the z = 1 line))" in s
+    assert "not certified on the whole box (a plant of the box is unstable with this law)" in s
+    assert {law.label: law.reason for law in res.laws}["smc_seo"] == (
+        "unstable at m_c = 200, m_w = 30, c_c = 9000, c_w = 22000, d_c = 1200: spectral radius 1.5215 (motion "
+        "relative to the z = 1 line)")
 
 
 @pytest.mark.parametrize("case", ["physical removed", "grid above the limit", "node radius", "worst point",
@@ -614,7 +619,9 @@ def test_forged_radii_are_refused(cert_path, paper_data, tmp_path, capsys, case)
         assert main(["check", str(path), "--no-rebuild"]) == 0
         out = capsys.readouterr()
         assert FORGED not in out.out + out.err
-        assert "smc_seo: not certified on the box (the reason is derived only against the problem file)" in out.out
+        assert "smc_seo: not certified on the whole box (the reason needs the problem file)" in out.out
+        assert "why: the reason is derived only against the problem file" in out.out
+        assert "try: check the certificate against its problem file" in out.out
         return
     res = check_certificate(data, problem=paper_data)
     assert not res.valid
@@ -640,7 +647,7 @@ def test_node_radius_is_the_checkers(cert_path, paper_data):
     data = _data(cert_path)
     e = data["controllers"]["smc_de"]
     res = check_certificate(data, problem=paper_data)
-    s = {law.label: law.statement for law in res.laws}["smc_de"]
+    s = {law.label: law.reason for law in res.laws}["smc_de"]
     assert "is no physical plant" in s
     assert e["nodes"]["max_spectral_radius"] - 1e-4 <= _number_after(s, "spectral radius") <= \
         e["nodes"]["max_spectral_radius"]  # rounded down
@@ -692,8 +699,8 @@ def test_reason_forms_are_worded_from_the_radii():
         "a node of the cover's phi-box, the interval hull of the box in the lifted ratios, has spectral radius "
         "1.25 but is no physical plant: the box corners reach only 0.875")
     assert _why_not_whole(None, radii(stable, 0.5), 0, None) == (
-        "the box corners reach at most spectral radius 0.875 and the nominal point 0.5, yet no proof of the whole "
-        "box holds")
+        "the box corners reach at most spectral radius 0.875 and the nominal point 0.5, yet the LMI with the "
+        "cover's remainder bound does not hold on its nodes")
     assert _why_not_whole(None, None, 0, None) == "the reason is derived only against the problem file"
 
 
@@ -931,8 +938,7 @@ def test_certificates_of_other_problems_check(tmp_path, name):
     from studio.problem import load_problem
 
     problem = load_problem(ROOT / "problems" / f"{name}.toml")
-    path = Certificate(certify_problem(problem, kinds=["smc", "smc_de"], find_gamma=False)).to_json(
-        tmp_path / "certificate.json")
+    path = certify_problem(problem, kinds=["smc", "smc_de"], find_gamma=False).to_json(tmp_path / "certificate.json")
     res = check(path)
     assert res.valid and res.rebuilt, res.summary()
     data = load(path)
@@ -977,14 +983,14 @@ def test_certified_design_of_a_rig_problem_checks_against_the_problem(rig_design
     S, Φ, L (and the estimator's leak): valid, though the laws are not the file's pole placement; a law whose
     stored S does not make its matrices (or a forged Φ) is refused."""
     problem, given, cert = rig_design_cert
-    e = cert["controllers"]["smc"]
+    e = cert.document()["controllers"]["smc"]
     assert e["design"]["name"] == "certified"
     assert not np.allclose(e["controller"]["Dk"], given.controllers["smc"].Dk)  # not the file's design
     res = check(cert, problem=problem)
     assert res.valid, res.summary()
     assert sum("built from the problem's model and the certificate's S, Phi, L" in c for c in res.checked) == 2
     for field, value in (("S", [[8.0, 0.04]]), ("Phi", [[0.2]])):
-        forged = copy.deepcopy(dict(cert))
+        forged = cert.document()
         forged["controllers"]["smc_de"]["controller"][field] = value
         res = check(issue(forged), problem=problem)
         assert not res.valid

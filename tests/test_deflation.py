@@ -211,7 +211,7 @@ def half():
     sp = pipeline.plant_of(problem)
     model, _ = pipeline.plants_of(problem, sp)
     K = pipeline.design_of(problem, model).controllers["smc_seo"]
-    cert = pipeline.certify(problem, kinds=["smc_seo"], find_gamma=False, workers=1)
+    cert = pipeline.certify(problem, kinds=["smc_seo"], find_gamma=False, workers=1).document()
     return problem, sp, K, cert
 
 
@@ -304,7 +304,7 @@ def test_spectral_radius_one_is_not_called_unstable(monkeypatch):
 
     monkeypatch.setattr(lc, "cover_box", functools.partial(cover_box, deflate=False))
     problem = load_problem(HALF)
-    cert = pipeline.certify(problem, kinds=["smc_seo"], find_gamma=False, workers=1)
+    cert = pipeline.certify(problem, kinds=["smc_seo"], find_gamma=False, workers=1).document()
     e = cert["controllers"]["smc_seo"]
     ph = e["physical"]
     assert e["unit_circle_mode"] is None
@@ -319,7 +319,7 @@ def test_spectral_radius_one_is_not_called_unstable(monkeypatch):
     res = check_against_problem(cert, problem=problem)
     assert res.valid, res.summary()
     (law_res,) = res.laws
-    assert want in law_res.statement and "unstable" not in law_res.statement, law_res.statement
+    assert want in law_res.reason and "unstable" not in law_res.statement + law_res.reason, law_res.reason
     # the same sentence whichever side of 1 the last bits fall (what another BLAS kernel gives), never the
     # corner's sentence that a nominal radius of 1 - 1e-15 chose before
     for nominal, worst in ((1.0 - 2e-15, 1.0 - 1e-15), (1.0 - 2e-15, 1.0 + 3e-15), (1.0 + 2e-15, 1.0 + 3e-15)):
@@ -328,4 +328,4 @@ def test_spectral_radius_one_is_not_called_unstable(monkeypatch):
         res = check_against_problem(issue(forged), problem=problem)
         assert res.valid, res.summary()
         (law_res,) = res.laws
-        assert want in law_res.statement and "unstable" not in law_res.statement, (nominal, worst, law_res.statement)
+        assert want in law_res.reason and "unstable" not in law_res.statement + law_res.reason, (nominal, worst)

@@ -18,7 +18,7 @@ from conftest import PROBLEMS
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from studio.certificate import Certificate, issue
+from studio.certificate import issue
 from studio.errors import StudioError
 from studio.io.csv import read_csv
 from studio.pipeline import check, design_of, plant_of, plants_of
@@ -105,7 +105,7 @@ def certificate():
     from studio.pipeline import certify
     from studio.problem import load_problem
 
-    return certify(load_problem(PAPER), kinds=["smc"], find_gamma=False)
+    return certify(load_problem(PAPER), kinds=["smc"], find_gamma=False).document()
 
 
 def _numeric_leaves(d, path=()):
@@ -139,9 +139,10 @@ def test_mutated_certificate_is_checked_or_refused(certificate, data):
     node[path[-1]] = value
     cert = issue({k: v for k, v in cert.items() if k not in ("format", "digest")})  # the digest recomputed
     with tempfile.TemporaryDirectory() as d:
-        p = Certificate(cert).to_json(Path(d) / "certificate.json") if _json_ok(cert) else None
-        if p is None:
+        if not _json_ok(cert):
             return
+        p = Path(d) / "certificate.json"
+        p.write_text(json.dumps(cert, indent=1))  # as written, whatever the parse would say of it
         try:
             res = check(p)
         except StudioError:

@@ -65,7 +65,7 @@ def test_same_certified_numbers(problems):
     ca = certify(a, kinds=["smc", "smc_de"])
     cb = certify(b, kinds=["smc", "smc_de"])
     for kind in ("smc", "smc_de"):
-        ea, eb = ca["controllers"][kind], cb["controllers"][kind]
+        ea, eb = ca.document()["controllers"][kind], cb.document()["controllers"][kind]
         assert ea["strict"] == eb["strict"]
         for key in ("rate", "complement_rate"):
             if ea[key] is not None or eb[key] is not None:

@@ -437,7 +437,7 @@ def test_half_car_estimator_certificate_is_checked_and_bounds_the_box():
     cert = certify(problem, kinds=["smc_de"], find_gamma=False)
     res = check(cert)
     assert res.valid, res.verdict
-    entry = cert["controllers"]["smc_de"]
+    entry = cert.document()["controllers"]["smc_de"]
     assert entry["strict"] and 0.99 < entry["rate"] < 1.0
     sp = plant_of(problem)
     model, _ = plants_of(problem, sp)

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import importlib
 
+DEFAULT_MAX_NODES = 64
+"""Node budget of the adaptive refinement in the default certificate (each node adds one LMI block); here, not in
+:mod:`studio.lmi.certify`, so that the command line can state it without importing cvxpy."""
+
 _EXPORTS = {
     # analysis (cvxpy)
     "MatrixSet": "analysis",
@@ -40,7 +44,7 @@ _EXPORTS = {
     "add_designs": "synthesis",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = sorted([*_EXPORTS, "DEFAULT_MAX_NODES"])
 
 
 def __getattr__(name):

@@ -43,12 +43,21 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 import numpy as np
 
 from ..box import Box
-from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues, reaches_unit_circle
+from ..certificate import (
+    CHECK_TOL,
+    UNIT_TOL,
+    ControllerData,
+    drop_unit_eigenvalues,
+    reaches_unit_circle,
+    round_down,
+    round_up,
+)
 from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
 from ..discretize import readonly, zoh
 from ..errors import IntervalUnsupported, ProblemError, StudioError
 from ..loop import closed_loop_matrix
+from . import DEFAULT_MAX_NODES
 from ._solve import summarize
 from .analysis import (
     DEFAULT_MARGIN,
@@ -72,8 +81,6 @@ __all__ = [
     "DEFAULT_MAX_NODES",
 ]
 
-DEFAULT_MAX_NODES = 64
-"""Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
 PUSH_TOL = 10 * CHECK_TOL
 """Slack a solution moved in ρ or γ without a solver must keep (10 x the checker's, so that an independent
 re-check agrees)."""
@@ -282,7 +289,7 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
                 desc = _descend(mset, res, lo)
                 if desc.rate < hi:
                     best, hi = desc, desc.rate
-            _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+            _say(progress, f"rate <= {round_up(hi)} ({len(recs)} solves)")
             break
         est = None
         low = sorted(pts)[:2]
@@ -307,7 +314,7 @@ def best_certified_rate(mset, *, method: str = "pdlf", tol: float = 1e-4, rate_m
                 best, hi = desc, desc.rate
         else:
             lo = cand
-        _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+        _say(progress, f"rate <= {round_up(hi)} ({len(recs)} solves)")
     return _rate_out(hi, best, lo, recs, "")
 
 
@@ -590,7 +597,7 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
             g_lo = max(g_lo, gc)
         else:
             g_hi = min(g_hi, g)
-        _say(progress, f"gamma >= {g_lo:.4g}, < {g_hi:.4g} ({len(solves)} solves)")
+        _say(progress, f"gamma >= {round_down(g_lo)}, < {round_up(g_hi, 4)} ({len(solves)} solves)")
     if best is None:
         return None, None, None, info
     info["capped"] = bool(best[0] >= hi)
@@ -740,8 +747,8 @@ def certify_controller(
     keys = ("n_solves", "n_compiles", "compile_time", "solve_time", "iterations")
     sdp = {k: s[k] + (out.get("rate_search") or {}).get(k, 0) for k in keys}
     out["timing"] = {"total": time.perf_counter() - t0, **timing, "sdp": sdp}
-    shown = "-" if rate is None else f"{rate:.6f}"
-    _say(progress, f"done: rate {shown}, gamma {gamma if gamma is None else f'{gamma:.4g}'} "
+    shown = "-" if rate is None else round_up(rate)
+    _say(progress, f"done: rate {shown}, gamma {'-' if gamma is None else round_down(gamma)} "
                    f"({sdp['n_solves']} SDPs, {out['timing']['total']:.1f} s)")
     return out
 
@@ -775,14 +782,9 @@ def _why_no_rate(cover, res, history, phys) -> str:
 
 
 def controller_record(K) -> dict:
-    """The controller matrices and design data stored in the certificate (how to rebuild the loop)."""
-    return {
-        "Ak": np.asarray(K.Ak).tolist(), "Bk": np.asarray(K.Bk).tolist(),
-        "Ck": np.asarray(K.Ck).tolist(), "Dk": np.asarray(K.Dk).tolist(),
-        "S": np.asarray(K.S).tolist(), "Phi": np.asarray(K.Phi).tolist(),
-        "L": None if K.L is None else np.asarray(K.L).tolist(),
-    }
-
+    """The controller matrices and design data stored in the certificate (how to rebuild the loop):
+    :meth:`studio.certificate.ControllerData.of`."""
+    return ControllerData.of(K).to_json()
 
 
 # ---------------------------------------------------------------------------------- several controllers

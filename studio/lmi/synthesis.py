@@ -44,6 +44,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..box import grid_cells
+from ..certificate import Certificate
 from ..errors import DesignError, DimensionError, InfeasibleError, StructureError, StudioError
 from ..loop import closed_loop_matrix
 from ..paper import HAND_PICKED
@@ -569,10 +570,10 @@ def design_jobs(*, plant, Ts: float, nominal_params, model, design, box, kinds, 
     return jobs, metas
 
 
-def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, box, kinds=None,
+def add_designs(cert: Certificate, *, plant, Ts: float, nominal_params, model, design, box, kinds=None,
                 method: str = "pdlf", counts=None, gamma_max: float = 2.0, find_gamma: bool = True,
                 max_nodes: int = 64, n_certify: int = 2, search=None, workers: int | None = None,
-                progress=None, prepared: tuple | None = None) -> dict:
+                progress=None, prepared: tuple | None = None) -> Certificate:
     """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
     certificate (:func:`studio.pipeline.certify`), and re-issue it (new digest).
 
@@ -581,13 +582,10 @@ def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, 
     entries)`` of :func:`design_jobs` already certified (the caller certified them in the same pool as the
     problem's laws). ``cert`` is not modified; the new certificate is returned.
     """
-    from ..certificate import issue
-
     t0 = time.perf_counter()
-    out = {k: v for k, v in cert.items() if k != "digest"}
-    out["controllers"] = {k: dict(v) for k, v in cert.get("controllers", {}).items()}
+    out = {k: v for k, v in cert.document().items() if k != "digest"}
     if design is None:
-        return issue(out)
+        return Certificate.issue(out)
     kinds = list(kinds) if kinds else list(out["controllers"])
     if prepared is None:
         jobs, metas = design_jobs(plant=plant, Ts=Ts, nominal_params=nominal_params, model=model, design=design,
@@ -602,4 +600,4 @@ def add_designs(cert: dict, *, plant, Ts: float, nominal_params, model, design, 
     timing["designs"] = time.perf_counter() - t0
     timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
     out["timing"] = timing
-    return issue(out)
+    return Certificate.issue(out)
