@@ -138,7 +138,8 @@ def worker(job: str) -> dict:
         plant_of, plants_of, design_of, box_of = P.plant_of, P.plants_of, P.design_of, P.box_of
 
         def certify_problem(pr, **kw):
-            return P.certify(pr, **kw)
+            cert = P.certify(pr, **kw)  # a Certificate record (a dict on older revisions)
+            return cert.document() if hasattr(cert, "document") else cert
     else:  # the baseline revision
         plant_of, plants_of, design_of, box_of = P.symbolic_plant, P.model_plants, P.make_design, C.box_of_problem
         certify_problem = C.certify_problem

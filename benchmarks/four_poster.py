@@ -158,7 +158,7 @@ def main(argv=None):
               f"{np.max(ver.spectral_radius[k]):.6f}")
 
     if not args.no_certify:
-        t_cert, c_cert, cert = _timed(lambda: pipeline.certify(problem))
+        t_cert, c_cert, cert = _timed(lambda: pipeline.certify(problem).document())
         t_check, c_check, chk = _timed(lambda: pipeline.check(cert), repeat=args.repeat)
         laws = {k: {"strict": e.get("strict"), "rate": e.get("rate"), "complement_rate": e.get("complement_rate"),
                     "gamma": e.get("gamma"), "nodes": (e.get("nodes") or {}).get("count"),

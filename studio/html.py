@@ -202,7 +202,9 @@ def _certificate_section(summary) -> tuple | None:
     for kind, c in dict(summary.get("controllers", {})).items():
         rows.append([LABELS.get(kind, kind), str(c.get("method", "")), bool(c.get("strict")), c.get("rate"),
                      c.get("complement_rate"), c.get("gamma"), bool(c.get("unit_circle_mode")),
-                     str(c.get("statement") or "")])
+                     " ".join([str(c.get("statement") or "")]
+                              + [f"{head}: {c[key]}" for head, key in (("why", "reason"), ("try", "next_step"))
+                                 if c.get(key)])])
     blocks = [Para(f"From certificate.json, re-checked against this problem without any solver (format "
                    f"{summary.get('format')}, digest {str(summary.get('digest', ''))[:16]}…; re-check with "
                    f"`studio check certificate.json`).")]

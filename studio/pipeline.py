@@ -731,9 +731,9 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
     The certificate is re-checked against the run's problem (not the file it names); a forged one (a claim
     not re-derived), a foreign one (issued for another problem file) or a stale one (the problem file changed
     since) is refused, with the reason (``valid`` False, ``reason``). Valid: the format, digest, verdict and
-    per controller the headline numbers and the sentence of what is proven (``statement``), all as the checker
-    derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode`` is True when the proofs deflate
-    z = 1 directions): no text of the certificate file is passed on.
+    per controller the headline numbers and the words of what is proven (``statement``, ``reason``,
+    ``next_step``), all as the checker derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode``
+    is True when the proofs deflate z = 1 directions): no text of the certificate file is passed on.
     """
     path = Path(path)
     out: dict = {"file": str(path)}
@@ -753,7 +753,7 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path) -> dict:
     out["controllers"] = {  # only what the checker derived (studio.certificate.LawResult), never the file's text
         law.label: {"method": law.method, "strict": law.strict, "rate": law.rate,
                     "complement_rate": law.complement_rate, "gamma": law.gamma, "unit_circle_mode": law.deflated,
-                    "statement": law.statement}
+                    "statement": law.statement, "reason": law.reason, "next_step": law.next_step}
         for law in res.laws if "/" not in law.label
     }
     return out

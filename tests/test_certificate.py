@@ -675,7 +675,8 @@ def test_reason_forms_are_worded_from_the_radii():
     stated rounded in the safe direction): the nominal point unstable, a point of the box unstable or on the
     unit circle (then the first such grid point, whatever the last bits of the equal radii), the nominal point
     on the unit circle, a non-physical node, and every point stable without a proof of the whole box."""
-    from studio.certificate import _Radii, _why_not_whole
+    from studio.certificate.claims import _why_not_whole
+    from studio.certificate.recheck import Radii as _Radii
 
     pts = tuple(np.array([a, b]) for a in (1.0, 2.0) for b in (3.0, 4.0))
 

@@ -155,7 +155,7 @@ def test_safe_rounding_of_a_margin():
 
 
 def _radii(per_point, nominal):
-    from studio.certificate import _Radii
+    from studio.certificate.recheck import Radii as _Radii
 
     pts = tuple(np.array([a, b]) for a in (1.0, 2.0) for b in (3.0, 4.0))
     return _Radii(2, pts, tuple(np.array([r, 0.5]) for r in per_point), np.array([nominal, 0.1]), ("a", "b"))
@@ -177,7 +177,7 @@ STABLE = [0.875, 0.75, 0.625, 0.5]
      ["studio certify --method pdlf"], []),
 ])
 def test_each_reason_has_a_sentence_and_a_next_step(paper, case, radii, node, method, statement, want, unwanted):
-    from studio.certificate import _next_step, _reason, _statement
+    from studio.certificate.claims import _next_step, _reason, _statement
 
     _, cert, _ = paper
     e = dataclasses.replace(cert.entries["smc"], gamma=0.60529, rate=None,
@@ -195,7 +195,7 @@ def test_each_reason_has_a_sentence_and_a_next_step(paper, case, radii, node, me
 
 
 def test_next_steps_of_the_other_verdicts(paper):
-    from studio.certificate import _next_step
+    from studio.certificate.claims import _next_step
 
     _, cert, _ = paper
     e = cert.entries["smc"]
@@ -209,7 +209,7 @@ def test_next_steps_of_the_other_verdicts(paper):
 def test_the_quarter_car_laws_in_words():
     """The verdicts of the shipped certificate's two laws that are not certified on the whole box, as `studio
     certify` prints them: a plain sentence, why (the checker's radii), and what to try."""
-    from studio.certificate import _next_step, _statement
+    from studio.certificate.claims import _next_step, _statement
 
     # the estimator law: every corner stable, a non-physical node of the cover above 1 (numbers of the shipped
     # problem, docs: README 'What the numbers mean')

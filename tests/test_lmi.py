@@ -354,7 +354,7 @@ def _random_structured(rng, N=5, n=3, nu=2, nv=3):
 def test_batched_recheck_equals_node_by_node_and_the_checker(method):
     """The batched re-check against (1) the node-by-node structured_blocks and (2) the certificate checker's
     own, independent implementation of the same LMIs."""
-    from studio.certificate import _structured_slack
+    from studio.certificate.recheck import _structured_slack
 
     rng = np.random.default_rng(7)
     ms = _random_structured(rng)
@@ -435,7 +435,7 @@ def test_coordinate_map_and_transfer_between_covers(quarter_car):
     coordinates R): the map S of _coordinate_map takes one set of node matrices exactly into the other, and a
     proof moved by _transfer passes the re-check of the other cover (second way: the certificate checker's
     own slack function at every node)."""
-    from studio.certificate import _structured_slack
+    from studio.certificate.recheck import _structured_slack
     from studio.lmi.certify import PUSH_TOL, _coordinate_map, _transfer
 
     pr, sp, _, des, box = quarter_car
