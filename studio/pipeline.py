@@ -585,7 +585,7 @@ def certify(problem: Problem, *, kinds=None, method: str = "pdlf", counts=None, 
     out = {
         "problem": problem.name,
         "problem_file": str(problem.path) if problem.path else None,
-        "problem_hash": problem.file_hash,
+        "problem_hash": problem.file_hash or None,  # a problem built in memory has no file to hash
         "ts": problem.ts,
         "box": box.to_dict(),
         "versions": solver_versions(),
