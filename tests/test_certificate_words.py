@@ -266,3 +266,31 @@ def test_absent_designs_are_worded_by_the_checker(paper):
     assert laws["smc/hand_picked"].status == "absent" and "p = 2, m = 1" in laws["smc/hand_picked"].statement
     assert laws["smc/synthesised"].status == "absent" and "[parameters.box]" in laws["smc/synthesised"].next_step
     assert FREE_TEXT not in res.summary() and "compared design" not in res.verdict
+
+
+def test_certify_prints_only_the_checkers_words(paper, tmp_path, capsys, monkeypatch):
+    """`studio certify` prints the laws and the compared designs from the check of what it wrote (CheckResult):
+    the sentences, why, what to try and the design data; never a text of the document."""
+    import copy
+
+    from studio import pipeline
+    from studio.cli import main
+
+    _, cert, _ = paper
+    doc = {k: v for k, v in cert.document().items() if k not in ("format", "digest")}
+    e = doc["controllers"]["smc"]
+    e["designs"] = {"pole_placement": copy.deepcopy(e), "hand_picked": {"note": FREE_TEXT},
+                    "synthesised": {"note": FREE_TEXT, "lmi": []}}
+    with_designs = Certificate.issue(doc)
+    monkeypatch.setattr(pipeline, "certify", lambda *a, **kw: with_designs)
+    assert main(["certify", str(PAPER), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "out" / "certificate.json").read_text() == with_designs.to_json()
+    assert out.startswith("smc: certified strictly stable on the whole box with decay <= ")
+    assert "\nsmc: designs compared on the same box (studio certify --synthesize)\n" in out
+    assert "\n  smc/pole_placement: certified strictly stable on the whole box" in out
+    assert "\n    design: S = [" in out and "Phi = [" in out
+    assert "\n  smc/hand_picked: no design (the paper's hand-picked surface" in out
+    assert "\n  smc/synthesised: no design" in out and "\n    try: the synthesis found no design" in out
+    assert FREE_TEXT not in out and "VALID: every claim of 1 law (smc) and 1 compared design" in out
+    assert f"({with_designs.total_time:.1f} s)" in out
