@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from . import metrics
+from .certificate import Certificate, ProblemData, load
+from .certificate import check as check_certificate
 from .discretize import DiscretePlant, discretize, readonly
 from .errors import (
     CertificateError,
@@ -678,8 +680,11 @@ def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: Discr
 def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str = "pdlf",
             counts: Sequence[int] | None = None, gamma_max: float = 2.0,
             find_gamma: bool = True, design: Design | None = None, synthesize: bool = False,
-            max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> dict:
-    """The certificate (dict) of every controller of a problem over its box; see :mod:`studio.certificate`.
+            max_nodes: int | None = None, workers: int | None = None, progress: Progress = None) -> Certificate:
+    """The certificate (:class:`studio.certificate.Certificate`) of every controller of a problem over its box.
+
+    The entries are built by :mod:`studio.lmi`; the document is issued and parsed strictly here
+    (:meth:`~studio.certificate.Certificate.issue`), so what is returned and written is what the checker reads.
 
     The laws are certified in parallel processes where cores are idle (``workers``,
     :func:`studio.lmi.certify.certify_controllers`). With ``synthesize``, each controller entry also carries
@@ -688,8 +693,7 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
     (``strict``, ``rate``, ``gamma``, proofs, S, Φ, L). The laws certified are those of the problem's design as
     ``studio run`` makes it (the certified design where the problem asks for it).
     """
-    from .certificate import issue
-    from .lmi._solve import solver_versions
+    from .lmi import solver_versions
     from .lmi.certify import DEFAULT_MAX_NODES, certify_controllers, controller_record
 
     t0 = time.perf_counter()
@@ -716,7 +720,7 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
     out = {
         "problem": problem.name,
         "problem_file": str(problem.path) if problem.path else None,
-        "problem_hash": problem.file_hash,
+        "problem_hash": problem.file_hash or None,  # a problem built in memory has no file to hash
         "ts": problem.ts,
         "box": box.to_dict(),
         "versions": solver_versions(),
@@ -743,7 +747,7 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
         entry["design"] = {"name": "pole_placement" if design.choices is None else "certified", "source": how}
         out["controllers"][kind] = entry
     out["timing"] = {"total": time.perf_counter() - t0}
-    cert = issue(out)
+    cert = Certificate.issue(out)
     if synthesize:
         from .lmi.synthesis import add_designs
 
@@ -757,8 +761,6 @@ def certify(problem: Problem, *, kinds: Sequence[str] | None = None, method: str
 def _problem_data(problem: Problem, sp: SymbolicPlant | None = None):
     """What :func:`studio.certificate.check` compares a certificate with: the problem's name, file and hash,
     sampling time, box, plant and the controllers it designs now (no solver: the design is pole placement)."""
-    from .certificate import ProblemData
-
     sp = sp if sp is not None else plant_of(problem)
     ident = identification_of(problem, sp) if problem.plant.identify is not None else None
     model, _ = plants_of(problem, sp, ident)
@@ -833,11 +835,8 @@ def check(certificate: str | Path | Mapping[str, Any] | Certificate, *, rebuild:
     """
     import os
 
-    from .certificate import Certificate, load
-    from .certificate import check as check_certificate
-
     if isinstance(certificate, Certificate):
-        cert = dict(certificate.data)
+        cert = certificate.document()
     elif isinstance(certificate, Mapping):
         cert = dict(certificate)
     elif isinstance(certificate, str | os.PathLike):
@@ -872,12 +871,10 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path: str | Path) -
     The certificate is re-checked against the run's problem (not the file it names); a forged one (a claim
     not re-derived), a foreign one (issued for another problem file) or a stale one (the problem file changed
     since) is refused, with the reason (``valid`` False, ``reason``). Valid: the format, digest, verdict and
-    per controller the headline numbers and the sentence of what is proven (``statement``), all as the checker
-    derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode`` is True when the proofs deflate
-    z = 1 directions): no text of the certificate file is passed on.
+    per controller the headline numbers and the words of what is proven (``statement``, ``reason``,
+    ``next_step``), all as the checker derived them (:class:`studio.certificate.LawResult`; ``unit_circle_mode``
+    is True when the proofs deflate z = 1 directions): no text of the certificate file is passed on.
     """
-    from .certificate import load
-
     path = Path(path)
     try:
         cert = load(path)
@@ -887,7 +884,7 @@ def certificate_summary(problem: Problem, sp: SymbolicPlant, path: str | Path) -
     return checked_summary(cert, res, path)
 
 
-def checked_summary(cert: Mapping, res: CheckResult, path: str | Path) -> dict:
+def checked_summary(cert: Mapping | Certificate, res: CheckResult, path: str | Path) -> dict:
     """:func:`certificate_summary` of a certificate ``cert`` (as in the file ``path``) already checked against
     the run's problem (``res``: the :class:`~studio.certificate.CheckResult` of ``check(cert, problem=...)``)."""
     out: dict = {"file": str(path)}
@@ -897,12 +894,13 @@ def checked_summary(cert: Mapping, res: CheckResult, path: str | Path) -> dict:
         out["reason"] = "; ".join(str(f) for f in res.failures[:3]) + (
             f" (and {len(res.failures) - 3} more)" if len(res.failures) > 3 else "")
         return out
+    cert = cert.document() if hasattr(cert, "document") else cert  # a Certificate record or its JSON object
     out["format"] = cert.get("format")  # checked: the format the checker reads
     out["digest"] = cert.get("digest")  # checked: the digest of the content
     out["controllers"] = {  # only what the checker derived (studio.certificate.LawResult), never the file's text
         law.label: {"method": law.method, "strict": law.strict, "rate": law.rate,
                     "complement_rate": law.complement_rate, "gamma": law.gamma, "unit_circle_mode": law.deflated,
-                    "statement": law.statement}
+                    "statement": law.statement, "reason": law.reason, "next_step": law.next_step}
         for law in res.laws if "/" not in law.label
     }
     return out

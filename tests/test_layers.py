@@ -20,6 +20,7 @@ LAYERS = [
     ["structure", "box"],
     ["feedforward", "smc", "frf", "identify"],
     ["loop"],
+    ["invariance"],
     # two chains above the loop (architecture.md, "The next shape"): the simulation, kernels -> rig ->
     # verify -> twr, and the proof, cover -> certificate -> lmi; a layer holds one step of each
     ["kernels", "cover", "simulate"],

@@ -44,21 +44,30 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..box import Box
-from ..certificate import CHECK_TOL, UNIT_TOL, drop_unit_eigenvalues, reaches_unit_circle
+from ..certificate import (
+    CHECK_TOL,
+    UNIT_TOL,
+    ControllerData,
+    drop_unit_eigenvalues,
+    reaches_unit_circle,
+    round_down,
+    round_up,
+)
 from ..cores import available_workers
 from ..cover import ARGUMENT, affine_lift, cover_box
 from ..discretize import readonly, zoh
 from ..errors import IntervalUnsupported, ProblemError, StudioError
 from ..loop import closed_loop_matrix
+from . import DEFAULT_MAX_NODES
 from ._solve import summarize
 from .analysis import (
     DEFAULT_MARGIN,
     METHODS,
     LMIResult,
-    _repair_side,
     lyapunov_lmi,
     precompile,
     recheck,
+    repair_side,
 )
 
 if TYPE_CHECKING:
@@ -78,8 +87,6 @@ __all__ = [
     "DEFAULT_MAX_NODES",
 ]
 
-DEFAULT_MAX_NODES = 64
-"""Node budget of the adaptive refinement in the default certificate (each node adds one LMI block)."""
 PUSH_TOL = 10 * CHECK_TOL
 """Slack a solution moved in ρ or γ without a solver must keep (10 x the checker's, so that an independent
 re-check agrees)."""
@@ -149,7 +156,7 @@ def _box_key(box: Box) -> tuple:
     return (box.names, tuple(box.lo), tuple(box.hi), tuple(box.nominal), tuple(sorted(box.fixed.items())))
 
 
-def _lift(plant, box: Box, Ts: float):
+def cached_lift(plant, box: Box, Ts: float):
     """:func:`~studio.cover.affine_lift`, cached per (plant, box, Ts): the γ search and the screening of
     the synthesis ask for the same boxes again and again (each lift re-proves the exact identity)."""
     key = (id(plant), _box_key(box), float(Ts))
@@ -164,7 +171,7 @@ def _lift(plant, box: Box, Ts: float):
 
 
 def _cover(plant, Ts, box, controller, *, counts=None, lift=None):
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     return cover_box(plant, Ts, box, controller, closed_loop=closed_loop_matrix, counts=counts, lift=lift)
 
 
@@ -288,7 +295,7 @@ def best_certified_rate(mset: MatrixSet, *, method: str = "pdlf", tol: float = 1
                 desc = _descend(mset, res, lo)
                 if desc.rate < hi:
                     best, hi = desc, desc.rate
-            _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+            _say(progress, f"rate <= {round_up(hi)} ({len(recs)} solves)")
             break
         est = None
         low = sorted(pts)[:2]
@@ -313,7 +320,7 @@ def best_certified_rate(mset: MatrixSet, *, method: str = "pdlf", tol: float = 1
                 best, hi = desc, desc.rate
         else:
             lo = cand
-        _say(progress, f"rate <= {hi:.6f} ({len(recs)} solves)")
+        _say(progress, f"rate <= {round_up(hi)} ({len(recs)} solves)")
     return _rate_out(hi, best, lo, recs, "")
 
 
@@ -336,7 +343,7 @@ def refine_counts(plant: SymbolicPlant, Ts: float, box: Box, controller: Control
     long as the grid stays within ``max_nodes``. Returns ``(cover, result, history)``; ``result`` is the
     LMI at ``rate`` on the final cover (feasible or not).
     """
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     counts = list(counts) if counts is not None else [2] * lift.box.d
     history = []
     while True:
@@ -450,7 +457,7 @@ def _transfer(res: LMIResult, cover_from, cover_to, mset_to) -> LMIResult | None
     else:
         P = tuple(0.5 * (S.T @ p @ S + (S.T @ p @ S).T) for p in res.P)
         G = None
-    ell, lam = _repair_side(res.method, mset_to, np.array(res.ell), np.array(res.lam))
+    ell, lam = repair_side(res.method, mset_to, np.array(res.ell), np.array(res.lam))
     slack = recheck(res.method, mset_to, res.rate, P, G, ell, lam)
     if not np.all(np.isfinite(slack)) or slack.min() < PUSH_TOL:
         return None
@@ -599,7 +606,7 @@ def _gamma_search(plant, Ts, box, controller, *, lo, hi, counts, method, tol, de
             g_lo = max(g_lo, gc)
         else:
             g_hi = min(g_hi, g)
-        _say(progress, f"gamma >= {g_lo:.4g}, < {g_hi:.4g} ({len(solves)} solves)")
+        _say(progress, f"gamma >= {round_down(g_lo)}, < {round_up(g_hi, 4)} ({len(solves)} solves)")
     if best is None:
         return None, None, None, info
     info["capped"] = bool(best[0] >= hi)
@@ -651,7 +658,7 @@ def certify_controller(
     recs: list = []
     timing: dict = {}
     try:
-        lift = _lift(plant, box, Ts)
+        lift = cached_lift(plant, box, Ts)
         cover, res1, history = refine_counts(plant, Ts, box, controller, lift=lift, counts=counts, method=method,
                                              max_nodes=max_nodes, progress=progress)
     except IntervalUnsupported as exc:
@@ -749,8 +756,8 @@ def certify_controller(
     keys = ("n_solves", "n_compiles", "compile_time", "solve_time", "iterations")
     sdp = {k: s[k] + (out.get("rate_search") or {}).get(k, 0) for k in keys}
     out["timing"] = {"total": time.perf_counter() - t0, **timing, "sdp": sdp}
-    shown = "-" if rate is None else f"{rate:.6f}"
-    _say(progress, f"done: rate {shown}, gamma {gamma if gamma is None else f'{gamma:.4g}'} "
+    shown = "-" if rate is None else round_up(rate)
+    _say(progress, f"done: rate {shown}, gamma {'-' if gamma is None else round_down(gamma)} "
                    f"({sdp['n_solves']} SDPs, {out['timing']['total']:.1f} s)")
     return out
 
@@ -784,14 +791,9 @@ def _why_no_rate(cover, res, history, phys) -> str:
 
 
 def controller_record(K: Controller) -> dict:
-    """The controller matrices and design data stored in the certificate (how to rebuild the loop)."""
-    return {
-        "Ak": np.asarray(K.Ak).tolist(), "Bk": np.asarray(K.Bk).tolist(),
-        "Ck": np.asarray(K.Ck).tolist(), "Dk": np.asarray(K.Dk).tolist(),
-        "S": np.asarray(K.S).tolist(), "Phi": np.asarray(K.Phi).tolist(),
-        "L": None if K.L is None else np.asarray(K.L).tolist(),
-    }
-
+    """The controller matrices and design data stored in the certificate (how to rebuild the loop):
+    :meth:`studio.certificate.ControllerData.of`."""
+    return ControllerData.of(K).to_json()
 
 
 # ---------------------------------------------------------------------------------- several controllers

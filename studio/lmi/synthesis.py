@@ -45,13 +45,14 @@ import cvxpy as cp
 import numpy as np
 
 from ..box import grid_cells
+from ..certificate import Certificate
 from ..errors import DesignError, DimensionError, InfeasibleError, StructureError, StudioError
 from ..loop import closed_loop_matrix
 from ..paper import HAND_PICKED
 from ..smc import build_controller, sigma_coordinates, surface_from_M, surface_from_S
 from ..structure import canonical_form
 from ._solve import solve
-from .certify import Progress, _lift, certify_controllers, controller_record, drop_unit_eigenvalues
+from .certify import Progress, cached_lift, certify_controllers, controller_record, drop_unit_eigenvalues
 
 if TYPE_CHECKING:
     from ..box import Box
@@ -312,7 +313,7 @@ def candidate_designs(plant: SymbolicPlant, Ts: float, box: Box, kind: str, *, n
         the Controller under ``"controller"``), ``lmi`` (statuses of every synthesis LMI), ``time``.
     """
     t0 = time.perf_counter()
-    lift = lift if lift is not None else _lift(plant, box, Ts)
+    lift = lift if lift is not None else cached_lift(plant, box, Ts)
     cf = canonical_form(nominal.A, nominal.B, nominal.C)
     plants = vertex_plants(lift, Ts)  # = the nodes of the default cover (2 per φ)
     At, Bt = reduced_triples(cf, plants)
@@ -585,11 +586,11 @@ def design_jobs(*, plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str,
     return jobs, metas
 
 
-def add_designs(cert: dict, *, plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str, float],
+def add_designs(cert: Certificate, *, plant: SymbolicPlant, Ts: float, nominal_params: Mapping[str, float],
                 model: DiscretePlant, design: Design, box: Box, kinds: Sequence[str] | None = None,
                 method: str = "pdlf", counts: Sequence[int] | None = None, gamma_max: float = 2.0,
                 find_gamma: bool = True, max_nodes: int = 64, n_certify: int = 2, search: Mapping | None = None,
-                workers: int | None = None, progress: Progress = None, prepared: tuple | None = None) -> dict:
+                workers: int | None = None, progress: Progress = None, prepared: tuple | None = None) -> Certificate:
     """``studio certify --synthesize``: add ``designs`` (:func:`compare_designs`) to every controller entry of a
     certificate (:func:`studio.pipeline.certify`), and re-issue it (new digest).
 
@@ -598,13 +599,10 @@ def add_designs(cert: dict, *, plant: SymbolicPlant, Ts: float, nominal_params: 
     entries)`` of :func:`design_jobs` already certified (the caller certified them in the same pool as the
     problem's laws). ``cert`` is not modified; the new certificate is returned.
     """
-    from ..certificate import issue
-
     t0 = time.perf_counter()
-    out = {k: v for k, v in cert.items() if k != "digest"}
-    out["controllers"] = {k: dict(v) for k, v in cert.get("controllers", {}).items()}
+    out = {k: v for k, v in cert.document().items() if k != "digest"}
     if design is None:
-        return issue(out)
+        return Certificate.issue(out)
     kinds = list(kinds) if kinds else list(out["controllers"])
     if prepared is None:
         jobs, metas = design_jobs(plant=plant, Ts=Ts, nominal_params=nominal_params, model=model, design=design,
@@ -619,4 +617,4 @@ def add_designs(cert: dict, *, plant: SymbolicPlant, Ts: float, nominal_params: 
     timing["designs"] = time.perf_counter() - t0
     timing["total"] = float(timing.get("total", 0.0)) + timing["designs"]
     out["timing"] = timing
-    return issue(out)
+    return Certificate.issue(out)
