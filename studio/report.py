@@ -339,12 +339,17 @@ def vaf_table(res: Results, *, paper: bool = True) -> str:
     for kind, met in res.metrics.items():
         mg = met.get("actuator_margin")
         if mg:
-            f = (f"not even at {mg['f_anchor']:g} Hz" if mg["f_min"] is None
-                 else f"from {mg['f_anchor']:g} Hz down to {mg['f_min']:.3g} Hz")
             z = "-".join(f"{x:g}" for x in mg["zetas"])
-            k = "none" if mg["max_delay"] is None else f"up to {mg['max_delay']} sample(s)"
-            lines.append(f"{LABELS.get(kind, kind)}: stable with a servo {f} (zeta {z}) and a delay {k}, at the "
-                         f"{mg['points']} model, system and box-corner points (actuator margin)")
+            where = f"the {mg['points']} model, system and box-corner points"
+            if mg["f_min"] is None and mg["max_delay"] is None:
+                lines.append(f"{LABELS.get(kind, kind)}: no actuator margin: unstable at some of {where} already "
+                             f"with the plant's own actuator")
+                continue
+            f = (f"unstable with a servo of {mg['f_anchor']:g} Hz (zeta {z}) already" if mg["f_min"] is None
+                 else f"stable with a servo from {mg['f_anchor']:g} Hz down to {mg['f_min']:.3g} Hz (zeta {z})")
+            k = ("unstable with no delay" if mg["max_delay"] is None
+                 else f"a delay of up to {mg['max_delay']} sample(s) with the plant's own actuator")
+            lines.append(f"{LABELS.get(kind, kind)}: {f}; {k}; at {where} (actuator margin)")
     lines.append("certified: stability over the whole box proven (yes/NO) by the design; 'not checked': run studio "
                  "certify PROBLEM --out <this run's folder> (report.html then shows the checked certificate)")
     if any(row.get(key) is None for row in hl.values() for key in ("ideal", "rig", "worst") if key in row):
