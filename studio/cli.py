@@ -158,15 +158,22 @@ def _cmd_identify(args) -> int:
     folder = OutputFolder(args.out, inputs=(("the record", args.record), ("the validation record", args.validate)),
                           force=args.force, command="identify")
     say = _status(args)
+    notes = []  # what the readers did to the records: said (unless --quiet) and kept in identification.json
+
+    def note(text):
+        notes.append(text)
+        if say is not None:
+            say(text)
+
     with folder as tmp:  # locked from here
         if say is not None:
             say(f"identifying a model of {args.record} (subspace method {args.method})")
         model, val = identify(
             args.record, inputs=split(args.inputs), outputs=split(args.outputs), ts=args.ts,
             validation=args.validate, order=args.order, horizon=args.horizon, method=args.method,
-            feedthrough=args.feedthrough, blocking_zeros=tuple(args.blocking_zero or ()),
+            feedthrough=args.feedthrough, blocking_zeros=tuple(args.blocking_zero or ()), progress=note,
         )
-        info = write_identification(model, val, tmp, record=args.record, plot=partial(
+        info = write_identification(model, val, tmp, record=args.record, notes=notes, plot=partial(
             plot_validation, output_units=[builder_signal_unit(n) or "" for n in val.output_names],
             input_units=[builder_signal_unit(n) or "" for n in val.input_names]))
     print(identification_text(info))
@@ -193,7 +200,8 @@ def _add_identify(sub):
                                   "steps) or RPC III (.rsp, .tim; channels by name, Ts from the header)")
     p.add_argument("--inputs", nargs="+", required=True, help="input (drive) column names")
     p.add_argument("--outputs", nargs="+", required=True, help="output (response) column names")
-    p.add_argument("--ts", type=_finite, help="sampling time in s (default: from the t column; checked)")
+    p.add_argument("--ts", type=_finite, help="sampling time of the model in s (default: the record's step); a "
+                                              "uniform record of another step is resampled to it")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--validate", help="second record for validation (default: hold out the last 25 %%)")
     p.add_argument("--order", type=int, help="model order (default: gap rule on the singular values)")

@@ -838,17 +838,20 @@ def checked_summary(cert: Mapping, res: CheckResult, path: str | Path) -> dict:
 
 def identify(record: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
              validation: str | Path | None = None, order: int | None = None, horizon: int | None = None,
-             method: str = "moesp", feedthrough: str = "auto",
-             blocking_zeros: Sequence[complex] = ()) -> tuple[IdentifiedModel, Validation]:
+             method: str = "moesp", feedthrough: str = "auto", blocking_zeros: Sequence[complex] = (),
+             progress: Progress = None) -> tuple[IdentifiedModel, Validation]:
     """``(IdentifiedModel, Validation)`` from a noise-run record (``studio identify``); signals named as the
     builders name theirs are expected in their units (:func:`studio.plant.builder_signal_unit`: a header unit
-    such as ``x_0 [mm]`` is converted, one of another kind refused)."""
+    such as ``x_0 [mm]`` is converted, one of another kind refused). With ``ts``, a uniform record of another
+    step is resampled to ``ts`` (without, the record's own step is used); what the readers did (units
+    converted, columns ignored, resampled) is said to ``progress``."""
     from .io.identification import identify_record
 
     units = {n: builder_signal_unit(n) for n in [*inputs, *outputs] if builder_signal_unit(n)}
     return identify_record(record, inputs=inputs, outputs=outputs, ts=ts, validation=validation, order=order,
                            horizon=horizon, method=method, feedthrough=feedthrough,
-                           blocking_zeros=tuple(blocking_zeros), units=units)
+                           blocking_zeros=tuple(blocking_zeros), units=units, resample=ts is not None,
+                           progress=progress)
 
 
 # ------------------------------------------------------------------------------------------ export

@@ -160,3 +160,59 @@ def test_problem_identify_errors(edit, exc, match):
     with pytest.raises(exc, match=match):
         problem = parse_problem(data, path=PROBLEM)
         identification_of(problem, plant_of(problem))
+
+
+def test_cli_identify_resamples_a_1khz_record_to_ts(tmp_path, capsys):
+    """One noise run of the quarter-car system simulated at 1 kHz (drive low-passed below 40 Hz, so that the
+    run sampled at 200 Hz is the same signal): the 1 kHz record identified with --ts 0.005 is resampled
+    (scipy.signal.resample_poly) and gives the model identified from every 5th sample of the run. The two
+    FRFs agree on 0..40 Hz, the band the drive excites, to 1e-4 of the peak: measured 2.8e-6 (velocity) and
+    1.7e-6 (acceleration), what the resampling filter's passband ripple and the end padding leave on a
+    noise-free run; a record not resampled (a model at 1 ms) or resampled without the anti-aliasing filter
+    differs by far more (the model's ts is checked too)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    from studio.discretize import discretize
+    from studio.lti import lsim
+    from studio.paper import TABLE1_SYSTEM
+    from studio.plant import quarter_car
+
+    fine = discretize(quarter_car(outputs=OUTPUTS), dict(TABLE1_SYSTEM), 0.001)
+    rng = np.random.default_rng(7)
+    N = 40_000  # 40 s at 1 kHz
+    u = sosfiltfilt(butter(8, 40.0, fs=1000.0, output="sos"), 0.002 * rng.standard_normal(N))[:, None]
+    y, _ = lsim(fine.A, fine.B, fine.C, fine.D, u)
+    t = np.arange(N) * 0.001
+
+    def write(path, k):  # as a lab exports it: units in the header, a column not read
+        rows = (f"{a:.6f},{1e3 * b:.10e},21.5,{c:.10e},{d:.10e}"
+                for a, b, c, d in zip(t[::k], u[::k, 0], y[::k, 0], y[::k, 1]))
+        path.write_text("t [s],x_0 [mm],temperature," + ",".join(OUTPUTS) + "\n" + "\n".join(rows) + "\n")
+
+    write(tmp_path / "run_1khz.csv", 1)
+    write(tmp_path / "run_200hz.csv", 5)
+    models = {}
+    for name in ("run_1khz", "run_200hz"):
+        rc = main(["identify", str(tmp_path / f"{name}.csv"), "--inputs", "x_0", "--outputs", ",".join(OUTPUTS),
+                   "--ts", "0.005", "--order", "4", "--blocking-zero", "1", "--out", str(tmp_path / name)])
+        assert rc == 0
+        err = capsys.readouterr().err
+        info = json.loads((tmp_path / name / "identification.json").read_text())
+        assert "column 'x_0' converted from mm to m" in err and "ignored column(s) temperature" in err
+        resampled = [n for n in info["record_notes"] if "resampled" in n]
+        assert (f"  ... {resampled[0]}" in err and "from 1000 Hz to 200 Hz" in resampled[0]) if name == "run_1khz" \
+            else not resampled
+        assert all(f"  ... {n}" in err for n in info["record_notes"])
+        models[name] = load_model(tmp_path / name / "model.npz")
+        assert models[name].ts == 0.005
+    f = np.linspace(0.0, 40.0, 401)
+    H_fast, H_slow = models["run_1khz"].frf(f), models["run_200hz"].frf(f)
+    peak = np.abs(H_slow).max(axis=0)
+    diff = np.abs(H_fast - H_slow).max(axis=0) / peak
+    assert np.all(diff < 1e-4), diff
+    # --quiet silences the notes, the JSON keeps them
+    rc = main(["identify", str(tmp_path / "run_1khz.csv"), "--inputs", "x_0", "--outputs", ",".join(OUTPUTS),
+               "--ts", "0.005", "--order", "4", "--out", str(tmp_path / "quiet"), "--quiet"])
+    assert rc == 0 and capsys.readouterr().err == ""
+    assert any("resampled" in n for n in json.loads((tmp_path / "quiet" / "identification.json").read_text())
+               ["record_notes"])

@@ -19,7 +19,7 @@ and knows no files.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -53,12 +53,27 @@ __all__ = [
 RECORD_MIN_SAMPLES = 200
 
 
+def _read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None,
+                 rtol: float, units: Mapping[str, str] | None,
+                 resample: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, tuple[str, ...]]:
+    """:func:`read_record` and the notes of the reader (units converted, columns ignored, resampled)."""
+    inputs, outputs = list(inputs), list(outputs)
+    if not inputs or not outputs:
+        raise TargetError(f"name at least one input and one output column of {Path(path).name}; got inputs "
+                          f"{inputs}, outputs {outputs}")
+    want = [(units or {}).get(c) for c in inputs + outputs]
+    sig = read_signal_file(path, inputs + outputs, ts=ts, rtol=rtol, units=want, resample=resample,
+                           min_rows=RECORD_MIN_SAMPLES)
+    t, X, ts = sig.t, sig.values, sig.ts
+    return t, X[:, : len(inputs)], X[:, len(inputs) :], ts, tuple(sig.notes)
+
+
 def read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[str], ts: float | None = None,
-                rtol: float = 1e-6,
-                units: Sequence[str | None] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+                rtol: float = 1e-6, units: Mapping[str, str] | None = None,
+                resample: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Read an identification record: CSV with a header, first column ``t`` (s), then named columns
-    (:func:`studio.io.csv.read_csv`: comment lines allowed, line numbers in every error), or an RPC III
-    file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
+    (:func:`studio.io.csv.read_csv_signals`: comment lines allowed, line numbers in every error), or an
+    RPC III file with channels of those names (:func:`studio.io.rpc3.read_rpc3`).
 
     Parameters
     ----------
@@ -72,6 +87,9 @@ def read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[st
     units : mapping of column name to unit, optional
         The unit each signal is expected in (the plant's): a unit in the file's header (``x_0 [mm]``) is
         converted to it or refused when of another kind; columns not named here are converted to SI.
+    resample : bool
+        With ``ts``: a record uniformly sampled at another step is resampled to ``ts``
+        (:func:`studio.io.csv.resample_uniform`) instead of refused.
 
     Returns
     -------
@@ -80,18 +98,13 @@ def read_record(path: str | Path, *, inputs: Sequence[str], outputs: Sequence[st
     Raises
     ------
     TargetError
-        No input or no output named, and every error of :func:`~studio.io.csv.read_csv` (missing file,
-        header or column; non-numeric or NaN values; non-uniform sampling or a sampling time different
-        from ``ts``), with at least :data:`RECORD_MIN_SAMPLES` rows required.
+        No input or no output named, and every error of :func:`~studio.io.csv.read_csv_signals` (missing
+        file, header or column; non-numeric or NaN values; non-uniform sampling or, without ``resample``,
+        a sampling time different from ``ts``), with at least :data:`RECORD_MIN_SAMPLES` rows required.
     """
-    inputs, outputs = list(inputs), list(outputs)
-    if not inputs or not outputs:
-        raise TargetError(f"name at least one input and one output column of {Path(path).name}; got inputs "
-                          f"{inputs}, outputs {outputs}")
-    want = [(units or {}).get(c) for c in inputs + outputs]
-    sig = read_signal_file(path, inputs + outputs, ts=ts, rtol=rtol, units=want, min_rows=RECORD_MIN_SAMPLES)
-    t, X, ts = sig.t, sig.values, sig.ts
-    return t, X[:, : len(inputs)], X[:, len(inputs) :], ts
+    t, u, y, ts, _ = _read_record(path, inputs=inputs, outputs=outputs, ts=ts, rtol=rtol, units=units,
+                                  resample=resample)
+    return t, u, y, ts
 
 
 def identify_record(
@@ -109,18 +122,28 @@ def identify_record(
     gap: float = 3.0,
     remove_means: bool = False,
     blocking_zeros: Sequence[complex] = (),
-    units: Sequence[str | None] | None = None,
+    units: Mapping[str, str] | None = None,
+    resample: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[IdentifiedModel, Validation]:
     """Identify from a CSV record and validate on a second record (or the held-out end of the first).
 
     Returns ``(model, validation)``: the :class:`IdentifiedModel` and its :class:`Validation`.
     ``validation`` is a second CSV with the same columns; without it the last ``validation_fraction``
     of the record is held out (and not used for identification). ``units``: the unit of each signal by
-    name (:func:`read_record`).
+    name; ``resample``: a record of another step than ``ts`` is resampled to ``ts`` (:func:`read_record`).
+    ``progress`` is told each note of the readers (units converted, columns ignored, resampled).
     """
-    _, u, y, ts = read_record(record, inputs=inputs, outputs=outputs, ts=ts, units=units)
+    say = progress if progress is not None else (lambda text: None)
+    _, u, y, ts, notes = _read_record(record, inputs=inputs, outputs=outputs, ts=ts, rtol=1e-6, units=units,
+                                      resample=resample)
+    for note in notes:
+        say(note)
     if validation is not None:
-        _, uv, yv, _ = read_record(validation, inputs=inputs, outputs=outputs, ts=ts, units=units)
+        _, uv, yv, _, notes = _read_record(validation, inputs=inputs, outputs=outputs, ts=ts, rtol=1e-6,
+                                           units=units, resample=resample)
+        for note in notes:
+            say(note)
     else:
         if not (0.0 < float(validation_fraction) < 1.0):
             raise IdentificationError(f"validation_fraction must be in (0, 1), got {validation_fraction}")
@@ -244,14 +267,15 @@ def plant_fragment(model: IdentifiedModel, *, record: str | None = None) -> str:
 def write_identification(model: IdentifiedModel, val: Validation, out_dir: str | Path, *,
                          record: str | Path | None = None,
                          true_model: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
-                         plot: Callable[..., None] | None = None) -> dict:
+                         plot: Callable[..., None] | None = None, notes: Sequence[str] = ()) -> dict:
     """Write ``model.npz`` (A, B, C, D, Ts), ``plant.toml`` (fragment), ``validation.png`` and
     ``identification.json`` (order and D decisions, identification and validation VAF) into ``out_dir``.
 
     ``plot`` draws ``validation.png``: :func:`studio.figures.plot_validation`, passed in by the caller
     (``studio identify``, the report) because figures sit above files in the layer order; without it the
     folder has no figure and the JSON does not list one. ``true_model`` ``(A, B, C, D)``, when known,
-    is drawn in the figure and its FRF error reported. Returns the JSON content.
+    is drawn in the figure and its FRF error reported. ``notes``: what the readers did to the records
+    (:func:`identify_record`'s ``progress``), kept as ``record_notes``. Returns the JSON content.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -267,6 +291,7 @@ def write_identification(model: IdentifiedModel, val: Validation, out_dir: str |
     frf_err = float(np.abs(val.frf.H - H)[good].max() / np.abs(H).max()) if good.any() else float("nan")
     info = model.summary() | {
         "record": None if record is None else str(record),
+        "record_notes": [str(n) for n in notes],
         "validation_vaf": [float(v) for v in val.vaf],
         "validation_frf_error": frf_err,
         "validation_frf_error_note": "max |H1(record) - H(model)| / max |H(model)| over bins with coherence >= 0.9",
