@@ -78,7 +78,7 @@ class FRF:
         return self.H.shape[2]
 
 
-def as_record(name, x):
+def as_record(name: str, x: ArrayLike) -> np.ndarray:
     x = np.asarray(x)
     if x.ndim != 2:
         raise DimensionError(

@@ -273,7 +273,8 @@ def _check_ts(ts):
     return ts
 
 
-def check_model(A, B, C, D):
+def check_model(A: ArrayLike, B: ArrayLike, C: ArrayLike,
+                D: ArrayLike | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     A = np.asarray(A, dtype=float)
     n = A.shape[0] if A.ndim == 2 else -1
     check_shape("A", A, (n, n))

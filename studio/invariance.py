@@ -32,7 +32,7 @@ import numpy as np
 
 from .box import Box
 from .errors import ProblemError
-from .plant import refuse_delay
+from .plant import SymbolicPlant, refuse_delay
 from .symbolic import IntervalUnsupported, degree_bounds, program, rational_eval
 
 __all__ = [
@@ -135,7 +135,7 @@ def _nice(v: np.ndarray) -> list:
     return out
 
 
-def plant_parts(lift: ExactLift, V: np.ndarray, Ck, Dk) -> np.ndarray:
+def plant_parts(lift: ExactLift, V: np.ndarray, Ck: np.ndarray, Dk: np.ndarray) -> np.ndarray:
     """``[x0; u0]`` (n + m, k) of closed-loop directions ``V = [x0; xc0]`` (ncl, k), with ``u0 = Ck xc0 + Dk C0 x0``."""
     n = lift.n
     return np.vstack([V[:n], Ck @ V[n:] + Dk @ (lift.C0 @ V[:n])])
@@ -187,7 +187,7 @@ def rational_basis(P: np.ndarray, m: int) -> tuple[list | None, str, bool]:
     return basis, "", k == m and all(c >= nm - m for c in pivots)
 
 
-def vector_text(w) -> str:
+def vector_text(w: Sequence[Fraction]) -> str:
     return "[" + ", ".join(str(f) for f in w) + "]"
 
 
@@ -213,7 +213,7 @@ def _lift_annihilates(lift: ExactLift, w: list) -> str | None:
     return None
 
 
-def directions(lift: ExactLift, V: np.ndarray, Ck, Dk) -> tuple[list | None, str, bool]:
+def directions(lift: ExactLift, V: np.ndarray, Ck: np.ndarray, Dk: np.ndarray) -> tuple[list | None, str, bool]:
     """The rational plant parts of closed-loop directions ``V`` (original coordinates, (ncl,) or (ncl, k)):
     :func:`rational_basis` after checking that no combination of them lies in the controller alone."""
     V = np.asarray(V, dtype=float)
@@ -225,7 +225,7 @@ def directions(lift: ExactLift, V: np.ndarray, Ck, Dk) -> tuple[list | None, str
     return rational_basis(plant_parts(lift, V, Ck, Dk), lift.m)
 
 
-def controller_residual(lift: ExactLift, V: np.ndarray, Ak) -> float:
+def controller_residual(lift: ExactLift, V: np.ndarray, Ak: np.ndarray) -> float:
     """``max_j |Ak xc0_j - xc0_j|`` of the controller parts of the directions ``V`` (original coordinates)."""
     V = np.asarray(V, dtype=float)
     Xc = V.reshape(V.shape[0], -1)[lift.n :]
@@ -244,7 +244,8 @@ def relative_scope(k: int, *, per_drive: bool = False) -> str:
     return f"the motion relative to the invariant z = 1 subspace ({k} directions{tail})"
 
 
-def prove_invariance(lift: ExactLift, V: np.ndarray, Ak, Ck, Dk) -> tuple[bool, str]:
+def prove_invariance(lift: ExactLift, V: np.ndarray, Ak: np.ndarray, Ck: np.ndarray,
+                     Dk: np.ndarray) -> tuple[bool, str]:
     """Exact argument that span(V) is invariant for every point of the φ-box (module docstring, step 4).
 
     ``V``: the direction (ncl,) or the k directions (ncl, k), original coordinates.
@@ -309,8 +310,8 @@ def _box_identity(plant, box: Box, w: list, n: int) -> tuple[bool, str]:
     return rational_identity(ca.Function("offset_invariance", [th], [ca.densify(res)]), box, fixed=values)
 
 
-def prove_invariance_on_box(plant, box: Box, lift: ExactLift, V: np.ndarray, Ak, Ck, Dk
-                             ) -> tuple[list | None, list, str, bool]:
+def prove_invariance_on_box(plant: SymbolicPlant, box: Box, lift: ExactLift, V: np.ndarray, Ak: np.ndarray,
+                            Ck: np.ndarray, Dk: np.ndarray) -> tuple[list | None, list, str, bool]:
     """Exact argument that each of the directions ``V`` is invariant at every point of the physical box.
 
     Unlike :func:`prove_invariance` (every point of the φ-box) this proves ``A_c(θ) x0 + B_c(θ) u0 ≡ 0``,

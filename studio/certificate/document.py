@@ -21,16 +21,20 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import CertificateError
 from ..files import MIB, read_bytes
+
+if TYPE_CHECKING:
+    from ..smc import Controller
 
 FORMAT = "studio-certificate/2"
 #: largest certificate file read: a generous cap (the paper problem's certificate is 0.4 MiB)
@@ -149,14 +153,14 @@ def _show(x) -> str:
     return f"{type(x).__name__} {text[:60] + ('...' if len(text) > 60 else '')}"
 
 
-def value_kind(x) -> str:
+def value_kind(x: object) -> str:
     """A stated value in a failure: a number as it is, anything else only by its kind (text is never echoed)."""
     if x is None or isinstance(x, bool | int | float):
         return repr(x)
     return "a list" if isinstance(x, list) else "an object" if isinstance(x, Mapping) else "a string"
 
 
-def malformed(path: str, expected: str, found) -> CertificateError:
+def malformed(path: str, expected: str, found: object) -> CertificateError:
     return CertificateError(
         f"malformed certificate: {path} must be {expected}, found {_show(found)}; the file was not written by "
         f"`studio certify` or was edited by hand: re-issue it with `studio certify`"
@@ -265,7 +269,7 @@ def _array(x, path, shape) -> np.ndarray:
                            f"certificate with `studio certify`")
 
 
-def parse_box(x, path, *, ratios=False) -> dict:
+def parse_box(x: object, path: str, *, ratios: bool = False) -> dict:
     """A box; its names are parameter names, or (``ratios``) the lift's ratio expressions."""
     d = _mapping(x, path)
     name = _str if ratios else _key
@@ -309,12 +313,12 @@ class ControllerData:
         return self.Ak.shape[0]
 
     @classmethod
-    def parse(cls, x, path: str = "controller") -> ControllerData:
+    def parse(cls, x: object, path: str = "controller") -> ControllerData:
         """The strict parse of a ``controller`` object (:class:`CertificateError` naming the field)."""
         return _controller(x, path)
 
     @classmethod
-    def of(cls, K) -> ControllerData:
+    def of(cls, K: Controller) -> ControllerData:
         """The record of a :class:`~studio.smc.Controller` (what ``studio certify`` stores of it)."""
         return _controller({
             "Ak": np.asarray(K.Ak).tolist(), "Bk": np.asarray(K.Bk).tolist(),
@@ -392,7 +396,7 @@ class Proof:
         return self.V0.shape[1] > 0
 
     @classmethod
-    def parse(cls, x, controller: ControllerData, *, index: int = 0, path: str = "proof") -> Proof:
+    def parse(cls, x: object, controller: ControllerData, *, index: int = 0, path: str = "proof") -> Proof:
         """The strict parse of a proof record of an entry with this ``controller``."""
         return _proof(x, index, path, controller)
 
@@ -510,7 +514,8 @@ class Entry:
     raw: Mapping
 
     @classmethod
-    def parse(cls, x, kind: str, box_names, *, label: str | None = None, path: str | None = None) -> Entry:
+    def parse(cls, x: object, kind: str, box_names: Iterable[str], *, label: str | None = None,
+              path: str | None = None) -> Entry:
         """The strict parse of an entry of the law ``kind`` over a box with these parameter names."""
         return _entry(x, label or kind, kind, path or f"controllers.{kind}", tuple(box_names))
 
@@ -610,7 +615,7 @@ class Certificate:
         return _document(document)
 
     @classmethod
-    def from_json(cls, path) -> Certificate:
+    def from_json(cls, path: str | Path) -> Certificate:
         """Read and parse a certificate file (:func:`load`, :meth:`parse`)."""
         return _document(load(path))
 
@@ -623,7 +628,7 @@ class Certificate:
         """The JSON object (a fresh copy: the record cannot be changed through it)."""
         return json.loads(self.text)
 
-    def to_json(self, path=None):
+    def to_json(self, path: str | Path | None = None) -> str | Path:
         """The document as JSON text; with ``path``, written there (folders created) and the path returned."""
         if path is None:
             return self.text

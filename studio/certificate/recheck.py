@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from fractions import Fraction
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -41,6 +41,9 @@ from .document import (
     Proof,
     box_dict,
 )
+
+if TYPE_CHECKING:
+    from ..smc import Controller
 
 
 @dataclass(frozen=True)
@@ -189,7 +192,8 @@ def _coefficient_matrices(coefficients, n, m, p, Ts):
 # -------------------------------------------------------------------------------------------- proofs
 
 
-def check_proof(label, pr: Proof, ctrl: ControllerData, doc: Certificate, fails, done, ref, ctx) -> bool:
+def check_proof(label: str, pr: Proof, ctrl: ControllerData, doc: Certificate, fails: list[Failure], done: list[str],
+                ref: ProblemData | None, ctx: Mapping | None) -> bool:
     """Re-check one proof record; True if everything holds (failures appended otherwise)."""
     i = pr.index
     nfail = len(fails)
@@ -489,7 +493,7 @@ def _check_deflation(label, pr: Proof, ctrl: ControllerData, lift, scaled, ref, 
     return None
 
 
-def rebuild_context(doc: Certificate, kind, ctrl: ControllerData):
+def rebuild_context(doc: Certificate, kind: str, ctrl: ControllerData) -> dict:
     from ..loop import closed_loop_matrix
     from ..smc import Controller
 
@@ -534,7 +538,7 @@ class Radii:
     nominal: np.ndarray
     names: tuple
 
-    def radius(self, lam, drop: int) -> float:
+    def radius(self, lam: np.ndarray, drop: int) -> float:
         lam = drop_unit_eigenvalues(lam, drop)
         return float(abs(lam).max()) if lam.size else 0.0
 
@@ -561,7 +565,8 @@ def _loop_eigenvalues(plant, params, ts, ctrl: ControllerData) -> np.ndarray:
     return np.linalg.eigvals(_loop(Ad, Bd, C, ctrl.Ak, ctrl.Bk, ctrl.Ck, ctrl.Dk))
 
 
-def derive_radii(e: Entry, doc: Certificate, ref: ProblemData, fail, done) -> Radii | None:
+def derive_radii(e: Entry, doc: Certificate, ref: ProblemData, fail: Callable[[str], None],
+                 done: list[str]) -> Radii | None:
     """The checker's own physical spectral radii of the entry (:class:`Radii`), and the stated ``physical``
     record held against them. The grid is the stated one (``studio certify`` writes the corners, 2 points
     per parameter), or the corners when none is stated; a grid of more than :data:`PHYSICAL_GRID_MAX` points
@@ -617,7 +622,7 @@ def derive_radii(e: Entry, doc: Certificate, ref: ProblemData, fail, done) -> Ra
     return radii
 
 
-def node_radius(e: Entry, doc: Certificate, ref: ProblemData, drop: int, fail) -> float | None:
+def node_radius(e: Entry, doc: Certificate, ref: ProblemData, drop: int, fail: Callable[[str], None]) -> float | None:
     """The largest spectral radius at the nodes of the entry's cover (``nodes.counts`` over the φ-box of the exact
     lift of the problem's plant over the box), without the ``drop`` z = 1 eigenvalues, recomputed here; the stated
     one must agree. None when the entry names no cover or the z = 1 eigenvalues are not exactly 1 at every node
@@ -657,7 +662,7 @@ def node_radius(e: Entry, doc: Certificate, ref: ProblemData, drop: int, fail) -
     return rho
 
 
-def same_controller(c: ControllerData, K) -> str | None:
+def same_controller(c: ControllerData, K: Controller | ControllerData) -> str | None:
     """None if the stored controller is ``K`` (the problem's design), else the largest difference."""
     worst, where = 0.0, ""
     for nm in ("Ak", "Bk", "Ck", "Dk", "S", "Phi", "L"):

@@ -492,7 +492,7 @@ def _as_set(mset) -> MatrixSet:
     return mset if isinstance(mset, MatrixSet) else MatrixSet(matrices=np.asarray(mset, dtype=float))
 
 
-def repair_side(method, mset, ell, lam):
+def repair_side(method: str, mset: MatrixSet, ell: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Raise the multipliers on the 'free' side just enough that the side condition holds exactly.
 
     The solver meets ``diag(ℓ) ⪰ D diag(λ) Dᵀ`` (PDLF) only to its tolerance; adding ``s ≥ -λ_min`` to ℓ

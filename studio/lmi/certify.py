@@ -156,7 +156,7 @@ def _box_key(box: Box) -> tuple:
     return (box.names, tuple(box.lo), tuple(box.hi), tuple(box.nominal), tuple(sorted(box.fixed.items())))
 
 
-def cached_lift(plant, box: Box, Ts: float):
+def cached_lift(plant: SymbolicPlant, box: Box, Ts: float) -> Lift:
     """:func:`~studio.cover.affine_lift`, cached per (plant, box, Ts): the γ search and the screening of
     the synthesis ask for the same boxes again and again (each lift re-proves the exact identity)."""
     key = (id(plant), _box_key(box), float(Ts))
