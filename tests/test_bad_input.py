@@ -100,8 +100,8 @@ CASES = [
     ("missing column in CSV", lambda tmp: _read(_csv(tmp, "t,body_velocity,acc\n" + _good_rows(100))),
      TargetError, r"missing column\(s\) \['body_acceleration'\]; the file has \['body_velocity', 'acc'\]"),
     ("too-short CSV", lambda tmp: _read(_csv(tmp, _HEAD + _good_rows(10))), TargetError, "at least 64"),
-    ("first column not t", lambda tmp: _read(_csv(tmp, "time,body_velocity,body_acceleration\n" + _good_rows(100))),
-     TargetError, "first column must be 't'"),
+    ("first column not the time", lambda tmp: _read(_csv(tmp, "body_velocity,t,body_acceleration\n" + _good_rows(100))),
+     TargetError, "the first column must be the time"),
 ]
 
 
@@ -124,10 +124,13 @@ def test_cli_reports_unknown_key_without_traceback(tmp_path, capsys):
 
 
 def test_cli_wrong_ts_target(tmp_path, capsys):
-    p = _csv(tmp_path, "t,body_velocity,body_acceleration\n" + _good_rows(200, 0.004))
+    """A target at another rate is resampled where the ratio is a small fraction (tests/test_io_csv.py); at a step
+    of 1.234 ms (ratio 0.2468 = 617/2500) it is none, so the target is refused before any work."""
+    p = _csv(tmp_path, "t,body_velocity,body_acceleration\n" + _good_rows(200, 0.001234))
     code = main(["run", str(PROBLEMS / "quarter_car_paper.toml"), "--target", str(p), "--out", str(tmp_path / "o")])
     assert code == 2
-    assert "differs from ts = 0.005 s" in capsys.readouterr().err
+    assert "is not a fraction up/down" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_csv_row_cap_is_the_synthetic_target_cap(tmp_path, monkeypatch):
