@@ -75,6 +75,8 @@ __all__ = [
     "BatchSimulation",
     "simulate_loops",
     "rig_kernel",
+    "RunStatistics",
+    "run_statistics",
 ]
 
 
@@ -714,3 +716,141 @@ def simulate_loops(stack: LoopStack, u_ff, r, *, ts, limits: ActuatorLimits | No
     _run_ranges(kernel, S, args)
     y_meas = y + nz if noise is not None else None
     return BatchSimulation(y=y, u=u, r=r_out, y_measured=y_meas, limited=limited, ts=float(ts))
+
+
+# --------------------------------------------------------------------------------------------------
+# statistics of a batch of runs
+# --------------------------------------------------------------------------------------------------
+@nb.njit(nogil=True, cache=True)
+def _stats_kernel(y, r, u, ts, var_y, var_e, sum_e2, peak_e, sum_u2, u_max, u_min, sum_du2, peak_du, peak_y,
+                  finite, s_begin, s_end):  # pragma: no cover - compiled
+    """Per run ``s`` and channel: the variances of ``y`` and ``e = y - r`` (two passes: the mean, then the
+    squared deviations, as ``np.var``), the sum of ``e**2``, the largest ``|e|`` and ``|y|``; per drive channel
+    the sum of ``u**2``, its max and min, and of its difference quotient ``(u[k+1] - u[k]) / ts`` the sum of
+    squares and the largest magnitude. ``finite[s]``: every sum finite (a NaN or inf anywhere propagates)."""
+    N = y.shape[1]
+    p = y.shape[2]
+    m = u.shape[2]
+    shared = r.shape[0] == 1
+    my = np.empty(p)
+    me = np.empty(p)
+    for s in range(s_begin, s_end):
+        rs = 0 if shared else s
+        for c in range(p):
+            my[c] = 0.0
+            me[c] = 0.0
+        for k in range(N):
+            for c in range(p):
+                yv = y[s, k, c]
+                my[c] += yv
+                me[c] += yv - r[rs, k, c]
+        for c in range(p):
+            my[c] /= N
+            me[c] /= N
+        ok = True
+        for c in range(p):
+            vy = 0.0
+            ve = 0.0
+            e2 = 0.0
+            pe = 0.0
+            py = 0.0
+            for k in range(N):
+                yv = y[s, k, c]
+                ev = yv - r[rs, k, c]
+                dy = yv - my[c]
+                de = ev - me[c]
+                vy += dy * dy
+                ve += de * de
+                e2 += ev * ev
+                ae = abs(ev)
+                if ae > pe:
+                    pe = ae
+                ay = abs(yv)
+                if ay > py:
+                    py = ay
+            var_y[s, c] = vy / N
+            var_e[s, c] = ve / N
+            sum_e2[s, c] = e2
+            peak_e[s, c] = pe
+            peak_y[s, c] = py
+            if not (np.isfinite(vy) and np.isfinite(ve) and np.isfinite(my[c]) and np.isfinite(me[c])):
+                ok = False
+        for j in range(m):
+            u2 = 0.0
+            hi = -np.inf
+            lo = np.inf
+            d2 = 0.0
+            pd = 0.0
+            for k in range(N):
+                uv = u[s, k, j]
+                u2 += uv * uv
+                if uv > hi:
+                    hi = uv
+                if uv < lo:
+                    lo = uv
+                if k + 1 < N:
+                    d = (u[s, k + 1, j] - uv) / ts
+                    d2 += d * d
+                    ad = abs(d)
+                    if ad > pd:
+                        pd = ad
+            sum_u2[s, j] = u2
+            u_max[s, j] = hi
+            u_min[s, j] = lo
+            sum_du2[s, j] = d2
+            peak_du[s, j] = pd
+            if not (np.isfinite(u2) and np.isfinite(d2)):
+                ok = False
+        finite[s] = ok
+
+
+@dataclass(frozen=True)
+class RunStatistics:
+    """What a table of a batch of runs needs, from one pass over the records (:func:`run_statistics`).
+
+    ``(S, p)`` per output: ``var_y``, ``var_e`` (population variances of ``y`` and ``e = y - r``), ``rms_error``,
+    ``peak_error``, ``peak_y``; ``(S, m)`` per drive channel: ``drive_rms``, ``drive_peak``, ``drive_stroke``,
+    ``drive_velocity_rms``, ``drive_velocity_peak`` (of ``diff(u) / ts``); ``finite`` (S,): no NaN or inf in
+    the run (where False the other figures mean nothing)."""
+
+    var_y: np.ndarray
+    var_e: np.ndarray
+    rms_error: np.ndarray
+    peak_error: np.ndarray
+    peak_y: np.ndarray
+    drive_rms: np.ndarray
+    drive_peak: np.ndarray
+    drive_stroke: np.ndarray
+    drive_velocity_rms: np.ndarray
+    drive_velocity_peak: np.ndarray
+    finite: np.ndarray
+
+
+def run_statistics(y, r, u, *, ts) -> RunStatistics:
+    """Per-run statistics of a batch ``y`` (S, N, p) against a target ``r`` (N, p) shared by the batch or
+    (S, N, p), with the drive ``u`` (S, N, m): :class:`RunStatistics`, read straight from the simulation's
+    ``(sample, time, channel)`` layout in parallel threads (no copies of the batch; the figures of
+    :func:`studio.comfort.tracking_metrics` to rounding, tests/test_verify.py)."""
+    y = np.asarray(y, dtype=float)
+    u = np.asarray(u, dtype=float)
+    r = np.asarray(r, dtype=float)
+    r = r[None] if r.ndim == 2 else r
+    if y.ndim != 3 or u.ndim != 3 or u.shape[:2] != y.shape[:2] or r.shape[1:] != y.shape[1:] \
+            or r.shape[0] not in (1, y.shape[0]):
+        raise DimensionError(f"y {y.shape}, r {r.shape}, u {u.shape}: expected y (S, N, p), r (N, p) or (S, N, p), "
+                             f"u (S, N, m)")
+    S, N, p = y.shape
+    m = u.shape[2]
+    if N < 2:
+        raise DimensionError(f"the runs have {N} samples; statistics need at least 2")
+    out_p = [np.empty((S, p)) for _ in range(5)]
+    out_m = [np.empty((S, m)) for _ in range(5)]
+    finite = np.zeros(S, dtype=np.bool_)
+    var_y, var_e, sum_e2, peak_e, peak_y = out_p
+    sum_u2, u_max, u_min, sum_du2, peak_du = out_m
+    _run_ranges(_stats_kernel, S, (_own(y), _own(r), _own(u), float(ts), var_y, var_e, sum_e2, peak_e, sum_u2,
+                                   u_max, u_min, sum_du2, peak_du, peak_y, finite))
+    return RunStatistics(var_y=var_y, var_e=var_e, rms_error=np.sqrt(sum_e2 / N), peak_error=peak_e,
+                         peak_y=peak_y, drive_rms=np.sqrt(sum_u2 / N), drive_peak=np.maximum(u_max, -u_min),
+                         drive_stroke=u_max - u_min, drive_velocity_rms=np.sqrt(sum_du2 / (N - 1)),
+                         drive_velocity_peak=peak_du, finite=finite)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import DimensionError
 
-__all__ = ["vaf", "rms", "peak", "rms_error"]
+__all__ = ["vaf", "vaf_from_variances", "rms", "peak", "rms_error"]
 
 
 def _pair(y, r):
@@ -70,8 +70,15 @@ def vaf(y, r) -> np.ndarray:
             f"y has shape {y.shape} but r has shape {r.shape}; expected y (N, channels) or (S, N, channels) "
             f"and r of the same shape (or (N, channels) shared by every run of a batch y)"
         )
-    vy = np.var(y, axis=-2)
-    ve = np.var(y - r, axis=-2)
+    return vaf_from_variances(np.var(y, axis=-2), np.var(y - r, axis=-2))
+
+
+def vaf_from_variances(var_y, var_e) -> np.ndarray:
+    """:func:`vaf` from the variances of the response ``var(y)`` and of the error ``var(y - r)`` (per channel,
+    any shape): the one place of the formula and its zero-variance rule, for callers that have the variances
+    already (the batch statistics of :func:`studio.kernels.run_statistics`)."""
+    vy = np.asarray(var_y, dtype=float)
+    ve = np.asarray(var_e, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(vy > 0, (1.0 - ve / np.where(vy > 0, vy, 1.0)) * 100.0,
                         np.where(ve == 0, 100.0, -np.inf))

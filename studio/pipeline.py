@@ -408,9 +408,10 @@ def single_run_metrics(sim: Simulation, r, *, Acl=None) -> dict:
     }
 
 
-def verify_box(problem: Problem, res: Results):
+def verify_box(problem: Problem, res: Results, *, spectra: str = "shown"):
     """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
-    target and drive: :class:`studio.verify.BoxVerification`."""
+    target and drive: :class:`studio.verify.BoxVerification` (``spectra``: where the band figures are computed,
+    :func:`studio.verify.verify_over_box`)."""
     from .verify import verify_over_box
 
     controllers = {"ff": None}
@@ -419,7 +420,7 @@ def verify_box(problem: Problem, res: Results):
     return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts,
                            box=problem.box, model_params=problem.params_model,
                            system_params=problem.params_system, settings=problem.verify,
-                           wk_channels=acceleration_outputs(res.symbolic))
+                           wk_channels=acceleration_outputs(res.symbolic), spectra=spectra)
 
 
 def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,

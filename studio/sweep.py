@@ -119,7 +119,7 @@ def run_task(task) -> list:
 
     problem = task["problem"]
     res = run(problem)
-    ver = verify_box(problem, res)
+    ver = verify_box(problem, res, spectra="all")  # the table has the band RMS error of every point
     rows = []
     outs = list(problem.outputs)
     surf = res.design.surface if res.design is not None else None

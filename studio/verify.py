@@ -18,7 +18,6 @@ with :func:`worst_case_evaluator` as the way to evaluate them.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -26,11 +25,12 @@ import numpy as np
 
 from .box import box_points
 from .certificate import UNIT_TOL
-from .comfort import TrackingMetrics, tracking_metrics
+from .comfort import TrackingMetrics, default_band, tracking_metrics, wk_rms
 from .discretize import discretize
 from .errors import DimensionError
-from .kernels import LoopStack, simulate_loops, stack_loops
+from .kernels import LoopStack, run_statistics, simulate_loops, stack_loops
 from .loop import closed_loop
+from .metrics import vaf_from_variances
 from .problem import VerifySpec
 from .rig import Rig, rig_from_settings, zoh_gamma
 
@@ -76,7 +76,8 @@ class BoxVerification:
     """The verifier's view of every controller at every point of the box.
 
     points : the parameter sets; labels : "model", "system", "vertex", "grid" or "random" per point
-    metrics : kind -> :class:`studio.comfort.TrackingMetrics` over the points (leading axis S)
+    metrics : kind -> :class:`studio.comfort.TrackingMetrics` over the points (leading axis S); the band figures
+        and the response's W_k only where :func:`verify_over_box` computed them (``spectra``), NaN elsewhere
     spectral_radius, limited : kind -> (S,) arrays; output_names; settings : VerifySpec
     """
 
@@ -95,8 +96,10 @@ class BoxVerification:
 
     def worst(self, kind) -> dict:
         """Worst case over the box for one controller: per output the lowest VAF (and where), the
-        largest RMS / peak / band error; the largest drive peak, stroke and velocity; the largest
-        closed-loop spectral radius. A law unstable at any point has no worst VAF: ``vaf`` is None per output,
+        largest RMS / peak error; the largest band error and error PSD ratio over the ``band_points`` points where
+        they are computed (:func:`verify_over_box` ``spectra``: the system point and the worst points, or all);
+        the largest drive peak, stroke and velocity; the largest closed-loop spectral radius. A law unstable at
+        any point has no worst VAF: ``vaf`` is None per output,
         ``vaf_point`` the point of the largest radius and ``why_no_vaf`` says so."""
         mt = self.metrics[kind]
         rho = np.asarray(self.spectral_radius[kind])
@@ -117,8 +120,9 @@ class BoxVerification:
             "rms_error": np.max(mt.rms_error, axis=0).tolist(),
             "peak_error": np.max(mt.peak_error, axis=0).tolist(),
             "relative_rms_error": np.max(mt.relative_rms_error, axis=0).tolist(),
-            "band_rms_error": np.max(mt.band_rms_error, axis=0).tolist(),
-            "psd_error_db": np.max(mt.psd_error_db, axis=0).tolist(),
+            "band_rms_error": np.nanmax(mt.band_rms_error, axis=0).tolist(),
+            "psd_error_db": np.nanmax(mt.psd_error_db, axis=0).tolist(),
+            "band_points": int(np.count_nonzero(~np.isnan(mt.band_rms_error[:, 0]))),
             "drive_peak": np.max(mt.drive_peak, axis=0).tolist(),
             "drive_stroke": np.max(mt.drive_stroke, axis=0).tolist(),
             "drive_velocity_peak": np.max(mt.drive_velocity_peak, axis=0).tolist(),
@@ -182,38 +186,68 @@ def loops_at_points(symbolic_plant, points: Sequence[Mapping[str, float]], contr
     return stack_loops(loops, params=[dict(p) for p in points], Gamma=gammas if with_gamma else None)
 
 
-def _metrics_where_finite(y, r, u, ts, *, band, wk_channels):
-    """Metrics of the samples whose run stayed finite; a diverged run (an unstable loop at that point)
-    gets VAF -inf and error/drive metrics +inf, so it is the worst case wherever it occurs."""
-    # max and min propagate NaN: one pass each over y and u decides finiteness and the 1e100 divergence bound
-    y_hi, y_lo = y.max(axis=(1, 2)), y.min(axis=(1, 2))
-    u_hi, u_lo = u.max(axis=(1, 2)), u.min(axis=(1, 2))
-    with np.errstate(invalid="ignore"):
-        ok = (np.isfinite(u_hi) & np.isfinite(u_lo) & np.isfinite(y_hi) & np.isfinite(y_lo)
-              & (np.maximum(y_hi, -y_lo) < 1e100))
-    if ok.all():
-        return tracking_metrics(y, r, u, ts, band=band, wk_channels=wk_channels)
-    S = y.shape[0]
-    if ok.any():
-        good = tracking_metrics(y[ok], r, u[ok], ts, band=band, wk_channels=wk_channels)
+#: which points of the box get the spectral and comfort figures (:func:`verify_over_box` ``spectra``)
+SPECTRA_AT = ("shown", "all")
+
+
+def _shown_points(vaf, rho, system_index) -> list[int]:
+    """The points whose figures a page shows one by one for a law: the system point, the point of lowest VAF per
+    output (where the law is stable everywhere; :meth:`BoxVerification.worst`) and the point of largest spectral
+    radius."""
+    rho = np.asarray(rho, dtype=float)
+    shown = {int(system_index), int(np.argmax(np.where(np.isnan(rho), np.inf, rho)))}
+    if not np.any(is_unstable(rho)):
+        shown.update(int(i) for i in np.argmin(vaf, axis=0))
+    return sorted(shown)
+
+
+def _box_metrics(y, r, u, ts, *, band, wk_channels, rho, system_index, spectra="shown") -> TrackingMetrics:
+    """:class:`studio.comfort.TrackingMetrics` of a batch: what the tables need at every point (VAF, RMS and peak
+    error, drive figures: :func:`studio.kernels.run_statistics`, one pass over the records), the band figures
+    (Welch spectra) and the W_k weighting of the response (:func:`studio.comfort.tracking_metrics`) at the points
+    shown one by one (:func:`_shown_points`; ``spectra="all"``: at every point), NaN elsewhere. A diverged run
+    (non-finite, or beyond 1e100: an unstable loop at that point) gets VAF -inf and error/drive figures +inf, so
+    it is the worst case wherever it occurs; no VAF (NaN) where the loop is unstable (``rho``)."""
+    if spectra not in SPECTRA_AT:
+        raise DimensionError(f"spectra must be one of {SPECTRA_AT}; got {spectra!r}")
+    st = run_statistics(y, r, u, ts=ts)
+    S, _, p = y.shape
+    ok = st.finite & np.all(st.peak_y < 1e100, axis=1)
+    rms_r = np.sqrt(np.mean(r**2, axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(rms_r > 0, st.rms_error / np.where(rms_r > 0, rms_r, 1.0), np.inf)
+    fields = {"vaf": vaf_from_variances(st.var_y, st.var_e), "rms_error": st.rms_error,
+              "peak_error": st.peak_error, "relative_rms_error": rel, "drive_rms": st.drive_rms,
+              "drive_peak": st.drive_peak, "drive_stroke": st.drive_stroke,
+              "drive_velocity_rms": st.drive_velocity_rms, "drive_velocity_peak": st.drive_velocity_peak}
+    for name, val in fields.items():
+        val[~ok] = -np.inf if name == "vaf" else np.inf
+    bad = np.asarray(is_unstable(rho), dtype=bool).reshape(-1)
+    fields["vaf"][bad] = np.nan  # no VAF where the loop grows, however finite its record stayed
+    idx = (np.arange(S) if spectra == "all" else np.array(_shown_points(fields["vaf"], rho, system_index)))
+    idx = idx[ok[idx]]
+    spectral = ("band_rms_error", "relative_band_error", "psd_error_db", "wk_rms_response")
+    for name in spectral:
+        fields[name] = np.full((S, p), np.nan)
+        fields[name][~ok] = np.inf
+    ch = [int(c) for c in wk_channels]
+    wk_t = np.full(p, np.nan)
+    if idx.size:
+        sub = tracking_metrics(y[idx], r, u[idx], ts, band=band, wk_channels=ch)
+        for name in spectral:
+            fields[name][idx] = getattr(sub, name)
+        wk_t = sub.wk_rms_target[0]
+        band = sub.band
     else:
-        good = tracking_metrics(np.zeros((1,) + y.shape[1:]) + r, r, np.zeros((1,) + u.shape[1:]), ts, band=band,
-                                wk_channels=wk_channels)
-    fields = {}
-    for name, val in good.__dict__.items():
-        if name == "band":
-            continue
-        full = np.full((S,) + val.shape[1:], -np.inf if name == "vaf" else np.inf)
-        if name in ("wk_rms_target",):
-            full[:] = val[0]
-        full[ok] = val if ok.any() else full[ok]
-        fields[name] = full
-    return TrackingMetrics(band=good.band, **fields)
+        band = default_band(ts) if band is None else tuple(float(b) for b in band)
+        if ch:
+            wk_t[ch] = wk_rms(r[:, ch], ts)
+    return TrackingMetrics(wk_rms_target=np.tile(wk_t, (S, 1)), band=band, **fields)
 
 
 def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, model_params, system_params,
                     settings: VerifySpec | None = None, rig: Rig | None = None,
-                    wk_channels=()) -> BoxVerification:
+                    wk_channels=(), spectra: str = "shown") -> BoxVerification:
     """Simulate every controller (``None`` = feed-forward only) at the model point, the system point
     and the requested points of the box, on the rig, and compute the tracking, comfort and drive metrics
     at every point (:func:`studio.comfort.tracking_metrics`).
@@ -231,6 +265,11 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
     rig : studio.rig.Rig, optional
         The rig effects; default :func:`studio.rig.rig_from_settings` of ``settings``.
     wk_channels : outputs that get the ISO 2631-1 W_k metrics
+    spectra : "shown" (default) or "all"
+        Where the Welch band figures and the W_k weighting of the response are computed: at the points a page
+        shows one by one (the system point, the worst points of each law: :meth:`BoxVerification.worst`), NaN
+        elsewhere; or at every point (``studio sweep``'s table has the band RMS error of every point). VAF, RMS
+        and peak error, the drive figures and the spectral radius are computed at every point either way.
 
     The loops are built by :func:`loops_at_points` (exact ZOH + :func:`studio.loop.closed_loop`).
     """
@@ -255,13 +294,8 @@ def verify_over_box(symbolic_plant, controllers: Mapping, u_ff, r, *, ts, box, m
                              theta=theta)
         y = sim.y_measured if sim.y_measured is not None else sim.y
         rho[kind] = np.array([np.max(np.abs(np.linalg.eigvals(A))) if A.size else 0.0 for A in stack.A])
-        mt = _metrics_where_finite(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels)
-        bad = np.asarray(is_unstable(rho[kind]), dtype=bool).reshape(-1)
-        if bad.any():  # no VAF where the loop grows, however finite its record stayed
-            vaf = np.array(mt.vaf, dtype=float)
-            vaf[bad] = np.nan
-            mt = dataclasses.replace(mt, vaf=vaf)
-        metrics[kind] = mt
+        metrics[kind] = _box_metrics(y, r, sim.u, ts, band=settings.band, wk_channels=wk_channels, rho=rho[kind],
+                                     system_index=1, spectra=spectra)
         limited[kind] = sim.limited
         del sim
     return BoxVerification(points=tuple(points), labels=tuple(labels), metrics=metrics, spectral_radius=rho,
