@@ -9,8 +9,13 @@
   search), the time per law, and :func:`studio.pipeline.check` of the result (no solver);
 - ``verify``: :func:`studio.verify.verify_over_box` at 1000 random points of the box plus the model and the system,
   feed-forward and the three laws (4 x 1002 closed loops x 8000 steps on :mod:`studio.kernels`), against a
-  20 s target on the machine's two cores, and apart the same loops built and simulated without the metrics
-  (where the time goes); cross-checked: at the system point the batch gives the single run's VAF.
+  10 s target on the machine's two cores, and apart the same loops built and simulated without the metrics
+  (where the time goes: the table's figures at every point, :func:`studio.kernels.run_statistics`, and the
+  band and W_k figures at the points shown); cross-checked: at the system point the batch gives the single
+  run's VAF.
+
+With ``--no-certify`` an existing output file's ``certify`` and ``check`` sections are kept (marked
+``"carried_over": true``: measured by an earlier run).
 
 The figures go to ``benchmarks/results/four_poster.json`` (with the load average, since the machine is
 shared: compare figures measured in one run, as ratios).
@@ -43,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 PROBLEM = ROOT / "problems" / "full_car_four_poster.toml"
 OUT = ROOT / "benchmarks" / "results" / "four_poster.json"
-VERIFY_TARGET_S = 20.0
+VERIFY_TARGET_S = 10.0
 
 
 def _timed(fn, repeat=1):
@@ -151,7 +156,8 @@ def main(argv=None):
           f"{t_warm:.2f} s): {len(controllers)} laws x {npts} closed loops x {ver.steps} steps -> target "
           f"{VERIFY_TARGET_S:.0f} s {'met' if t_ver < VERIFY_TARGET_S else 'NOT met'}")
     print(f"    of which ZOH + loops + studio.kernels.simulate_loops {t_ks:.2f} s (simulations {t_sim:.2f} s), "
-          f"metrics (studio.comfort.tracking_metrics) about {t_ver - t_ks:.2f} s")
+          f"metrics (studio.kernels.run_statistics at every point, band and W_k at the points shown) about "
+          f"{t_ver - t_ks:.2f} s")
     print(f"    system point of the batch vs the single run: max VAF difference {diff:.1e} %")
     for k, v in worst.items():
         print(f"    {k:8s} worst VAF over the box {min(v):8.3f} %   spectral radius up to "
@@ -177,6 +183,11 @@ def main(argv=None):
     if args.quick and args.out is None:
         return 0
     path = Path(args.out or OUT)
+    if args.no_certify and path.is_file():  # keep the certificate's figures of an earlier run, marked as such
+        old = json.loads(path.read_text())
+        for key in ("certify", "check"):
+            if key in old:
+                out[key] = {**old[key], "carried_over": True}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1, allow_nan=False, default=float))
     print(f"\nwrote {path}")
