@@ -127,7 +127,12 @@ def test_rig_effects_from_the_problem_file(tmp_path):
     assert not np.allclose(ver.metrics["smc"].vaf, lin.metrics["smc"].vaf)
     assert np.all(np.isfinite(ver.metrics["ff"].vaf))
     assert ver.as_dict()["settings"]["nonlinear"]["parameters"]["k3"] == 2.0e6
-    assert np.all(np.isfinite(ver.metrics["ff"].wk_rms_response[:, 1]))
+    # the W_k weighting of the response at the points shown (the system point among them), NaN at the others;
+    # at every point with spectra="all"
+    wk = ver.metrics["ff"].wk_rms_response[:, 1]
+    assert np.isfinite(wk[1]) and np.all(np.isfinite(wk) | np.isnan(wk)) and np.isnan(wk).any()
+    every = pipeline.verify_box(res.problem, res, spectra="all")
+    assert np.all(np.isfinite(every.metrics["ff"].wk_rms_response[:, 1]))
 
 
 def test_bad_verify_section():
