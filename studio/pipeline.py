@@ -488,9 +488,10 @@ def acceptance_of(problem: Problem, sims: Mapping[str, Simulation], target: Targ
     return out
 
 
-def verify_box(problem: Problem, res: Results) -> BoxVerification:
+def verify_box(problem: Problem, res: Results, *, spectra: str = "shown") -> BoxVerification:
     """The verifier over the parameter box (``[verify]``: points, rig effects) for one run's design,
-    target and drive: :class:`studio.verify.BoxVerification`."""
+    target and drive: :class:`studio.verify.BoxVerification` (``spectra``: where the band figures are computed,
+    :func:`studio.verify.verify_over_box`)."""
     from .verify import verify_over_box
 
     controllers = {"ff": None}
@@ -499,7 +500,7 @@ def verify_box(problem: Problem, res: Results) -> BoxVerification:
     return verify_over_box(res.symbolic, controllers, res.drive.u_ff, res.target.r, ts=problem.ts,
                            box=problem.box, model_params=problem.params_model,
                            system_params=problem.params_system, settings=problem.verify,
-                           wk_channels=acceleration_outputs(res.symbolic))
+                           wk_channels=acceleration_outputs(res.symbolic), spectra=spectra)
 
 
 def baseline_of(problem: Problem, res: Results, *, controller_vaf: Mapping,
