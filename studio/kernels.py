@@ -844,7 +844,7 @@ class RunStatistics:
     finite: np.ndarray
 
 
-def run_statistics(y, r, u, *, ts) -> RunStatistics:
+def run_statistics(y: ArrayLike, r: ArrayLike, u: ArrayLike, *, ts: float) -> RunStatistics:
     """Per-run statistics of a batch ``y`` (S, N, p) against a target ``r`` (N, p) shared by the batch or
     (S, N, p), with the drive ``u`` (S, N, m): :class:`RunStatistics`, read straight from the simulation's
     ``(sample, time, channel)`` layout in parallel threads (no copies of the batch; the figures of

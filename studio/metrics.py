@@ -74,7 +74,7 @@ def vaf(y: ArrayLike, r: ArrayLike) -> np.ndarray:
     return vaf_from_variances(np.var(y, axis=-2), np.var(y - r, axis=-2))
 
 
-def vaf_from_variances(var_y, var_e) -> np.ndarray:
+def vaf_from_variances(var_y: ArrayLike, var_e: ArrayLike) -> np.ndarray:
     """:func:`vaf` from the variances of the response ``var(y)`` and of the error ``var(y - r)`` (per channel,
     any shape): the one place of the formula and its zero-variance rule, for callers that have the variances
     already (the batch statistics of :func:`studio.kernels.run_statistics`)."""

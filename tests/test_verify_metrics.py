@@ -13,7 +13,7 @@ from conftest import PROBLEMS
 from studio import pipeline
 from studio.comfort import tracking_metrics
 from studio.errors import DimensionError
-from studio.kernels import run_statistics, simulate_loops
+from studio.kernels import run_statistics
 from studio.metrics import vaf, vaf_from_variances
 from studio.problem import load_problem
 from studio.rig import rig_from_settings
@@ -76,8 +76,7 @@ def test_shown_points_equal_the_full_computation(small_box):
     for kind, ctrl in controllers.items():
         # the full computation, a second way: the same loops simulated, every figure by tracking_metrics
         stack = loops_at_points(sp, list(shown.points), ctrl, ts=problem.ts, with_gamma=rig.nonlinear is not None)
-        sim = simulate_loops(stack, res.drive.u_ff, r, ts=problem.ts, limits=rig.limits, noise=rig.noise,
-                             nonlinear=rig.nonlinear, theta=rig.theta(list(shown.points)))
+        sim = rig.simulate(stack, res.drive.u_ff, r, ts=problem.ts, points=list(shown.points))
         full = tracking_metrics(sim.y_measured, r, sim.u, problem.ts, band=problem.verify.band, wk_channels=wk)
         ms, me = shown.metrics[kind], every.metrics[kind]
         idx = _shown_points(ms.vaf, shown.spectral_radius[kind], 1)
