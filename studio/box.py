@@ -11,15 +11,20 @@ parameter sets (the model values elsewhere), which is what the plant builders an
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .discretize import readonly
-from .errors import DimensionError, ProblemError
+from .errors import DesignError, DimensionError, ProblemError
 
-__all__ = ["Box", "grid_cells", "BOX_KINDS", "box_points"]
+__all__ = ["Box", "grid_cells", "grid_shape", "grid_bytes", "memory_budget", "BOX_KINDS", "box_points"]
+
+MEMORY_BUDGET = 4 * 2**30
+"""Bytes one grid (and the cover built on it, :func:`studio.cover.cover_bytes`) may take; a smaller address-space
+limit of the process (``ulimit -v``) lowers it to half that limit (:func:`memory_budget`)."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,39 @@ class Box:
         return cls(tuple(d["names"]), d["lo"], d["hi"], d["nominal"], d.get("fixed", {}))
 
 
+def memory_budget() -> int:
+    """The bytes a grid or cover may take: :data:`MEMORY_BUDGET`, or half the process's address-space limit if
+    that is smaller."""
+    budget = int(MEMORY_BUDGET)
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+        if soft not in (resource.RLIM_INFINITY, -1) and soft > 0:
+            budget = min(budget, soft // 2)
+    except (ImportError, OSError, ValueError):
+        pass
+    return budget
+
+
+def grid_shape(box: Box, counts: Sequence[int]) -> tuple[tuple, int, int]:
+    """``(nodes per axis, number of nodes, number of cells)`` of :func:`grid_cells`, without building it
+    (Python integers: no overflow for any number of parameters)."""
+    counts = [int(k) for k in counts]
+    if len(counts) != box.d or min(counts, default=2) < 1:
+        raise DimensionError(f"grid counts {counts} must give >= 1 node for each of the {box.d} parameters")
+    shape = tuple(1 if box.widths[j] == 0 else max(k, 2) for j, k in enumerate(counts))
+    return shape, math.prod(shape), math.prod(max(s - 1, 1) for s in shape)
+
+
+def grid_bytes(box: Box, counts: Sequence[int]) -> int:
+    """Estimated peak bytes of :func:`grid_cells` (the node tuples and array, the cells' corner tuples and bounds)."""
+    shape, N, Nc = grid_shape(box, counts)
+    d = box.d
+    corners = math.prod(2 if s > 1 else 1 for s in shape)
+    return N * (64 + 32 * d) + Nc * (64 + 40 * corners + 32 * d)
+
+
 def grid_cells(box: Box, counts: Sequence[int]):
     """Nodes of a tensor grid and its cells.
 
@@ -101,8 +139,14 @@ def grid_cells(box: Box, counts: Sequence[int]):
     cell_lo, cell_hi : (Nc, d) arrays
     """
     counts = [int(k) for k in counts]
-    if len(counts) != box.d or min(counts, default=2) < 1:
-        raise DimensionError(f"grid counts {counts} must give >= 1 node for each of the {box.d} parameters")
+    _, N, Nc = grid_shape(box, counts)
+    need, budget = grid_bytes(box, counts), memory_budget()
+    if need > budget:
+        raise DesignError(
+            f"a grid of {N:.3g} nodes and {Nc:.3g} cells over {box.d} coordinates ({counts}) would need about "
+            f"{need / 2**30:.3g} GB, more than the {budget / 2**30:.3g} GB allowed; use fewer nodes or fewer "
+            f"coordinates (a smaller box)"
+        )
     axes = []
     for j, k in enumerate(counts):
         if box.widths[j] == 0 or k == 1:

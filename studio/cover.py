@@ -70,8 +70,8 @@ import scipy.linalg as sla
 
 from .box import Box, grid_cells
 from .discretize import readonly
-from .errors import DimensionError, ProblemError, StudioError
-from .symbolic import IntervalUnsupported, degree_bounds, interval_eval, program, rational_eval
+from .errors import DesignError, DimensionError, ProblemError, StudioError
+from .symbolic import IntervalUnsupported, Semantics, degree_bounds, interval_eval, program, rational_eval, walk
 
 __all__ = [
     "Cover",
@@ -80,6 +80,9 @@ __all__ = [
     "affine_lift",
     "loop_structure_residual",
     "cover_box",
+    "cover_bytes",
+    "check_cover_size",
+    "ratio_parameters",
     "remainder_maps",
     "balancing",
     "lyapunov_coordinates",
@@ -236,6 +239,117 @@ def _exact_float(f: Fraction) -> bool:
     return Fraction(float(f)) == f
 
 
+MAX_MONOMIAL_TERMS = 256
+"""Largest number of terms an intermediate value of the monomial expansion may have (else no monomial lift)."""
+
+
+def _lmul(a: dict, b: dict) -> dict:
+    out: dict = {}
+    for ea, ca_ in a.items():
+        for eb, cb in b.items():
+            e = tuple(x + y for x, y in zip(ea, eb))
+            out[e] = out.get(e, Fraction(0)) + ca_ * cb
+    out = {e: c for e, c in out.items() if c != 0}
+    if len(out) > MAX_MONOMIAL_TERMS:
+        raise IntervalUnsupported(f"the monomial expansion exceeds {MAX_MONOMIAL_TERMS} terms")
+    return out
+
+
+def _ladd(a: dict, b: dict, sign: int = 1) -> dict:
+    out = dict(a)
+    for e, c in b.items():
+        out[e] = out.get(e, Fraction(0)) + sign * c
+    out = {e: c for e, c in out.items() if c != 0}
+    if len(out) > MAX_MONOMIAL_TERMS:
+        raise IntervalUnsupported(f"the monomial expansion exceeds {MAX_MONOMIAL_TERMS} terms")
+    return out
+
+
+def _linv(a: dict) -> dict:
+    if len(a) != 1:
+        raise IntervalUnsupported("division by a sum: the entry is no sum of monomials")
+    (e, c), = a.items()
+    return {tuple(-x for x in e): 1 / c}
+
+
+class _Laurent(Semantics):
+    """Exact expansion of a rational SX function into sums ``Σ c · Π θ_j^{e_j}`` (integer exponents, exact
+    rational coefficients: the doubles of the graph's constants); a division by a sum is not supported."""
+
+    error = IntervalUnsupported
+    supported = "the monomial lift needs + - * and divisions by a monomial"
+    rules = {
+        "assign": lambda a: a,
+        "neg": lambda a: {e: -c for e, c in a.items()},
+        "twice": lambda a: {e: 2 * c for e, c in a.items()},
+        "add": _ladd,
+        "sub": lambda a, b: _ladd(a, b, -1),
+        "mul": _lmul,
+        "sq": lambda a: _lmul(a, a),
+        "inv": _linv,
+        "div": lambda a, b: _lmul(a, _linv(b)),
+    }
+
+    def __init__(self, prog):
+        self.d = prog.n_variables
+        self.offsets = [prog.offset(i) for i in range(len(prog.in_sizes))]
+        self.zero = (0,) * self.d
+        self.out: dict = {}
+
+    def constant(self, value):
+        return {self.zero: Fraction(value)} if value != 0 else {}
+
+    def input(self, index, entry):
+        e = [0] * self.d
+        e[self.offsets[index] + entry] = 1
+        return {tuple(e): Fraction(1)}
+
+    def output(self, index, entry, value):
+        self.out[entry] = value
+
+
+def _monomial_name(names, e) -> str:
+    num = [nm for nm, k in zip(names, e) for _ in range(max(k, 0))]
+    den = [nm for nm, k in zip(names, e) for _ in range(max(-k, 0))]
+    top = "*".join(num) if num else "1"
+    if not den:
+        return top
+    return f"{top}/{den[0]}" if len(den) == 1 else f"{top}/({'*'.join(den)})"
+
+
+def _monomial_sx(syms, e):
+    out = ca.SX(1)
+    for s, k in zip(syms, e):
+        for _ in range(abs(k)):
+            out = out * s if k > 0 else out / s
+    return out
+
+
+def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
+    """The lift on the monomials of the entries (module docstring, step 1): every entry of the plant that is a
+    sum of constant multiples of monomials ``Π θ_j^{e_j}`` is affine in the distinct non-constant monomials,
+    with the graph's own constants as coefficients. Returns ``(monomials, coefficient rows)`` or None when an
+    entry is no such sum or a coefficient is no double (then the entries are fitted on each other)."""
+    try:
+        terms = walk(fv, _Laurent(program(fv))).out
+    except IntervalUnsupported:
+        return None
+    zero = (0,) * len(names)
+    monos: list = []
+    for e in range(fv.numel_out()):
+        for ex in terms.get(e, {}):
+            if ex != zero and ex not in monos:
+                monos.append(ex)
+    rows = []
+    for e in range(fv.numel_out()):
+        t = terms.get(e, {})
+        row = [t.get(zero, Fraction(0))] + [t.get(ex, Fraction(0)) for ex in monos]
+        if not all(_exact_float(x) for x in row):
+            return None
+        rows.append(row)
+    return monos, rows
+
+
 def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
     """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
     th, A, B, C = _plant_sx(plant, box)
@@ -285,13 +399,23 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
             row = list(coef[e]) + [Fraction(0)] * (1 + r - len(coef[e]))
         full[e] = [float(x) for x in row]
         cstr.append([str(x) for x in row])
-    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
     phis = ca.vertcat(*[v[e] for e in basis]) if r else ca.SX(0, 1)
+    names = tuple(str(v[e]) for e in basis)
+    # the monomials of the entries, where they are fewer than the fitted ratios (the fit needs coefficients
+    # that are short binary fractions: decimals such as a_f = 1.1 make every entry a ratio of its own)
+    mono = _monomial_lift(fv, [th[j] for j in range(box.d)], box.names, nonconst) if r > 1 else None
+    if mono is not None and len(mono[0]) < r:
+        monos, rows = mono
+        r = len(monos)
+        full = np.array([[float(x) for x in row] for row in rows], dtype=float).reshape(Lv, 1 + r)
+        cstr = [[str(x) for x in row] for row in rows]
+        phis = ca.vertcat(*[_monomial_sx([th[j] for j in range(box.d)], ex) for ex in monos])
+        names = tuple(_monomial_name(box.names, ex) for ex in monos)
+    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
     resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
     ok, detail = rational_identity(ca.Function("lift_residual", [th], [ca.densify(resid)]), box)
     if not ok:
         raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
-    names = tuple(str(v[e]) for e in basis)
     if r:
         fphi = ca.Function("phi", [th], [ca.densify(phis)])
         lo, hi = interval_eval(fphi, box.lo[None], box.hi[None])
@@ -965,6 +1089,57 @@ def lyapunov_coordinates(A: np.ndarray, *, kappa_max: float = 1e8) -> np.ndarray
     return R
 
 
+def ratio_parameters(lift: Lift) -> dict:
+    """How many ratios φ of the lift each physical box parameter enters (``name -> count``, largest first)."""
+    tb = lift.theta_box
+    if not lift.basis or not tb.d:
+        return {}
+    sp = lift._phi_fun.sparsity_jac(0, 0)
+    J = np.array(ca.DM(sp, 1)).reshape(lift.box.d, tb.d) != 0
+    counts = {nm: int(J[:, j].sum()) for j, nm in enumerate(tb.names)}
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
+def cover_bytes(lift: Lift, counts: Sequence[int], ncl: int) -> int:
+    """Estimated peak bytes of :func:`cover_box` on ``counts`` for a loop of ``ncl`` states: the grid
+    (:func:`studio.box.grid_bytes`), three stacks of node matrices and, per cell, the remainder arrays (the
+    centre values, the variation majorant, their sum and the per-ratio terms, each (r, n, ncl))."""
+    from .box import grid_bytes, grid_shape
+
+    _, N, Nc = grid_shape(lift.box, counts)
+    r, n = lift.box.d, lift.n
+    return grid_bytes(lift.box, counts) + 8 * (3 * N * ncl * ncl + 5 * Nc * r * n * ncl + Nc * n * ncl)
+
+
+def size_error(lift: Lift, counts: Sequence[int], need: int, budget: int, *, what: str = "the cover") -> DesignError:
+    """The :class:`DesignError` of a box out of reach: the size asked, the budget, and what would make it feasible
+    (which parameters enter most ratios)."""
+    from .box import grid_shape
+
+    _, N, _ = grid_shape(lift.box, counts)
+    r = lift.box.d
+    per = ratio_parameters(lift)
+    share = ", ".join(f"{k} enters {v}" for k, v in per.items() if v)
+    top = [k for k, v in per.items() if v == max(per.values(), default=0)] if per else []
+    return DesignError(
+        f"{what} of the box is out of reach: {N:.3g} nodes ({r} ratios phi of the exact lift, node counts "
+        f"{list(counts)}) would need about {need / 2**30:.3g} GB, more than the {budget / 2**30:.3g} GB allowed. "
+        f"The node count grows with the number of ratios (2 nodes each), not with the ranges: {share or 'no ratio'}. "
+        f"To make it feasible, hold {' or '.join(top) or 'a parameter'} at its model value (remove it from "
+        f"[parameters.box]; the verification points still cover it), or certify a box with fewer uncertain "
+        f"parameters; a smaller range only reduces the refinement"
+    )
+
+
+def check_cover_size(lift: Lift, counts: Sequence[int], ncl: int, *, what: str = "the cover") -> None:
+    """Raise :func:`size_error` if :func:`cover_bytes` exceeds :func:`studio.box.memory_budget`."""
+    from .box import memory_budget
+
+    need, budget = cover_bytes(lift, counts, ncl), memory_budget()
+    if need > budget:
+        raise size_error(lift, counts, need, budget, what=what)
+
+
 def cover_box(
     plant,
     Ts: float,
@@ -998,6 +1173,7 @@ def cover_box(
     lift = lift if lift is not None else affine_lift(plant, box, Ts)
     pbox = lift.box
     counts = [2] * pbox.d if counts is None else [int(k) for k in counts]
+    check_cover_size(lift, counts, lift.n + Ak.shape[0])
     nodes, cells, clo, chi = grid_cells(pbox, counts)
     fulls, resid = [], 0.0
     for ph in nodes:

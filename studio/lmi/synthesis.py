@@ -56,6 +56,7 @@ __all__ = [
     "sof_structured_slack",
     "robust_observer_gain",
     "vertex_plants",
+    "design_plants",
     "reduced_triples",
     "observer_pairs",
     "node_radius",
@@ -227,6 +228,65 @@ def vertex_plants(lift, Ts: float) -> list:
     return out
 
 
+MAX_SYNTHESIS_VERTICES = 64
+"""Vertices the synthesis LMIs take at most (each adds one LMI block): beyond, the φ-images of the physical box's
+corners (a seeded sample of them if those are more) stand for the 2^r corners of the φ-box."""
+MAX_SCREEN_NODES = 4096
+"""Cover nodes the screening takes at most (a spectral radius each, no solver): beyond, the physical corners and a
+seeded sample of the φ-box corners."""
+
+
+def _corner_sample(d: int, k: int, rng) -> np.ndarray:
+    """``k`` distinct corners of the unit d-cube (0/1 rows): all of them if ``2^d <= k``, else the lowest and the
+    highest corner and a seeded random sample."""
+    if d < 31 and 2**d <= k:
+        return np.array(list(itertools.product((0, 1), repeat=d)), dtype=float).reshape(-1, d)
+    rows = {tuple([0] * d), tuple([1] * d)}
+    while len(rows) < k:
+        rows.add(tuple(int(x) for x in rng.integers(0, 2, size=d)))
+    return np.array(sorted(rows), dtype=float)
+
+
+def _plants_at(lift, Ts, phis) -> list:
+    from ..discretize import zoh
+
+    out = []
+    for ph in phis:
+        Ac, Bc, C = lift.matrices(ph)
+        Ad, Bd = zoh(Ac, Bc, Ts)
+        out.append((Ad, Bd, C))
+    return out
+
+
+def design_plants(lift, Ts: float, *, max_vertices: int = MAX_SYNTHESIS_VERTICES,
+                  max_screen: int = MAX_SCREEN_NODES, seed: int = 0) -> tuple[list, list, str]:
+    """``(synthesis plants, screening plants, what they are)`` with a cost bounded in the number of ratios r.
+
+    Up to ``max_vertices`` φ-box corners both are :func:`vertex_plants` (the nodes of the default cover). Beyond,
+    the synthesis takes the plants at the physical box's corners (their φ-images, at most ``max_vertices``: a seeded
+    sample of the 2^d corners) and the screening the φ-box corners if they are at most ``max_screen``, else those
+    physical plants and a seeded sample of ``max_screen`` φ-box corners. The LMIs only propose and the screening
+    is a necessary condition: the certificate decides on the whole box.
+    """
+    r = lift.box.d
+    if r < 31 and 2**r <= max_vertices:
+        plants = vertex_plants(lift, Ts)
+        return plants, plants, f"the {len(plants)} corners of the phi-box"
+    rng = np.random.default_rng(seed)
+    tb = lift.theta_box
+    U = _corner_sample(tb.d, max_vertices, rng)
+    phys = _plants_at(lift, Ts, [lift.phi(tb.lo + u * tb.widths) for u in U])
+    if r < 31 and 2**r <= max_screen:
+        screen = vertex_plants(lift, Ts)
+        what = f"{len(phys)} physical corners (synthesis), the {len(screen)} phi-box corners (screening)"
+    else:
+        V = _corner_sample(r, max_screen, rng)
+        screen = phys + _plants_at(lift, Ts, lift.box.lo + V * lift.box.widths)
+        what = (f"{len(phys)} physical corners (synthesis), those and {len(V)} of the 2^{r} phi-box corners "
+                f"(screening)")
+    return phys, screen, what
+
+
 def reduced_triples(cf, plants) -> tuple[list, list]:
     """``(Ã_i, B̃_i)`` of each vertex plant in the nominal canonical coordinates ``T_can``.
 
@@ -302,7 +362,7 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
     t0 = time.perf_counter()
     lift = lift if lift is not None else _lift(plant, box, Ts)
     cf = canonical_form(nominal.A, nominal.B, nominal.C)
-    plants = vertex_plants(lift, Ts)  # = the nodes of the default cover (2 per φ)
+    plants, screen, _ = design_plants(lift, Ts)  # the nodes of the default cover (2 per φ) where they are few
     At, Bt = reduced_triples(cf, plants)
     r, n1, q, m = cf.sizes
     lmi_log, cands = [], []
@@ -336,7 +396,7 @@ def candidate_designs(plant, Ts, box, kind: str, *, nominal, lift=None,
             try:
                 extra = {"L": L} if kind == "smc_seo" else {}
                 K = build_controller(kind, cf, surf, Phi, Ts=Ts, **extra)
-                rad = node_radius(plants, K)
+                rad = node_radius(screen, K)
             except (DesignError, StructureError, StudioError, np.linalg.LinAlgError):
                 continue
             cands.append({"surface_disk": list(disk), "Phi": float(phi), "observer_disk": None if odisk is None

@@ -1,0 +1,108 @@
+"""Boxes of many parameters: the monomial lift, the memory estimate before a grid or cover is allocated (a box out of
+reach is a DesignError, exit 3, that names what would make it feasible) and the bounded design vertex sets."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from studio import box as box_mod
+from studio import pipeline
+from studio.box import Box, grid_bytes, grid_cells, grid_shape
+from studio.cover import affine_lift, check_cover_size, cover_bytes, ratio_parameters
+from studio.discretize import zoh
+from studio.errors import DesignError, exit_code
+from studio.problem import parse_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+PAYLOAD = {"m_c": [1100.0, 1500.0], "I_p": [1600.0, 2200.0], "m_wf": [75.0, 95.0], "c_cf": [36000.0, 46000.0],
+           "d_cf": [2700.0, 3600.0]}
+
+
+def half_car(box=PAYLOAD):
+    path = ROOT / "problems" / "half_car_two_post.toml"
+    data = tomllib.loads(path.read_text())
+    data["parameters"]["box"] = dict(box)
+    return parse_problem(data, path=path)
+
+
+@pytest.fixture(scope="module")
+def hc():
+    pr = half_car()
+    sp = pipeline.plant_of(pr)
+    return pr, sp, pipeline.box_of(pr, sp)
+
+
+def test_monomial_lift_of_a_payload_box(hc):
+    pr, sp, box = hc
+    lift = affine_lift(sp, box, pr.ts)
+    # three entries per mass (1/m, c/m, d/m): 9 ratios, where fitting the entries on each other needs 39
+    assert set(lift.basis) == {f"{a}/{m}" for a in ("1", "c_cf", "d_cf") for m in ("m_c", "I_p", "m_wf")}
+    assert "rational identity proven exactly" in lift.proof
+    # the lift reproduces the plant (a second way: the builder's matrices) at random points of the box
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        th = box.lo + rng.random(box.d) * box.widths
+        A, B, C = sp.matrices(box.params(th))
+        A2, B2, C2 = lift.matrices(lift.phi(th))
+        for x, y in ((A, A2), (B, B2), (C, C2)):
+            assert np.allclose(np.asarray(x, dtype=float), y, rtol=1e-12, atol=1e-9)
+    # the image of the box lies in the phi-box
+    th = box.lo + rng.random((20, box.d)) * box.widths
+    ph = np.array([lift.phi(t) for t in th])
+    assert (ph >= lift.box.lo - 1e-12).all() and (ph <= lift.box.hi + 1e-12).all()
+    per = ratio_parameters(lift)
+    assert per == {"m_c": 3, "I_p": 3, "m_wf": 3, "c_cf": 3, "d_cf": 3}
+
+
+def test_grid_estimate_matches_the_grid():
+    b = Box(("a", "b", "c"), [0, 0, 1], [1, 2, 1], [0.5, 1, 1])
+    shape, N, Nc = grid_shape(b, [3, 4, 5])
+    nodes, cells, lo, hi = grid_cells(b, [3, 4, 5])
+    assert shape == (3, 4, 1) and N == nodes.shape[0] == 12 and Nc == len(cells) == 6
+    assert grid_bytes(b, [3, 4, 5]) > nodes.nbytes
+
+
+def test_huge_grid_is_a_design_error_not_a_memory_error():
+    d = 40
+    b = Box(tuple(f"p{j}" for j in range(d)), np.zeros(d), np.ones(d), np.full(d, 0.5))
+    with pytest.raises(DesignError, match="would need about .* GB") as exc:
+        grid_cells(b, [2] * d)
+    assert exit_code(exc.value) == 3
+
+
+def test_cover_out_of_reach_says_what_would_make_it_feasible(hc, monkeypatch):
+    pr, sp, box = hc
+    lift = affine_lift(sp, box, pr.ts)
+    need = cover_bytes(lift, [2] * lift.box.d, 14)
+    check_cover_size(lift, [2] * lift.box.d, 14)  # within the default budget
+    monkeypatch.setattr(box_mod, "MEMORY_BUDGET", need // 2)
+    with pytest.raises(DesignError) as exc:
+        check_cover_size(lift, [2] * lift.box.d, 14)
+    msg = str(exc.value)
+    assert "out of reach" in msg and "512 nodes" in msg and "9 ratios" in msg
+    assert "m_c enters 3" in msg and "remove it from [parameters.box]" in msg
+    assert exit_code(exc.value) == 3
+
+
+def test_design_plants_are_bounded(hc):
+    from studio.lmi.synthesis import design_plants, vertex_plants
+
+    pr, sp, box = hc
+    lift = affine_lift(sp, box, pr.ts)
+    syn, screen, what = design_plants(lift, pr.ts, max_vertices=64, max_screen=600)
+    assert len(syn) == 32 and len(screen) == 512 and "physical corners" in what
+    # the synthesis plants are the physical plants at the box corners (a second way: the builder + ZOH)
+    A, B, C = sp.matrices(box.params(box.lo))
+    Ad, Bd = zoh(np.asarray(A, dtype=float), np.asarray(B, dtype=float), pr.ts)
+    assert np.allclose(syn[0][0], Ad, atol=1e-9) and np.allclose(syn[0][1], Bd, atol=1e-9)
+    syn2, screen2, _ = design_plants(lift, pr.ts, max_vertices=16, max_screen=100)
+    assert len(syn2) == 16 and len(screen2) == 16 + 100
+    # few ratios (the problem's own box: the two tyre stiffnesses, 3 ratios): the corners of the phi-box for both
+    pr0 = half_car({"c_wf": [360000.0, 440000.0], "c_wr": [360000.0, 440000.0]})
+    small = affine_lift(sp, pipeline.box_of(pr0, sp), pr.ts)
+    s1, s2, _ = design_plants(small, pr.ts)
+    assert len(s1) == len(s2) == len(vertex_plants(small, pr.ts)) == 2 ** small.box.d == 8
