@@ -512,6 +512,7 @@ class _Proof:
     ell: np.ndarray
     lam: np.ndarray
     status: str
+    monomials: np.ndarray | None = None
 
     @property
     def deflated(self) -> bool:
@@ -539,10 +540,16 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     if phi_box["names"] != basis:
         raise CertificateError(f"malformed certificate: {lp}.phi_box.names {list(phi_box['names'])} are not the lift "
                                f"basis {list(basis)}")
+    monomials = None
+    if lift.get("monomials") is not None:  # multi-affine lift: 0/1 exponents of its terms in the r coordinates
+        monomials = _array(lift["monomials"], f"{lp}.monomials", (None, r))
+        if not np.isin(monomials, (0.0, 1.0)).all():
+            raise _malformed(f"{lp}.monomials", "rows of 0/1 exponents", lift["monomials"])
+    nt = r if monomials is None else monomials.shape[0]
     X0 = _array(_field(lift, "X0", lp), f"{lp}.X0", (q, q))
-    Xk = _array(_field(lift, "Xk", lp), f"{lp}.Xk", (r, q, q))
+    Xk = _array(_field(lift, "Xk", lp), f"{lp}.Xk", (nt, q, q))
     C0 = _array(_field(lift, "C0", lp), f"{lp}.C0", (p, n))
-    Ck = _array(_field(lift, "Ck", lp), f"{lp}.Ck", (r, p, n))
+    Ck = _array(_field(lift, "Ck", lp), f"{lp}.Ck", (nt, p, n))
     rows = _list(_field(lift, "coefficients", lp), f"{lp}.coefficients")
     if len(rows) != n * n + n * m + p * n:
         raise CertificateError(f"malformed certificate: {lp}.coefficients has {len(rows)} rows, expected "
@@ -550,9 +557,9 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     coefficients = []
     for a, row in enumerate(rows):
         row = _list(row, f"{lp}.coefficients[{a}]")
-        if len(row) != 1 + r:
+        if len(row) != 1 + nt:
             raise CertificateError(f"malformed certificate: {lp}.coefficients[{a}] has {len(row)} entries, expected "
-                                   f"1 + {r}")
+                                   f"1 + {nt}")
         for b, s in enumerate(row):
             try:
                 Fraction(_str(s, f"{lp}.coefficients[{a}][{b}]"))
@@ -597,7 +604,7 @@ def _proof(x, i, path, ctrl: _Controller) -> _Proof:
     status = _str(solver.get("status"), f"{path}.solver.status", optional=True)
     return _Proof(i, path, gamma, rate, method, box, basis, phi_box, X0, Xk, C0, Ck, coefficients, n, m, p, Ts,
                   lift_proof, counts, nodes, cells, remainder_kind, entries, T, V, R, V0, matrices, closed_loop, P, G,
-                  ell, lam, str(status))
+                  ell, lam, str(status), monomials)
 
 
 @dataclass(frozen=True)
@@ -864,7 +871,7 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
             return False
         done.append(f"{label}/{i}: the phi-box contains the interval image of the proof's box under the lift's ratios")
     lift = cv.Lift(pr.basis, pbox, Box.from_dict(_box_dict(pr.box)), pr.X0, pr.Xk, pr.C0, pr.Ck,
-                   pr.coefficients, n, m, pr.p, Ts, pr.lift_proof)
+                   pr.coefficients, n, m, pr.p, Ts, pr.lift_proof, pr.monomials)
     # 1. grid
     nodes, cells, clo, chi = grid_cells(pbox, pr.counts)
     if not _close(nodes, pr.nodes) or [list(c) for c in cells] != pr.cells:
@@ -975,6 +982,8 @@ def _check_proof(label, pr: _Proof, ctrl: _Controller, doc: _Document, fails, do
         if (tuple(lg.basis) != lift.basis or not _close(lg.X0, pr.X0) or not _close(lg.Xk, pr.Xk)
                 or not _close(lg.C0, pr.C0) or not _close(lg.Ck, pr.Ck)
                 or [list(r) for r in lg.coefficients] != pr.coefficients
+                or (lg.monomials is None) != (pr.monomials is None)
+                or (lg.monomials is not None and not np.array_equal(lg.monomials, pr.monomials))
                 or (lg.box.lo < pbox.lo - 1e-9 * np.abs(pbox.lo)).any()
                 or (lg.box.hi > pbox.hi + 1e-9 * np.abs(pbox.hi)).any()):
             fail(f"the stored lift or phi-box is not that of the problem's plant over its box scaled by gamma = "

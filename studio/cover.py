@@ -13,6 +13,18 @@ vertices proves nothing in between. The argument used (stated in every certifica
    the relations and proves them in exact rational arithmetic (:func:`rational_identity`). The physical
    box maps into the φ-box, the outward-rounded interval hull of φ over the box
    (:func:`studio.symbolic.interval_eval`); certifying the φ-box (a superset) certifies the physical box.
+   Where the fit of the entries on each other needs many ratios (decimals such as ``a_f = 1.1`` are no short
+   binary fractions, so every entry becomes a ratio of its own), the lift is taken on the *monomials* of the
+   entries (:func:`_monomial_lift`: an exact expansion of the expression graph into sums of constant multiples
+   of ``Π θ_j^{e_j}``, the graph's own doubles as coefficients). **Multi-affine lift:** where every parameter
+   enters those monomials with exponents of one sign and modulus 1 (masses as ``1/m``, springs and dampers as
+   ``c``, ``d``), the cover's coordinates are ``ψ_j = θ_j`` or ``1/θ_j`` and each term is a product of distinct
+   ψ_j (``Lift.monomials``): the ψ-box is the exact image of the physical box (every node a physical plant),
+   and it has one coordinate per uncertain parameter, not one per ratio (a half car with body mass, pitch
+   inertia, a wheel mass, a spring and a damper: 5 coordinates and 32 corners instead of 9 ratios and 512).
+   X(ψ) is then affine in each ψ_j separately, ``∂_jj X = 0``, and the remainder bound of step 3 holds with
+   the slopes ``X_j(ψ)`` taken at their sups over the cell plus the mixed terms ``X_jk``
+   (:func:`_multi_affine_data`).
 2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j (per-parameter counts,
    refined where the remainder matters, :func:`studio.lmi.certify.refine_counts`). In a cell with widths ``h_j`` the
    multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
@@ -198,10 +210,19 @@ class Lift:
     p: int
     Ts: float
     proof: str
+    monomials: np.ndarray | None = None
+
+    def terms(self, point) -> np.ndarray:
+        """The values of the lift's terms at a point of :attr:`box`: the point itself (affine lift), or the products
+        ``Π_j ψ_j^{e_kj}`` of the multi-affine lift (``monomials`` = the 0/1 exponents e, one row per term)."""
+        point = np.asarray(point, dtype=float)
+        if self.monomials is None:
+            return point
+        return np.prod(np.where(self.monomials > 0, point[None, :], 1.0), axis=1)
 
     def matrices(self, phi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A_c, B_c, C)`` at a point φ of the lifted box."""
-        phi = np.asarray(phi, dtype=float)
+        phi = self.terms(phi)
         X = self.X0 + np.tensordot(phi, self.Xk, axes=1)
         C = self.C0 + np.tensordot(phi, self.Ck, axes=1)
         n = self.n
@@ -214,6 +235,10 @@ class Lift:
     @property
     def _phi_fun(self):
         return self.__dict__["_fun"]
+
+    @property
+    def multi_affine(self) -> bool:
+        return self.monomials is not None
 
     def scaled(self, gamma: float, plant) -> Lift:
         """The lift of the physical box scaled by γ about its nominal point."""
@@ -325,6 +350,28 @@ def _monomial_sx(syms, e):
     return out
 
 
+def _multi_affine_coordinates(monos: list, box: Box):
+    """``([(parameter index, sign)], exponent rows)`` when every parameter enters the monomials with exponents of
+    one sign and modulus <= 1 (then each monomial is a product of distinct ``ψ_j = θ_j^{sign}``) and the box
+    keeps the inverted ones away from 0; else None."""
+    E = np.array(monos, dtype=int).reshape(len(monos), box.d)
+    if E.size == 0 or np.abs(E).max() > 1:
+        return None
+    cols = []
+    for j in range(box.d):
+        sg = set(np.sign(E[:, j]).tolist()) - {0}
+        if len(sg) > 1:
+            return None
+        if not sg:
+            continue
+        sign = sg.pop()
+        if sign < 0 and box.lo[j] <= 0 <= box.hi[j]:
+            return None
+        cols.append((j, sign))
+    exps = [[abs(int(E[k, j])) for j, _ in cols] for k in range(E.shape[0])]
+    return cols, exps
+
+
 def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
     """The lift on the monomials of the entries (module docstring, step 1): every entry of the plant that is a
     sum of constant multiples of monomials ``Π θ_j^{e_j}`` is affine in the distinct non-constant monomials,
@@ -350,7 +397,7 @@ def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
     return monos, rows
 
 
-def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
+def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0, multi_affine: bool = True) -> Lift:
     """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
     th, A, B, C = _plant_sx(plant, box)
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
@@ -404,6 +451,7 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
     # the monomials of the entries, where they are fewer than the fitted ratios (the fit needs coefficients
     # that are short binary fractions: decimals such as a_f = 1.1 make every entry a ratio of its own)
     mono = _monomial_lift(fv, [th[j] for j in range(box.d)], box.names, nonconst) if r > 1 else None
+    psi = None
     if mono is not None and len(mono[0]) < r:
         monos, rows = mono
         r = len(monos)
@@ -411,11 +459,21 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
         cstr = [[str(x) for x in row] for row in rows]
         phis = ca.vertcat(*[_monomial_sx([th[j] for j in range(box.d)], ex) for ex in monos])
         names = tuple(_monomial_name(box.names, ex) for ex in monos)
+        psi = _multi_affine_coordinates(monos, box) if multi_affine else None
+        term_names = names
     # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
     resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
     ok, detail = rational_identity(ca.Function("lift_residual", [th], [ca.densify(resid)]), box)
     if not ok:
         raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
+    exps = None
+    if psi is not None and len(psi[0]) < r:
+        # the cover's coordinates: psi_j = theta_j or 1/theta_j; the terms are products of distinct psi_j
+        cols, exps = psi
+        syms = [th[j] for j in range(box.d)]
+        phis = ca.vertcat(*[syms[j] if sg > 0 else 1 / syms[j] for j, sg in cols])
+        names = tuple(box.names[j] if sg > 0 else f"1/{box.names[j]}" for j, sg in cols)
+        r = len(cols)
     if r:
         fphi = ca.Function("phi", [th], [ca.densify(phis)])
         lo, hi = interval_eval(fphi, box.lo[None], box.hi[None])
@@ -437,8 +495,9 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
         return X * float(Ts), c
 
     X0, C0 = unvec(full[:, 0])
-    Xk = np.array([unvec(full[:, 1 + k])[0] for k in range(r)]).reshape(r, q, q)
-    Ck = np.array([unvec(full[:, 1 + k])[1] for k in range(r)]).reshape(r, p, n)
+    nt = full.shape[1] - 1
+    Xk = np.array([unvec(full[:, 1 + k])[0] for k in range(nt)]).reshape(nt, q, q)
+    Ck = np.array([unvec(full[:, 1 + k])[1] for k in range(nt)]).reshape(nt, p, n)
     lift = Lift(
         basis=names,
         box=pbox,
@@ -452,7 +511,13 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
         m=m,
         p=p,
         Ts=float(Ts),
-        proof=f"[A_c, B_c, C] affine in phi = {list(names)}; {detail}; phi-box = interval hull of the physical box",
+        proof=(f"[A_c, B_c, C] affine in phi = {list(names)}; {detail}; phi-box = interval hull of the physical box"
+               if exps is None else
+               f"[A_c, B_c, C] multi-affine in psi = {list(names)} (affine in the {nt} products "
+               f"{term_names}, each of distinct psi_j); {detail}; psi-box = interval "
+               f"image of the physical box (psi_j = theta_j or 1/theta_j: every point of the psi-box is a physical "
+               f"plant)"),
+        monomials=None if exps is None else readonly(np.array(exps, dtype=int).reshape(nt, r)),
     )
     lift.__dict__["_fun"] = fphi
     return lift
@@ -558,6 +623,88 @@ def _majorant_variation(lift: Lift, mid: np.ndarray, h: np.ndarray, K: dict) -> 
     return out
 
 
+def _term_slopes(E: np.ndarray, lo: np.ndarray, hi: np.ndarray, mid: np.ndarray):
+    """Of the products ``t_k(ψ) = Π_j ψ_j^{E_kj}`` (E 0/1) over the cell ``[lo, hi]``: the first partials at the
+    centre ``(s, nt)``, entrywise sups of ``|∂_j t_k|`` ``(s, nt)`` and of ``|∂_j ∂_i t_k|`` ``(s, s, nt)`` over the
+    cell, and a bound of ``|t_k(ψ) - t_k(mid)|`` ``(nt,)`` over the cell (mean value theorem, ``Σ_j h_j/2 sup|∂_j|``).
+    Each ``t_k`` is affine in each ψ_j, so ``∂_jj t_k = 0``."""
+    nt, s_ = E.shape
+    big = np.maximum(np.abs(lo), np.abs(hi))
+    d1c = np.zeros((s_, nt))
+    d1 = np.zeros((s_, nt))
+    d2 = np.zeros((s_, s_, nt))
+    for k in range(nt):
+        on = [j for j in range(s_) if E[k, j] > 0]
+        for j in on:
+            rest = [i for i in on if i != j]
+            d1c[j, k] = np.prod(mid[rest]) if rest else 1.0
+            d1[j, k] = np.prod(big[rest]) if rest else 1.0
+            for i in rest:
+                rest2 = [x for x in rest if x != i]
+                d2[j, i, k] = np.prod(big[rest2]) if rest2 else 1.0
+    dt = ((hi - lo) / 2.0) @ d1
+    # outward: the products of floats above are exact to a few ulp; inflate
+    return d1c, d1 * (1 + 1e-12), d2 * (1 + 1e-12), dt * (1 + 1e-12)
+
+
+def _multi_affine_data(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, K: dict):
+    """``(centre values, variation bounds)`` of ``∂_jj A_cl`` per cell for the multi-affine lift, each
+    (Kc, s, n, n + nc) (module docstring, step 3, with ``X_j(ψ) = Σ_k ∂_j t_k(ψ) X_k`` depending on the other ψ).
+
+    ``∂_jj [I 0] e^X W = [I 0](D²e^X[X_j, X_j] W + 2 De^X[X_j] W_j)`` (``X_jj = 0``, ``W_jj = 0``), exact at the
+    centre (Van Loan); its derivative along ψ_k adds to the affine case the mixed slopes ``X_jk``, ``W_jk``:
+    ``∂_k(...) = [I 0]((D³[X_j, X_j, X_k] + 2 D²[X_jk, X_j]) W + D²[X_j, X_j] W_k + 2 (D²[X_j, X_k] + De^X[X_jk]) W_j
+    + 2 De^X[X_j] W_jk)``, each bounded by the Dyson majorant ``Ē = e^{M⁺}`` with the slopes at their entrywise sups
+    over the cell."""
+    n = lift.n
+    nc = K["Ck"].shape[1]
+    E = np.asarray(lift.monomials) > 0
+    s_ = lift.box.d
+    Xt, aXt = lift.Xk, np.abs(lift.Xk)
+    Wt = _W_slopes(lift, K)  # per term: [[0, 0], [Dk C_k, 0]]
+    aWt = np.abs(Wt)
+    Kc = cell_lo.shape[0]
+    center = np.zeros((Kc, s_, n, n + nc))
+    var = np.zeros((Kc, s_, n, n + nc))
+    for c in range(Kc):
+        lo, hi = cell_lo[c], cell_hi[c]
+        mid = 0.5 * (lo + hi)
+        hk = (hi - lo) / 2.0
+        tm = lift.terms(mid)
+        d1c, d1, d2, dt = _term_slopes(E, lo, hi, mid)
+        Xm = lift.X0 + np.tensordot(tm, Xt, axes=1)
+        Wm = _W(lift, lift.C0 + np.tensordot(tm, lift.Ck, axes=1), K)
+        Xj_c = np.tensordot(d1c, Xt, axes=1)  # (s, q, q) at the centre
+        Wj_c = np.tensordot(d1c, Wt, axes=1)
+        for j in range(s_):
+            Ej, Ejj = _zoh_derivatives(Xm, Xj_c[j])
+            center[c, j] = (Ejj @ Wm + 2.0 * Ej @ Wj_c[j])[:n]
+        aXj = np.tensordot(d1, aXt, axes=1)  # (s, q, q) sup |X_j| over the cell
+        aXjk = np.tensordot(d2, aXt, axes=1)  # (s, s, q, q) sup |X_jk|
+        aWj = np.tensordot(d1, aWt, axes=1)
+        aWjk = np.tensordot(d2, aWt, axes=1)
+        Xr = np.tensordot(dt, aXt, axes=1)
+        Mj = np.abs(Xm) + Xr
+        np.fill_diagonal(Mj, np.maximum(np.diag(Xm) + np.diag(Xr), 0.0))
+        Eb = sla.expm(Mj)
+        aW = np.abs(Wm) + np.tensordot(dt, aWt, axes=1)
+        EX = np.array([Eb @ aXj[j] for j in range(s_)])
+        EXE = EX @ Eb
+        for j in range(s_):
+            Ejj = EX[j] @ EXE[j]
+            tot = np.zeros_like(aW)
+            for k in range(s_):
+                if hk[k] == 0.0:
+                    continue
+                EXjk = Eb @ aXjk[j, k]
+                Ejjk = (EX[j] @ EX[j] @ EXE[k] + EX[j] @ EX[k] @ EXE[j] + EX[k] @ EX[j] @ EXE[j]) / 3.0
+                Ejjk = Ejjk + EXjk @ EXE[j] + EX[j] @ EXjk @ Eb
+                Ejk = 0.5 * (EX[j] @ EXE[k] + EX[k] @ EXE[j]) + EXjk @ Eb
+                tot += hk[k] * (Ejjk @ aW + Ejj @ aWj[k] + 2.0 * Ejk @ aWj[j] + 2.0 * EXE[j] @ aWjk[j, k])
+            var[c, j] = tot[:n]
+    return center, var
+
+
 def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controller_mats: dict):
     """Entrywise remainder bound of the multilinear interpolation of ``A_cl`` over each cell.
 
@@ -576,8 +723,11 @@ def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controlle
         The contribution of each φ_j (``h_j²/8 · sup|∂_jj|``), for refinement.
     """
     mid, h = 0.5 * (cell_lo + cell_hi), cell_hi - cell_lo
-    center = _center_data(lift, mid, controller_mats)
-    var = _majorant_variation(lift, mid, h, controller_mats)
+    if lift.multi_affine:
+        center, var = _multi_affine_data(lift, cell_lo, cell_hi, controller_mats)
+    else:
+        center = _center_data(lift, mid, controller_mats)
+        var = _majorant_variation(lift, mid, h, controller_mats)
     # floating point: the centre values are exact to ~1e-15 relative; inflate generously
     sup = np.abs(center) * (1 + 1e-9) + var * (1 + 1e-9)
     sup = sup + 1e-13 * np.abs(center).max(axis=(2, 3), initial=0.0)[:, :, None, None]
@@ -1103,12 +1253,20 @@ def ratio_parameters(lift: Lift) -> dict:
 def cover_bytes(lift: Lift, counts: Sequence[int], ncl: int) -> int:
     """Estimated peak bytes of :func:`cover_box` on ``counts`` for a loop of ``ncl`` states: the grid
     (:func:`studio.box.grid_bytes`), three stacks of node matrices and, per cell, the remainder arrays (the
-    centre values, the variation majorant, their sum and the per-ratio terms, each (r, n, ncl))."""
+    centre values, the variation majorant, their sum and the per-ratio terms, each (r, n, ncl)) and the LMIs
+    (:func:`lmi_bytes`)."""
     from .box import grid_bytes, grid_shape
 
     _, N, Nc = grid_shape(lift.box, counts)
     r, n = lift.box.d, lift.n
-    return grid_bytes(lift.box, counts) + 8 * (3 * N * ncl * ncl + 5 * Nc * r * n * ncl + Nc * n * ncl)
+    return (grid_bytes(lift.box, counts) + 8 * (3 * N * ncl * ncl + 5 * Nc * r * n * ncl + Nc * n * ncl)
+            + lmi_bytes(N, ncl))
+
+
+def lmi_bytes(nodes: int, ncl: int) -> int:
+    """Estimated peak bytes of the multiplier LMIs on a cover of ``nodes`` nodes (cvxpy's canonicalisation of one
+    ``2 ncl`` block per node with its own Lyapunov matrix; measured 2.6 GB for 512 nodes of a 14-state loop)."""
+    return 200 * 2**20 + 32 * nodes * (2 * ncl) ** 2 * ncl * ncl
 
 
 def size_error(lift: Lift, counts: Sequence[int], need: int, budget: int, *, what: str = "the cover") -> DesignError:

@@ -38,7 +38,7 @@ def hc():
 
 def test_monomial_lift_of_a_payload_box(hc):
     pr, sp, box = hc
-    lift = affine_lift(sp, box, pr.ts)
+    lift = affine_lift(sp, box, pr.ts, multi_affine=False)
     # three entries per mass (1/m, c/m, d/m): 9 ratios, where fitting the entries on each other needs 39
     assert set(lift.basis) == {f"{a}/{m}" for a in ("1", "c_cf", "d_cf") for m in ("m_c", "I_p", "m_wf")}
     assert "rational identity proven exactly" in lift.proof
@@ -76,7 +76,7 @@ def test_huge_grid_is_a_design_error_not_a_memory_error():
 
 def test_cover_out_of_reach_says_what_would_make_it_feasible(hc, monkeypatch):
     pr, sp, box = hc
-    lift = affine_lift(sp, box, pr.ts)
+    lift = affine_lift(sp, box, pr.ts, multi_affine=False)
     need = cover_bytes(lift, [2] * lift.box.d, 14)
     check_cover_size(lift, [2] * lift.box.d, 14)  # within the default budget
     monkeypatch.setattr(box_mod, "MEMORY_BUDGET", need // 2)
@@ -92,7 +92,7 @@ def test_design_plants_are_bounded(hc):
     from studio.lmi.synthesis import design_plants, vertex_plants
 
     pr, sp, box = hc
-    lift = affine_lift(sp, box, pr.ts)
+    lift = affine_lift(sp, box, pr.ts, multi_affine=False)
     syn, screen, what = design_plants(lift, pr.ts, max_vertices=64, max_screen=600)
     assert len(syn) == 32 and len(screen) == 512 and "physical corners" in what
     # the synthesis plants are the physical plants at the box corners (a second way: the builder + ZOH)
@@ -106,3 +106,64 @@ def test_design_plants_are_bounded(hc):
     small = affine_lift(sp, pipeline.box_of(pr0, sp), pr.ts)
     s1, s2, _ = design_plants(small, pr.ts)
     assert len(s1) == len(s2) == len(vertex_plants(small, pr.ts)) == 2 ** small.box.d == 8
+    # the multi-affine lift of the payload box: its 32 corners, each the physical plant at a corner of the box
+    psi = affine_lift(sp, box, pr.ts)
+    s1, s2, _ = design_plants(psi, pr.ts)
+    assert len(s1) == len(s2) == 32
+    A, B, C = sp.matrices(box.params(box.hi))
+    Ad, Bd = zoh(np.asarray(A, dtype=float), np.asarray(B, dtype=float), pr.ts)
+    j = [k for k, (Ak, _, _) in enumerate(s1) if np.allclose(Ak, Ad, atol=1e-9)]
+    assert len(j) == 1 and np.allclose(s1[j[0]][1], Bd, atol=1e-9)
+
+
+def _interpolation_check(lift, controller, counts, n_points, rng):
+    """Largest ratio |A_cl(ψ) - Σ α_i A_cl(ψ_i)| / bound over random points of the cells (must be <= 1)."""
+    from studio.cover import _controller_mats, entry_bounds
+    from studio.loop import closed_loop_matrix
+
+    Ak, Bk, Ck, Dk = _controller_mats(controller)
+    nodes, cells, clo, chi = grid_cells(lift.box, counts)
+    ent, _ = entry_bounds(lift, clo, chi, {"Ak": Ak, "Bk": Bk, "Ck": Ck, "Dk": Dk})
+
+    def acl(ph):
+        Ac, Bc, C = lift.matrices(ph)
+        Ad, Bd = zoh(Ac, Bc, lift.Ts)
+        return closed_loop_matrix(Ad, Bd, C, controller)
+
+    node_m = [acl(ph) for ph in nodes]
+    n = lift.n
+    worst = 0.0
+    for c, cell in enumerate(cells):
+        lo, hi = clo[c], chi[c]
+        for _ in range(n_points):
+            u = rng.random(lift.box.d)
+            ph = lo + u * (hi - lo)
+            interp = np.zeros_like(node_m[0])
+            for i in cell:
+                w = np.prod([(1 - u[j]) if np.isclose(nodes[i][j], lo[j]) else u[j] for j in range(lift.box.d)])
+                interp += w * node_m[i]
+            err = np.abs(acl(ph) - interp)
+            assert np.allclose(err[n:], 0.0, atol=1e-9)  # the controller rows are affine: exact
+            worst = max(worst, float((err[:n] / ent[c]).max()))
+    return worst, ent
+
+
+def test_multi_affine_cover_coordinates_and_remainder(hc):
+    """The payload box is covered in ψ = (1/m_c, 1/I_p, c_cf, d_cf, 1/m_wf) (every point a physical plant); the
+    multilinear interpolation remainder stays inside the entrywise bounds at random points (a second way: the
+    exact closed loop against the interpolant of the corner loops)."""
+    pr, sp, box = hc
+    lift = affine_lift(sp, box, pr.ts)
+    assert lift.multi_affine and lift.basis == ("1/m_c", "1/I_p", "c_cf", "d_cf", "1/m_wf")
+    assert lift.monomials.shape == (9, 5) and set(np.unique(lift.monomials)) <= {0, 1}
+    assert np.allclose(lift.box.lo, [1 / 1500, 1 / 2200, 36000, 2700, 1 / 95])
+    assert np.allclose(lift.box.hi, [1 / 1100, 1 / 1600, 46000, 3600, 1 / 75])
+    # the affine (phi) lift of the same plant, for comparison: 9 ratios
+    assert affine_lift(sp, box, pr.ts, multi_affine=False).box.d == 9
+    model = pipeline.plants_of(pr, sp)[0]
+    K = pipeline.design_of(pr, model).controllers["smc"]
+    rng = np.random.default_rng(7)
+    worst, ent = _interpolation_check(lift, K, [2] * 5, 12, rng)
+    assert 0.0 < worst <= 1.0
+    worst2, ent2 = _interpolation_check(lift, K, [3, 2, 2, 2, 2], 4, rng)
+    assert worst2 <= 1.0 and ent2.max() < ent.max()  # refining the first coordinate shrinks the bound

@@ -107,6 +107,7 @@ def proof_record(cover, res: LMIResult, *, gamma: float, claim: str, solved_gamm
             "C0": lift.C0.tolist(),
             "Ck": lift.Ck.tolist(),
             "coefficients": lift.coefficients,
+            **({} if lift.monomials is None else {"monomials": np.asarray(lift.monomials, dtype=int).tolist()}),
             "n": lift.n,
             "m": lift.m,
             "p": lift.p,
