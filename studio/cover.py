@@ -168,6 +168,48 @@ def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000,
     )
 
 
+def _rows_identity(resid: ca.Function, fv: ca.Function, fterms: ca.Function, rows: list, box: Box, *,
+                   max_points: int = 20000) -> tuple[bool, str]:
+    """Prove ``v(θ) ≡ rows @ [1; t(θ)]`` with exact fractions ``rows`` that are no doubles (so no SX graph holds
+    them): as :func:`rational_identity`, on a product grid of ``deg_j + 1`` interior points per parameter, the
+    degrees bounded on ``resid`` (the same expression with the rounded coefficients: the degree count is
+    structural), ``v`` and ``t`` evaluated exactly (:func:`studio.symbolic.rational_eval`) and the right-hand
+    side summed in fractions."""
+    d = box.d
+    try:
+        degs = degree_bounds(program(resid))
+        pv, pt = program(fv), program(fterms)
+    except IntervalUnsupported as exc:
+        return False, f"not a rational expression ({exc})"
+    nmax = np.zeros(d, dtype=int)
+    for num, _ in degs.values():
+        nmax = np.maximum(nmax, num[:d])
+    npts = int(np.prod(nmax + 1))
+    if npts > max_points:
+        return False, f"degree bound needs {npts} exact evaluations (> {max_points})"
+    axes = []
+    for j in range(d):
+        lo = Fraction(box.lo[j]).limit_denominator(10**6)
+        hi = Fraction(box.hi[j]).limit_denominator(10**6)
+        if hi == lo:
+            hi = lo + 1
+        k = int(nmax[j]) + 1
+        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
+    for point in itertools.product(*axes):
+        try:
+            vals = rational_eval(pv, list(point))
+            t = [Fraction(1)] + rational_eval(pt, list(point))
+        except ZeroDivisionError:
+            return False, f"division by zero at the exact grid point {[float(x) for x in point]}"
+        for e, (val, row) in enumerate(zip(vals, rows)):
+            if sum(c * x for c, x in zip(row, t)) != val:
+                return False, f"entry {e} differs at {[float(x) for x in point]}"
+    return True, (
+        f"rational identity proven exactly (exact fractional coefficients): numerator degrees {nmax.tolist()} per "
+        f"parameter, {npts} exact evaluations on a product grid"
+    )
+
+
 # ---------------------------------------------------------------------------------------- affine lift
 
 
@@ -375,8 +417,10 @@ def _multi_affine_coordinates(monos: list, box: Box):
 def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
     """The lift on the monomials of the entries (module docstring, step 1): every entry of the plant that is a
     sum of constant multiples of monomials ``Π θ_j^{e_j}`` is affine in the distinct non-constant monomials,
-    with the graph's own constants as coefficients. Returns ``(monomials, coefficient rows)`` or None when an
-    entry is no such sum or a coefficient is no double (then the entries are fitted on each other)."""
+    with exact rational coefficients (products and quotients of the graph's doubles, e.g. ``1.1/80`` where a
+    wheel mass is fixed: the floating-point matrices carry them rounded, and :func:`entry_bounds` adds what the
+    rounding can move, :func:`_coefficient_rounding`). Returns ``(monomials, coefficient rows)`` or None when an
+    entry is no such sum (then the entries are fitted on each other)."""
     try:
         terms = walk(fv, _Laurent(program(fv))).out
     except IntervalUnsupported:
@@ -390,10 +434,7 @@ def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
     rows = []
     for e in range(fv.numel_out()):
         t = terms.get(e, {})
-        row = [t.get(zero, Fraction(0))] + [t.get(ex, Fraction(0)) for ex in monos]
-        if not all(_exact_float(x) for x in row):
-            return None
-        rows.append(row)
+        rows.append([t.get(zero, Fraction(0))] + [t.get(ex, Fraction(0)) for ex in monos])
     return monos, rows
 
 
@@ -461,9 +502,14 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0, multi_affine: bool
         names = tuple(_monomial_name(box.names, ex) for ex in monos)
         psi = _multi_affine_coordinates(monos, box) if multi_affine else None
         term_names = names
-    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
+    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ (with the exact fractions where they are no doubles)
     resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
-    ok, detail = rational_identity(ca.Function("lift_residual", [th], [ca.densify(resid)]), box)
+    rfun = ca.Function("lift_residual", [th], [ca.densify(resid)])
+    exact = [[Fraction(x) for x in row] for row in cstr]
+    if all(_exact_float(x) for row in exact for x in row):
+        ok, detail = rational_identity(rfun, box)
+    else:
+        ok, detail = _rows_identity(rfun, fv, ca.Function("terms", [th], [ca.densify(phis)]), exact, box)
     if not ok:
         raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
     exps = None
@@ -733,7 +779,57 @@ def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, controlle
     sup = sup + 1e-13 * np.abs(center).max(axis=(2, 3), initial=0.0)[:, :, None, None]
     terms = (h**2 / 8.0)[:, :, None, None] * sup
     # plus an absolute floor for the rounding of the node matrices themselves (ZOH by expm, ~1e-15)
-    return terms.sum(axis=1) * (1 + 1e-12) + ROUNDING_FLOOR, terms
+    out = terms.sum(axis=1) * (1 + 1e-12) + ROUNDING_FLOOR
+    rnd = _coefficient_rounding(lift, cell_lo, cell_hi, controller_mats)
+    return (out if rnd is None else out + rnd), terms
+
+
+def _coefficient_rounding(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, K: dict) -> np.ndarray | None:
+    """Per cell, an entrywise bound of ``|A_cl(exact coefficients) - A_cl(double coefficients)|`` (plant rows) where
+    some exact coefficient of the lift is no double (None if all are): the matrices ``X0, Xk, C0, Ck`` carry them
+    rounded, the interpolation is of the rounded plant, and this is what the rounding moves, by the first-order
+    Dyson bound ``|e^{X+δ} - e^X| <= Ē |δ| Ē`` (``Ē`` the majorant of the cell with ``|δ|`` added) and
+    ``|δW| = [[0, 0], [|Dk| |δC|, 0]]``, times ``1 + 1e-6`` for the higher orders of ``δ ~ 1e-16``."""
+    err = np.array([[float(abs(Fraction(float(Fraction(x))) - Fraction(x))) for x in row] for row in lift.coefficients],
+                   dtype=float)
+    if not err.any():
+        return None
+    err = err * (1 + 1e-9) + np.where(err > 0, 1e-300, 0.0)
+    n, m, p, q = lift.n, lift.m, lift.p, lift.n + lift.m
+    nt = err.shape[1] - 1
+
+    def unvec(col):
+        X = np.zeros((q, q))
+        X[:n, :n] = col[: n * n].reshape(n, n, order="F")
+        X[:n, n:] = col[n * n : n * n + n * m].reshape(n, m, order="F")
+        return X * float(lift.Ts), col[n * n + n * m :].reshape(p, n, order="F")
+
+    dX0, dC0 = unvec(err[:, 0])
+    dX = np.array([unvec(err[:, 1 + k])[0] for k in range(nt)]).reshape(nt, q, q)
+    dC = np.array([unvec(err[:, 1 + k])[1] for k in range(nt)]).reshape(nt, p, n)
+    aDk = np.abs(K["Dk"])
+    nc = K["Ck"].shape[1]
+    out = np.zeros((cell_lo.shape[0], n, n + nc))
+    for c in range(cell_lo.shape[0]):
+        lo, hi = cell_lo[c], cell_hi[c]
+        big = np.maximum(np.abs(lo), np.abs(hi))
+        tmax = big if lift.monomials is None else np.prod(np.where(np.asarray(lift.monomials) > 0, big[None, :], 1.0),
+                                                          axis=1)
+        dXc = dX0 + np.tensordot(tmax, dX, axes=1)
+        dCc = dC0 + np.tensordot(tmax, dC, axes=1)
+        # |X| and |W| over the cell: the corners' terms bound every term of the cell in modulus
+        Xa = np.abs(lift.X0) + np.tensordot(tmax, np.abs(lift.Xk), axes=1)
+        Ca = np.abs(lift.C0) + np.tensordot(tmax, np.abs(lift.Ck), axes=1)
+        Mj = Xa + dXc  # a majorant of X + s δ for s in [0, 1] over the cell (Metzler part clipped below)
+        Eb = sla.expm(Mj)
+        Wa = np.zeros((q, n + nc))
+        Wa[:n, :n] = np.eye(n)
+        Wa[n:, :n] = aDk @ Ca
+        Wa[n:, n:] = np.abs(K["Ck"])
+        dW = np.zeros_like(Wa)
+        dW[n:, :n] = aDk @ dCc
+        out[c] = ((Eb @ dXc @ Eb @ Wa + Eb @ dW) * (1 + 1e-6))[:n]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- cover

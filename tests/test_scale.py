@@ -101,11 +101,12 @@ def test_design_plants_are_bounded(hc):
     assert np.allclose(syn[0][0], Ad, atol=1e-9) and np.allclose(syn[0][1], Bd, atol=1e-9)
     syn2, screen2, _ = design_plants(lift, pr.ts, max_vertices=16, max_screen=100)
     assert len(syn2) == 16 and len(screen2) == 16 + 100
-    # few ratios (the problem's own box: the two tyre stiffnesses, 3 ratios): the corners of the phi-box for both
+    # few ratios (the problem's own box: the two tyre stiffnesses, now 2 ratios c_wf, c_wr with the exact
+    # coefficients 1/80, 1/70 where the fit of the entries on each other took 3): the phi-box corners for both
     pr0 = half_car({"c_wf": [360000.0, 440000.0], "c_wr": [360000.0, 440000.0]})
     small = affine_lift(sp, pipeline.box_of(pr0, sp), pr.ts)
     s1, s2, _ = design_plants(small, pr.ts)
-    assert len(s1) == len(s2) == len(vertex_plants(small, pr.ts)) == 2 ** small.box.d == 8
+    assert len(s1) == len(s2) == len(vertex_plants(small, pr.ts)) == 2 ** small.box.d == 4
     # the multi-affine lift of the payload box: its 32 corners, each the physical plant at a corner of the box
     psi = affine_lift(sp, box, pr.ts)
     s1, s2, _ = design_plants(psi, pr.ts)
@@ -167,3 +168,40 @@ def test_multi_affine_cover_coordinates_and_remainder(hc):
     assert 0.0 < worst <= 1.0
     worst2, ent2 = _interpolation_check(lift, K, [3, 2, 2, 2, 2], 4, rng)
     assert worst2 <= 1.0 and ent2.max() < ent.max()  # refining the first coordinate shrinks the bound
+
+
+def test_inexact_coefficients_are_bounded_in_the_remainder():
+    """Quarter car with the wheel mass fixed: c_c enters as c_c/33 (1/33 is no double): the lift keeps the exact
+    fractions, the matrices the rounded doubles, and the entry bounds carry what the rounding can move (tiny, but
+    counted); where every coefficient is a double nothing is added."""
+    from fractions import Fraction
+
+    from studio.cover import _coefficient_rounding, _controller_mats
+
+    path = ROOT / "problems" / "quarter_car_paper.toml"
+    data = tomllib.loads(path.read_text())
+    data["parameters"]["system"] = dict(data["parameters"]["model"])
+    data["parameters"]["box"] = {"m_c": [180.0, 220.0], "c_c": [8100.0, 9900.0]}
+    pr = parse_problem(data, path=path)
+    sp = pipeline.plant_of(pr)
+    box = pipeline.box_of(pr, sp)
+    lift = affine_lift(sp, box, pr.ts)
+    assert lift.multi_affine and lift.basis == ("1/m_c", "c_c") and lift.box.d == 2
+    assert "exact fractional coefficients" in lift.proof
+    assert any(Fraction(float(Fraction(x))) != Fraction(x) for row in lift.coefficients for x in row)
+    K = pipeline.design_of(pr, pipeline.plants_of(pr, sp)[0]).controllers["smc"]
+    Km = dict(zip(("Ak", "Bk", "Ck", "Dk"), _controller_mats(K)))
+    nodes, cells, clo, chi = grid_cells(lift.box, [2, 2])
+    rnd = _coefficient_rounding(lift, clo, chi, Km)
+    assert rnd is not None and 0.0 < rnd.max() < 1e-12
+    # the lift's matrices against the builder (a second way) at a random point
+    th = box.lo + 0.3 * box.widths
+    A, B, C = sp.matrices(box.params(th))
+    A2, B2, C2 = lift.matrices(lift.phi(th))
+    assert np.allclose(A, A2, rtol=1e-13, atol=1e-9) and np.allclose(B, B2, rtol=1e-13, atol=1e-9)
+    data["parameters"]["box"] = {"m_c": [180.0, 220.0]}
+    pr1 = parse_problem(data, path=path)
+    lift1 = affine_lift(sp, pipeline.box_of(pr1, sp), pr.ts)
+    assert all(Fraction(float(Fraction(x))) == Fraction(x) for row in lift1.coefficients for x in row)
+    _, _, lo1, hi1 = grid_cells(lift1.box, [2] * lift1.box.d)
+    assert _coefficient_rounding(lift1, lo1, hi1, Km) is None
