@@ -306,6 +306,12 @@ def _exact_float(f: Fraction) -> bool:
     return Fraction(float(f)) == f
 
 
+PHYSICAL_ON_TIES = False
+"""Take the multi-affine cover also where it has as many coordinates as the affine lift has ratios (its nodes are
+physical plants, the affine lift's hull corners need not be). Off by default for now: on the paper problem it
+certifies the estimator law (complement rate <= 0.99396 on 48 nodes, the largest node radius 0.97572 = that of the
+physical box), where the affine hull has a non-physical corner of radius 1.41, and the certificates, the notebooks
+and the tests that state the old figures are to be updated with it."""
 MAX_MONOMIAL_TERMS = 256
 """Largest number of terms an intermediate value of the monomial expansion may have (else no monomial lift)."""
 
@@ -493,14 +499,16 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0, multi_affine: bool
     # that are short binary fractions: decimals such as a_f = 1.1 make every entry a ratio of its own)
     mono = _monomial_lift(fv, [th[j] for j in range(box.d)], box.names, nonconst) if r > 1 else None
     psi = None
-    if mono is not None and len(mono[0]) < r:
+    if mono is not None and multi_affine:
+        psi = _multi_affine_coordinates(mono[0], box)
+    use_psi = psi is not None and (len(psi[0]) < r or (PHYSICAL_ON_TIES and len(psi[0]) == r))
+    if mono is not None and (len(mono[0]) < r or use_psi):
         monos, rows = mono
         r = len(monos)
         full = np.array([[float(x) for x in row] for row in rows], dtype=float).reshape(Lv, 1 + r)
         cstr = [[str(x) for x in row] for row in rows]
         phis = ca.vertcat(*[_monomial_sx([th[j] for j in range(box.d)], ex) for ex in monos])
         names = tuple(_monomial_name(box.names, ex) for ex in monos)
-        psi = _multi_affine_coordinates(monos, box) if multi_affine else None
         term_names = names
     # exact proof that v(θ) = full @ [1; φ(θ)] for every θ (with the exact fractions where they are no doubles)
     resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
@@ -513,7 +521,7 @@ def affine_lift(plant, box: Box, Ts: float, *, seed: int = 0, multi_affine: bool
     if not ok:
         raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
     exps = None
-    if psi is not None and len(psi[0]) < r:
+    if use_psi:
         # the cover's coordinates: psi_j = theta_j or 1/theta_j; the terms are products of distinct psi_j
         cols, exps = psi
         syms = [th[j] for j in range(box.d)]
@@ -1373,12 +1381,14 @@ def size_error(lift: Lift, counts: Sequence[int], need: int, budget: int, *, wha
     _, N, _ = grid_shape(lift.box, counts)
     r = lift.box.d
     per = ratio_parameters(lift)
+    coords = "coordinates psi" if lift.multi_affine else "ratios phi"
     share = ", ".join(f"{k} enters {v}" for k, v in per.items() if v)
     top = [k for k, v in per.items() if v == max(per.values(), default=0)] if per else []
     return DesignError(
-        f"{what} of the box is out of reach: {N:.3g} nodes ({r} ratios phi of the exact lift, node counts "
+        f"{what} of the box is out of reach: {N:.3g} nodes ({r} {coords} of the exact lift, node counts "
         f"{list(counts)}) would need about {need / 2**30:.3g} GB, more than the {budget / 2**30:.3g} GB allowed. "
-        f"The node count grows with the number of ratios (2 nodes each), not with the ranges: {share or 'no ratio'}. "
+        f"The node count grows with the number of {coords} (2 nodes each), not with the ranges: "
+        f"{share or 'none'}. "
         f"To make it feasible, hold {' or '.join(top) or 'a parameter'} at its model value (remove it from "
         f"[parameters.box]; the verification points still cover it), or certify a box with fewer uncertain "
         f"parameters; a smaller range only reduces the refinement"

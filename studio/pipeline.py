@@ -301,7 +301,9 @@ def certified_design(problem: Problem, sp: SymbolicPlant, model: DiscretePlant, 
         key = (K.kind, K.Ak.tobytes(), K.Bk.tobytes(), K.Ck.tobytes(), K.Dk.tobytes())
         if key not in cache:
             _say(progress, f"certifying the candidate {name}")
-            e = certify_controller(sp, ts, box, K, find_gamma=False)
+            # whether it is certified, not its best rate: the first proof at rate 1 settles it (rate_tol = 1 stops
+            # the rate search there; the run's certificate searches the rate of the law chosen)
+            e = certify_controller(sp, ts, box, K, find_gamma=False, rate_tol=1.0)
             cache[key] = e.get("rate") is not None or e.get("complement_rate") is not None
         return cache[key]
 

@@ -205,3 +205,14 @@ def test_inexact_coefficients_are_bounded_in_the_remainder():
     assert all(Fraction(float(Fraction(x))) == Fraction(x) for row in lift1.coefficients for x in row)
     _, _, lo1, hi1 = grid_cells(lift1.box, [2] * lift1.box.d)
     assert _coefficient_rounding(lift1, lo1, hi1, Km) is None
+
+
+def test_certify_out_of_reach_is_exit_3_before_allocating(hc, monkeypatch):
+    from studio.lmi.certify import certify_controller
+
+    pr, sp, box = hc
+    K = pipeline.design_of(pr, pipeline.plants_of(pr, sp)[0]).controllers["smc"]
+    monkeypatch.setattr(box_mod, "MEMORY_BUDGET", 2**20)
+    with pytest.raises(DesignError, match=r"out of reach: 32 nodes \(5 coordinates psi") as exc:
+        certify_controller(sp, pr.ts, box, K, find_gamma=False)
+    assert exit_code(exc.value) == 3 and "hold " in str(exc.value)
