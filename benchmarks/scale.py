@@ -75,7 +75,8 @@ def _case(states: int, k: int) -> dict:
         from studio.lmi.certify import _lift
 
         lift = _lift(sp, box, pr.ts)
-        out["lift"] = {"kind": "multi-affine" if lift.multi_affine else "affine", "coordinates": lift.box.d,
+        out["lift"] = {"kind": "multi-affine" if getattr(lift, "multi_affine", False) else "affine",
+                       "coordinates": lift.box.d,
                        "terms": int(lift.Xk.shape[0])}
         t1 = time.perf_counter()
         props = candidate_designs(sp, pr.ts, box, "smc", nominal=nominal)
@@ -97,16 +98,19 @@ def _case(states: int, k: int) -> dict:
     return out
 
 
-def run_case(states: int, k: int, *, memory: float, timeout: float) -> dict:
-    """Run :func:`_case` in a fresh interpreter with an address-space limit of ``memory`` bytes."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+def run_case(states: int, k: int, *, memory: float, timeout: float, package: Path = ROOT) -> dict:
+    """Run :func:`_case` in a fresh interpreter with an address-space limit of ``memory`` bytes, importing studio
+    from ``package`` (a checkout: this one, or another revision for a before/after table)."""
+    env = dict(os.environ, PYTHONPATH=str(package), OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
     code = ("import json, resource, sys; "
             f"resource.setrlimit(resource.RLIMIT_AS, ({int(memory)}, {int(memory)})); "
             f"sys.path.insert(0, {str(ROOT / 'benchmarks')!r}); import scale; "
+            f"import studio; assert studio.__file__.startswith({str(package)!r}), studio.__file__; "
             f"print(json.dumps(scale._case({states}, {k})))")
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout)
+        p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout,
+                           cwd=str(package))  # "-c" puts the working folder first on sys.path
     except subprocess.TimeoutExpired:
         return {"states": states, "params": k, "outcome": f"timeout after {timeout:g} s",
                 "seconds": time.perf_counter() - t0}
@@ -140,6 +144,8 @@ def main(argv=None) -> int:
     ap.add_argument("--memory", type=float, default=8e9, help="address-space limit per case (bytes)")
     ap.add_argument("--timeout", type=float, default=1800.0, help="seconds per case")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--package", type=Path, default=ROOT,
+                    help="checkout whose studio is measured (default this one; another for the 'before' column)")
     args = ap.parse_args(argv)
     if args.quick:
         cases = [(4, 1), (4, 2)]
@@ -149,11 +155,12 @@ def main(argv=None) -> int:
     print(HEADER, flush=True)
     rows = []
     for s, k in cases:
-        r = run_case(s, k, memory=args.memory, timeout=args.timeout)
+        r = run_case(s, k, memory=args.memory, timeout=args.timeout, package=args.package)
         rows.append(r)
         print(_row(r), flush=True)
     if not args.quick:
-        doc = {"spread": SPREAD, "memory_limit": args.memory, "load_average": os.getloadavg(),
+        doc = {"package": str(args.package), "spread": SPREAD, "memory_limit": args.memory,
+               "load_average": os.getloadavg(),
                "cpus": os.cpu_count(), "rows": rows}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         if args.out.exists() and (args.states or args.params):

@@ -188,8 +188,10 @@ def test_entry_bounds_dominate_the_true_interpolation_error(quarter_car, kind, c
 def _problems_with_box():
     from studio.problem import load_problem
 
-    # the four-poster's certificate takes minutes (a 26-state loop over its box): a slow test
-    return [pytest.param(path, marks=pytest.mark.slow) if path.stem == "full_car_four_poster" else path
+    # the four-poster's certificate takes minutes (a 26-state loop over its box), the payload half car's too (a
+    # 5-parameter box, the gamma search): slow tests
+    return [pytest.param(path, marks=pytest.mark.slow) if path.stem in ("full_car_four_poster", "half_car_payload")
+            else path
             for path in PROBLEMS if load_problem(path).box]
 
 
