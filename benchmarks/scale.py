@@ -20,6 +20,11 @@ certified rate (or why none), wall seconds of each phase and the peak resident m
 (``resource.getrusage``, which includes Clarabel's and CasADi's allocations). A box out of reach ends as the
 DesignError it raises (exit 3 of ``studio``), recorded as such. The machine's load average is stored with the
 results: the seconds depend on it, the memory does not.
+
+``benchmarks/results/scale.json`` holds the rows of this revision (``rows``) and, under ``before``, those of the
+revision before the multi-affine cover (``--package`` pointed at a checkout of it, ``--out`` elsewhere, the rows
+copied in): the half car with 3 or 5 parameters in the box ran out of 8 GB there (35 and 39 ratios of the lift) and
+takes 26 s / 192 MB and 152 s / 308 MB here (8 and 32 nodes), on a machine at load average ~10.
 """
 
 from __future__ import annotations
@@ -72,9 +77,9 @@ def _case(states: int, k: int) -> dict:
         nominal = pipeline.plants_of(pr, sp)[0]
         K = pipeline.design_of(pr, nominal).controllers["smc"]
         box = pipeline.box_of(pr, sp)
-        from studio.lmi.certify import _lift
+        from studio.cover import affine_lift
 
-        lift = _lift(sp, box, pr.ts)
+        lift = affine_lift(sp, box, pr.ts)
         out["lift"] = {"kind": "multi-affine" if getattr(lift, "multi_affine", False) else "affine",
                        "coordinates": lift.box.d,
                        "terms": int(lift.Xk.shape[0])}
