@@ -13,6 +13,18 @@ vertices proves nothing in between. The argument used (stated in every certifica
    the relations and proves them in exact rational arithmetic (:func:`rational_identity`). The physical
    box maps into the φ-box, the outward-rounded interval hull of φ over the box
    (:func:`studio.symbolic.interval_eval`); certifying the φ-box (a superset) certifies the physical box.
+   Where the fit of the entries on each other needs many ratios (decimals such as ``a_f = 1.1`` are no short
+   binary fractions, so every entry becomes a ratio of its own), the lift is taken on the *monomials* of the
+   entries (:func:`_monomial_lift`: an exact expansion of the expression graph into sums of constant multiples
+   of ``Π θ_j^{e_j}``, the graph's own doubles as coefficients). **Multi-affine lift:** where every parameter
+   enters those monomials with exponents of one sign and modulus 1 (masses as ``1/m``, springs and dampers as
+   ``c``, ``d``), the cover's coordinates are ``ψ_j = θ_j`` or ``1/θ_j`` and each term is a product of distinct
+   ψ_j (``Lift.monomials``): the ψ-box is the exact image of the physical box (every node a physical plant),
+   and it has one coordinate per uncertain parameter, not one per ratio (a half car with body mass, pitch
+   inertia, a wheel mass, a spring and a damper: 5 coordinates and 32 corners instead of 9 ratios and 512).
+   X(ψ) is then affine in each ψ_j separately, ``∂_jj X = 0``, and the remainder bound of step 3 holds with
+   the slopes ``X_j(ψ)`` taken at their sups over the cell plus the mixed terms ``X_jk``
+   (:func:`_multi_affine_data`).
 2. **Grid and cells.** The φ-box is cut into cells by ``k_j`` nodes per φ_j (per-parameter counts,
    refined where the remainder matters, :func:`studio.lmi.certify.refine_counts`). In a cell with widths ``h_j`` the
    multilinear interpolant ``I f(φ) = Σ_i α_i(φ) f(φ_i)`` over its ``2^r`` corners has weights
@@ -57,6 +69,7 @@ vertices proves nothing in between. The argument used (stated in every certifica
 
 from __future__ import annotations
 
+import itertools
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -68,9 +81,9 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 
-from .box import Box, grid_cells
+from .box import Box, grid_bytes, grid_cells, grid_shape, memory_budget
 from .discretize import readonly, zoh
-from .errors import DimensionError, ProblemError, StudioError
+from .errors import DesignError, DimensionError, ProblemError, StudioError
 from .invariance import (
     controller_residual,
     directions,
@@ -84,7 +97,7 @@ from .invariance import (
     unit_circle_subspace,
     vector_text,
 )
-from .symbolic import IntervalUnsupported, interval_eval
+from .symbolic import IntervalUnsupported, Semantics, degree_bounds, interval_eval, program, rational_eval, walk
 
 if TYPE_CHECKING:
     from .plant import SymbolicPlant
@@ -97,6 +110,9 @@ __all__ = [
     "affine_lift",
     "loop_structure_residual",
     "cover_box",
+    "cover_bytes",
+    "check_cover_size",
+    "ratio_parameters",
     "remainder_maps",
     "balancing",
     "lyapunov_coordinates",
@@ -115,6 +131,51 @@ ARGUMENT = (
     "controller rows are affine, hence exact); the LMIs with row/column multipliers (S-procedure) hold at every "
     "node for every remainder with these entry bounds, which proves every matrix of the box"
 )
+
+
+# ------------------------------------------------------------- exact identity with fractional coefficients
+
+
+def _rows_identity(resid: ca.Function, fv: ca.Function, fterms: ca.Function, rows: list, box: Box, *,
+                   max_points: int = 20000) -> tuple[bool, str]:
+    """Prove ``v(θ) ≡ rows @ [1; t(θ)]`` with exact fractions ``rows`` that are no doubles (so no SX graph holds
+    them): as :func:`rational_identity`, on a product grid of ``deg_j + 1`` interior points per parameter, the
+    degrees bounded on ``resid`` (the same expression with the rounded coefficients: the degree count is
+    structural), ``v`` and ``t`` evaluated exactly (:func:`studio.symbolic.rational_eval`) and the right-hand
+    side summed in fractions."""
+    d = box.d
+    try:
+        degs = degree_bounds(program(resid))
+        pv, pt = program(fv), program(fterms)
+    except IntervalUnsupported as exc:
+        return False, f"not a rational expression ({exc})"
+    nmax = np.zeros(d, dtype=int)
+    for num, _ in degs.values():
+        nmax = np.maximum(nmax, num[:d])
+    npts = int(np.prod(nmax + 1))
+    if npts > max_points:
+        return False, f"degree bound needs {npts} exact evaluations (> {max_points})"
+    axes = []
+    for j in range(d):
+        lo = Fraction(box.lo[j]).limit_denominator(10**6)
+        hi = Fraction(box.hi[j]).limit_denominator(10**6)
+        if hi == lo:
+            hi = lo + 1
+        k = int(nmax[j]) + 1
+        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
+    for point in itertools.product(*axes):
+        try:
+            vals = rational_eval(pv, list(point))
+            t = [Fraction(1)] + rational_eval(pt, list(point))
+        except ZeroDivisionError:
+            return False, f"division by zero at the exact grid point {[float(x) for x in point]}"
+        for e, (val, row) in enumerate(zip(vals, rows)):
+            if sum(c * x for c, x in zip(row, t)) != val:
+                return False, f"entry {e} differs at {[float(x) for x in point]}"
+    return True, (
+        f"rational identity proven exactly (exact fractional coefficients): numerator degrees {nmax.tolist()} per "
+        f"parameter, {npts} exact evaluations on a product grid"
+    )
 
 
 # ---------------------------------------------------------------------------------------- affine lift
@@ -159,10 +220,19 @@ class Lift:
     p: int
     Ts: float
     proof: str
+    monomials: np.ndarray | None = None
+
+    def terms(self, point: ArrayLike) -> np.ndarray:
+        """The values of the lift's terms at a point of :attr:`box`: the point itself (affine lift), or the products
+        ``Π_j ψ_j^{e_kj}`` of the multi-affine lift (``monomials`` = the 0/1 exponents e, one row per term)."""
+        point = np.asarray(point, dtype=float)
+        if self.monomials is None:
+            return point
+        return np.prod(np.where(self.monomials > 0, point[None, :], 1.0), axis=1)
 
     def matrices(self, phi: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A_c, B_c, C)`` at a point φ of the lifted box."""
-        phi = np.asarray(phi, dtype=float)
+        phi = self.terms(phi)
         X = self.X0 + np.tensordot(phi, self.Xk, axes=1)
         C = self.C0 + np.tensordot(phi, self.Ck, axes=1)
         n = self.n
@@ -175,6 +245,10 @@ class Lift:
     @property
     def _phi_fun(self):
         return self.__dict__["_fun"]
+
+    @property
+    def multi_affine(self) -> bool:
+        return self.monomials is not None
 
     def scaled(self, gamma: float, plant: SymbolicPlant) -> Lift:
         """The lift of the physical box scaled by γ about its nominal point."""
@@ -200,7 +274,145 @@ def _exact_float(f: Fraction) -> bool:
     return Fraction(float(f)) == f
 
 
-def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0) -> Lift:
+PHYSICAL_ON_TIES = False
+"""Take the multi-affine cover also where it has as many coordinates as the affine lift has ratios (its nodes are
+physical plants, the affine lift's hull corners need not be). Off by default for now: on the paper problem it
+certifies the estimator law (complement rate <= 0.99396 on 48 nodes, the largest node radius 0.97572 = that of the
+physical box), where the affine hull has a non-physical corner of radius 1.41, and the certificates, the notebooks
+and the tests that state the old figures are to be updated with it."""
+MAX_MONOMIAL_TERMS = 256
+"""Largest number of terms an intermediate value of the monomial expansion may have (else no monomial lift)."""
+
+
+def _lmul(a: dict, b: dict) -> dict:
+    out: dict = {}
+    for ea, ca_ in a.items():
+        for eb, cb in b.items():
+            e = tuple(x + y for x, y in zip(ea, eb))
+            out[e] = out.get(e, Fraction(0)) + ca_ * cb
+    out = {e: c for e, c in out.items() if c != 0}
+    if len(out) > MAX_MONOMIAL_TERMS:
+        raise IntervalUnsupported(f"the monomial expansion exceeds {MAX_MONOMIAL_TERMS} terms")
+    return out
+
+
+def _ladd(a: dict, b: dict, sign: int = 1) -> dict:
+    out = dict(a)
+    for e, c in b.items():
+        out[e] = out.get(e, Fraction(0)) + sign * c
+    out = {e: c for e, c in out.items() if c != 0}
+    if len(out) > MAX_MONOMIAL_TERMS:
+        raise IntervalUnsupported(f"the monomial expansion exceeds {MAX_MONOMIAL_TERMS} terms")
+    return out
+
+
+def _linv(a: dict) -> dict:
+    if len(a) != 1:
+        raise IntervalUnsupported("division by a sum: the entry is no sum of monomials")
+    (e, c), = a.items()
+    return {tuple(-x for x in e): 1 / c}
+
+
+class _Laurent(Semantics):
+    """Exact expansion of a rational SX function into sums ``Σ c · Π θ_j^{e_j}`` (integer exponents, exact
+    rational coefficients: the doubles of the graph's constants); a division by a sum is not supported."""
+
+    error = IntervalUnsupported
+    supported = "the monomial lift needs + - * and divisions by a monomial"
+    rules = {
+        "assign": lambda a: a,
+        "neg": lambda a: {e: -c for e, c in a.items()},
+        "twice": lambda a: {e: 2 * c for e, c in a.items()},
+        "add": _ladd,
+        "sub": lambda a, b: _ladd(a, b, -1),
+        "mul": _lmul,
+        "sq": lambda a: _lmul(a, a),
+        "inv": _linv,
+        "div": lambda a, b: _lmul(a, _linv(b)),
+    }
+
+    def __init__(self, prog):
+        self.d = prog.n_variables
+        self.offsets = [prog.offset(i) for i in range(len(prog.in_sizes))]
+        self.zero = (0,) * self.d
+        self.out: dict = {}
+
+    def constant(self, value):
+        return {self.zero: Fraction(value)} if value != 0 else {}
+
+    def input(self, index, entry):
+        e = [0] * self.d
+        e[self.offsets[index] + entry] = 1
+        return {tuple(e): Fraction(1)}
+
+    def output(self, index, entry, value):
+        self.out[entry] = value
+
+
+def _monomial_name(names, e) -> str:
+    num = [nm for nm, k in zip(names, e) for _ in range(max(k, 0))]
+    den = [nm for nm, k in zip(names, e) for _ in range(max(-k, 0))]
+    top = "*".join(num) if num else "1"
+    if not den:
+        return top
+    return f"{top}/{den[0]}" if len(den) == 1 else f"{top}/({'*'.join(den)})"
+
+
+def _monomial_sx(syms, e):
+    out = ca.SX(1)
+    for s, k in zip(syms, e):
+        for _ in range(abs(k)):
+            out = out * s if k > 0 else out / s
+    return out
+
+
+def _multi_affine_coordinates(monos: list, box: Box):
+    """``([(parameter index, sign)], exponent rows)`` when every parameter enters the monomials with exponents of
+    one sign and modulus <= 1 (then each monomial is a product of distinct ``ψ_j = θ_j^{sign}``) and the box
+    keeps the inverted ones away from 0; else None."""
+    E = np.array(monos, dtype=int).reshape(len(monos), box.d)
+    if E.size == 0 or np.abs(E).max() > 1:
+        return None
+    cols = []
+    for j in range(box.d):
+        sg = set(np.sign(E[:, j]).tolist()) - {0}
+        if len(sg) > 1:
+            return None
+        if not sg:
+            continue
+        sign = sg.pop()
+        if sign < 0 and box.lo[j] <= 0 <= box.hi[j]:
+            return None
+        cols.append((j, sign))
+    exps = [[abs(int(E[k, j])) for j, _ in cols] for k in range(E.shape[0])]
+    return cols, exps
+
+
+def _monomial_lift(fv: ca.Function, syms, names, nonconst: list):
+    """The lift on the monomials of the entries (module docstring, step 1): every entry of the plant that is a
+    sum of constant multiples of monomials ``Π θ_j^{e_j}`` is affine in the distinct non-constant monomials,
+    with exact rational coefficients (products and quotients of the graph's doubles, e.g. ``1.1/80`` where a
+    wheel mass is fixed: the floating-point matrices carry them rounded, and :func:`entry_bounds` adds what the
+    rounding can move, :func:`_coefficient_rounding`). Returns ``(monomials, coefficient rows)`` or None when an
+    entry is no such sum (then the entries are fitted on each other)."""
+    try:
+        terms = walk(fv, _Laurent(program(fv))).out
+    except IntervalUnsupported:
+        return None
+    zero = (0,) * len(names)
+    monos: list = []
+    for e in range(fv.numel_out()):
+        for ex in terms.get(e, {}):
+            if ex != zero and ex not in monos:
+                monos.append(ex)
+    rows = []
+    for e in range(fv.numel_out()):
+        t = terms.get(e, {})
+        rows.append([t.get(zero, Fraction(0))] + [t.get(ex, Fraction(0)) for ex in monos])
+    return monos, rows
+
+
+def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0, multi_affine: bool = True) -> Lift:
     """Find and prove the affine lift of :class:`Lift` for ``plant`` over ``box``."""
     from .plant import refuse_delay
 
@@ -252,13 +464,41 @@ def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0) -> 
             row = list(coef[e]) + [Fraction(0)] * (1 + r - len(coef[e]))
         full[e] = [float(x) for x in row]
         cstr.append([str(x) for x in row])
-    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ
     phis = ca.vertcat(*[v[e] for e in basis]) if r else ca.SX(0, 1)
+    names = tuple(str(v[e]) for e in basis)
+    # the monomials of the entries, where they are fewer than the fitted ratios (the fit needs coefficients
+    # that are short binary fractions: decimals such as a_f = 1.1 make every entry a ratio of its own)
+    mono = _monomial_lift(fv, [th[j] for j in range(box.d)], box.names, nonconst) if r > 1 else None
+    psi = None
+    if mono is not None and multi_affine:
+        psi = _multi_affine_coordinates(mono[0], box)
+    use_psi = psi is not None and (len(psi[0]) < r or (PHYSICAL_ON_TIES and len(psi[0]) == r))
+    if mono is not None and (len(mono[0]) < r or use_psi):
+        monos, rows = mono
+        r = len(monos)
+        full = np.array([[float(x) for x in row] for row in rows], dtype=float).reshape(Lv, 1 + r)
+        cstr = [[str(x) for x in row] for row in rows]
+        phis = ca.vertcat(*[_monomial_sx([th[j] for j in range(box.d)], ex) for ex in monos])
+        names = tuple(_monomial_name(box.names, ex) for ex in monos)
+        term_names = names
+    # exact proof that v(θ) = full @ [1; φ(θ)] for every θ (with the exact fractions where they are no doubles)
     resid = v - ca.mtimes(ca.DM(full), ca.vertcat(ca.SX(1), phis))
-    ok, detail = rational_identity(ca.Function("lift_residual", [th], [ca.densify(resid)]), box)
+    rfun = ca.Function("lift_residual", [th], [ca.densify(resid)])
+    exact = [[Fraction(x) for x in row] for row in cstr]
+    if all(_exact_float(x) for row in exact for x in row):
+        ok, detail = rational_identity(rfun, box)
+    else:
+        ok, detail = _rows_identity(rfun, fv, ca.Function("terms", [th], [ca.densify(phis)]), exact, box)
     if not ok:
         raise IntervalUnsupported(f"the affine lift of the plant could not be proven exactly: {detail}")
-    names = tuple(str(v[e]) for e in basis)
+    exps = None
+    if use_psi:
+        # the cover's coordinates: psi_j = theta_j or 1/theta_j; the terms are products of distinct psi_j
+        cols, exps = psi
+        syms = [th[j] for j in range(box.d)]
+        phis = ca.vertcat(*[syms[j] if sg > 0 else 1 / syms[j] for j, sg in cols])
+        names = tuple(box.names[j] if sg > 0 else f"1/{box.names[j]}" for j, sg in cols)
+        r = len(cols)
     if r:
         fphi = ca.Function("phi", [th], [ca.densify(phis)])
         lo, hi = interval_eval(fphi, box.lo[None], box.hi[None])
@@ -280,8 +520,9 @@ def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0) -> 
         return X * float(Ts), c
 
     X0, C0 = unvec(full[:, 0])
-    Xk = np.array([unvec(full[:, 1 + k])[0] for k in range(r)]).reshape(r, q, q)
-    Ck = np.array([unvec(full[:, 1 + k])[1] for k in range(r)]).reshape(r, p, n)
+    nt = full.shape[1] - 1
+    Xk = np.array([unvec(full[:, 1 + k])[0] for k in range(nt)]).reshape(nt, q, q)
+    Ck = np.array([unvec(full[:, 1 + k])[1] for k in range(nt)]).reshape(nt, p, n)
     lift = Lift(
         basis=names,
         box=pbox,
@@ -295,7 +536,13 @@ def affine_lift(plant: SymbolicPlant, box: Box, Ts: float, *, seed: int = 0) -> 
         m=m,
         p=p,
         Ts=float(Ts),
-        proof=f"[A_c, B_c, C] affine in phi = {list(names)}; {detail}; phi-box = interval hull of the physical box",
+        proof=(f"[A_c, B_c, C] affine in phi = {list(names)}; {detail}; phi-box = interval hull of the physical box"
+               if exps is None else
+               f"[A_c, B_c, C] multi-affine in psi = {list(names)} (affine in the {nt} products "
+               f"{term_names}, each of distinct psi_j); {detail}; psi-box = interval "
+               f"image of the physical box (psi_j = theta_j or 1/theta_j: every point of the psi-box is a physical "
+               f"plant)"),
+        monomials=None if exps is None else readonly(np.array(exps, dtype=int).reshape(nt, r)),
     )
     lift.__dict__["_fun"] = fphi
     return lift
@@ -401,6 +648,88 @@ def _majorant_variation(lift: Lift, mid: np.ndarray, h: np.ndarray, K: dict) -> 
     return out
 
 
+def _term_slopes(E: np.ndarray, lo: np.ndarray, hi: np.ndarray, mid: np.ndarray):
+    """Of the products ``t_k(ψ) = Π_j ψ_j^{E_kj}`` (E 0/1) over the cell ``[lo, hi]``: the first partials at the
+    centre ``(s, nt)``, entrywise sups of ``|∂_j t_k|`` ``(s, nt)`` and of ``|∂_j ∂_i t_k|`` ``(s, s, nt)`` over the
+    cell, and a bound of ``|t_k(ψ) - t_k(mid)|`` ``(nt,)`` over the cell (mean value theorem, ``Σ_j h_j/2 sup|∂_j|``).
+    Each ``t_k`` is affine in each ψ_j, so ``∂_jj t_k = 0``."""
+    nt, s_ = E.shape
+    big = np.maximum(np.abs(lo), np.abs(hi))
+    d1c = np.zeros((s_, nt))
+    d1 = np.zeros((s_, nt))
+    d2 = np.zeros((s_, s_, nt))
+    for k in range(nt):
+        on = [j for j in range(s_) if E[k, j] > 0]
+        for j in on:
+            rest = [i for i in on if i != j]
+            d1c[j, k] = np.prod(mid[rest]) if rest else 1.0
+            d1[j, k] = np.prod(big[rest]) if rest else 1.0
+            for i in rest:
+                rest2 = [x for x in rest if x != i]
+                d2[j, i, k] = np.prod(big[rest2]) if rest2 else 1.0
+    dt = ((hi - lo) / 2.0) @ d1
+    # outward: the products of floats above are exact to a few ulp; inflate
+    return d1c, d1 * (1 + 1e-12), d2 * (1 + 1e-12), dt * (1 + 1e-12)
+
+
+def _multi_affine_data(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, K: dict):
+    """``(centre values, variation bounds)`` of ``∂_jj A_cl`` per cell for the multi-affine lift, each
+    (Kc, s, n, n + nc) (module docstring, step 3, with ``X_j(ψ) = Σ_k ∂_j t_k(ψ) X_k`` depending on the other ψ).
+
+    ``∂_jj [I 0] e^X W = [I 0](D²e^X[X_j, X_j] W + 2 De^X[X_j] W_j)`` (``X_jj = 0``, ``W_jj = 0``), exact at the
+    centre (Van Loan); its derivative along ψ_k adds to the affine case the mixed slopes ``X_jk``, ``W_jk``:
+    ``∂_k(...) = [I 0]((D³[X_j, X_j, X_k] + 2 D²[X_jk, X_j]) W + D²[X_j, X_j] W_k + 2 (D²[X_j, X_k] + De^X[X_jk]) W_j
+    + 2 De^X[X_j] W_jk)``, each bounded by the Dyson majorant ``Ē = e^{M⁺}`` with the slopes at their entrywise sups
+    over the cell."""
+    n = lift.n
+    nc = K["Ck"].shape[1]
+    E = np.asarray(lift.monomials) > 0
+    s_ = lift.box.d
+    Xt, aXt = lift.Xk, np.abs(lift.Xk)
+    Wt = _W_slopes(lift, K)  # per term: [[0, 0], [Dk C_k, 0]]
+    aWt = np.abs(Wt)
+    Kc = cell_lo.shape[0]
+    center = np.zeros((Kc, s_, n, n + nc))
+    var = np.zeros((Kc, s_, n, n + nc))
+    for c in range(Kc):
+        lo, hi = cell_lo[c], cell_hi[c]
+        mid = 0.5 * (lo + hi)
+        hk = (hi - lo) / 2.0
+        tm = lift.terms(mid)
+        d1c, d1, d2, dt = _term_slopes(E, lo, hi, mid)
+        Xm = lift.X0 + np.tensordot(tm, Xt, axes=1)
+        Wm = _W(lift, lift.C0 + np.tensordot(tm, lift.Ck, axes=1), K)
+        Xj_c = np.tensordot(d1c, Xt, axes=1)  # (s, q, q) at the centre
+        Wj_c = np.tensordot(d1c, Wt, axes=1)
+        for j in range(s_):
+            Ej, Ejj = _zoh_derivatives(Xm, Xj_c[j])
+            center[c, j] = (Ejj @ Wm + 2.0 * Ej @ Wj_c[j])[:n]
+        aXj = np.tensordot(d1, aXt, axes=1)  # (s, q, q) sup |X_j| over the cell
+        aXjk = np.tensordot(d2, aXt, axes=1)  # (s, s, q, q) sup |X_jk|
+        aWj = np.tensordot(d1, aWt, axes=1)
+        aWjk = np.tensordot(d2, aWt, axes=1)
+        Xr = np.tensordot(dt, aXt, axes=1)
+        Mj = np.abs(Xm) + Xr
+        np.fill_diagonal(Mj, np.maximum(np.diag(Xm) + np.diag(Xr), 0.0))
+        Eb = sla.expm(Mj)
+        aW = np.abs(Wm) + np.tensordot(dt, aWt, axes=1)
+        EX = np.array([Eb @ aXj[j] for j in range(s_)])
+        EXE = EX @ Eb
+        for j in range(s_):
+            Ejj = EX[j] @ EXE[j]
+            tot = np.zeros_like(aW)
+            for k in range(s_):
+                if hk[k] == 0.0:
+                    continue
+                EXjk = Eb @ aXjk[j, k]
+                Ejjk = (EX[j] @ EX[j] @ EXE[k] + EX[j] @ EX[k] @ EXE[j] + EX[k] @ EX[j] @ EXE[j]) / 3.0
+                Ejjk = Ejjk + EXjk @ EXE[j] + EX[j] @ EXjk @ Eb
+                Ejk = 0.5 * (EX[j] @ EXE[k] + EX[k] @ EXE[j]) + EXjk @ Eb
+                tot += hk[k] * (Ejjk @ aW + Ejj @ aWj[k] + 2.0 * Ejk @ aWj[j] + 2.0 * EXE[j] @ aWjk[j, k])
+            var[c, j] = tot[:n]
+    return center, var
+
+
 def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray,
                  controller_mats: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Entrywise remainder bound of the multilinear interpolation of ``A_cl`` over each cell.
@@ -420,14 +749,67 @@ def entry_bounds(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray,
         The contribution of each φ_j (``h_j²/8 · sup|∂_jj|``), for refinement.
     """
     mid, h = 0.5 * (cell_lo + cell_hi), cell_hi - cell_lo
-    center = _center_data(lift, mid, controller_mats)
-    var = _majorant_variation(lift, mid, h, controller_mats)
+    if lift.multi_affine:
+        center, var = _multi_affine_data(lift, cell_lo, cell_hi, controller_mats)
+    else:
+        center = _center_data(lift, mid, controller_mats)
+        var = _majorant_variation(lift, mid, h, controller_mats)
     # floating point: the centre values are exact to ~1e-15 relative; inflate generously
     sup = np.abs(center) * (1 + 1e-9) + var * (1 + 1e-9)
     sup = sup + 1e-13 * np.abs(center).max(axis=(2, 3), initial=0.0)[:, :, None, None]
     terms = (h**2 / 8.0)[:, :, None, None] * sup
     # plus an absolute floor for the rounding of the node matrices themselves (ZOH by expm, ~1e-15)
-    return terms.sum(axis=1) * (1 + 1e-12) + ROUNDING_FLOOR, terms
+    out = terms.sum(axis=1) * (1 + 1e-12) + ROUNDING_FLOOR
+    rnd = _coefficient_rounding(lift, cell_lo, cell_hi, controller_mats)
+    return (out if rnd is None else out + rnd), terms
+
+
+def _coefficient_rounding(lift: Lift, cell_lo: np.ndarray, cell_hi: np.ndarray, K: dict) -> np.ndarray | None:
+    """Per cell, an entrywise bound of ``|A_cl(exact coefficients) - A_cl(double coefficients)|`` (plant rows) where
+    some exact coefficient of the lift is no double (None if all are): the matrices ``X0, Xk, C0, Ck`` carry them
+    rounded, the interpolation is of the rounded plant, and this is what the rounding moves, by the first-order
+    Dyson bound ``|e^{X+δ} - e^X| <= Ē |δ| Ē`` (``Ē`` the majorant of the cell with ``|δ|`` added) and
+    ``|δW| = [[0, 0], [|Dk| |δC|, 0]]``, times ``1 + 1e-6`` for the higher orders of ``δ ~ 1e-16``."""
+    err = np.array([[float(abs(Fraction(float(Fraction(x))) - Fraction(x))) for x in row] for row in lift.coefficients],
+                   dtype=float)
+    if not err.any():
+        return None
+    err = err * (1 + 1e-9) + np.where(err > 0, 1e-300, 0.0)
+    n, m, p, q = lift.n, lift.m, lift.p, lift.n + lift.m
+    nt = err.shape[1] - 1
+
+    def unvec(col):
+        X = np.zeros((q, q))
+        X[:n, :n] = col[: n * n].reshape(n, n, order="F")
+        X[:n, n:] = col[n * n : n * n + n * m].reshape(n, m, order="F")
+        return X * float(lift.Ts), col[n * n + n * m :].reshape(p, n, order="F")
+
+    dX0, dC0 = unvec(err[:, 0])
+    dX = np.array([unvec(err[:, 1 + k])[0] for k in range(nt)]).reshape(nt, q, q)
+    dC = np.array([unvec(err[:, 1 + k])[1] for k in range(nt)]).reshape(nt, p, n)
+    aDk = np.abs(K["Dk"])
+    nc = K["Ck"].shape[1]
+    out = np.zeros((cell_lo.shape[0], n, n + nc))
+    for c in range(cell_lo.shape[0]):
+        lo, hi = cell_lo[c], cell_hi[c]
+        big = np.maximum(np.abs(lo), np.abs(hi))
+        tmax = big if lift.monomials is None else np.prod(np.where(np.asarray(lift.monomials) > 0, big[None, :], 1.0),
+                                                          axis=1)
+        dXc = dX0 + np.tensordot(tmax, dX, axes=1)
+        dCc = dC0 + np.tensordot(tmax, dC, axes=1)
+        # |X| and |W| over the cell: the corners' terms bound every term of the cell in modulus
+        Xa = np.abs(lift.X0) + np.tensordot(tmax, np.abs(lift.Xk), axes=1)
+        Ca = np.abs(lift.C0) + np.tensordot(tmax, np.abs(lift.Ck), axes=1)
+        Mj = Xa + dXc  # a majorant of X + s δ for s in [0, 1] over the cell (Metzler part clipped below)
+        Eb = sla.expm(Mj)
+        Wa = np.zeros((q, n + nc))
+        Wa[:n, :n] = np.eye(n)
+        Wa[n:, :n] = aDk @ Ca
+        Wa[n:, n:] = np.abs(K["Ck"])
+        dW = np.zeros_like(Wa)
+        dW[n:, :n] = aDk @ dCc
+        out[c] = ((Eb @ dXc @ Eb @ Wa + Eb @ dW) * (1 + 1e-6))[:n]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- cover
@@ -713,6 +1095,61 @@ def lyapunov_coordinates(A: np.ndarray, *, kappa_max: float = 1e8) -> np.ndarray
     return R
 
 
+def ratio_parameters(lift: Lift) -> dict:
+    """How many ratios φ of the lift each physical box parameter enters (``name -> count``, largest first)."""
+    tb = lift.theta_box
+    if not lift.basis or not tb.d:
+        return {}
+    sp = lift._phi_fun.sparsity_jac(0, 0)
+    J = np.array(ca.DM(sp, 1)).reshape(lift.box.d, tb.d) != 0
+    counts = {nm: int(J[:, j].sum()) for j, nm in enumerate(tb.names)}
+    return dict(sorted(counts.items(), key=lambda kv: -kv[1]))
+
+
+def cover_bytes(lift: Lift, counts: Sequence[int], ncl: int) -> int:
+    """Estimated peak bytes of :func:`cover_box` on ``counts`` for a loop of ``ncl`` states: the grid
+    (:func:`studio.box.grid_bytes`), three stacks of node matrices and, per cell, the remainder arrays (the
+    centre values, the variation majorant, their sum and the per-ratio terms, each (r, n, ncl)) and the LMIs
+    (:func:`lmi_bytes`)."""
+    _, N, Nc = grid_shape(lift.box, counts)
+    r, n = lift.box.d, lift.n
+    return (grid_bytes(lift.box, counts) + 8 * (3 * N * ncl * ncl + 5 * Nc * r * n * ncl + Nc * n * ncl)
+            + lmi_bytes(N, ncl))
+
+
+def lmi_bytes(nodes: int, ncl: int) -> int:
+    """Estimated peak bytes of the multiplier LMIs on a cover of ``nodes`` nodes (cvxpy's canonicalisation of one
+    ``2 ncl`` block per node with its own Lyapunov matrix; measured 2.6 GB for 512 nodes of a 14-state loop)."""
+    return 200 * 2**20 + 32 * nodes * (2 * ncl) ** 2 * ncl * ncl
+
+
+def size_error(lift: Lift, counts: Sequence[int], need: int, budget: int, *, what: str = "the cover") -> DesignError:
+    """The :class:`DesignError` of a box out of reach: the size asked, the budget, and what would make it feasible
+    (which parameters enter most ratios)."""
+    _, N, _ = grid_shape(lift.box, counts)
+    r = lift.box.d
+    per = ratio_parameters(lift)
+    coords = "coordinates psi" if lift.multi_affine else "ratios phi"
+    share = ", ".join(f"{k} enters {v}" for k, v in per.items() if v)
+    top = [k for k, v in per.items() if v == max(per.values(), default=0)] if per else []
+    return DesignError(
+        f"{what} of the box is out of reach: {N:.3g} nodes ({r} {coords} of the exact lift, node counts "
+        f"{list(counts)}) would need about {need / 2**30:.3g} GB, more than the {budget / 2**30:.3g} GB allowed. "
+        f"The node count grows with the number of {coords} (2 nodes each), not with the ranges: "
+        f"{share or 'none'}. "
+        f"To make it feasible, hold {' or '.join(top) or 'a parameter'} at its model value (remove it from "
+        f"[parameters.box]; the verification points still cover it), or certify a box with fewer uncertain "
+        f"parameters; a smaller range only reduces the refinement"
+    )
+
+
+def check_cover_size(lift: Lift, counts: Sequence[int], ncl: int, *, what: str = "the cover") -> None:
+    """Raise :func:`size_error` if :func:`cover_bytes` exceeds :func:`studio.box.memory_budget`."""
+    need, budget = cover_bytes(lift, counts, ncl), memory_budget()
+    if need > budget:
+        raise size_error(lift, counts, need, budget, what=what)
+
+
 def cover_box(
     plant: SymbolicPlant,
     Ts: float,
@@ -744,6 +1181,7 @@ def cover_box(
     lift = lift if lift is not None else affine_lift(plant, box, Ts)
     pbox = lift.box
     counts = [2] * pbox.d if counts is None else [int(k) for k in counts]
+    check_cover_size(lift, counts, lift.n + Ak.shape[0])
     nodes, cells, clo, chi = grid_cells(pbox, counts)
     fulls, resid = [], 0.0
     for ph in nodes:

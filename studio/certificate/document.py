@@ -390,6 +390,7 @@ class Proof:
     lam: np.ndarray
     status: str
     raw: Mapping
+    monomials: np.ndarray | None = None
 
     @property
     def deflated(self) -> bool:
@@ -426,10 +427,16 @@ def _proof(x, i, path, ctrl: ControllerData) -> Proof:
     if phi_box["names"] != basis:
         raise CertificateError(f"malformed certificate: {lp}.phi_box.names are not the lift basis (the ratios the "
                                f"phi-box is over); re-issue the certificate with `studio certify`")
+    monomials = None
+    if lift.get("monomials") is not None:  # multi-affine lift: 0/1 exponents of its terms in the r coordinates
+        monomials = _array(lift["monomials"], f"{lp}.monomials", (None, r))
+        if not np.isin(monomials, (0.0, 1.0)).all():
+            raise malformed(f"{lp}.monomials", "rows of 0/1 exponents", lift["monomials"])
+    nt = r if monomials is None else monomials.shape[0]
     X0 = _array(_field(lift, "X0", lp), f"{lp}.X0", (q, q))
-    Xk = _array(_field(lift, "Xk", lp), f"{lp}.Xk", (r, q, q))
+    Xk = _array(_field(lift, "Xk", lp), f"{lp}.Xk", (nt, q, q))
     C0 = _array(_field(lift, "C0", lp), f"{lp}.C0", (p, n))
-    Ck = _array(_field(lift, "Ck", lp), f"{lp}.Ck", (r, p, n))
+    Ck = _array(_field(lift, "Ck", lp), f"{lp}.Ck", (nt, p, n))
     rows = _list(_field(lift, "coefficients", lp), f"{lp}.coefficients")
     if len(rows) != n * n + n * m + p * n:
         raise CertificateError(f"malformed certificate: {lp}.coefficients has {len(rows)} rows, expected "
@@ -437,9 +444,9 @@ def _proof(x, i, path, ctrl: ControllerData) -> Proof:
     coefficients = []
     for a, row in enumerate(rows):
         row = _list(row, f"{lp}.coefficients[{a}]")
-        if len(row) != 1 + r:
+        if len(row) != 1 + nt:
             raise CertificateError(f"malformed certificate: {lp}.coefficients[{a}] has {len(row)} entries, expected "
-                                   f"1 + {r}")
+                                   f"1 + {nt}")
         for b, s in enumerate(row):
             try:
                 Fraction(_str(s, f"{lp}.coefficients[{a}][{b}]"))
@@ -484,7 +491,7 @@ def _proof(x, i, path, ctrl: ControllerData) -> Proof:
     status = _str(solver.get("status"), f"{path}.solver.status", optional=True)
     return Proof(i, path, gamma, rate, method, box, basis, phi_box, X0, Xk, C0, Ck, coefficients, n, m, p, Ts,
                   lift_proof, counts, nodes, cells, remainder_kind, entries, T, V, R, V0, matrices, closed_loop, P, G,
-                  ell, lam, str(status), d)
+                  ell, lam, str(status), d, monomials)
 
 
 @dataclass(frozen=True)

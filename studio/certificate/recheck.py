@@ -233,7 +233,7 @@ def check_proof(label: str, pr: Proof, ctrl: ControllerData, doc: Certificate, f
             return False
         done.append(f"{label}/{i}: the phi-box contains the interval image of the proof's box under the lift's ratios")
     lift = Lift(pr.basis, pbox, Box.from_dict(box_dict(pr.box)), pr.X0, pr.Xk, pr.C0, pr.Ck,
-                   pr.coefficients, n, m, pr.p, Ts, pr.lift_proof)
+                   pr.coefficients, n, m, pr.p, Ts, pr.lift_proof, pr.monomials)
     # 1. grid
     nodes, cells, clo, chi = grid_cells(pbox, pr.counts)
     if not _close(nodes, pr.nodes) or [list(c) for c in cells] != pr.cells:
@@ -345,6 +345,8 @@ def check_proof(label: str, pr: Proof, ctrl: ControllerData, doc: Certificate, f
         if (tuple(lg.basis) != lift.basis or not _close(lg.X0, pr.X0) or not _close(lg.Xk, pr.Xk)
                 or not _close(lg.C0, pr.C0) or not _close(lg.Ck, pr.Ck)
                 or [list(r) for r in lg.coefficients] != pr.coefficients
+                or (lg.monomials is None) != (pr.monomials is None)
+                or (lg.monomials is not None and not np.array_equal(lg.monomials, pr.monomials))
                 or (lg.box.lo < pbox.lo - 1e-9 * np.abs(pbox.lo)).any()
                 or (lg.box.hi > pbox.hi + 1e-9 * np.abs(pbox.hi)).any()):
             fail(f"the stored lift or phi-box is not that of the problem's plant over its box scaled by gamma = "
