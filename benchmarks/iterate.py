@@ -31,7 +31,7 @@ from studio import pipeline as P
 from studio.acceptance import assess
 from studio.discretize import DiscretePlant, zoh
 from studio.io.drive import write_signal_csv
-from studio.kernels import simulate_loops, stack_loops
+from studio.kernels import stack_loops
 from studio.loop import closed_loop
 from studio.problem import ObserverSpec, SurfaceSpec, load_problem
 from studio.report import write_iteration, write_results
@@ -69,8 +69,8 @@ class SimulatedRig:
         if noise is not None:
             noise = dataclasses.replace(noise, seed=int(noise.seed) * 1000 + self.count)
         self.count += 1
-        sim = simulate_loops(stack, np.asarray(u, float), np.asarray(r, float), ts=self.ts, limits=self.rig.limits,
-                             noise=noise)
+        rig = dataclasses.replace(self.rig, noise=noise, nonlinear=None)  # the linear plant, limits and noise
+        sim = rig.simulate(stack, np.asarray(u, float), np.asarray(r, float), ts=self.ts)
         return np.asarray(sim.y_measured if sim.y_measured is not None else sim.y)[0]
 
 

@@ -470,15 +470,20 @@ def single_run_metrics(sim: Simulation, r: np.ndarray, *, Acl: np.ndarray | None
     }
 
 
-def acceptance_of(problem: Problem, sims: Mapping[str, Simulation], target: Target) -> dict:
+def acceptance_of(problem: Problem, sims: Mapping[str, Simulation], target: Target,
+                  metrics: Mapping[str, Mapping] | None = None) -> dict:
     """The acceptance criteria (``[acceptance]``) of each single run on the system: kind ->
-    :class:`studio.acceptance.Assessment`, or a string saying why the run cannot be judged (it diverged, or the
-    record is shorter than the criteria's window)."""
+    :class:`studio.acceptance.Assessment`, or a string saying why the run cannot be judged (its loop grows on
+    the system, ``metrics[kind]["unstable"]``; it diverged; or the record is shorter than the criteria's window)."""
     from .acceptance import assess as assess_response
 
     out: dict = {}
     for kind, sim in sims.items():
         y = np.asarray(sim.y)
+        why = (metrics or {}).get(kind, {}).get("why_no_vaf")
+        if why:
+            out[kind] = why
+            continue
         if not np.isfinite(y).all():
             out[kind] = "the run diverged"
             continue
@@ -598,7 +603,7 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
         design = design_of(problem, model)
     sims = {"ff": simulate(system, None, drive.u_ff, target.r)}
     controllers = design.controllers if design is not None else {}
-    check_loops_stable(controllers, model, system)
+    check_loops_stable(controllers, model)
     for kind, ctrl in controllers.items():
         sims[kind] = simulate(system, ctrl, drive.u_ff, target.r)
     mets = {
@@ -612,7 +617,7 @@ def run(problem: Problem, *, target_file: str | Path | None = None, verify: bool
     timing["design_and_runs"] = time.perf_counter() - t0
     res = Results(problem=problem, symbolic=sp, model=model, system=system, target=target, drive=drive,
                   design=design, simulations=MappingProxyType(sims), metrics=MappingProxyType(mets),
-                  identification=ident, acceptance=MappingProxyType(acceptance_of(problem, sims, target)))
+                  identification=ident, acceptance=MappingProxyType(acceptance_of(problem, sims, target, mets)))
     extra: dict = {}
     if verify or baseline:
         t1 = time.perf_counter()
@@ -660,18 +665,18 @@ def margin_of(problem: Problem, sp: SymbolicPlant, controller: Controller) -> di
                            f_anchor=anchor)
 
 
-def check_loops_stable(controllers: Mapping, model: DiscretePlant, system: DiscretePlant) -> None:
-    """Refuse laws whose loop grows on the design model or on the system (spectral radius above 1 beyond the
-    invariant z = 1 modes, by more than 1e-9), before any run: their simulation would diverge and the failure
-    would surface far from its cause (a NaN in a metric). A stable sliding motion does not make the loop stable:
-    on a plant with a servo actuator the reaching dynamics couple the unmeasured states back into sigma
-    (:mod:`studio.smc`, "The actuator")."""
+def check_loops_stable(controllers: Mapping, model: DiscretePlant) -> None:
+    """Refuse laws whose loop grows on their own design model (spectral radius above 1 beyond the invariant
+    z = 1 modes, by more than 1e-9), before any run: a design that cannot be met (exit 3). A stable sliding
+    motion does not make the loop stable: on a plant with a servo actuator the reaching dynamics couple the
+    unmeasured states back into sigma (:mod:`studio.smc`, "The actuator"). A law stable on the model but growing
+    on the system (or at a point of the box) is a finding of the verification, not a failure of the design: the
+    run completes and its tables read UNSTABLE with the radius there (:func:`studio.verify.is_unstable`)."""
     bad = []
     for kind, ctrl in controllers.items():
-        for where, plant in (("[parameters.model]", model), ("[parameters.system]", system)):
-            rho = float(np.abs(np.linalg.eigvals(closed_loop_matrix(plant.A, plant.B, plant.C, ctrl))).max())
-            if rho > 1.0 + 1e-9:
-                bad.append(f"{kind} at {where}: spectral radius {rho:.4g}")
+        rho = float(np.abs(np.linalg.eigvals(closed_loop_matrix(model.A, model.B, model.C, ctrl))).max())
+        if rho > 1.0 + 1e-9:
+            bad.append(f"{kind} at [parameters.model]: spectral radius {rho:.4g}")
     if bad:
         raise DesignError(f"the closed loop grows: {'; '.join(bad)}. Its run would diverge; choose another surface "
                           f"(radius), Phi or observer, use design = 'certified', or measure more outputs")

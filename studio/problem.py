@@ -664,29 +664,33 @@ class BaselineSpec(_Checked):
 
 
 @dataclass(frozen=True)
-class AcceptanceSpec:
+class AcceptanceSpec(_Checked):
     """``[acceptance]``: the criteria a measured (or predicted) response is accepted by, per output
     (studio.acceptance; ``studio assess``, ``studio iterate``)."""
 
-    vaf_min: float = _key(99.0, doc="lowest VAF per output, percent")
-    rms_error_max: float = _key(0.1, doc="largest RMS of the error relative to the target's RMS")
+    SECTION: ClassVar[str] = "[acceptance]"
+
+    vaf_min: float = _key(99.0, doc="lowest VAF per output, percent", bound=Bound(-1e6, 100, unit="%"))
+    rms_error_max: float = _key(0.1, doc="largest RMS of the error relative to the target's RMS",
+                                bound=Bound(0, 1e3, lo_open=True))
     band: tuple | None = _key(None, doc="evaluation band [lo, hi] Hz of the PSD criterion (default: [verify].band, "
-                                        "else [0.5, 50] cut at 0.8 x Nyquist)")
+                                        "else [0.5, 50] cut at 0.8 x Nyquist)", bound=Bound(0, 1e6, unit="Hz"))
     psd_tolerance_db: float = _key(3.0, doc="largest |10 log10(PSD response / PSD target)| in any one-third-octave "
-                                            "band of the evaluation band, dB (MIL-STD-810H 525.2: +-3 dB)")
+                                            "band of the evaluation band, dB (MIL-STD-810H 525.2: +-3 dB)",
+                                   bound=Bound(0, 100, lo_open=True, unit="dB"))
     psd_floor_db: float = _key(-40.0, doc="one-third-octave bands whose target power lies more than this below the "
-                                          "strongest band are not judged, dB")
-    window: float = _key(0.5, doc="length of the running RMS window of the windowed error, s")
+                                          "strongest band are not judged, dB", bound=Bound(-300, 0, unit="dB"))
+    window: float = _key(0.5, doc="length of the running RMS window of the windowed error, s",
+                         bound=Bound(0, 3600, lo_open=True, unit="s"))
     window_error_max: float = _key(0.2, doc="largest running RMS of the error (window above) relative to the "
-                                            "target's RMS")
+                                            "target's RMS", bound=Bound(0, 1e3, lo_open=True))
     basquin_exponent: float = _key(5.0, doc="Basquin exponent k of the pseudo-damage sum(n_i S_i^k) of the "
-                                            "rainflow cycles (ASTM E1049-85)")
+                                            "rainflow cycles (ASTM E1049-85)", bound=Bound(1, 20))
     damage_ratio: tuple = _key((0.8, 1.25), doc="[lo, hi] accepted ratio of the response's pseudo-damage to the "
-                                                "target's")
+                                                "target's", bound=Bound(0, 1e6, lo_open=True))
 
     def __post_init__(self):
-        if not self.window > 0:
-            raise ProblemError(f"[acceptance].window must be positive (seconds), got {self.window}")
+        super().__post_init__()
         lo, hi = (float(x) for x in self.damage_ratio)
         if not 0 < lo <= 1 <= hi:
             raise ProblemError(f"[acceptance].damage_ratio = {list(self.damage_ratio)} must be [lo, hi] with "

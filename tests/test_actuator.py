@@ -235,7 +235,7 @@ def test_a_loop_that_grows_is_refused_before_it_runs():
     des = design_laws(d, spec)  # the sliding motion is stable (0.79), the loop of (19) is not
     assert np.abs(des.surface.movable).max() < 0.9
     with pytest.raises(DesignError, match=r"smc at \[parameters.model\]: spectral radius 2\."):
-        check_loops_stable(des.controllers, d, d)
+        check_loops_stable(des.controllers, d)
 
 
 def test_structured_slack_lmi_with_many_vertices_solves():

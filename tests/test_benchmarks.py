@@ -34,6 +34,8 @@ FIGURES = {
                     rf"verify \d+ points\s+{NUMBER} s wall", rf"smc_de\s+worst VAF over the box\s+{NUMBER} %"],
     "multi_actuator": [rf"smc_de\s+{NUMBER}", r"half car", r"full car"],
     "rig_worst_case": [rf"picked\s+\|\s+{NUMBER}/\s*{NUMBER}\s+{NUMBER}", rf"total {NUMBER} s"],
+    "iterate": [rf"smc_de\s+run\s+2: VAF {NUMBER} / {NUMBER}", rf"baseline update\s+\d+: VAF {NUMBER} / {NUMBER}"],
+    "scale": [r"states params\s+lift", rf"4\s+1\s+multi-affine\s+1\s+2\s+{NUMBER}.*certified"],
     "simulate": [rf"studio.kernels.simulate_loops \(linear\)\s+20\s+{NUMBER}",
                  rf"scipy.signal.dlsim, looped\s+2\s+{NUMBER}"],
 }

@@ -292,9 +292,11 @@ CASES = [
     ("sweep --workers of 400 digits", lambda t: ["sweep", str(PAPER), "--workers", "9" * 400, "--out",
                                                  str(t / "out")], R,
      "--workers of 400 digits would start as many processes on this machine; at most 256"),
-    ("record at another ts", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0", "--outputs",
-                                        "body_velocity", "--out", str(t / "out"), "--ts", "0.01"], R,
-     "differs from ts"),
+    # a record at another rate is resampled to --ts where the ratio is a small fraction (test_identify_pipeline)
+    ("record at a rate of no small ratio to --ts", lambda t: ["identify", str(_noise_record(t)), "--inputs", "x_0",
+                                                              "--outputs", "body_velocity", "--out", str(t / "out"),
+                                                              "--ts", "0.0073331"], R,
+     "is not a fraction up/down"),
     ("horizon too long", lambda t: ["identify", str(_noise_record(t, n=400)), "--inputs", "x_0", "--outputs",
                                     "body_velocity", "--out", str(t / "out"), "--horizon", "300"], R, "too few"),
     # ------------------------------------------------------------------ certify, export, sweep

@@ -67,18 +67,19 @@ def test_every_problem_file_loads():
 #: keys that hold no number (names, words, paths, flags, expressions, nested sections): every other key has a Bound
 NOT_NUMERIC = {
     "PlantSpec": {"outputs", "builder", "states", "inputs", "output_quantities", "output_units", "input_quantities",
-                  "input_units", "identify"},
+                  "input_units", "identify", "actuator", "actuator_parameters"},
     "ParameterSpec": {"units"}, "TargetSpec": {"kind", "road_class", "file"}, "QPOptions": {"qp_solver"},
     "FeedforwardSpec": {"method", "limits", "qp"}, "ControllerSpec": {"kinds", "surface", "observer", "anti_windup",
                                                                       "design"},
     "IdentificationSpec": {"method", "feedthrough", "validate", "remove_means"}, "NonlinearSpec": {"state", "output"},
-    "VerifySpec": {"points", "nonlinear"},
+    "VerifySpec": {"points", "nonlinear", "actuator"}, "VerifyActuatorSpec": {"kind"},
 }
 
 
 @pytest.mark.parametrize("cls", [P.PlantSpec, P.ParameterSpec, P.TargetSpec, P.LimitsSpec, P.QPOptions,
                                  P.FeedforwardSpec, P.SurfaceSpec, P.ObserverSpec, P.ControllerSpec,
-                                 P.IdentificationSpec, P.NonlinearSpec, P.VerifySpec, P.BaselineSpec],
+                                 P.IdentificationSpec, P.NonlinearSpec, P.VerifySpec, P.VerifyActuatorSpec,
+                                 P.BaselineSpec, P.AcceptanceSpec],
                          ids=lambda c: c.__name__)
 def test_every_numeric_key_has_a_bound(cls):
     import dataclasses

@@ -94,6 +94,17 @@ def servo(tmp_path_factory):
     return path, tmp / "out"
 
 
+@pytest.fixture(scope="module")
+def diverging(tmp_path_factory):
+    """The paper's quarter car with the system at the box corner where the observer law's loop has spectral
+    radius 1.5215: its run on the system overflows (1.52^800 over the 4 s record)."""
+    tmp = tmp_path_factory.mktemp("diverging")
+    data = tomllib.loads((PROBLEMS / "quarter_car_paper.toml").read_text())
+    data["parameters"]["system"].update(m_c=200.0, m_w=30.0, c_c=9000.0, c_w=22000.0, d_c=1200.0)
+    path = _write(tmp, "diverging", _short(data, length=4.0))
+    return path, tmp / "out"
+
+
 def _run_cli(path, out, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no RuntimeWarning of an overflowing run reaches the user
@@ -155,28 +166,40 @@ def test_a_law_growing_on_the_system_reads_unstable_everywhere(grown, capsys):
     assert not any("UNSTABLE" in lab for lab in box_labels(res.verification) if lab.startswith("smc\n") or lab == "smc")
 
 
-def test_a_diverging_loop_is_reported_not_blamed_on_the_signal(servo, capsys):
-    path, out = servo
+def test_a_diverging_loop_is_reported_not_blamed_on_the_signal(diverging, capsys):
+    path, out = diverging
     rc, text, err = _run_cli(path, out, capsys)
     assert rc == 0, err
     assert "clean the signal" not in text + err and "RuntimeWarning" not in err and "Traceback" not in err
-    for label in ("direct linear SMC (19)", "SMC + disturbance estimator (22)", SEO):
-        row = _row(text, label)
-        assert row.count("UNSTABLE |z|=") == 4, row
+    for label in ("direct linear SMC (19)", "SMC + disturbance estimator (22)"):
+        assert "UNSTABLE" not in _row(text, label)
+    row = _row(text, SEO)
+    assert row.count("UNSTABLE |z|=") == 4, row
     d = json.loads((out / "results.json").read_text())
-    for kind in ("smc", "smc_de", "smc_seo"):
-        hl = d["headline"][kind]
-        assert hl["ideal"] is None and hl["ideal_spectral_radius"] > 2 and "UNSTABLE" in hl["ideal_why_null"]
+    hl = d["headline"]["smc_seo"]
+    assert hl["ideal"] is None and hl["ideal_spectral_radius"] > 1.5 and "UNSTABLE" in hl["ideal_why_null"]
     # the record really overflowed (the case the message came from), and its figure draws without warnings
     res = pipeline.run(load_problem(path))
-    sim = res.simulations["smc"]
+    sim = res.simulations["smc_seo"]
     y = np.asarray(sim.y)
     assert not (np.isfinite(y) & (np.abs(np.nan_to_num(y)) < 1e100)).all()  # beyond the verifier's divergence bound
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         plot_tracking(np.asarray(res.target.t), np.asarray(res.target.r), np.asarray(sim.y), names=["a", "b"],
-                      units=["", ""], title="t", vaf=res.metrics["smc"]["vaf"],
-                      unstable=unstable_words(res.metrics["smc"]["spectral_radius"]), path=out.parent / "t.png")
+                      units=["", ""], title="t", vaf=res.metrics["smc_seo"]["vaf"],
+                      unstable=unstable_words(res.metrics["smc_seo"]["spectral_radius"]), path=out.parent / "t.png")
+
+
+def test_a_servo_plant_measured_at_the_body_only_is_refused_with_the_reason(servo, capsys):
+    """The 6-state servo plant with design = 'given' ran into NaN and "clean the signal first" after a screen of
+    RuntimeWarnings; no sliding surface exists there (the sampling zeros of the body outputs behind a 30 Hz
+    servo, studio.smc, "The actuator"): a design that cannot be met, said before any run, nothing written."""
+    path, out = servo
+    rc, text, err = _run_cli(path, out, capsys)
+    assert rc == 3, err
+    assert "no sliding surface has its movable sliding eigenvalues inside the unit circle" in err
+    assert "clean the signal" not in text + err and "Traceback" not in err and "RuntimeWarning" not in err
+    assert not out.exists()
 
 
 def test_a_stable_problem_is_unchanged(tmp_path, capsys):
