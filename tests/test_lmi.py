@@ -189,8 +189,10 @@ def _problems_with_box():
     from studio.problem import load_problem
 
     # the four-poster's certificate takes minutes (a 26-state loop over its box), the payload half car's too (a
-    # 5-parameter box, the gamma search): slow tests
-    return [pytest.param(path, marks=pytest.mark.slow) if path.stem in ("full_car_four_poster", "half_car_payload")
+    # 5-parameter box, the gamma search), the servo quarter car's 3 min (a 128-node cover, no law certified) and
+    # the two-post half car's about 50 s: slow tests (./run tests -m slow), to keep the default run short
+    slow = ("full_car_four_poster", "half_car_payload", "quarter_car_servo", "half_car_two_post")
+    return [pytest.param(path, marks=pytest.mark.slow) if path.stem in slow
             else path
             for path in PROBLEMS if load_problem(path).box]
 
