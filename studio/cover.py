@@ -87,6 +87,7 @@ from .errors import DesignError, DimensionError, ProblemError, StudioError
 from .invariance import (
     controller_residual,
     directions,
+    exact_grid,
     offsets_text,
     physical_points,
     plant_parts,
@@ -143,26 +144,14 @@ def _rows_identity(resid: ca.Function, fv: ca.Function, fterms: ca.Function, row
     degrees bounded on ``resid`` (the same expression with the rounded coefficients: the degree count is
     structural), ``v`` and ``t`` evaluated exactly (:func:`studio.symbolic.rational_eval`) and the right-hand
     side summed in fractions."""
-    d = box.d
     try:
         degs = degree_bounds(program(resid))
         pv, pt = program(fv), program(fterms)
     except IntervalUnsupported as exc:
         return False, f"not a rational expression ({exc})"
-    nmax = np.zeros(d, dtype=int)
-    for num, _ in degs.values():
-        nmax = np.maximum(nmax, num[:d])
-    npts = int(np.prod(nmax + 1))
-    if npts > max_points:
-        return False, f"degree bound needs {npts} exact evaluations (> {max_points})"
-    axes = []
-    for j in range(d):
-        lo = Fraction(box.lo[j]).limit_denominator(10**6)
-        hi = Fraction(box.hi[j]).limit_denominator(10**6)
-        if hi == lo:
-            hi = lo + 1
-        k = int(nmax[j]) + 1
-        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
+    nmax, axes, why = exact_grid(degs, box, max_points=max_points)
+    if axes is None:
+        return False, why
     for point in itertools.product(*axes):
         try:
             vals = rational_eval(pv, list(point))
@@ -174,7 +163,7 @@ def _rows_identity(resid: ca.Function, fv: ca.Function, fterms: ca.Function, row
                 return False, f"entry {e} differs at {[float(x) for x in point]}"
     return True, (
         f"rational identity proven exactly (exact fractional coefficients): numerator degrees {nmax.tolist()} per "
-        f"parameter, {npts} exact evaluations on a product grid"
+        f"parameter, {int(np.prod(nmax + 1))} exact evaluations on a product grid"
     )
 
 

@@ -64,6 +64,30 @@ class ExactLift(Protocol):
 
 
 
+def exact_grid(degs: dict, box: Box, *, max_points: int) -> tuple[np.ndarray, list | None, str]:
+    """``(nmax, axes, why)``: the per-parameter numerator degree bounds ``nmax`` of the outputs (``degs`` of
+    :func:`studio.symbolic.degree_bounds`) and the exact product grid of ``nmax_j + 1`` interior points per
+    parameter on which a rational function that vanishes vanishes identically (:func:`rational_identity`);
+    ``axes`` None with ``why`` when the grid needs more than ``max_points`` evaluations."""
+    d = box.d
+    nmax = np.zeros(d, dtype=int)
+    for num, _ in degs.values():
+        nmax = np.maximum(nmax, num[:d])
+    npts = int(np.prod(nmax + 1))
+    if npts > max_points:
+        return nmax, None, f"degree bound needs {npts} exact evaluations (> {max_points})"
+    axes = []
+    for j in range(d):
+        lo = Fraction(box.lo[j]).limit_denominator(10**6)
+        hi = Fraction(box.hi[j]).limit_denominator(10**6)
+        if hi == lo:
+            hi = lo + 1
+        k = int(nmax[j]) + 1
+        # interior points (avoids poles at box ends such as a zero mass)
+        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
+    return nmax, axes, ""
+
+
 def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000,
                       fixed: Sequence[Fraction] = ()) -> tuple[bool, str]:
     """Prove ``fun(θ) ≡ 0`` for a rational SX function (exactly, not by sampling).
@@ -79,28 +103,16 @@ def rational_identity(fun: ca.Function, box: Box, *, max_points: int = 20000,
     ``box.d + len(fixed)`` entries). The identity is proven in the box parameters with these held at their
     values: substituting constants does not raise the degree in the other variables.
     """
-    d = box.d
     fixed = [Fraction(x) for x in fixed]
     try:
         prog = program(fun)
         degs = degree_bounds(prog)
     except IntervalUnsupported as exc:
         return False, f"not a rational expression ({exc})"
-    nmax = np.zeros(d, dtype=int)
-    for num, _ in degs.values():
-        nmax = np.maximum(nmax, num[:d])
+    nmax, axes, why = exact_grid(degs, box, max_points=max_points)
+    if axes is None:
+        return False, why
     npts = int(np.prod(nmax + 1))
-    if npts > max_points:
-        return False, f"degree bound needs {npts} exact evaluations (> {max_points})"
-    axes = []
-    for j in range(d):
-        lo = Fraction(box.lo[j]).limit_denominator(10**6)
-        hi = Fraction(box.hi[j]).limit_denominator(10**6)
-        if hi == lo:
-            hi = lo + 1
-        k = int(nmax[j]) + 1
-        # interior points (avoids poles at box ends such as a zero mass)
-        axes.append([lo + (hi - lo) * Fraction(i + 1, k + 1) for i in range(k)])
     for point in itertools.product(*axes):
         try:
             vals = rational_eval(prog, list(point) + fixed)
